@@ -1,0 +1,128 @@
+# forcelabel configuration. Every number of the method (METHOD.md) lives here, with the
+# method's value as its default; workflow/schemas/config.schema.yaml validates this file
+# (types, ranges, defaults) before any job starts. Units are in the key names.
+
+# Where the samples come from: "demo" builds the bundled demo dataset (results/demo/)
+# as the first step; any other value is the path of a sample manifest (TSV or Parquet,
+# see README "Input format").
+dataset: demo
+
+# Where everything is written.
+results: results
+
+# The world (METHOD.md 1).
+world:
+  gravity_m_s2: [0.0, 0.0, -9.81]
+
+# The hand (METHOD.md 1, 10).
+hand:
+  model: procedural          # procedural (built in, licence-free) | mano
+  mano_path: null            # folder with the user's own MANO_RIGHT.pkl / MANO_LEFT.pkl
+  n_parts: 16
+  # The built-in procedural hand: adult proportions (METHOD.md 10), metres.
+  procedural:
+    palm_length_m: 0.100
+    palm_width_m: 0.085
+    palm_thickness_m: 0.027
+    # proximal, middle, distal phalanx lengths
+    index_m: [0.040, 0.022, 0.016]
+    middle_m: [0.045, 0.026, 0.017]
+    ring_m: [0.041, 0.026, 0.017]
+    pinky_m: [0.033, 0.018, 0.016]
+    # metacarpal, proximal, distal
+    thumb_m: [0.046, 0.032, 0.024]
+    finger_thickness_base_m: 0.019
+    finger_thickness_tip_m: 0.015
+    # joint limits, degrees
+    flexion_deg: [0.0, 90.0]
+    abduction_deg: [-15.0, 15.0]
+    thumb_base_deg: [-30.0, 60.0]
+
+# Convex decomposition (METHOD.md 2).
+decompose:
+  hand:
+    min_part_vertices: 4     # a part with fewer vertices has no hull: reported
+  object:
+    threshold: 0.05          # CoACD concavity threshold
+    seed: 0
+    max_convex_hull: -1      # -1: no limit
+    preprocess_resolution: 50
+    resolution: 2000
+    mcts_nodes: 20
+    mcts_iterations: 150
+    mcts_max_depth: 3
+    merge: true
+    decimate: false
+    max_ch_vertex: 256
+    timeout_s: 600           # CoACD's child process is stopped after this
+    cache: results/cache/coacd   # hulls by mesh content; share it between datasets
+  object_mass_kg: 1.0        # uniform density over the hulls
+
+# The MuJoCo scene (METHOD.md 3).
+scene:
+  timestep_s: 0.001
+  duration_s: 1.0
+  solimp: [0.7, 0.9, 0.006, 0.5, 2.0]   # d0, dwidth, width (m), midpoint, power
+  margin_m: 0.003
+  friction: [1.0, 0.5, 0.01]            # tangential, torsional, rolling
+  condim: 6
+  solref_timeconst_s: 0.02
+  free_joint_damping: 1.0               # N s/m (and N m s/rad) on the object's free joint
+
+# The damping-ratio sweep (METHOD.md 4).
+sweep:
+  coarse:
+    n: 25
+    log_r_min: -3.0
+    log_r_max: 3.0
+  fine:
+    n: 20
+    low_end_factor: 0.1      # r'_min = 0.1 r_i0 when i0 is the first coarse value
+    high_end_factor: 1.2     # r'_max = 1.2 r_i0 when i0 is the last coarse value
+
+# The label (METHOD.md 5).
+label:
+  d_th_m: 0.05               # displacement threshold for the label frame and 'stable'
+  weight_scale_m: 0.05       # weight = min(1, weight_scale_m / displacement)
+
+# Parquet label shards.
+shard:
+  samples_per_shard: 64
+  keep_scenes: true          # keep results/scenes/{sample}/ (MJCF + meshes) for the viewer
+  keep_intermediate: false   # keep hulls, trajectories and per-sample labels
+
+# Per-point training maps (METHOD.md 7).
+points:
+  n_points: 2048
+  normal_weight: 0.1         # w of the normal-fixed distance
+  contact_threshold: 0.5     # C_th
+  force_classes: 16          # s bins on a geometric scale
+
+# Training the cVAE (METHOD.md 8).
+train:
+  epochs: 100
+  learning_rate: 0.01
+  batch_size: 64
+  w_rec: 1.0
+  w_stability: 2.0
+  friction_mu: 1.0
+  frame_stride: 10
+
+# Optimising a hand pose to predicted maps (METHOD.md 8).
+optimise:
+  n_keypoints: 5
+  init_iterations: 200
+  init_learning_rate: 0.05
+  iterations: 1000
+  learning_rate: 0.005
+  w_c: 0.1
+  w_pene: 0.5
+  w_kp: 0.2
+  w_reg: 0.01
+
+# The built-in demo dataset (METHOD.md 10).
+demo:
+  seed: 0
+  n_grasps: 48
+  squeeze_m: [0.001, 0.002]  # fingers pressed in by a squeeze drawn from this range
+  standoff_m: 0.01           # palm placed this far from the surface along the approach

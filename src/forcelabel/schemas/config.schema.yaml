@@ -1,0 +1,218 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: >
+  forcelabel's configuration. Every number of the method (METHOD.md) with its value as
+  the default; config.yaml repeats them so that a user sees and edits every one.
+type: object
+additionalProperties: false
+
+definitions:
+  positive: {type: number, exclusiveMinimum: 0}
+  nonneg: {type: number, minimum: 0}
+  count: {type: integer, minimum: 1}
+  length3:
+    type: array
+    items: {type: number, exclusiveMinimum: 0}
+    minItems: 3
+    maxItems: 3
+  range_deg:
+    type: array
+    items: {type: number, minimum: -180, maximum: 180}
+    minItems: 2
+    maxItems: 2
+
+properties:
+  dataset:
+    type: string
+    default: demo
+    description: '"demo" for the bundled demo dataset, else the path of a sample manifest'
+  results:
+    type: string
+    default: results
+    description: output folder
+
+  world:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      gravity_m_s2:
+        type: array
+        items: {type: number}
+        minItems: 3
+        maxItems: 3
+        default: [0.0, 0.0, -9.81]
+
+  hand:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      model: {type: string, enum: [procedural, mano], default: procedural}
+      mano_path: {type: ["string", "null"], default: null}
+      n_parts: {type: integer, const: 16, default: 16}
+      procedural:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          palm_length_m: {$ref: "#/definitions/positive", default: 0.100}
+          palm_width_m: {$ref: "#/definitions/positive", default: 0.085}
+          palm_thickness_m: {$ref: "#/definitions/positive", default: 0.027}
+          index_m: {$ref: "#/definitions/length3", default: [0.040, 0.022, 0.016]}
+          middle_m: {$ref: "#/definitions/length3", default: [0.045, 0.026, 0.017]}
+          ring_m: {$ref: "#/definitions/length3", default: [0.041, 0.026, 0.017]}
+          pinky_m: {$ref: "#/definitions/length3", default: [0.033, 0.018, 0.016]}
+          thumb_m: {$ref: "#/definitions/length3", default: [0.046, 0.032, 0.024]}
+          finger_thickness_base_m: {$ref: "#/definitions/positive", default: 0.019}
+          finger_thickness_tip_m: {$ref: "#/definitions/positive", default: 0.015}
+          flexion_deg: {$ref: "#/definitions/range_deg", default: [0.0, 90.0]}
+          abduction_deg: {$ref: "#/definitions/range_deg", default: [-15.0, 15.0]}
+          thumb_base_deg: {$ref: "#/definitions/range_deg", default: [-30.0, 60.0]}
+
+  decompose:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      hand:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          min_part_vertices: {type: integer, minimum: 4, default: 4}
+      object:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          threshold: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.05}
+          seed: {type: integer, minimum: 0, default: 0}
+          max_convex_hull: {type: integer, minimum: -1, default: -1}
+          preprocess_resolution: {$ref: "#/definitions/count", default: 50}
+          resolution: {$ref: "#/definitions/count", default: 2000}
+          mcts_nodes: {$ref: "#/definitions/count", default: 20}
+          mcts_iterations: {$ref: "#/definitions/count", default: 150}
+          mcts_max_depth: {$ref: "#/definitions/count", default: 3}
+          merge: {type: boolean, default: true}
+          decimate: {type: boolean, default: false}
+          max_ch_vertex: {type: integer, minimum: 4, default: 256}
+          timeout_s: {$ref: "#/definitions/positive", default: 600}
+          cache: {type: string, default: results/cache/coacd}
+      object_mass_kg: {$ref: "#/definitions/positive", default: 1.0}
+
+  scene:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      timestep_s: {$ref: "#/definitions/positive", default: 0.001}
+      duration_s: {$ref: "#/definitions/positive", default: 1.0}
+      solimp:
+        type: array
+        minItems: 5
+        maxItems: 5
+        items: {type: number, minimum: 0}
+        default: [0.7, 0.9, 0.006, 0.5, 2.0]
+        description: d0, dwidth (each in [0, 1)), width (m), midpoint, power
+      margin_m: {$ref: "#/definitions/nonneg", default: 0.003}
+      friction:
+        type: array
+        minItems: 3
+        maxItems: 3
+        items: {type: number, minimum: 0}
+        default: [1.0, 0.5, 0.01]
+      condim: {type: integer, enum: [1, 3, 4, 6], default: 6}
+      solref_timeconst_s: {$ref: "#/definitions/positive", default: 0.02}
+      free_joint_damping: {$ref: "#/definitions/nonneg", default: 1.0}
+
+  sweep:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      coarse:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          n: {type: integer, minimum: 2, default: 25}
+          log_r_min: {type: number, default: -3.0}
+          log_r_max: {type: number, default: 3.0}
+      fine:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          n: {type: integer, minimum: 2, default: 20}
+          low_end_factor: {$ref: "#/definitions/positive", default: 0.1}
+          high_end_factor: {$ref: "#/definitions/positive", default: 1.2}
+
+  label:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      d_th_m: {$ref: "#/definitions/positive", default: 0.05}
+      weight_scale_m: {$ref: "#/definitions/positive", default: 0.05}
+
+  shard:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      samples_per_shard: {$ref: "#/definitions/count", default: 64}
+      keep_scenes: {type: boolean, default: true}
+      keep_intermediate: {type: boolean, default: false}
+
+  points:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      n_points: {$ref: "#/definitions/count", default: 2048}
+      normal_weight: {$ref: "#/definitions/nonneg", default: 0.1}
+      contact_threshold: {type: number, minimum: 0, maximum: 1, default: 0.5}
+      force_classes: {type: integer, minimum: 2, default: 16}
+
+  train:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      epochs: {$ref: "#/definitions/count", default: 100}
+      learning_rate: {$ref: "#/definitions/positive", default: 0.01}
+      batch_size: {$ref: "#/definitions/count", default: 64}
+      w_rec: {$ref: "#/definitions/nonneg", default: 1.0}
+      w_stability: {$ref: "#/definitions/nonneg", default: 2.0}
+      friction_mu: {$ref: "#/definitions/nonneg", default: 1.0}
+      frame_stride: {$ref: "#/definitions/count", default: 10}
+
+  optimise:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      n_keypoints: {$ref: "#/definitions/count", default: 5}
+      init_iterations: {type: integer, minimum: 0, default: 200}
+      init_learning_rate: {$ref: "#/definitions/positive", default: 0.05}
+      iterations: {type: integer, minimum: 0, default: 1000}
+      learning_rate: {$ref: "#/definitions/positive", default: 0.005}
+      w_c: {$ref: "#/definitions/nonneg", default: 0.1}
+      w_pene: {$ref: "#/definitions/nonneg", default: 0.5}
+      w_kp: {$ref: "#/definitions/nonneg", default: 0.2}
+      w_reg: {$ref: "#/definitions/nonneg", default: 0.01}
+
+  demo:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      seed: {type: integer, minimum: 0, default: 0}
+      n_grasps: {type: integer, minimum: 1, default: 48}
+      squeeze_m:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {type: number, minimum: 0, maximum: 0.005}
+        default: [0.001, 0.002]
+      standoff_m: {$ref: "#/definitions/nonneg", default: 0.01}
