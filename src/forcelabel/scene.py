@@ -1,0 +1,302 @@
+"""Stage 3: one MuJoCo scene (MJCF + mesh files) per sample, built with ``MjSpec``.
+
+The scene follows METHOD.md section 3: the hand's part hulls are 16 static geoms of
+the world body (no joints); the object is one body with a free joint (damping 1),
+carrying its CoACD hulls, 1 kg spread uniformly over them. Every number comes from
+the config's ``scene`` and ``decompose`` sections.
+
+Decisions the source leaves open, settled here:
+
+- The object body's frame sits at the object's centre of mass, oriented as the
+  object: a free joint's linear damping acts at the body frame's origin, and only at
+  the centre of mass does a 1 kg body with damping 1 fall the 3.61 m of METHOD.md 6
+  without spinning. The object-frame position of that centre is stored in the model
+  as the numeric ``forcelabel_object_com`` (m), so that labels can be given in the
+  object's own frame.
+- The searched damping ratio r is set on the hand geoms' ``solref``, and the hand
+  geoms get ``priority`` 1, so that a contact uses the hand's parameters as they are
+  (MuJoCo would otherwise average the two geoms' solref). Friction, solimp, margin
+  and condim are equal on hand and object, so priority changes nothing else.
+- Hand geoms are named ``hand_<PartName>`` (``hand_Thumb3``), object geoms
+  ``object_hull_<k>``; the part of a contact is read from its hand geom's name.
+
+The scene folder is self-contained: ``scene.xml`` plus ``meshes/*.stl``; open it with
+``python -m mujoco.viewer --mjcf=results/scenes/<sample>/scene.xml``.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import mujoco
+import numpy as np
+import trimesh
+
+from forcelabel.hand.parts import PART_NAMES
+from forcelabel.io import Failure, StageFailure, write_json_atomic
+from forcelabel.meshes import quat_to_matrix
+
+#: A convex hull: vertices (k, 3) in metres and triangle faces (m, 3).
+Hull = tuple[np.ndarray, np.ndarray]
+
+OBJECT_BODY = "object"
+OBJECT_COM_NUMERIC = "forcelabel_object_com"
+HAND_GEOM_PREFIX = "hand_"
+OBJECT_GEOM_PREFIX = "object_hull_"
+SCENE_FILE = "scene.xml"
+FAILURE_FILE = "failure.json"
+
+
+def object_com(hulls: Sequence[Hull]) -> np.ndarray:
+    """Centre of mass (3,) m of hulls of one uniform density, in their own frame."""
+    volumes, centres = [], []
+    for verts, faces in hulls:
+        mesh = trimesh.Trimesh(verts, faces, process=False)
+        volumes.append(abs(mesh.volume))
+        centres.append(mesh.center_mass if mesh.volume != 0 else verts.mean(axis=0))
+    volumes = np.asarray(volumes)
+    if volumes.sum() <= 0:
+        raise StageFailure("scene", "the object's hulls have no volume")
+    return (np.asarray(centres) * volumes[:, None]).sum(axis=0) / volumes.sum()
+
+
+def hull_volumes(hulls: Sequence[Hull]) -> np.ndarray:
+    """Volume (n,) m^3 of each hull."""
+    return np.array([abs(trimesh.Trimesh(v, f, process=False).volume) for v, f in hulls])
+
+
+def _set_contact(geom: mujoco.MjsGeom, scene_cfg: dict) -> None:
+    geom.solimp = list(scene_cfg["solimp"])
+    geom.margin = scene_cfg["margin_m"]
+    geom.friction = list(scene_cfg["friction"])
+    geom.condim = scene_cfg["condim"]
+
+
+def build_spec(
+    hand_hulls: Sequence[Hull],
+    hand_part_ids: Sequence[int],
+    object_hulls: Sequence[Hull],
+    position: np.ndarray,
+    quaternion: np.ndarray,
+    config: dict,
+    name: str = "forcelabel",
+    mesh_files: dict[str, str] | None = None,
+    dampratio: float = 1.0,
+) -> mujoco.MjSpec:
+    """The scene as an ``MjSpec``.
+
+    Args:
+      hand_hulls: the hand's part hulls in the world frame (m).
+      hand_part_ids: the part (0..15, METHOD.md 1) of each hand hull.
+      object_hulls: the object's hulls in the object's own frame (m).
+      position, quaternion: the object's pose in the world, (3,) m and (4,) w-first.
+      config: the validated configuration.
+      name: the model's name (the sample id).
+      mesh_files: mesh name -> file name relative to ``meshes/``; None puts the
+        vertices into the spec itself (for tests and in-memory use).
+      dampratio: the hand geoms' solref damping ratio r (the sweep sets it per
+        simulation; this is the value written to the file).
+    """
+    scene_cfg = config["scene"]
+    spec = mujoco.MjSpec()
+    spec.modelname = name
+    spec.option.timestep = scene_cfg["timestep_s"]
+    spec.option.gravity = list(config["world"]["gravity_m_s2"])
+    if mesh_files is not None:
+        spec.meshdir = "meshes"
+
+    def add_mesh(mesh_name: str, verts: np.ndarray, faces: np.ndarray) -> None:
+        mesh = spec.add_mesh(name=mesh_name)
+        if mesh_files is None:
+            mesh.uservert = np.asarray(verts, dtype=np.float64).ravel().tolist()
+            mesh.userface = np.asarray(faces, dtype=np.int64).ravel().tolist()
+        else:
+            mesh.file = mesh_files[mesh_name]
+
+    seen: dict[int, int] = {}
+    for (verts, faces), part in zip(hand_hulls, hand_part_ids, strict=True):
+        k = seen.get(part, 0)
+        seen[part] = k + 1
+        geom_name = f"{HAND_GEOM_PREFIX}{PART_NAMES[part]}" + (f"_{k}" if k else "")
+        add_mesh(geom_name, verts, faces)
+        geom = spec.worldbody.add_geom(
+            name=geom_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=geom_name
+        )
+        _set_contact(geom, scene_cfg)
+        geom.solref = [scene_cfg["solref_timeconst_s"], dampratio]
+        geom.priority = 1
+        geom.rgba = [0.85, 0.65, 0.55, 1.0]
+
+    quaternion = np.asarray(quaternion, dtype=np.float64)
+    quaternion = quaternion / np.linalg.norm(quaternion)
+    com = object_com(object_hulls)
+    body = spec.worldbody.add_body(
+        name=OBJECT_BODY,
+        pos=(np.asarray(position, dtype=np.float64) + quat_to_matrix(quaternion) @ com).tolist(),
+        quat=quaternion.tolist(),
+    )
+    joint = body.add_freejoint(name=OBJECT_BODY)
+    joint.damping = [scene_cfg["free_joint_damping"], 0.0, 0.0]
+    volumes = hull_volumes(object_hulls)
+    mass = config["decompose"]["object_mass_kg"]
+    for k, (verts, faces) in enumerate(object_hulls):
+        geom_name = f"{OBJECT_GEOM_PREFIX}{k:03d}"
+        add_mesh(geom_name, np.asarray(verts) - com, faces)
+        geom = body.add_geom(
+            name=geom_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=geom_name
+        )
+        _set_contact(geom, scene_cfg)
+        geom.mass = mass * volumes[k] / volumes.sum()
+        geom.rgba = [0.35, 0.55, 0.85, 1.0]
+
+    spec.add_numeric(name=OBJECT_COM_NUMERIC, data=com.tolist(), size=3)
+    return spec
+
+
+def _mesh_bytes(verts: np.ndarray, faces: np.ndarray) -> bytes:
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    return trimesh.exchange.stl.export_stl(mesh)
+
+
+def write_scene(
+    scene_dir: str | Path,
+    hand_hulls: Sequence[Hull],
+    hand_part_ids: Sequence[int],
+    object_hulls: Sequence[Hull],
+    position: np.ndarray,
+    quaternion: np.ndarray,
+    config: dict,
+    name: str,
+) -> mujoco.MjModel:
+    """Write ``scene.xml`` and ``meshes/*.stl`` into ``scene_dir``; return the model.
+
+    The folder is written beside its destination and renamed into place, so a
+    scene is either complete or absent. Raises :class:`StageFailure` if MuJoCo
+    will not compile the scene.
+    """
+    scene_dir = Path(scene_dir)
+    tmp = scene_dir.with_name(f".{scene_dir.name}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    (tmp / "meshes").mkdir(parents=True)
+    try:
+        com = object_com(object_hulls)
+        mesh_files: dict[str, str] = {}
+        seen: dict[int, int] = {}
+        for (verts, faces), part in zip(hand_hulls, hand_part_ids, strict=True):
+            k = seen.get(part, 0)
+            seen[part] = k + 1
+            geom_name = f"{HAND_GEOM_PREFIX}{PART_NAMES[part]}" + (f"_{k}" if k else "")
+            mesh_files[geom_name] = f"{geom_name}.stl"
+            (tmp / "meshes" / mesh_files[geom_name]).write_bytes(_mesh_bytes(verts, faces))
+        for k, (verts, faces) in enumerate(object_hulls):
+            geom_name = f"{OBJECT_GEOM_PREFIX}{k:03d}"
+            mesh_files[geom_name] = f"{geom_name}.stl"
+            (tmp / "meshes" / mesh_files[geom_name]).write_bytes(
+                _mesh_bytes(np.asarray(verts) - com, faces)
+            )
+        spec = build_spec(
+            hand_hulls, hand_part_ids, object_hulls, position, quaternion, config, name, mesh_files
+        )
+        # mesh files are given relative to meshdir; compile from the folder
+        spec.modelfiledir = str(tmp)
+        try:
+            spec.compile()
+        except Exception as err:  # MuJoCo's compiler raises ValueError
+            raise StageFailure("scene", f"MuJoCo will not compile the scene: {err}") from None
+        xml = spec.to_xml()
+        (tmp / SCENE_FILE).write_text(xml)
+        model = load_model(tmp)
+        if scene_dir.exists():
+            shutil.rmtree(scene_dir)
+        tmp.rename(scene_dir)
+        return model
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+
+
+def write_scene_failure(scene_dir: str | Path, failure: Failure) -> None:
+    """Write a scene folder that holds only the failure record of its sample."""
+    scene_dir = Path(scene_dir)
+    if scene_dir.exists():
+        shutil.rmtree(scene_dir)
+    scene_dir.mkdir(parents=True)
+    write_json_atomic(scene_dir / FAILURE_FILE, {"stage": failure.stage, "reason": failure.reason})
+
+
+def read_scene_failure(scene_dir: str | Path) -> Failure | None:
+    """The failure record of a scene folder, or None if it holds a scene."""
+    import json
+
+    path = Path(scene_dir) / FAILURE_FILE
+    if not path.exists():
+        return None
+    record = json.loads(path.read_text())
+    return Failure(record["stage"], record["reason"])
+
+
+def load_model(scene_dir: str | Path) -> mujoco.MjModel:
+    """Compile ``scene_dir/scene.xml`` (and its meshes) into an ``MjModel``."""
+    return mujoco.MjModel.from_xml_path(str(Path(scene_dir) / SCENE_FILE))
+
+
+@dataclass(frozen=True)
+class SceneIndex:
+    """What the later stages need to know of a compiled scene.
+
+    hand_geoms: ids (h,) of the hand's geoms; hand_geom_part: their parts (h,);
+    object_body: the object's body id; object_com: the centre of mass (3,) m in the
+    object's own frame; free_qpos: the address of the free joint's 7 qpos values.
+    """
+
+    hand_geoms: np.ndarray
+    hand_geom_part: np.ndarray
+    object_body: int
+    object_com: np.ndarray
+    free_qpos: int
+
+
+def index_scene(model: mujoco.MjModel) -> SceneIndex:
+    """Find the hand geoms, their parts, and the object in a compiled scene."""
+    part_of = {name: k for k, name in enumerate(PART_NAMES)}
+    geoms, parts = [], []
+    for g in range(model.ngeom):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        if name.startswith(HAND_GEOM_PREFIX):
+            part_name = name[len(HAND_GEOM_PREFIX) :].split("_")[0]
+            geoms.append(g)
+            parts.append(part_of[part_name])
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    numeric = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, OBJECT_COM_NUMERIC)
+    adr = model.numeric_adr[numeric]
+    joint = model.body_jntadr[body]
+    return SceneIndex(
+        hand_geoms=np.asarray(geoms, dtype=np.int64),
+        hand_geom_part=np.asarray(parts, dtype=np.int64),
+        object_body=int(body),
+        object_com=np.array(model.numeric_data[adr : adr + 3], dtype=np.float64),
+        free_qpos=int(model.jnt_qposadr[joint]),
+    )
+
+
+def n_steps(config: dict) -> int:
+    """Steps of one simulation: duration / timestep (1000 for METHOD.md's values)."""
+    return int(round(config["scene"]["duration_s"] / config["scene"]["timestep_s"]))
+
+
+__all__ = [
+    "Hull",
+    "SceneIndex",
+    "build_spec",
+    "index_scene",
+    "load_model",
+    "n_steps",
+    "object_com",
+    "read_scene_failure",
+    "write_scene",
+    "write_scene_failure",
+]

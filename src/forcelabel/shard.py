@@ -1,0 +1,190 @@
+"""Stage 6: Parquet label shards, and the run summary.
+
+Two tables, each a folder of shards that reads as one dataset with
+``pyarrow.dataset``, pandas, polars or duckdb:
+
+- ``labels/samples/``: a row per manifest sample, labelled or failed;
+- ``labels/contacts/``: a row per contact label of the labelled samples.
+
+Units and meanings are embedded in the Parquet schema as field metadata (``unit``,
+``description``); the table-level metadata names the table and forcelabel's version.
+Shards hold no timings and no paths of this machine, so the same input and config
+give the same bytes.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from forcelabel import __version__
+from forcelabel.hand.parts import PART_NAMES
+from forcelabel.io import Failure, write_bytes_atomic
+
+STATUS_LABELLED = "labelled"
+STATUS_FAILED = "failed"
+
+
+def _field(name: str, type_: pa.DataType, unit: str, description: str, nullable: bool = True) -> pa.Field:
+    return pa.field(name, type_, nullable=nullable, metadata={"unit": unit, "description": description})
+
+
+def _vec(n: int) -> pa.DataType:
+    return pa.list_(pa.float64(), n)
+
+
+CONTACTS_SCHEMA = pa.schema(
+    [
+        _field("sample_id", pa.string(), "", "the sample (manifest sample_id)", False),
+        _field("object_id", pa.string(), "", "the object (manifest object_id)", False),
+        _field("contact_index", pa.int32(), "", "index j of the contact within its sample", False),
+        _field("part_id", pa.int8(), "", "hand part 0..15 in MANO's order (METHOD.md 1)", False),
+        _field("part_name", pa.string(), "", "hand part name (Palm, Index1, ..., Thumb3)", False),
+        _field("point_world", _vec(3), "m", "contact point c_j in the world frame", False),
+        _field("point_object", _vec(3), "m", "contact point c_j in the object's own frame", False),
+        _field("o_local", _vec(9), "", "local contact frame O_local, row-major; first row the normal, pointing from the hand into the object", False),
+        _field("f_local", _vec(3), "N", "force of the hand on the object in O_local: normal force N_j, then the two tangential components", False),
+        _field("normal_force", pa.float64(), "N", "N_j = f_local[0] >= 0", False),
+        _field("force_world", _vec(3), "N", "the same force in the world frame, O_local^T f_local", False),
+        _field("distance", pa.float64(), "m", "MuJoCo's signed contact distance (negative: penetration)", False),
+    ]
+)
+
+SAMPLES_SCHEMA = pa.schema(
+    [
+        _field("sample_id", pa.string(), "", "the sample (manifest sample_id)", False),
+        _field("object_id", pa.string(), "", "the object (manifest object_id)", False),
+        _field("side", pa.string(), "", "the hand's side in the manifest (left hands are mirrored to right)", False),
+        _field("status", pa.string(), "", "'labelled' or 'failed'", False),
+        _field("failed_stage", pa.string(), "", "the stage that failed (null if labelled)"),
+        _field("failed_reason", pa.string(), "", "why it failed (null if labelled)"),
+        _field("dampratio", pa.float64(), "", "the chosen damping ratio r of the hand's solref"),
+        _field("displacement", _vec(3), "m", "final displacement p_T - p_0 of the object's centre of mass"),
+        _field("displacement_norm", pa.float64(), "m", "|p_T - p_0|"),
+        _field("label_frame", pa.int32(), "", "frame index (0..T) of the label"),
+        _field("label_time", pa.float64(), "s", "simulated time of the label frame"),
+        _field("stable", pa.bool_(), "", "displacement_norm < label.d_th_m"),
+        _field("weight", pa.float64(), "", "training weight min(1, weight_scale_m / displacement_norm)"),
+        _field("n_contacts", pa.int32(), "", "number of contact labels"),
+        _field("coarse_dampratios", pa.list_(pa.float64()), "", "the coarse sweep's candidates, eq. (3)"),
+        _field("coarse_displacements", pa.list_(pa.float64()), "m", "their scores |p_T - p_0| (inf: unstable)"),
+        _field("fine_dampratios", pa.list_(pa.float64()), "", "the fine sweep's candidates, eqs. (4)-(6)"),
+        _field("fine_displacements", pa.list_(pa.float64()), "m", "their scores |p_T - p_0| (inf: unstable)"),
+    ]
+)
+
+
+@dataclass
+class SampleRecord:
+    """What the shard needs of one sample: its manifest identity and its label file."""
+
+    sample_id: str
+    object_id: str
+    side: str
+
+
+def _with_metadata(schema: pa.Schema, table: str, extra: dict) -> pa.Schema:
+    meta = {
+        "forcelabel.table": table,
+        "forcelabel.version": __version__,
+        **{f"forcelabel.{k}": json.dumps(v, sort_keys=True) for k, v in extra.items()},
+    }
+    return schema.with_metadata(meta)
+
+
+def empty_label_row() -> dict:
+    return {
+        "status": STATUS_FAILED,
+        "failed_stage": None,
+        "failed_reason": None,
+        "dampratio": None,
+        "displacement": None,
+        "displacement_norm": None,
+        "label_frame": None,
+        "label_time": None,
+        "stable": None,
+        "weight": None,
+        "n_contacts": 0,
+        "coarse_dampratios": None,
+        "coarse_displacements": None,
+        "fine_dampratios": None,
+        "fine_displacements": None,
+    }
+
+
+def tables(
+    samples: Sequence[SampleRecord],
+    labels: Sequence[dict[str, np.ndarray]],
+    failures: Sequence[Failure | None],
+    config: dict,
+) -> tuple[pa.Table, pa.Table]:
+    """The samples and contacts tables of one shard (pure: arrays in, tables out).
+
+    ``labels[k]`` holds the arrays of :func:`forcelabel.select.label_arrays` for
+    sample k, or is ignored when ``failures[k]`` is set.
+    """
+    sample_rows: list[dict] = []
+    contact_cols: dict[str, list] = {f.name: [] for f in CONTACTS_SCHEMA}
+    for rec, lab, fail in zip(samples, labels, failures, strict=True):
+        row = {"sample_id": rec.sample_id, "object_id": rec.object_id, "side": rec.side}
+        row.update(empty_label_row())
+        if fail is not None:
+            row["failed_stage"] = fail.stage
+            row["failed_reason"] = fail.reason
+            for key in ("coarse_dampratios", "coarse_displacements", "fine_dampratios", "fine_displacements"):
+                if key in lab:
+                    row[key] = lab[key].tolist()
+            sample_rows.append(row)
+            continue
+        n = int(lab["part"].shape[0])
+        row.update(
+            status=STATUS_LABELLED,
+            dampratio=float(lab["dampratio"]),
+            displacement=lab["displacement"].tolist(),
+            displacement_norm=float(lab["displacement_norm"]),
+            label_frame=int(lab["label_frame"]),
+            label_time=float(lab["label_time"]),
+            stable=bool(lab["stable"]),
+            weight=float(lab["weight"]),
+            n_contacts=n,
+            coarse_dampratios=lab["coarse_dampratios"].tolist(),
+            coarse_displacements=lab["coarse_displacements"].tolist(),
+            fine_dampratios=lab["fine_dampratios"].tolist(),
+            fine_displacements=lab["fine_displacements"].tolist(),
+        )
+        sample_rows.append(row)
+        contact_cols["sample_id"] += [rec.sample_id] * n
+        contact_cols["object_id"] += [rec.object_id] * n
+        contact_cols["contact_index"] += list(range(n))
+        contact_cols["part_id"] += lab["part"].tolist()
+        contact_cols["part_name"] += [PART_NAMES[p] for p in lab["part"]]
+        contact_cols["point_world"] += lab["point_world"].tolist()
+        contact_cols["point_object"] += lab["point_object"].tolist()
+        contact_cols["o_local"] += lab["frame"].reshape(n, 9).tolist()
+        contact_cols["f_local"] += lab["force_local"].tolist()
+        contact_cols["normal_force"] += lab["force_local"][:, 0].tolist()
+        contact_cols["force_world"] += lab["force_world"].tolist()
+        contact_cols["distance"] += lab["dist"].tolist()
+    label_cfg = {"scene": config["scene"], "sweep": config["sweep"], "label": config["label"]}
+    samples_table = pa.Table.from_pylist(sample_rows, schema=_with_metadata(SAMPLES_SCHEMA, "samples", label_cfg))
+    contacts_table = pa.Table.from_pydict(contact_cols, schema=_with_metadata(CONTACTS_SCHEMA, "contacts", label_cfg))
+    return samples_table, contacts_table
+
+
+def parquet_bytes(table: pa.Table) -> bytes:
+    """The table as Parquet bytes (zstd, no statistics that vary): reproducible."""
+    buf = io.BytesIO()
+    pq.write_table(table, buf, compression="zstd", write_statistics=True)
+    return buf.getvalue()
+
+
+def write_table(path: str | Path, table: pa.Table) -> None:
+    """Write ``table`` to ``path`` as Parquet, atomically."""
+    write_bytes_atomic(path, parquet_bytes(table))

@@ -1,0 +1,260 @@
+"""Stage 4: the coarse-to-fine damping-ratio sweep (METHOD.md section 4).
+
+For each candidate damping ratio r the scene is reset, the hand held fixed and the
+object set free for ``duration_s`` (1 s, 1000 steps); its score is the distance its
+centre of mass moved, |p_T - p_0|. The 25 coarse candidates are spread uniformly in
+log space, eq. (3); the 20 fine ones linearly between the best coarse candidate's
+neighbours, eqs. (4)-(6). The result is the fine candidate of least score with its
+whole trajectory.
+
+The candidates of one stage run together in one ``mujoco.batch.Batch`` on one model
+whose hand-geom ``solref`` differs per simulation: MuJoCo steps them on its own
+thread pool, bit-identical to a plain ``mj_step`` loop at any thread count.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from mujoco import batch
+
+from forcelabel.scene import SceneIndex, n_steps
+
+#: The state recorded after every step: everything ``mj_forward`` needs to
+#: reproduce that step's contacts and forces exactly (qpos, qvel, warm start, ...).
+STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+def coarse_candidates(n: int, log_r_min: float, log_r_max: float) -> np.ndarray:
+    """Eq. (3): n damping ratios (n,), uniform in natural-log space.
+
+    r_i = exp((n - i)/(n - 1) log r_min + (i - 1)/(n - 1) log r_max), i = 1..n,
+    where log r_min and log r_max are given (METHOD.md: -3 and 3).
+    """
+    return np.array(
+        [
+            math.exp((n - i) / (n - 1) * log_r_min + (i - 1) / (n - 1) * log_r_max)
+            for i in range(1, n + 1)
+        ]
+    )
+
+
+def fine_range(
+    coarse: np.ndarray, i0: int, low_end_factor: float, high_end_factor: float
+) -> tuple[float, float]:
+    """Eqs. (5), (6): the fine interval around the best coarse candidate.
+
+    ``i0`` is 0-based here (the appendix counts from 1): the neighbours
+    ``coarse[i0 - 1]`` and ``coarse[i0 + 1]`` where they exist, else
+    ``low_end_factor * coarse[i0]`` at the low end and ``high_end_factor *
+    coarse[i0]`` at the high end.
+    """
+    n = len(coarse)
+    r_min = coarse[i0 - 1] if i0 >= 1 else low_end_factor * coarse[i0]
+    r_max = coarse[i0 + 1] if i0 <= n - 2 else high_end_factor * coarse[i0]
+    return float(r_min), float(r_max)
+
+
+def fine_candidates(n: int, r_min: float, r_max: float) -> np.ndarray:
+    """Eq. (4): n damping ratios (n,), linear from r_min to r_max (both included).
+
+    r'_i = (n - i)/(n - 1) r'_min + (i - 1)/(n - 1) r'_max, i = 1..n.
+    """
+    return np.array(
+        [(n - i) / (n - 1) * r_min + (i - 1) / (n - 1) * r_max for i in range(1, n + 1)]
+    )
+
+
+@dataclass
+class Rollouts:
+    """Simulations of one set of candidates.
+
+    dampratios: (n,). com: the object's centre of mass p_0..p_T, (n, T + 1, 3) m.
+    quat: the object's orientation, (n, T + 1, 4). state: the integration state
+    (``STATE_SPEC``) of every frame, (n, T + 1, nstate), frame 0 the initial state.
+    unstable: (n,) bool, a simulation that raised MuJoCo warnings or went non-finite;
+    reason: its cause ('' if stable).
+    """
+
+    dampratios: np.ndarray
+    com: np.ndarray
+    quat: np.ndarray
+    state: np.ndarray
+    unstable: np.ndarray
+    reason: list[str]
+
+    @property
+    def scores(self) -> np.ndarray:
+        """|p_T - p_0| (n,) m; +inf for an unstable simulation."""
+        score = np.linalg.norm(self.com[:, -1] - self.com[:, 0], axis=1)
+        return np.where(self.unstable, np.inf, score)
+
+
+def _com_from_qpos(qpos: np.ndarray, ipos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre of mass (..., 3) and quaternion (..., 4) from free-joint qpos (..., 7)."""
+    pos, quat = qpos[..., :3], qpos[..., 3:7]
+    w, v = quat[..., :1], quat[..., 1:]
+    # rotate ipos by quat: v' = ipos + 2 w (v x ipos) + 2 v x (v x ipos)
+    t = 2.0 * np.cross(v, np.broadcast_to(ipos, v.shape))
+    return pos + ipos + w * t + np.cross(v, t), quat
+
+
+def set_dampratio(model: mujoco.MjModel, index: SceneIndex, dampratio: float) -> None:
+    """Write the damping ratio r into the hand geoms' solref of ``model``."""
+    model.geom_solref[index.hand_geoms, 1] = dampratio
+
+
+def simulate(
+    model: mujoco.MjModel,
+    index: SceneIndex,
+    dampratios: np.ndarray,
+    nstep: int,
+    nthread: int = 1,
+) -> Rollouts:
+    """Simulate every damping ratio of ``dampratios`` for ``nstep`` steps, in parallel.
+
+    Each simulation starts from the model's reset state, hand fixed, object free.
+    """
+    dampratios = np.asarray(dampratios, dtype=np.float64)
+    n = len(dampratios)
+    sims = batch.Batch(model, n, nthread=nthread)
+    solref = sims.expand("geom_solref")
+    solref[:, index.hand_geoms, 1] = dampratios[:, None]
+    sims.reset()
+    initial = sims.state.copy()
+    qadr = index.free_qpos
+    # the integration state starts with time, then qpos (mjtState's bit order)
+    state_adr = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME)
+    rec = np.empty((n, nstep, mujoco.mj_stateSize(model, STATE_SPEC)))
+    failed_msg = [""] * n
+    try:
+        sims.rollout(nstep, record=(STATE_SPEC,), out={STATE_SPEC: rec})
+    except batch.SimulationError as err:
+        # the simulations that raised are marked below; the others ran to the end
+        for i in err.ids:
+            failed_msg[int(i)] = sims.error(int(i)) or str(err)
+    state = np.concatenate([initial[:, None, :], rec], axis=1)
+    qpos = state[:, :, state_adr + qadr : state_adr + qadr + 7]
+    com, quat = _com_from_qpos(qpos, model.body_ipos[index.object_body])
+    warn = sims.warning[:, :, 0]
+    reason = []
+    unstable = np.zeros(n, dtype=bool)
+    for i in range(n):
+        msg = failed_msg[i]
+        if not msg and warn[i].any():
+            names = [mujoco.mjtWarning(k).name for k in np.flatnonzero(warn[i])]
+            msg = "MuJoCo warned " + ", ".join(names)
+        if not msg and not np.isfinite(state[i]).all():
+            msg = "the state became non-finite"
+        unstable[i] = bool(msg)
+        reason.append(msg)
+    return Rollouts(dampratios, com, quat, state, unstable, reason)
+
+
+@dataclass
+class SweepResult:
+    """The coarse and fine candidates, their scores (m), and the chosen simulation.
+
+    coarse_r (N,), coarse_score (N,), fine_r (N',), fine_score (N',); best_coarse
+    and best_fine index them; dampratio is the chosen r; com (T + 1, 3), quat
+    (T + 1, 4) and state (T + 1, nstate) are its trajectory.
+    """
+
+    coarse_r: np.ndarray
+    coarse_score: np.ndarray
+    fine_r: np.ndarray
+    fine_score: np.ndarray
+    best_coarse: int
+    best_fine: int
+    dampratio: float
+    com: np.ndarray
+    quat: np.ndarray
+    state: np.ndarray
+    unstable_reason: str
+
+
+def run_sweep(model: mujoco.MjModel, index: SceneIndex, config: dict, nthread: int = 1) -> SweepResult:
+    """The coarse then fine sweep of METHOD.md 4 on one scene.
+
+    If every coarse candidate is unstable the result's ``unstable_reason`` says why
+    and ``dampratio`` is NaN; the caller records the sample as failed.
+    """
+    sweep = config["sweep"]
+    nstep = n_steps(config)
+    coarse_r = coarse_candidates(sweep["coarse"]["n"], sweep["coarse"]["log_r_min"], sweep["coarse"]["log_r_max"])
+    coarse = simulate(model, index, coarse_r, nstep, nthread)
+    coarse_score = coarse.scores
+    if not np.isfinite(coarse_score).any():
+        reasons = sorted({r for r in coarse.reason if r})
+        return SweepResult(
+            coarse_r, coarse_score, np.array([]), np.array([]), -1, -1, math.nan,
+            coarse.com[0], coarse.quat[0], coarse.state[0],
+            "every coarse candidate went unstable: " + "; ".join(reasons),
+        )
+    i0 = int(np.argmin(coarse_score))
+    r_min, r_max = fine_range(coarse_r, i0, sweep["fine"]["low_end_factor"], sweep["fine"]["high_end_factor"])
+    fine_r = fine_candidates(sweep["fine"]["n"], r_min, r_max)
+    fine = simulate(model, index, fine_r, nstep, nthread)
+    fine_score = fine.scores
+    if not np.isfinite(fine_score).any():
+        reasons = sorted({r for r in fine.reason if r})
+        return SweepResult(
+            coarse_r, coarse_score, fine_r, fine_score, i0, -1, math.nan,
+            fine.com[0], fine.quat[0], fine.state[0],
+            "every fine candidate went unstable: " + "; ".join(reasons),
+        )
+    j0 = int(np.argmin(fine_score))
+    return SweepResult(
+        coarse_r, coarse_score, fine_r, fine_score, i0, j0, float(fine_r[j0]),
+        fine.com[j0], fine.quat[j0], fine.state[j0], "",
+    )
+
+
+def sweep_arrays(result: SweepResult) -> dict[str, np.ndarray]:
+    """The arrays of a sweep result, as written to the stage's ``.npz``."""
+    return {
+        "coarse_dampratios": result.coarse_r,
+        "coarse_displacements": result.coarse_score,
+        "fine_dampratios": result.fine_r,
+        "fine_displacements": result.fine_score,
+        "best_coarse": np.array(result.best_coarse),
+        "best_fine": np.array(result.best_fine),
+        "dampratio": np.array(result.dampratio),
+        "com": result.com,
+        "quat": result.quat,
+        "state": result.state,
+    }
+
+
+def run_simulate(scene_dir, out_path, config: dict, nthread: int = 1) -> None:
+    """Edge of the stage: sweep the scene in ``scene_dir``, write ``out_path`` (.npz).
+
+    A scene folder holding a failure record passes it on; a sweep whose every
+    candidate went unstable is recorded as a failure of this stage.
+    """
+    import logging
+
+    from forcelabel.io import Failure, save_npz, write_failure
+    from forcelabel.scene import index_scene, load_model, read_scene_failure
+
+    log = logging.getLogger(__name__)
+    failure = read_scene_failure(scene_dir)
+    if failure is not None:
+        write_failure(out_path, failure)
+        return
+    model = load_model(scene_dir)
+    index = index_scene(model)
+    result = run_sweep(model, index, config, nthread=nthread)
+    if result.unstable_reason:
+        log.error("%s: simulation unstable: %s", scene_dir, result.unstable_reason)
+        write_failure(out_path, Failure("simulate", result.unstable_reason))
+        return
+    log.info(
+        "%s: r = %.4g, displacement %.4g m (coarse best %d, fine best %d)",
+        scene_dir, result.dampratio, result.fine_score[result.best_fine],
+        result.best_coarse, result.best_fine,
+    )
+    save_npz(out_path, **sweep_arrays(result))
