@@ -1,0 +1,436 @@
+"""The sample manifest: which hand meets which object, where (README "Input format").
+
+A manifest is a TSV file (tab-separated, with a header row) or a Parquet file, one
+row per sample, with the columns of ``schemas/manifest.schema.yaml``:
+
+    sample_id  hand_mesh  hand_labels  side  object_id  object_mesh
+    obj_x  obj_y  obj_z  obj_qw  obj_qx  obj_qy  obj_qz
+
+Relative paths are relative to the manifest's folder. :func:`read_manifest` reads it
+into :class:`Sample` rows (checking the table, not the files); :func:`validate_manifest`
+checks the table and every file it names and lists every problem it finds.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forcelabel.config import MANIFEST_SCHEMA
+from forcelabel.meshes import (
+    MeshError,
+    label_problems,
+    mesh_problems,
+    object_key,
+    part_name,
+    read_labels,
+    read_mesh,
+)
+
+__all__ = [
+    "COLUMNS",
+    "ManifestError",
+    "Problem",
+    "Sample",
+    "format_problems",
+    "object_key",
+    "read_manifest",
+    "validate_manifest",
+]
+
+POSITION_COLUMNS = ("obj_x", "obj_y", "obj_z")
+QUATERNION_COLUMNS = ("obj_qw", "obj_qx", "obj_qy", "obj_qz")
+NUMERIC_COLUMNS = POSITION_COLUMNS + QUATERNION_COLUMNS
+PATH_COLUMNS = ("hand_mesh", "hand_labels", "object_mesh")
+COLUMNS = (
+    "sample_id",
+    "hand_mesh",
+    "hand_labels",
+    "side",
+    "object_id",
+    "object_mesh",
+) + NUMERIC_COLUMNS
+
+# How far from 1 a quaternion's norm may be: a numerical tolerance (float32 sources
+# give ~1e-7), not a parameter of the method.
+QUATERNION_NORM_TOLERANCE = 1e-3
+
+
+class ManifestError(ValueError):
+    """A manifest that cannot be read, or whose table has problems."""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One problem of a manifest: data row (1-based; 0 = the header), sample, column, cause."""
+
+    row: int
+    sample_id: str | None
+    column: str | None
+    cause: str
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One manifest row, paths absolute. The pose places the object in the world frame."""
+
+    sample_id: str
+    hand_mesh: Path
+    hand_labels: Path
+    side: str
+    object_id: str
+    object_mesh: Path
+    obj_x: float
+    obj_y: float
+    obj_z: float
+    obj_qw: float
+    obj_qx: float
+    obj_qy: float
+    obj_qz: float
+
+    @property
+    def position(self) -> np.ndarray:
+        """The object's position in the world frame (m), (3,)."""
+        return np.array([self.obj_x, self.obj_y, self.obj_z])
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        """The object's orientation in the world frame, (w, x, y, z)."""
+        return np.array([self.obj_qw, self.obj_qx, self.obj_qy, self.obj_qz])
+
+
+# ---------------------------------------------------------------------------- reading
+
+
+def _read_tsv(path: Path) -> tuple[list[str], list[dict[str, Any]], list[Problem]]:
+    problems: list[Problem] = []
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            lines = list(csv.reader(fh, delimiter="\t"))
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise ManifestError(f"{path}: cannot read the manifest as TSV: {err}") from None
+    lines = [line for line in lines if any(cell.strip() for cell in line)]
+    if not lines:
+        raise ManifestError(f"{path}: empty manifest (no header row)")
+    header = [cell.strip() for cell in lines[0]]
+    if len(header) < 2:
+        raise ManifestError(
+            f"{path}: the header has {len(header)} column; is the file tab-separated?"
+        )
+    rows = []
+    for i, line in enumerate(lines[1:], start=1):
+        record: dict[str, Any] = {}
+        for name, cell in zip(header, line):
+            cell = cell.strip()
+            if cell == "":
+                continue  # a missing value: the schema reports it
+            if name in NUMERIC_COLUMNS:
+                try:
+                    record[name] = float(cell)
+                except ValueError:
+                    record[name] = cell  # not a number: the schema reports it
+            else:
+                record[name] = cell
+        if len(line) > len(header):
+            sid = record.get("sample_id")
+            problems.append(
+                Problem(i, sid, None, f"{len(line)} fields, the header has {len(header)}")
+            )
+        rows.append(record)
+    return header, rows, problems
+
+
+def _read_parquet(path: Path) -> tuple[list[str], list[dict[str, Any]], list[Problem]]:
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except Exception as err:
+        raise ManifestError(f"{path}: cannot read the manifest as Parquet: {err}") from None
+    rows = [{k: v for k, v in rec.items() if v is not None} for rec in table.to_pylist()]
+    return list(table.column_names), rows, []
+
+
+def _read_table(path: str | Path) -> tuple[list[str], list[dict[str, Any]], list[Problem]]:
+    path = Path(path)
+    if not path.is_file():
+        raise ManifestError(f"{path}: manifest not found")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if path.suffix.lower() in (".parquet", ".pq") or magic == b"PAR1":
+        return _read_parquet(path)
+    return _read_tsv(path)
+
+
+def _resolve(base: Path, value: str) -> Path:
+    p = Path(value).expanduser()
+    if not p.is_absolute():
+        p = base / p
+    return Path(os.path.abspath(p))
+
+
+# ---------------------------------------------------------------------------- checks
+
+
+@functools.lru_cache(maxsize=1)
+def _schema_validator():
+    """The row validator of ``manifest.schema.yaml``, compiled once.
+
+    This is the validator ``snakemake.utils.validate`` builds (jsonschema, draft
+    2020-12), but that function re-reads and re-parses the YAML schema on every call:
+    4.5 ms a row, 12 minutes for a 160 000-row manifest, against 0.07 ms a row here.
+    """
+    import jsonschema
+    import yaml
+
+    with open(MANIFEST_SCHEMA) as fh:
+        schema = yaml.safe_load(fh)
+    return jsonschema.Draft202012Validator(schema)
+
+
+def _schema_cause(err) -> tuple[str | None, str]:
+    """(column, cause) of one jsonschema error of a row."""
+    if err.validator == "required":
+        column = err.message.split("'")[1] if "'" in err.message else None
+        return column, "missing value"
+    column = str(err.path[0]) if err.path else None
+    value = err.instance
+    if err.validator == "enum":
+        allowed = "|".join(str(v) for v in err.validator_value)
+        return column, f"bad value {value!r}: must be {allowed}"
+    if err.validator == "pattern":
+        return column, (
+            f"bad value {value!r}: must be letters, digits, '_', '.', '-' (safe as a " "file name)"
+        )
+    if err.validator == "type":
+        return column, f"bad value {value!r}: must be a {err.validator_value}"
+    if err.validator == "minLength":
+        return column, "missing value"
+    return column, err.message
+
+
+def _row_schema_problems(row: int, record: dict[str, Any]) -> list[Problem]:
+    """Every schema error of one row (a plain dict: no pandas involved)."""
+    validator = _schema_validator()
+    if validator.is_valid(record):
+        return []
+    sid = record.get("sample_id") if isinstance(record.get("sample_id"), str) else None
+    problems = []
+    for err in validator.iter_errors(record):
+        column, cause = _schema_cause(err)
+        problems.append(Problem(row, sid, column, cause))
+    return problems
+
+
+def _row_value_problems(row: int, record: dict[str, Any]) -> list[Problem]:
+    """Checks the schema cannot express: finite pose, unit quaternion."""
+    sid = record.get("sample_id") if isinstance(record.get("sample_id"), str) else None
+    problems = []
+    numbers = {}
+    for name in NUMERIC_COLUMNS:
+        value = record.get(name)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if math.isfinite(value):
+                numbers[name] = float(value)
+            else:
+                problems.append(Problem(row, sid, name, f"non-finite value {value!r}"))
+    if all(name in numbers for name in QUATERNION_COLUMNS):
+        norm = math.sqrt(sum(numbers[name] ** 2 for name in QUATERNION_COLUMNS))
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+            problems.append(
+                Problem(
+                    row,
+                    sid,
+                    "obj_qw",
+                    f"quaternion (obj_qw, obj_qx, obj_qy, obj_qz) is not a unit "
+                    f"quaternion: norm {norm:.6g}",
+                )
+            )
+    return problems
+
+
+def _table_problems(header: list[str], rows: list[dict[str, Any]]) -> list[Problem]:
+    """Every problem of the table itself (not of the files it names)."""
+    problems = [Problem(0, None, c, "missing column") for c in COLUMNS if c not in header]
+    missing = {p.column for p in problems}
+    first_row: dict[str, int] = {}
+    for i, record in enumerate(rows, start=1):
+        problems += [p for p in _row_schema_problems(i, record) if p.column not in missing]
+        problems += _row_value_problems(i, record)
+        sid = record.get("sample_id")
+        if isinstance(sid, str):
+            if sid in first_row:
+                problems.append(
+                    Problem(
+                        i, sid, "sample_id", f"duplicate sample id (first on row {first_row[sid]})"
+                    )
+                )
+            else:
+                first_row[sid] = i
+    return problems
+
+
+def _sort(problems: list[Problem]) -> list[Problem]:
+    order = {c: k for k, c in enumerate(COLUMNS)}
+    return sorted(problems, key=lambda p: (p.row, order.get(p.column or "", -1)))
+
+
+def read_manifest(path: str | Path) -> list[Sample]:
+    """Read a manifest (TSV or Parquet) into samples, paths made absolute.
+
+    Every row is schema-checked against ``manifest.schema.yaml`` (with the jsonschema
+    validator ``snakemake.utils.validate`` uses, compiled once) and checked for a
+    finite pose, a unit quaternion and a unique sample id; the files are not opened
+    (see :func:`validate_manifest`).
+    Raises :class:`ManifestError` listing every problem, or if the file cannot be
+    parsed at all.
+    """
+    path = Path(path)
+    header, rows, problems = _read_table(path)
+    problems = _sort(problems + _table_problems(header, rows))
+    if problems:
+        raise ManifestError(format_problems(problems, path))
+    base = path.resolve().parent
+    samples = []
+    for record in rows:
+        values = {name: record[name] for name in COLUMNS}
+        for name in PATH_COLUMNS:
+            values[name] = _resolve(base, values[name])
+        for name in NUMERIC_COLUMNS:
+            values[name] = float(values[name])
+        samples.append(Sample(**values))
+    return samples
+
+
+def validate_manifest(path: str | Path, config: dict[str, Any]) -> list[Problem]:
+    """Check a manifest and every file it names; return every problem found (or []).
+
+    Table: missing columns, schema (types, side, sample id characters), finite
+    position, unit quaternion, duplicate sample ids. Files: missing, unreadable,
+    empty (no vertices or no faces), non-finite vertices; part labels that do not
+    match the hand's vertex count or lie outside 0..hand.n_parts-1, parts with fewer
+    than decompose.hand.min_part_vertices vertices; an object id naming two meshes of
+    different content. Each distinct object mesh (by content) is read once.
+    """
+    path = Path(path)
+    try:
+        header, rows, problems = _read_table(path)
+    except ManifestError as err:
+        return [Problem(0, None, None, str(err))]
+    problems += _table_problems(header, rows)
+    n_parts = int(config["hand"]["n_parts"])
+    min_part_vertices = int(config["decompose"]["hand"]["min_part_vertices"])
+    base = path.resolve().parent
+
+    hand_cache: dict[Path, tuple[int | None, list[str]]] = {}
+    key_cache: dict[Path, str | MeshError] = {}
+    object_cache: dict[str, list[str]] = {}
+    object_first: dict[str, tuple[int, str, Path]] = {}
+
+    def hand_mesh(p: Path) -> tuple[int | None, list[str]]:
+        if p not in hand_cache:
+            try:
+                vertices, faces = read_mesh(p)
+            except MeshError as err:
+                hand_cache[p] = (None, [str(err)])
+            else:
+                causes = [f"{c}: {p}" for c in mesh_problems(vertices, faces)]
+                hand_cache[p] = (None if causes else len(vertices), causes)
+        return hand_cache[p]
+
+    for i, record in enumerate(rows, start=1):
+        sid = record.get("sample_id") if isinstance(record.get("sample_id"), str) else None
+        paths = {
+            name: _resolve(base, record[name])
+            for name in PATH_COLUMNS
+            if isinstance(record.get(name), str) and record[name]
+        }
+
+        n_vertices = None
+        if "hand_mesh" in paths:
+            n_vertices, causes = hand_mesh(paths["hand_mesh"])
+            problems += [Problem(i, sid, "hand_mesh", c) for c in causes]
+        if "hand_labels" in paths:
+            lp = paths["hand_labels"]
+            try:
+                labels = read_labels(lp)
+            except MeshError as err:
+                problems.append(Problem(i, sid, "hand_labels", str(err)))
+            else:
+                if n_vertices is not None:
+                    causes = label_problems(labels, n_vertices, n_parts)
+                    if not causes:
+                        counts = np.bincount(labels, minlength=n_parts)
+                        causes = [
+                            f"part {part} ({part_name(part)}) has {int(n)} vertices, fewer than "
+                            f"decompose.hand.min_part_vertices = {min_part_vertices}"
+                            for part, n in enumerate(counts)
+                            if n < min_part_vertices
+                        ]
+                    problems += [Problem(i, sid, "hand_labels", f"{c}: {lp}") for c in causes]
+
+        if "object_mesh" in paths:
+            op = paths["object_mesh"]
+            if op not in key_cache:
+                try:
+                    if not op.is_file():
+                        raise MeshError(op, "file not found" if not op.exists() else "not a file")
+                    key_cache[op] = object_key(op)
+                except OSError as err:
+                    key_cache[op] = MeshError(op, f"unreadable file ({err})")
+                except MeshError as err:
+                    key_cache[op] = err
+            key = key_cache[op]
+            if isinstance(key, MeshError):
+                problems.append(Problem(i, sid, "object_mesh", str(key)))
+                continue
+            if key not in object_cache:
+                try:
+                    vertices, faces = read_mesh(op)
+                except MeshError as err:
+                    object_cache[key] = [err.cause]
+                else:
+                    object_cache[key] = mesh_problems(vertices, faces)
+            problems += [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in object_cache[key]]
+            oid = record.get("object_id")
+            if isinstance(oid, str):
+                if oid not in object_first:
+                    object_first[oid] = (i, key, op)
+                elif object_first[oid][1] != key:
+                    r0, k0, p0 = object_first[oid]
+                    problems.append(
+                        Problem(
+                            i,
+                            sid,
+                            "object_mesh",
+                            f"object id {oid!r} names a different mesh than on row {r0} "
+                            f"({p0}, content key {k0}; here {key}): {op}",
+                        )
+                    )
+    return _sort(problems)
+
+
+def format_problems(problems: list[Problem], path: str | Path) -> str:
+    """One line per problem, ``ROW 3 (sample s03) hand_mesh: cause``, then a count line."""
+    lines = []
+    for p in problems:
+        where = "HEADER" if p.row == 0 else f"ROW {p.row}"
+        who = (
+            "" if p.row == 0 else (f" (sample {p.sample_id})" if p.sample_id else " (no sample id)")
+        )
+        col = f" {p.column}" if p.column else ""
+        lines.append(f"{where}{who}{col}: {p.cause}")
+    rows = {p.row for p in problems if p.row > 0}
+    n = len(problems)
+    lines.append(
+        f"{path}: {n} problem{'s' if n != 1 else ''}"
+        + (f" in {len(rows)} row{'s' if len(rows) != 1 else ''}" if rows else "")
+    )
+    return "\n".join(lines)

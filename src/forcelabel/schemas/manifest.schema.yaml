@@ -1,0 +1,59 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: forcelabel sample manifest row
+description: >
+  One row of a sample manifest (TSV with a header row, or Parquet): one right or left
+  hand in contact with one rigid object (METHOD.md 1). Relative paths are relative to
+  the manifest's folder. Meshes are in metres, in any format trimesh reads; the hand
+  mesh is in the world frame, the object mesh in the object's own frame, placed in the
+  world by the pose (obj_x, obj_y, obj_z; obj_qw, obj_qx, obj_qy, obj_qz). Checks that
+  a schema cannot express (files, unit quaternion, finiteness, duplicate ids) are made
+  by forcelabel.manifest. Extra columns are allowed and ignored.
+type: object
+properties:
+  sample_id:
+    type: string
+    description: unique id of the sample, safe as a file name
+    # letters, digits, '_', '.', '-'; not '.' or '..'
+    pattern: "^(?!\\.{1,2}$)[A-Za-z0-9_.-]+$"
+  hand_mesh:
+    type: string
+    minLength: 1
+    description: hand surface mesh (world frame, metres)
+  hand_labels:
+    type: string
+    minLength: 1
+    description: per-vertex part labels of the hand mesh, .npy int array (V,) or .txt one integer per line
+  side:
+    type: string
+    enum: [right, left]
+    description: which hand; a left hand is mirrored to a right one (x -> -x)
+  object_id:
+    type: string
+    minLength: 1
+    description: id of the object; the same id must always name the same mesh
+  object_mesh:
+    type: string
+    minLength: 1
+    description: object mesh in the object's own frame (metres)
+  obj_x: {type: number, description: object position in the world frame (m)}
+  obj_y: {type: number, description: object position in the world frame (m)}
+  obj_z: {type: number, description: object position in the world frame (m)}
+  obj_qw: {type: number, description: object orientation, unit quaternion (w first, as MuJoCo)}
+  obj_qx: {type: number, description: object orientation, unit quaternion (w first, as MuJoCo)}
+  obj_qy: {type: number, description: object orientation, unit quaternion (w first, as MuJoCo)}
+  obj_qz: {type: number, description: object orientation, unit quaternion (w first, as MuJoCo)}
+required:
+  - sample_id
+  - hand_mesh
+  - hand_labels
+  - side
+  - object_id
+  - object_mesh
+  - obj_x
+  - obj_y
+  - obj_z
+  - obj_qw
+  - obj_qx
+  - obj_qy
+  - obj_qz
+additionalProperties: true

@@ -1,0 +1,327 @@
+"""The sample manifest: reading, validation of the table and its files, mirroring."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import trimesh
+
+from forcelabel import manifest as manifest_mod
+from forcelabel.config import MANIFEST_SCHEMA, default_config
+from forcelabel.manifest import (
+    COLUMNS,
+    ManifestError,
+    Problem,
+    format_problems,
+    read_manifest,
+    validate_manifest,
+)
+from forcelabel.meshes import (
+    mirror_left,
+    mirror_pose,
+    object_key,
+    quat_to_matrix,
+    read_mesh,
+    transform,
+)
+
+CONFIG = default_config()
+N_PARTS = CONFIG["hand"]["n_parts"]
+
+
+def write_tsv(path: Path, rows: list[dict], columns=COLUMNS) -> Path:
+    lines = ["\t".join(columns)]
+    lines += ["\t".join(str(row.get(c, "")) for c in columns) for row in rows]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def row(
+    sample_id,
+    hand="hand.ply",
+    labels="hand_labels.npy",
+    side="right",
+    oid="mug",
+    obj="mug.obj",
+    pos=(0.0, 0.0, 0.1),
+    quat=(1.0, 0.0, 0.0, 0.0),
+):
+    return dict(
+        sample_id=sample_id,
+        hand_mesh=hand,
+        hand_labels=labels,
+        side=side,
+        object_id=oid,
+        object_mesh=obj,
+        obj_x=pos[0],
+        obj_y=pos[1],
+        obj_z=pos[2],
+        obj_qw=quat[0],
+        obj_qx=quat[1],
+        obj_qy=quat[2],
+        obj_qz=quat[3],
+    )
+
+
+@pytest.fixture
+def data(tmp_path: Path) -> Path:
+    """A hand stand-in (icosphere, 162 vertices, 16 labelled parts) and two objects."""
+    hand = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+    hand.export(tmp_path / "hand.ply")
+    n = len(hand.vertices)
+    labels = np.arange(n, dtype=np.int64) % N_PARTS
+    np.save(tmp_path / "hand_labels.npy", labels)
+    (tmp_path / "hand_labels.txt").write_text("\n".join(map(str, labels)) + "\n")
+    (tmp_path / "sub").mkdir()
+    trimesh.creation.box(extents=(0.08, 0.06, 0.1)).export(tmp_path / "sub" / "mug.obj")
+    trimesh.creation.icosphere(subdivisions=1, radius=0.03).export(tmp_path / "ball.stl")
+    # broken files
+    bad = hand.vertices.copy()
+    bad[7, 1] = np.nan
+    trimesh.Trimesh(bad, hand.faces, process=False).export(tmp_path / "hand_nan.ply")
+    (tmp_path / "empty.obj").write_text("# no vertices, no faces\n")
+    np.save(tmp_path / "labels_short.npy", labels[:-2])
+    out_of_range = labels.copy()
+    out_of_range[[3, 5]] = [N_PARTS, -1]
+    np.save(tmp_path / "labels_range.npy", out_of_range)
+    return tmp_path
+
+
+def good_rows():
+    return [
+        row("s01", obj="sub/mug.obj"),
+        row(
+            "s02",
+            labels="hand_labels.txt",
+            side="left",
+            obj="sub/mug.obj",
+            quat=(0.5, 0.5, 0.5, 0.5),
+        ),
+        row("s03", oid="ball", obj="ball.stl", pos=(0.01, -0.02, 0.03)),
+    ]
+
+
+def test_valid_manifest_has_no_problems_and_reads(data: Path):
+    path = write_tsv(data / "manifest.tsv", good_rows())
+    assert validate_manifest(path, CONFIG) == []
+    samples = read_manifest(path)
+    assert [s.sample_id for s in samples] == ["s01", "s02", "s03"]
+    s2 = samples[1]
+    assert s2.side == "left"
+    assert s2.hand_mesh == data / "hand.ply"
+    assert s2.hand_labels == data / "hand_labels.txt"
+    assert s2.object_mesh == data / "sub" / "mug.obj"
+    assert s2.hand_mesh.is_absolute()
+    np.testing.assert_array_equal(s2.quaternion, [0.5, 0.5, 0.5, 0.5])
+    np.testing.assert_array_equal(samples[2].position, [0.01, -0.02, 0.03])
+    with pytest.raises(AttributeError):
+        s2.side = "right"  # frozen
+
+
+def test_parquet_manifest_reads_like_tsv(data: Path):
+    tsv = write_tsv(data / "manifest.tsv", good_rows())
+    rows = good_rows()
+    table = pa.Table.from_pylist(rows)
+    pq.write_table(table, data / "manifest.parquet")
+    assert validate_manifest(data / "manifest.parquet", CONFIG) == []
+    assert read_manifest(data / "manifest.parquet") == read_manifest(tsv)
+
+
+def test_every_problem_is_reported(data: Path, monkeypatch):
+    rows = good_rows() + [
+        row("s04", hand="missing_hand.ply"),  # 4 missing file
+        row("s05", hand="hand_nan.ply"),  # 5 NaN vertex
+        row("s06", oid="nothing", obj="empty.obj"),  # 6 empty mesh
+        row("s07", labels="labels_short.npy"),  # 7 label count
+        row("s01", obj="sub/mug.obj"),  # 8 duplicate id
+        row("s09", oid="mug", obj="ball.stl"),  # 9 mug: other mesh
+        row("s10", labels="labels_range.npy"),  # 10 labels range
+        row("s11", side="up"),  # 11 bad side
+        row("s12", quat=(1.0, 0.1, 0.0, 0.0)),  # 12 non-unit quat
+        row("s13", pos=("nan", 0.0, 0.0)),  # 13 NaN position
+        row("s/14"),  # 14 unsafe id
+        row("s15", labels="missing_labels.npy", obj="missing_obj.ply", oid="gone"),  # 15
+        row("s16", oid="nothing", obj="empty.obj"),  # 16 empty again
+    ]
+    for r in rows:
+        if r["object_mesh"] == "mug.obj":
+            r["object_mesh"] = "sub/mug.obj"
+    path = write_tsv(data / "manifest.tsv", rows)
+
+    # spy on mesh reading: each distinct object mesh is read once
+    reads: list[Path] = []
+    real = manifest_mod.read_mesh
+
+    def counting(p):
+        reads.append(Path(p))
+        return real(p)
+
+    monkeypatch.setattr(manifest_mod, "read_mesh", counting)
+    problems = validate_manifest(path, CONFIG)
+    assert all(isinstance(p, Problem) for p in problems)
+    got = {(p.row, p.column) for p in problems}
+    expected = {
+        (4, "hand_mesh"),
+        (5, "hand_mesh"),
+        (6, "object_mesh"),
+        (7, "hand_labels"),
+        (8, "sample_id"),
+        (9, "object_mesh"),
+        (10, "hand_labels"),
+        (11, "side"),
+        (12, "obj_qw"),
+        (13, "obj_x"),
+        (14, "sample_id"),
+        (15, "hand_labels"),
+        (15, "object_mesh"),
+        (16, "object_mesh"),
+    }
+    assert got == expected, format_problems(problems, path)
+
+    def cause(r, c):
+        (p,) = [p for p in problems if (p.row, p.column) == (r, c)]
+        return p.cause
+
+    assert cause(4, "hand_mesh") == f"file not found: {data / 'missing_hand.ply'}"
+    assert "non-finite" in cause(5, "hand_mesh") and "first vertex 7" in cause(5, "hand_mesh")
+    assert str(data / "hand_nan.ply") in cause(5, "hand_mesh")
+    assert "empty mesh" in cause(6, "object_mesh") and "empty.obj" in cause(6, "object_mesh")
+    assert "160 labels for a hand mesh of 162 vertices" in cause(7, "hand_labels")
+    assert "duplicate sample id (first on row 1)" == cause(8, "sample_id")
+    assert "'mug' names a different mesh than on row 1" in cause(9, "object_mesh")
+    assert "2 labels outside 0..15" in cause(10, "hand_labels")
+    assert "'up'" in cause(11, "side")
+    assert "not a unit quaternion" in cause(12, "obj_qw")
+    assert "non-finite" in cause(13, "obj_x")
+    assert "s/14" in cause(14, "sample_id")
+    assert cause(15, "object_mesh") == f"file not found: {data / 'missing_obj.ply'}"
+    # no vertex or label checks on a missing file; sample ids carried
+    assert {p.sample_id for p in problems if p.row == 8} == {"s01"}
+
+    hand_reads = [p for p in reads if "hand" in p.name]
+    object_reads = [p for p in reads if "hand" not in p.name]
+    assert sorted(p.name for p in object_reads) == ["ball.stl", "empty.obj", "mug.obj"]
+    assert sorted(p.name for p in hand_reads) == ["hand.ply", "hand_nan.ply", "missing_hand.ply"]
+
+    text = format_problems(problems, path)
+    lines = text.splitlines()
+    assert len(lines) == len(problems) + 1
+    assert f"ROW 4 (sample s04) hand_mesh: file not found: {data / 'missing_hand.ply'}" in lines
+    assert lines[-1] == f"{path}: {len(problems)} problems in 13 rows"
+
+    with pytest.raises(ManifestError) as err:
+        read_manifest(path)  # table problems only: rows 8, 11-14
+    for r in (8, 11, 12, 13, 14):
+        assert f"ROW {r} " in str(err.value)
+    assert "ROW 4 " not in str(err.value)
+
+
+def test_missing_column_and_unparsable_file(data: Path):
+    cols = [c for c in COLUMNS if c != "side"]
+    path = write_tsv(data / "manifest.tsv", good_rows(), columns=cols)
+    problems = validate_manifest(path, CONFIG)
+    assert [(p.row, p.column, p.cause) for p in problems] == [(0, "side", "missing column")]
+    assert format_problems(problems, path).splitlines()[0] == "HEADER side: missing column"
+    with pytest.raises(ManifestError, match="missing column"):
+        read_manifest(path)
+
+    junk = data / "junk.parquet"
+    junk.write_bytes(b"PAR1 this is not parquet")
+    (p,) = validate_manifest(junk, CONFIG)
+    assert p.row == 0 and "cannot read the manifest as Parquet" in p.cause
+    with pytest.raises(ManifestError, match="cannot read the manifest as Parquet"):
+        read_manifest(junk)
+    with pytest.raises(ManifestError, match="manifest not found"):
+        read_manifest(data / "nope.tsv")
+
+
+def test_schema_is_snakemake_compatible(data: Path):
+    from snakemake.exceptions import WorkflowError
+    from snakemake.utils import validate
+
+    good = row("s01")
+    validate(dict(good), str(MANIFEST_SCHEMA), set_default=False)
+    for bad in (
+        dict(good, side="up"),
+        dict(good, sample_id="a b"),
+        dict(good, obj_x="x"),
+        {k: v for k, v in good.items() if k != "object_id"},
+    ):
+        with pytest.raises(WorkflowError):
+            validate(bad, str(MANIFEST_SCHEMA), set_default=False)
+
+
+def test_cli_validate_exit_status_names_every_row(data: Path):
+    rows = good_rows() + [
+        row("s04", hand="missing_hand.ply"),
+        row("s05", hand="hand_nan.ply"),
+        row("s06", oid="nothing", obj="empty.obj"),
+        row("s07", labels="labels_short.npy"),
+    ]
+    path = write_tsv(data / "manifest.tsv", rows)
+    res = subprocess.run(
+        [sys.executable, "-m", "forcelabel.cli", "validate", str(path)],
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode != 0
+    for r, sid in [(4, "s04"), (5, "s05"), (6, "s06"), (7, "s07")]:
+        assert f"ROW {r} (sample {sid})" in res.stderr
+    assert "ROW 1 " not in res.stderr
+    good = write_tsv(data / "good.tsv", good_rows())
+    res = subprocess.run(
+        [sys.executable, "-m", "forcelabel.cli", "validate", str(good)],
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0, res.stderr
+
+
+def test_object_key_is_by_content(data: Path):
+    shutil.copy(data / "ball.stl", data / "renamed.stl")
+    assert object_key(data / "ball.stl") == object_key(data / "renamed.stl")
+    assert len(object_key(data / "ball.stl")) == 16
+    assert object_key(data / "ball.stl") != object_key(data / "sub" / "mug.obj")
+
+
+def test_mirror_left_keeps_a_closed_outward_mesh(data: Path):
+    v, f = read_mesh(data / "hand.ply")
+    mv, mf = mirror_left(v, f)
+    np.testing.assert_array_equal(mv[:, 0], -v[:, 0])
+    np.testing.assert_array_equal(mv[:, 1:], v[:, 1:])
+    m = trimesh.Trimesh(mv, mf, process=False)
+    assert m.is_winding_consistent and m.is_watertight
+    original = trimesh.Trimesh(v, f, process=False).volume
+    assert m.volume == pytest.approx(original, rel=1e-12) and m.volume > 0
+    # face normals are the mirrored originals (outward stays outward)
+    n0 = trimesh.Trimesh(v, f, process=False).face_normals * [-1, 1, 1]
+    np.testing.assert_allclose(m.face_normals, n0, atol=1e-12)
+
+
+def test_mirror_pose_equals_mirroring_world_vertices():
+    rng = np.random.default_rng(3)
+    box = trimesh.creation.box(extents=(0.1, 0.05, 0.02))
+    # an asymmetric object, so that a wrong mirror shows
+    u = box.vertices * [1.0, 1.0, 1.0] + [0.03, 0.01, -0.02]
+    u[0] += [0.01, 0.02, 0.005]
+    for _ in range(5):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        p = rng.normal(size=3) * 0.1
+        world = transform(u, p, q)
+        mirrored_world = world * [-1, 1, 1]
+        mu, _ = mirror_left(u, box.faces)
+        mp, mq = mirror_pose(p, q)
+        np.testing.assert_allclose(transform(mu, mp, mq), mirrored_world, atol=1e-12)
+        R = quat_to_matrix(mq)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        np.testing.assert_allclose(
+            R, np.diag([-1, 1, 1]) @ quat_to_matrix(q) @ np.diag([-1, 1, 1]), atol=1e-12
+        )
