@@ -1,0 +1,436 @@
+"""Convex decomposition of the hand and the object (METHOD.md 2).
+
+- Hand: the convex hull of each part's vertices (:func:`hand_part_hulls`).
+- Object: CoACD (:func:`coacd_hulls`), once per distinct object mesh *content*, in a
+  child process with a time limit (:func:`decompose_object_isolated`), since CoACD
+  can abort its host process on bad input. Results are cached by content and by the
+  CoACD parameters that change the result (:func:`run_decompose_object`).
+
+Hull files (``.npz`` through :func:`forcelabel.io.save_npz`, byte-reproducible):
+
+    vertices        (N, 3) float64   all hulls' vertices, concatenated
+    faces           (M, 3) int64     indices local to each hull
+    vertex_offsets  (H+1,) int64     hull h: vertices[vertex_offsets[h]:vertex_offsets[h+1]]
+    face_offsets    (H+1,) int64     hull h: faces[face_offsets[h]:face_offsets[h+1]]
+    part_ids        (H,)   int64     hands only: the part of each hull
+
+or a failure record (:func:`forcelabel.io.write_failure`). Hulls are in the frame of
+their mesh: the world frame for a (mirrored-to-right) hand, the object's own frame for
+an object. The object of a left-hand sample is decomposed unmirrored (one cache entry
+per content); the scene builder mirrors its hulls with :func:`mirror_hulls` and its
+pose with :func:`forcelabel.meshes.mirror_pose`.
+
+``python -m forcelabel.decompose _child IN.npz OUT.npz PARAMS.json`` is the child
+process's entry point.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forcelabel.io import (
+    Failure,
+    StageFailure,
+    load_npz,
+    read_failure,
+    save_npz,
+    write_bytes_atomic,
+    write_failure,
+)
+from forcelabel.meshes import (
+    MeshError,
+    label_problems,
+    mirror_left,
+    object_key,
+    part_name,
+    read_checked_mesh,
+    read_labels,
+)
+
+log = logging.getLogger(__name__)
+
+Hull = tuple[np.ndarray, np.ndarray]
+
+# Keys of config["decompose"]["object"] that are not CoACD arguments.
+_NOT_COACD = ("timeout_s", "cache")
+
+
+# ---------------------------------------------------------------------------- hull files
+
+
+def save_hulls(
+    path: str | Path, hulls: list[Hull], part_ids: list[int] | np.ndarray | None = None
+) -> None:
+    """Write hulls (list of (vertices (k,3), faces (m,3))) to ``path`` atomically."""
+    vertices = [np.asarray(v, dtype=np.float64).reshape(-1, 3) for v, _ in hulls]
+    faces = [np.asarray(f, dtype=np.int64).reshape(-1, 3) for _, f in hulls]
+    arrays = {
+        "vertices": np.concatenate(vertices) if vertices else np.zeros((0, 3)),
+        "faces": np.concatenate(faces) if faces else np.zeros((0, 3), dtype=np.int64),
+        "vertex_offsets": np.cumsum([0] + [len(v) for v in vertices]).astype(np.int64),
+        "face_offsets": np.cumsum([0] + [len(f) for f in faces]).astype(np.int64),
+    }
+    if part_ids is not None:
+        part_ids = np.asarray(part_ids, dtype=np.int64).reshape(-1)
+        if len(part_ids) != len(hulls):
+            raise ValueError(f"save_hulls: {len(part_ids)} part ids for {len(hulls)} hulls")
+        arrays["part_ids"] = part_ids
+    save_npz(path, **arrays)
+
+
+def _unpack_hulls(arrays: dict[str, np.ndarray]) -> tuple[list[Hull], np.ndarray | None]:
+    v, f = arrays["vertices"], arrays["faces"]
+    vo, fo = arrays["vertex_offsets"], arrays["face_offsets"]
+    if len(vo) != len(fo) or vo[-1] != len(v) or fo[-1] != len(f):
+        raise ValueError("hull file: offsets do not match the vertex and face arrays")
+    hulls = [(v[vo[h] : vo[h + 1]], f[fo[h] : fo[h + 1]]) for h in range(len(vo) - 1)]
+    return hulls, arrays.get("part_ids")
+
+
+def load_hulls(path: str | Path) -> tuple[list[Hull], np.ndarray | None] | Failure:
+    """Read a hull file: (hulls, part_ids or None), or the :class:`Failure` it records."""
+    arrays = load_npz(path)
+    failure = read_failure(arrays)
+    if failure is not None:
+        return failure
+    return _unpack_hulls(arrays)
+
+
+def mirror_hulls(hulls: list[Hull]) -> list[Hull]:
+    """Each hull mirrored by x -> -x with faces re-wound (:func:`mirror_left`)."""
+    return [mirror_left(v, f) for v, f in hulls]
+
+
+# ---------------------------------------------------------------------------- hand
+
+
+def convex_hull(points: np.ndarray) -> Hull:
+    """The convex hull of points: (vertices (k,3) float64, faces (m,3) int64, outward).
+
+    Raises ValueError if the points span no volume (fewer than 4, collinear, coplanar).
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    points = np.asarray(points, dtype=np.float64)
+    try:
+        hull = ConvexHull(points, qhull_options="Qt")
+    except (QhullError, ValueError) as err:
+        raise ValueError(str(err).strip().splitlines()[0]) from None
+    if not hull.volume > 0:
+        raise ValueError("the hull has no volume")
+    used = np.sort(hull.vertices)
+    remap = np.full(len(points), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    faces = remap[hull.simplices].astype(np.int64)
+    vertices = points[used]
+    # Wind every facet counter-clockwise seen from outside (its normal along Qhull's).
+    tri = vertices[faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    flip = np.einsum("ij,ij->i", normals, hull.equations[:, :3]) < 0
+    faces[flip] = faces[flip][:, [0, 2, 1]]
+    return vertices, faces
+
+
+def hand_part_hulls(
+    vertices: np.ndarray, labels: np.ndarray, n_parts: int, min_vertices: int
+) -> tuple[list[Hull | None], list[str]]:
+    """The convex hull of each hand part's vertices (METHOD.md 2).
+
+    Returns one (vertices, faces) per part, or None for a part with fewer than
+    ``min_vertices`` vertices or whose vertices span no volume, and a problem string
+    for each such part.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    labels = np.asarray(labels)
+    hulls: list[Hull | None] = []
+    problems: list[str] = []
+    for part in range(n_parts):
+        points = vertices[labels == part]
+        name = f"part {part} ({part_name(part)})"
+        if len(points) < min_vertices:
+            hulls.append(None)
+            problems.append(
+                f"{name} has {len(points)} vertices, fewer than the "
+                f"{min_vertices} a hull needs (decompose.hand.min_part_vertices)"
+            )
+            continue
+        try:
+            hulls.append(convex_hull(points))
+        except ValueError as err:
+            hulls.append(None)
+            problems.append(f"{name}: its {len(points)} vertices span no volume ({err})")
+    return hulls, problems
+
+
+def run_decompose_hand(
+    hand_mesh: str | Path,
+    hand_labels: str | Path,
+    side: str,
+    out_path: str | Path,
+    config: dict[str, Any],
+) -> Failure | None:
+    """Hand stage: part hulls of the (left: mirrored) hand mesh, written to ``out_path``.
+
+    A bad input writes a failure record (stage ``decompose_hand``) and returns it.
+    """
+    n_parts = int(config["hand"]["n_parts"])
+    min_vertices = int(config["decompose"]["hand"]["min_part_vertices"])
+    try:
+        if side not in ("right", "left"):
+            raise StageFailure("decompose_hand", f"side {side!r} is neither 'right' nor 'left'")
+        try:
+            vertices, faces = read_checked_mesh(hand_mesh)
+            labels = read_labels(hand_labels)
+        except MeshError as err:
+            raise StageFailure("decompose_hand", str(err)) from None
+        problems = label_problems(labels, len(vertices), n_parts)
+        if problems:
+            raise StageFailure("decompose_hand", f"{'; '.join(problems)}: {hand_labels}")
+        if side == "left":
+            vertices, faces = mirror_left(vertices, faces)
+        hulls, problems = hand_part_hulls(vertices, labels, n_parts, min_vertices)
+        if problems:
+            raise StageFailure("decompose_hand", f"{'; '.join(problems)}: {hand_mesh}")
+    except StageFailure as err:
+        failure = Failure(err.stage, err.reason)
+        log.error("hand %s: %s", hand_mesh, err.reason)
+        write_failure(out_path, failure)
+        return failure
+    save_hulls(out_path, hulls, part_ids=np.arange(n_parts))
+    return None
+
+
+# ---------------------------------------------------------------------------- object
+
+
+def coacd_params(params: dict[str, Any]) -> dict[str, Any]:
+    """The CoACD arguments in ``params`` (config["decompose"]["object"]), sorted by name.
+
+    Every key that :func:`coacd.run_coacd` takes is passed on; ``timeout_s`` and
+    ``cache`` are not CoACD's; any other key is an error.
+    """
+    import coacd
+
+    accepted = set(inspect.signature(coacd.run_coacd).parameters) - {"mesh"}
+    unknown = set(params) - accepted - set(_NOT_COACD)
+    if unknown:
+        raise ValueError(f"decompose.object: not CoACD parameters: {sorted(unknown)}")
+    return {k: params[k] for k in sorted(params) if k in accepted}
+
+
+def coacd_hulls(vertices: np.ndarray, faces: np.ndarray, params: dict[str, Any]) -> list[Hull]:
+    """CoACD in this process: hulls (float64 vertices, int64 faces), deterministic order.
+
+    ``params`` is config["decompose"]["object"] (see :func:`coacd_params`). The hulls
+    are sorted by their vertex centroid (x, then y, then z).
+    """
+    import coacd
+
+    coacd.set_log_level("error")
+    mesh = coacd.Mesh(
+        np.ascontiguousarray(vertices, dtype=np.float64),
+        np.ascontiguousarray(faces, dtype=np.int32),
+    )
+    parts = coacd.run_coacd(mesh, **coacd_params(params))
+    hulls = [
+        (
+            np.asarray(v, dtype=np.float64).reshape(-1, 3),
+            np.asarray(f, dtype=np.int64).reshape(-1, 3),
+        )
+        for v, f in parts
+    ]
+    hulls = [h for h in hulls if len(h[0]) and len(h[1])]
+    hulls.sort(key=lambda h: (*h[0].mean(axis=0).tolist(), len(h[0]), len(h[1])))
+    return hulls
+
+
+def _signal_name(returncode: int) -> str:
+    try:
+        return signal.Signals(-returncode).name
+    except ValueError:
+        return f"signal {-returncode}"
+
+
+def decompose_object_isolated(
+    mesh_path: str | Path, params: dict[str, Any], timeout_s: float
+) -> list[Hull]:
+    """CoACD on a mesh file in a child process, stopped after ``timeout_s`` seconds.
+
+    Raises :class:`StageFailure` (stage ``decompose_object``) for an unusable mesh, a
+    child that runs past its time limit (it is killed), exits non-zero or by a signal,
+    or returns no hulls.
+    """
+    mesh_path = Path(mesh_path)
+    try:
+        vertices, faces = read_checked_mesh(mesh_path)
+    except MeshError as err:
+        raise StageFailure("decompose_object", str(err)) from None
+    with tempfile.TemporaryDirectory(prefix="forcelabel-coacd-") as tmp:
+        tmp = Path(tmp)
+        save_npz(tmp / "in.npz", vertices=vertices, faces=faces)
+        (tmp / "params.json").write_text(json.dumps(coacd_params(params)))
+        cmd = [
+            sys.executable,
+            "-m",
+            "forcelabel.decompose",
+            "_child",
+            str(tmp / "in.npz"),
+            str(tmp / "out.npz"),
+            str(tmp / "params.json"),
+        ]
+        proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        try:
+            output, _ = proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            _kill(proc)
+            raise StageFailure(
+                "decompose_object",
+                f"CoACD ran past its {timeout_s:g} s time limit "
+                f"(decompose.object.timeout_s) on {mesh_path}",
+            ) from None
+        except BaseException:
+            _kill(proc)
+            raise
+        text = output.decode(errors="replace").strip()
+        tail = text.splitlines()[-1] if text else "no output"
+        if proc.returncode < 0:
+            raise StageFailure(
+                "decompose_object",
+                f"CoACD was killed by {_signal_name(proc.returncode)} on {mesh_path} "
+                f"(last output: {tail})",
+            )
+        if proc.returncode != 0:
+            raise StageFailure(
+                "decompose_object",
+                f"CoACD exited with status {proc.returncode} on {mesh_path}: {tail}",
+            )
+        hulls, _ = _unpack_hulls(load_npz(tmp / "out.npz"))
+    if not hulls:
+        raise StageFailure("decompose_object", f"CoACD returned no hulls for {mesh_path}")
+    return hulls
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    """Kill the child's whole process group and reap it."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.communicate()
+
+
+def cache_key(mesh_path: str | Path, params: dict[str, Any]) -> str:
+    """``<content key>-<params key>``: the mesh content and the CoACD arguments and version.
+
+    ``timeout_s`` and ``cache`` do not change the result and are not part of it.
+    """
+    from importlib.metadata import version
+
+    blob = json.dumps({"coacd": version("coacd"), "params": coacd_params(params)}, sort_keys=True)
+    return f"{object_key(mesh_path)}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
+
+
+@dataclass(frozen=True)
+class ObjectResult:
+    """What :func:`run_decompose_object` did: key, hull count, cache hit, failure, time."""
+
+    key: str | None
+    n_hulls: int
+    cache_hit: bool
+    seconds: float
+    failure: Failure | None = None
+
+
+def run_decompose_object(
+    mesh_path: str | Path,
+    out_path: str | Path,
+    config: dict[str, Any],
+    cache_dir: str | Path | None = None,
+) -> ObjectResult:
+    """Object stage: CoACD hulls of a mesh, written to ``out_path``, through the cache.
+
+    ``cache_dir`` (default: config["decompose"]["object"]["cache"]; none if that is
+    empty) holds ``<content key>-<params key>.npz``; a hit is copied to ``out_path``
+    without running CoACD. Otherwise CoACD runs in a child process and its hulls go
+    to ``out_path`` and the cache. A failure (bad mesh, CoACD timing out or crashing)
+    writes a failure record to ``out_path`` only.
+    """
+    params = config["decompose"]["object"]
+    if cache_dir is None:
+        cache_dir = params.get("cache") or None
+    mesh_path = Path(mesh_path)
+    start = time.monotonic()
+    try:
+        try:
+            key = cache_key(mesh_path, params)
+        except OSError as err:
+            cause = "file not found" if not mesh_path.exists() else f"unreadable file ({err})"
+            raise StageFailure("decompose_object", f"{cause}: {mesh_path}") from None
+        cached = Path(cache_dir) / f"{key}.npz" if cache_dir else None
+        if cached is not None and cached.is_file():
+            data = cached.read_bytes()
+            try:
+                loaded = load_hulls(cached)
+            except Exception as err:  # a damaged cache entry: recompute it
+                log.warning("object key %s: ignoring damaged cache entry %s (%s)", key, cached, err)
+            else:
+                if not isinstance(loaded, Failure) and loaded[0]:
+                    write_bytes_atomic(out_path, data)
+                    log.info(
+                        "cache hit for object key %s (%s, %d hulls)", key, mesh_path, len(loaded[0])
+                    )
+                    return ObjectResult(key, len(loaded[0]), True, time.monotonic() - start)
+        hulls = decompose_object_isolated(mesh_path, params, float(params["timeout_s"]))
+    except StageFailure as err:
+        failure = Failure(err.stage, err.reason)
+        log.error("object %s: %s", mesh_path, err.reason)
+        write_failure(out_path, failure)
+        return ObjectResult(None, 0, False, time.monotonic() - start, failure)
+    save_hulls(out_path, hulls)
+    if cached is not None:
+        write_bytes_atomic(cached, Path(out_path).read_bytes())
+    seconds = time.monotonic() - start
+    log.info(
+        "CoACD run for object key %s (%d hulls, %.1f s): %s", key, len(hulls), seconds, mesh_path
+    )
+    return ObjectResult(key, len(hulls), False, seconds)
+
+
+# ---------------------------------------------------------------------------- child
+
+
+def _child(in_path: str, out_path: str, params_path: str) -> int:
+    arrays = load_npz(in_path)
+    params = json.loads(Path(params_path).read_text())
+    hulls = coacd_hulls(arrays["vertices"], arrays["faces"], params)
+    save_hulls(out_path, hulls)
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 5 and sys.argv[1] == "_child":
+        sys.exit(_child(*sys.argv[2:]))
+    print(
+        "usage: python -m forcelabel.decompose _child IN.npz OUT.npz PARAMS.json", file=sys.stderr
+    )
+    sys.exit(2)

@@ -1,0 +1,331 @@
+"""Convex decomposition: hand part hulls, CoACD on objects, the hull cache, failures."""
+
+from __future__ import annotations
+
+import copy
+import logging
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from forcelabel.config import default_config
+from forcelabel.decompose import (
+    ObjectResult,
+    cache_key,
+    coacd_hulls,
+    decompose_object_isolated,
+    hand_part_hulls,
+    load_hulls,
+    mirror_hulls,
+    run_decompose_hand,
+    run_decompose_object,
+    save_hulls,
+)
+from forcelabel.hand.parts import PART_NAMES
+from forcelabel.io import Failure, StageFailure
+
+CONFIG = default_config()
+N_PARTS = CONFIG["hand"]["n_parts"]
+MIN_VERTICES = CONFIG["decompose"]["hand"]["min_part_vertices"]
+
+
+def fast_config(**object_params) -> dict:
+    """The default config with CoACD made coarse, so a test runs in well under 1 s."""
+    config = copy.deepcopy(CONFIG)
+    config["decompose"]["object"].update(
+        preprocess_resolution=30, resolution=500, mcts_iterations=20, cache=None
+    )
+    config["decompose"]["object"].update(object_params)
+    return config
+
+
+def u_shape(s: float = 0.03, h: float = 0.04) -> trimesh.Trimesh:
+    """A U-shaped prism (area 5 s^2, height h): non-convex, exact volume 5 s^2 h."""
+    poly = np.array([(0, 0), (3, 0), (3, 2), (2, 2), (2, 1), (1, 1), (1, 2), (0, 2)], float) * s
+    caps = [(0, 1, 4), (0, 4, 5), (1, 2, 4), (2, 3, 4), (0, 5, 7), (5, 6, 7)]
+    n = len(poly)
+    vertices = np.vstack([np.c_[poly, np.zeros(n)], np.c_[poly, np.full(n, h)]])
+    faces = []
+    for a, b, c in caps:
+        (x1, y1), (x2, y2) = poly[b] - poly[a], poly[c] - poly[a]
+        ccw = x1 * y2 - y1 * x2 > 0
+        a, b, c = (a, b, c) if ccw else (a, c, b)
+        faces += [(a, c, b), (a + n, b + n, c + n)]  # bottom faces down, top up
+    for i in range(n):
+        j = (i + 1) % n
+        faces += [(i, j, j + n), (i, j + n, i + n)]
+    mesh = trimesh.Trimesh(vertices, np.array(faces), process=False)
+    assert mesh.is_watertight and mesh.is_winding_consistent
+    assert mesh.volume == pytest.approx(5 * s * s * h)
+    return mesh
+
+
+def inside_hull(points: np.ndarray, verts: np.ndarray, faces: np.ndarray, tol: float) -> np.ndarray:
+    """Points on the inner side of every face plane of an outward-wound convex hull."""
+    tri = verts[faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    dist = np.einsum("fk,pfk->pf", normals, points[:, None, :] - tri[None, :, 0, :])
+    return (dist <= tol).all(axis=1)
+
+
+def sector_labels(vertices: np.ndarray) -> np.ndarray:
+    """16 compact parts: sectors of the azimuth around z."""
+    az = np.arctan2(vertices[:, 1], vertices[:, 0])
+    return np.minimum(((az + np.pi) / (2 * np.pi) * N_PARTS).astype(np.int64), N_PARTS - 1)
+
+
+# ---------------------------------------------------------------------------- hand
+
+
+def test_part_hulls_contain_their_vertices():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    v = sphere.vertices * [1.0, 0.6, 1.4]  # not a sphere: an ellipsoid hand stand-in
+    labels = sector_labels(v)
+    hulls, problems = hand_part_hulls(v, labels, N_PARTS, MIN_VERTICES)
+    assert problems == []
+    assert len(hulls) == N_PARTS
+    for part, (hv, hf) in enumerate(hulls):
+        assert hv.dtype == np.float64 and hf.dtype == np.int64
+        pts = v[labels == part]
+        assert inside_hull(pts, hv, hf, tol=1e-12).all()
+        # hull vertices are part vertices; the hull is closed and outward
+        assert np.isin(hv.view("f8,f8,f8"), pts.view("f8,f8,f8")).all()
+        mesh = trimesh.Trimesh(hv, hf, process=False)
+        assert mesh.is_watertight and mesh.is_winding_consistent
+        assert mesh.volume > 0
+        assert mesh.volume == pytest.approx(trimesh.convex.convex_hull(pts).volume, rel=1e-9)
+        # points of other parts far from this sector lie outside
+        others = v[(labels - part) % N_PARTS == N_PARTS // 2]
+        assert not inside_hull(others, hv, hf, tol=1e-9).any()
+
+
+def test_part_with_too_few_or_coplanar_vertices_is_reported():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    v = sphere.vertices.copy()
+    labels = sector_labels(v)
+    idx1 = np.flatnonzero(labels == 1)
+    labels[idx1[2:]] = 0  # Index1 keeps 2 vertices
+    idx5 = np.flatnonzero(labels == 5)
+    v[idx5, 2] = 0.0  # Middle2 flattened onto z = 0: coplanar
+    hulls, problems = hand_part_hulls(v, labels, N_PARTS, MIN_VERTICES)
+    assert hulls[1] is None and hulls[5] is None
+    assert sum(h is None for h in hulls) == 2
+    assert len(problems) == 2
+    assert "part 1 (Index1) has 2 vertices, fewer than the 4" in problems[0]
+    assert "part 5 (Middle2)" in problems[1] and "no volume" in problems[1]
+    assert PART_NAMES[1] == "Index1"
+
+
+def test_run_decompose_hand_left_is_mirrored(tmp_path: Path):
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+    labels = sector_labels(sphere.vertices)
+    v = sphere.vertices + [0.02, 0.0, 0.0]
+    trimesh.Trimesh(v, sphere.faces, process=False).export(tmp_path / "hand.ply")
+    np.save(tmp_path / "labels.npy", labels)
+    right, left = tmp_path / "right.npz", tmp_path / "left.npz"
+    assert (
+        run_decompose_hand(tmp_path / "hand.ply", tmp_path / "labels.npy", "right", right, CONFIG)
+        is None
+    )
+    assert (
+        run_decompose_hand(tmp_path / "hand.ply", tmp_path / "labels.npy", "left", left, CONFIG)
+        is None
+    )
+    r_hulls, r_parts = load_hulls(right)
+    l_hulls, l_parts = load_hulls(left)
+    np.testing.assert_array_equal(r_parts, np.arange(N_PARTS))
+    np.testing.assert_array_equal(l_parts, np.arange(N_PARTS))
+    for (rv, rf), (lv, lf), (mv, mf) in zip(r_hulls, l_hulls, mirror_hulls(r_hulls)):
+        assert trimesh.Trimesh(lv, lf, process=False).volume > 0
+        # the same hull, mirrored (vertex sets equal)
+        a = np.round(lv, 12)[np.lexsort(np.round(lv, 12).T)]
+        b = np.round(mv, 12)[np.lexsort(np.round(mv, 12).T)]
+        np.testing.assert_array_equal(a, b)
+    # byte-reproducible
+    again = tmp_path / "again.npz"
+    run_decompose_hand(tmp_path / "hand.ply", tmp_path / "labels.npy", "left", again, CONFIG)
+    assert again.read_bytes() == left.read_bytes()
+
+
+def test_run_decompose_hand_bad_inputs_write_failures(tmp_path: Path):
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+    labels = sector_labels(sphere.vertices)
+    sphere.export(tmp_path / "hand.ply")
+    np.save(tmp_path / "labels.npy", labels)
+    np.save(tmp_path / "short.npy", labels[:-1])
+    sparse = labels.copy()
+    sparse[sparse == 13] = 0
+    np.save(tmp_path / "sparse.npy", sparse)
+    bad = sphere.vertices.copy()
+    bad[0] = np.inf
+    trimesh.Trimesh(bad, sphere.faces, process=False).export(tmp_path / "nan.ply")
+    (tmp_path / "corrupt.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 9\n"
+    )
+
+    cases = {
+        "short.npy": ("hand.ply", "161 labels for a hand mesh of 162 vertices", "short.npy"),
+        "sparse.npy": ("hand.ply", "part 13 (Thumb1) has 0 vertices", "hand.ply"),
+        "nan": ("nan.ply", "non-finite vertex coordinates", "nan.ply"),
+        "corrupt": ("corrupt.ply", "unreadable mesh", "corrupt.ply"),
+        "missing": ("missing.ply", "file not found", "missing.ply"),
+    }
+    for name, (mesh, cause, named) in cases.items():
+        lab = name if name.endswith(".npy") else "labels.npy"
+        out = tmp_path / f"out_{name}.npz"
+        failure = run_decompose_hand(tmp_path / mesh, tmp_path / lab, "right", out, CONFIG)
+        assert isinstance(failure, Failure), name
+        assert load_hulls(out) == failure
+        assert failure.stage == "decompose_hand"
+        assert cause in failure.reason, failure.reason
+        assert str(tmp_path / named) in failure.reason, failure.reason
+
+
+def test_hull_file_round_trip(tmp_path: Path):
+    hulls = [
+        (np.random.default_rng(0).random((5, 3)), np.array([[0, 1, 2], [2, 3, 4]])),
+        (np.eye(3), np.array([[0, 1, 2]])),
+    ]
+    save_hulls(tmp_path / "h.npz", hulls, part_ids=[3, 7])
+    got, parts = load_hulls(tmp_path / "h.npz")
+    np.testing.assert_array_equal(parts, [3, 7])
+    assert parts.dtype == np.int64
+    for (a, b), (c, d) in zip(hulls, got):
+        np.testing.assert_array_equal(a, c)
+        np.testing.assert_array_equal(b, d)
+        assert c.dtype == np.float64 and d.dtype == np.int64
+    save_hulls(tmp_path / "h2.npz", hulls)
+    assert load_hulls(tmp_path / "h2.npz")[1] is None
+    save_hulls(tmp_path / "h3.npz", hulls, part_ids=[3, 7])
+    assert (tmp_path / "h3.npz").read_bytes() == (tmp_path / "h.npz").read_bytes()
+
+
+# ---------------------------------------------------------------------------- object
+
+
+def test_coacd_splits_a_u_shape_and_keeps_its_volume():
+    mesh = u_shape()
+    params = fast_config()["decompose"]["object"]
+    hulls = coacd_hulls(mesh.vertices, mesh.faces, params)
+    assert len(hulls) >= 3  # the U has three convex pieces
+    for v, f in hulls:
+        assert v.dtype == np.float64 and f.dtype == np.int64
+        assert trimesh.Trimesh(v, f, process=False).is_convex
+    # union volume by a grid of points: inside any hull
+    lo, hi = mesh.bounds
+    n = 60
+    axes = [lo[k] + (np.arange(n) + 0.5) / n * (hi[k] - lo[k]) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    inside_any = np.zeros(len(grid), bool)
+    for v, f in hulls:
+        inside_any |= inside_hull(grid, v, f, tol=0.0)
+    cell = np.prod((hi - lo) / n)
+    union = inside_any.sum() * cell
+    assert union == pytest.approx(mesh.volume, rel=0.03)
+    # and the hulls do not stick out of the mesh
+    assert mesh.contains(grid[inside_any][::7]).mean() > 0.97
+    total = sum(trimesh.Trimesh(v, f, process=False).volume for v, f in hulls)
+    assert total == pytest.approx(mesh.volume, rel=0.05)
+
+
+def test_isolated_coacd_is_bit_identical_and_cached_by_content(tmp_path: Path, caplog):
+    u_shape().export(tmp_path / "u.ply")
+    config = fast_config()
+    cache = tmp_path / "cache"
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    caplog.set_level(logging.INFO, logger="forcelabel.decompose")
+
+    first = run_decompose_object(tmp_path / "u.ply", a, config, cache_dir=cache)
+    assert isinstance(first, ObjectResult)
+    assert first.failure is None and not first.cache_hit and first.n_hulls >= 3
+    assert caplog.text.count("CoACD run for object key") == 1
+    assert list(cache.iterdir()) == [cache / f"{first.key}.npz"]
+    assert (cache / f"{first.key}.npz").read_bytes() == a.read_bytes()
+
+    # same input, no cache: CoACD runs again and gives the same bytes
+    run_decompose_object(tmp_path / "u.ply", b, config, cache_dir=None)
+    assert caplog.text.count("CoACD run for object key") == 2
+    assert b.read_bytes() == a.read_bytes()
+
+    # a renamed copy is a cache hit: CoACD does not start
+    shutil.copy(tmp_path / "u.ply", tmp_path / "renamed_copy.ply")
+    c = tmp_path / "c.npz"
+    start = time.monotonic()
+    hit = run_decompose_object(tmp_path / "renamed_copy.ply", c, config, cache_dir=cache)
+    assert hit.cache_hit and hit.key == first.key and hit.n_hulls == first.n_hulls
+    assert time.monotonic() - start < 0.5
+    assert caplog.text.count("CoACD run for object key") == 2
+    assert caplog.text.count("cache hit for object key") == 1
+    assert c.read_bytes() == a.read_bytes()
+
+    # the key covers CoACD's parameters, not the time limit
+    p = config["decompose"]["object"]
+    assert cache_key(tmp_path / "u.ply", dict(p, timeout_s=1)) == first.key
+    assert cache_key(tmp_path / "u.ply", dict(p, threshold=0.1)) != first.key
+    assert cache_key(tmp_path / "u.ply", dict(p, seed=1)) != first.key
+
+    hulls, parts = load_hulls(a)
+    assert parts is None and len(hulls) == first.n_hulls
+
+
+def _children(pid: int) -> set[int]:
+    kids = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        kids |= {int(k) for k in text}
+    return kids
+
+
+def test_timeout_gives_a_failure_record_and_no_orphan(tmp_path: Path):
+    u_shape().export(tmp_path / "u.ply")
+    config = fast_config(timeout_s=0.01)
+    out = tmp_path / "out.npz"
+    before = _children(os.getpid())
+    result = run_decompose_object(tmp_path / "u.ply", out, config, cache_dir=tmp_path / "cache")
+    assert result.failure is not None
+    failure = load_hulls(out)
+    assert failure == result.failure
+    assert failure.stage == "decompose_object"
+    assert "CoACD ran past its 0.01 s time limit (decompose.object.timeout_s)" in failure.reason
+    assert str(tmp_path / "u.ply") in failure.reason
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").iterdir())
+    assert _children(os.getpid()) == before
+    with pytest.raises(StageFailure, match="time limit"):
+        decompose_object_isolated(tmp_path / "u.ply", config["decompose"]["object"], 0.01)
+    # a child that fails (here: CoACD given a bad argument) is reported with its error
+    bad = dict(config["decompose"]["object"], resolution="coarse")
+    with pytest.raises(StageFailure, match="CoACD exited with status 1 on .*u.ply: .*Error"):
+        decompose_object_isolated(tmp_path / "u.ply", bad, 60)
+    assert _children(os.getpid()) == before
+
+
+def test_bad_object_meshes_give_failure_records(tmp_path: Path):
+    config = fast_config()
+    (tmp_path / "corrupt.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 9\n"
+    )
+    (tmp_path / "empty.obj").write_text("")
+    box = trimesh.creation.box()
+    v = box.vertices.copy()
+    v[2, 2] = np.nan
+    trimesh.Trimesh(v, box.faces, process=False).export(tmp_path / "nan.obj")
+    cases = {
+        "corrupt.ply": "unreadable mesh",
+        "empty.obj": "empty mesh: no vertices",
+        "nan.obj": "non-finite vertex",
+        "missing.stl": "file not found",
+    }
+    for name, cause in cases.items():
+        out = tmp_path / f"{name}.npz"
+        result = run_decompose_object(tmp_path / name, out, config, cache_dir=tmp_path / "cache")
+        failure = load_hulls(out)
+        assert isinstance(failure, Failure) and failure == result.failure
+        assert failure.stage == "decompose_object"
+        assert cause in failure.reason and str(tmp_path / name) in failure.reason, failure.reason
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").iterdir())
