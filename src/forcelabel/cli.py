@@ -46,6 +46,121 @@ def _cmd_hand_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stage_config(args: argparse.Namespace) -> dict:
+    """The config of a stage command: --config-json (a rule's sections) or --config."""
+    import json
+
+    from forcelabel.config import validate_config
+
+    if getattr(args, "config_json", None):
+        return validate_config(json.loads(args.config_json))
+    return load_config(args.config)
+
+
+def _add_stage_config(p: argparse.ArgumentParser) -> None:
+    _add_config(p)
+    p.add_argument(
+        "--config-json",
+        metavar="JSON",
+        default=None,
+        help="config sections as JSON, the rest defaults (what the Snakemake rules pass)",
+    )
+
+
+def _sample(args: argparse.Namespace):
+    from forcelabel.prepare import read_prepared
+
+    return read_prepared(args.manifest).sample(args.sample)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from forcelabel.demo.dataset import write_demo
+
+    config = _stage_config(args)
+    if args.seed is not None:
+        config["demo"]["seed"] = args.seed
+    if args.n_grasps is not None:
+        config["demo"]["n_grasps"] = args.n_grasps
+    manifest = write_demo(args.out, config)
+    print(manifest)
+    return 0
+
+
+def _cmd_prepare(args: argparse.Namespace) -> int:
+    from forcelabel.prepare import prepare_manifest
+
+    prepare_manifest(args.manifest, args.out)
+    return 0
+
+
+def _cmd_decompose_object(args: argparse.Namespace) -> int:
+    from forcelabel.decompose import run_decompose_object
+
+    config = _stage_config(args)
+    if args.timeout_s is not None:
+        config["decompose"]["object"]["timeout_s"] = args.timeout_s
+    run_decompose_object(args.mesh, args.out, config, cache_dir=args.cache or None)
+    return 0
+
+
+def _cmd_decompose_hand(args: argparse.Namespace) -> int:
+    from forcelabel.decompose import run_decompose_hand
+
+    sample = _sample(args)
+    run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, args.out, _stage_config(args))
+    return 0
+
+
+def _cmd_scene(args: argparse.Namespace) -> int:
+    from forcelabel.scene import run_scene
+
+    run_scene(_sample(args), args.hand_hulls, args.object_hulls, args.out, _stage_config(args))
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from forcelabel.sweep import run_simulate
+
+    run_simulate(args.scene, args.out, _stage_config(args), nthread=args.threads)
+    return 0
+
+
+def _cmd_select(args: argparse.Namespace) -> int:
+    from forcelabel.select import run_select
+
+    run_select(args.scene, args.sweep, args.out, _stage_config(args))
+    return 0
+
+
+def _cmd_shard(args: argparse.Namespace) -> int:
+    from forcelabel.shard import run_shard
+
+    run_shard(args.manifest, args.labels, args.samples_out, args.contacts_out, _stage_config(args))
+    return 0
+
+
+def _cmd_summary(args: argparse.Namespace) -> int:
+    from forcelabel.summary import run_summary
+
+    text = run_summary(args.labels, args.out, _stage_config(args))
+    print(text)
+    return 0
+
+
+def _cmd_retry(args: argparse.Namespace) -> int:
+    from forcelabel.retry import retry_failed
+
+    removed = retry_failed(args.results, dry_run=args.dry_run)
+    for sample_id, stage, paths in removed:
+        print(f"{sample_id}: failed at {stage}; {'would remove' if args.dry_run else 'removed'} "
+              + ", ".join(str(p) for p in paths))
+    if not removed:
+        print("no failed samples")
+    elif not args.dry_run:
+        print("now run: snakemake -j2")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="forcelabel", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -68,6 +183,76 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_config(p)
     p.set_defaults(func=_cmd_hand_export)
+
+    p = sub.add_parser("demo", help="write the built-in demo dataset (meshes + manifest)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: demo.seed)")
+    p.add_argument("--n-grasps", type=int, default=None, help="grasps (default: demo.n_grasps)")
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("retry", help="forget the failed samples' outputs so that the next run retries them")
+    p.add_argument("--results", default="results", help="results folder (default: results)")
+    p.add_argument("-n", "--dry-run", action="store_true", help="only list what would be removed")
+    p.set_defaults(func=_cmd_retry)
+
+    # the pipeline's stages, as the Snakemake rules call them
+    p = sub.add_parser("prepare", help="stage 0: read a manifest, key objects by content")
+    p.add_argument("--manifest", required=True)
+    p.add_argument("--out", required=True, help="prepared manifest (.parquet)")
+    p.set_defaults(func=_cmd_prepare)
+
+    p = sub.add_parser("decompose-object", help="stage 1: CoACD hulls of one object mesh")
+    p.add_argument("--mesh", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--cache", default=None, help="hull cache folder")
+    p.add_argument("--timeout-s", type=float, default=None, help="CoACD time limit, s")
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_decompose_object)
+
+    p = sub.add_parser("decompose-hand", help="stage 1: the 16 part hulls of a sample's hand")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--sample", required=True)
+    p.add_argument("--out", required=True)
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_decompose_hand)
+
+    p = sub.add_parser("scene", help="stage 2: the sample's MJCF scene")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--sample", required=True)
+    p.add_argument("--hand-hulls", required=True)
+    p.add_argument("--object-hulls", required=True)
+    p.add_argument("--out", required=True, help="scene folder")
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_scene)
+
+    p = sub.add_parser("simulate", help="stage 3: the coarse/fine damping-ratio sweep")
+    p.add_argument("--scene", required=True, help="scene folder")
+    p.add_argument("--out", required=True)
+    p.add_argument("--threads", type=int, default=1)
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("select", help="stage 4: the label frame and contact labels")
+    p.add_argument("--scene", required=True, help="scene folder")
+    p.add_argument("--sweep", required=True)
+    p.add_argument("--out", required=True)
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_select)
+
+    p = sub.add_parser("shard", help="stage 5: Parquet shards of K samples' labels")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--labels", nargs="+", required=True, help="the samples' label files")
+    p.add_argument("--samples-out", required=True)
+    p.add_argument("--contacts-out", required=True)
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_shard)
+
+    p = sub.add_parser("summary", help="stage 6: summarise the labels of a run")
+    p.add_argument("--labels", required=True, help="labels folder (samples/ and contacts/)")
+    p.add_argument("--out", required=True, help="summary file (.md)")
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_summary)
 
     return parser
 

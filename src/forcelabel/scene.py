@@ -300,3 +300,38 @@ __all__ = [
     "write_scene",
     "write_scene_failure",
 ]
+
+
+def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict) -> None:
+    """Edge of the stage: write the scene folder of ``sample`` (a manifest Sample).
+
+    A failure record in either hull file is passed on as the scene folder's failure
+    record; a scene MuJoCo will not compile is recorded as a failure of this stage.
+    A left hand's hulls are already mirrored (decompose_hand); its object is
+    mirrored here, hulls and pose (METHOD.md 1).
+    """
+    import logging
+
+    from forcelabel.decompose import load_hulls
+    from forcelabel.meshes import mirror_pose
+
+    log = logging.getLogger(__name__)
+    hand = load_hulls(hand_hulls_path)
+    obj = load_hulls(object_hulls_path)
+    for loaded in (hand, obj):
+        if isinstance(loaded, Failure):
+            write_scene_failure(out_dir, loaded)
+            return
+    hand_hulls, part_ids = hand
+    object_hulls, _ = obj
+    position, quaternion = sample.position, sample.quaternion
+    if sample.side == "left":
+        from forcelabel.decompose import mirror_hulls
+
+        object_hulls = mirror_hulls(object_hulls)
+        position, quaternion = mirror_pose(position, quaternion)
+    try:
+        write_scene(out_dir, hand_hulls, part_ids, object_hulls, position, quaternion, config, sample.sample_id)
+    except StageFailure as err:
+        log.error("sample %s: %s", sample.sample_id, err.reason)
+        write_scene_failure(out_dir, Failure(err.stage, err.reason))

@@ -188,3 +188,26 @@ def parquet_bytes(table: pa.Table) -> bytes:
 def write_table(path: str | Path, table: pa.Table) -> None:
     """Write ``table`` to ``path`` as Parquet, atomically."""
     write_bytes_atomic(path, parquet_bytes(table))
+
+
+def run_shard(manifest, label_paths, samples_out, contacts_out, config: dict) -> None:
+    """Edge of the stage: gather the label files of one shard's samples into Parquet.
+
+    ``label_paths`` are the per-sample label files (``labels/<sample>.npz``), in the
+    manifest order of the shard's samples.
+    """
+    from forcelabel.io import load_npz, read_failure
+    from forcelabel.prepare import read_prepared
+
+    prepared = read_prepared(manifest)
+    records, labels, failures = [], [], []
+    for path in label_paths:
+        sample_id = Path(path).name.removesuffix(".npz")
+        sample = prepared.sample(sample_id)
+        arrays = load_npz(path)
+        records.append(SampleRecord(sample.sample_id, sample.object_id, sample.side))
+        labels.append(arrays)
+        failures.append(read_failure(arrays))
+    samples_table, contacts_table = tables(records, labels, failures, config)
+    write_table(samples_out, samples_table)
+    write_table(contacts_out, contacts_table)

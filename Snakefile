@@ -1,0 +1,37 @@
+# forcelabel: label hand-object grasps with contact forces by physics simulation.
+#
+#   snakemake -j2            label the dataset of config.yaml (the demo by default)
+#   snakemake -n             show what would run
+#
+# The stages, one include each, in pipeline order; input functions in common.smk.
+
+from snakemake.utils import min_version, validate
+
+min_version("9.0")
+
+
+configfile: "config.yaml"
+
+
+validate(config, "workflow/schemas/config.schema.yaml")
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/00_dataset.smk"
+include: "workflow/rules/01_decompose.smk"
+include: "workflow/rules/02_scene.smk"
+include: "workflow/rules/03_simulate.smk"
+include: "workflow/rules/04_select.smk"
+include: "workflow/rules/05_shard.smk"
+
+
+rule all:
+    input:
+        f"{RESULTS}/summary.md",
+    default_target: True
+
+
+onsuccess:
+    summary = Path(f"{RESULTS}/summary.md")
+    if summary.exists():
+        print(summary.read_text())

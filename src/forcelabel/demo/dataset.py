@@ -1,0 +1,102 @@
+"""``forcelabel demo``: the built-in demo dataset, meshes plus manifest.
+
+``write_demo(out, config)`` writes
+
+- ``objects/<object>.ply``: the six objects in their own frames (m);
+- ``hands/<sample>.ply`` and ``hands/<sample>.labels.npy``: each grasp's hand in the
+  world frame and its part label per vertex;
+- ``manifest.tsv``: one row per grasp (README "Input format").
+
+Everything follows from ``config["demo"]`` (seed, number of grasps, squeeze range,
+standoff) and the hand's config, so the same seed gives the same bytes. One grasp
+in eight is stored as a left hand (the mirror image of a planned right grasp), so
+that the pipeline's mirroring is exercised: the objects are symmetric under
+y -> -y, so a left sample uses the same object file, turned by half a turn about z.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from forcelabel.demo.grasps import GraspPlanner, kinds, plan_grasp
+from forcelabel.demo.objects import demo_objects
+from forcelabel.hand import make_hand
+from forcelabel.io import write_bytes_atomic, write_text_atomic
+
+_LEFT_EVERY = 8
+_HEADER = ("sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
+           "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz")
+
+
+def _ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    return trimesh.exchange.ply.export_ply(trimesh.Trimesh(vertices, faces, process=False), encoding="binary")
+
+
+def _mirror_left_sample(verts: np.ndarray, faces: np.ndarray, pos: np.ndarray, quat: np.ndarray):
+    """A right grasp as the left hand's mirror image: x -> -x of the whole scene.
+
+    The object (symmetric under y -> -y) keeps its own mesh; its mirrored placement
+    is the rotation M R M Rz(pi) at position M p, M = diag(-1, 1, 1).
+    """
+    from forcelabel.meshes import mirror_left, mirror_pose
+
+    mverts, mfaces = mirror_left(verts, faces)
+    mpos, mquat = mirror_pose(pos, quat)
+    half_turn = np.array([0.0, 0.0, 0.0, 1.0])  # Rz(pi), w-first
+    w1, x1, y1, z1 = mquat
+    w2, x2, y2, z2 = half_turn
+    q = np.array([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ])
+    return mverts, mfaces, mpos, q
+
+
+def write_demo(out: str | Path, config: dict) -> Path:
+    """Write the demo dataset into ``out``; return the manifest's path."""
+    out = Path(out)
+    demo = config["demo"]
+    rng = np.random.default_rng(demo["seed"])
+    hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
+    objects = demo_objects()
+    for obj in objects:
+        write_bytes_atomic(out / "objects" / f"{obj.object_id}.ply", _ply(obj.mesh.vertices, obj.mesh.faces))
+
+    n = demo["n_grasps"]
+    kind_of = kinds(n, rng)
+    rows = ["\t".join(_HEADER)]
+    for k in range(n):
+        obj = objects[k % len(objects)]
+        yaw = rng.uniform(0.0, 2.0 * math.pi)
+        pos = np.round(rng.uniform(-0.05, 0.05, size=3) * np.array([1.0, 1.0, 0.0]), 6)
+        quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+        planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
+        squeeze = rng.uniform(*demo["squeeze_m"])
+        grasp = plan_grasp(planner, rng, kind_of[k], squeeze, demo["standoff_m"], pos, quat)
+        verts, faces = grasp.vertices, hand.faces
+        side = "right"
+        if k % _LEFT_EVERY == _LEFT_EVERY - 1:
+            verts, faces, pos, quat = _mirror_left_sample(verts, faces, pos, quat)
+            side = "left"
+        sample_id = f"demo_{k:03d}_{obj.object_id}_{grasp.kind}"
+        write_bytes_atomic(out / "hands" / f"{sample_id}.ply", _ply(verts, faces))
+        with_labels = out / "hands" / f"{sample_id}.labels.npy"
+        import io
+
+        buf = io.BytesIO()
+        np.save(buf, hand.part_labels.astype(np.int64))
+        write_bytes_atomic(with_labels, buf.getvalue())
+        rows.append("\t".join([
+            sample_id, f"hands/{sample_id}.ply", f"hands/{sample_id}.labels.npy", side,
+            obj.object_id, f"objects/{obj.object_id}.ply",
+            *(repr(float(v)) for v in pos), *(repr(float(v)) for v in quat),
+        ]))
+    manifest = out / "manifest.tsv"
+    write_text_atomic(manifest, "\n".join(rows) + "\n")
+    return manifest

@@ -1,0 +1,99 @@
+"""Stage 0: the prepared manifest, from which the workflow builds its jobs.
+
+The user's manifest (or the demo's) is read and schema-checked, its paths made
+absolute, and every object mesh keyed by its content (:func:`forcelabel.meshes.
+object_key`), so that each distinct object is decomposed once whatever its file
+name or number of samples. The result is ``results/manifest.parquet``.
+
+A table problem (a missing column, a duplicate sample id, a bad quaternion) stops
+the run here with every problem listed, before any job starts; a problem with a
+file (a missing or corrupt mesh) is left to the stage that reads it, which records
+the sample as failed and lets the others go on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from forcelabel.io import write_bytes_atomic
+from forcelabel.manifest import COLUMNS, PATH_COLUMNS, Sample, read_manifest
+from forcelabel.meshes import object_key
+
+KEY_COLUMN = "object_key"
+
+
+def content_key(path: Path) -> str:
+    """The object key of a mesh file; a missing file gets a key of its path."""
+    try:
+        return object_key(path)
+    except OSError:
+        return "missing-" + hashlib.sha256(str(path).encode()).hexdigest()[:16]
+
+
+def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
+    """Write the prepared manifest (Parquet) of ``manifest`` to ``out``."""
+    samples = read_manifest(manifest)
+    keys: dict[Path, str] = {}
+    columns: dict[str, list] = {name: [] for name in COLUMNS}
+    columns[KEY_COLUMN] = []
+    for sample in samples:
+        for name in COLUMNS:
+            value = getattr(sample, name)
+            columns[name].append(str(value) if name in PATH_COLUMNS else value)
+        if sample.object_mesh not in keys:
+            keys[sample.object_mesh] = content_key(sample.object_mesh)
+        columns[KEY_COLUMN].append(keys[sample.object_mesh])
+    import io
+
+    buf = io.BytesIO()
+    pq.write_table(pa.table(columns), buf)
+    write_bytes_atomic(out, buf.getvalue())
+
+
+@dataclass
+class Prepared:
+    """The prepared manifest: samples in manifest order and their object keys."""
+
+    samples: list[Sample]
+    keys: list[str]
+
+    def __post_init__(self) -> None:
+        self._index = {s.sample_id: k for k, s in enumerate(self.samples)}
+
+    def sample(self, sample_id: str) -> Sample:
+        """The sample of id ``sample_id``."""
+        return self.samples[self._index[sample_id]]
+
+    def key(self, sample_id: str) -> str:
+        """The object key of sample ``sample_id``."""
+        return self.keys[self._index[sample_id]]
+
+    def mesh_of_key(self) -> dict[str, Path]:
+        """Object key -> the first mesh file of that content."""
+        out: dict[str, Path] = {}
+        for sample, key in zip(self.samples, self.keys):
+            out.setdefault(key, sample.object_mesh)
+        return out
+
+    def shards(self, samples_per_shard: int) -> list[list[str]]:
+        """The sample ids of each shard: consecutive runs of the manifest order."""
+        ids = [s.sample_id for s in self.samples]
+        return [ids[k : k + samples_per_shard] for k in range(0, len(ids), samples_per_shard)]
+
+
+def read_prepared(path: str | Path) -> Prepared:
+    """Read a prepared manifest written by :func:`prepare_manifest`."""
+    table = pq.read_table(path).to_pydict()
+    n = len(table[KEY_COLUMN])
+    samples = []
+    for k in range(n):
+        values = {name: table[name][k] for name in COLUMNS}
+        for name in PATH_COLUMNS:
+            values[name] = Path(values[name])
+        samples.append(Sample(**values))
+    return Prepared(samples, list(table[KEY_COLUMN]))

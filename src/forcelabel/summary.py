@@ -1,0 +1,46 @@
+"""The end of a run: what was labelled, what failed and why, and where it all is."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pyarrow.dataset as ds
+
+from forcelabel.io import write_text_atomic
+
+
+def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str) -> str:
+    """A Markdown summary of the samples table (as a dict of columns)."""
+    status = samples["status"]
+    n = len(status)
+    labelled = [k for k, s in enumerate(status) if s == "labelled"]
+    failed = [k for k, s in enumerate(status) if s != "labelled"]
+    lines = ["# forcelabel run summary", ""]
+    lines.append(f"- samples: {n}; labelled {len(labelled)}, failed {len(failed)}")
+    if labelled:
+        stable = sum(bool(samples["stable"][k]) for k in labelled)
+        disp = np.array([samples["displacement_norm"][k] for k in labelled])
+        lines.append(f"- stable: {stable} of {len(labelled)} labelled ({100.0 * stable / len(labelled):.1f} %)")
+        lines.append(f"- median final displacement: {100.0 * float(np.median(disp)):.2f} cm")
+        lines.append(f"- contact labels: {contacts_rows}")
+    if failed:
+        reasons = Counter((samples["failed_stage"][k], samples["failed_reason"][k]) for k in failed)
+        lines.append("- failures by stage and reason:")
+        for (stage, reason), count in sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0])):
+            lines.append(f"  - {count} x {stage}: {reason}")
+        lines.append("- failed samples: " + ", ".join(samples["sample_id"][k] for k in failed))
+        lines.append("- after fixing a cause: `forcelabel retry && snakemake -j2` retries them alone")
+    lines.append(f"- labels: {labels_dir}/samples/ and {labels_dir}/contacts/ (Parquet datasets)")
+    return "\n".join(lines) + "\n"
+
+
+def run_summary(labels_dir, out, config: dict) -> str:
+    """Edge: summarise ``labels_dir``'s shards into ``out``; return the text."""
+    labels_dir = Path(labels_dir)
+    samples = ds.dataset(labels_dir / "samples", format="parquet").to_table().to_pydict()
+    contacts = ds.dataset(labels_dir / "contacts", format="parquet").count_rows()
+    text = summarise(samples, contacts, str(labels_dir))
+    write_text_atomic(out, text)
+    return text

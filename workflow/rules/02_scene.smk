@@ -1,0 +1,22 @@
+# Stage 2: one MJCF scene per sample, built with MjSpec; kept by default so that
+#   python -m mujoco.viewer --mjcf=results/scenes/<sample>/scene.xml
+# shows any sample.
+
+
+rule scene:
+    input:
+        manifest=rules.prepare_manifest.output.manifest,
+        hand=f"{WORK}/hand_hulls/{{sample}}.npz",
+        object=object_hulls,
+    output:
+        scene=keep(directory(f"{RESULTS}/scenes/{{sample}}"), "keep_scenes"),
+    params:
+        config=stage_config("world", "scene", "decompose"),
+    log:
+        f"{RESULTS}/logs/scene/{{sample}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/scene/{{sample}}.tsv"
+    shell:
+        "forcelabel scene --manifest {input.manifest} --sample {wildcards.sample}"
+        " --hand-hulls {input.hand} --object-hulls {input.object} --out {output.scene}"
+        " --config-json {params.config:q} > {log} 2>&1"

@@ -1,0 +1,65 @@
+# Shared settings and input functions of the forcelabel workflow.
+
+import json
+from pathlib import Path
+
+from forcelabel.prepare import read_prepared
+
+RESULTS = config["results"]
+WORK = f"{RESULTS}/work"
+
+
+wildcard_constraints:
+    sample=r"[A-Za-z0-9_.-]+",
+    key=r"[A-Za-z0-9-]+",
+    shard=r"\d{5}",
+
+
+def stage_config(*sections):
+    """The config sections a stage reads, as JSON: its params, so that changing a
+    section reruns exactly the stages that read it."""
+    return json.dumps({s: config[s] for s in sections}, sort_keys=True)
+
+
+def object_config():
+    """CoACD's settings that change its hulls (not its time limit or cache folder)."""
+    obj = {k: v for k, v in config["decompose"]["object"].items() if k not in ("timeout_s", "cache")}
+    return json.dumps({"decompose": {"object": obj}}, sort_keys=True)
+
+
+def manifest_source():
+    """The user's manifest, or the demo's (built by rule demo)."""
+    if config["dataset"] == "demo":
+        return f"{RESULTS}/demo/manifest.tsv"
+    return config["dataset"]
+
+
+def prepared():
+    """The prepared manifest; waits for checkpoint prepare_manifest."""
+    return read_prepared(checkpoints.prepare_manifest.get().output.manifest)
+
+
+def object_mesh(wildcards):
+    return str(prepared().mesh_of_key()[wildcards.key])
+
+
+def object_hulls(wildcards):
+    return f"{WORK}/object_hulls/{prepared().key(wildcards.sample)}.npz"
+
+
+def shard_labels(wildcards):
+    ids = prepared().shards(config["shard"]["samples_per_shard"])[int(wildcards.shard)]
+    return [f"{WORK}/labels/{s}.npz" for s in ids]
+
+
+def all_shards(wildcards):
+    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
+    return {
+        "samples": [f"{RESULTS}/labels/samples/part-{k:05d}.parquet" for k in range(n)],
+        "contacts": [f"{RESULTS}/labels/contacts/part-{k:05d}.parquet" for k in range(n)],
+    }
+
+
+def keep(path, flag):
+    """``path`` as a temp() output unless config shard.<flag> keeps it."""
+    return path if config["shard"][flag] else temp(path)
