@@ -1,0 +1,48 @@
+"""The hand models: the built-in procedural hand and the user's own MANO.
+
+:func:`make_hand` picks one from ``config["hand"]["model"]``. Both offer the same
+interface (:class:`~forcelabel.hand.kinematics.HandModel`): ``pose(global_orient,
+hand_pose, transl) -> PosedHand`` in numpy float64 and a differentiable
+``forward_torch``. Poses use MANO's layout: 3 global axis-angle + 15 x 3 joint axis-angle
+(rad) + 3 translation (m). Parts follow MANO's joint order (:mod:`.parts`).
+"""
+
+from __future__ import annotations
+
+from forcelabel.hand.kinematics import HandModel
+from forcelabel.hand.parts import N_PARTS, PARENTS, PART_NAMES, PosedHand, children, descendants
+from forcelabel.hand.procedural import ProceduralHand
+
+
+def make_hand(config: dict) -> HandModel:
+    """The hand model the config asks for.
+
+    ``config["hand"]["model"]`` is ``"procedural"`` (the built-in hand, from
+    ``hand.procedural``) or ``"mano"`` (the user's own model files at
+    ``hand.mano_path``: a ``MANO_RIGHT.pkl`` or a folder holding it).
+    """
+    hand_cfg = config["hand"]
+    model = hand_cfg.get("model", "procedural")
+    if model == "procedural":
+        return ProceduralHand(config)
+    if model == "mano":
+        from forcelabel.hand.mano import load_mano
+
+        path = hand_cfg.get("mano_path")
+        if not path:
+            raise ValueError("hand.model is 'mano' but hand.mano_path is not set")
+        return load_mano(path)
+    raise ValueError(f"hand.model: unknown model {model!r} (procedural | mano)")
+
+
+__all__ = [
+    "N_PARTS",
+    "PARENTS",
+    "PART_NAMES",
+    "HandModel",
+    "PosedHand",
+    "ProceduralHand",
+    "children",
+    "descendants",
+    "make_hand",
+]
