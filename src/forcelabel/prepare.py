@@ -35,21 +35,27 @@ def content_key(path: Path) -> str:
         return "missing-" + hashlib.sha256(str(path).encode()).hexdigest()[:16]
 
 
-def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
-    """Write the prepared manifest (Parquet) of ``manifest`` to ``out``."""
+def prepare(manifest: str | Path) -> "Prepared":
+    """Read ``manifest`` and key each object mesh by its content (each file once)."""
     samples = read_manifest(manifest)
     keys: dict[Path, str] = {}
-    columns: dict[str, list] = {name: [] for name in COLUMNS}
-    columns[KEY_COLUMN] = []
     for sample in samples:
+        if sample.object_mesh not in keys:
+            keys[sample.object_mesh] = content_key(sample.object_mesh)
+    return Prepared(samples, [keys[s.object_mesh] for s in samples])
+
+
+def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
+    """Write the prepared manifest (Parquet) of ``manifest`` to ``out``."""
+    import io
+
+    prep = prepare(manifest)
+    columns: dict[str, list] = {name: [] for name in COLUMNS}
+    for sample in prep.samples:
         for name in COLUMNS:
             value = getattr(sample, name)
             columns[name].append(str(value) if name in PATH_COLUMNS else value)
-        if sample.object_mesh not in keys:
-            keys[sample.object_mesh] = content_key(sample.object_mesh)
-        columns[KEY_COLUMN].append(keys[sample.object_mesh])
-    import io
-
+    columns[KEY_COLUMN] = prep.keys
     buf = io.BytesIO()
     pq.write_table(pa.table(columns), buf)
     write_bytes_atomic(out, buf.getvalue())

@@ -1,9 +1,10 @@
 # Shared settings and input functions of the forcelabel workflow.
 
+import functools
 import json
 from pathlib import Path
 
-from forcelabel.prepare import read_prepared
+from forcelabel.prepare import prepare, read_prepared
 
 RESULTS = config["results"]
 WORK = f"{RESULTS}/work"
@@ -34,9 +35,18 @@ def manifest_source():
     return config["dataset"]
 
 
+@functools.cache
+def _prepared_at_parse_time():
+    return prepare(config["dataset"])
+
+
 def prepared():
-    """The prepared manifest; waits for checkpoint prepare_manifest."""
-    return read_prepared(checkpoints.prepare_manifest.get().output.manifest)
+    """The prepared manifest. A user's manifest is read when the workflow is parsed
+    (so that a dry-run shows every job); the demo's exists only after rule demo, so
+    its jobs wait for checkpoint prepare_manifest."""
+    if config["dataset"] == "demo":
+        return read_prepared(checkpoints.prepare_manifest.get().output.manifest)
+    return _prepared_at_parse_time()
 
 
 def object_mesh(wildcards):
