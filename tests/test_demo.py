@@ -1,0 +1,96 @@
+"""The built-in demo dataset: deterministic, valid, physically sane grasps."""
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from forcelabel.config import default_config
+from forcelabel.demo.dataset import write_demo
+from forcelabel.manifest import read_manifest, validate_manifest
+from forcelabel.meshes import transform
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    config = default_config()
+    out = tmp_path_factory.mktemp("demo")
+    return config, write_demo(out, config)
+
+
+def _digest(folder: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def test_demo_is_byte_identical_for_the_same_seed(tmp_path):
+    for name in ("a", "b"):
+        subprocess.run(
+            [sys.executable, "-m", "forcelabel.cli", "demo", "--out", str(tmp_path / name),
+             "--seed", "3", "--n-grasps", "6"],
+            check=True, capture_output=True,
+        )
+    assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
+    other = tmp_path / "c"
+    subprocess.run(
+        [sys.executable, "-m", "forcelabel.cli", "demo", "--out", str(other), "--seed", "4", "--n-grasps", "6"],
+        check=True, capture_output=True,
+    )
+    assert _digest(other) != _digest(tmp_path / "a")
+
+
+def test_demo_manifest_is_valid_and_mixed(demo):
+    config, manifest = demo
+    assert validate_manifest(manifest, config) == []
+    samples = read_manifest(manifest)
+    assert len(samples) == config["demo"]["n_grasps"] >= 40
+    objects = {s.object_id for s in samples}
+    assert objects == {"mug", "bottle", "can", "box", "ball", "bowl"}
+    kinds = {s.sample_id.rsplit("_", 1)[1] for s in samples}
+    assert kinds == {"power", "precision", "weak"}
+    assert {s.side for s in samples} == {"right", "left"}
+
+
+def test_demo_objects_are_household_sized_and_watertight(demo):
+    _, manifest = demo
+    for path in sorted((manifest.parent / "objects").glob("*.ply")):
+        mesh = trimesh.load(path, force="mesh")
+        assert mesh.is_watertight, path.name
+        assert 0.04 <= mesh.extents.max() <= 0.20 + 1e-6, (path.name, mesh.extents)  # float32 PLY
+
+
+def test_no_demo_grasp_penetrates_deeper_than_squeeze_plus_1_mm(demo):
+    config, manifest = demo
+    limit = config["demo"]["squeeze_m"][1] + 0.001
+    meshes = {}
+    deepest = 0.0
+    touching = 0
+    for s in read_manifest(manifest):
+        if s.object_mesh not in meshes:
+            meshes[s.object_mesh] = trimesh.load(s.object_mesh, force="mesh")
+        obj = meshes[s.object_mesh]
+        placed = obj.copy()
+        placed.vertices = transform(obj.vertices, s.position, s.quaternion)
+        hand = trimesh.load(s.hand_mesh, force="mesh")
+        depth = trimesh.proximity.signed_distance(placed, hand.vertices)  # > 0 inside
+        deepest = max(deepest, float(depth.max()))
+        touching += bool((depth > -0.003).any())
+    assert deepest <= limit
+    # a grasp planner's grasps touch their objects (within MuJoCo's 3 mm margin)
+    assert touching >= 0.7 * len(read_manifest(manifest))
+
+
+def test_hand_labels_match_hand_meshes(demo):
+    _, manifest = demo
+    for s in read_manifest(manifest)[:5]:
+        labels = np.load(s.hand_labels)
+        hand = trimesh.load(s.hand_mesh, force="mesh", process=False)
+        assert len(labels) == len(hand.vertices)
+        assert set(np.unique(labels)) == set(range(16))

@@ -1,0 +1,156 @@
+"""Physics of the labelling stages, on real MuJoCo: values the method fixes."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+
+from forcelabel.decompose import hand_part_hulls
+from forcelabel.hand import make_hand
+from forcelabel.scene import build_spec, index_scene, n_steps
+from forcelabel.select import accelerations, contact_labels, label_frame, sample_weight
+from forcelabel.sweep import (
+    coarse_candidates,
+    fine_candidates,
+    fine_range,
+    run_sweep,
+    simulate,
+)
+
+IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def _hand_hulls(config, global_orient=np.zeros(3)):
+    hand = make_hand(config)
+    posed = hand.pose(global_orient=global_orient)
+    hulls, problems = hand_part_hulls(
+        posed.vertices, posed.part_labels, 16, config["decompose"]["hand"]["min_part_vertices"]
+    )
+    assert not problems
+    return hulls, list(range(16)), posed
+
+
+def _box(extents):
+    box = trimesh.creation.box(extents=extents)
+    return [(np.asarray(box.vertices), np.asarray(box.faces))]
+
+
+def test_free_fall_with_damping_falls_3_61_m(config):
+    """A 1 kg object, free-joint damping 1, untouched by the hand: x(1 s) = 9.81/e m."""
+    hulls, parts, _ = _hand_hulls(config)
+    spec = build_spec(hulls, parts, _box([0.05, 0.05, 0.05]), np.array([0.0, 0.5, 0.3]), IDENTITY, config)
+    model = spec.compile()
+    index = index_scene(model)
+    assert model.body_mass[index.object_body] == pytest.approx(config["decompose"]["object_mass_kg"], rel=1e-9)
+    rollout = simulate(model, index, np.array([1.0]), n_steps(config))
+    fall = np.linalg.norm(rollout.com[0, -1] - rollout.com[0, 0])
+    g, m, b, t = 9.81, 1.0, config["scene"]["free_joint_damping"], config["scene"]["duration_s"]
+    expected = g * (m / b) * (t - (m / b) * (1 - math.exp(-b * t / m)))
+    assert expected == pytest.approx(3.61, abs=0.005)
+    assert fall == pytest.approx(expected, rel=0.02)
+    # straight down, no spin: the body frame sits at the centre of mass
+    assert np.abs(rollout.com[0, -1, :2] - rollout.com[0, 0, :2]).max() < 1e-9
+
+
+def test_object_resting_in_palm_up_hand_is_stable_and_balances_gravity(config):
+    """Palm up, a box lies on it: stable, and the contact forces carry m g."""
+    hulls, parts, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    palm = posed.vertices[posed.part_labels == 0]
+    top = palm[:, 2].max()
+    centre = np.array([palm[:, 0].mean(), palm[:, 1].mean()])
+    height = 0.03
+    pos = np.array([centre[0], centre[1], top + height / 2 - 0.0005])
+    spec = build_spec(hulls, parts, _box([0.05, 0.05, height]), pos, IDENTITY, config)
+    model = spec.compile()
+    index = index_scene(model)
+    result = run_sweep(model, index, config, nthread=2)
+    assert not result.unstable_reason
+    displacement = np.linalg.norm(result.com[-1] - result.com[0])
+    assert displacement < config["label"]["d_th_m"]
+    frame = label_frame(result.com, config["label"]["d_th_m"])
+    labels = contact_labels(model, index, result.dampratio, result.state[frame])
+    assert len(labels) > 0
+    mg = config["decompose"]["object_mass_kg"] * -config["world"]["gravity_m_s2"][2]
+    assert labels.force_world[:, 2].sum() == pytest.approx(mg, rel=0.05)
+    # normal forces push into the object; the palm carries it
+    assert (labels.force_local[:, 0] >= 0).all()
+    assert set(labels.part.tolist()) <= set(range(16)) and 0 in labels.part
+    np.testing.assert_allclose(
+        labels.force_world, np.einsum("jki,jk->ji", labels.frame, labels.force_local)
+    )
+    # frames are rotations, normals point up into the box from the palm
+    np.testing.assert_allclose(np.linalg.det(labels.frame), 1.0, atol=1e-9)
+    assert (labels.frame[labels.part == 0, 0, 2] > 0.9).all()
+    assert (labels.frame[:, 0, 2] > 0).all()
+
+
+def test_coarse_candidates_are_eq_3():
+    n, lo, hi = 25, -3.0, 3.0
+    r = coarse_candidates(n, lo, hi)
+    expected = [math.exp((n - i) / (n - 1) * lo + (i - 1) / (n - 1) * hi) for i in range(1, n + 1)]
+    assert r.tolist() == expected
+    assert r[0] == math.exp(-3.0) and r[-1] == math.exp(3.0)
+    assert r[12] == 1.0  # the middle of a symmetric log range
+    np.testing.assert_allclose(np.diff(np.log(r)), 6.0 / 24.0)
+
+
+@pytest.mark.parametrize("i0", [0, 1, 12, 23, 24])
+def test_fine_candidates_are_eqs_4_to_6(i0):
+    coarse = coarse_candidates(25, -3.0, 3.0)
+    r_min, r_max = fine_range(coarse, i0, 0.1, 1.2)
+    assert r_min == (coarse[i0 - 1] if i0 >= 1 else 0.1 * coarse[i0])
+    assert r_max == (coarse[i0 + 1] if i0 <= 23 else 1.2 * coarse[i0])
+    fine = fine_candidates(20, r_min, r_max)
+    expected = [(20 - i) / 19 * r_min + (i - 1) / 19 * r_max for i in range(1, 21)]
+    assert fine.tolist() == expected
+    assert fine[0] == r_min and fine[-1] == pytest.approx(r_max, rel=1e-15)
+
+
+def test_label_frame_is_least_acceleration_under_d_th():
+    """A trajectory built from chosen accelerations: the calmest frame overall lies
+    past d_th, so the calmest frame under d_th must win."""
+    rng = np.random.default_rng(0)
+    n_acc = 99
+    acc_set = rng.uniform(2e-5, 4e-5, n_acc)
+    acc_set[40] = 1.1e-5  # the calmest frame under d_th
+    acc_set[90] = 1e-6  # calmer still, but displaced past d_th
+    z = np.zeros(n_acc + 2)
+    for i in range(n_acc):
+        z[i + 2] = 2 * z[i + 1] - z[i] - acc_set[i]
+    com = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
+    acc = accelerations(com)
+    np.testing.assert_allclose(acc, acc_set, rtol=1e-6)
+    d_th = 0.05
+    displacement = np.abs(z)
+    assert displacement[40] < d_th < displacement[90]
+    assert label_frame(com, d_th) == 40
+    assert label_frame(com, 10.0) == 90  # with no threshold in the way
+
+
+def test_sample_weight():
+    assert sample_weight(0.0, 0.05) == 1.0
+    assert sample_weight(0.01, 0.05) == 1.0
+    assert sample_weight(3.61, 0.05) == pytest.approx(0.05 / 3.61)
+
+
+def test_batch_equals_plain_mj_step_loop(config):
+    """The parallel sweep gives the same trajectory, bit for bit, as a mj_step loop."""
+    hulls, parts, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    palm = posed.vertices[posed.part_labels == 0]
+    pos = np.array([palm[:, 0].mean(), 0.0, palm[:, 2].max() + 0.015 - 0.0005])
+    model = build_spec(hulls, parts, _box([0.04, 0.05, 0.03]), pos, IDENTITY, config).compile()
+    index = index_scene(model)
+    r = np.array([0.3, 1.0, 4.0])
+    nstep = 200
+    rollouts = simulate(model, index, r, nstep, nthread=2)
+    for k, dampratio in enumerate(r):
+        model.geom_solref[index.hand_geoms, 1] = dampratio
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        qpos = [data.qpos.copy()]
+        for _ in range(nstep):
+            mujoco.mj_step(model, data)
+            qpos.append(data.qpos.copy())
+        np.testing.assert_array_equal(np.array(qpos)[:, :3], rollouts.com[k] - model.body_ipos[index.object_body])
