@@ -68,6 +68,21 @@ def hull_volumes(hulls: Sequence[Hull]) -> np.ndarray:
     return np.array([abs(trimesh.Trimesh(v, f, process=False).volume) for v, f in hulls])
 
 
+def hand_geom_names(part_ids: Sequence[int]) -> list[str]:
+    """Geom (and mesh) names of the hand's hulls: ``hand_<PartName>``, ``_1``... for more."""
+    names, seen = [], {}
+    for part in part_ids:
+        k = seen.get(part, 0)
+        seen[part] = k + 1
+        names.append(f"{HAND_GEOM_PREFIX}{PART_NAMES[part]}" + (f"_{k}" if k else ""))
+    return names
+
+
+def object_geom_names(n_hulls: int) -> list[str]:
+    """Geom (and mesh) names of the object's hulls: ``object_hull_000``..."""
+    return [f"{OBJECT_GEOM_PREFIX}{k:03d}" for k in range(n_hulls)]
+
+
 def _set_contact(geom: mujoco.MjsGeom, scene_cfg: dict) -> None:
     geom.solimp = list(scene_cfg["solimp"])
     geom.margin = scene_cfg["margin_m"]
@@ -116,11 +131,7 @@ def build_spec(
         else:
             mesh.file = mesh_files[mesh_name]
 
-    seen: dict[int, int] = {}
-    for (verts, faces), part in zip(hand_hulls, hand_part_ids, strict=True):
-        k = seen.get(part, 0)
-        seen[part] = k + 1
-        geom_name = f"{HAND_GEOM_PREFIX}{PART_NAMES[part]}" + (f"_{k}" if k else "")
+    for (verts, faces), geom_name in zip(hand_hulls, hand_geom_names(hand_part_ids), strict=True):
         add_mesh(geom_name, verts, faces)
         geom = spec.worldbody.add_geom(
             name=geom_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=geom_name
@@ -142,8 +153,7 @@ def build_spec(
     joint.damping = [scene_cfg["free_joint_damping"], 0.0, 0.0]
     volumes = hull_volumes(object_hulls)
     mass = config["decompose"]["object_mass_kg"]
-    for k, (verts, faces) in enumerate(object_hulls):
-        geom_name = f"{OBJECT_GEOM_PREFIX}{k:03d}"
+    for k, ((verts, faces), geom_name) in enumerate(zip(object_hulls, object_geom_names(len(object_hulls)))):
         add_mesh(geom_name, np.asarray(verts) - com, faces)
         geom = body.add_geom(
             name=geom_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=geom_name
@@ -185,19 +195,12 @@ def write_scene(
     try:
         com = object_com(object_hulls)
         mesh_files: dict[str, str] = {}
-        seen: dict[int, int] = {}
-        for (verts, faces), part in zip(hand_hulls, hand_part_ids, strict=True):
-            k = seen.get(part, 0)
-            seen[part] = k + 1
-            geom_name = f"{HAND_GEOM_PREFIX}{PART_NAMES[part]}" + (f"_{k}" if k else "")
+        hand_names = hand_geom_names(hand_part_ids)
+        object_names = object_geom_names(len(object_hulls))
+        centred = [(np.asarray(v) - com, f) for v, f in object_hulls]
+        for (verts, faces), geom_name in zip([*hand_hulls, *centred], [*hand_names, *object_names], strict=True):
             mesh_files[geom_name] = f"{geom_name}.stl"
             (tmp / "meshes" / mesh_files[geom_name]).write_bytes(_mesh_bytes(verts, faces))
-        for k, (verts, faces) in enumerate(object_hulls):
-            geom_name = f"{OBJECT_GEOM_PREFIX}{k:03d}"
-            mesh_files[geom_name] = f"{geom_name}.stl"
-            (tmp / "meshes" / mesh_files[geom_name]).write_bytes(
-                _mesh_bytes(np.asarray(verts) - com, faces)
-            )
         spec = build_spec(
             hand_hulls, hand_part_ids, object_hulls, position, quaternion, config, name, mesh_files
         )
