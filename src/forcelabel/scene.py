@@ -33,7 +33,6 @@ from typing import Sequence
 
 import mujoco
 import numpy as np
-import trimesh
 
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.io import Failure, StageFailure, write_json_atomic
@@ -52,6 +51,8 @@ FAILURE_FILE = "failure.json"
 
 def object_com(hulls: Sequence[Hull]) -> np.ndarray:
     """Centre of mass (3,) m of hulls of one uniform density, in their own frame."""
+    import trimesh
+
     volumes, centres = [], []
     for verts, faces in hulls:
         mesh = trimesh.Trimesh(verts, faces, process=False)
@@ -65,6 +66,8 @@ def object_com(hulls: Sequence[Hull]) -> np.ndarray:
 
 def hull_volumes(hulls: Sequence[Hull]) -> np.ndarray:
     """Volume (n,) m^3 of each hull."""
+    import trimesh
+
     return np.array([abs(trimesh.Trimesh(v, f, process=False).volume) for v, f in hulls])
 
 
@@ -167,6 +170,8 @@ def build_spec(
 
 
 def _mesh_bytes(verts: np.ndarray, faces: np.ndarray) -> bytes:
+    import trimesh
+
     mesh = trimesh.Trimesh(verts, faces, process=False)
     return trimesh.exchange.stl.export_stl(mesh)
 

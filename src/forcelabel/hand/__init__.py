@@ -9,12 +9,30 @@ hand_pose, transl) -> PosedHand`` in numpy float64 and a differentiable
 
 from __future__ import annotations
 
-from forcelabel.hand.kinematics import HandModel
+from typing import TYPE_CHECKING
+
 from forcelabel.hand.parts import N_PARTS, PARENTS, PART_NAMES, PosedHand, children, descendants
-from forcelabel.hand.procedural import ProceduralHand
+
+if TYPE_CHECKING:
+    from forcelabel.hand.kinematics import HandModel
+    from forcelabel.hand.procedural import ProceduralHand
 
 
-def make_hand(config: dict) -> HandModel:
+def __getattr__(name: str):
+    # the models need torch, which costs seconds to import: the labelling stages only
+    # need the part names, so the models load on first use
+    if name == "HandModel":
+        from forcelabel.hand.kinematics import HandModel
+
+        return HandModel
+    if name == "ProceduralHand":
+        from forcelabel.hand.procedural import ProceduralHand
+
+        return ProceduralHand
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def make_hand(config: dict) -> "HandModel":
     """The hand model the config asks for.
 
     ``config["hand"]["model"]`` is ``"procedural"`` (the built-in hand, from
@@ -24,6 +42,8 @@ def make_hand(config: dict) -> HandModel:
     hand_cfg = config["hand"]
     model = hand_cfg.get("model", "procedural")
     if model == "procedural":
+        from forcelabel.hand.procedural import ProceduralHand
+
         return ProceduralHand(config)
     if model == "mano":
         from forcelabel.hand.mano import load_mano
