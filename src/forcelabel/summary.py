@@ -31,7 +31,11 @@ def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str) -> 
         for (stage, reason), count in sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0])):
             lines.append(f"  - {count} x {stage}: {reason}")
         lines.append("- failed samples: " + ", ".join(samples["sample_id"][k] for k in failed))
-        lines.append("- after fixing a cause: `forcelabel retry && snakemake -j2` retries them alone")
+        results = Path(labels_dir).parent
+        lines.append(
+            f"- after fixing a cause: `forcelabel retry --results {results} && snakemake -j2`"
+            " (with this run's snakemake options) retries them alone"
+        )
     lines.append(f"- labels: {labels_dir}/samples/ and {labels_dir}/contacts/ (Parquet datasets)")
     return "\n".join(lines) + "\n"
 

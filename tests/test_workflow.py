@@ -1,0 +1,498 @@
+"""The workflow end to end on CI's dataset (.test/two-meshes): real Snakemake in a
+subprocess, real CoACD, MuJoCo and Parquet, no mocks.
+
+Every run is a *project*: a folder with its own config (the two-meshes config with
+its results and cache moved there), results, CoACD cache and Snakemake working
+directory (``-d``, so ``.snakemake/`` with its locks and metadata is the project's,
+not the repository's; it holds a copy of the repository's ``config.yaml``, which the
+Snakefile's ``configfile:`` reads as it does from the repository root).
+
+One uninterrupted reference run is shared by the module; the other scenarios (a
+second run, a corrupt mesh and its retry, a kill -9) must give its bytes.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[1]
+TEST_DIR = REPO / ".test" / "two-meshes"
+TEST_CONFIG = yaml.safe_load((TEST_DIR / "config.yaml").read_text())
+TEST_DATA = TEST_DIR / "data"
+MANIFEST_NAME = Path(TEST_CONFIG["dataset"]).name
+with open(TEST_DATA / MANIFEST_NAME, newline="") as fh:
+    MANIFEST = list(csv.DictReader(fh, delimiter="\t"))
+SAMPLE_IDS = [row["sample_id"] for row in MANIFEST]
+PER_SHARD = TEST_CONFIG["shard"]["samples_per_shard"]
+N_SHARDS = -(-len(SAMPLE_IDS) // PER_SHARD)
+
+#: The sample whose hand mesh is corrupted, and the shard that holds it.
+BROKEN = "box_weak"
+BROKEN_SHARD = f"{SAMPLE_IDS.index(BROKEN) // PER_SHARD:05d}"
+
+RUN_TIMEOUT_S = 600
+
+SAMPLES_COLUMNS = {  # name: unit, the documented samples table
+    "sample_id": "", "object_id": "", "side": "", "status": "", "failed_stage": "",
+    "failed_reason": "", "dampratio": "", "displacement": "m", "displacement_norm": "m",
+    "label_frame": "", "label_time": "s", "stable": "", "weight": "", "n_contacts": "",
+    "coarse_dampratios": "", "coarse_displacements": "m", "fine_dampratios": "",
+    "fine_displacements": "m",
+}
+CONTACTS_COLUMNS = {  # name: unit, the documented contacts table
+    "sample_id": "", "object_id": "", "contact_index": "", "part_id": "", "part_name": "",
+    "point_world": "m", "point_object": "m", "o_local": "", "f_local": "N",
+    "normal_force": "N", "force_world": "N", "distance": "m",
+}
+LABEL_COLUMNS = ("dampratio", "displacement", "displacement_norm", "label_frame", "label_time",
+                 "stable", "weight")
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+@dataclass
+class Project:
+    """One workflow run's folders: config, results, cache, Snakemake workdir."""
+
+    root: Path
+    config: Path
+    results: Path
+    cache: Path
+    workdir: Path
+    output: str = ""  # the first run's Snakemake output, where a fixture keeps it
+    object_logs: str = ""  # its decompose_object logs, as they were after it
+
+    def command(self, *args: str, configfiles: tuple[Path, ...] = ()) -> list[str]:
+        return [
+            sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(self.workdir),
+            "--configfile", str(self.config), *map(str, configfiles), *args,
+        ]
+
+    def snakemake(self, *args: str, configfiles: tuple[Path, ...] = ()) -> subprocess.CompletedProcess:
+        """Run Snakemake; stdout and stderr together in ``.stdout``."""
+        return subprocess.run(
+            self.command(*args, configfiles=configfiles), cwd=self.root, env=_env(),
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=RUN_TIMEOUT_S,
+        )
+
+    def run(self, *args: str) -> subprocess.CompletedProcess:
+        """A real run (``-j2``) that must succeed."""
+        proc = self.snakemake("-j2", *args)
+        assert proc.returncode == 0, f"snakemake -j2 {' '.join(args)} failed:\n{proc.stdout[-6000:]}"
+        return proc
+
+    def logs(self, stage: str) -> str:
+        return "".join(p.read_text() for p in sorted((self.results / "logs" / stage).glob("*.log")))
+
+
+def _env() -> dict[str, str]:
+    """The environment of a run: this interpreter's ``forcelabel`` first on PATH."""
+    env = dict(os.environ)
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    return env
+
+
+def make_project(root: Path, data: Path = TEST_DATA, cache: Path | None = None) -> Project:
+    """A project in ``root`` running the two-meshes config on ``data`` (a copy of
+    .test/two-meshes/data), with its own results and, unless given, its own cache."""
+    root.mkdir(parents=True, exist_ok=True)
+    cache = cache or root / "cache"
+    config = yaml.safe_load(yaml.safe_dump(TEST_CONFIG))
+    config["dataset"] = str(data / MANIFEST_NAME)
+    config["results"] = str(root / "results")
+    config.setdefault("decompose", {}).setdefault("object", {})["cache"] = str(cache)
+    (root / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    workdir = root / "wd"
+    workdir.mkdir(exist_ok=True)
+    shutil.copy(REPO / "config.yaml", workdir / "config.yaml")
+    return Project(root, root / "config.yaml", root / "results", cache, workdir)
+
+
+def job_stats(output: str) -> dict[str, int]:
+    """The first 'Job stats' table of a Snakemake output: rule -> job count."""
+    lines = output.splitlines()
+    if "Job stats:" not in lines:
+        return {}  # no job to run
+    start = lines.index("Job stats:")
+    assert lines[start + 1].split() == ["job", "count"] and set(lines[start + 2]) <= {"-", " "}
+    counts = {}
+    for line in lines[start + 3 :]:
+        m = re.fullmatch(r"(\w+)\s+(\d+)", line.strip())
+        if not m:
+            break
+        counts[m[1]] = int(m[2])
+    return counts
+
+
+def executed_jobs(output: str) -> list[tuple[str, str]]:
+    """The (rule, wildcards) of every job a Snakemake output shows being run."""
+    jobs = []
+    blocks = re.finditer(r"^(?:local)?(?:rule|checkpoint) (\w+):\n((?:    .*\n?)*)", output, re.M)
+    for m in blocks:
+        w = re.search(r"^    wildcards: (.*)$", m[2], re.M)
+        jobs.append((m[1], w[1].strip() if w else ""))
+    return jobs
+
+
+def table_bytes(results: Path) -> dict[str, bytes]:
+    """The label tables' shard files: path relative to labels/ -> bytes."""
+    labels = results / "labels"
+    return {str(p.relative_to(labels)): p.read_bytes() for p in sorted(labels.rglob("*.parquet"))}
+
+
+def read_table(results: Path, name: str):
+    return ds.dataset(results / "labels" / name, format="parquet").to_table()
+
+
+def mtimes(paths) -> dict[str, int]:
+    """Every file under ``paths`` (files or folders): path -> mtime in ns."""
+    out = {}
+    for path in paths:
+        files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+        for f in files:
+            out[str(f)] = f.stat().st_mtime_ns
+    return out
+
+
+def per_sample_outputs(results: Path, sample_id: str) -> list[Path]:
+    return [results / "work" / "labels" / f"{sample_id}.npz", results / "scenes" / sample_id]
+
+
+def summary_counts(text: str) -> dict[str, int]:
+    m = re.search(r"^- samples: (\d+); labelled (\d+), failed (\d+)$", text, re.M)
+    assert m, text
+    counts = {"samples": int(m[1]), "labelled": int(m[2]), "failed": int(m[3])}
+    if counts["labelled"]:
+        m = re.search(r"^- stable: (\d+) of (\d+) labelled", text, re.M)
+        counts["stable"] = int(m[1])
+        m = re.search(r"^- contact labels: (\d+)$", text, re.M)
+        counts["contacts"] = int(m[1])
+    return counts
+
+
+def stray_files(results: Path) -> list[str]:
+    """Half-written files a stage or Snakemake may leave: temporaries by name."""
+    return sorted(str(p) for p in results.rglob("*") if ".tmp" in p.name or p.name.endswith("~"))
+
+
+def processes_mentioning(text: str) -> list[str]:
+    """Command lines of live processes that mention ``text`` (a project's folder)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = next(l for l in (entry / "status").read_text().splitlines() if l.startswith("State:"))
+        except (OSError, StopIteration):
+            continue
+        if text in cmdline and "zombie" not in state:
+            found.append(cmdline)
+    return found
+
+
+# ---------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Project:
+    """The uninterrupted run of the two-meshes dataset, fresh cache."""
+    project = make_project(tmp_path_factory.mktemp("reference"))
+    project.output = project.run().stdout
+    return project
+
+
+@pytest.fixture(scope="module")
+def corrupt(tmp_path_factory, reference) -> Project:
+    """A copy of the dataset with BROKEN's hand mesh replaced by garbage, run into its
+    own results with the reference's CoACD cache (a second dataset, same objects)."""
+    root = tmp_path_factory.mktemp("corrupt")
+    data = root / "data"
+    shutil.copytree(TEST_DATA, data)
+    hand = data / "hands" / f"{BROKEN}.ply"
+    assert hand.is_file()
+    hand.write_bytes(np.random.default_rng(0).bytes(4096))
+    project = make_project(root, data=data, cache=reference.cache)
+    project.output = project.run().stdout
+    project.object_logs = project.logs("decompose_object")
+    return project
+
+
+# ------------------------------------------------------------------------------- tests
+
+
+def test_dry_run_lists_every_job(tmp_path):
+    project = make_project(tmp_path)
+    proc = project.snakemake("-n")
+    assert proc.returncode == 0, proc.stdout
+    n = len(SAMPLE_IDS)
+    n_objects = len({row["object_mesh"] for row in MANIFEST})
+    assert (n, n_objects, N_SHARDS) == (6, 2, 2)
+    expected = {
+        "prepare_manifest": 1, "decompose_object": n_objects, "decompose_hand": n, "scene": n,
+        "simulate": n, "select": n, "shard": N_SHARDS, "summary": 1, "all": 1,
+    }
+    expected["total"] = sum(expected.values())
+    assert job_stats(proc.stdout) == expected
+    # a dry-run writes nothing
+    assert not project.results.exists() or not any(p.is_file() for p in project.results.rglob("*"))
+
+
+def test_run_labels_every_sample_with_units(reference):
+    results = reference.results
+    samples = read_table(results, "samples")
+    contacts = read_table(results, "contacts")
+
+    # a row per manifest row, in manifest order, with its manifest identity
+    assert samples.column("sample_id").to_pylist() == SAMPLE_IDS
+    assert samples.column("object_id").to_pylist() == [row["object_id"] for row in MANIFEST]
+    assert samples.column("side").to_pylist() == [row["side"] for row in MANIFEST]
+    # the CI dataset's grasps all get a label
+    assert samples.column("status").to_pylist() == ["labelled"] * len(SAMPLE_IDS)
+    assert samples.column("failed_stage").null_count == samples.num_rows
+    assert samples.column("failed_reason").null_count == samples.num_rows
+    for name in LABEL_COLUMNS:
+        assert samples.column(name).null_count == 0, name
+
+    # the schemas: columns, and each field's unit and description as field metadata
+    for table, columns in ((samples, SAMPLES_COLUMNS), (contacts, CONTACTS_COLUMNS)):
+        assert table.schema.names == list(columns)
+        for field in table.schema:
+            meta = {k.decode(): v.decode() for k, v in (field.metadata or {}).items()}
+            assert meta.get("unit") == columns[field.name], field.name
+            assert meta.get("description"), field.name
+    for part in sorted((results / "labels").rglob("*.parquet")):
+        meta = pq.read_schema(part).metadata
+        assert meta[b"forcelabel.table"].decode() == part.parent.name
+
+    # contacts: normal force N_j = f_local[0] >= 0; n_contacts rows per sample
+    rows = contacts.to_pydict()
+    assert contacts.num_rows > 0
+    normal = np.array(rows["normal_force"])
+    f_local = np.array(rows["f_local"])
+    assert f_local.shape == (contacts.num_rows, 3)
+    assert np.all(normal >= 0.0)
+    assert np.array_equal(normal, f_local[:, 0])
+    assert np.all(np.isfinite(np.array(rows["point_world"])))
+    per_sample = dict(zip(samples.column("sample_id").to_pylist(), samples.column("n_contacts").to_pylist()))
+    for sample_id, n in per_sample.items():
+        index = [j for s, j in zip(rows["sample_id"], rows["contact_index"]) if s == sample_id]
+        assert index == list(range(n)), sample_id
+    assert set(rows["sample_id"]) <= set(SAMPLE_IDS)
+
+    # the summary's counts are the tables'
+    summary = (results / "summary.md").read_text()
+    stable = samples.column("stable").to_pylist()
+    assert summary_counts(summary) == {
+        "samples": len(SAMPLE_IDS), "labelled": len(SAMPLE_IDS), "failed": 0,
+        "stable": sum(stable), "contacts": contacts.num_rows,
+    }
+    assert summary in reference.output  # onsuccess prints it
+
+    # temp() intermediates are gone (shard.keep_intermediate is false), scenes kept
+    for folder in ("hand_hulls", "sweep"):
+        assert not any(p.is_file() for p in (results / "work" / folder).rglob("*")), folder
+    for sample_id in SAMPLE_IDS:
+        assert (results / "scenes" / sample_id / "scene.xml").is_file()
+    assert stray_files(results) == []
+
+
+def test_finished_run_has_nothing_to_do(reference):
+    proc = reference.snakemake("-n")
+    assert proc.returncode == 0, proc.stdout
+    assert "Nothing to be done" in proc.stdout
+
+
+def test_two_runs_give_identical_shards(reference, tmp_path):
+    other = make_project(tmp_path)  # its own results and a fresh cache
+    assert other.cache != reference.cache
+    other.run()
+    first, second = table_bytes(reference.results), table_bytes(other.results)
+    assert sorted(first) == sorted(
+        f"{t}/part-{k:05d}.parquet" for t in ("samples", "contacts") for k in range(N_SHARDS)
+    )
+    assert first == second
+
+
+def test_coacd_runs_once_per_object_and_the_cache_is_shared(reference, corrupt):
+    n_objects = len({row["object_mesh"] for row in MANIFEST})
+    ran = re.findall(r"CoACD run for object key (\S+)", reference.logs("decompose_object"))
+    assert len(ran) == n_objects == len(set(ran))
+    assert "cache hit" not in reference.logs("decompose_object")
+    assert sorted(p.name.removesuffix(".npz") for p in reference.cache.glob("*.npz")) == sorted(ran)
+
+    # a second dataset (a copy elsewhere, same objects), into new results, same cache
+    assert corrupt.results != reference.results and corrupt.cache == reference.cache
+    hits = re.findall(r"cache hit for object key (\S+)", corrupt.object_logs)
+    assert sorted(hits) == sorted(ran)
+    assert "CoACD run" not in corrupt.object_logs
+    for path in (reference.results / "work" / "object_hulls").glob("*.npz"):
+        twin = corrupt.results / "work" / "object_hulls" / path.name
+        assert twin.read_bytes() == path.read_bytes()
+
+
+def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, corrupt):
+    results = corrupt.results
+    samples = read_table(results, "samples").to_pylist()
+    assert [row["sample_id"] for row in samples] == SAMPLE_IDS
+    for row in samples:
+        if row["sample_id"] == BROKEN:
+            assert row["status"] == "failed"
+            assert row["failed_stage"] == "decompose_hand"
+            assert f"{BROKEN}.ply" in row["failed_reason"]
+            assert all(row[name] is None for name in LABEL_COLUMNS)
+            assert row["n_contacts"] == 0
+        else:
+            assert row["status"] == "labelled", row
+            assert row["failed_stage"] is None and row["failed_reason"] is None
+    assert BROKEN not in read_table(results, "contacts").column("sample_id").to_pylist()
+    summary = (results / "summary.md").read_text()
+    assert summary_counts(summary)["failed"] == 1
+    assert f"forcelabel retry --results {results}" in summary
+
+    # repair the mesh: on its own that changes nothing (the hand mesh is read through
+    # the prepared manifest, not a rule input), so the failed row stays until a retry
+    shutil.copy(TEST_DATA / "hands" / f"{BROKEN}.ply", corrupt.root / "data" / "hands" / f"{BROKEN}.ply")
+    proc = corrupt.snakemake("-n")
+    assert proc.returncode == 0 and "Nothing to be done" in proc.stdout, proc.stdout
+
+    others = [s for s in SAMPLE_IDS if s != BROKEN]
+    kept = [p for s in others for p in per_sample_outputs(results, s)]
+    kept += [results / "work" / "object_hulls", results / "manifest.parquet"]
+    kept += [results / "labels" / t / f"part-{k:05d}.parquet"
+             for t in ("samples", "contacts") for k in range(N_SHARDS) if f"{k:05d}" != BROKEN_SHARD]
+    before = mtimes(kept)
+    assert len(before) > 2 * len(others)
+
+    retry = subprocess.run(
+        [str(Path(sys.executable).parent / "forcelabel"), "retry", "--results", str(results)],
+        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120,
+    )
+    assert retry.returncode == 0, retry.stdout
+    assert f"{BROKEN}: failed at decompose_hand" in retry.stdout
+    for sample_id in others:
+        assert sample_id not in retry.stdout
+
+    proc = corrupt.run()
+    # exactly the broken sample's chain, its shard and the summary ran
+    assert job_stats(proc.stdout) == {
+        "decompose_hand": 1, "scene": 1, "simulate": 1, "select": 1, "shard": 1,
+        "summary": 1, "all": 1, "total": 7,
+    }
+    for rule, wildcards in executed_jobs(proc.stdout):
+        if rule in ("decompose_hand", "scene", "simulate", "select"):
+            assert wildcards == f"sample={BROKEN}", (rule, wildcards)
+        elif rule == "shard":
+            assert wildcards == f"shard={BROKEN_SHARD}"
+        else:
+            assert rule in ("summary", "all"), rule
+    assert mtimes(kept) == before  # no other sample's outputs were touched
+
+    samples = read_table(results, "samples")
+    assert samples.column("status").to_pylist() == ["labelled"] * len(SAMPLE_IDS)
+    assert summary_counts((results / "summary.md").read_text())["failed"] == 0
+    # the same input as the reference run now: the same bytes
+    assert table_bytes(results) == table_bytes(reference.results)
+    assert stray_files(results) == []
+
+
+def test_kill_9_halfway_then_rerun_gives_the_reference_bytes(reference, tmp_path):
+    project = make_project(tmp_path)
+    labels = project.results / "work" / "labels"
+    with open(tmp_path / "killed.log", "w") as log:
+        proc = subprocess.Popen(
+            project.command("-j2"), cwd=project.root, env=_env(), stdout=log,
+            stderr=subprocess.STDOUT, start_new_session=True,
+        )
+        try:
+            deadline = time.monotonic() + RUN_TIMEOUT_S
+            while len(list(labels.glob("*.npz"))) < 2:
+                assert proc.poll() is None, "the run ended before it could be killed"
+                assert time.monotonic() < deadline, "no labels in time"
+                time.sleep(0.05)
+        finally:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()
+    assert len(list(labels.glob("*.npz"))) < len(SAMPLE_IDS)
+    assert not (project.results / "summary.md").exists()
+    time.sleep(0.5)
+    assert processes_mentioning(str(tmp_path)) == []  # the whole job tree died with it
+
+    # Snakemake cannot tell a kill from a second instance: the plain rerun stops
+    again = project.snakemake("-j2")
+    assert again.returncode != 0
+    assert "LockException" in again.stdout or "IncompleteFilesException" in again.stdout, again.stdout
+    # --unlock removes the dead run's lock; an output whose job was killed after it
+    # was (atomically) in place but before Snakemake recorded the job's end is still
+    # marked incomplete: then Snakemake asks for --rerun-incomplete
+    unlock = project.snakemake("--unlock")
+    assert unlock.returncode == 0, unlock.stdout
+    again = project.snakemake("-j2")
+    if again.returncode != 0:
+        assert "IncompleteFilesException" in again.stdout, again.stdout
+        listed = again.stdout.split("Incomplete files:")[1].split()
+        assert listed and all(Path(f).exists() for f in listed)
+        print("after --unlock, --rerun-incomplete was needed for", listed)
+        project.run("--rerun-incomplete")
+    else:
+        print("after --unlock, a plain rerun completed")
+
+    assert table_bytes(project.results) == table_bytes(reference.results)
+    assert stray_files(project.results) == []
+    assert list((project.workdir / ".snakemake" / "incomplete").iterdir()) == []
+    for folder in ("hand_hulls", "sweep"):
+        assert not any(p.is_file() for p in (project.results / "work" / folder).rglob("*")), folder
+
+
+BAD_CONFIGS = {
+    "negative timestep": ("scene:\n  timestep_s: -1\n", ["timestep_s", "-1 is less than or equal to the minimum of 0"]),
+    "misspelled key": ("scene:\n  timestep: 0.002\n", ["'timestep' was unexpected"]),
+    "misspelled section": ("senes:\n  timestep_s: 0.002\n", ["'senes' was unexpected"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CONFIGS))
+def test_bad_config_stops_before_any_job(tmp_path, case):
+    text, messages = BAD_CONFIGS[case]
+    project = make_project(tmp_path)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    proc = project.snakemake("-j2", configfiles=(bad,))
+    _assert_stopped_before_any_job(project, proc, messages)
+
+
+def test_bad_config_on_the_command_line_stops_before_any_job(tmp_path):
+    project = make_project(tmp_path)
+    proc = project.snakemake("-j2", "--config", "scene={timestep_s: -1}")
+    # Snakemake reads nested --config values as strings: '-1' is no number
+    _assert_stopped_before_any_job(project, proc, ["timestep_s"])
+
+
+def _assert_stopped_before_any_job(project: Project, proc, messages) -> None:
+    assert proc.returncode != 0, proc.stdout
+    assert "Error validating config" in proc.stdout, proc.stdout
+    for message in messages:
+        assert message in proc.stdout, proc.stdout
+    assert "Job stats" not in proc.stdout and not executed_jobs(proc.stdout)
+    assert not project.results.exists()
