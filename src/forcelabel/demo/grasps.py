@@ -34,6 +34,23 @@ CHAINS = {"index": (1, 2, 3), "middle": (4, 5, 6), "pinky": (7, 8, 9), "ring": (
 _STEP_RAD = math.radians(4.0)
 _BISECT = 12
 _KINDS = ("power", "precision", "weak")
+#: Approach elevation range of each kind (deg; -90: hand below the object, palm up).
+_ELEVATION_DEG = {"power": (-70.0, 20.0), "precision": (-30.0, 30.0), "weak": (-20.0, 70.0)}
+#: Where the approach line meets the palm, as fractions of its length (from the wrist)
+#: and of its half width (towards the thumb): power grasps wrap the fingers round the
+#: object, precision grasps bring it between thumb and index.
+_AIM_FRACTION = {"power": (0.75, 0.0), "weak": (0.6, 0.0)}
+#: Precision grasps: the fingertips' gap to the surface before closing (m), and the
+#: preshape (rad, base to tip) of the fingers that take part and of those tucked away.
+_PRECISION_GAP_M = (0.003, 0.012)
+_WEAK_GAP_M = (0.005, 0.03)
+_PRESHAPE_RAD = {"active": (0.3, 0.2, 0.1), "tucked": (1.2, 1.2, 0.8)}
+#: The thumb's precision preshape: flexion of its three joints and its base's second
+#: degree of freedom (rad), which together bring its tip under the index finger.
+_THUMB_PRESHAPE_RAD = ((0.5, 0.0, 0.0), -0.5)
+_ROLL_SPREAD_RAD = 0.25
+#: The mix of grasp kinds.
+_KIND_SHARES = {"power": 0.6, "precision": 0.22, "weak": 0.18}
 
 
 @dataclass(frozen=True)
@@ -162,34 +179,64 @@ class GraspPlanner:
         return flexion
 
 
+def _preshape(kind: str, fingers: list[str]) -> np.ndarray:
+    """Joint flexion (15,) rad before placing: a precision grasp pre-curls the fingers
+    that take part (their tips lead) and tucks the others away."""
+    flexion = np.zeros(15)
+    if kind != "precision":
+        return flexion
+    for name, joints in CHAINS.items():
+        if name == "thumb":
+            angles = _THUMB_PRESHAPE_RAD[0]
+        else:
+            angles = _PRESHAPE_RAD["active" if name in fingers else "tucked"]
+        flexion[[j - 1 for j in joints]] = angles
+    return flexion
+
+
+def _aim_point(hand: HandModel, kind: str, flexion: np.ndarray, abduction: np.ndarray) -> np.ndarray:
+    """The point (3,) m of the hand (its own frame, preshaped) the approach line meets.
+
+    Power and weak grasps: a point of the palm's surface (fractions of its length and
+    half width, :data:`_AIM_FRACTION`). Precision grasps: midway between the thumb's
+    and the index finger's tips.
+    """
+    posed = hand.pose(hand_pose=hand.pose_from_angles(flexion, abduction))
+    if kind == "precision":
+        tips = [posed.vertices[posed.part_labels == part].mean(axis=0) for part in (3, 15)]
+        return 0.5 * (tips[0] + tips[1])
+    palm = posed.vertices[posed.part_labels == 0]
+    x0, x1 = palm[:, 0].min(), palm[:, 0].max()
+    fx, fy = _AIM_FRACTION[kind]
+    return np.array([x0 + fx * (x1 - x0), fy * palm[:, 1].max(), palm[:, 2].min()])
+
+
 def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squeeze: float,
                standoff: float, object_pos: np.ndarray, object_quat: np.ndarray) -> Grasp:
     """Plan one grasp of ``kind`` with random approach, roll and fingers from ``rng``."""
     hand = planner.hand
     azimuth = rng.uniform(0.0, 2.0 * math.pi)
-    if kind == "power":
-        elevation = rng.uniform(-80.0, 30.0)
-    else:
-        elevation = rng.uniform(-60.0, 60.0)
+    elevation = rng.uniform(*_ELEVATION_DEG[kind])
     el = math.radians(elevation)
     approach = -np.array([math.cos(el) * math.cos(azimuth), math.cos(el) * math.sin(azimuth), math.sin(el)])
-    roll = rng.uniform(-0.5, 0.5) + (0.0 if rng.uniform() < 0.7 else rng.uniform(0.0, math.pi))
+    # fingers across the object's vertical axis, either way round, a little tilted
+    roll = rng.normal(0.0, _ROLL_SPREAD_RAD) + (math.pi if rng.uniform() < 0.5 else 0.0)
     rot = _hand_rotation(approach, roll)
 
-    flexion = np.zeros(15)
     abduction = np.zeros(15)
-    palm = hand.rest_vertices[hand.part_labels == 0]
-    palm_point = np.array([palm[:, 0].mean(), 0.0, palm[:, 2].min()])
     if kind == "power":
         fingers = ["thumb", "index", "middle", "ring", "pinky"]
-        palm_gap = -squeeze
+        gap = -squeeze  # the palm pressed on the object
     elif kind == "precision":
         fingers = ["thumb", "index"] + (["middle"] if rng.uniform() < 0.6 else [])
-        palm_gap = rng.uniform(0.015, 0.035)
+        gap = rng.uniform(*_PRECISION_GAP_M)  # the fingertips near the surface
     else:
         fingers = list(rng.choice(["index", "middle", "ring"], size=int(rng.integers(1, 3)), replace=False))
-        palm_gap = rng.uniform(0.005, 0.03)
-    orient, transl = planner.place(rot, palm_gap, palm_point, flexion, abduction)
+        gap = rng.uniform(*_WEAK_GAP_M)
+    flexion = _preshape(kind, fingers)
+    if kind == "precision":
+        abduction[CHAINS["thumb"][0] - 1] = _THUMB_PRESHAPE_RAD[1]
+    orient, transl = planner.place(rot, gap, _aim_point(hand, kind, flexion, abduction), flexion, abduction)
     max_angle = math.radians(25.0) if kind == "weak" else None
     for name in ("index", "middle", "ring", "pinky", "thumb"):
         if name in fingers:
@@ -203,8 +250,8 @@ def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squee
 
 
 def kinds(n: int, rng: np.random.Generator) -> list[str]:
-    """The kinds of n grasps: about half power, a third precision, the rest weak."""
-    weights = np.array([0.45, 0.33, 0.22])
+    """The kinds of n grasps: :data:`_KIND_SHARES` of power, precision and weak."""
+    weights = np.array([_KIND_SHARES[k] for k in _KINDS])
     counts = np.floor(weights * n).astype(int)
     counts[0] += n - counts.sum()
     out = [k for k, c in zip(_KINDS, counts) for _ in range(c)]
