@@ -1,0 +1,325 @@
+"""The gallery (the appendix's Fig. 6): labelled samples drawn with their contact forces.
+
+Each panel draws, with matplotlib's 3D axes (software, headless):
+
+- the hand's part hulls and the object's hulls as the sample's scene holds them
+  (``scenes/<sample>/scene.xml``, compiled by MuJoCo: exactly the geometry that was
+  simulated), semi-transparent and shaded, depth-sorted together;
+- the object at its pose *at the label frame*: the rigid motion that takes the
+  labels' ``point_object`` to their ``point_world`` (a least-squares fit, exact to
+  rounding for three or more non-collinear contacts); with one or two contacts, at
+  its initial orientation moved so that they fit; with none, at its initial pose
+  (the label frame lies within d_th = 5 cm of it anyway); the panel says which;
+- every contact force of the hand on the object as an arrow from its contact point,
+  ``report.arrow_cm_per_n`` cm per N (default 1 cm per N), coloured by finger;
+- gravity m g as a grey arrow at the object's centre of mass, at the same scale.
+
+The view looks horizontally across the line from the hand to the object (the
+camera at 20 degrees elevation), so that hand, object and the forces between them
+are side by side. Where a sample's scene folder is missing (``shard.keep_scenes:
+false``, or shards copied without their scenes) the panel draws the contacts and
+forces without meshes, says so, and puts gravity at the contacts' centroid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.colors import LightSource, to_rgba
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from forcelabel.report.figures import (
+    FINGER_COLOURS,
+    GRAVITY_COLOUR,
+    HAND_COLOUR,
+    OBJECT_COLOUR,
+    finger_of,
+    new_figure,
+    style,
+)
+
+HAND_ALPHA = 0.45
+OBJECT_ALPHA = 0.30
+ELEVATION_DEG = 20.0
+PANEL_IN = (3.6, 4.1)
+
+
+@dataclass
+class SceneGeometry:
+    """A scene's triangles: the hand's in the world frame, the object's in its body
+    frame (origin at its centre of mass), and the object's initial pose."""
+
+    hand_tris: np.ndarray  # (F, 3, 3) m, world
+    object_tris: np.ndarray  # (G, 3, 3) m, body frame
+    body_pos: np.ndarray  # (3,) initial position of the centre of mass, world
+    body_rot: np.ndarray  # (3, 3) initial orientation, body -> world
+    object_com: np.ndarray  # (3,) the centre of mass in the object's own frame
+
+
+def scene_xml(scenes_dir: str | Path, sample_id: str) -> Path:
+    return Path(scenes_dir) / sample_id / "scene.xml"
+
+
+def viewer_command(scenes_dir: str | Path, sample_id: str) -> str:
+    """The command that opens a sample's scene in MuJoCo's viewer."""
+    return f"python -m mujoco.viewer --mjcf={scene_xml(scenes_dir, sample_id)}"
+
+
+def load_geometry(scene_dir: str | Path) -> SceneGeometry | None:
+    """The triangles of a scene folder, or None where it holds no scene."""
+    import mujoco
+
+    from forcelabel.scene import index_scene, load_model
+
+    scene_dir = Path(scene_dir)
+    if not (scene_dir / "scene.xml").is_file():
+        return None
+    model = load_model(scene_dir)
+    index = index_scene(model)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    body_pos = data.xpos[index.object_body].copy()
+    body_rot = data.xmat[index.object_body].reshape(3, 3).copy()
+    hand, obj = [], []
+    hand_geoms = set(index.hand_geoms.tolist())
+    for g in range(model.ngeom):
+        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+            continue
+        m = model.geom_dataid[g]
+        verts = model.mesh_vert[model.mesh_vertadr[m] : model.mesh_vertadr[m] + model.mesh_vertnum[m]]
+        faces = model.mesh_face[model.mesh_faceadr[m] : model.mesh_faceadr[m] + model.mesh_facenum[m]]
+        world = data.geom_xpos[g] + verts.astype(np.float64) @ data.geom_xmat[g].reshape(3, 3).T
+        tris = world[faces]
+        if g in hand_geoms:
+            hand.append(tris)
+        elif model.geom_bodyid[g] == index.object_body:
+            obj.append((tris - body_pos) @ body_rot)
+    empty = np.zeros((0, 3, 3))
+    return SceneGeometry(
+        hand_tris=np.concatenate(hand) if hand else empty,
+        object_tris=np.concatenate(obj) if obj else empty,
+        body_pos=body_pos,
+        body_rot=body_rot,
+        object_com=index.object_com.copy(),
+    )
+
+
+def pose_from_contacts(
+    point_body: np.ndarray, point_world: np.ndarray, tol_m: float = 1e-6
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The rigid motion (R, t) with R point_body + t = point_world (Kabsch), or None
+    where the points do not fix it (fewer than three, collinear) or do not fit one."""
+    q = np.asarray(point_body, dtype=np.float64)
+    p = np.asarray(point_world, dtype=np.float64)
+    if len(q) < 3:
+        return None
+    qm, pm = q.mean(axis=0), p.mean(axis=0)
+    qc, pc = q - qm, p - pm
+    spread = np.linalg.svd(qc, compute_uv=False)
+    if spread[1] <= 1e-7:
+        return None
+    u, _, vt = np.linalg.svd(qc.T @ pc)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    t = pm - rot @ qm
+    if np.abs(q @ rot.T + t - p).max() > tol_m:
+        return None
+    return rot, t
+
+
+def wrap_path(text: str, width: int) -> list[str]:
+    """``text`` in lines of at most ``width`` characters, broken after a space or a
+    slash where it can be (a path stays readable and copyable), else anywhere."""
+    import re
+
+    tokens = re.findall(r"[^ /]*[ /]|[^ /]+$", text)
+    lines, line = [], ""
+    for tok in tokens:
+        while len(tok) > width:
+            if line:
+                lines.append(line)
+                line = ""
+            lines.append(tok[:width])
+            tok = tok[width:]
+        if len(line) + len(tok) > width:
+            lines.append(line)
+            line = ""
+        line += tok
+    if line:
+        lines.append(line)
+    return [ln.rstrip() for ln in lines] or [""]
+
+
+def _shading(tris: np.ndarray) -> np.ndarray:
+    """Lambert shading (0.45..1) of each triangle under one light from above-left;
+    either side of a face is lit alike (hull faces are not all wound one way)."""
+    normals = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+    light = LightSource(azdeg=315, altdeg=55).direction
+    return 0.45 + 0.55 * np.abs(normals @ light)
+
+
+def arrow_segments(tails: np.ndarray, vectors: np.ndarray, view: np.ndarray) -> np.ndarray:
+    """Line segments (3 per arrow: shaft and two barbs) of 3D arrows whose heads open
+    in the plane facing the camera (``view``: unit vector towards it), so that no
+    head collapses onto its shaft, whatever the arrow's direction (matplotlib's own
+    3D quiver puts a vertical arrow's head in a fixed plane). Barbs are 15 degrees
+    off the shaft, a quarter of its length, at most 12 mm."""
+    segments = []
+    c, s = math.cos(math.radians(15)), math.sin(math.radians(15))
+    for tail, vec in zip(np.asarray(tails, dtype=np.float64), np.asarray(vectors, dtype=np.float64)):
+        length = float(np.linalg.norm(vec))
+        tip = tail + vec
+        segments.append([tail, tip])
+        if length <= 0:
+            continue
+        d = vec / length
+        side = np.cross(d, view)
+        if np.linalg.norm(side) < 1e-9:
+            side = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+        side /= np.linalg.norm(side)
+        head = min(0.25 * length, 0.012)
+        segments.append([tip, tip - head * (c * d + s * side)])
+        segments.append([tip, tip - head * (c * d - s * side)])
+    return np.asarray(segments).reshape(-1, 2, 3)
+
+
+def _arrows(ax, tails, vectors, view, colour, width: float, zorder: int) -> None:
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    segments = arrow_segments(tails, vectors, view)
+    if len(segments):
+        ax.add_collection3d(Line3DCollection(segments, colors=colour, linewidths=width, zorder=zorder,
+                                             capstyle="round"))
+
+
+def sample_panel(
+    geometry: SceneGeometry | None,
+    point_world: np.ndarray,
+    point_object: np.ndarray,
+    force_world: np.ndarray,
+    part_id: np.ndarray,
+    weight_n: np.ndarray,
+    title: str,
+    subtitle: str,
+    command: str,
+    arrow_cm_per_n: float = 1.0,
+) -> Figure:
+    """One gallery panel (see the module docstring). Forces in N, points in m."""
+    point_world = np.asarray(point_world, dtype=np.float64).reshape(-1, 3)
+    force_world = np.asarray(force_world, dtype=np.float64).reshape(-1, 3)
+    part_id = np.asarray(part_id, dtype=np.int64)
+    scale = arrow_cm_per_n / 100.0  # m per N
+    note = ""
+    if geometry is not None:
+        body_points = np.asarray(point_object, dtype=np.float64).reshape(-1, 3) - geometry.object_com
+        pose = pose_from_contacts(body_points, point_world)
+        if pose is not None:
+            rot, com = pose
+        elif len(point_world):
+            # too few contacts to fix a rotation: the initial orientation, moved so
+            # that the contacts sit where they were labelled
+            rot = geometry.body_rot
+            com = (point_world - body_points @ rot.T).mean(axis=0)
+            note = "object turned as at its initial pose"
+        else:
+            rot, com = geometry.body_rot, geometry.body_pos
+            note = "object at its initial pose"
+        obj_tris = geometry.object_tris @ rot.T + com
+        hand_tris = geometry.hand_tris
+    else:
+        obj_tris = hand_tris = np.zeros((0, 3, 3))
+        com = point_world.mean(axis=0) if len(point_world) else np.zeros(3)
+        note = "no scene found: meshes not drawn; gravity at the contacts' centroid"
+
+    gravity = np.asarray(weight_n, dtype=np.float64) * scale
+    tips = point_world + force_world * scale
+    cloud = [a.reshape(-1, 3) for a in (hand_tris, obj_tris, point_world, tips) if a.size]
+    cloud += [com[None], (com + gravity)[None]]
+    cloud = np.concatenate(cloud)
+    lo, hi = cloud.min(axis=0), cloud.max(axis=0)
+    centre = (lo + hi) / 2
+    half = max(float((hi - lo).max()) / 2 * 1.02, 0.02)
+
+    hand_centre = hand_tris.reshape(-1, 3).mean(axis=0) if hand_tris.size else centre
+    towards = com - hand_centre
+    azim = math.degrees(math.atan2(towards[1], towards[0])) + 90.0 if np.hypot(*towards[:2]) > 1e-6 else -60.0
+
+    el, az = math.radians(ELEVATION_DEG), math.radians(azim)
+    view = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    with style():
+        fig = new_figure(*PANEL_IN)
+        ax = fig.add_axes((0.0, 0.13, 1.0, 0.75), projection="3d", computed_zorder=False)
+        from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+        if hand_tris.size or obj_tris.size:
+            tris = np.concatenate([hand_tris, obj_tris])
+            colours = np.array(
+                [to_rgba(HAND_COLOUR, HAND_ALPHA)] * len(hand_tris) + [to_rgba(OBJECT_COLOUR, OBJECT_ALPHA)] * len(obj_tris)
+            )
+            colours[:, :3] *= _shading(tris)[:, None]
+            mesh = Poly3DCollection(tris, facecolors=colours, edgecolors="none", linewidths=0.0, zorder=1)
+            ax.add_collection3d(mesh)
+        fingers = []
+        for finger, colour in FINGER_COLOURS.items():
+            sel = np.array([finger_of(p) == finger for p in part_id], dtype=bool)
+            if not sel.any():
+                continue
+            fingers.append(finger)
+            pw, fw = point_world[sel], force_world[sel] * scale
+            ax.scatter(pw[:, 0], pw[:, 1], pw[:, 2], color=colour, s=4, depthshade=False, zorder=3)
+            _arrows(ax, pw, fw, view, colour, 1.3, 4)
+        _arrows(ax, com[None], gravity[None], view, GRAVITY_COLOUR, 2.6, 5)
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_zlim(centre[2] - half, centre[2] + half)
+        ax.set_box_aspect((1, 1, 1), zoom=1.3)
+        ax.view_init(elev=ELEVATION_DEG, azim=azim)
+        ax.set_axis_off()
+        handles = [Line2D([], [], color=FINGER_COLOURS[f], lw=1.5, label=f) for f in fingers]
+        handles.append(Line2D([], [], color=GRAVITY_COLOUR, lw=2.6, label="gravity m g"))
+        fig.legend(handles=handles, loc="lower right", bbox_to_anchor=(0.99, 0.13), fontsize=6, frameon=False,
+                   handlelength=1.2, borderaxespad=0.2)
+        fig.text(0.5, 0.975, title, ha="center", va="top", fontsize=8.5, weight="bold")
+        fig.text(0.5, 0.925, subtitle, ha="center", va="top", fontsize=7.5)
+        foot = [f"arrows: {arrow_cm_per_n:g} cm per N"] + (wrap_path(note, 62) if note else [])
+        foot += wrap_path(command, 62)
+        fig.text(0.02, 0.01, "\n".join(foot), ha="left", va="bottom", fontsize=5.8, family="monospace")
+    return fig
+
+
+def tile(
+    stable: list[np.ndarray],
+    unstable: list[np.ndarray],
+    stable_heading: str,
+    unstable_heading: str,
+    columns: int = 4,
+    dpi: int = 100,
+) -> Figure:
+    """The gallery: panel images (h, w, 4 uint8, all one size) in a grid, the stable
+    samples above, the unstable apart below, each group under its heading."""
+    panels = stable + unstable
+    ph, pw = (panels[0].shape[:2]) if panels else (int(PANEL_IN[1] * dpi), int(PANEL_IN[0] * dpi))
+    heading = int(0.45 * dpi)
+    cols = max(1, min(columns, max(len(stable), len(unstable), 1)))
+    rows_s = max(1, -(-len(stable) // cols))
+    rows_u = max(1, -(-len(unstable) // cols))
+    width, height = cols * pw, 2 * heading + (rows_s + rows_u) * ph
+    with style():
+        fig = new_figure(width / dpi, height / dpi, dpi=dpi)
+        y = height
+        for group, text, rows in ((stable, stable_heading, rows_s), (unstable, unstable_heading, rows_u)):
+            fig.text(8 / width, (y - heading / 2) / height, text, ha="left", va="center", fontsize=11, weight="bold")
+            y -= heading
+            if not group:
+                fig.text(0.5, (y - ph / 2) / height, "none", ha="center", va="center", fontsize=10, color="#777777")
+            for k, img in enumerate(group):
+                r, c = divmod(k, cols)
+                fig.figimage(img, xo=c * pw, yo=y - (r + 1) * ph, origin="upper")
+            y -= rows * ph
+    return fig

@@ -1,0 +1,200 @@
+"""The report's HTML page: one self-contained file (PNGs embedded as base64, inline
+CSS, no script, no network), opened from disk by any browser.
+
+Every number the page prints sits in an element with an ``id`` and the exact value
+in ``data-value`` (JSON: a number, a string or null), e.g.
+``<span id="stable-share" data-value="0.5833333333333334">58.3 %</span>``, so that
+tests and scripts read back what the page says.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from typing import Sequence
+
+CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2em auto; max-width: 1500px;
+       padding: 0 1em; color: #222; line-height: 1.4; }
+h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { margin-top: 1.8em; border-bottom: 1px solid #ddd; }
+table { border-collapse: collapse; margin: 0.6em 0; } td, th { padding: 0.2em 0.8em; border-bottom: 1px solid #eee;
+       text-align: left; vertical-align: top; } th { background: #f5f5f5; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; }
+figure { margin: 0.8em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
+figcaption { font-size: 0.9em; color: #444; max-width: 60em; }
+.grid { display: flex; flex-wrap: wrap; gap: 0.8em; }
+.grid figure { width: 360px; margin: 0; } .grid figcaption { font-size: 0.8em; }
+code { background: #f4f4f4; padding: 0.05em 0.3em; word-break: break-all; font-size: 0.92em; }
+.warn { background: #fff3cd; border: 1px solid #e0c36a; padding: 0.8em 1em; }
+.muted { color: #777; }
+"""
+
+
+def esc(text) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def value(id_: str, data, shown: str) -> str:
+    """An element that shows ``shown`` and holds the exact value in data-value."""
+    return f'<span id="{esc(id_)}" data-value="{esc(json.dumps(data))}">{esc(shown)}</span>'
+
+
+def percent(x: float | None) -> str:
+    return "n/a" if x is None else f"{100.0 * x:.1f} %"
+
+
+def img(png: bytes, alt: str) -> str:
+    data = base64.b64encode(png).decode("ascii")
+    return f'<img src="data:image/png;base64,{data}" alt="{esc(alt)}">'
+
+
+def figure(png: bytes, alt: str, caption_html: str, id_: str) -> str:
+    return f'<figure id="{esc(id_)}">{img(png, alt)}<figcaption>{caption_html}</figcaption></figure>'
+
+
+def page(
+    stats: dict,
+    labels_dir: str,
+    scenes_dir: str,
+    figures: dict[str, bytes],
+    captions: dict[str, str],
+    gallery: Sequence[dict],
+    version: str,
+    settings: dict,
+) -> str:
+    """The page. ``figures``: name -> PNG bytes; ``gallery``: per sample, ``sample_id``,
+    ``stable``, ``png``, ``displacement_cm``, ``n_contacts``, ``dampratio``, ``command``,
+    ``scene_found``."""
+    s = stats
+    out: list[str] = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>forcelabel label report: {esc(labels_dir)}</title>",
+        f"<style>{CSS}</style></head><body>",
+        "<h1>forcelabel label report</h1>",
+        f'<p class="muted">labels <code>{esc(labels_dir)}</code>, scenes <code>{esc(scenes_dir)}</code>; '
+        f"forcelabel {esc(version)}. The figures follow the technical appendix of <i>Force-Aware 3D Contact "
+        "Modeling for Stable Grasp Generation</i> (METHOD.md section 6).</p>",
+    ]
+    if s["n_labelled"] == 0:
+        why = "the shard folder holds no samples" if s["n_samples"] == 0 else f"all {s['n_samples']} samples failed"
+        out.append(
+            f'<p class="warn" id="no-labels" data-value="true"><b>No labelled samples</b>: {esc(why)}. '
+            "There are no displacements or forces to draw; the failures are listed below.</p>"
+        )
+
+    rows = [
+        ("samples", value("n-samples", s["n_samples"], str(s["n_samples"]))),
+        ("labelled", value("n-labelled", s["n_labelled"], str(s["n_labelled"]))),
+        ("failed", value("n-failed", s["n_failed"], str(s["n_failed"]))),
+        (
+            f"stable (displacement &lt; {s['d_th_cm']:g} cm), of labelled",
+            value("n-stable", s["n_stable"], str(s["n_stable"])) + " ("
+            + value("stable-share", s["stable_share"], percent(s["stable_share"])) + ")",
+        ),
+        (
+            f"first displacement bin (&lt; {s['bin_width_cm']:g} cm), of labelled",
+            value("n-first-bin", s["n_first_bin"], str(s["n_first_bin"])) + " ("
+            + value("first-bin-share", s["first_bin_share"], percent(s["first_bin_share"])) + ")"
+            + f' <span class="muted">bins of {value("bin-width-cm", s["bin_width_cm"], format(s["bin_width_cm"], "g"))}'
+            f' cm up to {s["max_displacement_cm"]:g} cm</span>',
+        ),
+        (
+            "median final displacement",
+            value("median-displacement-cm", s["median_displacement_cm"],
+                  "n/a" if s["median_displacement_cm"] is None else f"{s['median_displacement_cm']:.2f}") + " cm",
+        ),
+        (
+            "second peak (fullest bin after the first)",
+            value("second-peak-cm", s["second_peak_bin_cm"],
+                  "none" if s["second_peak_bin_cm"] is None
+                  else f"{s['second_peak_bin_cm'][0]:g}-{s['second_peak_bin_cm'][1]:g} cm ({s['second_peak_count']} samples)")
+            + (
+                "" if s["median_beyond_first_bin_cm"] is None
+                else "; median beyond the first bin "
+                + value("median-beyond-first-bin-cm", s["median_beyond_first_bin_cm"],
+                        f"{s['median_beyond_first_bin_cm']:.1f}") + " cm"
+            ),
+        ),
+        (
+            "free fall in the simulated time (object not held)",
+            value("free-fall-cm", s["free_fall_cm"], f"{s['free_fall_cm']:.1f}") + " cm"
+            + f' <span class="muted">(undamped: {s["undamped_fall_cm"]:.1f} cm)</span>',
+        ),
+        ("contact labels", value("n-contacts", s["n_contacts"], str(s["n_contacts"]))),
+        (
+            "part with the largest mean normal force",
+            value("largest-mean-part", s["largest_mean_part"], s["largest_mean_part"] or "n/a")
+            + (
+                "" if s["largest_mean_force_n"] is None
+                else ", " + value("largest-mean-force-n", s["largest_mean_force_n"], f"{s['largest_mean_force_n']:.3g}") + " N"
+            ),
+        ),
+    ]
+    out.append("<h2>Summary</h2><table>")
+    out += [f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows]
+    out.append("</table>")
+
+    out.append("<h2>Final displacements (Fig. 5)</h2>")
+    out.append(figure(figures["displacement_histogram"], "histogram of final displacements",
+                      captions["displacement_histogram"], "fig-displacement"))
+    out.append("<h2>Normal forces (Fig. 3)</h2>")
+    out.append(figure(figures["normal_force_density"], "density of normal forces",
+                      captions["normal_force_density"], "fig-force-density"))
+    out.append("<h2>Normal force per hand part (Fig. 2)</h2>")
+    out.append(figure(figures["part_forces"], "violins of normal force per hand part",
+                      captions["part_forces"], "fig-part-forces"))
+    out.append('<table id="part-table"><tr><th>part</th><th>contacts</th><th>mean (N)</th>'
+               "<th>median (N)</th><th>max (N)</th></tr>")
+    for p in s["parts"]:
+        def num(x):
+            return "" if x is None else f"{x:.3g}"
+        out.append(
+            f'<tr data-part="{esc(p["part_name"])}"><td>{esc(p["part_name"])}</td><td class="num">{p["n"]}</td>'
+            f'<td class="num">{num(p["mean_n"])}</td><td class="num">{num(p["median_n"])}</td>'
+            f'<td class="num">{num(p["max_n"])}</td></tr>'
+        )
+    out.append("</table>")
+
+    out.append("<h2>Labelled samples (Fig. 6)</h2>")
+    out.append(f"<p>{captions['gallery']}</p>")
+    for kind, stable in (("Stable", True), ("Unstable", False)):
+        group = [g for g in gallery if g["stable"] == stable]
+        out.append(f"<h3>{kind} ({len(group)} shown)</h3>")
+        if not group:
+            out.append('<p class="muted">none</p>')
+            continue
+        out.append(f'<div class="grid" id="gallery-{kind.lower()}">')
+        for g in group:
+            cap = (
+                f"<b>{esc(g['sample_id'])}</b>: displacement {g['displacement_cm']:.3g} cm, "
+                f"{g['n_contacts']} contacts, r = {g['dampratio']:.3g}"
+                + ("" if g["scene_found"] else " <i>(scene not found: meshes not drawn)</i>")
+                + f"<br><code>{esc(g['command'])}</code>"
+            )
+            out.append(
+                f'<figure class="sample" data-sample="{esc(g["sample_id"])}">{img(g["png"], g["sample_id"])}'
+                f"<figcaption>{cap}</figcaption></figure>"
+            )
+        out.append("</div>")
+
+    out.append("<h2>The damping-ratio sweep</h2>")
+    out.append(figure(figures["sweeps"], "displacement against damping ratio", captions["sweeps"], "fig-sweeps"))
+
+    out.append("<h2>Failures</h2>")
+    out.append(figure(figures["failures"], "failures by stage and reason", captions["failures"], "fig-failures"))
+    if s["failures"]:
+        out.append('<table id="failure-table"><tr><th>stage</th><th>reason</th><th>samples</th></tr>')
+        for f in s["failures"]:
+            out.append(f'<tr><td>{esc(f["stage"])}</td><td>{esc(f["reason"])}</td><td class="num">{f["count"]}</td></tr>')
+        out.append("</table>")
+        out.append('<p>Failed samples: <span id="failed-samples" data-value="'
+                   + esc(json.dumps([f["sample_id"] for f in s["failed_samples"]])) + '">'
+                   + ", ".join(f"<code>{esc(f['sample_id'])}</code>" for f in s["failed_samples"]) + "</span></p>")
+        out.append("<p>After fixing a cause: <code>forcelabel retry --results RESULTS &amp;&amp; snakemake -j2</code> "
+                   "retries them alone.</p>")
+    else:
+        out.append('<p id="failed-samples" data-value="[]">No failed samples.</p>')
+    out.append("</body></html>")
+    return "\n".join(out) + "\n"

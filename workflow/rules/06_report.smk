@@ -1,0 +1,95 @@
+# Stage 6: the label report, the appendix's figures drawn from the shards
+# (results/report/index.html, one self-contained page, plus the PNGs), and the same
+# figures in Snakemake's own report:
+#   snakemake --report report.html
+# Drawn with matplotlib (Agg: no display, no GPU); see forcelabel.report.
+
+
+report: "../report/workflow.rst"
+
+
+REPORT = f"{RESULTS}/report"
+REPORT_CATEGORY = "Label report"
+
+
+def report_scenes(wildcards):
+    """Every sample's scene folder: the gallery draws some of them, and naming them
+    all keeps temp() scenes (shard.keep_scenes: false) until the report is drawn."""
+    shards = prepared().shards(config["shard"]["samples_per_shard"])
+    return [f"{RESULTS}/scenes/{s}" for ids in shards for s in ids]
+
+
+def report_config():
+    """The config sections the report reads, as JSON (its params: a change redraws it)."""
+    sections = ("world", "scene", "decompose", "label", "report")
+    return json.dumps({s: config[s] for s in sections if s in config}, sort_keys=True)
+
+
+rule report:
+    input:
+        unpack(all_shards),
+        scenes=report_scenes,
+    output:
+        page=report(f"{REPORT}/index.html", caption="../report/page.rst", category=REPORT_CATEGORY),
+        histogram=report(
+            f"{REPORT}/displacement_histogram.png",
+            caption="../report/displacement_histogram.rst",
+            category=REPORT_CATEGORY,
+            subcategory="Displacements (Fig. 5)",
+        ),
+        density=report(
+            f"{REPORT}/normal_force_density.png",
+            caption="../report/normal_force_density.rst",
+            category=REPORT_CATEGORY,
+            subcategory="Forces (Figs. 2, 3)",
+        ),
+        parts=report(
+            f"{REPORT}/part_forces.png",
+            caption="../report/part_forces.rst",
+            category=REPORT_CATEGORY,
+            subcategory="Forces (Figs. 2, 3)",
+        ),
+        gallery=report(
+            f"{REPORT}/gallery.png",
+            caption="../report/gallery.rst",
+            category=REPORT_CATEGORY,
+            subcategory="Gallery (Fig. 6)",
+        ),
+        samples=report(
+            directory(f"{REPORT}/gallery"),
+            patterns=["{sample}.png"],
+            caption="../report/gallery_sample.rst",
+            category="Gallery samples",
+            labels={"sample": "{sample}"},
+        ),
+        sweeps=report(
+            f"{REPORT}/sweeps.png",
+            caption="../report/sweeps.rst",
+            category=REPORT_CATEGORY,
+            subcategory="Sweep",
+        ),
+        failures=report(
+            f"{REPORT}/failures.png",
+            caption="../report/failures.rst",
+            category=REPORT_CATEGORY,
+            subcategory="Failures",
+        ),
+        failures_table=report(
+            f"{REPORT}/failures.tsv",
+            caption="../report/failures_table.rst",
+            category=REPORT_CATEGORY,
+            subcategory="Failures",
+        ),
+        statistics=f"{REPORT}/statistics.json",
+    params:
+        labels=f"{RESULTS}/labels",
+        scenes=f"{RESULTS}/scenes",
+        out=REPORT,
+        config=report_config(),
+    log:
+        f"{RESULTS}/logs/report.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/report.tsv"
+    shell:
+        "forcelabel report --labels {params.labels} --scenes {params.scenes} --out {params.out}"
+        " --config-json {params.config:q} > {log} 2>&1"
