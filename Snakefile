@@ -19,15 +19,17 @@ validate(config, "workflow/schemas/config.schema.yaml")
 include: "workflow/rules/common.smk"
 include: "workflow/rules/00_dataset.smk"
 include: "workflow/rules/01_decompose.smk"
-include: "workflow/rules/02_scene.smk"
+include: "workflow/rules/02_mjcf.smk"
 include: "workflow/rules/03_simulate.smk"
 include: "workflow/rules/04_select.smk"
 include: "workflow/rules/05_shard.smk"
+include: "workflow/rules/06_report.smk"
 
 
 rule all:
     input:
         f"{RESULTS}/summary.md",
+        f"{RESULTS}/report/index.html",
     default_target: True
 
 

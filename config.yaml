@@ -91,6 +91,15 @@ shard:
   keep_scenes: true          # keep results/scenes/{sample}/ (MJCF + meshes) for the viewer
   keep_intermediate: false   # keep hulls, trajectories and per-sample labels
 
+# The label report (results/report/, METHOD.md 6).
+report:
+  gallery_size: 8            # samples in the gallery, half of them unstable (Fig. 6)
+  sweep_samples: 4           # samples whose damping-ratio sweep is drawn
+  bin_width_cm: 10.0         # displacement histogram (Fig. 5): bin width ...
+  max_displacement_cm: 400.0 # ... and last edge; larger values count in the last bin
+  arrow_cm_per_n: 1.0        # force arrows in the gallery
+  dpi: 100
+
 # Per-point training maps (METHOD.md 7).
 points:
   n_points: 2048

@@ -154,3 +154,28 @@ def test_batch_equals_plain_mj_step_loop(config):
             mujoco.mj_step(model, data)
             qpos.append(data.qpos.copy())
         np.testing.assert_array_equal(np.array(qpos)[:, :3], rollouts.com[k] - model.body_ipos[index.object_body])
+
+
+def _sunk_box_scene(config):
+    """A box sunk 2.5 cm into a slab: with a near-zero damping ratio MuJoCo blows up."""
+    slab = trimesh.creation.box([0.1, 0.1, 0.02])
+    spec = build_spec([(slab.vertices, slab.faces)], [0], _box([0.05, 0.05, 0.05]), np.zeros(3), IDENTITY, config)
+    model = spec.compile()
+    return model, index_scene(model)
+
+
+def test_unstable_candidates_are_excluded_by_name(config):
+    model, index = _sunk_box_scene(config)
+    rollouts = simulate(model, index, np.array([1e-9, 1.0]), 200)
+    assert rollouts.unstable.tolist() == [True, False]
+    assert "mjWARN_BADQACC" in rollouts.reason[0] and rollouts.reason[1] == ""
+    assert rollouts.scores[0] == np.inf and np.isfinite(rollouts.scores[1])
+
+
+def test_a_sweep_that_only_blows_up_says_why(config):
+    config["sweep"]["coarse"].update(log_r_min=-21.0, log_r_max=-20.0, n=3)
+    model, index = _sunk_box_scene(config)
+    result = run_sweep(model, index, config)
+    assert math.isnan(result.dampratio)
+    assert result.unstable_reason.startswith("every coarse candidate went unstable")
+    assert "mjWARN_BADQACC" in result.unstable_reason

@@ -247,8 +247,8 @@ def test_dry_run_lists_every_job(tmp_path):
     n_objects = len({row["object_mesh"] for row in MANIFEST})
     assert (n, n_objects, N_SHARDS) == (6, 2, 2)
     expected = {
-        "prepare_manifest": 1, "decompose_object": n_objects, "decompose_hand": n, "scene": n,
-        "simulate": n, "select": n, "shard": N_SHARDS, "summary": 1, "all": 1,
+        "prepare_manifest": 1, "decompose_object": n_objects, "decompose_hand": n, "mjcf": n,
+        "simulate": n, "select": n, "shard": N_SHARDS, "summary": 1, "report": 1, "all": 1,
     }
     expected["total"] = sum(expected.values())
     assert job_stats(proc.stdout) == expected
@@ -368,11 +368,12 @@ def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, co
     assert summary_counts(summary)["failed"] == 1
     assert f"forcelabel retry --results {results}" in summary
 
-    # repair the mesh: on its own that changes nothing (the hand mesh is read through
-    # the prepared manifest, not a rule input), so the failed row stays until a retry
+    # repair the mesh: the hand mesh is an input of decompose_hand, so the repaired
+    # (newer) file already calls for the broken sample's chain, and nothing else
     shutil.copy(TEST_DATA / "hands" / f"{BROKEN}.ply", corrupt.root / "data" / "hands" / f"{BROKEN}.ply")
     proc = corrupt.snakemake("-n")
-    assert proc.returncode == 0 and "Nothing to be done" in proc.stdout, proc.stdout
+    assert proc.returncode == 0, proc.stdout
+    assert job_stats(proc.stdout) == RETRY_JOBS, proc.stdout
 
     others = [s for s in SAMPLE_IDS if s != BROKEN]
     kept = [p for s in others for p in per_sample_outputs(results, s)]
@@ -393,17 +394,14 @@ def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, co
 
     proc = corrupt.run()
     # exactly the broken sample's chain, its shard and the summary ran
-    assert job_stats(proc.stdout) == {
-        "decompose_hand": 1, "scene": 1, "simulate": 1, "select": 1, "shard": 1,
-        "summary": 1, "all": 1, "total": 7,
-    }
+    assert job_stats(proc.stdout) == RETRY_JOBS
     for rule, wildcards in executed_jobs(proc.stdout):
-        if rule in ("decompose_hand", "scene", "simulate", "select"):
+        if rule in ("decompose_hand", "mjcf", "simulate", "select"):
             assert wildcards == f"sample={BROKEN}", (rule, wildcards)
         elif rule == "shard":
             assert wildcards == f"shard={BROKEN_SHARD}"
         else:
-            assert rule in ("summary", "all"), rule
+            assert rule in ("summary", "report", "all"), rule
     assert mtimes(kept) == before  # no other sample's outputs were touched
 
     samples = read_table(results, "samples")
@@ -412,6 +410,13 @@ def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, co
     # the same input as the reference run now: the same bytes
     assert table_bytes(results) == table_bytes(reference.results)
     assert stray_files(results) == []
+
+
+#: What retrying one sample runs: its chain, its shard, the summary.
+RETRY_JOBS = {
+    "decompose_hand": 1, "mjcf": 1, "simulate": 1, "select": 1, "shard": 1,
+    "summary": 1, "report": 1, "all": 1, "total": 8,
+}
 
 
 def test_kill_9_halfway_then_rerun_gives_the_reference_bytes(reference, tmp_path):
@@ -443,20 +448,13 @@ def test_kill_9_halfway_then_rerun_gives_the_reference_bytes(reference, tmp_path
     again = project.snakemake("-j2")
     assert again.returncode != 0
     assert "LockException" in again.stdout or "IncompleteFilesException" in again.stdout, again.stdout
-    # --unlock removes the dead run's lock; an output whose job was killed after it
-    # was (atomically) in place but before Snakemake recorded the job's end is still
-    # marked incomplete: then Snakemake asks for --rerun-incomplete
+    # the README's recovery: --unlock removes the dead run's lock; the jobs the kill
+    # cut off are "incomplete", and the workflow's default profile (profiles/default)
+    # reruns them without asking (rerun-incomplete: true)
     unlock = project.snakemake("--unlock")
     assert unlock.returncode == 0, unlock.stdout
-    again = project.snakemake("-j2")
-    if again.returncode != 0:
-        assert "IncompleteFilesException" in again.stdout, again.stdout
-        listed = again.stdout.split("Incomplete files:")[1].split()
-        assert listed and all(Path(f).exists() for f in listed)
-        print("after --unlock, --rerun-incomplete was needed for", listed)
-        project.run("--rerun-incomplete")
-    else:
-        print("after --unlock, a plain rerun completed")
+    assert "Using workflow specific profile" in unlock.stdout
+    project.run()
 
     assert table_bytes(project.results) == table_bytes(reference.results)
     assert stray_files(project.results) == []

@@ -111,7 +111,7 @@ def _cmd_decompose_hand(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_scene(args: argparse.Namespace) -> int:
+def _cmd_mjcf(args: argparse.Namespace) -> int:
     from forcelabel.scene import run_scene
 
     run_scene(_sample(args), args.hand_hulls, args.object_hulls, args.out, _stage_config(args))
@@ -142,8 +142,20 @@ def _cmd_shard(args: argparse.Namespace) -> int:
 def _cmd_summary(args: argparse.Namespace) -> int:
     from forcelabel.summary import run_summary
 
-    text = run_summary(args.labels, args.out, _stage_config(args))
+    text = run_summary(args.samples, args.contacts, args.out)
     print(text)
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from forcelabel.report import ReportError, run_report
+
+    try:
+        page = run_report(args.labels, args.out, scenes_dir=args.scenes, config=_stage_config(args))
+    except ReportError as err:
+        print(f"forcelabel report: {err}", file=sys.stderr)
+        return 1
+    print(page)
     return 0
 
 
@@ -191,6 +203,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_stage_config(p)
     p.set_defaults(func=_cmd_demo)
 
+    p = sub.add_parser("report", help="the label report: the appendix's figures and one HTML page of a shard folder")
+    p.add_argument("--labels", required=True, metavar="DIR", help="labels folder (samples/ and contacts/)")
+    p.add_argument("--out", required=True, metavar="DIR", help="report folder (index.html and the PNG figures)")
+    p.add_argument("--scenes", default=None, metavar="DIR", help="the samples' scene folders (default: scenes/ beside --labels)")
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_report)
+
     p = sub.add_parser("retry", help="forget the failed samples' outputs so that the next run retries them")
     p.add_argument("--results", default="results", help="results folder (default: results)")
     p.add_argument("-n", "--dry-run", action="store_true", help="only list what would be removed")
@@ -217,14 +236,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_stage_config(p)
     p.set_defaults(func=_cmd_decompose_hand)
 
-    p = sub.add_parser("scene", help="stage 2: the sample's MJCF scene")
+    p = sub.add_parser("mjcf", help="stage 2: the sample's MJCF scene")
     p.add_argument("--manifest", required=True, help="prepared manifest")
     p.add_argument("--sample", required=True)
     p.add_argument("--hand-hulls", required=True)
     p.add_argument("--object-hulls", required=True)
     p.add_argument("--out", required=True, help="scene folder")
     _add_stage_config(p)
-    p.set_defaults(func=_cmd_scene)
+    p.set_defaults(func=_cmd_mjcf)
 
     p = sub.add_parser("simulate", help="stage 3: the coarse/fine damping-ratio sweep")
     p.add_argument("--scene", required=True, help="scene folder")
@@ -249,9 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_shard)
 
     p = sub.add_parser("summary", help="stage 6: summarise the labels of a run")
-    p.add_argument("--labels", required=True, help="labels folder (samples/ and contacts/)")
+    p.add_argument("--samples", nargs="+", required=True, help="the samples shards")
+    p.add_argument("--contacts", nargs="+", required=True, help="the contacts shards")
     p.add_argument("--out", required=True, help="summary file (.md)")
-    _add_stage_config(p)
     p.set_defaults(func=_cmd_summary)
 
     return parser
@@ -264,11 +283,23 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    from forcelabel.manifest import ManifestError
+
     try:
         return int(args.func(args) or 0)
     except ConfigError as err:
         print(f"forcelabel: invalid config: {err}", file=sys.stderr)
         return 2
+    except ManifestError as err:
+        print(f"forcelabel: invalid manifest: {err}", file=sys.stderr)
+        return 2
+    except Exception as err:  # a bug, not bad input: say where, keep the traceback
+        import traceback
+
+        where = f" (sample {args.sample})" if getattr(args, "sample", None) else ""
+        print(f"forcelabel {args.command}{where}: {type(err).__name__}: {err}", file=sys.stderr)
+        traceback.print_exc()
+        return 1
 
 
 if __name__ == "__main__":

@@ -298,6 +298,7 @@ def decompose_object_isolated(
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             start_new_session=True,
+            preexec_fn=_die_with_parent,
         )
         try:
             output, _ = proc.communicate(timeout=timeout_s)
@@ -328,6 +329,16 @@ def decompose_object_isolated(
     if not hulls:
         raise StageFailure("decompose_object", f"CoACD returned no hulls for {mesh_path}")
     return hulls
+
+
+def _die_with_parent() -> None:
+    """In the child: be killed when the job that started it dies (Linux), so that a
+    ``kill -9`` of the workflow leaves no CoACD running on its own."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
 
 
 def _kill(proc: subprocess.Popen) -> None:

@@ -25,7 +25,7 @@ from forcelabel.prepare import read_prepared
 STAGE_OUTPUTS = (
     ("decompose_object", "work/object_hulls/{key}.npz"),
     ("decompose_hand", "work/hand_hulls/{sample}.npz"),
-    ("scene", "scenes/{sample}"),
+    ("mjcf", "scenes/{sample}"),
     ("simulate", "work/sweep/{sample}.npz"),
     ("select", "work/labels/{sample}.npz"),
 )

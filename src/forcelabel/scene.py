@@ -1,4 +1,4 @@
-"""Stage 3: one MuJoCo scene (MJCF + mesh files) per sample, built with ``MjSpec``.
+"""Stage 2 (rule ``mjcf``): one MuJoCo scene (MJCF + mesh files) per sample, built with ``MjSpec``.
 
 The scene follows METHOD.md section 3: the hand's part hulls are 16 static geoms of
 the world body (no joints); the object is one body with a free joint (damping 1),
@@ -60,7 +60,7 @@ def object_com(hulls: Sequence[Hull]) -> np.ndarray:
         centres.append(mesh.center_mass if mesh.volume != 0 else verts.mean(axis=0))
     volumes = np.asarray(volumes)
     if volumes.sum() <= 0:
-        raise StageFailure("scene", "the object's hulls have no volume")
+        raise StageFailure("mjcf", "the object's hulls have no volume")
     return (np.asarray(centres) * volumes[:, None]).sum(axis=0) / volumes.sum()
 
 
@@ -214,7 +214,7 @@ def write_scene(
         try:
             spec.compile()
         except Exception as err:  # MuJoCo's compiler raises ValueError
-            raise StageFailure("scene", f"MuJoCo will not compile the scene: {err}") from None
+            raise StageFailure("mjcf", f"MuJoCo will not compile the scene: {err}") from None
         xml = spec.to_xml()
         (tmp / SCENE_FILE).write_text(xml)
         model = load_model(tmp)

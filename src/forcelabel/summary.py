@@ -40,11 +40,28 @@ def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str) -> 
     return "\n".join(lines) + "\n"
 
 
-def run_summary(labels_dir, out, config: dict) -> str:
-    """Edge: summarise ``labels_dir``'s shards into ``out``; return the text."""
-    labels_dir = Path(labels_dir)
-    samples = ds.dataset(labels_dir / "samples", format="parquet").to_table().to_pydict()
-    contacts = ds.dataset(labels_dir / "contacts", format="parquet").count_rows()
+def run_summary(samples_files, contacts_files, out) -> str:
+    """Edge: summarise this run's shards into ``out``; return the text.
+
+    Only the given shard files are read. A Parquet file in the labels folders that
+    the run did not write (a leftover of a run with another ``shard.samples_per_
+    shard``) would be read by anyone reading the folder as a dataset: the summary
+    names it, to be removed.
+    """
+    samples_files = [Path(p) for p in samples_files]
+    contacts_files = [Path(p) for p in contacts_files]
+    labels_dir = samples_files[0].parent.parent
+    samples = ds.dataset(samples_files, format="parquet").to_table().to_pydict()
+    contacts = ds.dataset(contacts_files, format="parquet").count_rows()
     text = summarise(samples, contacts, str(labels_dir))
+    ours = {p.resolve() for p in samples_files + contacts_files}
+    strays = sorted(
+        str(p)
+        for folder in {p.parent for p in samples_files + contacts_files}
+        for p in folder.glob("*.parquet")
+        if p.resolve() not in ours
+    )
+    if strays:
+        text += "- WARNING: files in the labels folders that this run did not write (remove them): " + ", ".join(strays) + "\n"
     write_text_atomic(out, text)
     return text

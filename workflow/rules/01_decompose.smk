@@ -26,6 +26,7 @@ rule decompose_object:
 rule decompose_hand:
     input:
         manifest=rules.prepare_manifest.output.manifest,
+        hand=hand_files,
     output:
         hulls=keep(f"{WORK}/hand_hulls/{{sample}}.npz", "keep_intermediate"),
     params:

@@ -23,9 +23,8 @@ rule summary:
         unpack(all_shards),
     output:
         summary=f"{RESULTS}/summary.md",
-    params:
-        labels=f"{RESULTS}/labels",
     log:
         f"{RESULTS}/logs/summary.log",
     shell:
-        "forcelabel summary --labels {params.labels} --out {output.summary} > {log} 2>&1"
+        "forcelabel summary --samples {input.samples} --contacts {input.contacts}"
+        " --out {output.summary} > {log} 2>&1"

@@ -1,9 +1,11 @@
 # Shared settings and input functions of the forcelabel workflow.
 
-import functools
 import json
 from pathlib import Path
 
+from snakemake.exceptions import WorkflowError
+
+from forcelabel.manifest import ManifestError
 from forcelabel.prepare import prepare, read_prepared
 
 RESULTS = config["results"]
@@ -35,9 +37,18 @@ def manifest_source():
     return config["dataset"]
 
 
-@functools.cache
-def _prepared_at_parse_time():
-    return prepare(config["dataset"])
+def _read_user_manifest():
+    """A user's manifest, read (table only) when the workflow is parsed; a broken
+    table stops the run before any job, with every problem listed."""
+    if config["dataset"] == "demo":
+        return None
+    try:
+        return prepare(config["dataset"])
+    except ManifestError as err:
+        raise WorkflowError(f"dataset {config['dataset']}: {err}") from None
+
+
+USER_MANIFEST = _read_user_manifest()
 
 
 def prepared():
@@ -46,11 +57,18 @@ def prepared():
     its jobs wait for checkpoint prepare_manifest."""
     if config["dataset"] == "demo":
         return read_prepared(checkpoints.prepare_manifest.get().output.manifest)
-    return _prepared_at_parse_time()
+    return USER_MANIFEST
 
 
 def object_mesh(wildcards):
     return str(prepared().mesh_of_key()[wildcards.key])
+
+
+def hand_files(wildcards):
+    """The sample's hand mesh and labels, those that exist: a changed file reruns the
+    sample; a missing one is recorded as the sample's failure, not the run's."""
+    sample = prepared().sample(wildcards.sample)
+    return [str(p) for p in (sample.hand_mesh, sample.hand_labels) if p.exists()]
 
 
 def object_hulls(wildcards):

@@ -164,6 +164,18 @@ properties:
       keep_scenes: {type: boolean, default: true}
       keep_intermediate: {type: boolean, default: false}
 
+  report:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      gallery_size: {type: integer, minimum: 0, default: 8}
+      sweep_samples: {type: integer, minimum: 0, default: 4}
+      bin_width_cm: {$ref: "#/definitions/positive", default: 10.0}
+      max_displacement_cm: {$ref: "#/definitions/positive", default: 400.0}
+      arrow_cm_per_n: {$ref: "#/definitions/positive", default: 1.0}
+      dpi: {type: integer, minimum: 50, maximum: 600, default: 100}
+
   points:
     type: object
     additionalProperties: false

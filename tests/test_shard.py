@@ -1,0 +1,84 @@
+"""The shard tables and the run summary, from hand-made labels (no simulation)."""
+
+import numpy as np
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+
+from forcelabel.io import Failure
+from forcelabel.shard import CONTACTS_SCHEMA, SampleRecord, tables, write_table
+from forcelabel.summary import run_summary
+
+
+def _label(n_contacts, displacement, config):
+    rng = np.random.default_rng(n_contacts)
+    frame = np.stack([np.eye(3)] * n_contacts)
+    force = np.abs(rng.normal(size=(n_contacts, 3)))
+    return {
+        "dampratio": np.array(1.5),
+        "displacement": np.array([0.0, 0.0, -displacement]),
+        "displacement_norm": np.array(displacement),
+        "label_frame": np.array(7),
+        "label_time": np.array(7 * config["scene"]["timestep_s"]),
+        "stable": np.array(displacement < config["label"]["d_th_m"]),
+        "weight": np.array(min(1.0, 0.05 / displacement)),
+        "coarse_dampratios": np.array([0.5, 1.0, 2.0]),
+        "coarse_displacements": np.array([0.3, 0.1, np.inf]),
+        "fine_dampratios": np.array([0.6, 0.8]),
+        "fine_displacements": np.array([0.2, 0.1]),
+        "point_world": rng.normal(size=(n_contacts, 3)),
+        "point_object": rng.normal(size=(n_contacts, 3)),
+        "frame": frame,
+        "force_local": force,
+        "force_world": force,
+        "part": np.arange(n_contacts) % 16,
+        "dist": -np.full(n_contacts, 1e-3),
+    }
+
+
+def _shard(config):
+    records = [SampleRecord("a", "mug", "right"), SampleRecord("b", "mug", "left"), SampleRecord("c", "box", "right")]
+    labels = [_label(3, 0.01, config), {}, _label(2, 3.6, config)]
+    failures = [None, Failure("decompose_hand", "file not found: b.ply"), None]
+    return tables(records, labels, failures, config)
+
+
+def test_tables_rows_and_columns(config):
+    samples, contacts = _shard(config)
+    rows = samples.to_pydict()
+    assert rows["sample_id"] == ["a", "b", "c"]
+    assert rows["status"] == ["labelled", "failed", "labelled"]
+    assert rows["failed_stage"] == [None, "decompose_hand", None]
+    assert rows["stable"] == [True, None, False]
+    assert rows["n_contacts"] == [3, 0, 2]
+    cols = contacts.to_pydict()
+    assert cols["sample_id"] == ["a"] * 3 + ["c"] * 2
+    assert cols["contact_index"] == [0, 1, 2, 0, 1]
+    assert cols["normal_force"] == [f[0] for f in cols["f_local"]]
+    assert contacts.schema.field("point_world").metadata[b"unit"] == b"m"
+    assert contacts.schema.field("f_local").metadata[b"unit"] == b"N"
+    assert contacts.schema.metadata[b"forcelabel.table"] == b"contacts"
+    assert contacts.schema.remove_metadata().equals(CONTACTS_SCHEMA.remove_metadata())
+
+
+def test_written_shards_are_reproducible_and_summarised(tmp_path, config):
+    for run in ("one", "two"):
+        samples, contacts = _shard(config)
+        write_table(tmp_path / run / "samples" / "part-00000.parquet", samples)
+        write_table(tmp_path / run / "contacts" / "part-00000.parquet", contacts)
+    for table in ("samples", "contacts"):
+        one = (tmp_path / "one" / table / "part-00000.parquet").read_bytes()
+        assert one == (tmp_path / "two" / table / "part-00000.parquet").read_bytes()
+    assert pq.read_table(tmp_path / "one" / "samples").num_rows == 3
+    stray = tmp_path / "one" / "samples" / "part-00009.parquet"
+    stray.write_bytes((tmp_path / "one" / "samples" / "part-00000.parquet").read_bytes())
+    text = run_summary(
+        [tmp_path / "one" / "samples" / "part-00000.parquet"],
+        [tmp_path / "one" / "contacts" / "part-00000.parquet"],
+        tmp_path / "summary.md",
+    )
+    assert "samples: 3; labelled 2, failed 1" in text
+    assert "stable: 1 of 2 labelled (50.0 %)" in text
+    assert "1 x decompose_hand: file not found: b.ply" in text
+    assert "contact labels: 5" in text
+    assert str(stray) in text  # a leftover shard is named
+    assert ds.dataset(tmp_path / "one" / "contacts").count_rows() == 5
