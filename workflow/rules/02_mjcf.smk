@@ -3,7 +3,7 @@
 # shows any sample.
 
 
-rule scene:
+rule mjcf:
     input:
         manifest=rules.prepare_manifest.output.manifest,
         hand=f"{WORK}/hand_hulls/{{sample}}.npz",
@@ -13,10 +13,10 @@ rule scene:
     params:
         config=stage_config("world", "scene", "decompose"),
     log:
-        f"{RESULTS}/logs/scene/{{sample}}.log",
+        f"{RESULTS}/logs/mjcf/{{sample}}.log",
     benchmark:
-        f"{RESULTS}/benchmarks/scene/{{sample}}.tsv"
+        f"{RESULTS}/benchmarks/mjcf/{{sample}}.tsv"
     shell:
-        "forcelabel scene --manifest {input.manifest} --sample {wildcards.sample}"
+        "forcelabel mjcf --manifest {input.manifest} --sample {wildcards.sample}"
         " --hand-hulls {input.hand} --object-hulls {input.object} --out {output.scene}"
         " --config-json {params.config:q} > {log} 2>&1"
