@@ -1,0 +1,10 @@
+"""The force-aware cascade of cVAEs (METHOD.md 8): encoder, cVAE, losses.
+
+- :mod:`.encoder`: a PointNet++-style point-cloud encoder in plain torch;
+- :mod:`.cvae`: :class:`~.cvae.ForceCVAE`, contact -> part -> force;
+- :mod:`.losses`: reconstruction, part, force, KL (annealed) and stability losses;
+- :mod:`.defaults`: the settings beyond ``config.yaml`` (no torch import).
+
+Import the submodules (``from forcelabel.model.cvae import ForceCVAE``); this
+package itself imports nothing, so that :mod:`.defaults` stays light.
+"""
