@@ -1,0 +1,175 @@
+"""The model (METHOD.md 8): stability loss, encoder ops, gradients, and that it learns."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from forcelabel.model.cvae import ForceCVAE, ModelSpec
+from forcelabel.model.defaults import settings
+from forcelabel.model.encoder import ball_group, farthest_point_sample, gather, three_nn
+from forcelabel.model.losses import kl_weight, stability_loss, tangent_basis, total_loss
+from forcelabel.points import class_values, force_bin_edges
+
+torch.set_num_threads(1)
+
+G = torch.tensor([[0.0, 0.0, -9.81]], dtype=torch.float64)
+
+
+def _pinch(forces):
+    """A 6 cm wide box held by two opposing contacts on its sides (and an idle top point)."""
+    p = torch.tensor([[[0.03, 0.0, 0.0], [-0.03, 0.0, 0.0], [0.0, 0.0, 0.05]]], dtype=torch.float64)
+    n = torch.tensor([[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    return p, n, torch.tensor([forces], dtype=torch.float64)
+
+
+def test_stability_zero_for_balanced_forces_within_the_cone():
+    # 6 N each side: friction up to 6 N each (mu = 1) holds 9.81 N
+    p, n, f = _pinch([6.0, 6.0, 0.0])
+    assert stability_loss(p, n, f, G, mass=1.0, mu=1.0).item() < 1e-6
+    # a tripod from below, off the centre line: normal forces alone balance gravity
+    ang = torch.tensor([0.0, 2.1, 4.2], dtype=torch.float64)
+    pts = torch.stack([0.04 * ang.cos(), 0.04 * ang.sin(), torch.full_like(ang, -0.05)], -1)[None]
+    nrm = torch.tensor([[0.0, 0.0, -1.0]], dtype=torch.float64).expand(3, 3)[None]
+    # weights that put the centre of pressure under the centre of mass
+    a = torch.stack([pts[0, :, 0], pts[0, :, 1], torch.ones(3, dtype=torch.float64)])
+    w = torch.linalg.solve(a, torch.tensor([0.0, 0.0, 9.81], dtype=torch.float64))
+    assert (w > 0).all()
+    assert stability_loss(pts, nrm, w[None], G).item() < 1e-6
+
+
+def test_stability_grows_when_a_force_is_removed():
+    p, n, f = _pinch([6.0, 6.0, 0.0])
+    balanced = stability_loss(p, n, f, G).item()
+    _, _, one = _pinch([6.0, 0.0, 0.0])
+    removed = stability_loss(p, n, one, G).item()
+    assert removed > balanced + 0.1
+    # no force at all: the full weight, 1 by the normalisation
+    _, _, none = _pinch([0.0, 0.0, 0.0])
+    assert stability_loss(p, n, none, G).item() == pytest.approx(1.0)
+    # too little grip: friction capped at mu F_i cannot hold the weight
+    _, _, weak = _pinch([4.0, 4.0, 0.0])
+    expected = ((9.81 - 8.0) / 9.81) ** 2
+    assert stability_loss(p, n, weak, G).item() == pytest.approx(expected, rel=1e-3)
+    # friction scales with mu
+    assert stability_loss(p, n, f, G, mu=0.5).item() > 1e-3
+
+
+def test_stability_gradient_pushes_towards_balance():
+    p, n, f = _pinch([4.0, 4.0, 0.0])
+    f = f.clone().requires_grad_(True)
+    stability_loss(p, n, f, G).sum().backward()
+    assert f.grad[0, 0] < 0 and f.grad[0, 1] < 0  # more grip helps
+
+
+def test_tangent_basis_is_orthonormal():
+    n = torch.nn.functional.normalize(torch.randn(1, 50, 3), dim=-1)
+    b, t = tangent_basis(n)
+    for u, v in ((n, b), (n, t), (b, t)):
+        assert torch.allclose((u * v).sum(-1), torch.zeros(1, 50), atol=1e-5)
+    assert torch.allclose(b.norm(dim=-1), torch.ones(1, 50), atol=1e-5)
+
+
+def test_encoder_ops():
+    torch.manual_seed(0)
+    x = torch.randn(2, 200, 3)
+    idx = farthest_point_sample(x, 20)
+    assert idx.shape == (2, 20)
+    assert all(len(set(row.tolist())) == 20 for row in idx)
+    assert torch.all(idx[:, 0] == 0)
+    centres = gather(x, idx)
+    groups = ball_group(x, centres, 0.8, 8)
+    d = (gather(x, groups) - centres.unsqueeze(2)).norm(dim=-1)
+    assert torch.all(d <= 0.8 + 1e-6)
+    # rotation does not change the neighbourhoods
+    q, _ = torch.linalg.qr(torch.randn(3, 3))
+    xr = x @ q.T
+    assert torch.equal(farthest_point_sample(xr, 20), idx)
+    nn_idx, w = three_nn(x, centres)
+    assert torch.allclose(w.sum(-1), torch.ones(2, 200))
+
+
+def test_kl_annealing_is_linear_and_capped():
+    assert kl_weight(0, 100, 1e-7, 0.05) == pytest.approx(1e-7)
+    assert kl_weight(50, 100, 1e-7, 0.05) == pytest.approx(0.025, rel=1e-3)
+    assert kl_weight(200, 100, 1e-7, 0.05) == pytest.approx(0.05)
+
+
+# ---------------------------------------------------------------------------- model
+
+
+def tiny_spec(n_classes=16):
+    return ModelSpec(hidden=8, latent=4, neurons=16, sa_points=[32, 8], sa_radius_m=[0.03, 0.06],
+                     sa_neighbours=[8, 8], n_force_classes=n_classes)
+
+
+def synthetic_batch(b=4, n=128, seed=0):
+    """Points on spheres, contact on a cap at +x and -x, parts by quadrant, forces on the cap."""
+    g = torch.Generator().manual_seed(seed)
+    dirs = torch.nn.functional.normalize(torch.randn(b, n, 3, generator=g), dim=-1)
+    xyz = 0.04 * dirs
+    contact = (dirs[..., 0].abs() > 0.7).float()
+    part = ((dirs[..., 1] > 0).long() * 8 + (dirs[..., 2] > 0).long() * 4 + (dirs[..., 0] > 0).long() * 2
+            + (dirs[..., 1].abs() > 0.5).long()) % 16
+    edges = force_bin_edges(0.002, 5.0, 16)
+    force = contact * (0.05 + 0.2 * dirs[..., 2].abs())
+    from forcelabel.points import force_class
+
+    cls = torch.from_numpy(force_class(force.numpy(), edges))
+    return {
+        "xyz": xyz, "normals": dirs, "gravity": torch.tensor([[0.0, 0.0, -9.81]]).expand(b, 3),
+        "contact": contact, "part": part, "force": force, "force_class": cls,
+        "weight": torch.ones(b),
+    }, class_values(edges)
+
+
+def _loss(model, batch, config, w_kl):
+    s = settings(config, "train")
+    out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
+    return total_loss(out, batch, s, w_kl, 1.0, 0.5)
+
+
+def test_gradients_reach_every_parameter(config):
+    torch.manual_seed(0)
+    batch, values = synthetic_batch()
+    model = ForceCVAE(tiny_spec(), torch.tensor(values))
+    loss, _ = _loss(model, batch, config, 0.05)
+    loss.backward()
+    missing = [name for name, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
+    assert not missing
+    zero = [name for name, p in model.named_parameters() if p.grad.abs().sum() == 0]
+    assert not zero, f"no gradient reaches {zero}"
+
+
+def test_fifty_steps_halve_the_loss_on_a_fixed_batch(config):
+    torch.manual_seed(0)
+    batch, values = synthetic_batch(b=4, n=128)
+    model = ForceCVAE(tiny_spec(), torch.tensor(values))
+    opt = torch.optim.Adam(model.parameters(), lr=config["train"]["learning_rate"])
+    losses = []
+    for step in range(50):
+        loss, _ = _loss(model, batch, config, kl_weight(step, 50, 1e-7, 0.05))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-5:]) <= 0.5 * losses[0], losses
+
+
+def test_sampling_shapes_and_conditioning():
+    torch.manual_seed(0)
+    batch, values = synthetic_batch(b=2)
+    model = ForceCVAE(tiny_spec(), torch.tensor(values)).eval()
+    args = (batch["xyz"], batch["normals"], batch["gravity"])
+    gen = torch.Generator().manual_seed(1)
+    out = model.sample(*args, generator=gen)
+    assert out["contact"].shape == (2, 128) and out["part"].shape == (2, 128)
+    assert out["force_logits"].shape == (2, 128, 16)
+    assert torch.all((out["contact"] >= 0) & (out["contact"] <= 1))
+    assert torch.all(out["force"] >= 0)
+    given = model.sample(*args, generator=gen, contact=batch["contact"], part=batch["part"])
+    assert torch.equal(given["contact"], batch["contact"]) and torch.equal(given["part"], batch["part"])
+    z0a = model.sample(*args, zero=True)
+    z0b = model.sample(*args, zero=True)
+    assert torch.equal(z0a["force"], z0b["force"])
