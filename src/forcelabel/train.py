@@ -1,0 +1,374 @@
+"""Stage 8: train the force-aware cVAE on the points shards (METHOD.md 8).
+
+Adam at ``train.learning_rate`` for ``train.epochs`` epochs of batches of
+``train.batch_size`` training samples (objects held out by :func:`forcelabel.data.
+split_objects` are never seen), with the loss of :mod:`forcelabel.model.losses`. It
+runs on the GPU when torch sees one, on the CPU otherwise.
+
+Outputs (``out_dir``, written when training ends):
+
+- ``model.pt``: the weights, the model's hyperparameters, the force classes, the
+  split and the settings (everything :mod:`forcelabel.predict` needs);
+- ``config.json``: the settings it trained with (train and points sections,
+  defaults filled in, the epochs it ran, gravity, mass) and the split;
+- ``metrics.json``: a record per epoch: the train and test losses and their terms,
+  the KL weight, the seconds the epoch took;
+- ``loss.png``: the loss curves.
+
+Resuming. After every epoch the whole training state (weights, optimiser, metrics,
+the torch / numpy / python RNG states) is saved atomically to ``state_path``. Each
+epoch's randomness is drawn from (seed, epoch) alone: its item order, its
+augmentation angles, and the torch generator (latent draws), reseeded at the
+epoch's start. An interrupted run started again with the same command resumes
+after its last completed epoch and ends with the same numbers as an uninterrupted
+run (on the same device and thread count: float sums are not associative across
+them). A state of other data or settings (a fingerprint of both) is ignored; the
+state file is removed once the outputs are written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from forcelabel.data import PointsDataset, batches, load_batch, scan, shard_paths, split_objects
+from forcelabel.io import atomic_path, write_json_atomic
+from forcelabel.model.cvae import ForceCVAE, ModelSpec
+from forcelabel.model.defaults import settings
+from forcelabel.model.losses import kl_weight, total_loss
+from forcelabel.points import class_values, read_bin_edges
+
+log = logging.getLogger(__name__)
+
+MODEL_FILE = "model.pt"
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.json"
+CURVE_FILE = "loss.png"
+OUTPUTS = (MODEL_FILE, CONFIG_FILE, METRICS_FILE, CURVE_FILE)
+
+
+def epoch_seed(seed: int, epoch: int) -> int:
+    """The seed of an epoch's torch generator, from (seed, epoch) alone."""
+    return int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0])
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % (2**32))
+    torch.manual_seed(seed)
+
+
+def rng_states() -> dict:
+    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_states(state: dict) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def default_device() -> torch.device:
+    """The GPU when torch sees one, else the CPU."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def resolved_settings(config: dict, epochs: int | None = None) -> dict:
+    """The train settings (defaults filled in), with ``epochs`` if given."""
+    s = settings(config, "train")
+    if epochs is not None:
+        s["epochs"] = int(epochs)
+    return s
+
+
+def model_spec(s: dict, n_classes: int, n_parts: int = 16) -> ModelSpec:
+    m = s["model"]
+    return ModelSpec(
+        n_parts=n_parts,
+        n_force_classes=n_classes,
+        hidden=int(m["hidden"]),
+        latent=int(m["latent"]),
+        neurons=int(m["neurons"]),
+        sa_points=[int(v) for v in m["sa_points"]],
+        sa_radius_m=[float(v) for v in m["sa_radius_m"]],
+        sa_neighbours=[int(v) for v in m["sa_neighbours"]],
+    )
+
+
+def fingerprint(paths: list[str], payload: dict) -> str:
+    """sha256 of the shard files' bytes and of the settings: what a run depends on."""
+    h = hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode())
+    for p in paths:
+        h.update(Path(p).name.encode())
+        h.update(hashlib.sha256(Path(p).read_bytes()).digest())
+    return h.hexdigest()
+
+
+class Setup:
+    """Everything a run builds from its data and config, before any epoch."""
+
+    def __init__(self, points, config: dict, epochs: int | None = None, device=None):
+        self.config = config
+        self.s = resolved_settings(config, epochs)
+        self.points_settings = settings(config, "points")
+        self.contact_threshold = float(self.points_settings["contact_threshold"])
+        self.paths = shard_paths(points)
+        if not self.paths:
+            raise ValueError(f"no points shards in {points}")
+        entries = scan(self.paths)
+        self.train_objects, self.test_objects = split_objects(
+            [e.object_id for e in entries], self.s["test_fraction"], self.s["split_seed"], self.s["test_objects"]
+        )
+        self.train_entries = [e for e in entries if e.object_id in self.train_objects]
+        self.test_entries = [e for e in entries if e.object_id in self.test_objects]
+        if not self.train_entries:
+            raise ValueError("no training samples (every object is held out?)")
+        self.edges = read_bin_edges(self.paths[0])
+        self.class_values = class_values(self.edges)
+        self.spec = model_spec(self.s, len(self.class_values))
+        self.gravity = list(config["world"]["gravity_m_s2"])
+        self.mass = float(config["decompose"]["object_mass_kg"])
+        self.device = torch.device(device) if device is not None else default_device()
+        seed = int(self.s["seed"])
+        self.train_ds = PointsDataset(self.train_entries, self.s["rotation"], self.s["rotation_deg"], seed)
+        self.test_ds = PointsDataset(self.test_entries, "none", 0.0, seed)
+        self.n_batches = math.ceil(len(self.train_ds) / int(self.s["batch_size"]))
+        self.total_steps = self.n_batches * int(self.s["epochs"])
+        self.fingerprint = fingerprint(
+            self.paths,
+            {"train": self.s, "points": self.points_settings, "gravity": self.gravity, "mass": self.mass,
+             "device": self.device.type},
+        )
+
+    def split(self) -> dict:
+        return {
+            "train_objects": self.train_objects,
+            "test_objects": self.test_objects,
+            "train_samples": [e.sample_id for e in self.train_entries],
+            "test_samples": [e.sample_id for e in self.test_entries],
+        }
+
+    def build(self) -> tuple[ForceCVAE, torch.optim.Optimizer]:
+        seed_everything(int(self.s["seed"]))
+        model = ForceCVAE(self.spec, torch.tensor(self.class_values)).to(self.device)
+        opt = torch.optim.Adam(model.parameters(), lr=float(self.s["learning_rate"]))
+        return model, opt
+
+
+def run_epoch(setup: Setup, model, opt, epoch: int, progress: bool = False) -> dict:
+    """One training epoch, then the loss on the held-out objects; the epoch's record."""
+    s = setup.s
+    t0 = time.perf_counter()
+    seed = int(s["seed"])
+    torch.manual_seed(epoch_seed(seed, epoch))
+    setup.train_ds.set_epoch(epoch)
+    model.train()
+    sums: dict[str, float] = {}
+    n_seen = 0
+    order = batches(len(setup.train_ds), int(s["batch_size"]), seed, epoch)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(order), desc=f"epoch {epoch + 1}/{s['epochs']}", unit="batch", leave=True, dynamic_ncols=True)
+    for k, idx in enumerate(order):
+        batch = load_batch(setup.train_ds, idx, setup.device)
+        step = epoch * setup.n_batches + k
+        w_kl = kl_weight(step, setup.total_steps, float(s["kl_min"]), float(s["kl_max"]))
+        out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
+        loss, terms = total_loss(out, batch, s, w_kl, setup.mass, setup.contact_threshold)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if s.get("grad_clip"):
+            torch.nn.utils.clip_grad_norm_(model.parameters(), float(s["grad_clip"]))
+        opt.step()
+        for name, v in terms.items():
+            sums[name] = sums.get(name, 0.0) + v * len(idx)
+        n_seen += len(idx)
+        if bar is not None:
+            bar.set_postfix(loss=f"{terms['loss']:.4g}")
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    record = {"epoch": epoch + 1}
+    record.update({f"train_{k}": v / n_seen for k, v in sums.items()})
+    record.update({f"test_{k}": v for k, v in test_losses(setup, model, record["train_w_kl"]).items()})
+    record["seconds"] = time.perf_counter() - t0
+    return record
+
+
+@torch.no_grad()
+def test_losses(setup: Setup, model, w_kl: float) -> dict[str, float]:
+    """The loss terms on the held-out objects (eval mode; empty if none held out)."""
+    if len(setup.test_ds) == 0:
+        return {}
+    model.eval()
+    sums: dict[str, float] = {}
+    n = 0
+    for idx in batches(len(setup.test_ds), int(setup.s["batch_size"]), 0, 0, shuffle=False):
+        batch = load_batch(setup.test_ds, idx, setup.device)
+        out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
+        _, terms = total_loss(out, batch, setup.s, w_kl, setup.mass, setup.contact_threshold)
+        for k, v in terms.items():
+            sums[k] = sums.get(k, 0.0) + v * len(idx)
+        n += len(idx)
+    sums.pop("w_kl", None)
+    return {k: v / n for k, v in sums.items()}
+
+
+def save_state(path: Path, setup: Setup, model, opt, epoch: int, metrics: list) -> None:
+    state = {
+        "fingerprint": setup.fingerprint,
+        "epoch": epoch,
+        "model": model.state_dict(),
+        "optimizer": opt.state_dict(),
+        "metrics": metrics,
+        "rng": rng_states(),
+    }
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def load_state(path: Path, setup: Setup, model, opt) -> tuple[int, list]:
+    """(epochs done, metrics) of a matching saved state, else (0, [])."""
+    if not path.exists():
+        return 0, []
+    try:
+        state = torch.load(path, map_location=setup.device, weights_only=False)
+    except Exception as err:  # a torn or foreign file: start again
+        log.warning("ignoring unreadable training state %s: %s", path, err)
+        return 0, []
+    if state.get("fingerprint") != setup.fingerprint:
+        log.info("training state %s is of other data or settings: starting afresh", path)
+        return 0, []
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    set_rng_states(state["rng"])
+    log.info("resuming after epoch %d of %d", state["epoch"], setup.s["epochs"])
+    return int(state["epoch"]), list(state["metrics"])
+
+
+def train(
+    points,
+    out_dir,
+    config: dict,
+    state_path=None,
+    epochs: int | None = None,
+    device=None,
+    progress: bool = False,
+    stop_after: int | None = None,
+) -> list[dict] | None:
+    """Train, resuming from ``state_path`` if it holds a matching state; write the outputs.
+
+    ``stop_after`` ends the run after that many epochs of this call without writing
+    the outputs (as an interruption would; for tests). Returns the per-epoch metrics,
+    or None when stopped early.
+    """
+    out_dir = Path(out_dir)
+    setup = Setup(points, config, epochs, device)
+    state_path = Path(state_path) if state_path is not None else out_dir / "train_state.pt"
+    log.info(
+        "training on %d samples of %s, holding out %d of %s; %d epochs of %d batches on %s",
+        len(setup.train_entries), setup.train_objects, len(setup.test_entries), setup.test_objects,
+        setup.s["epochs"], setup.n_batches, setup.device,
+    )
+    model, opt = setup.build()
+    start, metrics = load_state(state_path, setup, model, opt)
+    done = 0
+    for epoch in range(start, int(setup.s["epochs"])):
+        record = run_epoch(setup, model, opt, epoch, progress)
+        metrics.append(record)
+        save_state(state_path, setup, model, opt, epoch + 1, metrics)
+        log.info("epoch %d: %s", epoch + 1, ", ".join(f"{k} {v:.4g}" for k, v in record.items() if k != "epoch"))
+        done += 1
+        if stop_after is not None and done >= stop_after and epoch + 1 < int(setup.s["epochs"]):
+            return None
+    write_outputs(out_dir, setup, model, metrics)
+    if state_path.exists():
+        state_path.unlink()
+    return metrics
+
+
+def checkpoint(setup: Setup, model) -> dict:
+    return {
+        "format": "forcelabel.model/1",
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "spec": setup.spec.to_dict(),
+        "class_values": setup.class_values.tolist(),
+        "force_bin_edges": setup.edges.tolist(),
+        "split": setup.split(),
+        "train": setup.s,
+        "points": setup.points_settings,
+        "gravity_m_s2": setup.gravity,
+        "object_mass_kg": setup.mass,
+        "fingerprint": setup.fingerprint,
+    }
+
+
+def write_outputs(out_dir: Path, setup: Setup, model, metrics: list[dict]) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out_dir / MODEL_FILE) as tmp:
+        torch.save(checkpoint(setup, model), tmp)
+    write_json_atomic(
+        out_dir / CONFIG_FILE,
+        {
+            "train": setup.s,
+            "points": setup.points_settings,
+            "world": {"gravity_m_s2": setup.gravity},
+            "object_mass_kg": setup.mass,
+            "force_bin_edges": setup.edges.tolist(),
+            "split": setup.split(),
+            "shards": [Path(p).name for p in setup.paths],
+            "device": setup.device.type,
+        },
+    )
+    write_json_atomic(out_dir / METRICS_FILE, metrics)
+    plot_losses(metrics, out_dir / CURVE_FILE)
+
+
+def plot_losses(metrics: list[dict], path: Path) -> None:
+    """The loss curves: total (train, test), and each term, per epoch, log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [m["epoch"] for m in metrics]
+    terms = ["loss", "contact", "part", "force", "stability", "kl_contact", "kl_part", "kl_force"]
+    fig, axes = plt.subplots(2, 4, figsize=(14, 6), sharex=True)
+    for ax, term in zip(axes.flat, terms):
+        for split, style in (("train", "-"), ("test", "--")):
+            key = f"{split}_{term}"
+            ys = [m.get(key) for m in metrics]
+            if any(y is not None for y in ys):
+                ax.plot(epochs, [np.nan if y is None else max(y, 1e-12) for y in ys], style, label=split)
+        ax.set_title(term)
+        ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+    axes.flat[0].legend()
+    for ax in axes[1]:
+        ax.set_xlabel("epoch")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+
+
+def run_train(points, out_dir, config: dict, state_path=None, epochs=None, threads=None, progress=True) -> list[dict] | None:
+    """Edge of the stage: set the thread count and train."""
+    if threads:
+        torch.set_num_threads(int(threads))
+    return train(points, out_dir, config, state_path=state_path, epochs=epochs, progress=progress)

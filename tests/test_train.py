@@ -1,0 +1,189 @@
+"""Training (METHOD.md 8): the data stream and split, resume after an interruption,
+the model directory, inference and evaluation, on a small synthetic points dataset."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from forcelabel.data import PointsDataset, scan, split_objects
+from forcelabel.points import force_bin_edges, force_class, to_table, write_points_table
+
+torch.set_num_threads(1)
+
+N = 128
+OBJECTS = ("ball", "box", "can", "mug")
+
+
+def tiny_config(config, epochs=3):
+    config = json.loads(json.dumps(config))
+    config["points"]["n_points"] = N
+    config["train"].update(
+        epochs=epochs,
+        batch_size=4,
+        test_objects=["mug"],
+        model={"hidden": 8, "latent": 4, "neurons": 16, "sa_points": [32, 8],
+               "sa_radius_m": [0.03, 0.06], "sa_neighbours": [8, 8]},
+        eval_draws=2,
+    )
+    return config
+
+
+def _row(k, object_id, config, rng):
+    dirs = rng.normal(size=(N, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    radius = 0.03 + 0.01 * OBJECTS.index(object_id)
+    side = 1.0 if k % 2 else -1.0
+    contact = np.clip((side * dirs[:, 0] - 0.6) / 0.3, 0, 1)
+    part = np.where(dirs[:, 2] > 0, 15, 3) * (contact > 0.5)
+    force = np.where(contact > 0.5, 0.05 + 0.3 * np.abs(dirs[:, 2]), 0.0)
+    p = config["points"]
+    edges = force_bin_edges(0.002, 5.0, p["force_classes"])
+    angle = 0.3 * k
+    rot = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1.0]])
+    return {
+        "sample_id": f"{object_id}_{k:03d}", "object_id": object_id, "object_key": object_id, "side": "right",
+        "mirrored": False, "weight": 1.0 if k % 3 else 0.1, "stable": bool(k % 3), "n_labels": 3, "n_fallback": 0,
+        "total_normal_force": float(force.sum()), "pose_source": "contacts",
+        "rotation": rot.reshape(9).tolist(), "translation": [0.0, 0.0, 0.1], "com": [0.0, 0.0, radius],
+        "gravity_object": (rot.T @ np.array([0, 0, -9.81])).tolist(),
+        "points": (radius * dirs + [0, 0, radius]).astype(np.float32), "normals": dirs.astype(np.float32),
+        "hand_distance": (1 - contact).astype(np.float32) * 0.01, "contact": contact.astype(np.float32),
+        "part": part.astype(np.int8), "force": force, "force_class": force_class(force, edges).astype(np.int8),
+        "affinity": np.where(contact > 0.5, 0, -1).astype(np.int16),
+    }
+
+
+@pytest.fixture
+def dataset(tmp_path, config):
+    """Two shards of 4 objects x 3 samples."""
+    cfg = tiny_config(config)
+    rng = np.random.default_rng(0)
+    rows = [_row(k, o, cfg, rng) for o in OBJECTS for k in range(3)]
+    folder = tmp_path / "points"
+    folder.mkdir()
+    paths = []
+    for s, chunk in enumerate((rows[:7], rows[7:])):
+        path = folder / f"part-{s:05d}.parquet"
+        write_points_table(path, to_table(chunk, cfg))
+        paths.append(path)
+    return folder, paths, cfg
+
+
+def test_split_by_object_never_leaks():
+    ids = [f"o{k % 7}" for k in range(50)]
+    train, test = split_objects(ids, 0.3, seed=4)
+    assert set(train).isdisjoint(test) and set(train) | set(test) == set(ids)
+    assert len(test) == 2
+    assert split_objects(ids, 0.3, seed=4) == (train, test)
+    assert split_objects(["a", "b"], 0.0, 0)[1] == ["a"] or split_objects(["a", "b"], 0.0, 0)[1] == ["b"]
+    assert split_objects(ids, 0.3, 0, test_objects=["o1"])[1] == ["o1"]
+    with pytest.raises(ValueError):
+        split_objects(ids, 0.3, 0, test_objects=["nope"])
+
+
+def test_dataset_streams_rotates_and_is_reproducible(dataset):
+    folder, paths, cfg = dataset
+    entries = scan(folder)
+    assert len(entries) == 12 and {e.row_group for e in entries} == set(range(7))
+    ds = PointsDataset(entries, "vertical", 180.0, seed=0)
+    ds.set_epoch(3)
+    a = ds[4]
+    again = PointsDataset(entries, "vertical", 180.0, seed=0)
+    again.set_epoch(3)
+    assert torch.equal(again[4]["xyz"], a["xyz"])  # the angle is from (seed, epoch, item)
+    ds.set_epoch(4)
+    b = ds[4]
+    assert not torch.allclose(a["xyz"], b["xyz"])
+    # a rotation about the vertical: gravity stays down, heights and the centre stay
+    for item in (a, b):
+        assert torch.allclose(item["gravity"], torch.tensor([0, 0, -9.81]), atol=1e-5)
+        assert torch.allclose(item["normals"].norm(dim=-1), torch.ones(N), atol=1e-5)
+    assert torch.allclose(a["xyz"][:, 2], b["xyz"][:, 2], atol=1e-6)
+    plain = PointsDataset(entries)[4]
+    assert torch.allclose(plain["xyz"][:, 2], a["xyz"][:, 2], atol=1e-6)
+    assert plain["weight"].item() == pytest.approx(entries[4].weight)
+    # the stored row, read alone: the maps as written
+    row = pq.read_table(paths[0]).slice(4, 1).to_pylist()[0]
+    assert np.allclose(plain["force"].numpy(), row["force"], atol=1e-6)
+
+
+def _same(m1, m2):
+    strip = [{k: v for k, v in r.items() if k != "seconds"} for r in m1]
+    return strip == [{k: v for k, v in r.items() if k != "seconds"} for r in m2]
+
+
+def test_resume_after_interruption_equals_an_uninterrupted_run(dataset, tmp_path):
+    from forcelabel.train import MODEL_FILE, OUTPUTS, train
+
+    folder, _, cfg = dataset
+    full = train(folder, tmp_path / "full", cfg, state_path=tmp_path / "full.state", device="cpu")
+    assert len(full) == 3
+    for name in OUTPUTS:
+        assert (tmp_path / "full" / name).stat().st_size > 0
+    assert not (tmp_path / "full.state").exists()
+
+    state = tmp_path / "cut.state"
+    assert train(folder, tmp_path / "cut", cfg, state_path=state, device="cpu", stop_after=1) is None
+    assert state.exists() and not (tmp_path / "cut" / MODEL_FILE).exists()
+    resumed = train(folder, tmp_path / "cut", cfg, state_path=state, device="cpu")
+    assert _same(full, resumed)
+    a = torch.load(tmp_path / "full" / MODEL_FILE, weights_only=False)["state_dict"]
+    b = torch.load(tmp_path / "cut" / MODEL_FILE, weights_only=False)["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+    # a state of other settings is not resumed from
+    other = json.loads(json.dumps(cfg))
+    other["train"]["learning_rate"] = 0.001
+    assert train(folder, tmp_path / "o", other, state_path=tmp_path / "o.state", device="cpu", stop_after=1) is None
+    moved = tmp_path / "o.state"
+    metrics = train(folder, tmp_path / "o2", cfg, state_path=moved, device="cpu")
+    assert _same(full, metrics)
+
+    used = json.loads((tmp_path / "full" / "config.json").read_text())
+    assert used["train"]["epochs"] == 3 and used["split"]["test_objects"] == ["mug"]
+    assert all(not s.startswith("mug") for s in used["split"]["train_samples"])
+    records = json.loads((tmp_path / "full" / "metrics.json").read_text())
+    assert [r["epoch"] for r in records] == [1, 2, 3]
+    assert {"train_loss", "train_stability", "test_loss", "test_force", "train_w_kl", "seconds"} <= set(records[0])
+
+
+def test_predict_and_evaluate(dataset, tmp_path):
+    import trimesh
+
+    from forcelabel.evaluate import run_evaluate
+    from forcelabel.predict import run_predict
+    from forcelabel.train import train
+
+    folder, _, cfg = dataset
+    cfg["train"]["epochs"] = 1
+    train(folder, tmp_path / "model", cfg, device="cpu")
+    mesh = tmp_path / "mug.ply"
+    trimesh.creation.icosphere(subdivisions=2, radius=0.04).export(str(mesh))
+    files = run_predict(tmp_path / "model", mesh, tmp_path / "pred", draws=2, seed=1)
+    assert len(files) == 1 + 2 * 3
+    maps = pq.read_table(tmp_path / "pred" / "maps.parquet")
+    assert maps.num_rows == 2 and len(maps.column("contact")[0]) == N
+    cloud = trimesh.load(str(tmp_path / "pred" / "draw-01-force.ply"))
+    assert len(cloud.vertices) == N and cloud.colors.shape == (N, 4)
+    again = run_predict(tmp_path / "model", mesh, tmp_path / "pred2", draws=2, seed=1)
+    assert (tmp_path / "pred2" / "maps.parquet").read_bytes() == maps_bytes(tmp_path / "pred")
+    assert len(again) == len(files)
+
+    text = run_evaluate(tmp_path / "model", folder, tmp_path / "model" / "eval.json")
+    result = json.loads((tmp_path / "model" / "eval.json").read_text())
+    assert result["test_objects"] == ["mug"] and result["n_test_samples"] == 3
+    for key in ("contact_mae_z0", "part_accuracy_z0", "force_mae_model_z0", "force_mae_average"):
+        assert result["metrics"][key] is not None
+    assert "average predictor" in text
+    # the average predictor: each part's mean training force at its contact points
+    forces = np.array(result["average_predictor_part_forces_n"])
+    assert forces.shape == (16,) and np.all(forces > 0)
+
+
+def maps_bytes(folder):
+    return (folder / "maps.parquet").read_bytes()
