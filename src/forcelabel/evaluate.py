@@ -1,0 +1,173 @@
+"""Stage 9: the trained model on the held-out objects, beside the average predictor.
+
+For each held-out sample (objects the model never saw; no augmentation), against
+its labels (:mod:`forcelabel.points`), with the contact points those with
+C_i > C_th:
+
+- contact-map error: mean |C^_i - C_i| over all points, the maps drawn from the prior
+  (z = 0, and the mean over ``draws`` random draws); beside the all-zero map;
+- part accuracy: share of contact points whose predicted part is the label's, the
+  part stage given the true contact map (its posterior mean as z_c), z_h = 0 and
+  drawn;
+- force error: mean |F^_i - F_i| (N) over the contact points, the force stage given
+  the true contact and part maps, z_f = 0 and drawn, F^_i the expected force of its
+  class probabilities; beside the *average predictor* of the appendix's Fig. 7,
+  which gives each contact point the mean force of its part over the training set's
+  contact points. Also over all points (F^_i = 0 off the contact points for both),
+  and over the stable held-out samples alone.
+
+Each error is a mean over samples of the per-sample mean over its points (a sample
+with no contact point counts only in the all-point errors). The result goes to
+``eval.json`` and is printed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from forcelabel.data import PointsDataset, batches, load_batch, scan, shard_paths
+
+N_PARTS = 16
+
+
+def average_forces(dataset: PointsDataset, contact_threshold: float, n_parts: int = N_PARTS) -> np.ndarray:
+    """Each part's mean F_i over the dataset's contact points (streamed); a part never
+    in contact gets the mean over all contact points."""
+    sums = np.zeros(n_parts)
+    counts = np.zeros(n_parts)
+    for k in range(len(dataset)):
+        s = dataset.read(k)
+        mask = s["contact"] > contact_threshold
+        np.add.at(sums, s["part"][mask], s["force"][mask])
+        np.add.at(counts, s["part"][mask], 1)
+    overall = sums.sum() / counts.sum() if counts.sum() else 0.0
+    return np.where(counts > 0, sums / np.maximum(counts, 1), overall)
+
+
+def _mean(values: list[float]) -> float | None:
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(values)) if values else None
+
+
+def _masked_mae(pred: np.ndarray, true: np.ndarray, mask: np.ndarray) -> float | None:
+    return float(np.abs(pred[mask] - true[mask]).mean()) if mask.any() else None
+
+
+@torch.no_grad()
+def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=None) -> dict:
+    """The evaluation of the model in ``model_dir`` on the held-out samples of ``points``."""
+    from forcelabel.predict import load_model
+
+    model, meta = load_model(model_dir, device)
+    dev = meta["device"]
+    split = meta["split"]
+    c_th = float(meta["points"]["contact_threshold"])
+    draws = int(meta["train"].get("eval_draws", 5) if draws is None else draws)
+    entries = scan(shard_paths(points))
+    train_ds = PointsDataset([e for e in entries if e.object_id in split["train_objects"]])
+    test_entries = [e for e in entries if e.object_id in split["test_objects"]]
+    test_ds = PointsDataset(test_entries)
+    avg = average_forces(train_ds, c_th)
+
+    per: dict[str, list] = {}
+
+    def add(name, value):
+        per.setdefault(name, []).append(value)
+
+    gen = torch.Generator(device=dev).manual_seed(int(seed))
+    for idx in batches(len(test_ds), 16, 0, 0, shuffle=False):
+        b = load_batch(test_ds, idx, dev)
+        args = (b["xyz"], b["normals"], b["gravity"])
+        prior0 = model.sample(*args, zero=True)
+        priors = [model.sample(*args, generator=gen) for _ in range(draws)]
+        part0 = model.sample(*args, contact=b["contact"], zero=True)
+        parts = [model.sample(*args, generator=gen, contact=b["contact"]) for _ in range(draws)]
+        force0 = model.sample(*args, contact=b["contact"], part=b["part"], zero=True)
+        forces = [model.sample(*args, generator=gen, contact=b["contact"], part=b["part"]) for _ in range(draws)]
+        for r, k in enumerate(idx):
+            c = b["contact"][r].cpu().numpy()
+            h = b["part"][r].cpu().numpy()
+            f = b["force"][r].cpu().numpy().astype(np.float64)
+            cls = b["force_class"][r].cpu().numpy()
+            mask = c > c_th
+            stable = test_entries[int(k)].stable
+
+            def np_(res, key):
+                return res[key][r].cpu().numpy()
+
+            add("contact_mae_z0", float(np.abs(np_(prior0, "contact") - c).mean()))
+            add("contact_mae_draws", float(np.mean([np.abs(np_(p, "contact") - c).mean() for p in priors])))
+            add("contact_mae_zero_map", float(np.abs(c).mean()))
+            if mask.any():
+                add("part_accuracy_z0", float((np_(part0, "part")[mask] == h[mask]).mean()))
+                add("part_accuracy_draws", float(np.mean([(np_(p, "part")[mask] == h[mask]).mean() for p in parts])))
+            f_avg = np.where(mask, avg[h], 0.0)
+            f0 = np.where(mask, np_(force0, "force"), 0.0)
+            fd = [np.where(mask, np_(p, "force"), 0.0) for p in forces]
+            for subset, keep in (("", True), ("stable_", stable)):
+                if not keep:
+                    continue
+                add(f"{subset}force_mae_model_z0", _masked_mae(f0, f, mask))
+                add(f"{subset}force_mae_model_draws", _mean([_masked_mae(x, f, mask) for x in fd]))
+                add(f"{subset}force_mae_average", _masked_mae(f_avg, f, mask))
+                add(f"{subset}force_mae_all_model_z0", float(np.abs(f0 - f).mean()))
+                add(f"{subset}force_mae_all_average", float(np.abs(f_avg - f).mean()))
+            if mask.any():
+                add("force_class_accuracy_z0", float((np_(force0, "force_class")[mask] == cls[mask]).mean()))
+
+    metrics = {k: _mean(v) for k, v in sorted(per.items())}
+    ratio = None
+    if metrics.get("force_mae_model_z0") is not None and metrics.get("force_mae_average"):
+        ratio = metrics["force_mae_model_z0"] / metrics["force_mae_average"]
+    return {
+        "train_objects": split["train_objects"],
+        "test_objects": split["test_objects"],
+        "n_train_samples": len(train_ds),
+        "n_test_samples": len(test_ds),
+        "n_test_samples_stable": int(sum(e.stable for e in test_entries)),
+        "n_test_samples_with_contact": len(per.get("force_mae_average", [])),
+        "contact_threshold": c_th,
+        "draws": draws,
+        "average_predictor_part_forces_n": avg.tolist(),
+        "metrics": metrics,
+        "force_error_ratio_model_to_average": ratio,
+    }
+
+
+def format_eval(result: dict) -> str:
+    m = result["metrics"]
+
+    def f(key, unit=""):
+        v = m.get(key)
+        return "n/a" if v is None else f"{v:.4g}{unit}"
+
+    lines = [
+        f"held-out objects {', '.join(result['test_objects'])}: {result['n_test_samples']} samples "
+        f"({result['n_test_samples_stable']} stable); trained on {result['n_train_samples']} samples of "
+        f"{', '.join(result['train_objects'])}",
+        f"contact-map error (mean |C^ - C|): model z=0 {f('contact_mae_z0')}, "
+        f"draws {f('contact_mae_draws')}; all-zero map {f('contact_mae_zero_map')}",
+        f"part accuracy on contact points: z=0 {f('part_accuracy_z0')}, draws {f('part_accuracy_draws')}",
+        f"force error on contact points (N): model z=0 {f('force_mae_model_z0')}, draws "
+        f"{f('force_mae_model_draws')}; average predictor {f('force_mae_average')}",
+        f"  stable samples only: model z=0 {f('stable_force_mae_model_z0')}; average predictor "
+        f"{f('stable_force_mae_average')}",
+        f"  all points: model z=0 {f('force_mae_all_model_z0')}; average predictor {f('force_mae_all_average')}",
+    ]
+    r = result.get("force_error_ratio_model_to_average")
+    if r is not None:
+        lines.append(f"model / average predictor force error: {r:.3f} ({100 * (1 - r):+.1f} % better)")
+    return "\n".join(lines)
+
+
+def run_evaluate(model_dir, points, out_path, draws=None, seed: int = 0) -> str:
+    """Edge of the stage: evaluate, write ``out_path`` (JSON), return the printout."""
+    from forcelabel.io import write_json_atomic
+
+    result = evaluate(model_dir, points, draws, seed)
+    write_json_atomic(out_path, result)
+    return format_eval(result)
