@@ -154,6 +154,43 @@ def simulate(
     return Rollouts(dampratios, com, quat, state, unstable, reason)
 
 
+def simulate_plain(
+    model: mujoco.MjModel,
+    index: SceneIndex,
+    dampratios: np.ndarray,
+    nstep: int,
+) -> Rollouts:
+    """The plain way, as the method's authors' code does it: for each candidate a
+    reset and a Python loop of ``mj_step``. The reference that :func:`simulate` must
+    equal bit for bit (and the baseline of ``bench/label_speed.py``)."""
+    dampratios = np.asarray(dampratios, dtype=np.float64)
+    data = mujoco.MjData(model)
+    nstate = mujoco.mj_stateSize(model, STATE_SPEC)
+    n = len(dampratios)
+    state = np.empty((n, nstep + 1, nstate))
+    saved = model.geom_solref[index.hand_geoms, 1].copy()
+    reason = [""] * n
+    try:
+        for k, r in enumerate(dampratios):
+            set_dampratio(model, index, r)
+            mujoco.mj_resetData(model, data)
+            mujoco.mj_forward(model, data)
+            mujoco.mj_getState(model, data, state[k, 0], STATE_SPEC)
+            for t in range(1, nstep + 1):
+                if not reason[k]:
+                    mujoco.mj_step(model, data)
+                    warned = [w for w in range(len(data.warning)) if data.warning[w].number]
+                    if warned:
+                        reason[k] = "MuJoCo warned " + ", ".join(mujoco.mjtWarning(w).name for w in warned)
+                mujoco.mj_getState(model, data, state[k, t], STATE_SPEC)
+    finally:
+        model.geom_solref[index.hand_geoms, 1] = saved
+    adr = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME) + index.free_qpos
+    com, quat = _com_from_qpos(state[:, :, adr : adr + 7], model.body_ipos[index.object_body])
+    unstable = np.array([bool(r) for r in reason])
+    return Rollouts(dampratios, com, quat, state, unstable, reason)
+
+
 @dataclass
 class SweepResult:
     """The coarse and fine candidates, their scores (m), and the chosen simulation.

@@ -1,0 +1,221 @@
+"""How fast forcelabel labels, against the plain way and against MuJoCo's own limit.
+
+On the same demo samples, the same machine and in one run it times
+
+- baseline: the method as its authors' code does it: for each candidate a reset and
+  a Python loop of ``mj_step``, then a rerun of the chosen candidate that reads every
+  step's contacts in Python;
+- ours: forcelabel's per-sample stages exactly as the Snakemake rules run them (one
+  ``forcelabel`` command each: decompose-hand, mjcf, simulate, select; the shard
+  command's time shared over its samples);
+- limit: raw stepping of the same models and candidate counts in one
+  ``mujoco.batch.Batch`` on the same threads, recording nothing but qpos;
+
+and prints per-sample seconds, the ratios baseline/ours and ours/limit, the share of
+a sample's time that is not physics, CoACD calls against distinct objects, and the
+peak resident memory of a labelling job (CoACD's child excluded).
+
+    python bench/label_speed.py [--samples 6] [--threads 2] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from mujoco import batch
+
+from forcelabel.config import default_config
+from forcelabel.decompose import run_decompose_object
+from forcelabel.demo.dataset import write_demo
+from forcelabel.io import load_npz
+from forcelabel.prepare import prepare_manifest, read_prepared
+from forcelabel.scene import index_scene, load_model, n_steps
+from forcelabel.sweep import (
+    coarse_candidates,
+    fine_candidates,
+    fine_range,
+    set_dampratio,
+    simulate_plain,
+)
+
+
+def run_job(cmd: list[str]) -> tuple[float, float]:
+    """Run one command; its wall seconds and peak resident memory (MB)."""
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    seconds = time.perf_counter() - start
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.read().decode()}")
+    return seconds, usage.ru_maxrss / 1024.0
+
+
+def ours(prepared, sample_id: str, work: Path, config_json: str, threads: int) -> tuple[float, float, dict]:
+    """The rules' commands for one sample: seconds, peak MB, and seconds per stage."""
+    fl = [sys.executable, "-m", "forcelabel.cli"]
+    key = prepared.key(sample_id)
+    paths = {
+        "hand": work / "work" / "hand_hulls" / f"{sample_id}.npz",
+        "object": work / "work" / "object_hulls" / f"{key}.npz",
+        "scene": work / "scenes" / sample_id,
+        "sweep": work / "work" / "sweep" / f"{sample_id}.npz",
+        "labels": work / "work" / "labels" / f"{sample_id}.npz",
+    }
+    manifest = str(work / "manifest.parquet")
+    cfg = ["--config-json", config_json]
+    jobs = {
+        "decompose_hand": fl + ["decompose-hand", "--manifest", manifest, "--sample", sample_id, "--out", str(paths["hand"])] + cfg,
+        "mjcf": fl + ["mjcf", "--manifest", manifest, "--sample", sample_id, "--hand-hulls", str(paths["hand"]),
+                      "--object-hulls", str(paths["object"]), "--out", str(paths["scene"])] + cfg,
+        "simulate": fl + ["simulate", "--scene", str(paths["scene"]), "--out", str(paths["sweep"]), "--threads", str(threads)] + cfg,
+        "select": fl + ["select", "--scene", str(paths["scene"]), "--sweep", str(paths["sweep"]), "--out", str(paths["labels"])] + cfg,
+    }
+    stages, peak = {}, 0.0
+    for stage, cmd in jobs.items():
+        seconds, mb = run_job(cmd)
+        stages[stage] = seconds
+        peak = max(peak, mb)
+    return sum(stages.values()), peak, stages
+
+
+def baseline(model, index, config) -> tuple[float, float]:
+    """The plain way for one sample: seconds, and the chosen damping ratio."""
+    sweep = config["sweep"]
+    nstep = n_steps(config)
+    start = time.perf_counter()
+    coarse_r = coarse_candidates(sweep["coarse"]["n"], sweep["coarse"]["log_r_min"], sweep["coarse"]["log_r_max"])
+    coarse = simulate_plain(model, index, coarse_r, nstep)
+    i0 = int(np.argmin(coarse.scores))
+    fine_r = fine_candidates(sweep["fine"]["n"], *fine_range(coarse_r, i0, sweep["fine"]["low_end_factor"], sweep["fine"]["high_end_factor"]))
+    fine = simulate_plain(model, index, fine_r, nstep)
+    chosen = float(fine_r[int(np.argmin(fine.scores))])
+    # the rerun of the chosen candidate, reading every step's contacts in Python
+    set_dampratio(model, index, chosen)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    force = np.zeros(6)
+    record = []
+    for _ in range(nstep):
+        mujoco.mj_step(model, data)
+        step = []
+        for c in range(data.ncon):
+            mujoco.mj_contactForce(model, data, c, force)
+            con = data.contact[c]
+            step.append((con.pos.copy(), con.frame.copy(), force[:3].copy(), int(con.geom[0]), int(con.geom[1])))
+        record.append((data.xipos[index.object_body].copy(), step))
+    return time.perf_counter() - start, chosen
+
+
+def limit(model, index, n_coarse: int, n_fine: int, nstep: int, threads: int) -> float:
+    """Raw stepping of the same candidate counts in one Batch: seconds."""
+    seconds = 0.0
+    for n in (n_coarse, n_fine):
+        sims = batch.Batch(model, n, nthread=threads)
+        solref = sims.expand("geom_solref")
+        solref[:, index.hand_geoms, 1] = np.exp(np.linspace(-3.0, 3.0, n))[:, None]
+        sims.reset()
+        out = np.empty((n, nstep, model.nq))
+        start = time.perf_counter()
+        sims.rollout(nstep, record=("qpos",), out={"qpos": out})
+        seconds += time.perf_counter() - start
+    return seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=6, help="demo samples (one per object for 6)")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    args = parser.parse_args()
+
+    config = default_config()
+    config["demo"].update(seed=args.seed, n_grasps=args.samples)
+    config_json = json.dumps({s: config[s] for s in ("world", "hand", "decompose", "scene", "sweep", "label")})
+    with tempfile.TemporaryDirectory(prefix="forcelabel-bench-") as tmp:
+        work = Path(tmp)
+        manifest = write_demo(work / "demo", config)
+        prepare_manifest(manifest, work / "manifest.parquet")
+        prepared = read_prepared(work / "manifest.parquet")
+        meshes = prepared.mesh_of_key()
+        coacd_calls = 0
+        for key, mesh in meshes.items():
+            cfg = json.loads(config_json)
+            cfg = default_config() | cfg
+            cfg["decompose"]["object"]["cache"] = str(work / "cache")
+            result = run_decompose_object(mesh, work / "work" / "object_hulls" / f"{key}.npz", cfg)
+            coacd_calls += not result.cache_hit
+        # a second pass over every sample's object: the cache must answer all of them
+        for sample in prepared.samples:
+            cfg = default_config() | json.loads(config_json)
+            cfg["decompose"]["object"]["cache"] = str(work / "cache")
+            result = run_decompose_object(sample.object_mesh, work / "cache-check.npz", cfg)
+            coacd_calls += not result.cache_hit
+
+        rows = []
+        for sample in prepared.samples:
+            t_ours, mb, stages = ours(prepared, sample.sample_id, work, config_json, args.threads)
+            scene = work / "scenes" / sample.sample_id
+            model = load_model(scene)
+            index = index_scene(model)
+            sweep = load_npz(work / "work" / "sweep" / f"{sample.sample_id}.npz")
+            t_limit = limit(model, index, len(sweep["coarse_dampratios"]), len(sweep["fine_dampratios"]),
+                            n_steps(config), args.threads)
+            t_base, chosen = baseline(load_model(scene), index, config)
+            same = chosen == float(sweep["dampratio"])
+            rows.append((sample.sample_id, t_base, t_ours, t_limit, mb, stages, same))
+            print(f"{sample.sample_id:34s} baseline {t_base:7.2f} s  ours {t_ours:6.2f} s  limit {t_limit:6.2f} s"
+                  f"  peak {mb:5.0f} MB  same r: {same}", flush=True)
+
+        # the shard command, shared over the samples
+        labels = [str(work / "work" / "labels" / f"{s.sample_id}.npz") for s in prepared.samples]
+        t_shard, mb_shard = run_job([sys.executable, "-m", "forcelabel.cli", "shard", "--manifest", str(work / "manifest.parquet"),
+                                     "--labels", *labels, "--samples-out", str(work / "s.parquet"),
+                                     "--contacts-out", str(work / "c.parquet"), "--config-json", config_json])
+
+    n = len(rows)
+    base = sum(r[1] for r in rows) / n
+    our = sum(r[2] for r in rows) / n + t_shard / n
+    lim = sum(r[3] for r in rows) / n
+    peak = max(max(r[4] for r in rows), mb_shard)
+    stage_mean = {s: sum(r[5][s] for r in rows) / n for s in rows[0][5]}
+    physics = lim
+    print()
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"threads {args.threads}, MuJoCo {mujoco.__version__}; {n} samples, "
+          f"{len(rows[0][5])} stages + shard")
+    print("| per sample | seconds |")
+    print("|---|---|")
+    print(f"| baseline (mj_step loops, Python contact reads) | {base:.2f} |")
+    print(f"| ours (the rules' commands) | {our:.2f} |")
+    for stage, seconds in stage_mean.items():
+        print(f"| - {stage} | {seconds:.2f} |")
+    print(f"| - shard (shared) | {t_shard / n:.2f} |")
+    print(f"| limit (raw Batch stepping) | {lim:.2f} |")
+    print(f"baseline / ours = {base / our:.2f}   (target >= 1.8)")
+    print(f"ours / limit    = {our / lim:.2f}   (target <= 1.15)")
+    print(f"not physics     = {100 * (our - physics) / our:.0f} % of a sample's time")
+    print(f"CoACD calls     = {coacd_calls} for {len(meshes)} distinct objects and {n} samples")
+    print(f"peak RSS of a labelling job = {peak:.0f} MB   (target <= 400)")
+    print(f"same chosen damping ratio as the baseline: {sum(r[6] for r in rows)} of {n}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({
+            "baseline_s": base, "ours_s": our, "limit_s": lim, "stages_s": stage_mean,
+            "shard_s": t_shard / n, "coacd_calls": coacd_calls, "distinct_objects": len(meshes),
+            "peak_rss_mb": peak, "samples": n,
+        }, indent=2))
+
+
+if __name__ == "__main__":
+    main()
