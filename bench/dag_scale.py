@@ -1,0 +1,86 @@
+"""How the workflow's DAG scales: `snakemake -n` on a synthetic manifest of N samples.
+
+The manifest names a few small object meshes (files with real content, since objects
+are keyed by content) and one stand-in hand file per sample; nothing is simulated.
+It times the dry-run of the whole DAG and of one `--batch` slice of it (the
+documented way to label a dataset this large, README "Large datasets"), and their
+peak resident memory.
+
+    python bench/dag_scale.py [--samples 100000] [--objects 50] [--batches 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+HEADER = ("sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
+          "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz")
+
+
+def write_manifest(folder: Path, n_samples: int, n_objects: int) -> Path:
+    """A manifest of n_samples rows over n_objects distinct object files."""
+    (folder / "objects").mkdir(parents=True)
+    (folder / "hands").mkdir()
+    for k in range(n_objects):
+        (folder / "objects" / f"object{k:03d}.ply").write_text(f"stand-in object {k}\n")
+    (folder / "hands" / "hand.labels.txt").write_text("0\n")
+    lines = ["\t".join(HEADER)]
+    for i in range(n_samples):
+        hand = folder / "hands" / f"s{i:06d}.ply"
+        hand.write_bytes(b"")
+        k = i % n_objects
+        lines.append("\t".join([f"s{i:06d}", f"hands/s{i:06d}.ply", "hands/hand.labels.txt", "right",
+                                f"object{k:03d}", f"objects/object{k:03d}.ply",
+                                "0.0", "0.0", "0.0", "1.0", "0.0", "0.0", "0.0"]))
+    manifest = folder / "manifest.tsv"
+    manifest.write_text("\n".join(lines) + "\n")
+    return manifest
+
+
+def dry_run(manifest: Path, results: Path, extra: list[str]) -> tuple[float, float, str]:
+    """`snakemake -n` of the manifest: seconds, peak MB, and its job-count table."""
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"), "-d", str(results.parent),
+           "-n", "-j2", "--quiet", "rules",
+           "--config", f"dataset={manifest}", f"results={results}", *extra]
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = proc.stdout.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    seconds = time.perf_counter() - start
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(out[-3000:])
+    return seconds, usage.ru_maxrss / 1024.0, out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=100_000)
+    parser.add_argument("--objects", type=int, default=50)
+    parser.add_argument("--batches", type=int, default=20, help="--batch slices of the large-dataset way")
+    parser.add_argument("--skip-whole", action="store_true", help="skip the dry-run of the whole DAG")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="forcelabel-dag-") as tmp:
+        tmp = Path(tmp)
+        manifest = write_manifest(tmp / "data", args.samples, args.objects)
+        results = tmp / "wd" / "results"
+        results.mkdir(parents=True)
+        print(f"{args.samples} samples, {args.objects} objects")
+        rows = []
+        if not args.skip_whole:
+            rows.append(("whole DAG", *dry_run(manifest, results, [])))
+        rows.append((f"--batch report=1/{args.batches}",
+                     *dry_run(manifest, results, ["--batch", f"report=1/{args.batches}"])))
+        for name, seconds, mb, out in rows:
+            jobs = [line for line in out.splitlines() if line.startswith("total")]
+            print(f"| {name} | {seconds:.1f} s | {mb:.0f} MB | {jobs[-1] if jobs else '?'} |")
+
+
+if __name__ == "__main__":
+    main()
