@@ -10,6 +10,13 @@ dataset: demo
 # Where everything is written.
 results: results
 
+# How the work is cut into Snakemake jobs: "sample" (a job per sample and stage, the
+# finest resume and retry) or "shard" (one job per shard of shard.samples_per_shard
+# samples runs all their per-sample stages in one process: no process start per
+# stage, a small DAG; README "Large datasets"). Both give the same bytes.
+execution:
+  jobs: sample
+
 # The world (METHOD.md 1).
 world:
   gravity_m_s2: [0.0, 0.0, -9.81]

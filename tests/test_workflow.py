@@ -332,6 +332,31 @@ def test_two_runs_give_identical_shards(reference, tmp_path):
     assert first == second
 
 
+def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(reference, tmp_path):
+    """execution.jobs: shard: one job per shard, the same shards; a rerun of a shard
+    job skips its samples that are labelled already."""
+    project = make_project(tmp_path)
+    extra = tmp_path / "shard_jobs.yaml"
+    extra.write_text("execution:\n  jobs: shard\n")
+    proc = project.snakemake("-j2", configfiles=(extra,))
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    assert job_stats(proc.stdout) == {
+        "prepare_manifest": 1, "decompose_object": 2, "label_shard": N_SHARDS,
+        "summary": 1, "report": 1, "all": 1, "total": 6 + N_SHARDS,
+    }
+    assert table_bytes(project.results) == table_bytes(reference.results)
+    assert (project.results / "scenes" / SAMPLE_IDS[0] / "scene.xml").exists()
+    # shard jobs forced to run again (as after a kill): they relabel nothing
+    labels = project.results / "work" / "labels"
+    before = mtimes(sorted(labels.glob("*.npz")))
+    proc = project.snakemake("-j2", "--forcerun", "label_shard", configfiles=(extra,))
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    assert mtimes(sorted(labels.glob("*.npz"))) == before
+    logs = project.logs("label_shard")
+    assert logs.count("labelled already") == len(SAMPLE_IDS) and ": labelled\n" not in logs
+    assert table_bytes(project.results) == table_bytes(reference.results)
+
+
 def test_coacd_runs_once_per_object_and_the_cache_is_shared(reference, corrupt):
     n_objects = len({row["object_mesh"] for row in MANIFEST})
     ran = re.findall(r"CoACD run for object key (\S+)", reference.logs("decompose_object"))

@@ -139,6 +139,22 @@ def _cmd_shard(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_label_shard(args: argparse.Namespace) -> int:
+    from forcelabel.label import label_samples
+    from forcelabel.prepare import read_prepared
+    from forcelabel.shard import run_shard
+
+    config = _stage_config(args)
+    prepared = read_prepared(args.manifest)
+    sample_ids = prepared.shards(config["shard"]["samples_per_shard"])[args.shard]
+    labels = label_samples(
+        prepared, sample_ids, args.results, config, nthread=args.threads,
+        keep_intermediate=config["shard"]["keep_intermediate"], keep_scenes=config["shard"]["keep_scenes"],
+    )
+    run_shard(args.manifest, labels, args.samples_out, args.contacts_out, config)
+    return 0
+
+
 def _cmd_summary(args: argparse.Namespace) -> int:
     from forcelabel.summary import run_summary
 
@@ -266,6 +282,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--contacts-out", required=True)
     _add_stage_config(p)
     p.set_defaults(func=_cmd_shard)
+
+    p = sub.add_parser("label-shard", help="stages 1-5 for every sample of one shard, in one process")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--shard", type=int, required=True, help="shard index")
+    p.add_argument("--results", required=True, help="results folder (per-sample files go under it)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--samples-out", required=True)
+    p.add_argument("--contacts-out", required=True)
+    _add_stage_config(p)
+    p.set_defaults(func=_cmd_label_shard)
 
     p = sub.add_parser("summary", help="stage 6: summarise the labels of a run")
     p.add_argument("--samples", nargs="+", required=True, help="the samples shards")

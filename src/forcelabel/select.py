@@ -194,4 +194,7 @@ def run_select(scene_dir, sweep_path, out_path, config: dict) -> None:
     index = index_scene(model)
     frame = label_frame(sweep["com"], config["label"]["d_th_m"])
     labels = contact_labels(model, index, float(sweep["dampratio"]), sweep["state"][frame])
-    save_npz(out_path, **label_arrays(sweep, labels, frame, config))
+    from forcelabel.label import settings_key
+
+    # which settings made this label: a shard job skips samples labelled alike
+    save_npz(out_path, **label_arrays(sweep, labels, frame, config), settings=np.array(settings_key(config)))

@@ -10,7 +10,7 @@ rule select:
     output:
         labels=f"{WORK}/labels/{{sample}}.npz",
     params:
-        config=stage_config("scene", "label"),
+        config=json.dumps(label_settings(config), sort_keys=True),
     log:
         f"{RESULTS}/logs/select/{{sample}}.log",
     benchmark:

@@ -1,21 +1,49 @@
 # Stage 5: Parquet shards of samples_per_shard samples each, and the run summary.
 
 
-rule shard:
-    input:
-        manifest=rules.prepare_manifest.output.manifest,
-        labels=shard_labels,
-    output:
-        samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
-        contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
-    params:
-        config=stage_config("scene", "sweep", "label"),
-    log:
-        f"{RESULTS}/logs/shard/{{shard}}.log",
-    shell:
-        "forcelabel shard --manifest {input.manifest} --labels {input.labels}"
-        " --samples-out {output.samples} --contacts-out {output.contacts}"
-        " --config-json {params.config:q} > {log} 2>&1"
+if config["execution"]["jobs"] == "sample":
+
+    rule shard:
+        input:
+            manifest=rules.prepare_manifest.output.manifest,
+            labels=shard_labels,
+        output:
+            samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
+            contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
+        params:
+            config=stage_config("scene", "sweep", "label"),
+        log:
+            f"{RESULTS}/logs/shard/{{shard}}.log",
+        shell:
+            "forcelabel shard --manifest {input.manifest} --labels {input.labels}"
+            " --samples-out {output.samples} --contacts-out {output.contacts}"
+            " --config-json {params.config:q} > {log} 2>&1"
+
+else:
+
+    # execution.jobs: shard -- one job per shard runs every per-sample stage of its
+    # samples in one process (README "Large datasets"); the same files, the same bytes
+    rule label_shard:
+        input:
+            manifest=rules.prepare_manifest.output.manifest,
+            objects=shard_object_hulls,
+            hands=shard_hand_files,
+        output:
+            samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
+            contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
+        params:
+            config=json.dumps({**label_settings(config), "shard": config["shard"]}, sort_keys=True),
+            results=RESULTS,
+        threads: 2
+        log:
+            f"{RESULTS}/logs/label_shard/{{shard}}.log",
+        benchmark:
+            f"{RESULTS}/benchmarks/label_shard/{{shard}}.tsv"
+        shell:
+            "forcelabel label-shard --manifest {input.manifest} --shard {wildcards.shard}"
+            " --results {params.results} --threads {threads}"
+            " --samples-out {output.samples} --contacts-out {output.contacts}"
+            " --config-json {params.config:q} > {log} 2>&1"
 
 
 rule summary:

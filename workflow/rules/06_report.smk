@@ -15,6 +15,8 @@ REPORT_CATEGORY = "Label report"
 def report_scenes(wildcards):
     """Every sample's scene folder: the gallery draws some of them, and naming them
     all keeps temp() scenes (shard.keep_scenes: false) until the report is drawn."""
+    if config["execution"]["jobs"] != "sample":
+        return []  # a shard job writes its scenes itself
     shards = prepared().shards(config["shard"]["samples_per_shard"])
     return [f"{RESULTS}/scenes/{s}" for ids in shards for s in ids]
 

@@ -5,6 +5,7 @@ from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
 
+from forcelabel.label import label_settings
 from forcelabel.manifest import ManifestError
 from forcelabel.prepare import prepare, read_prepared
 
@@ -76,8 +77,25 @@ def object_hulls(wildcards):
 
 
 def shard_labels(wildcards):
-    ids = prepared().shards(config["shard"]["samples_per_shard"])[int(wildcards.shard)]
-    return [f"{WORK}/labels/{s}.npz" for s in ids]
+    return [f"{WORK}/labels/{s}.npz" for s in shard_ids(wildcards)]
+
+
+def shard_ids(wildcards):
+    return prepared().shards(config["shard"]["samples_per_shard"])[int(wildcards.shard)]
+
+
+def shard_object_hulls(wildcards):
+    p = prepared()
+    return sorted({f"{WORK}/object_hulls/{p.key(s)}.npz" for s in shard_ids(wildcards)})
+
+
+def shard_hand_files(wildcards):
+    p = prepared()
+    files = []
+    for s in shard_ids(wildcards):
+        sample = p.sample(s)
+        files += [str(f) for f in (sample.hand_mesh, sample.hand_labels) if f.exists()]
+    return sorted(set(files))
 
 
 def all_shards(wildcards):

@@ -30,6 +30,19 @@ properties:
     default: results
     description: output folder
 
+  execution:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      jobs:
+        type: string
+        enum: [sample, shard]
+        default: sample
+        description: >
+          sample: a Snakemake job per sample and stage; shard: one job per shard
+          runs every per-sample stage of its samples (large datasets)
+
   world:
     type: object
     additionalProperties: false

@@ -1,0 +1,115 @@
+"""Every per-sample stage of a shard's samples, in one process (``forcelabel label-shard``).
+
+The per-sample rules start one ``forcelabel`` process per stage and sample, which
+costs about as much as the physics of a small object. For large datasets
+(``workflow.jobs: shard``, README "Large datasets") one job per shard runs the same
+stage functions, in the same order, for each of its samples and writes the same
+per-sample files, so that its shards are byte-identical to the per-sample rules'.
+
+A sample whose label file is already there, written with the same label settings
+(:func:`settings_key`), is not redone: a job that was killed resumes at the sample
+it was on, and a retried shard redoes only its failed samples.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from forcelabel.io import load_npz
+
+log = logging.getLogger(__name__)
+
+#: The config sections a label depends on (through any stage).
+LABEL_SECTIONS = ("world", "hand", "decompose", "scene", "sweep", "label")
+#: Settings that change how a stage runs, not what it writes.
+OPERATIONAL = {("decompose", "object", "timeout_s"), ("decompose", "object", "cache")}
+
+
+def label_settings(config: dict) -> dict:
+    """The settings a label depends on: :data:`LABEL_SECTIONS` less time limits and caches."""
+    sections = json.loads(json.dumps({s: config[s] for s in LABEL_SECTIONS}))
+    for path in OPERATIONAL:
+        node = sections
+        for key in path[:-1]:
+            node = node[key]
+        node.pop(path[-1], None)
+    return sections
+
+
+def settings_key(config: dict) -> str:
+    """A short hash of :func:`label_settings`."""
+    blob = json.dumps(label_settings(config), sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def sample_paths(results: str | Path, sample_id: str, object_key: str) -> dict[str, Path]:
+    """The per-sample files of the pipeline, as the per-sample rules name them."""
+    results = Path(results)
+    return {
+        "object_hulls": results / "work" / "object_hulls" / f"{object_key}.npz",
+        "hand_hulls": results / "work" / "hand_hulls" / f"{sample_id}.npz",
+        "scene": results / "scenes" / sample_id,
+        "sweep": results / "work" / "sweep" / f"{sample_id}.npz",
+        "labels": results / "work" / "labels" / f"{sample_id}.npz",
+    }
+
+
+def is_labelled(path: Path, settings: str) -> bool:
+    """Whether ``path`` holds a label file written with ``settings``."""
+    if not path.is_file():
+        return False
+    try:
+        arrays = load_npz(path)
+    except Exception:  # a damaged file: redo it
+        return False
+    return str(arrays.get("settings", np.array(""))) == settings
+
+
+def label_samples(
+    prepared,
+    sample_ids: Iterable[str],
+    results: str | Path,
+    config: dict,
+    nthread: int = 1,
+    keep_intermediate: bool = False,
+    keep_scenes: bool = True,
+) -> list[Path]:
+    """Run every per-sample stage for ``sample_ids``; return their label files.
+
+    ``prepared`` is the prepared manifest; the object hulls (rule decompose_object)
+    must exist. Hand hulls and sweeps are removed after use unless
+    ``keep_intermediate``; scenes unless ``keep_scenes``.
+    """
+    import shutil
+
+    from forcelabel.decompose import run_decompose_hand
+    from forcelabel.scene import run_scene
+    from forcelabel.select import run_select
+    from forcelabel.sweep import run_simulate
+
+    settings = settings_key(config)
+    out = []
+    for sample_id in sample_ids:
+        sample = prepared.sample(sample_id)
+        paths = sample_paths(results, sample_id, prepared.key(sample_id))
+        out.append(paths["labels"])
+        if is_labelled(paths["labels"], settings):
+            log.info("%s: labelled already", sample_id)
+            continue
+        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], config)
+        run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["scene"], config)
+        run_simulate(paths["scene"], paths["sweep"], config, nthread=nthread)
+        run_select(paths["scene"], paths["sweep"], paths["labels"], config)
+        if not keep_intermediate:
+            paths["hand_hulls"].unlink(missing_ok=True)
+            paths["sweep"].unlink(missing_ok=True)
+        if not keep_scenes:
+            shutil.rmtree(paths["scene"], ignore_errors=True)
+        log.info("%s: labelled", sample_id)
+    return out
