@@ -58,12 +58,16 @@ class Entry:
 
 
 def shard_paths(points: str | Path | Sequence[str | Path]) -> list[str]:
-    """The shard files of a points folder (sorted), or the given list of files."""
-    if isinstance(points, (str, Path)) and Path(points).is_dir():
-        return sorted(str(p) for p in Path(points).glob("*.parquet"))
-    if isinstance(points, (str, Path)):
-        return [str(points)]
-    return [str(p) for p in points]
+    """The shard files of ``points``: a folder (its ``*.parquet``, sorted), a file, or
+    a list of folders and files."""
+    items = [points] if isinstance(points, (str, Path)) else list(points)
+    out: list[str] = []
+    for item in items:
+        if Path(item).is_dir():
+            out += sorted(str(p) for p in Path(item).glob("*.parquet"))
+        else:
+            out.append(str(item))
+    return out
 
 
 def scan(points) -> list[Entry]:

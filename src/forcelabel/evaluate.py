@@ -164,10 +164,12 @@ def format_eval(result: dict) -> str:
     return "\n".join(lines)
 
 
-def run_evaluate(model_dir, points, out_path, draws=None, seed: int = 0) -> str:
+def run_evaluate(model_dir, points, out_path, draws=None, seed: int = 0, threads: int | None = None) -> str:
     """Edge of the stage: evaluate, write ``out_path`` (JSON), return the printout."""
     from forcelabel.io import write_json_atomic
 
+    if threads:
+        torch.set_num_threads(int(threads))
     result = evaluate(model_dir, points, draws, seed)
     write_json_atomic(out_path, result)
     return format_eval(result)

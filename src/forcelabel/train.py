@@ -247,7 +247,9 @@ def load_state(path: Path, setup: Setup, model, opt) -> tuple[int, list]:
     if not path.exists():
         return 0, []
     try:
-        state = torch.load(path, map_location=setup.device, weights_only=False)
+        # on the CPU: the RNG states must stay CPU tensors; the weights and the
+        # optimiser's moments move to the model's device as they are loaded
+        state = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # a torn or foreign file: start again
         log.warning("ignoring unreadable training state %s: %s", path, err)
         return 0, []

@@ -56,8 +56,6 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         # uniform in [-rotation_deg, rotation_deg]; rotation "none" turns it off
         "rotation": "vertical",
         "rotation_deg": 180.0,
-        # the dataset named "demo" trains for demo_epochs (None: train.epochs)
-        "demo_epochs": None,
         "grad_clip": 10.0,
         # the model
         "model": {
@@ -69,6 +67,11 @@ DEFAULTS: dict[str, dict[str, Any]] = {
             "sa_neighbours": [32, 32],
         },
         "eval_draws": 5,
+    },
+    "demo": {
+        # the built-in demo (config dataset "demo") trains this many epochs, so that
+        # `snakemake -j2 train` of a fresh clone takes minutes; None: train.epochs
+        "train_epochs": 30,
     },
 }
 

@@ -1,0 +1,28 @@
+# Stage 7: per-point training maps (METHOD.md 7), a points shard per label shard:
+# n object points with normals, contact C_i, part h_i, force F_i and its class, of
+# every labelled sample (results/labels/points/, schema in forcelabel.points).
+
+
+def points_shards(wildcards=None):
+    """Every points shard of the dataset, in shard order."""
+    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
+    return [f"{RESULTS}/labels/points/part-{k:05d}.parquet" for k in range(n)]
+
+
+rule points:
+    input:
+        manifest=rules.prepare_manifest.output.manifest,
+        samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
+        contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
+    output:
+        points=f"{RESULTS}/labels/points/part-{{shard}}.parquet",
+    params:
+        config=stage_config("points", "world"),
+    log:
+        f"{RESULTS}/logs/points/{{shard}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/points/{{shard}}.tsv"
+    shell:
+        "forcelabel points --manifest {input.manifest} --samples {input.samples}"
+        " --contacts {input.contacts} --out {output.points}"
+        " --config-json {params.config:q} > {log} 2>&1"

@@ -1,0 +1,83 @@
+# Stage 8: train the force-aware cVAE on the points shards (METHOD.md 8) and evaluate
+# it on the held-out objects: results/model/ (model.pt, config.json, metrics.json,
+# loss.png, eval.json).
+#
+#   snakemake -j2 train      label the dataset if needed, train, evaluate
+#
+# The training state is saved after every epoch (work/train/state.pt, not an output,
+# so an interrupted job does not lose it): the same command resumes after the last
+# completed epoch. The progress bar and the log go to the terminal and to the log.
+
+import json
+
+from forcelabel.model.defaults import settings as _settings
+
+MODEL = f"{RESULTS}/model"
+
+
+def train_epochs():
+    """train.epochs; the built-in demo (dataset "demo") trains demo.train_epochs."""
+    if config["dataset"] == "demo":
+        epochs = _settings(config, "demo").get("train_epochs")
+        if epochs:
+            return int(epochs)
+    return int(config["train"]["epochs"])
+
+
+def train_config():
+    """The config the training reads, as JSON (its params: a change retrains)."""
+    return json.dumps(
+        {
+            "train": config["train"],
+            "points": config["points"],
+            "world": config["world"],
+            "decompose": {"object_mass_kg": config["decompose"]["object_mass_kg"]},
+        },
+        sort_keys=True,
+    )
+
+
+rule train_model:
+    input:
+        points=points_shards,
+    output:
+        model=f"{MODEL}/model.pt",
+        config=f"{MODEL}/config.json",
+        metrics=f"{MODEL}/metrics.json",
+        curve=f"{MODEL}/loss.png",
+    params:
+        config=train_config(),
+        epochs=train_epochs(),
+        out=MODEL,
+        state=f"{WORK}/train/state.pt",
+    threads: 2
+    log:
+        f"{RESULTS}/logs/train.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/train.tsv"
+    shell:
+        "forcelabel train --points {input.points} --out {params.out} --state {params.state}"
+        " --epochs {params.epochs} --threads {threads} --config-json {params.config:q}"
+        " 2>&1 | tee {log}"
+
+
+rule evaluate_model:
+    input:
+        model=rules.train_model.output.model,
+        points=points_shards,
+    output:
+        eval=f"{MODEL}/eval.json",
+    params:
+        model=MODEL,
+    threads: 2
+    log:
+        f"{RESULTS}/logs/evaluate.log",
+    shell:
+        "forcelabel evaluate --model {params.model} --points {input.points}"
+        " --out {output.eval} --threads {threads} 2>&1 | tee {log}"
+
+
+rule train:
+    input:
+        rules.train_model.output,
+        rules.evaluate_model.output.eval,
