@@ -2,11 +2,11 @@
 
 The manifest names a few small object meshes (files with real content, since objects
 are keyed by content) and one stand-in hand file per sample; nothing is simulated.
-It times the dry-run of the whole DAG and of one `--batch` slice of it (the
-documented way to label a dataset this large, README "Large datasets"), and their
-peak resident memory.
+It times the dry-run of the whole DAG and of one `--batch` slice of it, with a job
+per sample and stage or a job per shard (``execution.jobs``; README "Large
+datasets"), and their peak resident memory.
 
-    python bench/dag_scale.py [--samples 100000] [--objects 50] [--batches 20]
+    python bench/dag_scale.py [--samples 100000] [--objects 50] [--jobs shard] [--batches 20]
 """
 
 from __future__ import annotations
@@ -44,11 +44,12 @@ def write_manifest(folder: Path, n_samples: int, n_objects: int) -> Path:
     return manifest
 
 
-def dry_run(manifest: Path, results: Path, extra: list[str]) -> tuple[float, float, str]:
+def dry_run(manifest: Path, results: Path, jobs: str, extra: list[str]) -> tuple[float, float, str]:
     """`snakemake -n` of the manifest: seconds, peak MB, and its job-count table."""
+    configfile = results.parent / f"{jobs}.yaml"
+    configfile.write_text(f"dataset: {manifest}\nresults: {results}\nexecution:\n  jobs: {jobs}\n")
     cmd = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"), "-d", str(results.parent),
-           "-n", "-j2", "--quiet", "rules",
-           "--config", f"dataset={manifest}", f"results={results}", *extra]
+           "-n", "-j2", "--quiet", "rules", "--configfile", str(configfile), *extra]
     start = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out = proc.stdout.read()
@@ -65,18 +66,20 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=50)
     parser.add_argument("--batches", type=int, default=20, help="--batch slices of the large-dataset way")
     parser.add_argument("--skip-whole", action="store_true", help="skip the dry-run of the whole DAG")
+    parser.add_argument("--jobs", choices=["sample", "shard"], default="shard", help="execution.jobs")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="forcelabel-dag-") as tmp:
         tmp = Path(tmp)
         manifest = write_manifest(tmp / "data", args.samples, args.objects)
         results = tmp / "wd" / "results"
         results.mkdir(parents=True)
-        print(f"{args.samples} samples, {args.objects} objects")
+        print(f"{args.samples} samples, {args.objects} objects, execution.jobs: {args.jobs}")
         rows = []
         if not args.skip_whole:
-            rows.append(("whole DAG", *dry_run(manifest, results, [])))
-        rows.append((f"--batch report=1/{args.batches}",
-                     *dry_run(manifest, results, ["--batch", f"report=1/{args.batches}"])))
+            rows.append(("whole DAG", *dry_run(manifest, results, args.jobs, [])))
+        if args.batches > 1:
+            rows.append((f"--batch report=1/{args.batches}",
+                         *dry_run(manifest, results, args.jobs, ["--batch", f"report=1/{args.batches}"])))
         for name, seconds, mb, out in rows:
             jobs = [line for line in out.splitlines() if line.startswith("total")]
             print(f"| {name} | {seconds:.1f} s | {mb:.0f} MB | {jobs[-1] if jobs else '?'} |")

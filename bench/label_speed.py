@@ -5,9 +5,10 @@ On the same demo samples, the same machine and in one run it times
 - baseline: the method as its authors' code does it: for each candidate a reset and
   a Python loop of ``mj_step``, then a rerun of the chosen candidate that reads every
   step's contacts in Python;
-- ours: forcelabel's per-sample stages exactly as the Snakemake rules run them (one
-  ``forcelabel`` command each: decompose-hand, mjcf, simulate, select; the shard
-  command's time shared over its samples);
+- ours: forcelabel's stages as the Snakemake rules run them, both ways:
+  ``execution.jobs: shard`` (one ``forcelabel label-shard`` process for all the
+  samples) and ``execution.jobs: sample`` (one ``forcelabel`` command per stage and
+  sample: decompose-hand, mjcf, simulate, select; the shard command's time shared);
 - limit: raw stepping of the same models and candidate counts in one
   ``mujoco.batch.Batch`` on the same threads, recording nothing but qpos;
 
@@ -184,11 +185,25 @@ def main() -> None:
                                      "--labels", *labels, "--samples-out", str(work / "s.parquet"),
                                      "--contacts-out", str(work / "c.parquet"), "--config-json", config_json])
 
+        # execution.jobs: shard -- all of it in one process (the same stage functions)
+        import shutil
+
+        other = work / "shard-mode"
+        shutil.copytree(work / "work" / "object_hulls", other / "work" / "object_hulls")
+        shard_cfg = json.loads(config_json) | {"shard": {"samples_per_shard": len(prepared.samples)}}
+        t_one, mb_one = run_job([sys.executable, "-m", "forcelabel.cli", "label-shard", "--manifest", str(work / "manifest.parquet"),
+                                 "--shard", "0", "--results", str(other), "--threads", str(args.threads),
+                                 "--samples-out", str(other / "s.parquet"), "--contacts-out", str(other / "c.parquet"),
+                                 "--config-json", json.dumps(shard_cfg)])
+        same_bytes = (other / "s.parquet").read_bytes() == (work / "s.parquet").read_bytes() and (
+            (other / "c.parquet").read_bytes() == (work / "c.parquet").read_bytes())
+
     n = len(rows)
     base = sum(r[1] for r in rows) / n
-    our = sum(r[2] for r in rows) / n + t_shard / n
+    per_sample = sum(r[2] for r in rows) / n + t_shard / n
+    our = t_one / n
     lim = sum(r[3] for r in rows) / n
-    peak = max(max(r[4] for r in rows), mb_shard)
+    peak = max(max(r[4] for r in rows), mb_shard, mb_one)
     stage_mean = {s: sum(r[5][s] for r in rows) / n for s in rows[0][5]}
     physics = lim
     print()
@@ -198,20 +213,22 @@ def main() -> None:
     print("| per sample | seconds |")
     print("|---|---|")
     print(f"| baseline (mj_step loops, Python contact reads) | {base:.2f} |")
-    print(f"| ours (the rules' commands) | {our:.2f} |")
+    print(f"| ours, execution.jobs: shard (one process for all) | {our:.2f} |")
+    print(f"| ours, execution.jobs: sample (a process per stage) | {per_sample:.2f} |")
     for stage, seconds in stage_mean.items():
         print(f"| - {stage} | {seconds:.2f} |")
     print(f"| - shard (shared) | {t_shard / n:.2f} |")
     print(f"| limit (raw Batch stepping) | {lim:.2f} |")
-    print(f"baseline / ours = {base / our:.2f}   (target >= 1.8)")
-    print(f"ours / limit    = {our / lim:.2f}   (target <= 1.15)")
+    print(f"baseline / ours = {base / our:.2f}   (target >= 1.8; per-sample jobs: {base / per_sample:.2f})")
+    print(f"ours / limit    = {our / lim:.2f}   (target <= 1.15; per-sample jobs: {per_sample / lim:.2f})")
     print(f"not physics     = {100 * (our - physics) / our:.0f} % of a sample's time")
     print(f"CoACD calls     = {coacd_calls} for {len(meshes)} distinct objects and {n} samples")
     print(f"peak RSS of a labelling job = {peak:.0f} MB   (target <= 400)")
     print(f"same chosen damping ratio as the baseline: {sum(r[6] for r in rows)} of {n}")
+    print(f"shard-mode tables byte-identical to the per-sample jobs': {same_bytes}")
     if args.json:
         Path(args.json).write_text(json.dumps({
-            "baseline_s": base, "ours_s": our, "limit_s": lim, "stages_s": stage_mean,
+            "baseline_s": base, "ours_s": our, "per_sample_jobs_s": per_sample, "limit_s": lim, "stages_s": stage_mean,
             "shard_s": t_shard / n, "coacd_calls": coacd_calls, "distinct_objects": len(meshes),
             "peak_rss_mb": peak, "samples": n,
         }, indent=2))

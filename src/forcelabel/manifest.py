@@ -170,10 +170,8 @@ def _read_table(path: str | Path) -> tuple[list[str], list[dict[str, Any]], list
 
 
 def _resolve(base: Path, value: str) -> Path:
-    p = Path(value).expanduser()
-    if not p.is_absolute():
-        p = base / p
-    return Path(os.path.abspath(p))
+    # os.path, not pathlib: a manifest of 10^5 rows resolves 3 x 10^5 paths
+    return Path(os.path.abspath(os.path.join(base, os.path.expanduser(value))))
 
 
 # ---------------------------------------------------------------------------- checks
@@ -216,8 +214,30 @@ def _schema_cause(err) -> tuple[str | None, str]:
     return column, err.message
 
 
+@functools.lru_cache(maxsize=1)
+def _fast_check():
+    """The same schema compiled to Python by fastjsonschema (snakemake's own
+    dependency): 5 us a row, so that 10^5 rows cost half a second. It only says
+    whether a row is valid; jsonschema then words the problems of an invalid one."""
+    import fastjsonschema
+    import yaml
+
+    with open(MANIFEST_SCHEMA) as fh:
+        schema = yaml.safe_load(fh)
+    # the schema uses nothing beyond draft 7, the newest draft fastjsonschema knows
+    schema["$schema"] = "http://json-schema.org/draft-07/schema#"
+    return fastjsonschema.compile(schema)
+
+
 def _row_schema_problems(row: int, record: dict[str, Any]) -> list[Problem]:
     """Every schema error of one row (a plain dict: no pandas involved)."""
+    import fastjsonschema
+
+    try:
+        _fast_check()(record)
+        return []
+    except fastjsonschema.JsonSchemaException:
+        pass
     validator = _schema_validator()
     if validator.is_valid(record):
         return []

@@ -70,6 +70,8 @@ class Prepared:
 
     def __post_init__(self) -> None:
         self._index = {s.sample_id: k for k, s in enumerate(self.samples)}
+        self._shards: dict[int, list[list[str]]] = {}
+        self._mesh_of_key: dict[str, Path] | None = None
 
     def sample(self, sample_id: str) -> Sample:
         """The sample of id ``sample_id``."""
@@ -81,15 +83,21 @@ class Prepared:
 
     def mesh_of_key(self) -> dict[str, Path]:
         """Object key -> the first mesh file of that content."""
-        out: dict[str, Path] = {}
-        for sample, key in zip(self.samples, self.keys):
-            out.setdefault(key, sample.object_mesh)
-        return out
+        if self._mesh_of_key is None:
+            out: dict[str, Path] = {}
+            for sample, key in zip(self.samples, self.keys):
+                out.setdefault(key, sample.object_mesh)
+            self._mesh_of_key = out
+        return self._mesh_of_key
 
     def shards(self, samples_per_shard: int) -> list[list[str]]:
         """The sample ids of each shard: consecutive runs of the manifest order."""
-        ids = [s.sample_id for s in self.samples]
-        return [ids[k : k + samples_per_shard] for k in range(0, len(ids), samples_per_shard)]
+        if samples_per_shard not in self._shards:
+            ids = [s.sample_id for s in self.samples]
+            self._shards[samples_per_shard] = [
+                ids[k : k + samples_per_shard] for k in range(0, len(ids), samples_per_shard)
+            ]
+        return self._shards[samples_per_shard]
 
 
 def read_prepared(path: str | Path) -> Prepared:
