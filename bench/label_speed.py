@@ -31,17 +31,34 @@ import tempfile
 import time
 from pathlib import Path
 
-import mujoco
-import numpy as np
-from mujoco import batch
+# Jobs are started by a small launcher process, started before this script imports
+# anything large: a child forked from a large process counts the parent's pages in
+# its peak resident memory.
+_LAUNCHER_CODE = """
+import json, os, subprocess, sys, time
+for line in sys.stdin:
+    cmd = json.loads(line)
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    err = proc.stderr.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    print(json.dumps([time.perf_counter() - start, usage.ru_maxrss / 1024.0,
+                      os.waitstatus_to_exitcode(status), err.decode(errors='replace')[-2000:]]), flush=True)
+"""
+_LAUNCHER = subprocess.Popen([sys.executable, "-c", _LAUNCHER_CODE], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
 
-from forcelabel.config import default_config
-from forcelabel.decompose import run_decompose_object
-from forcelabel.demo.dataset import write_demo
-from forcelabel.io import load_npz
-from forcelabel.prepare import prepare_manifest, read_prepared
-from forcelabel.scene import index_scene, load_model, n_steps
-from forcelabel.sweep import (
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from mujoco import batch  # noqa: E402
+
+from forcelabel.config import default_config  # noqa: E402
+from forcelabel.decompose import run_decompose_object  # noqa: E402
+from forcelabel.demo.dataset import write_demo  # noqa: E402
+from forcelabel.io import load_npz  # noqa: E402
+from forcelabel.prepare import prepare_manifest, read_prepared  # noqa: E402
+from forcelabel.scene import index_scene, load_model, n_steps  # noqa: E402
+from forcelabel.sweep import (  # noqa: E402
     coarse_candidates,
     fine_candidates,
     fine_range,
@@ -51,15 +68,13 @@ from forcelabel.sweep import (
 
 
 def run_job(cmd: list[str]) -> tuple[float, float]:
-    """Run one command; its wall seconds and peak resident memory (MB)."""
-    start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    seconds = time.perf_counter() - start
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.read().decode()}")
-    return seconds, usage.ru_maxrss / 1024.0
+    """Run one command (through the launcher); its wall seconds and peak resident MB."""
+    _LAUNCHER.stdin.write(json.dumps(cmd) + "\n")
+    _LAUNCHER.stdin.flush()
+    seconds, mb, rc, err = json.loads(_LAUNCHER.stdout.readline())
+    if rc != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {err}")
+    return seconds, mb
 
 
 def ours(prepared, sample_id: str, work: Path, config_json: str, threads: int) -> tuple[float, float, dict]:
@@ -118,13 +133,15 @@ def baseline(model, index, config) -> tuple[float, float]:
     return time.perf_counter() - start, chosen
 
 
-def limit(model, index, n_coarse: int, n_fine: int, nstep: int, threads: int) -> float:
-    """Raw stepping of the same candidate counts in one Batch: seconds."""
+def limit(model, index, candidates: list[np.ndarray], nstep: int, threads: int) -> float:
+    """Raw stepping of the same candidates (each stage's damping ratios) in one
+    Batch per stage, recording only qpos: seconds."""
     seconds = 0.0
-    for n in (n_coarse, n_fine):
+    for dampratios in candidates:
+        n = len(dampratios)
         sims = batch.Batch(model, n, nthread=threads)
         solref = sims.expand("geom_solref")
-        solref[:, index.hand_geoms, 1] = np.exp(np.linspace(-3.0, 3.0, n))[:, None]
+        solref[:, index.hand_geoms, 1] = np.asarray(dampratios)[:, None]
         sims.reset()
         out = np.empty((n, nstep, model.nq))
         start = time.perf_counter()
@@ -171,7 +188,7 @@ def main() -> None:
             model = load_model(scene)
             index = index_scene(model)
             sweep = load_npz(work / "work" / "sweep" / f"{sample.sample_id}.npz")
-            t_limit = limit(model, index, len(sweep["coarse_dampratios"]), len(sweep["fine_dampratios"]),
+            t_limit = limit(model, index, [sweep["coarse_dampratios"], sweep["fine_dampratios"]],
                             n_steps(config), args.threads)
             t_base, chosen = baseline(load_model(scene), index, config)
             same = chosen == float(sweep["dampratio"])
