@@ -7,11 +7,16 @@ PointNet encoder to a Gaussian posterior q(z | ...) and a PointNet decoder from
 z ~ N(0, I) at sampling:
 
 - contact: q(z_c | c, C) -> C_i = sigmoid(D_c(c_i, z_c));
-- part:    q(z_h | c, z_c, e(h)) -> part logits D_h(c_i, z_h, z_c) (16 parts);
-- force:   q(z_f | c, C, e(h), v_F) -> force-class logits D_f(c_i, z_f, e(h_i), C_i)
+- part:    q(z_h | c, z_c, e(h)) -> part logits D_h(c_i, z_h, z_c, C_i) (16 parts);
+- force:   q(z_f | c, C, e(h), v_F) -> force-class logits D_f(c_i, z_f, e(h_i), C_i, m)
   (s classes; ContactGen's direction map is replaced by this branch).
 
-e(h) is a learned embedding of the part. In training the part and force decoders see
+e(h) is a learned embedding of the part. Two inputs go beyond ContactGen's decoders,
+which see each point alone: the part decoder sees the point's contact value C_i,
+and the force decoder a context m of the whole contact and part maps, the mean over
+the points of a shared MLP of (c_i, C_i, e(h_i)). A label's force is shared over
+the points of its contact region, so a point's force depends on how many points
+are in contact and where: a per-point decoder cannot count them. In training the part and force decoders see
 the true maps (teacher forcing, as ContactGen's direction decoder sees the true
 parts); at sampling each stage feeds the next with its own prediction (the argmax
 part, the sampled contact map). The expected force F_i = sum_k p_ik v_k over the
@@ -110,8 +115,9 @@ class ForceCVAE(nn.Module):
         self.force_latent = LatentHead(h, spec.neurons, z)
 
         self.contact_decoder = PointMLP(h + z, h, 1)
-        self.part_decoder = PointMLP(h + z + z, h, p)
-        self.force_decoder = PointMLP(h + z + h + 1, h, s)
+        self.part_decoder = PointMLP(h + z + z + 1, h, p)
+        self.force_context = PointMLP(h + 1 + h, h, h)
+        self.force_decoder = PointMLP(h + z + h + 1 + h, h, s)
 
     # ------------------------------------------------------------------ pieces
 
@@ -129,14 +135,17 @@ class ForceCVAE(nn.Module):
         logit, _ = self.contact_decoder(torch.cat([cond, self._tile(z_c, cond.shape[1])], -1))
         return torch.sigmoid(logit.squeeze(-1))
 
-    def decode_part(self, cond, z_h, z_c):
+    def decode_part(self, cond, z_h, z_c, contact):
         n = cond.shape[1]
-        logits, _ = self.part_decoder(torch.cat([cond, self._tile(z_h, n), self._tile(z_c, n)], -1))
+        x = torch.cat([cond, self._tile(z_h, n), self._tile(z_c, n), contact.unsqueeze(-1)], -1)
+        logits, _ = self.part_decoder(x)
         return logits
 
     def decode_force(self, cond, z_f, part, contact):
         n = cond.shape[1]
-        x = torch.cat([cond, self._tile(z_f, n), self.part_embedding(part), contact.unsqueeze(-1)], -1)
+        maps = torch.cat([cond, contact.unsqueeze(-1), self.part_embedding(part)], -1)
+        context, _ = self.force_context(maps)
+        x = torch.cat([maps, self._tile(z_f, n), self._tile(context.mean(1), n)], -1)
         logits, _ = self.force_decoder(x)
         return logits
 
@@ -168,7 +177,7 @@ class ForceCVAE(nn.Module):
             "mean_part": mu_h, "logstd_part": ls_h,
             "mean_force": mu_f, "logstd_force": ls_f,
             "contact": self.decode_contact(cond, z_c),
-            "part_logits": self.decode_part(cond, z_h, z_c),
+            "part_logits": self.decode_part(cond, z_h, z_c, contact),
             "force_logits": force_logits,
             "force": self.expected_force(force_logits),
         }
@@ -206,7 +215,7 @@ class ForceCVAE(nn.Module):
             contact_map = contact
             _, g_c = self.contact_encoder(torch.cat([cond, contact.unsqueeze(-1)], -1))
             z_c, _ = self.contact_latent(g_c)
-        part_logits = self.decode_part(cond, z_h, z_c)
+        part_logits = self.decode_part(cond, z_h, z_c, contact_map)
         part_map = part_logits.argmax(-1) if part is None else part
         force_logits = self.decode_force(cond, z_f, part_map, contact_map)
         return {
