@@ -1,6 +1,7 @@
 # forcelabel: label hand-object grasps with contact forces by physics simulation.
 #
 #   snakemake -j2            label the dataset of config.yaml (the demo by default)
+#   snakemake -j2 train      ... and train the force-aware cVAE on its labels
 #   snakemake -n             show what would run
 #
 # The stages, one include each, in pipeline order; input functions in common.smk.
@@ -25,6 +26,8 @@ include: "workflow/rules/03_simulate.smk"
 include: "workflow/rules/04_select.smk"
 include: "workflow/rules/05_shard.smk"
 include: "workflow/rules/06_report.smk"
+include: "workflow/rules/07_points.smk"
+include: "workflow/rules/08_train.smk"
 
 
 rule all:
