@@ -17,7 +17,10 @@ C_i > C_th:
   and over the stable held-out samples alone.
 
 Each error is a mean over samples of the per-sample mean over its points (a sample
-with no contact point counts only in the all-point errors). The result goes to
+with no contact point counts only in the all-point errors). The force errors are
+also given weighted by the samples' weights (``weighted_*``: the labels' own trust,
+min(1, 0.05 m / displacement), the weight the model trained with), beside the
+average predictor of the weighted training means as well. The result goes to
 ``eval.json`` and is printed.
 """
 
@@ -34,16 +37,20 @@ from forcelabel.data import PointsDataset, batches, load_batch, scan, shard_path
 N_PARTS = 16
 
 
-def average_forces(dataset: PointsDataset, contact_threshold: float, n_parts: int = N_PARTS) -> np.ndarray:
-    """Each part's mean F_i over the dataset's contact points (streamed); a part never
-    in contact gets the mean over all contact points."""
+def average_forces(
+    dataset: PointsDataset, contact_threshold: float, n_parts: int = N_PARTS, weighted: bool = False
+) -> np.ndarray:
+    """Each part's mean F_i over the dataset's contact points (streamed; ``weighted``:
+    each point weighs its sample's weight); a part never in contact gets the mean
+    over all contact points."""
     sums = np.zeros(n_parts)
     counts = np.zeros(n_parts)
     for k in range(len(dataset)):
         s = dataset.read(k)
         mask = s["contact"] > contact_threshold
-        np.add.at(sums, s["part"][mask], s["force"][mask])
-        np.add.at(counts, s["part"][mask], 1)
+        w = float(s["weight"]) if weighted else 1.0
+        np.add.at(sums, s["part"][mask], w * s["force"][mask])
+        np.add.at(counts, s["part"][mask], w)
     overall = sums.sum() / counts.sum() if counts.sum() else 0.0
     return np.where(counts > 0, sums / np.maximum(counts, 1), overall)
 
@@ -51,6 +58,13 @@ def average_forces(dataset: PointsDataset, contact_threshold: float, n_parts: in
 def _mean(values: list[float]) -> float | None:
     values = [v for v in values if v is not None and np.isfinite(v)]
     return float(np.mean(values)) if values else None
+
+
+def _wmean(values: list, weights: list) -> float | None:
+    pairs = [(v, w) for v, w in zip(values, weights) if v is not None and np.isfinite(v)]
+    if not pairs or sum(w for _, w in pairs) <= 0:
+        return None
+    return float(sum(v * w for v, w in pairs) / sum(w for _, w in pairs))
 
 
 def _masked_mae(pred: np.ndarray, true: np.ndarray, mask: np.ndarray) -> float | None:
@@ -72,11 +86,14 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     test_entries = [e for e in entries if e.object_id in split["test_objects"]]
     test_ds = PointsDataset(test_entries)
     avg = average_forces(train_ds, c_th)
+    avg_w = average_forces(train_ds, c_th, weighted=True)
 
     per: dict[str, list] = {}
+    weights: dict[str, list] = {}
 
-    def add(name, value):
+    def add(name, value, weight=1.0):
         per.setdefault(name, []).append(value)
+        weights.setdefault(name, []).append(weight)
 
     gen = torch.Generator(device=dev).manual_seed(int(seed))
     for idx in batches(len(test_ds), 16, 0, 0, shuffle=False):
@@ -95,6 +112,7 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
             cls = b["force_class"][r].cpu().numpy()
             mask = c > c_th
             stable = test_entries[int(k)].stable
+            weight = test_entries[int(k)].weight
 
             def np_(res, key):
                 return res[key][r].cpu().numpy()
@@ -106,8 +124,13 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
                 add("part_accuracy_z0", float((np_(part0, "part")[mask] == h[mask]).mean()))
                 add("part_accuracy_draws", float(np.mean([(np_(p, "part")[mask] == h[mask]).mean() for p in parts])))
             f_avg = np.where(mask, avg[h], 0.0)
+            f_avg_w = np.where(mask, avg_w[h], 0.0)
             f0 = np.where(mask, np_(force0, "force"), 0.0)
             fd = [np.where(mask, np_(p, "force"), 0.0) for p in forces]
+            add("weighted_force_mae_model_z0", _masked_mae(f0, f, mask), weight)
+            add("weighted_force_mae_model_draws", _mean([_masked_mae(x, f, mask) for x in fd]), weight)
+            add("weighted_force_mae_average", _masked_mae(f_avg, f, mask), weight)
+            add("weighted_force_mae_average_weighted", _masked_mae(f_avg_w, f, mask), weight)
             for subset, keep in (("", True), ("stable_", stable)):
                 if not keep:
                     continue
@@ -119,10 +142,17 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
             if mask.any():
                 add("force_class_accuracy_z0", float((np_(force0, "force_class")[mask] == cls[mask]).mean()))
 
-    metrics = {k: _mean(v) for k, v in sorted(per.items())}
+    metrics = {
+        k: (_wmean(v, weights[k]) if k.startswith("weighted_") else _mean(v)) for k, v in sorted(per.items())
+    }
     ratio = None
     if metrics.get("force_mae_model_z0") is not None and metrics.get("force_mae_average"):
         ratio = metrics["force_mae_model_z0"] / metrics["force_mae_average"]
+    ratio_w = None
+    if metrics.get("weighted_force_mae_model_z0") is not None and metrics.get("weighted_force_mae_average"):
+        ratio_w = metrics["weighted_force_mae_model_z0"] / min(
+            metrics["weighted_force_mae_average"], metrics["weighted_force_mae_average_weighted"]
+        )
     return {
         "train_objects": split["train_objects"],
         "test_objects": split["test_objects"],
@@ -133,8 +163,10 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
         "contact_threshold": c_th,
         "draws": draws,
         "average_predictor_part_forces_n": avg.tolist(),
+        "average_predictor_weighted_part_forces_n": avg_w.tolist(),
         "metrics": metrics,
         "force_error_ratio_model_to_average": ratio,
+        "weighted_force_error_ratio_model_to_best_average": ratio_w,
     }
 
 
@@ -157,10 +189,16 @@ def format_eval(result: dict) -> str:
         f"  stable samples only: model z=0 {f('stable_force_mae_model_z0')}; average predictor "
         f"{f('stable_force_mae_average')}",
         f"  all points: model z=0 {f('force_mae_all_model_z0')}; average predictor {f('force_mae_all_average')}",
+        f"  weighted by the samples' weights: model z=0 {f('weighted_force_mae_model_z0')}, draws "
+        f"{f('weighted_force_mae_model_draws')}; average predictor {f('weighted_force_mae_average')}, "
+        f"of weighted means {f('weighted_force_mae_average_weighted')}",
     ]
     r = result.get("force_error_ratio_model_to_average")
     if r is not None:
-        lines.append(f"model / average predictor force error: {r:.3f} ({100 * (1 - r):+.1f} % better)")
+        lines.append(f"model / average predictor force error: {r:.3f} ({100 * (1 - r):+.1f} % lower)")
+    r = result.get("weighted_force_error_ratio_model_to_best_average")
+    if r is not None:
+        lines.append(f"  weighted, model / the better average predictor: {r:.3f} ({100 * (1 - r):+.1f} % lower)")
     return "\n".join(lines)
 
 
