@@ -2,7 +2,7 @@
 
 The per-sample rules start one ``forcelabel`` process per stage and sample, which
 costs about as much as the physics of a small object. For large datasets
-(``workflow.jobs: shard``, README "Large datasets") one job per shard runs the same
+(``execution.jobs: shard``, the default; README "Execution modes") one job per shard runs the same
 stage functions, in the same order, for each of its samples and writes the same
 per-sample files, so that its shards are byte-identical to the per-sample rules'.
 
@@ -103,9 +103,10 @@ def label_samples(
             log.info("%s: labelled already", sample_id)
             continue
         run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], config)
-        run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["scene"], config)
-        run_simulate(paths["scene"], paths["sweep"], config, nthread=nthread)
-        run_select(paths["scene"], paths["sweep"], paths["labels"], config)
+        # the scene is compiled once, and its model handed on
+        model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["scene"], config)
+        run_simulate(paths["scene"], paths["sweep"], config, nthread=nthread, model=model)
+        run_select(paths["scene"], paths["sweep"], paths["labels"], config, model=model)
         if not keep_intermediate:
             paths["hand_hulls"].unlink(missing_ok=True)
             paths["sweep"].unlink(missing_ok=True)

@@ -209,15 +209,15 @@ def write_scene(
         spec = build_spec(
             hand_hulls, hand_part_ids, object_hulls, position, quaternion, config, name, mesh_files
         )
-        # mesh files are given relative to meshdir; compile from the folder
+        # mesh files are given relative to meshdir, read from the folder; the model
+        # returned is the one compiled from the files written, as the later stages
+        # load it (a compile error surfaces in to_xml or in the load)
         spec.modelfiledir = str(tmp)
         try:
-            spec.compile()
+            (tmp / SCENE_FILE).write_text(spec.to_xml())
+            model = load_model(tmp)
         except Exception as err:  # MuJoCo's compiler raises ValueError
             raise StageFailure("mjcf", f"MuJoCo will not compile the scene: {err}") from None
-        xml = spec.to_xml()
-        (tmp / SCENE_FILE).write_text(xml)
-        model = load_model(tmp)
         if scene_dir.exists():
             shutil.rmtree(scene_dir)
         tmp.rename(scene_dir)
@@ -310,8 +310,9 @@ __all__ = [
 ]
 
 
-def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict) -> None:
-    """Edge of the stage: write the scene folder of ``sample`` (a manifest Sample).
+def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict) -> mujoco.MjModel | None:
+    """Edge of the stage: write the scene folder of ``sample`` (a manifest Sample);
+    return its compiled model (None when the folder holds a failure record).
 
     A failure record in either hull file is passed on as the scene folder's failure
     record; a scene MuJoCo will not compile is recorded as a failure of this stage.
@@ -329,7 +330,7 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
     for loaded in (hand, obj):
         if isinstance(loaded, Failure):
             write_scene_failure(out_dir, loaded)
-            return
+            return None
     hand_hulls, part_ids = hand
     object_hulls, _ = obj
     position, quaternion = sample.position, sample.quaternion
@@ -339,7 +340,8 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
         object_hulls = mirror_hulls(object_hulls)
         position, quaternion = mirror_pose(position, quaternion)
     try:
-        write_scene(out_dir, hand_hulls, part_ids, object_hulls, position, quaternion, config, sample.sample_id)
+        return write_scene(out_dir, hand_hulls, part_ids, object_hulls, position, quaternion, config, sample.sample_id)
     except StageFailure as err:
         log.error("sample %s: %s", sample.sample_id, err.reason)
         write_scene_failure(out_dir, Failure(err.stage, err.reason))
+        return None

@@ -177,10 +177,12 @@ def label_arrays(
     }
 
 
-def run_select(scene_dir, sweep_path, out_path, config: dict) -> None:
+def run_select(scene_dir, sweep_path, out_path, config: dict, model: mujoco.MjModel | None = None) -> None:
     """Edge of the stage: label the chosen trajectory of ``sweep_path``.
 
-    A failure record in the sweep's output is passed on to ``out_path``.
+    A failure record in the sweep's output is passed on to ``out_path``. ``model``:
+    the scene's compiled model when the caller holds it (its damping ratio is set
+    here); otherwise it is loaded from ``scene_dir``.
     """
     from forcelabel.io import load_npz, read_failure, save_npz, write_failure
     from forcelabel.scene import index_scene, load_model
@@ -190,7 +192,8 @@ def run_select(scene_dir, sweep_path, out_path, config: dict) -> None:
     if failure is not None:
         write_failure(out_path, failure)
         return
-    model = load_model(scene_dir)
+    if model is None:
+        model = load_model(scene_dir)
     index = index_scene(model)
     frame = label_frame(sweep["com"], config["label"]["d_th_m"])
     labels = contact_labels(model, index, float(sweep["dampratio"]), sweep["state"][frame])

@@ -266,11 +266,13 @@ def sweep_arrays(result: SweepResult) -> dict[str, np.ndarray]:
     }
 
 
-def run_simulate(scene_dir, out_path, config: dict, nthread: int = 1) -> None:
+def run_simulate(scene_dir, out_path, config: dict, nthread: int = 1, model: mujoco.MjModel | None = None) -> None:
     """Edge of the stage: sweep the scene in ``scene_dir``, write ``out_path`` (.npz).
 
     A scene folder holding a failure record passes it on; a sweep whose every
-    candidate went unstable is recorded as a failure of this stage.
+    candidate went unstable is recorded as a failure of this stage. ``model``: the
+    scene's model as :func:`forcelabel.scene.load_model` compiled it, when the caller
+    holds it already (``forcelabel label-shard``); otherwise it is loaded.
     """
     import logging
 
@@ -282,7 +284,8 @@ def run_simulate(scene_dir, out_path, config: dict, nthread: int = 1) -> None:
     if failure is not None:
         write_failure(out_path, failure)
         return
-    model = load_model(scene_dir)
+    if model is None:
+        model = load_model(scene_dir)
     index = index_scene(model)
     result = run_sweep(model, index, config, nthread=nthread)
     if result.unstable_reason:
