@@ -10,12 +10,13 @@ dataset: demo
 # Where everything is written.
 results: results
 
-# How the work is cut into Snakemake jobs: "sample" (a job per sample and stage, the
-# finest resume and retry) or "shard" (one job per shard of shard.samples_per_shard
-# samples runs all their per-sample stages in one process: no process start per
-# stage, a small DAG; README "Large datasets"). Both give the same bytes.
+# How the work is cut into Snakemake jobs: "shard" (one job per shard of
+# shard.samples_per_shard samples runs every per-sample stage of its samples in one
+# process: no process start per stage, a small DAG; README "Execution modes") or
+# "sample" (a job per sample and stage, each with its own log and benchmark: the
+# finest view, slower by a process start per stage). Both give the same bytes.
 execution:
-  jobs: sample
+  jobs: shard
 
 # The world (METHOD.md 1).
 world:

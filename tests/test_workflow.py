@@ -437,6 +437,44 @@ def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, co
     assert stray_files(results) == []
 
 
+def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(reference, tmp_path):
+    """The default execution (execution.jobs: shard): a corrupt hand mesh fails its
+    sample alone inside its shard job; after the repair, retry + rerun redoes that
+    sample and no other, and the tables are the reference's bytes."""
+    data = tmp_path / "data"
+    shutil.copytree(TEST_DATA, data)
+    hand = data / "hands" / f"{BROKEN}.ply"
+    hand.write_bytes(np.random.default_rng(0).bytes(4096))
+    project = make_project(tmp_path, data=data, cache=reference.cache)
+    extra = tmp_path / "shard_jobs.yaml"
+    extra.write_text("execution:\n  jobs: shard\n")
+    proc = project.snakemake("-j2", configfiles=(extra,))
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    results = project.results
+    rows = {row["sample_id"]: row for row in read_table(results, "samples").to_pylist()}
+    assert rows[BROKEN]["status"] == "failed" and rows[BROKEN]["failed_stage"] == "decompose_hand"
+    assert f"{BROKEN}.ply" in rows[BROKEN]["failed_reason"]
+    assert [s for s, row in rows.items() if row["status"] == "labelled"] == [s for s in SAMPLE_IDS if s != BROKEN]
+
+    shutil.copy(TEST_DATA / "hands" / f"{BROKEN}.ply", hand)
+    labels = results / "work" / "labels"
+    others = [labels / f"{s}.npz" for s in SAMPLE_IDS if s != BROKEN]
+    before = mtimes(others)
+    retry = subprocess.run(
+        [str(Path(sys.executable).parent / "forcelabel"), "retry", "--results", str(results)],
+        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120,
+    )
+    assert retry.returncode == 0, retry.stdout
+    proc = project.snakemake("-j2", configfiles=(extra,))
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    assert [w for rule, w in executed_jobs(proc.stdout) if rule == "label_shard"] == [f"shard={BROKEN_SHARD}"]
+    assert mtimes(others) == before  # no other sample was relabelled
+    log = (results / "logs" / "label_shard" / f"{BROKEN_SHARD}.log").read_text()
+    assert f"{BROKEN}: labelled\n" in log
+    assert table_bytes(results) == table_bytes(reference.results)
+    assert stray_files(results) == []
+
+
 #: What retrying one sample runs: its chain, its shard, the summary.
 RETRY_JOBS = {
     "decompose_hand": 1, "mjcf": 1, "simulate": 1, "select": 1, "shard": 1,

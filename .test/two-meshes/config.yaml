@@ -2,6 +2,10 @@
 # (power, precision, weak), with a reduced sweep so that a real run takes a minute.
 # Paths are relative to the repository root (where snakemake runs).
 dataset: .test/two-meshes/data/manifest.tsv
+# a job per sample and stage, so that CI's dry-run and the workflow tests see every
+# stage's rule; the tests run the default shard jobs on it too
+execution:
+  jobs: sample
 results: .test/two-meshes/results
 decompose:
   object:

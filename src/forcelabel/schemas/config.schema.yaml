@@ -37,11 +37,12 @@ properties:
     properties:
       jobs:
         type: string
-        enum: [sample, shard]
-        default: sample
+        enum: [shard, sample]
+        default: shard
         description: >
-          sample: a Snakemake job per sample and stage; shard: one job per shard
-          runs every per-sample stage of its samples (large datasets)
+          shard: one job per shard runs every per-sample stage of its samples in one
+          process (the fast way, any dataset size); sample: a Snakemake job per
+          sample and stage (a log and benchmark per stage)
 
   world:
     type: object
