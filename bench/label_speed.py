@@ -16,7 +16,13 @@ and prints per-sample seconds, the ratios baseline/ours and ours/limit, the shar
 a sample's time that is not physics, CoACD calls against distinct objects, and the
 peak resident memory of a labelling job (CoACD's child excluded).
 
-    python bench/label_speed.py [--samples 6] [--threads 2] [--seed 0]
+    python bench/label_speed.py [--samples 24] [--per-sample-jobs 6] [--threads 2] [--seed 0]
+
+"ours" is the default ``execution.jobs: shard``: one ``forcelabel label-shard``
+process for all the samples (a shard of them; real shards hold
+``shard.samples_per_shard`` = 64), run with ``keep_intermediate`` so that the limit
+and the baseline step the candidates it chose (that skips deleting two small files a
+sample). The per-stage jobs run for the first ``--per-sample-jobs`` samples.
 """
 
 from __future__ import annotations
@@ -150,9 +156,25 @@ def limit(model, index, candidates: list[np.ndarray], nstep: int, threads: int) 
     return seconds
 
 
+def label_shard(manifest: Path, results: Path, object_hulls: Path, config_json: str, n: int, threads: int,
+                keep_intermediate: bool) -> tuple[float, float]:
+    """One ``forcelabel label-shard`` process for the manifest's first ``n`` samples
+    (one shard of n): seconds and peak MB."""
+    import shutil
+
+    shutil.copytree(object_hulls, results / "work" / "object_hulls")
+    cfg = json.loads(config_json) | {"shard": {"samples_per_shard": n, "keep_intermediate": keep_intermediate}}
+    return run_job([sys.executable, "-m", "forcelabel.cli", "label-shard", "--manifest", str(manifest),
+                    "--shard", "0", "--results", str(results), "--threads", str(threads),
+                    "--samples-out", str(results / "s.parquet"), "--contacts-out", str(results / "c.parquet"),
+                    "--config-json", json.dumps(cfg)])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--samples", type=int, default=6, help="demo samples (one per object for 6)")
+    parser.add_argument("--samples", type=int, default=24, help="demo samples (4 per object for 24)")
+    parser.add_argument("--per-sample-jobs", type=int, default=6,
+                        help="of which the first this many also run as a process per stage")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
@@ -180,74 +202,79 @@ def main() -> None:
             cfg["decompose"]["object"]["cache"] = str(work / "cache")
             result = run_decompose_object(sample.object_mesh, work / "cache-check.npz", cfg)
             coacd_calls += not result.cache_hit
+        object_hulls = work / "work" / "object_hulls"
+        samples = prepared.samples
+        n, k = len(samples), min(args.per_sample_jobs, len(samples))
+
+        # ours, execution.jobs: shard (the default): one process labels all the samples
+        # as one shard (its sweeps kept, to give the limit and the check their candidates)
+        shard_dir = work / "shard-mode"
+        t_one, mb_one = label_shard(work / "manifest.parquet", shard_dir, object_hulls, config_json, n,
+                                    args.threads, keep_intermediate=True)
 
         rows = []
-        for sample in prepared.samples:
-            t_ours, mb, stages = ours(prepared, sample.sample_id, work, config_json, args.threads)
-            scene = work / "scenes" / sample.sample_id
+        for sample in samples:
+            scene = shard_dir / "scenes" / sample.sample_id
             model = load_model(scene)
             index = index_scene(model)
-            sweep = load_npz(work / "work" / "sweep" / f"{sample.sample_id}.npz")
+            sweep = load_npz(shard_dir / "work" / "sweep" / f"{sample.sample_id}.npz")
             t_limit = limit(model, index, [sweep["coarse_dampratios"], sweep["fine_dampratios"]],
                             n_steps(config), args.threads)
             t_base, chosen = baseline(load_model(scene), index, config)
             same = chosen == float(sweep["dampratio"])
-            rows.append((sample.sample_id, t_base, t_ours, t_limit, mb, stages, same))
-            print(f"{sample.sample_id:34s} baseline {t_base:7.2f} s  ours {t_ours:6.2f} s  limit {t_limit:6.2f} s"
-                  f"  peak {mb:5.0f} MB  same r: {same}", flush=True)
+            rows.append((sample.sample_id, t_base, t_limit, same))
+            print(f"{sample.sample_id:34s} baseline {t_base:7.2f} s  limit {t_limit:6.2f} s  same r: {same}", flush=True)
 
-        # the shard command, shared over the samples
-        labels = [str(work / "work" / "labels" / f"{s.sample_id}.npz") for s in prepared.samples]
+        # ours, execution.jobs: sample: a process per stage, for the first k samples,
+        # then the shard command; and the same k samples as one shard job, to compare bytes
+        per_job, peak = [], mb_one
+        for sample in samples[:k]:
+            t_ours, mb, stages = ours(prepared, sample.sample_id, work, config_json, args.threads)
+            per_job.append((t_ours, stages))
+            peak = max(peak, mb)
+        labels = [str(work / "work" / "labels" / f"{s.sample_id}.npz") for s in samples[:k]]
         t_shard, mb_shard = run_job([sys.executable, "-m", "forcelabel.cli", "shard", "--manifest", str(work / "manifest.parquet"),
                                      "--labels", *labels, "--samples-out", str(work / "s.parquet"),
                                      "--contacts-out", str(work / "c.parquet"), "--config-json", config_json])
+        check = work / "check"
+        label_shard(work / "manifest.parquet", check, object_hulls, config_json, k, args.threads, keep_intermediate=False)
+        same_bytes = all((check / f).read_bytes() == (work / f).read_bytes() for f in ("s.parquet", "c.parquet"))
 
-        # execution.jobs: shard -- all of it in one process (the same stage functions)
-        import shutil
-
-        other = work / "shard-mode"
-        shutil.copytree(work / "work" / "object_hulls", other / "work" / "object_hulls")
-        shard_cfg = json.loads(config_json) | {"shard": {"samples_per_shard": len(prepared.samples)}}
-        t_one, mb_one = run_job([sys.executable, "-m", "forcelabel.cli", "label-shard", "--manifest", str(work / "manifest.parquet"),
-                                 "--shard", "0", "--results", str(other), "--threads", str(args.threads),
-                                 "--samples-out", str(other / "s.parquet"), "--contacts-out", str(other / "c.parquet"),
-                                 "--config-json", json.dumps(shard_cfg)])
-        same_bytes = (other / "s.parquet").read_bytes() == (work / "s.parquet").read_bytes() and (
-            (other / "c.parquet").read_bytes() == (work / "c.parquet").read_bytes())
-
-    n = len(rows)
     base = sum(r[1] for r in rows) / n
-    per_sample = sum(r[2] for r in rows) / n + t_shard / n
+    lim = sum(r[2] for r in rows) / n
     our = t_one / n
-    lim = sum(r[3] for r in rows) / n
-    peak = max(max(r[4] for r in rows), mb_shard, mb_one)
-    stage_mean = {s: sum(r[5][s] for r in rows) / n for s in rows[0][5]}
-    physics = lim
+    base_k = sum(r[1] for r in rows[:k]) / k
+    lim_k = sum(r[2] for r in rows[:k]) / k
+    per_sample = sum(t for t, _ in per_job) / k + t_shard / k
+    peak = max(peak, mb_shard)
+    stage_mean = {s: sum(st[s] for _, st in per_job) / k for s in per_job[0][1]}
     print()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"threads {args.threads}, MuJoCo {mujoco.__version__}; {n} samples, "
-          f"{len(rows[0][5])} stages + shard")
+          f"threads {args.threads}, MuJoCo {mujoco.__version__}; {n} samples ({k} of them also as per-stage jobs)")
     print("| per sample | seconds |")
     print("|---|---|")
     print(f"| baseline (mj_step loops, Python contact reads) | {base:.2f} |")
-    print(f"| ours, execution.jobs: shard (one process for all) | {our:.2f} |")
-    print(f"| ours, execution.jobs: sample (a process per stage) | {per_sample:.2f} |")
+    print(f"| ours, execution.jobs: shard (default; one process, {n} samples) | {our:.2f} |")
+    print(f"| limit (raw Batch stepping, same candidates) | {lim:.2f} |")
+    print(f"| first {k} samples: baseline | {base_k:.2f} |")
+    print(f"| first {k} samples: ours, execution.jobs: sample (a process per stage) | {per_sample:.2f} |")
     for stage, seconds in stage_mean.items():
         print(f"| - {stage} | {seconds:.2f} |")
-    print(f"| - shard (shared) | {t_shard / n:.2f} |")
-    print(f"| limit (raw Batch stepping) | {lim:.2f} |")
-    print(f"baseline / ours = {base / our:.2f}   (target >= 1.8; per-sample jobs: {base / per_sample:.2f})")
-    print(f"ours / limit    = {our / lim:.2f}   (target <= 1.15; per-sample jobs: {per_sample / lim:.2f})")
-    print(f"not physics     = {100 * (our - physics) / our:.0f} % of a sample's time")
+    print(f"| - shard (shared) | {t_shard / k:.2f} |")
+    print(f"| first {k} samples: limit | {lim_k:.2f} |")
+    print(f"baseline / ours = {base / our:.2f}   (target >= 1.8; per-stage jobs: {base_k / per_sample:.2f})")
+    print(f"ours / limit    = {our / lim:.2f}   (target <= 1.15; per-stage jobs: {per_sample / lim_k:.2f})")
+    print(f"not physics     = {100 * (our - lim) / our:.0f} % of a sample's time")
     print(f"CoACD calls     = {coacd_calls} for {len(meshes)} distinct objects and {n} samples")
     print(f"peak RSS of a labelling job = {peak:.0f} MB   (target <= 400)")
-    print(f"same chosen damping ratio as the baseline: {sum(r[6] for r in rows)} of {n}")
-    print(f"shard-mode tables byte-identical to the per-sample jobs': {same_bytes}")
+    print(f"same chosen damping ratio as the baseline: {sum(r[3] for r in rows)} of {n}")
+    print(f"shard-mode tables byte-identical to the per-stage jobs': {same_bytes}")
     if args.json:
         Path(args.json).write_text(json.dumps({
-            "baseline_s": base, "ours_s": our, "per_sample_jobs_s": per_sample, "limit_s": lim, "stages_s": stage_mean,
-            "shard_s": t_shard / n, "coacd_calls": coacd_calls, "distinct_objects": len(meshes),
-            "peak_rss_mb": peak, "samples": n,
+            "baseline_s": base, "ours_s": our, "limit_s": lim, "per_stage_jobs_s": per_sample,
+            "per_stage_baseline_s": base_k, "per_stage_limit_s": lim_k, "stages_s": stage_mean,
+            "shard_s": t_shard / k, "coacd_calls": coacd_calls, "distinct_objects": len(meshes),
+            "peak_rss_mb": peak, "samples": n, "per_stage_samples": k,
         }, indent=2))
 
 

@@ -71,6 +71,19 @@ def is_labelled(path: Path, settings: str) -> bool:
     return str(arrays.get("settings", np.array(""))) == settings
 
 
+def release_memory() -> None:
+    """Empty MuJoCo's asset cache, which would otherwise keep every scene's meshes.
+
+    MuJoCo keeps each mesh file it decodes in a process-wide cache (500 MB by default)
+    so that loading the same file again is quick. A shard job loads each scene's
+    meshes once and never again, so the cache only grew, by about 3 MB a sample
+    (460 MB resident after 64 samples); emptied after each sample the job stays flat.
+    """
+    import mujoco
+
+    mujoco.mj_clearCache(mujoco.mj_getCache())
+
+
 def label_samples(
     prepared,
     sample_ids: Iterable[str],
@@ -112,5 +125,7 @@ def label_samples(
             paths["sweep"].unlink(missing_ok=True)
         if not keep_scenes:
             shutil.rmtree(paths["scene"], ignore_errors=True)
+        del model
+        release_memory()
         log.info("%s: labelled", sample_id)
     return out
