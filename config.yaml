@@ -114,6 +114,14 @@ points:
   normal_weight: 0.1         # w of the normal-fixed distance
   contact_threshold: 0.5     # C_th
   force_classes: 16          # s bins on a geometric scale
+  seed: 0                    # surface points of sample s drawn from (seed, sample_id)
+  # the contact-map function, ContactGen's capsule: along the object point's outward
+  # normal from top (outside) to bottom (inside); C = clip(radius / distance, 0, 1)
+  contact: {capsule_top_m: 0.0005, capsule_bottom_m: -0.0015, capsule_radius_m: 0.003}
+  force_min_n: 0.002         # class 0 below this (no force); geometric bin edges from
+  force_max_n: 5.0           # force_min_n to force_max_n, the last class above
+  hand_samples: 50000        # hand surface samples for the nearest-point search
+  exact_within_m: 0.01       # nearest hand point exact for object points this near
 
 # Training the cVAE (METHOD.md 8).
 train:
@@ -124,6 +132,29 @@ train:
   w_stability: 2.0
   friction_mu: 1.0
   frame_stride: 10
+  seed: 0
+  kl_min: 1.0e-7             # KL weight linear from kl_min to kl_max over the steps
+  kl_max: 0.05               # (ContactGen's annealing); robust KL sqrt(1 + KL^2) - 1
+  robust_kl: true
+  w_part: 0.5                # part and force terms inside the reconstruction loss
+  w_force: 1.0
+  contact_weight: 5.0        # a point weighs 1 + contact_weight * C_i (ContactGen's)
+  stability_iterations: 50   # friction-cone solve of the stability loss
+  test_fraction: 0.2         # objects held out (split by object id, split_seed)
+  split_seed: 0
+  test_objects: null         # or the held-out object ids by name
+  rotation: vertical         # augmentation about the gravity axis ("none": off)
+  rotation_deg: 180.0
+  grad_clip: 10.0
+  weight_decay: 5.0e-4       # Adam's L2 penalty (ContactGen's reg_coef)
+  eval_draws: 5              # latent draws per held-out sample in the evaluation
+  model:
+    hidden: 32               # point feature channels (ContactGen: 64)
+    latent: 16               # latent size of each cVAE (ContactGen: 16)
+    neurons: 128             # width of the latent heads (ContactGen: 256)
+    sa_points: [512, 128]    # PointNet++ set abstraction: points kept per level,
+    sa_radius_m: [0.02, 0.04]  # ball radius (m) and
+    sa_neighbours: [32, 32]  # neighbours grouped per point
 
 # Optimising a hand pose to predicted maps (METHOD.md 8).
 optimise:
@@ -143,3 +174,4 @@ demo:
   n_grasps: 48
   squeeze_m: [0.001, 0.002]  # fingers pressed in by a squeeze drawn from this range
   standoff_m: 0.01           # palm placed this far from the surface along the approach
+  train_epochs: 30           # `snakemake train` on the demo trains this many (null: train.epochs)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from forcelabel.model.cvae import ForceCVAE, ModelSpec
-from forcelabel.model.defaults import settings
+from forcelabel.config import section_settings as settings
 from forcelabel.model.encoder import ball_group, farthest_point_sample, gather, three_nn
 from forcelabel.model.losses import kl_weight, stability_loss, tangent_basis, total_loss
 from forcelabel.points import class_values, force_bin_edges

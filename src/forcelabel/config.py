@@ -8,6 +8,7 @@ partial file gives the complete configuration, exactly as the Snakefile sees it.
 from __future__ import annotations
 
 import copy
+import functools
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -50,3 +51,24 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
 def default_config() -> dict[str, Any]:
     """The complete default configuration: the method's values (METHOD.md)."""
     return validate_config({})
+
+
+@functools.lru_cache(maxsize=1)
+def _defaults() -> dict[str, Any]:
+    return default_config()
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in (over or {}).items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def section_settings(config: dict | None, section: str) -> dict[str, Any]:
+    """``config[section]`` over the schema's defaults for that section (a copy), for a
+    config that may be partial (a test's, a rule's ``--config-json`` of a few sections)."""
+    return _merge(_defaults().get(section, {}), (config or {}).get(section, {}) or {})

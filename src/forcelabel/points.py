@@ -54,7 +54,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from forcelabel import __version__
-from forcelabel.model.defaults import settings
+from forcelabel.config import section_settings as settings
 
 POSE_CONTACTS = "contacts"
 POSE_MANIFEST = "manifest"

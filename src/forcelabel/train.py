@@ -1,7 +1,7 @@
 """Stage 8: train the force-aware cVAE on the points shards (METHOD.md 8).
 
-Adam at ``train.learning_rate`` for ``train.epochs`` epochs of batches of
-``train.batch_size`` training samples (objects held out by :func:`forcelabel.data.
+Adam at ``train.learning_rate`` (L2 penalty ``train.weight_decay``, ContactGen's
+5e-4) for ``train.epochs`` epochs of batches of ``train.batch_size`` training samples (objects held out by :func:`forcelabel.data.
 split_objects` are never seen), with the loss of :mod:`forcelabel.model.losses`. It
 runs on the GPU when torch sees one, on the CPU otherwise.
 
@@ -42,7 +42,7 @@ import torch
 from forcelabel.data import PointsDataset, batches, load_batch, scan, shard_paths, split_objects
 from forcelabel.io import atomic_path, write_json_atomic
 from forcelabel.model.cvae import ForceCVAE, ModelSpec
-from forcelabel.model.defaults import settings
+from forcelabel.config import section_settings as settings
 from forcelabel.model.losses import kl_weight, total_loss
 from forcelabel.points import class_values, read_bin_edges
 
@@ -164,7 +164,9 @@ class Setup:
     def build(self) -> tuple[ForceCVAE, torch.optim.Optimizer]:
         seed_everything(int(self.s["seed"]))
         model = ForceCVAE(self.spec, torch.tensor(self.class_values)).to(self.device)
-        opt = torch.optim.Adam(model.parameters(), lr=float(self.s["learning_rate"]))
+        opt = torch.optim.Adam(
+            model.parameters(), lr=float(self.s["learning_rate"]), weight_decay=float(self.s["weight_decay"])
+        )
         return model, opt
 
 

@@ -10,7 +10,7 @@
 
 import json
 
-from forcelabel.model.defaults import settings as _settings
+from forcelabel.config import section_settings as _settings
 
 MODEL = f"{RESULTS}/model"
 

@@ -5,17 +5,20 @@ per-point weight a_i = 1 + contact_weight * C_i (ContactGen's, so the few contac
 points count), means taken over the batch's samples b and points i:
 
     L = w_rec (L_contact + w_part L_part + w_force L_force)
-        + w_KL(t) (KL_c + KL_h + KL_f) + w_stability L_stability
+        + w_KL(t) (KL_c + KL_h + KL_f) + w_stability L_stab
 
     L_contact = mean_b w_b mean_i a_i |C_i - C^_i|          (ContactGen's L1)
     L_part    = mean_b w_b mean_i a_i CE(h_i, part logits_i)
     L_force   = mean_b w_b mean_i a_i CE(class_i, force logits_i)
+    L_stab    = mean_b w_b L_stability_b
     KL_*      = robust(mean_b KL(q(z | .) || N(0, I))),  robust(k) = sqrt(1 + k^2) - 1
     w_KL(t)   = clip(kl_min + (kl_max - kl_min) t / T, kl_min, kl_max)
 
 t the optimiser step, T all steps of the run (ContactGen's linear annealing and
 robust KL). The stability loss is :func:`stability_loss` of the expected forces
-F_i = sum_k p_ik v_k at the points in contact (C_i > C_th; zero elsewhere).
+F_i = sum_k p_ik v_k at the points in contact (C_i > C_th; zero elsewhere), weighted
+by the sample's weight like the reconstruction: a sample whose object fell has
+contact points that cannot hold it, and more force there teaches nothing.
 """
 
 from __future__ import annotations
@@ -175,9 +178,9 @@ def total_loss(
         kl = kl_normal(out[f"mean_{name}"], out[f"logstd_{name}"]).mean()
         kls[name] = robust(kl) if s["robust_kl"] else kl
     force = out["force"] * (batch["contact"] > contact_threshold).to(out["force"].dtype)
-    stab = stability_loss(
+    stab = (batch["weight"] * stability_loss(
         batch["xyz"], batch["normals"], force, batch["gravity"], mass, s["friction_mu"], s["stability_iterations"]
-    ).mean()
+    )).mean()
     rec = terms["contact"] + s["w_part"] * terms["part"] + s["w_force"] * terms["force"]
     kl_sum = kls["contact"] + kls["part"] + kls["force"]
     loss = s["w_rec"] * rec + w_kl * kl_sum + s["w_stability"] * stab

@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 
 from forcelabel.report.data import (
-    REPORT_DEFAULTS,
     Labels,
     ReportError,
     bin_edges_cm,
@@ -262,7 +261,6 @@ def run_report(
 
 __all__ = [
     "FIGURES",
-    "REPORT_DEFAULTS",
     "ReportError",
     "build_report",
     "labels_from_tables",

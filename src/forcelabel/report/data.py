@@ -34,24 +34,15 @@ import pyarrow.parquet as pq
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.shard import CONTACTS_SCHEMA, SAMPLES_SCHEMA, STATUS_LABELLED
 
-#: The report's settings and their defaults (config section ``report``).
-REPORT_DEFAULTS: dict = {
-    "gallery_size": 8,
-    "sweep_samples": 4,
-    "bin_width_cm": 10.0,
-    "max_displacement_cm": 400.0,
-    "arrow_cm_per_n": 1.0,
-    "dpi": 100,
-}
-
-
 class ReportError(Exception):
     """The report cannot be made (no shard folder where one was named)."""
 
 
 def report_settings(config: dict | None) -> dict:
-    """The ``report`` section of ``config`` over :data:`REPORT_DEFAULTS`."""
-    return {**REPORT_DEFAULTS, **((config or {}).get("report") or {})}
+    """The ``report`` section of ``config`` over the schema's defaults."""
+    from forcelabel.config import section_settings
+
+    return section_settings(config, "report")
 
 
 @dataclass

@@ -199,6 +199,39 @@ properties:
       normal_weight: {$ref: "#/definitions/nonneg", default: 0.1}
       contact_threshold: {type: number, minimum: 0, maximum: 1, default: 0.5}
       force_classes: {type: integer, minimum: 2, default: 16}
+      seed:
+        type: integer
+        minimum: 0
+        default: 0
+        description: surface sampling; sample s draws its points from (seed, sample_id)
+      contact:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: >
+          the contact-map function, ContactGen's (ContactOpt's capsule, method 0): a
+          capsule along the object point's outward normal from capsule_top_m (outside)
+          to capsule_bottom_m (inside), radius capsule_radius_m;
+          C = clip(radius / dist(q, axis), 0, 1), q the hand's nearest surface point
+        properties:
+          capsule_top_m: {type: number, default: 0.0005}
+          capsule_bottom_m: {type: number, default: -0.0015}
+          capsule_radius_m: {$ref: "#/definitions/positive", default: 0.003}
+      force_min_n:
+        $ref: "#/definitions/positive"
+        default: 0.002
+        description: >
+          force classes: force_classes - 1 geometric bin edges from force_min_n to
+          force_max_n (N); class 0 is F < force_min_n (no force), the last F >= force_max_n
+      force_max_n: {$ref: "#/definitions/positive", default: 5.0}
+      hand_samples:
+        $ref: "#/definitions/count"
+        default: 50000
+        description: hand surface samples for the nearest-point search
+      exact_within_m:
+        $ref: "#/definitions/nonneg"
+        default: 0.01
+        description: the nearest hand point is exact for object points nearer than this (m)
 
   train:
     type: object
@@ -212,6 +245,78 @@ properties:
       w_stability: {$ref: "#/definitions/nonneg", default: 2.0}
       friction_mu: {$ref: "#/definitions/nonneg", default: 1.0}
       frame_stride: {$ref: "#/definitions/count", default: 10}
+      seed: {type: integer, minimum: 0, default: 0, description: "weights, item order, augmentation, latent draws"}
+      kl_min:
+        $ref: "#/definitions/nonneg"
+        default: 1.0e-7
+        description: >
+          the KL weight, ContactGen's: linear from kl_min to kl_max over all training
+          steps; robust_kl: sqrt(1 + KL^2) - 1 per branch
+      kl_max: {$ref: "#/definitions/nonneg", default: 0.05}
+      robust_kl: {type: boolean, default: true}
+      w_part:
+        $ref: "#/definitions/nonneg"
+        default: 0.5
+        description: weight of the part term inside the reconstruction loss (ContactGen's)
+      w_force: {$ref: "#/definitions/nonneg", default: 1.0, description: "weight of the force term inside the reconstruction loss"}
+      contact_weight:
+        $ref: "#/definitions/nonneg"
+        default: 5.0
+        description: a point weighs 1 + contact_weight * C_i in the reconstruction terms (ContactGen's)
+      stability_iterations:
+        $ref: "#/definitions/count"
+        default: 50
+        description: iterations of the friction-cone solve of the stability loss
+      test_fraction:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.2
+        description: round(test_fraction * objects) objects held out (at least one each side), drawn with split_seed
+      split_seed: {type: integer, minimum: 0, default: 0}
+      test_objects:
+        type: [array, "null"]
+        items: {type: string}
+        default: null
+        description: the held-out object ids by name (instead of test_fraction)
+      rotation:
+        type: string
+        enum: [vertical, none]
+        default: vertical
+        description: augmentation, a random rotation about the gravity axis, uniform in [-rotation_deg, rotation_deg]
+      rotation_deg: {type: number, minimum: 0, maximum: 180, default: 180.0}
+      grad_clip: {$ref: "#/definitions/positive", default: 10.0, description: "gradient norm clip"}
+      weight_decay:
+        $ref: "#/definitions/nonneg"
+        default: 5.0e-4
+        description: Adam's L2 penalty (ContactGen's reg_coef)
+      eval_draws: {$ref: "#/definitions/count", default: 5, description: "latent draws per held-out sample in the evaluation"}
+      model:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          hidden: {$ref: "#/definitions/count", default: 32, description: "channels of the point features (ContactGen: 64)"}
+          latent: {$ref: "#/definitions/count", default: 16, description: "latent size of each cVAE (ContactGen: 16)"}
+          neurons: {$ref: "#/definitions/count", default: 128, description: "width of the latent heads (ContactGen: 256)"}
+          sa_points:
+            type: array
+            items: {$ref: "#/definitions/count"}
+            minItems: 1
+            default: [512, 128]
+            description: points kept by each set-abstraction level (farthest-point sampling)
+          sa_radius_m:
+            type: array
+            items: {$ref: "#/definitions/positive"}
+            minItems: 1
+            default: [0.02, 0.04]
+            description: ball-grouping radius of each level (m)
+          sa_neighbours:
+            type: array
+            items: {$ref: "#/definitions/count"}
+            minItems: 1
+            default: [32, 32]
+            description: neighbours grouped per point at each level
 
   optimise:
     type: object
@@ -242,3 +347,10 @@ properties:
         items: {type: number, minimum: 0, maximum: 0.005}
         default: [0.001, 0.002]
       standoff_m: {$ref: "#/definitions/nonneg", default: 0.01}
+      train_epochs:
+        type: [integer, "null"]
+        minimum: 1
+        default: 30
+        description: >
+          epochs of `snakemake train` on the built-in demo (dataset "demo"), so that a
+          fresh clone trains in minutes; null: train.epochs
