@@ -16,7 +16,9 @@ from forcelabel.sweep import (
     fine_candidates,
     fine_range,
     run_sweep,
+    set_dampratio,
     simulate,
+    simulate_plain,
 )
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
@@ -154,6 +156,56 @@ def test_batch_equals_plain_mj_step_loop(config):
             mujoco.mj_step(model, data)
             qpos.append(data.qpos.copy())
         np.testing.assert_array_equal(np.array(qpos)[:, :3], rollouts.com[k] - model.body_ipos[index.object_body])
+
+
+def test_fast_path_labels_equal_the_plain_way(config):
+    """The sweep and selection as forcelabel runs them (mujoco.batch, forces from the
+    recorded state) against the authors' plain way (an mj_step loop per candidate,
+    then a rerun of the chosen one reading each step's contacts): the same chosen
+    damping ratio, the same trajectory and the same forces at the label frame, bit
+    for bit."""
+    import copy
+
+    cfg = copy.deepcopy(config)
+    cfg["scene"]["duration_s"] = 0.3
+    cfg["sweep"]["coarse"]["n"], cfg["sweep"]["fine"]["n"] = 5, 4
+    hulls, parts, posed = _hand_hulls(cfg, global_orient=np.array([math.pi, 0.0, 0.0]))
+    palm = posed.vertices[posed.part_labels == 0]
+    pos = np.array([palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005])
+    model = build_spec(hulls, parts, _box([0.05, 0.05, 0.03]), pos, IDENTITY, cfg).compile()
+    index = index_scene(model)
+    nstep = n_steps(cfg)
+
+    fast = run_sweep(model, index, cfg, nthread=2)
+    frame = label_frame(fast.com, cfg["label"]["d_th_m"])
+    labels = contact_labels(model, index, fast.dampratio, fast.state[frame])
+
+    sweep = cfg["sweep"]
+    coarse_r = coarse_candidates(sweep["coarse"]["n"], sweep["coarse"]["log_r_min"], sweep["coarse"]["log_r_max"])
+    i0 = int(np.argmin(simulate_plain(model, index, coarse_r, nstep).scores))
+    fine_r = fine_candidates(
+        sweep["fine"]["n"], *fine_range(coarse_r, i0, sweep["fine"]["low_end_factor"], sweep["fine"]["high_end_factor"])
+    )
+    fine = simulate_plain(model, index, fine_r, nstep)
+    best = int(np.argmin(fine.scores))
+    assert fine_r[best] == fast.dampratio
+    np.testing.assert_array_equal(fine.com[best], fast.com)
+
+    set_dampratio(model, index, fine_r[best])
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    for _ in range(frame + 1):  # the step from frame t computes frame t's contacts
+        mujoco.mj_step(model, data)
+    object_geom = model.geom_bodyid == index.object_body
+    normal = []
+    force6 = np.zeros(6)
+    for c in range(data.ncon):
+        g1, g2 = data.contact[c].geom
+        if object_geom[g1] != object_geom[g2] and data.contact[c].efc_address >= 0:
+            mujoco.mj_contactForce(model, data, c, force6)
+            normal.append(force6[0])
+    assert len(labels) == len(normal) > 0
+    np.testing.assert_array_equal(labels.force_local[:, 0], np.array(normal))
 
 
 def _sunk_box_scene(config):
