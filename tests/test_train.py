@@ -183,6 +183,12 @@ def test_predict_and_evaluate(dataset, tmp_path):
     # the average predictor: each part's mean training force at its contact points
     forces = np.array(result["average_predictor_part_forces_n"])
     assert forces.shape == (16,) and np.all(forces > 0)
+    # its part forces: a part's mean sum over its contact points, so at least the mean
+    # of one of its points' forces
+    totals = np.array(result["average_predictor_part_totals_n"])
+    assert totals.shape == (16,) and np.all(totals >= forces - 1e-12)
+    assert result["metrics"]["part_force_mae_model_z0"] is not None
+    assert "part-force error" in text
 
 
 def maps_bytes(folder):

@@ -16,8 +16,17 @@ C_i > C_th:
   contact points. Also over all points (F^_i = 0 off the contact points for both),
   and over the stable held-out samples alone.
 
-Each error is a mean over samples of the per-sample mean over its points (a sample
-with no contact point counts only in the all-point errors). The force errors are
+- part-force error (the headline): for each hand part k in contact (true maps), its
+  force T_k = sum_{i: h_i = k, C_i > C_th} F_i (N; the labels' normal forces on that
+  part, since each N_j is shared over its affinity set), against the model's sum of
+  F^_i over the same points, beside the average predictor that gives part k its
+  mean T_k over the training samples in which k touches; mean over the parts of a
+  sample. A per-point force is N_j / |A_j|: which points of a region carry it
+  follows from the nearest-label assignment, so the per-point errors are dominated
+  by a few single-point sets; the part's force is what a grasp is made of.
+
+Each error is a mean over samples of the per-sample mean over its points or parts (a
+sample with no contact point counts only in the all-point errors). The force errors are
 also given weighted by the samples' weights (``weighted_*``: the labels' own trust,
 min(1, 0.05 m / displacement), the weight the model trained with), beside the
 average predictor of the weighted training means as well. The result goes to
@@ -55,6 +64,28 @@ def average_forces(
     return np.where(counts > 0, sums / np.maximum(counts, 1), overall)
 
 
+def average_part_totals(dataset: PointsDataset, contact_threshold: float, n_parts: int = N_PARTS) -> np.ndarray:
+    """Each part's mean force T_k = sum of F_i over its contact points (N), over the
+    dataset's samples in which the part touches (streamed); a part that never
+    touches gets the mean over all parts' totals."""
+    sums = np.zeros(n_parts)
+    counts = np.zeros(n_parts)
+    for k in range(len(dataset)):
+        s = dataset.read(k)
+        mask = s["contact"] > contact_threshold
+        totals = np.bincount(s["part"][mask], weights=s["force"][mask], minlength=n_parts)
+        present = np.bincount(s["part"][mask], minlength=n_parts) > 0
+        sums[present] += totals[present]
+        counts[present] += 1
+    overall = sums.sum() / counts.sum() if counts.sum() else 0.0
+    return np.where(counts > 0, sums / np.maximum(counts, 1), overall)
+
+
+def part_totals(force: np.ndarray, part: np.ndarray, mask: np.ndarray, n_parts: int = N_PARTS) -> np.ndarray:
+    """Per-part sums (n_parts,) of ``force`` (N) over the points of ``mask``."""
+    return np.bincount(part[mask], weights=force[mask].astype(np.float64), minlength=n_parts)
+
+
 def _mean(values: list[float]) -> float | None:
     values = [v for v in values if v is not None and np.isfinite(v)]
     return float(np.mean(values)) if values else None
@@ -87,6 +118,7 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     test_ds = PointsDataset(test_entries)
     avg = average_forces(train_ds, c_th)
     avg_w = average_forces(train_ds, c_th, weighted=True)
+    avg_part = average_part_totals(train_ds, c_th)
 
     per: dict[str, list] = {}
     weights: dict[str, list] = {}
@@ -140,6 +172,18 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
                 add(f"{subset}force_mae_all_model_z0", float(np.abs(f0 - f).mean()))
                 add(f"{subset}force_mae_all_average", float(np.abs(f_avg - f).mean()))
             if mask.any():
+                present = np.unique(h[mask])
+                true_t = part_totals(f, h, mask)[present]
+
+                def part_mae(pred_force):
+                    return float(np.abs(part_totals(pred_force, h, mask)[present] - true_t).mean())
+
+                for subset, keep in (("", True), ("stable_", stable)):
+                    if keep:
+                        add(f"{subset}part_force_mae_model_z0", part_mae(f0))
+                        add(f"{subset}part_force_mae_model_draws", _mean([part_mae(x) for x in fd]))
+                        add(f"{subset}part_force_mae_average", float(np.abs(avg_part[present] - true_t).mean()))
+                        add(f"{subset}part_force_mae_zero", float(np.abs(true_t).mean()))
                 add("force_class_accuracy_z0", float((np_(force0, "force_class")[mask] == cls[mask]).mean()))
 
     metrics = {
@@ -148,6 +192,9 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     ratio = None
     if metrics.get("force_mae_model_z0") is not None and metrics.get("force_mae_average"):
         ratio = metrics["force_mae_model_z0"] / metrics["force_mae_average"]
+    part_ratio = None
+    if metrics.get("part_force_mae_model_z0") is not None and metrics.get("part_force_mae_average"):
+        part_ratio = metrics["part_force_mae_model_z0"] / metrics["part_force_mae_average"]
     ratio_w = None
     if metrics.get("weighted_force_mae_model_z0") is not None and metrics.get("weighted_force_mae_average"):
         ratio_w = metrics["weighted_force_mae_model_z0"] / min(
@@ -164,7 +211,9 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
         "draws": draws,
         "average_predictor_part_forces_n": avg.tolist(),
         "average_predictor_weighted_part_forces_n": avg_w.tolist(),
+        "average_predictor_part_totals_n": avg_part.tolist(),
         "metrics": metrics,
+        "part_force_error_ratio_model_to_average": part_ratio,
         "force_error_ratio_model_to_average": ratio,
         "weighted_force_error_ratio_model_to_best_average": ratio_w,
     }
@@ -184,6 +233,11 @@ def format_eval(result: dict) -> str:
         f"contact-map error (mean |C^ - C|): model z=0 {f('contact_mae_z0')}, "
         f"draws {f('contact_mae_draws')}; all-zero map {f('contact_mae_zero_map')}",
         f"part accuracy on contact points: z=0 {f('part_accuracy_z0')}, draws {f('part_accuracy_draws')}",
+        f"part-force error (N, each part's sum over its contact points): model z=0 "
+        f"{f('part_force_mae_model_z0')}, draws {f('part_force_mae_model_draws')}; average predictor "
+        f"{f('part_force_mae_average')}; all-zero {f('part_force_mae_zero')}",
+        f"  stable samples only: model z=0 {f('stable_part_force_mae_model_z0')}; average predictor "
+        f"{f('stable_part_force_mae_average')}",
         f"force error on contact points (N): model z=0 {f('force_mae_model_z0')}, draws "
         f"{f('force_mae_model_draws')}; average predictor {f('force_mae_average')}",
         f"  stable samples only: model z=0 {f('stable_force_mae_model_z0')}; average predictor "
@@ -193,9 +247,12 @@ def format_eval(result: dict) -> str:
         f"{f('weighted_force_mae_model_draws')}; average predictor {f('weighted_force_mae_average')}, "
         f"of weighted means {f('weighted_force_mae_average_weighted')}",
     ]
+    r = result.get("part_force_error_ratio_model_to_average")
+    if r is not None:
+        lines.append(f"model / average predictor part-force error: {r:.3f} ({100 * (1 - r):+.1f} % lower)")
     r = result.get("force_error_ratio_model_to_average")
     if r is not None:
-        lines.append(f"model / average predictor force error: {r:.3f} ({100 * (1 - r):+.1f} % lower)")
+        lines.append(f"model / average predictor per-point force error: {r:.3f} ({100 * (1 - r):+.1f} % lower)")
     r = result.get("weighted_force_error_ratio_model_to_best_average")
     if r is not None:
         lines.append(f"  weighted, model / the better average predictor: {r:.3f} ({100 * (1 - r):+.1f} % lower)")

@@ -14,9 +14,12 @@ z ~ N(0, I) at sampling:
 e(h) is a learned embedding of the part. Two inputs go beyond ContactGen's decoders,
 which see each point alone: the part decoder sees the point's contact value C_i,
 and the force decoder a context m of the whole contact and part maps, the mean over
-the points of a shared MLP of (c_i, C_i, e(h_i)). A label's force is shared over
-the points of its contact region, so a point's force depends on how many points
-are in contact and where: a per-point decoder cannot count them. In training the part and force decoders see
+the points of a shared MLP u_i = U(c_i, C_i, e(h_i)), and the context of the
+point's own part region, r_i = sum_{j: h_j = h_i} C_j u_j / sum_{j: h_j = h_i} C_j,
+with the region's size log(1 + sum_{j: h_j = h_i} C_j). A label's force is shared
+over the points of its contact region (F_i = N_j / |A_j|), so a point's force
+depends on how many points of its part are in contact and where: a per-point
+decoder cannot count them. In training the part and force decoders see
 the true maps (teacher forcing, as ContactGen's direction decoder sees the true
 parts); at sampling each stage feeds the next with its own prediction (the argmax
 part, the sampled contact map). The expected force F_i = sum_k p_ik v_k over the
@@ -117,7 +120,7 @@ class ForceCVAE(nn.Module):
         self.contact_decoder = PointMLP(h + z, h, 1)
         self.part_decoder = PointMLP(h + z + z + 1, h, p)
         self.force_context = PointMLP(h + 1 + h, h, h)
-        self.force_decoder = PointMLP(h + z + h + 1 + h, h, s)
+        self.force_decoder = PointMLP(h + z + h + 1 + h + h + 1, h, s)
 
     # ------------------------------------------------------------------ pieces
 
@@ -145,7 +148,15 @@ class ForceCVAE(nn.Module):
         n = cond.shape[1]
         maps = torch.cat([cond, contact.unsqueeze(-1), self.part_embedding(part)], -1)
         context, _ = self.force_context(maps)
-        x = torch.cat([maps, self._tile(z_f, n), self._tile(context.mean(1), n)], -1)
+        # the point's own part region: its context pooled over the points of the same
+        # part weighted by their contact values, and the region's size log(1 + sum C)
+        member = F.one_hot(part, self.spec.n_parts).to(cond.dtype)  # (B, N, P)
+        weight = member * contact.unsqueeze(-1)
+        mass = weight.sum(1)  # (B, P)
+        pooled = weight.transpose(1, 2) @ context / mass.clamp_min(1e-6).unsqueeze(-1)  # (B, P, h)
+        region = member @ pooled  # (B, N, h)
+        size = member @ torch.log1p(mass).unsqueeze(-1)  # (B, N, 1)
+        x = torch.cat([maps, self._tile(z_f, n), self._tile(context.mean(1), n), region, size], -1)
         logits, _ = self.force_decoder(x)
         return logits
 
