@@ -1,10 +1,11 @@
 """Every per-sample stage of a shard's samples, in one process (``forcelabel label-shard``).
 
-The per-sample rules start one ``forcelabel`` process per stage and sample, which
-costs about as much as the physics of a small object. For large datasets
-(``execution.jobs: shard``, the default; README "Execution modes") one job per shard runs the same
-stage functions, in the same order, for each of its samples and writes the same
-per-sample files, so that its shards are byte-identical to the per-sample rules'.
+The per-sample rules (``execution.jobs: sample``) start one ``forcelabel`` process
+per stage and sample, which costs more than the physics of a small object. By
+default (``execution.jobs: shard``, README "Execution modes") one job per shard runs
+the same stage functions, in the same order, for each of its samples and writes the
+same per-sample files, so that its shards are byte-identical to the per-sample
+rules'.
 
 A sample whose label file is already there, written with the same label settings
 (:func:`settings_key`), is not redone: a job that was killed resumes at the sample

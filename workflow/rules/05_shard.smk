@@ -21,8 +21,9 @@ if config["execution"]["jobs"] == "sample":
 
 else:
 
-    # execution.jobs: shard -- one job per shard runs every per-sample stage of its
-    # samples in one process (README "Large datasets"); the same files, the same bytes
+    # execution.jobs: shard (the default) -- one job per shard runs every per-sample
+    # stage of its samples in one process (README "Execution modes"); the same files,
+    # the same bytes
     rule label_shard:
         input:
             manifest=rules.prepare_manifest.output.manifest,
