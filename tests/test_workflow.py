@@ -557,3 +557,41 @@ def _assert_stopped_before_any_job(project: Project, proc, messages) -> None:
         assert message in proc.stdout, proc.stdout
     assert "Job stats" not in proc.stdout and not executed_jobs(proc.stdout)
     assert not project.results.exists()
+
+
+def test_train_target_maps_trains_and_evaluates(tmp_path):
+    """`snakemake -j2 train`: labels, per-point maps whose forces are the labels'
+    normal forces, a trained model with every file, its evaluation on the held-out
+    object; run again, nothing to do."""
+    import json
+
+    project = make_project(tmp_path)
+    extra = tmp_path / "train.yaml"
+    extra.write_text("train: {epochs: 2, batch_size: 4}\npoints: {hand_samples: 5000}\n")
+    proc = project.snakemake("-j2", "train", configfiles=(extra,))
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    model = project.results / "model"
+    for name in ("model.pt", "config.json", "metrics.json", "loss.png", "eval.json"):
+        assert (model / name).is_file() and (model / name).stat().st_size > 0, name
+    epochs = json.loads((model / "metrics.json").read_text())
+    epochs = epochs if isinstance(epochs, list) else epochs["epochs"]
+    assert len(epochs) == 2 and all(np.isfinite(e["train_loss"]) for e in epochs)
+    result = json.loads((model / "eval.json").read_text())
+    objects = {row["object_id"] for row in MANIFEST}
+    assert set(result["train_objects"]) | set(result["test_objects"]) == objects
+    assert not set(result["train_objects"]) & set(result["test_objects"])
+
+    # the maps carry the labels' forces: per sample, sum_i F_i = sum_j N_j
+    points = ds.dataset(project.results / "labels" / "points").to_table(
+        columns=["sample_id", "force", "points", "total_normal_force"]).to_pylist()
+    contacts = read_table(project.results, "contacts").to_pylist()
+    labelled = [r["sample_id"] for r in read_table(project.results, "samples").to_pylist() if r["status"] == "labelled"]
+    assert sorted(r["sample_id"] for r in points) == sorted(labelled)
+    for row in points:
+        normal = sum(c["normal_force"] for c in contacts if c["sample_id"] == row["sample_id"])
+        assert len(row["points"]) == TEST_CONFIG.get("points", {}).get("n_points", 2048)
+        assert sum(row["force"]) == pytest.approx(normal, rel=1e-6, abs=1e-9)
+        assert row["total_normal_force"] == pytest.approx(normal, rel=1e-9, abs=1e-12)
+
+    again = project.snakemake("-j2", "train", configfiles=(extra,))
+    assert again.returncode == 0 and "Nothing to be done" in again.stdout, again.stdout[-3000:]
