@@ -219,6 +219,11 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     }
 
 
+def _relative(ratio: float) -> str:
+    """A ratio of errors in words: '2.6 % lower' (< 1) or '2.2 % higher'."""
+    return f"{100 * (1 - ratio):.1f} % lower" if ratio <= 1 else f"{100 * (ratio - 1):.1f} % higher"
+
+
 def format_eval(result: dict) -> str:
     m = result["metrics"]
 
@@ -249,13 +254,13 @@ def format_eval(result: dict) -> str:
     ]
     r = result.get("part_force_error_ratio_model_to_average")
     if r is not None:
-        lines.append(f"model / average predictor part-force error: {r:.3f} ({100 * (1 - r):+.1f} % lower)")
+        lines.append(f"model / average predictor part-force error: {r:.3f} ({_relative(r)})")
     r = result.get("force_error_ratio_model_to_average")
     if r is not None:
-        lines.append(f"model / average predictor per-point force error: {r:.3f} ({100 * (1 - r):+.1f} % lower)")
+        lines.append(f"model / average predictor per-point force error: {r:.3f} ({_relative(r)})")
     r = result.get("weighted_force_error_ratio_model_to_best_average")
     if r is not None:
-        lines.append(f"  weighted, model / the better average predictor: {r:.3f} ({100 * (1 - r):+.1f} % lower)")
+        lines.append(f"  weighted, model / the better average predictor: {r:.3f} ({_relative(r)})")
     return "\n".join(lines)
 
 
