@@ -64,13 +64,7 @@ from forcelabel.demo.dataset import write_demo  # noqa: E402
 from forcelabel.io import load_npz  # noqa: E402
 from forcelabel.prepare import prepare_manifest, read_prepared  # noqa: E402
 from forcelabel.scene import index_scene, load_model, n_steps  # noqa: E402
-from forcelabel.sweep import (  # noqa: E402
-    coarse_candidates,
-    fine_candidates,
-    fine_range,
-    set_dampratio,
-    simulate_plain,
-)
+from forcelabel.sweep import run_sweep, set_dampratio  # noqa: E402
 
 
 def run_job(cmd: list[str]) -> tuple[float, float]:
@@ -113,15 +107,9 @@ def ours(prepared, sample_id: str, work: Path, config_json: str, threads: int) -
 
 def baseline(model, index, config) -> tuple[float, float]:
     """The plain way for one sample: seconds, and the chosen damping ratio."""
-    sweep = config["sweep"]
     nstep = n_steps(config)
     start = time.perf_counter()
-    coarse_r = coarse_candidates(sweep["coarse"]["n"], sweep["coarse"]["log_r_min"], sweep["coarse"]["log_r_max"])
-    coarse = simulate_plain(model, index, coarse_r, nstep)
-    i0 = int(np.argmin(coarse.scores))
-    fine_r = fine_candidates(sweep["fine"]["n"], *fine_range(coarse_r, i0, sweep["fine"]["low_end_factor"], sweep["fine"]["high_end_factor"]))
-    fine = simulate_plain(model, index, fine_r, nstep)
-    chosen = float(fine_r[int(np.argmin(fine.scores))])
+    chosen = run_sweep(model, index, config, plain=True).dampratio
     # the rerun of the chosen candidate, reading every step's contacts in Python
     set_dampratio(model, index, chosen)
     data = mujoco.MjData(model)

@@ -18,7 +18,6 @@ from forcelabel.sweep import (
     run_sweep,
     set_dampratio,
     simulate,
-    simulate_plain,
 )
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
@@ -174,24 +173,15 @@ def test_fast_path_labels_equal_the_plain_way(config):
     pos = np.array([palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005])
     model = build_spec(hulls, parts, _box([0.05, 0.05, 0.03]), pos, IDENTITY, cfg).compile()
     index = index_scene(model)
-    nstep = n_steps(cfg)
-
     fast = run_sweep(model, index, cfg, nthread=2)
     frame = label_frame(fast.com, cfg["label"]["d_th_m"])
     labels = contact_labels(model, index, fast.dampratio, fast.state[frame])
 
-    sweep = cfg["sweep"]
-    coarse_r = coarse_candidates(sweep["coarse"]["n"], sweep["coarse"]["log_r_min"], sweep["coarse"]["log_r_max"])
-    i0 = int(np.argmin(simulate_plain(model, index, coarse_r, nstep).scores))
-    fine_r = fine_candidates(
-        sweep["fine"]["n"], *fine_range(coarse_r, i0, sweep["fine"]["low_end_factor"], sweep["fine"]["high_end_factor"])
-    )
-    fine = simulate_plain(model, index, fine_r, nstep)
-    best = int(np.argmin(fine.scores))
-    assert fine_r[best] == fast.dampratio
-    np.testing.assert_array_equal(fine.com[best], fast.com)
+    plain = run_sweep(model, index, cfg, plain=True)
+    assert plain.dampratio == fast.dampratio
+    np.testing.assert_array_equal(plain.com, fast.com)
 
-    set_dampratio(model, index, fine_r[best])
+    set_dampratio(model, index, plain.dampratio)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     for _ in range(frame + 1):  # the step from frame t computes frame t's contacts

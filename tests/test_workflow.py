@@ -209,6 +209,25 @@ def processes_mentioning(text: str) -> list[str]:
     return found
 
 
+def copy_with_broken_hand(root: Path) -> Path:
+    """A copy of the dataset under ``root/data`` with BROKEN's hand mesh replaced by
+    garbage; the copy's folder."""
+    data = root / "data"
+    shutil.copytree(TEST_DATA, data)
+    hand = data / "hands" / f"{BROKEN}.ply"
+    assert hand.is_file()
+    hand.write_bytes(np.random.default_rng(0).bytes(4096))
+    return data
+
+
+def forcelabel_retry(results: Path) -> subprocess.CompletedProcess:
+    """``forcelabel retry --results RESULTS``, stdout and stderr together."""
+    return subprocess.run(
+        [str(Path(sys.executable).parent / "forcelabel"), "retry", "--results", str(results)],
+        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120,
+    )
+
+
 # ---------------------------------------------------------------------------- fixtures
 
 
@@ -225,11 +244,7 @@ def corrupt(tmp_path_factory, reference) -> Project:
     """A copy of the dataset with BROKEN's hand mesh replaced by garbage, run into its
     own results with the reference's CoACD cache (a second dataset, same objects)."""
     root = tmp_path_factory.mktemp("corrupt")
-    data = root / "data"
-    shutil.copytree(TEST_DATA, data)
-    hand = data / "hands" / f"{BROKEN}.ply"
-    assert hand.is_file()
-    hand.write_bytes(np.random.default_rng(0).bytes(4096))
+    data = copy_with_broken_hand(root)
     project = make_project(root, data=data, cache=reference.cache)
     project.output = project.run().stdout
     project.object_logs = project.logs("decompose_object")
@@ -408,10 +423,7 @@ def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, co
     before = mtimes(kept)
     assert len(before) > 2 * len(others)
 
-    retry = subprocess.run(
-        [str(Path(sys.executable).parent / "forcelabel"), "retry", "--results", str(results)],
-        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120,
-    )
+    retry = forcelabel_retry(results)
     assert retry.returncode == 0, retry.stdout
     assert f"{BROKEN}: failed at decompose_hand" in retry.stdout
     for sample_id in others:
@@ -441,10 +453,8 @@ def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(refere
     """The default execution (execution.jobs: shard): a corrupt hand mesh fails its
     sample alone inside its shard job; after the repair, retry + rerun redoes that
     sample and no other, and the tables are the reference's bytes."""
-    data = tmp_path / "data"
-    shutil.copytree(TEST_DATA, data)
+    data = copy_with_broken_hand(tmp_path)
     hand = data / "hands" / f"{BROKEN}.ply"
-    hand.write_bytes(np.random.default_rng(0).bytes(4096))
     project = make_project(tmp_path, data=data, cache=reference.cache)
     extra = tmp_path / "shard_jobs.yaml"
     extra.write_text("execution:\n  jobs: shard\n")
@@ -460,10 +470,7 @@ def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(refere
     labels = results / "work" / "labels"
     others = [labels / f"{s}.npz" for s in SAMPLE_IDS if s != BROKEN]
     before = mtimes(others)
-    retry = subprocess.run(
-        [str(Path(sys.executable).parent / "forcelabel"), "retry", "--results", str(results)],
-        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120,
-    )
+    retry = forcelabel_retry(results)
     assert retry.returncode == 0, retry.stdout
     proc = project.snakemake("-j2", configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-4000:]

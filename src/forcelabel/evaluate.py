@@ -28,7 +28,7 @@ C_i > C_th:
 Each error is a mean over samples of the per-sample mean over its points or parts (a
 sample with no contact point counts only in the all-point errors). The force errors are
 also given weighted by the samples' weights (``weighted_*``: the labels' own trust,
-min(1, 0.05 m / displacement), the weight the model trained with), beside the
+min(1, label.d_th_m / displacement), the weight the model trained with), beside the
 average predictor of the weighted training means as well. The result goes to
 ``eval.json`` and is printed.
 """
@@ -36,7 +36,7 @@ average predictor of the weighted training means as well. The result goes to
 from __future__ import annotations
 
 import json
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -46,39 +46,42 @@ from forcelabel.data import PointsDataset, batches, load_batch, scan, shard_path
 N_PARTS = 16
 
 
-def average_forces(
-    dataset: PointsDataset, contact_threshold: float, n_parts: int = N_PARTS, weighted: bool = False
-) -> np.ndarray:
-    """Each part's mean F_i over the dataset's contact points (streamed; ``weighted``:
-    each point weighs its sample's weight); a part never in contact gets the mean
-    over all contact points."""
-    sums = np.zeros(n_parts)
-    counts = np.zeros(n_parts)
+@dataclass
+class AveragePredictor:
+    """The average predictor of the appendix's Fig. 7, from the training set (N, (16,)
+    each): ``point_forces``, each part's mean F_i over its contact points;
+    ``weighted_point_forces``, the same with each point weighing its sample's weight;
+    ``part_totals``, each part's mean force T_k (the sum of F_i over its contact
+    points) over the samples in which it touches. A part that never touches gets the
+    mean over all contact points (or all parts' totals)."""
+
+    point_forces: np.ndarray
+    weighted_point_forces: np.ndarray
+    part_totals: np.ndarray
+
+
+def average_predictor(dataset: PointsDataset, contact_threshold: float, n_parts: int = N_PARTS) -> AveragePredictor:
+    """:class:`AveragePredictor` of ``dataset``, streamed in one pass."""
+    sums, counts = np.zeros(n_parts), np.zeros(n_parts)
+    wsums, wcounts = np.zeros(n_parts), np.zeros(n_parts)
+    tsums, tcounts = np.zeros(n_parts), np.zeros(n_parts)
     for k in range(len(dataset)):
         s = dataset.read(k)
         mask = s["contact"] > contact_threshold
-        w = float(s["weight"]) if weighted else 1.0
-        np.add.at(sums, s["part"][mask], w * s["force"][mask])
-        np.add.at(counts, s["part"][mask], w)
-    overall = sums.sum() / counts.sum() if counts.sum() else 0.0
-    return np.where(counts > 0, sums / np.maximum(counts, 1), overall)
+        part, force, w = s["part"][mask], s["force"][mask], float(s["weight"])
+        np.add.at(sums, part, force)
+        np.add.at(counts, part, 1)
+        np.add.at(wsums, part, w * force)
+        np.add.at(wcounts, part, w)
+        present = np.bincount(part, minlength=n_parts) > 0
+        tsums[present] += part_totals(s["force"], s["part"], mask, n_parts)[present]
+        tcounts[present] += 1
 
+    def means(total, count):
+        overall = total.sum() / count.sum() if count.sum() else 0.0
+        return np.where(count > 0, total / np.maximum(count, 1), overall)
 
-def average_part_totals(dataset: PointsDataset, contact_threshold: float, n_parts: int = N_PARTS) -> np.ndarray:
-    """Each part's mean force T_k = sum of F_i over its contact points (N), over the
-    dataset's samples in which the part touches (streamed); a part that never
-    touches gets the mean over all parts' totals."""
-    sums = np.zeros(n_parts)
-    counts = np.zeros(n_parts)
-    for k in range(len(dataset)):
-        s = dataset.read(k)
-        mask = s["contact"] > contact_threshold
-        totals = np.bincount(s["part"][mask], weights=s["force"][mask], minlength=n_parts)
-        present = np.bincount(s["part"][mask], minlength=n_parts) > 0
-        sums[present] += totals[present]
-        counts[present] += 1
-    overall = sums.sum() / counts.sum() if counts.sum() else 0.0
-    return np.where(counts > 0, sums / np.maximum(counts, 1), overall)
+    return AveragePredictor(means(sums, counts), means(wsums, wcounts), means(tsums, tcounts))
 
 
 def part_totals(force: np.ndarray, part: np.ndarray, mask: np.ndarray, n_parts: int = N_PARTS) -> np.ndarray:
@@ -116,9 +119,8 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     train_ds = PointsDataset([e for e in entries if e.object_id in split["train_objects"]])
     test_entries = [e for e in entries if e.object_id in split["test_objects"]]
     test_ds = PointsDataset(test_entries)
-    avg = average_forces(train_ds, c_th)
-    avg_w = average_forces(train_ds, c_th, weighted=True)
-    avg_part = average_part_totals(train_ds, c_th)
+    average = average_predictor(train_ds, c_th)
+    avg, avg_w, avg_part = average.point_forces, average.weighted_point_forces, average.part_totals
 
     per: dict[str, list] = {}
     weights: dict[str, list] = {}
@@ -163,27 +165,24 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
             add("weighted_force_mae_model_draws", _mean([_masked_mae(x, f, mask) for x in fd]), weight)
             add("weighted_force_mae_average", _masked_mae(f_avg, f, mask), weight)
             add("weighted_force_mae_average_weighted", _masked_mae(f_avg_w, f, mask), weight)
-            for subset, keep in (("", True), ("stable_", stable)):
-                if not keep:
-                    continue
+            present = np.unique(h[mask])
+            true_t = part_totals(f, h, mask)[present]
+
+            def part_mae(pred_force):
+                return float(np.abs(part_totals(pred_force, h, mask)[present] - true_t).mean())
+
+            for subset in ("", "stable_") if stable else ("",):
                 add(f"{subset}force_mae_model_z0", _masked_mae(f0, f, mask))
                 add(f"{subset}force_mae_model_draws", _mean([_masked_mae(x, f, mask) for x in fd]))
                 add(f"{subset}force_mae_average", _masked_mae(f_avg, f, mask))
                 add(f"{subset}force_mae_all_model_z0", float(np.abs(f0 - f).mean()))
                 add(f"{subset}force_mae_all_average", float(np.abs(f_avg - f).mean()))
+                if mask.any():
+                    add(f"{subset}part_force_mae_model_z0", part_mae(f0))
+                    add(f"{subset}part_force_mae_model_draws", _mean([part_mae(x) for x in fd]))
+                    add(f"{subset}part_force_mae_average", float(np.abs(avg_part[present] - true_t).mean()))
+                    add(f"{subset}part_force_mae_zero", float(np.abs(true_t).mean()))
             if mask.any():
-                present = np.unique(h[mask])
-                true_t = part_totals(f, h, mask)[present]
-
-                def part_mae(pred_force):
-                    return float(np.abs(part_totals(pred_force, h, mask)[present] - true_t).mean())
-
-                for subset, keep in (("", True), ("stable_", stable)):
-                    if keep:
-                        add(f"{subset}part_force_mae_model_z0", part_mae(f0))
-                        add(f"{subset}part_force_mae_model_draws", _mean([part_mae(x) for x in fd]))
-                        add(f"{subset}part_force_mae_average", float(np.abs(avg_part[present] - true_t).mean()))
-                        add(f"{subset}part_force_mae_zero", float(np.abs(true_t).mean()))
                 add("force_class_accuracy_z0", float((np_(force0, "force_class")[mask] == cls[mask]).mean()))
 
     metrics = {

@@ -213,16 +213,25 @@ class SweepResult:
     unstable_reason: str
 
 
-def run_sweep(model: mujoco.MjModel, index: SceneIndex, config: dict, nthread: int = 1) -> SweepResult:
+def run_sweep(
+    model: mujoco.MjModel, index: SceneIndex, config: dict, nthread: int = 1, plain: bool = False
+) -> SweepResult:
     """The coarse then fine sweep of METHOD.md 4 on one scene.
 
     If every coarse candidate is unstable the result's ``unstable_reason`` says why
-    and ``dampratio`` is NaN; the caller records the sample as failed.
+    and ``dampratio`` is NaN; the caller records the sample as failed. ``plain``: the
+    candidates run by :func:`simulate_plain` (the authors' way, the reference of the
+    tests and the benchmark) instead of :func:`simulate`.
     """
+    def rollouts(dampratios: np.ndarray) -> Rollouts:
+        if plain:
+            return simulate_plain(model, index, dampratios, nstep)
+        return simulate(model, index, dampratios, nstep, nthread)
+
     sweep = config["sweep"]
     nstep = n_steps(config)
     coarse_r = coarse_candidates(sweep["coarse"]["n"], sweep["coarse"]["log_r_min"], sweep["coarse"]["log_r_max"])
-    coarse = simulate(model, index, coarse_r, nstep, nthread)
+    coarse = rollouts(coarse_r)
     coarse_score = coarse.scores
     if not np.isfinite(coarse_score).any():
         reasons = sorted({r for r in coarse.reason if r})
@@ -234,7 +243,7 @@ def run_sweep(model: mujoco.MjModel, index: SceneIndex, config: dict, nthread: i
     i0 = int(np.argmin(coarse_score))
     r_min, r_max = fine_range(coarse_r, i0, sweep["fine"]["low_end_factor"], sweep["fine"]["high_end_factor"])
     fine_r = fine_candidates(sweep["fine"]["n"], r_min, r_max)
-    fine = simulate(model, index, fine_r, nstep, nthread)
+    fine = rollouts(fine_r)
     fine_score = fine.scores
     if not np.isfinite(fine_score).any():
         reasons = sorted({r for r in fine.reason if r})

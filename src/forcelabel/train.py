@@ -1,8 +1,9 @@
 """Stage 8: train the force-aware cVAE on the points shards (METHOD.md 8).
 
 Adam at ``train.learning_rate`` (L2 penalty ``train.weight_decay``, ContactGen's
-5e-4) for ``train.epochs`` epochs of batches of ``train.batch_size`` training samples (objects held out by :func:`forcelabel.data.
-split_objects` are never seen), with the loss of :mod:`forcelabel.model.losses`. It
+reg_coef) for ``train.epochs`` epochs of batches of ``train.batch_size`` training
+samples (objects held out by :func:`forcelabel.data.split_objects` are never seen),
+with the loss of :mod:`forcelabel.model.losses`. It
 runs on the GPU when torch sees one, on the CPU otherwise.
 
 Outputs (``out_dir``, written when training ends):

@@ -10,17 +10,13 @@
 
 import json
 
-from forcelabel.config import section_settings as _settings
-
 MODEL = f"{RESULTS}/model"
 
 
 def train_epochs():
     """train.epochs; the built-in demo (dataset "demo") trains demo.train_epochs."""
-    if config["dataset"] == "demo":
-        epochs = _settings(config, "demo").get("train_epochs")
-        if epochs:
-            return int(epochs)
+    if config["dataset"] == "demo" and config["demo"]["train_epochs"]:
+        return int(config["demo"]["train_epochs"])
     return int(config["train"]["epochs"])
 
 
