@@ -57,9 +57,9 @@ SETTINGS: list[tuple[str, dict]] = [
 ]
 
 
-def plan_power_grasps(config: dict, obj, n: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, object]]:
+def plan_power_grasps(config: dict, obj, n: int, seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], object]:
     """n seeded power grasps of ``obj`` placed at the origin with a seeded yaw:
-    (object position, object quaternion, posed hand) for each."""
+    (object position, object quaternion, posed hand vertices) for each, and the hand."""
     rng = np.random.default_rng([seed, sum(map(ord, obj.object_id))])
     hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
     demo = config["demo"]
