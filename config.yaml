@@ -174,4 +174,6 @@ demo:
   n_grasps: 48
   squeeze_m: [0.001, 0.002]  # fingers pressed in by a squeeze drawn from this range
   standoff_m: 0.01           # palm placed this far from the surface along the approach
+  object_variants: 1         # shapes per object family: 1, the six objects; v, 6 v objects
+  variant_scale: [0.8, 1.25] # a variant's dimensions scaled by factors drawn from this
   train_epochs: 30           # `snakemake train` on the demo trains this many (null: train.epochs)

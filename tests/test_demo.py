@@ -66,6 +66,33 @@ def test_demo_objects_are_household_sized_and_watertight(demo):
         assert 0.04 <= mesh.extents.max() <= 0.20 + 1e-6, (path.name, mesh.extents)  # float32 PLY
 
 
+def test_object_variants_are_new_shapes_of_each_family():
+    """demo.object_variants v: 6 v distinct objects, the first six the canonical ones,
+    each variant a watertight mesh that its own signed distance function describes."""
+    from forcelabel.demo.objects import FAMILIES, demo_objects
+
+    canonical = demo_objects()
+    objects = demo_objects(variants=3, seed=0, scale=(0.8, 1.25))
+    ids = [o.object_id for o in objects]
+    assert ids[:6] == [o.object_id for o in canonical] == list(FAMILIES)
+    assert ids[6:12] == [f"{f}_v01" for f in FAMILIES] and len(set(ids)) == 18
+    for a, b in zip(canonical, objects[:6]):
+        assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
+    for obj in objects[6:]:
+        base = canonical[list(FAMILIES).index(obj.object_id.split("_")[0])].mesh
+        assert obj.mesh.is_watertight, obj.object_id
+        assert not np.allclose(obj.mesh.extents, base.extents, atol=5e-4), obj.object_id
+        ratio = obj.mesh.extents / base.extents
+        assert np.all((ratio > 0.7) & (ratio < 1.35)), (obj.object_id, ratio)
+        # the mesh tessellates the ideal shape: its vertices lie on the SDF's zero set
+        assert np.abs(obj.sdf(obj.mesh.vertices)).max() < 3e-4, obj.object_id  # 0.3 mm
+        # the left-hand demo samples need a mirror symmetry y -> -y
+        assert np.allclose(obj.sdf(obj.mesh.vertices * [1.0, -1.0, 1.0]), 0.0, atol=3e-4), obj.object_id
+    # a variant is drawn from the seed: another seed, other shapes
+    other = demo_objects(variants=2, seed=1)[6]
+    assert not np.allclose(other.mesh.extents, objects[6].mesh.extents)
+
+
 def test_no_demo_grasp_penetrates_deeper_than_squeeze_plus_1_mm(demo):
     config, manifest = demo
     limit = config["demo"]["squeeze_m"][1] + 0.001

@@ -81,6 +81,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         config["demo"]["seed"] = args.seed
     if args.n_grasps is not None:
         config["demo"]["n_grasps"] = args.n_grasps
+    if args.object_variants is not None:
+        config["demo"]["object_variants"] = args.object_variants
     manifest = write_demo(args.out, config)
     print(manifest)
     return 0
@@ -246,6 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: demo.seed)")
     p.add_argument("--n-grasps", type=int, default=None, help="grasps (default: demo.n_grasps)")
+    p.add_argument("--object-variants", type=int, default=None,
+                   help="shapes per object family (default: demo.object_variants)")
     _add_stage_config(p)
     p.set_defaults(func=_cmd_demo)
 

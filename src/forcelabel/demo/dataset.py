@@ -2,13 +2,15 @@
 
 ``write_demo(out, config)`` writes
 
-- ``objects/<object>.ply``: the six objects in their own frames (m);
+- ``objects/<object>.ply``: the objects in their own frames (m): the six canonical
+  ones, and with ``demo.object_variants`` v > 1 the variants of each family
+  (:func:`forcelabel.demo.objects.demo_objects`), the grasps spread evenly over them;
 - ``hands/<sample>.ply`` and ``hands/<sample>.labels.npy``: each grasp's hand in the
   world frame and its part label per vertex;
 - ``manifest.tsv``: one row per grasp (README "Input format").
 
-Everything follows from ``config["demo"]`` (seed, number of grasps, squeeze range,
-standoff) and the hand's config, so the same seed gives the same bytes. One grasp
+Everything follows from ``config["demo"]`` (seed, number of grasps, object variants,
+squeeze range, standoff) and the hand's config, so the same seed gives the same bytes. One grasp
 in eight is stored as a left hand (the mirror image of a planned right grasp), so
 that the pipeline's mirroring is exercised: the objects are symmetric under
 y -> -y, so a left sample uses the same object file, turned by half a turn about z.
@@ -64,7 +66,7 @@ def write_demo(out: str | Path, config: dict) -> Path:
     demo = config["demo"]
     rng = np.random.default_rng(demo["seed"])
     hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
-    objects = demo_objects()
+    objects = demo_objects(demo["object_variants"], demo["seed"], tuple(demo["variant_scale"]))
     for obj in objects:
         write_bytes_atomic(out / "objects" / f"{obj.object_id}.ply", _ply(obj.mesh.vertices, obj.mesh.faces))
 

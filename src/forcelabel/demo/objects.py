@@ -2,7 +2,8 @@
 
 Every object is made with trimesh in its own frame, metres, standing on z = 0 and
 centred on the z axis: a mug with a handle, a bottle, a can, a box, a ball and a
-bowl, 7-20 cm. Each comes with a vectorised signed distance function (negative
+bowl, 7-20 cm, and, for a dataset of many distinct shapes (``demo.object_variants``),
+variants of each of these six families with their dimensions scaled. Each comes with a vectorised signed distance function (negative
 inside) of the ideal shape that its mesh tessellates, so that the grasp planner
 can close fingers against it quickly; the mesh is what the pipeline labels.
 """
@@ -90,13 +91,14 @@ def _ball(radius: float) -> tuple[trimesh.Trimesh, SDF]:
     return mesh, lambda p: np.linalg.norm(p - centre, axis=1) - radius
 
 
-def _mug() -> tuple[trimesh.Trimesh, SDF]:
-    radius, height, wall, bottom = 0.040, 0.095, 0.004, 0.006
+def _mug(radius: float = 0.040, height: float = 0.095) -> tuple[trimesh.Trimesh, SDF]:
+    """A mug of outer ``radius`` and ``height`` (m); its handle's ring scales with the height."""
+    wall, bottom = 0.004, 0.006
     body, body_sdf = _revolved(
         np.array([[0.0, 0.0], [radius, 0.0], [radius, height], [radius - wall, height],
                   [radius - wall, bottom], [0.0, bottom]])
     )
-    major, minor = 0.025, 0.0055
+    major, minor = 0.025 * (height / 0.095), 0.0055
     centre = np.array([radius + 0.005, 0.0, height / 2.0])
     handle = trimesh.creation.torus(major, minor, major_sections=48, minor_sections=16)
     handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
@@ -111,20 +113,67 @@ def _mug() -> tuple[trimesh.Trimesh, SDF]:
     return mesh, sdf
 
 
-def demo_objects() -> list[DemoObject]:
-    """The six demo objects, in a fixed order."""
-    made = {
-        "mug": _mug(),
-        "bottle": _revolved(
-            np.array([[0.0, 0.0], [0.033, 0.0], [0.033, 0.13], [0.014, 0.165],
-                      [0.013, 0.20], [0.0, 0.20]])
-        ),
-        "can": _cylinder(0.033, 0.12),
-        "box": _box(np.array([0.055, 0.08, 0.13])),
-        "ball": _ball(0.035),
-        "bowl": _revolved(
-            np.array([[0.0, 0.0], [0.04, 0.0], [0.075, 0.06], [0.070, 0.06],
-                      [0.036, 0.006], [0.0, 0.006]])
-        ),
-    }
-    return [DemoObject(name, mesh, sdf) for name, (mesh, sdf) in made.items()]
+def _bottle(radius: float = 0.033, height: float = 0.20, neck: float = 0.014) -> tuple[trimesh.Trimesh, SDF]:
+    """A bottle: body of ``radius``, shoulder at 0.65 of ``height``, a neck of radius ``neck`` (m)."""
+    return _revolved(
+        np.array([[0.0, 0.0], [radius, 0.0], [radius, 0.65 * height], [neck, 0.825 * height],
+                  [neck - 0.001, height], [0.0, height]])
+    )
+
+
+def _bowl(radius: float = 0.075, height: float = 0.06) -> tuple[trimesh.Trimesh, SDF]:
+    """A bowl of rim ``radius`` and ``height`` (m), a 6 mm bottom and 5 mm rim."""
+    foot = 0.04 * (radius / 0.075)
+    return _revolved(
+        np.array([[0.0, 0.0], [foot, 0.0], [radius, height], [radius - 0.005, height],
+                  [foot - 0.004, 0.006], [0.0, 0.006]])
+    )
+
+
+#: The object families, in a fixed order: each maker's keyword arguments at the
+#: canonical object (m). A variant scales each of them by its own factor.
+FAMILIES: dict[str, tuple[Callable[..., tuple[trimesh.Trimesh, SDF]], dict[str, object]]] = {
+    "mug": (_mug, {"radius": 0.040, "height": 0.095}),
+    "bottle": (_bottle, {"radius": 0.033, "height": 0.20, "neck": 0.014}),
+    "can": (_cylinder, {"radius": 0.033, "height": 0.12}),
+    "box": (_box, {"extents": np.array([0.055, 0.08, 0.13])}),
+    "ball": (_ball, {"radius": 0.035}),
+    "bowl": (_bowl, {"radius": 0.075, "height": 0.06}),
+}
+
+
+def _variant_dimensions(canonical: dict, rng: np.random.Generator, scale: tuple[float, float]) -> dict:
+    """``canonical`` with every dimension (each extent of an array too) scaled by a
+    factor drawn uniformly from ``scale``, rounded to 0.1 mm."""
+    out = {}
+    for key, value in canonical.items():
+        value = np.asarray(value, dtype=np.float64)
+        factor = rng.uniform(*scale, size=value.shape)
+        scaled = np.round(value * factor, 4)
+        out[key] = scaled if scaled.ndim else float(scaled)
+    return out
+
+
+def demo_objects(variants: int = 1, seed: int = 0, scale: tuple[float, float] = (0.8, 1.25)) -> list[DemoObject]:
+    """The demo objects: ``variants`` of each of the six families.
+
+    Variant 0 of a family is its canonical object (id ``mug``, ``bottle``, ...);
+    variant v >= 1 (id ``mug_v01``, ...) scales each of the family's dimensions by a
+    factor from ``scale`` drawn with the generator of (``seed``, family, v), so that
+    every variant is a new shape of a kind the others show. The order is variant by
+    variant, each in the family order, so the first six are the canonical objects.
+    """
+    objects = []
+    for v in range(variants):
+        for f, (name, (make, canonical)) in enumerate(FAMILIES.items()):
+            if v == 0:
+                mesh, sdf = make(**canonical)
+                objects.append(DemoObject(name, mesh, sdf))
+                continue
+            rng = np.random.default_rng([seed, f, v])
+            dims = _variant_dimensions(canonical, rng, scale)
+            if name == "bottle":  # the neck stays narrower than the body
+                dims["neck"] = min(dims["neck"], 0.6 * dims["radius"])
+            mesh, sdf = make(**dims)
+            objects.append(DemoObject(f"{name}_v{v:02d}", mesh, sdf))
+    return objects

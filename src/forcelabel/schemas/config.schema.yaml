@@ -347,6 +347,20 @@ properties:
         items: {type: number, minimum: 0, maximum: 0.005}
         default: [0.001, 0.002]
       standoff_m: {$ref: "#/definitions/nonneg", default: 0.01}
+      object_variants:
+        type: integer
+        minimum: 1
+        default: 1
+        description: >
+          shapes per object family (mug, bottle, can, box, ball, bowl): 1 gives the six
+          canonical objects; v gives 6 v distinct objects, each variant's dimensions
+          scaled by factors drawn from variant_scale (README "Training")
+      variant_scale:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {type: number, exclusiveMinimum: 0}
+        default: [0.8, 1.25]
       train_epochs:
         type: [integer, "null"]
         minimum: 1
