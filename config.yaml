@@ -138,6 +138,7 @@ train:
   robust_kl: true
   w_part: 0.5                # part and force terms inside the reconstruction loss
   w_force: 1.0
+  w_part_force: 1.0          # inside the force term: L1 of each part's summed force / m|g|
   contact_weight: 5.0        # a point weighs 1 + contact_weight * C_i (ContactGen's)
   stability_iterations: 50   # friction-cone solve of the stability loss
   test_fraction: 0.2         # objects held out (split by object id, split_seed)

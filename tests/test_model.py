@@ -9,7 +9,7 @@ import torch
 from forcelabel.model.cvae import ForceCVAE, ModelSpec
 from forcelabel.config import section_settings as settings
 from forcelabel.model.encoder import ball_group, farthest_point_sample, gather, three_nn
-from forcelabel.model.losses import kl_weight, stability_loss, tangent_basis, total_loss
+from forcelabel.model.losses import kl_weight, part_force_loss, stability_loss, tangent_basis, total_loss
 from forcelabel.points import class_values, force_bin_edges
 
 torch.set_num_threads(1)
@@ -61,6 +61,23 @@ def test_stability_gradient_pushes_towards_balance():
     f = f.clone().requires_grad_(True)
     stability_loss(p, n, f, G).sum().backward()
     assert f.grad[0, 0] < 0 and f.grad[0, 1] < 0  # more grip helps
+
+
+def test_part_force_loss_compares_each_parts_summed_force():
+    # sample 0: part 3 has two contact points (0.5 + 1.5 N = 2 N), part 15 one (3 N);
+    # the point of part 7 is not in contact and does not count
+    part = torch.tensor([[3, 3, 15, 7], [0, 0, 0, 0]])
+    true = torch.tensor([[0.5, 1.5, 3.0, 9.0], [0.0, 0.0, 0.0, 0.0]])
+    in_contact = torch.tensor([[True, True, True, False], [False, False, False, False]])
+    weight_n = torch.tensor([9.81, 9.81])
+    # the same part totals, spread otherwise over the part's points: no loss
+    same = torch.tensor([[1.0, 1.0, 3.0, 0.0], [5.0, 5.0, 5.0, 5.0]])
+    assert part_force_loss(same, true, part, in_contact, weight_n).abs().max().item() < 1e-7
+    # part 3 gets 1 N too much, part 15 2 N too little: (1 + 2) / 2 parts / 9.81 N
+    off = torch.tensor([[1.5, 1.5, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    loss = part_force_loss(off, true, part, in_contact, weight_n)
+    assert loss[0].item() == pytest.approx(1.5 / 9.81, rel=1e-6)
+    assert loss[1].item() == 0.0  # no contact point
 
 
 def test_tangent_basis_is_orthonormal():

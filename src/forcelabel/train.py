@@ -352,7 +352,7 @@ def plot_losses(metrics: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     epochs = [m["epoch"] for m in metrics]
-    terms = ["loss", "contact", "part", "force", "stability", "kl_contact", "kl_part", "kl_force"]
+    terms = ["loss", "contact", "part", "force", "part_force", "stability", "kl_contact", "kl_part", "kl_force"]
     fig, axes = plt.subplots(2, 4, figsize=(14, 6), sharex=True)
     for ax, term in zip(axes.flat, terms):
         for split, style in (("train", "-"), ("test", "--")):

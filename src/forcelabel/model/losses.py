@@ -4,15 +4,24 @@ With per-sample weight w_b (the samples table's, lower for unstable samples) and
 per-point weight a_i = 1 + contact_weight * C_i (ContactGen's, so the few contact
 points count), means taken over the batch's samples b and points i:
 
-    L = w_rec (L_contact + w_part L_part + w_force L_force)
+    L = w_rec (L_contact + w_part L_part + w_force (L_force + w_part_force L_T))
         + w_KL(t) (KL_c + KL_h + KL_f) + w_stability L_stab
 
     L_contact = mean_b w_b mean_i a_i |C_i - C^_i|          (ContactGen's L1)
     L_part    = mean_b w_b mean_i a_i CE(h_i, part logits_i)
     L_force   = mean_b w_b mean_i a_i CE(class_i, force logits_i)
+    L_T       = mean_b w_b mean_{k in K_b} |T^_bk - T_bk| / (m |g|)
     L_stab    = mean_b w_b L_stability_b
     KL_*      = robust(mean_b KL(q(z | .) || N(0, I))),  robust(k) = sqrt(1 + k^2) - 1
     w_KL(t)   = clip(kl_min + (kl_max - kl_min) t / T, kl_min, kl_max)
+
+L_T is the part-force term: K_b the hand parts of sample b's contact points
+(C_i > C_th), T_bk = sum_{i: h_i = k, C_i > C_th} F_i the force on part k (N, the
+labels' normal forces on it) and T^_bk the same sum of the expected forces F^_i,
+divided by the object's weight m |g| to be dimensionless. The class cross-entropy
+L_force fits each point's force alone; a part's force is the sum over its region,
+whose size the decoder must count, and an L1 loss on it drives the model towards
+the median part force of a shape, the best guess under the evaluation's error.
 
 t the optimiser step, T all steps of the run (ContactGen's linear annealing and
 robust KL). The stability loss is :func:`stability_loss` of the expected forces
@@ -161,6 +170,24 @@ def map_losses(out: dict, batch: dict, contact_weight: float) -> dict[str, torch
     return {"contact": l_contact, "part": l_part, "force": l_force}
 
 
+def part_force_loss(
+    force: torch.Tensor, true_force: torch.Tensor, part: torch.Tensor, in_contact: torch.Tensor,
+    weight_n: torch.Tensor, n_parts: int = 16,
+) -> torch.Tensor:
+    """L_T per sample (B,): mean over the parts in contact of |T^_k - T_k| / (m |g|).
+
+    ``force`` and ``true_force`` (B, N) N, ``part`` (B, N) part ids, ``in_contact``
+    (B, N) bool, ``weight_n`` (B,) the object's weight m |g| (N). A sample without
+    contact points gives 0.
+    """
+    member = F.one_hot(part, n_parts).to(force.dtype) * in_contact.unsqueeze(-1).to(force.dtype)
+    t_hat = (member * force.unsqueeze(-1)).sum(1)  # (B, P)
+    t_true = (member * true_force.unsqueeze(-1)).sum(1)
+    present = (member.sum(1) > 0).to(force.dtype)
+    err = ((t_hat - t_true).abs() * present).sum(-1) / present.sum(-1).clamp_min(1.0)
+    return err / weight_n
+
+
 def total_loss(
     out: dict, batch: dict, s: dict, w_kl: float, mass: float, contact_threshold: float = 0.5
 ) -> tuple[torch.Tensor, dict[str, float]]:
@@ -177,11 +204,17 @@ def total_loss(
     for name in ("contact", "part", "force"):
         kl = kl_normal(out[f"mean_{name}"], out[f"logstd_{name}"]).mean()
         kls[name] = robust(kl) if s["robust_kl"] else kl
-    force = out["force"] * (batch["contact"] > contact_threshold).to(out["force"].dtype)
+    in_contact = batch["contact"] > contact_threshold
+    force = out["force"] * in_contact.to(out["force"].dtype)
     stab = (batch["weight"] * stability_loss(
         batch["xyz"], batch["normals"], force, batch["gravity"], mass, s["friction_mu"], s["stability_iterations"]
     )).mean()
-    rec = terms["contact"] + s["w_part"] * terms["part"] + s["w_force"] * terms["force"]
+    weight_n = mass * batch["gravity"].norm(dim=-1).clamp_min(1e-12)
+    part_force = (batch["weight"] * part_force_loss(
+        force, batch["force"].to(force.dtype), batch["part"], in_contact, weight_n, out["part_logits"].shape[-1]
+    )).mean()
+    rec = (terms["contact"] + s["w_part"] * terms["part"]
+           + s["w_force"] * (terms["force"] + s["w_part_force"] * part_force))
     kl_sum = kls["contact"] + kls["part"] + kls["force"]
     loss = s["w_rec"] * rec + w_kl * kl_sum + s["w_stability"] * stab
     log = {
@@ -189,6 +222,7 @@ def total_loss(
         "contact": float(terms["contact"].detach()),
         "part": float(terms["part"].detach()),
         "force": float(terms["force"].detach()),
+        "part_force": float(part_force.detach()),
         "kl_contact": float(kls["contact"].detach()),
         "kl_part": float(kls["part"].detach()),
         "kl_force": float(kls["force"].detach()),

@@ -259,6 +259,13 @@ properties:
         default: 0.5
         description: weight of the part term inside the reconstruction loss (ContactGen's)
       w_force: {$ref: "#/definitions/nonneg", default: 1.0, description: "weight of the force term inside the reconstruction loss"}
+      w_part_force:
+        $ref: "#/definitions/nonneg"
+        default: 1.0
+        description: >
+          weight, inside the force term, of the part-force L1 loss: each hand part's
+          force (the sum of its contact points' forces) against the labels', over the
+          object's weight (forcelabel.model.losses); 0: the class cross-entropy alone
       contact_weight:
         $ref: "#/definitions/nonneg"
         default: 5.0
