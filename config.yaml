@@ -127,6 +127,8 @@ points:
 train:
   epochs: 100
   learning_rate: 0.01
+  lr_schedule: cosine        # from learning_rate down to lr_final_fraction of it at the end
+  lr_final_fraction: 0.01    # (constant: learning_rate throughout)
   batch_size: 64
   w_rec: 1.0
   w_stability: 2.0

@@ -74,6 +74,16 @@ def dataset(tmp_path, config):
     return folder, paths, cfg
 
 
+def test_cosine_learning_rate_falls_from_the_rate_to_its_final_fraction():
+    from forcelabel.train import learning_rate
+
+    rates = [learning_rate(k, 101, 0.01, "cosine", 0.01) for k in range(101)]
+    assert rates[0] == pytest.approx(0.01) and rates[-1] == pytest.approx(1e-4)
+    assert rates[50] == pytest.approx(0.5 * (0.01 + 1e-4))  # half way: the mean of the ends
+    assert all(a >= b for a, b in zip(rates, rates[1:]))
+    assert {learning_rate(k, 101, 0.01, "constant", 0.01) for k in (0, 50, 100)} == {0.01}
+
+
 def test_split_by_object_never_leaks():
     ids = [f"o{k % 7}" for k in range(50)]
     train, test = split_objects(ids, 0.3, seed=4)

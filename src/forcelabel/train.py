@@ -171,6 +171,22 @@ class Setup:
         return model, opt
 
 
+def learning_rate(step: int, total_steps: int, base: float, schedule: str, final_fraction: float) -> float:
+    """The learning rate of optimiser step ``step`` of ``total_steps``.
+
+    ``constant``: ``base`` throughout. ``cosine``: from ``base`` at step 0 down to
+    ``final_fraction * base`` at the last step along half a cosine, so that the
+    weights of the last epoch are those of a settled run, not of one step of a
+    noisy walk at the full rate. A function of the step alone: a resumed run
+    continues the same schedule.
+    """
+    if schedule == "constant" or total_steps <= 1:
+        return float(base)
+    final = final_fraction * base
+    t = min(max(step / (total_steps - 1), 0.0), 1.0)
+    return float(final + (base - final) * 0.5 * (1.0 + math.cos(math.pi * t)))
+
+
 def run_epoch(setup: Setup, model, opt, epoch: int, progress: bool = False) -> dict:
     """One training epoch, then the loss on the held-out objects; the epoch's record."""
     s = setup.s
@@ -193,6 +209,11 @@ def run_epoch(setup: Setup, model, opt, epoch: int, progress: bool = False) -> d
         w_kl = kl_weight(step, setup.total_steps, float(s["kl_min"]), float(s["kl_max"]))
         out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
         loss, terms = total_loss(out, batch, s, w_kl, setup.mass, setup.contact_threshold)
+        lr = learning_rate(step, setup.total_steps, float(s["learning_rate"]), s["lr_schedule"],
+                           float(s["lr_final_fraction"]))
+        for group in opt.param_groups:
+            group["lr"] = lr
+        terms["lr"] = lr
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if s.get("grad_clip"):
@@ -229,6 +250,7 @@ def test_losses(setup: Setup, model, w_kl: float) -> dict[str, float]:
             sums[k] = sums.get(k, 0.0) + v * len(idx)
         n += len(idx)
     sums.pop("w_kl", None)
+    sums.pop("lr", None)
     return {k: v / n for k, v in sums.items()}
 
 

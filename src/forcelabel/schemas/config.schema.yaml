@@ -240,6 +240,17 @@ properties:
     properties:
       epochs: {$ref: "#/definitions/count", default: 100}
       learning_rate: {$ref: "#/definitions/positive", default: 0.01}
+      lr_schedule:
+        enum: [cosine, constant]
+        default: cosine
+        description: >
+          the learning rate over the run: cosine, from learning_rate down to
+          lr_final_fraction of it at the last step; constant, learning_rate throughout
+      lr_final_fraction:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.01
       batch_size: {$ref: "#/definitions/count", default: 64}
       w_rec: {$ref: "#/definitions/nonneg", default: 1.0}
       w_stability: {$ref: "#/definitions/nonneg", default: 2.0}
