@@ -602,3 +602,24 @@ def test_train_target_maps_trains_and_evaluates(tmp_path):
 
     again = project.snakemake("-j2", "train", configfiles=(extra,))
     assert again.returncode == 0 and "Nothing to be done" in again.stdout, again.stdout[-3000:]
+
+
+def test_demo_families_config_plans_the_demo_of_36_objects(tmp_path):
+    """.test/demo-families (README "Training") is a valid config whose `train` target
+    plans the demo, its labelling and the training, writing nothing."""
+    results = tmp_path / "results"
+    override = tmp_path / "here.yaml"
+    override.write_text(f"results: {results}\ndecompose: {{object: {{cache: {tmp_path / 'cache'}}}}}\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(tmp_path / "wd"), "-n",
+         "--configfile", str(REPO / ".test/demo-families/config.yaml"), str(override), "--", "train"],
+        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=RUN_TIMEOUT_S,
+    )
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    stats = job_stats(proc.stdout)
+    assert stats["demo"] == 1 and stats["train_model"] == 1 and stats["evaluate_model"] == 1, stats
+    assert not results.exists()
+    from forcelabel.config import load_config
+
+    demo = load_config(REPO / ".test/demo-families/config.yaml")["demo"]
+    assert demo["n_grasps"] == 360 and demo["object_variants"] == 6

@@ -1,7 +1,8 @@
 """Stage 8: train the force-aware cVAE on the points shards (METHOD.md 8).
 
-Adam at ``train.learning_rate`` (L2 penalty ``train.weight_decay``, ContactGen's
-reg_coef) for ``train.epochs`` epochs of batches of ``train.batch_size`` training
+Adam from ``train.learning_rate`` (L2 penalty ``train.weight_decay``, ContactGen's
+reg_coef; the rate follows ``train.lr_schedule``, :func:`learning_rate`) for
+``train.epochs`` epochs of batches of ``train.batch_size`` training
 samples (objects held out by :func:`forcelabel.data.split_objects` are never seen),
 with the loss of :mod:`forcelabel.model.losses`. It
 runs on the GPU when torch sees one, on the CPU otherwise.
@@ -13,7 +14,7 @@ Outputs (``out_dir``, written when training ends):
 - ``config.json``: the settings it trained with (train and points sections,
   defaults filled in, the epochs it ran, gravity, mass) and the split;
 - ``metrics.json``: a record per epoch: the train and test losses and their terms,
-  the KL weight, the seconds the epoch took;
+  the KL weight and learning rate, the seconds the epoch took;
 - ``loss.png``: the loss curves.
 
 Resuming. After every epoch the whole training state (weights, optimiser, metrics,
