@@ -10,10 +10,11 @@
 - ``manifest.tsv``: one row per grasp (README "Input format").
 
 Everything follows from ``config["demo"]`` (seed, number of grasps, object variants,
-squeeze range, standoff) and the hand's config, so the same seed gives the same bytes. One grasp
-in eight is stored as a left hand (the mirror image of a planned right grasp), so
-that the pipeline's mirroring is exercised: the objects are symmetric under
-y -> -y, so a left sample uses the same object file, turned by half a turn about z.
+squeeze range, standoff) and the hand's config, so the same seed gives the same
+bytes. One grasp in eight is stored as a left hand (the mirror image of a planned
+right grasp), so that the pipeline's mirroring is exercised: the objects are
+symmetric under y -> -y, so a left sample uses the same object file, turned by
+half a turn about z.
 """
 
 from __future__ import annotations

@@ -3,9 +3,10 @@
 Every object is made with trimesh in its own frame, metres, standing on z = 0 and
 centred on the z axis: a mug with a handle, a bottle, a can, a box, a ball and a
 bowl, 7-20 cm, and, for a dataset of many distinct shapes (``demo.object_variants``),
-variants of each of these six families with their dimensions scaled. Each comes with a vectorised signed distance function (negative
-inside) of the ideal shape that its mesh tessellates, so that the grasp planner
-can close fingers against it quickly; the mesh is what the pipeline labels.
+variants of each of these six families with their dimensions scaled. Each comes
+with a vectorised signed distance function (negative inside) of the ideal shape
+that its mesh tessellates, so that the grasp planner can close fingers against it
+quickly; the mesh is what the pipeline labels.
 """
 
 from __future__ import annotations
