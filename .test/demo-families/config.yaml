@@ -3,7 +3,8 @@
 #
 #   snakemake -j2 train --configfile .test/demo-families/config.yaml
 #
-# About 25 minutes on 2 cores: CoACD for 30 new objects, 360 samples, 30 epochs.
+# 31 minutes on 2 cores from a fresh clone: 13 to label (CoACD for 30 new objects,
+# 360 samples, their maps), 17 to train (30 epochs of 35 s) and evaluate.
 results: results/demo-families
 demo:
   n_grasps: 360
