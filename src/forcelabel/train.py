@@ -376,7 +376,8 @@ def plot_losses(metrics: list[dict], path: Path) -> None:
 
     epochs = [m["epoch"] for m in metrics]
     terms = ["loss", "contact", "part", "force", "part_force", "stability", "kl_contact", "kl_part", "kl_force"]
-    fig, axes = plt.subplots(2, 4, figsize=(14, 6), sharex=True)
+    cols = math.ceil(len(terms) / 2)
+    fig, axes = plt.subplots(2, cols, figsize=(3.5 * cols, 6), sharex=True)
     for ax, term in zip(axes.flat, terms):
         for split, style in (("train", "-"), ("test", "--")):
             key = f"{split}_{term}"
