@@ -251,7 +251,6 @@ def test_losses(setup: Setup, model, w_kl: float) -> dict[str, float]:
             sums[k] = sums.get(k, 0.0) + v * len(idx)
         n += len(idx)
     sums.pop("w_kl", None)
-    sums.pop("lr", None)
     return {k: v / n for k, v in sums.items()}
 
 

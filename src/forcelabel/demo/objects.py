@@ -92,14 +92,20 @@ def _ball(radius: float) -> tuple[trimesh.Trimesh, SDF]:
     return mesh, lambda p: np.linalg.norm(p - centre, axis=1) - radius
 
 
-def _mug(radius: float = 0.040, height: float = 0.095) -> tuple[trimesh.Trimesh, SDF]:
+#: The canonical mug's height and bowl's rim radius (m): the handle and the foot
+#: keep their proportions to them in every variant.
+_MUG_HEIGHT_M = 0.095
+_BOWL_RADIUS_M = 0.075
+
+
+def _mug(radius: float, height: float) -> tuple[trimesh.Trimesh, SDF]:
     """A mug of outer ``radius`` and ``height`` (m); its handle's ring scales with the height."""
     wall, bottom = 0.004, 0.006
     body, body_sdf = _revolved(
         np.array([[0.0, 0.0], [radius, 0.0], [radius, height], [radius - wall, height],
                   [radius - wall, bottom], [0.0, bottom]])
     )
-    major, minor = 0.025 * (height / 0.095), 0.0055
+    major, minor = 0.025 * (height / _MUG_HEIGHT_M), 0.0055
     centre = np.array([radius + 0.005, 0.0, height / 2.0])
     handle = trimesh.creation.torus(major, minor, major_sections=48, minor_sections=16)
     handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
@@ -114,17 +120,19 @@ def _mug(radius: float = 0.040, height: float = 0.095) -> tuple[trimesh.Trimesh,
     return mesh, sdf
 
 
-def _bottle(radius: float = 0.033, height: float = 0.20, neck: float = 0.014) -> tuple[trimesh.Trimesh, SDF]:
-    """A bottle: body of ``radius``, shoulder at 0.65 of ``height``, a neck of radius ``neck`` (m)."""
+def _bottle(radius: float, height: float, neck: float) -> tuple[trimesh.Trimesh, SDF]:
+    """A bottle: body of ``radius``, shoulder at 0.65 of ``height``, a neck of radius
+    ``neck`` (m), at most 0.6 of the body's."""
+    neck = min(neck, 0.6 * radius)
     return _revolved(
         np.array([[0.0, 0.0], [radius, 0.0], [radius, 0.65 * height], [neck, 0.825 * height],
                   [neck - 0.001, height], [0.0, height]])
     )
 
 
-def _bowl(radius: float = 0.075, height: float = 0.06) -> tuple[trimesh.Trimesh, SDF]:
+def _bowl(radius: float, height: float) -> tuple[trimesh.Trimesh, SDF]:
     """A bowl of rim ``radius`` and ``height`` (m), a 6 mm bottom and 5 mm rim."""
-    foot = 0.04 * (radius / 0.075)
+    foot = 0.04 * (radius / _BOWL_RADIUS_M)
     return _revolved(
         np.array([[0.0, 0.0], [foot, 0.0], [radius, height], [radius - 0.005, height],
                   [foot - 0.004, 0.006], [0.0, 0.006]])
@@ -134,12 +142,12 @@ def _bowl(radius: float = 0.075, height: float = 0.06) -> tuple[trimesh.Trimesh,
 #: The object families, in a fixed order: each maker's keyword arguments at the
 #: canonical object (m). A variant scales each of them by its own factor.
 FAMILIES: dict[str, tuple[Callable[..., tuple[trimesh.Trimesh, SDF]], dict[str, object]]] = {
-    "mug": (_mug, {"radius": 0.040, "height": 0.095}),
+    "mug": (_mug, {"radius": 0.040, "height": _MUG_HEIGHT_M}),
     "bottle": (_bottle, {"radius": 0.033, "height": 0.20, "neck": 0.014}),
     "can": (_cylinder, {"radius": 0.033, "height": 0.12}),
     "box": (_box, {"extents": np.array([0.055, 0.08, 0.13])}),
     "ball": (_ball, {"radius": 0.035}),
-    "bowl": (_bowl, {"radius": 0.075, "height": 0.06}),
+    "bowl": (_bowl, {"radius": _BOWL_RADIUS_M, "height": 0.06}),
 }
 
 
@@ -172,9 +180,6 @@ def demo_objects(variants: int = 1, seed: int = 0, scale: tuple[float, float] = 
                 objects.append(DemoObject(name, mesh, sdf))
                 continue
             rng = np.random.default_rng([seed, f, v])
-            dims = _variant_dimensions(canonical, rng, scale)
-            if name == "bottle":  # the neck stays narrower than the body
-                dims["neck"] = min(dims["neck"], 0.6 * dims["radius"])
-            mesh, sdf = make(**dims)
+            mesh, sdf = make(**_variant_dimensions(canonical, rng, scale))
             objects.append(DemoObject(f"{name}_v{v:02d}", mesh, sdf))
     return objects
