@@ -367,14 +367,14 @@ def write_outputs(out_dir: Path, setup: Setup, model, metrics: list[dict]) -> No
 
 
 def plot_losses(metrics: list[dict], path: Path) -> None:
-    """The loss curves: total (train, test), and each term, per epoch, log scale."""
+    """The loss curves: total (train, test), each term and the learning rate, per epoch, log scale."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     epochs = [m["epoch"] for m in metrics]
-    terms = ["loss", "contact", "part", "force", "part_force", "stability", "kl_contact", "kl_part", "kl_force"]
+    terms = ["loss", "contact", "part", "force", "part_force", "stability", "kl_contact", "kl_part", "kl_force", "lr"]
     cols = math.ceil(len(terms) / 2)
     fig, axes = plt.subplots(2, cols, figsize=(3.5 * cols, 6), sharex=True)
     for ax, term in zip(axes.flat, terms):
