@@ -71,11 +71,12 @@ scene:
   timestep_s: 0.001
   duration_s: 1.0
   solimp: [0.7, 0.9, 0.006, 0.5, 2.0]   # d0, dwidth, width (m), midpoint, power
-  margin_m: 0.003
+  margin_m: 0.003                       # on the hand geoms: MuJoCo adds the two geoms' margins
   friction: [1.0, 0.5, 0.01]            # tangential, torsional, rolling
-  condim: 6
+  condim: 3                             # MuJoCo's default; 4 or 6 add contact torques (stored)
   solref_timeconst_s: 0.02
-  free_joint_damping: 1.0               # N s/m (and N m s/rad) on the object's free joint
+  free_joint_damping: 1.0               # N s/m on the object's translation (its free fall: 3.61 m in 1 s)
+  free_joint_angular_damping: 0.0       # N m s/rad on its rotation (1 would hold objects against gravity's torque)
 
 # The damping-ratio sweep (METHOD.md 4).
 sweep:
@@ -113,13 +114,11 @@ points:
   n_points: 2048
   normal_weight: 0.1         # w of the normal-fixed distance
   contact_threshold: 0.5     # C_th
-  force_classes: 16          # s bins on a geometric scale
   seed: 0                    # surface points of sample s drawn from (seed, sample_id)
+  patch_radius_m: 0.01       # an empty affinity set's force spread over the contact points this near
   # the contact-map function, ContactGen's capsule: along the object point's outward
   # normal from top (outside) to bottom (inside); C = clip(radius / distance, 0, 1)
   contact: {capsule_top_m: 0.0005, capsule_bottom_m: -0.0015, capsule_radius_m: 0.003}
-  force_min_n: 0.002         # class 0 below this (no force); geometric bin edges from
-  force_max_n: 5.0           # force_min_n to force_max_n, the last class above
   hand_samples: 50000        # hand surface samples for the nearest-point search
   exact_within_m: 0.01       # nearest hand point exact for object points this near
 
@@ -133,7 +132,11 @@ train:
   w_rec: 1.0
   w_stability: 2.0
   friction_mu: 1.0
-  frame_stride: 10
+  friction_cone: box         # the appendix's: mu F (gamma b + delta t), gamma, delta in [-1, 1] (disk: a circle)
+  force_classes: 16          # s: class 0 (no force), s - 2 geometric intervals, one class above
+  force_edges: fitted        # fitted to the training split's forces: log F ~ N(mu, sigma) over
+  force_edges_sigmas: 3.0    #   [mu - 3 sigma, mu + 3 sigma]; fixed: force_fixed_edges_n
+  force_fixed_edges_n: [0.002, 5.0]
   seed: 0
   kl_min: 1.0e-7             # KL weight linear from kl_min to kl_max over the steps
   kl_max: 0.05               # (ContactGen's annealing); robust KL sqrt(1 + KL^2) - 1

@@ -84,7 +84,8 @@ def ours(prepared, sample_id: str, work: Path, config_json: str, threads: int) -
     paths = {
         "hand": work / "work" / "hand_hulls" / f"{sample_id}.npz",
         "object": work / "work" / "object_hulls" / f"{key}.npz",
-        "scene": work / "scenes" / sample_id,
+        "scene": work / "work" / "scenes" / sample_id,
+        "viewer": work / "scenes" / sample_id,
         "sweep": work / "work" / "sweep" / f"{sample_id}.npz",
         "labels": work / "work" / "labels" / f"{sample_id}.npz",
     }
@@ -95,7 +96,9 @@ def ours(prepared, sample_id: str, work: Path, config_json: str, threads: int) -
         "mjcf": fl + ["mjcf", "--manifest", manifest, "--sample", sample_id, "--hand-hulls", str(paths["hand"]),
                       "--object-hulls", str(paths["object"]), "--out", str(paths["scene"])] + cfg,
         "simulate": fl + ["simulate", "--scene", str(paths["scene"]), "--out", str(paths["sweep"]), "--threads", str(threads)] + cfg,
-        "select": fl + ["select", "--scene", str(paths["scene"]), "--sweep", str(paths["sweep"]), "--out", str(paths["labels"])] + cfg,
+        "select": fl + ["select", "--manifest", manifest, "--sample", sample_id, "--scene", str(paths["scene"]),
+                        "--sweep", str(paths["sweep"]), "--out", str(paths["labels"]),
+                        "--viewer-scene", str(paths["viewer"])] + cfg,
     }
     stages, peak = {}, 0.0
     for stage, cmd in jobs.items():
@@ -202,7 +205,7 @@ def main() -> None:
 
         rows = []
         for sample in samples:
-            scene = shard_dir / "scenes" / sample.sample_id
+            scene = shard_dir / "work" / "scenes" / sample.sample_id
             model = load_model(scene)
             index = index_scene(model)
             sweep = load_npz(shard_dir / "work" / "sweep" / f"{sample.sample_id}.npz")

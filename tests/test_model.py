@@ -56,6 +56,65 @@ def test_stability_grows_when_a_force_is_removed():
     assert stability_loss(p, n, f, G, mu=0.5).item() > 1e-3
 
 
+def _supports(points, normals, forces, idle=()):
+    """Contact points (B = 1) below an object, outward normals, normal forces (N), and
+    idle points (no force) that only set the object's size l = sqrt(mean |p|^2)."""
+    p = [*points, *idle]
+    n = [*normals, *([[0.0, 0.0, 1.0]] * len(idle))]
+    f = [*forces, *([0.0] * len(idle))]
+    as_t = lambda x: torch.tensor([x], dtype=torch.float64)  # noqa: E731
+    return as_t(p), as_t(n), as_t(f)
+
+
+def _size(p):
+    return float(p[0].pow(2).sum(-1).mean().sqrt())
+
+
+@pytest.mark.parametrize("cone", ["box", "disk"])
+def test_stability_loss_closed_forms_of_the_hand_made_cases(cone):
+    """L = |R_F|^2 / (m g)^2 + |R_tau|^2 / (m g l)^2, minimised over the friction
+    (METHOD.md 8's cases): no force 1; one support under the centre of mass carrying
+    m g 0, and m g / 2 1/4; two supports off the centre of mass sharing m g 0; one
+    support carrying m g at a horizontal offset a, a depth h below the centre of mass
+    a^2 / (l^2 + h^2) (friction trades torque for net force); what w_stability = 2 then
+    weighs."""
+    mg, down = 9.81, [0.0, 0.0, -1.0]
+    idle = [[0.05, 0.05, 0.05], [-0.05, -0.05, 0.05]]
+
+    def loss(points, normals, forces):
+        p, n, f = _supports(points, normals, forces, idle)
+        return stability_loss(p, n, f, G, cone=cone).item(), _size(p)
+
+    assert loss([[0.0, 0.0, -0.04]], [down], [0.0])[0] == pytest.approx(1.0)
+    assert loss([[0.0, 0.0, -0.04]], [down], [mg])[0] == pytest.approx(0.0, abs=1e-12)
+    assert loss([[0.0, 0.0, -0.04]], [down], [mg / 2])[0] == pytest.approx(0.25, rel=1e-9)
+    assert loss([[0.03, 0.0, -0.04], [-0.03, 0.0, -0.04]], [down, down], [mg / 2, mg / 2])[0] == pytest.approx(
+        0.0, abs=1e-12)
+    a, h = 0.02, 0.04
+    value, l = loss([[a, 0.0, -h]], [down], [mg])
+    assert value == pytest.approx(a**2 / (l**2 + h**2), rel=1e-6)
+
+
+def test_stability_loss_box_cone_is_the_appendix_s():
+    """A pinch whose friction must lie on a diagonal of each point's tangent basis
+    (b, t): the box cone (gamma, delta in [-1, 1], the appendix's) holds the weight
+    with mu F sqrt(2) per point; the disk cone only mu F: L = (1 - 1 / sqrt(2))^2."""
+    from forcelabel.model.losses import tangent_basis
+
+    n = torch.tensor([[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]], dtype=torch.float64)
+    p = 0.03 * n
+    b, t = tangent_basis(n)
+    # gravity along the first point's b + t diagonal: that point needs friction along it
+    g_dir = -(b[0, 0] + t[0, 0]) / np.sqrt(2.0)
+    for k in range(2):  # the second point's basis puts the same direction on its diagonal
+        comp = torch.stack([(g_dir * b[0, k]).sum(), (g_dir * t[0, k]).sum()])
+        assert torch.allclose(comp.abs(), torch.full((2,), 2 ** -0.5, dtype=torch.float64))
+    gravity = (9.81 * g_dir)[None]
+    f = torch.full((1, 2), 9.81 / 2 / np.sqrt(2.0), dtype=torch.float64)  # mu F = m g / (2 sqrt 2)
+    assert stability_loss(p, n, f, gravity, cone="box").item() == pytest.approx(0.0, abs=1e-10)
+    assert stability_loss(p, n, f, gravity, cone="disk").item() == pytest.approx((1 - 2 ** -0.5) ** 2, rel=1e-6)
+
+
 def test_stability_gradient_pushes_towards_balance():
     p, n, f = _pinch([4.0, 4.0, 0.0])
     f = f.clone().requires_grad_(True)

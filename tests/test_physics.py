@@ -10,6 +10,7 @@ import trimesh
 from forcelabel.decompose import hand_part_hulls
 from forcelabel.hand import make_hand
 from forcelabel.scene import build_spec, index_scene, n_steps
+from forcelabel.meshes import quat_to_matrix
 from forcelabel.select import accelerations, contact_labels, label_frame, sample_weight
 from forcelabel.sweep import (
     coarse_candidates,
@@ -111,7 +112,8 @@ def test_fine_candidates_are_eqs_4_to_6(i0):
 
 def test_label_frame_is_least_acceleration_under_d_th():
     """A trajectory built from chosen accelerations: the calmest frame overall lies
-    past d_th, so the calmest frame under d_th must win."""
+    past d_th, so the calmest frame under d_th must win. a_i belongs to frame i + 1
+    (the state whose step makes it)."""
     rng = np.random.default_rng(0)
     n_acc = 99
     acc_set = rng.uniform(2e-5, 4e-5, n_acc)
@@ -125,9 +127,9 @@ def test_label_frame_is_least_acceleration_under_d_th():
     np.testing.assert_allclose(acc, acc_set, rtol=1e-6)
     d_th = 0.05
     displacement = np.abs(z)
-    assert displacement[40] < d_th < displacement[90]
-    assert label_frame(com, d_th) == 40
-    assert label_frame(com, 10.0) == 90  # with no threshold in the way
+    assert displacement[41] < d_th < displacement[91]
+    assert label_frame(com, d_th) == 41
+    assert label_frame(com, 10.0) == 91  # with no threshold in the way
 
 
 def test_sample_weight():
@@ -221,3 +223,172 @@ def test_a_sweep_that_only_blows_up_says_why(config):
     assert math.isnan(result.dampratio)
     assert result.unstable_reason.startswith("every coarse candidate went unstable")
     assert "mjWARN_BADQACC" in result.unstable_reason
+
+
+def _palm_up_box_scene(config, height=0.03, drop=-0.0005, extents=(0.05, 0.05)):
+    """A box on the palm of the palm-up built-in hand; ``drop``: its bottom above the palm (m)."""
+    hulls, parts, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    palm = posed.vertices[posed.part_labels == 0]
+    pos = np.array([palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + height / 2 + drop])
+    box = _box([*extents, height])
+    model = build_spec(hulls, parts, box, pos, IDENTITY, config).compile()
+    return model, index_scene(model), box, pos
+
+
+def test_effective_contact_margin_is_scene_margin(config):
+    """MuJoCo combines the margins of a pair's two geoms: the scene's contacts count
+    from scene.margin_m (3 mm), not twice it. A box above a flat hand slab."""
+    slab = trimesh.creation.box([0.1, 0.1, 0.02])  # top face at z = 0.01
+
+    def contacts(gap):
+        spec = build_spec([(slab.vertices, slab.faces)], [0], _box([0.04, 0.04, 0.02]),
+                          np.array([0.0, 0.0, 0.01 + 0.01 + gap]), IDENTITY, config)
+        model = spec.compile()
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        return [data.contact[c] for c in range(data.ncon)]
+
+    near = contacts(0.002)  # 2 mm apart: within the margin
+    assert near and {c.includemargin for c in near} == {config["scene"]["margin_m"]} == {0.003}
+    np.testing.assert_allclose([c.dist for c in near], 0.002, atol=1e-9)
+    assert contacts(0.0045) == []  # 4.5 mm: beyond 3 mm (within a doubled 6 mm)
+
+
+def test_forces_at_the_label_frame_make_its_acceleration(config):
+    """Newton's second law at a frame k: the contact forces read at state k, with
+    gravity and the object's linear damping (-b v_k), equal
+    m (p_k-1 + p_k+1 - 2 p_k) / dt^2. A box dropped onto the palm, mid-impact."""
+    model, index, _, _ = _palm_up_box_scene(config, drop=0.001)
+    rollout = simulate(model, index, np.array([1.0]), 120)
+    com, state = rollout.com[0], rollout.state[0]
+    dt, m = config["scene"]["timestep_s"], config["decompose"]["object_mass_kg"]
+    b = config["scene"]["free_joint_damping"]
+    g = np.asarray(config["world"]["gravity_m_s2"])
+    nq = model.nq
+    qvel_adr = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME) + nq
+
+    def force_sum(k):
+        return contact_labels(model, index, 1.0, state[k]).force_world.sum(axis=0)
+
+    checked = 0
+    for k in range(2, 118):
+        if not len(contact_labels(model, index, 1.0, state[k])):
+            continue
+        acc = (com[k - 1] + com[k + 1] - 2 * com[k]) / dt**2
+        v = state[k, qvel_adr : qvel_adr + 3]
+        residual = force_sum(k) + m * g - b * v - m * acc
+        np.testing.assert_allclose(residual, 0.0, atol=1e-6 * m * 9.81 + 1e-9)
+        checked += 1
+    assert checked > 50
+    # the same with the forces of the state before is wrong while the impact changes them
+    k = next(k for k in range(2, 118) if len(contact_labels(model, index, 1.0, state[k])))
+    acc = (com[k] + com[k + 2] - 2 * com[k + 1]) / dt**2
+    v = state[k + 1, qvel_adr : qvel_adr + 3]
+    assert np.linalg.norm(force_sum(k) + m * g - b * v - m * acc) > 0.1
+
+
+def _moment_about_com(labels, com_world):
+    return np.cross(labels.point_world - com_world, labels.force_world).sum(axis=0) + labels.torque_world.sum(axis=0)
+
+
+@pytest.mark.parametrize("condim", [3, 6])
+def test_resting_box_labels_balance_gravity_in_force_and_moment(config, condim):
+    """The labelled forces (and with condim 6 the labelled torques) of a box resting
+    on the palm hold its weight and have no moment about its centre of mass: the
+    label stores the whole wrench that holds the object."""
+    from forcelabel.select import object_pose
+
+    config["scene"]["condim"] = condim
+    model, index, box, _ = _palm_up_box_scene(config)
+    result = run_sweep(model, index, config, nthread=2)
+    frame = label_frame(result.com, config["label"]["d_th_m"])
+    labels = contact_labels(model, index, result.dampratio, result.state[frame])
+    mg = config["decompose"]["object_mass_kg"] * 9.81
+    np.testing.assert_allclose(labels.force_world.sum(axis=0), [0.0, 0.0, mg], atol=0.01 * mg)
+    pose = object_pose(model, index, result.state[frame])
+    com_world = quat_to_matrix(pose.quaternion) @ pose.com + pose.position
+    np.testing.assert_allclose(com_world, result.com[frame], atol=1e-9)
+    size = float(np.sqrt((box[0][0] ** 2).sum(axis=1).mean()))  # l: rms distance of the box's corners
+    assert np.linalg.norm(_moment_about_com(labels, com_world)) < 0.02 * mg * size
+    if condim == 3:
+        assert not labels.torque_world.any()
+
+
+def test_viewer_scene_replays_the_label(config, tmp_path):
+    """The scene written for the viewer holds the chosen r: simulated from its reset
+    state as MuJoCo's viewer does, it moves the object exactly as the labelled run,
+    and its keyframe is the label frame's state."""
+    from forcelabel.scene import VIEWER_KEY, load_model, write_scene, write_viewer_scene
+    from forcelabel.sweep import STATE_SPEC
+
+    cfg = config
+    cfg["sweep"]["coarse"]["n"], cfg["sweep"]["fine"]["n"] = 5, 4
+    hulls, parts, posed = _hand_hulls(cfg, global_orient=np.array([math.pi, 0.0, 0.0]))
+    palm = posed.vertices[posed.part_labels == 0]
+    # off the palm's centre: it tips over the edge, so the result depends on r
+    pos = np.array([palm[:, 0].max() - 0.01, palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005])
+    model = write_scene(tmp_path / "work", hulls, parts, _box([0.05, 0.05, 0.03]), pos, IDENTITY, cfg, "s")
+    index = index_scene(model)
+    result = run_sweep(model, index, cfg, nthread=2)
+    assert result.dampratio != 1.0 and repr(result.dampratio) != f"{result.dampratio:.6g}"
+    frame = label_frame(result.com, cfg["label"]["d_th_m"])
+    write_viewer_scene(tmp_path / "work", tmp_path / "view", model, result.dampratio, result.state[frame], STATE_SPEC)
+
+    viewer = load_model(tmp_path / "view")
+    assert set(viewer.geom_solref[index.hand_geoms, 1]) == {result.dampratio}
+    data = mujoco.MjData(viewer)
+    mujoco.mj_forward(viewer, data)
+    com = [data.xipos[index.object_body].copy()]
+    for _ in range(n_steps(cfg)):
+        mujoco.mj_step(viewer, data)
+        mujoco.mj_kinematics(viewer, data)  # mj_step leaves the positions of the state before it
+        com.append(data.xipos[index.object_body].copy())
+    np.testing.assert_allclose(np.array(com), result.com, rtol=0, atol=1e-12)
+
+    key = mujoco.mj_name2id(viewer, mujoco.mjtObj.mjOBJ_KEY, VIEWER_KEY)
+    mujoco.mj_resetDataKeyframe(viewer, data, key)
+    recorded = mujoco.MjData(model)
+    mujoco.mj_setState(model, recorded, result.state[frame], STATE_SPEC)
+    np.testing.assert_array_equal(data.qpos, recorded.qpos)
+    assert data.time == pytest.approx(frame * cfg["scene"]["timestep_s"])
+
+
+def test_mirrored_labels_are_in_the_frames_given(config):
+    """A left sample is simulated as its mirror image; its labels, mirrored back, lie
+    on the object as given, and its frames stay rotations with O^T f the force."""
+    from forcelabel.decompose import mirror_hulls
+    from forcelabel.meshes import mirror_left, mirror_pose
+    from forcelabel.select import mirror_labels, mirror_object_pose, object_pose
+
+    # a sheared box, so that its mirror image differs: the object as the user gives it
+    box = trimesh.creation.box(extents=[0.05, 0.05, 0.03])
+    v = np.asarray(box.vertices).copy()
+    v[:, 0] += 0.4 * v[:, 2]  # sheared in x along z: not mirror-symmetric in x
+    given = [(v, np.asarray(box.faces))]
+    hulls, parts, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    palm = posed.vertices[posed.part_labels == 0]
+    pos = np.array([palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005])
+    # the user's left sample: the mirror image of this right-hand scene
+    user_pos, user_quat = mirror_pose(pos, IDENTITY)
+    user_object = [mirror_left(*given[0])]
+    # the pipeline simulates it mirrored back: hand hulls mirrored, object hulls mirrored
+    sim_pos, sim_quat = mirror_pose(user_pos, user_quat)
+    model = build_spec(hulls, parts, mirror_hulls(user_object), sim_pos, sim_quat, config).compile()
+    index = index_scene(model)
+    result = run_sweep(model, index, config, nthread=2)
+    frame = label_frame(result.com, config["label"]["d_th_m"])
+    labels = mirror_labels(contact_labels(model, index, result.dampratio, result.state[frame]))
+    pose = mirror_object_pose(object_pose(model, index, result.state[frame]))
+    assert len(labels) > 0
+    mesh = trimesh.Trimesh(*user_object[0])
+    margin = config["scene"]["margin_m"]
+    _, d_obj, _ = trimesh.proximity.closest_point(mesh, labels.point_object)
+    assert d_obj.max() < margin
+    placed = trimesh.Trimesh(mesh.vertices @ quat_to_matrix(pose.quaternion).T + pose.position, mesh.faces)
+    _, d_world, _ = trimesh.proximity.closest_point(placed, labels.point_world)
+    assert d_world.max() < margin
+    np.testing.assert_allclose(np.linalg.det(labels.frame), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.einsum("jki,jk->ji", labels.frame, labels.force_local), labels.force_world, atol=1e-12)
+    # the normal still points from the hand into the object: up, into the box on the palm
+    assert (labels.frame[:, 0, 2] > 0).all()
+    assert labels.force_world[:, 2].sum() == pytest.approx(9.81, rel=0.02)

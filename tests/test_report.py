@@ -26,9 +26,10 @@ from forcelabel.hand.parts import PART_NAMES
 from forcelabel.io import Failure
 from forcelabel.report import FIGURES, ReportError, run_report
 from forcelabel.report.data import bin_edges_cm, histogram_counts, pick_spread
-from forcelabel.report.gallery import pose_from_contacts, wrap_path
+from forcelabel.report.gallery import wrap_path
 from forcelabel.scene import write_scene
 from forcelabel.shard import SampleRecord, tables, write_table
+from helpers import label_arrays
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 OBJECT_POS = {"s_stable_a": np.array([0.0, 0.0, 0.10]), "s_fall_a": np.array([0.02, -0.01, 0.12])}
@@ -51,7 +52,7 @@ def _label(displacement_m: float, points: np.ndarray, forces_n: np.ndarray, part
     coarse_d = np.array([3.6, 2.0, np.inf, 0.5, displacement_m * 1.5])
     fine = np.linspace(coarse[3], coarse[4] * 1.2, 4)
     fine_d = np.array([0.4, displacement_m, displacement_m * 1.1, np.inf])
-    return {
+    return label_arrays(**{
         "dampratio": np.array(fine[1]),
         "displacement": np.array([0.0, 0.0, -displacement_m]),
         "displacement_norm": np.array(displacement_m),
@@ -70,7 +71,8 @@ def _label(displacement_m: float, points: np.ndarray, forces_n: np.ndarray, part
         "force_world": forces_n.reshape(n, 3),
         "part": np.asarray(parts, dtype=np.int64),
         "dist": np.full(n, -1e-4),
-    }
+        "object_position": np.asarray(position, dtype=np.float64),
+    })
 
 
 def _contacts(position: np.ndarray, parts: list[int], magnitudes: list[float]):
@@ -309,22 +311,6 @@ def test_histogram_bins_count_the_tail_in_the_last_bin():
     counts = histogram_counts(np.array([0.0, 9.999, 10.0, 361.0, 399.0, 450.0]), edges)
     assert counts.sum() == 6
     assert counts[0] == 2 and counts[1] == 1 and counts[36] == 1 and counts[39] == 2
-
-
-def test_pose_from_contacts_recovers_a_rigid_motion():
-    rng = np.random.default_rng(3)
-    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    rot = q * np.sign(np.linalg.det(q))
-    t = np.array([0.1, -0.2, 0.3])
-    body = rng.normal(scale=0.03, size=(6, 3))
-    got = pose_from_contacts(body, body @ rot.T + t)
-    assert got is not None
-    np.testing.assert_allclose(got[0], rot, atol=1e-12)
-    np.testing.assert_allclose(got[1], t, atol=1e-12)
-    # two points, or collinear ones, do not fix a rotation
-    assert pose_from_contacts(body[:2], body[:2] + t) is None
-    line = np.outer(np.arange(4.0), [0.01, 0.0, 0.0])
-    assert pose_from_contacts(line, line + t) is None
 
 
 def test_helpers():

@@ -7,13 +7,14 @@ import pyarrow.parquet as pq
 from forcelabel.io import Failure
 from forcelabel.shard import CONTACTS_SCHEMA, SampleRecord, tables, write_table
 from forcelabel.summary import run_summary
+from helpers import label_arrays
 
 
 def _label(n_contacts, displacement, config):
     rng = np.random.default_rng(n_contacts)
     frame = np.stack([np.eye(3)] * n_contacts)
     force = np.abs(rng.normal(size=(n_contacts, 3)))
-    return {
+    return label_arrays(**{
         "dampratio": np.array(1.5),
         "displacement": np.array([0.0, 0.0, -displacement]),
         "displacement_norm": np.array(displacement),
@@ -32,7 +33,7 @@ def _label(n_contacts, displacement, config):
         "force_world": force,
         "part": np.arange(n_contacts) % 16,
         "dist": -np.full(n_contacts, 1e-3),
-    }
+    })
 
 
 def _shard(config):

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from forcelabel.data import PointsDataset, scan, split_objects
-from forcelabel.points import force_bin_edges, force_class, to_table, write_points_table
+from forcelabel.points import to_table, write_points_table
 
 torch.set_num_threads(1)
 
@@ -41,19 +41,17 @@ def _row(k, object_id, config, rng):
     contact = np.clip((side * dirs[:, 0] - 0.6) / 0.3, 0, 1)
     part = np.where(dirs[:, 2] > 0, 15, 3) * (contact > 0.5)
     force = np.where(contact > 0.5, 0.05 + 0.3 * np.abs(dirs[:, 2]), 0.0)
-    p = config["points"]
-    edges = force_bin_edges(0.002, 5.0, p["force_classes"])
     angle = 0.3 * k
     rot = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1.0]])
     return {
         "sample_id": f"{object_id}_{k:03d}", "object_id": object_id, "object_key": object_id, "side": "right",
-        "mirrored": False, "weight": 1.0 if k % 3 else 0.1, "stable": bool(k % 3), "n_labels": 3, "n_fallback": 0,
-        "total_normal_force": float(force.sum()), "pose_source": "contacts",
+        "mirrored": False, "weight": 1.0 if k % 3 else 0.1, "stable": bool(k % 3), "n_labels": 3,
+        "n_empty_sets": 0, "total_normal_force": float(force.sum()),
         "rotation": rot.reshape(9).tolist(), "translation": [0.0, 0.0, 0.1], "com": [0.0, 0.0, radius],
         "gravity_object": (rot.T @ np.array([0, 0, -9.81])).tolist(),
         "points": (radius * dirs + [0, 0, radius]).astype(np.float32), "normals": dirs.astype(np.float32),
         "hand_distance": (1 - contact).astype(np.float32) * 0.01, "contact": contact.astype(np.float32),
-        "part": part.astype(np.int8), "force": force, "force_class": force_class(force, edges).astype(np.int8),
+        "part": part.astype(np.int8), "force": force,
         "affinity": np.where(contact > 0.5, 0, -1).astype(np.int16),
     }
 
@@ -156,6 +154,18 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(dataset, tmp_path
 
     used = json.loads((tmp_path / "full" / "config.json").read_text())
     assert used["train"]["epochs"] == 3 and used["split"]["test_objects"] == ["mug"]
+    # the force classes: fitted to the training split's forces, stored with the model
+    from forcelabel.data import force_values
+    from forcelabel.points import fit_force_edges
+
+    train_entries = [e for e in scan(folder) if e.object_id != "mug"]
+    fitted = fit_force_edges(force_values(train_entries), cfg["train"]["force_classes"], 3.0)
+    np.testing.assert_array_equal(used["force_bin_edges"], fitted)
+    ckpt = torch.load(tmp_path / "full" / MODEL_FILE, weights_only=False)
+    np.testing.assert_array_equal(ckpt["force_bin_edges"], fitted)
+    assert len(ckpt["class_values"]) == cfg["train"]["force_classes"]
+    mug = [e for e in scan(folder) if e.object_id == "mug"]
+    assert not np.array_equal(fit_force_edges(force_values(mug), 16), fitted)  # the held-out forces are not used
     assert all(not s.startswith("mug") for s in used["split"]["train_samples"])
     records = json.loads((tmp_path / "full" / "metrics.json").read_text())
     assert [r["epoch"] for r in records] == [1, 2, 3]

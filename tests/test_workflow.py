@@ -50,19 +50,20 @@ BROKEN_SHARD = f"{SAMPLE_IDS.index(BROKEN) // PER_SHARD:05d}"
 RUN_TIMEOUT_S = 600
 
 SAMPLES_COLUMNS = {  # name: unit, the documented samples table
-    "sample_id": "", "object_id": "", "side": "", "status": "", "failed_stage": "",
-    "failed_reason": "", "dampratio": "", "displacement": "m", "displacement_norm": "m",
-    "label_frame": "", "label_time": "s", "stable": "", "weight": "", "n_contacts": "",
+    "sample_id": "", "object_id": "", "side": "", "mirrored": "", "status": "", "failed_stage": "",
+    "failed_reason": "", "dampratio": "", "dampratio_at_edge": "", "displacement": "m",
+    "displacement_norm": "m", "label_frame": "", "label_time": "s", "object_position": "m",
+    "object_quaternion": "", "com_object": "m", "stable": "", "weight": "", "n_contacts": "",
     "coarse_dampratios": "", "coarse_displacements": "m", "fine_dampratios": "",
     "fine_displacements": "m",
 }
 CONTACTS_COLUMNS = {  # name: unit, the documented contacts table
-    "sample_id": "", "object_id": "", "contact_index": "", "part_id": "", "part_name": "",
-    "point_world": "m", "point_object": "m", "o_local": "", "f_local": "N",
-    "normal_force": "N", "force_world": "N", "distance": "m",
+    "sample_id": "", "object_id": "", "side": "", "mirrored": "", "contact_index": "", "part_id": "",
+    "part_name": "", "point_world": "m", "point_object": "m", "o_local": "", "f_local": "N",
+    "normal_force": "N", "force_world": "N", "torque_local": "N m", "torque_world": "N m", "distance": "m",
 }
-LABEL_COLUMNS = ("dampratio", "displacement", "displacement_norm", "label_frame", "label_time",
-                 "stable", "weight")
+LABEL_COLUMNS = ("dampratio", "dampratio_at_edge", "displacement", "displacement_norm", "label_frame",
+                 "label_time", "object_position", "object_quaternion", "com_object", "stable", "weight")
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -323,7 +324,7 @@ def test_run_labels_every_sample_with_units(reference):
     assert summary in reference.output  # onsuccess prints it
 
     # temp() intermediates are gone (shard.keep_intermediate is false), scenes kept
-    for folder in ("hand_hulls", "sweep"):
+    for folder in ("hand_hulls", "sweep", "scenes"):
         assert not any(p.is_file() for p in (results / "work" / folder).rglob("*")), folder
     for sample_id in SAMPLE_IDS:
         assert (results / "scenes" / sample_id / "scene.xml").is_file()
@@ -529,7 +530,7 @@ def test_kill_9_halfway_then_rerun_gives_the_reference_bytes(reference, tmp_path
     assert table_bytes(project.results) == table_bytes(reference.results)
     assert stray_files(project.results) == []
     assert list((project.workdir / ".snakemake" / "incomplete").iterdir()) == []
-    for folder in ("hand_hulls", "sweep"):
+    for folder in ("hand_hulls", "sweep", "scenes"):
         assert not any(p.is_file() for p in (project.results / "work" / folder).rglob("*")), folder
 
 

@@ -130,7 +130,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_select(args: argparse.Namespace) -> int:
     from forcelabel.select import run_select
 
-    run_select(args.scene, args.sweep, args.out, _stage_config(args))
+    sample = _sample(args)
+    run_select(args.scene, args.sweep, args.out, args.viewer_scene, _stage_config(args),
+               mirrored=sample.side == "left")
     return 0
 
 
@@ -303,9 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("select", help="stage 4: the label frame and contact labels")
-    p.add_argument("--scene", required=True, help="scene folder")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--sample", required=True)
+    p.add_argument("--scene", required=True, help="the sweep's scene folder")
     p.add_argument("--sweep", required=True)
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="label file (.npz)")
+    p.add_argument("--viewer-scene", required=True, help="the scene folder to open in MuJoCo's viewer (written)")
     _add_stage_config(p)
     p.set_defaults(func=_cmd_select)
 

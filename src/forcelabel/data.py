@@ -16,10 +16,12 @@ forces. ``gravity`` (m/s^2, model frame) comes with every item, and the model ta
 its direction as an input, so a dataset with other rotations stays consistent.
 
 Split: :func:`split_objects` holds out whole objects (by ``object_id``), so test
-objects are never seen in training. ``train.frame_stride`` (METHOD.md 8, "every 10th
-frame" of a sequence dataset) does not apply: a manifest row is one frame and the
-manifest has no frame index, so every labelled sample is used; subsample a
-sequence's frames when writing its manifest. Likewise every sample is single-hand.
+objects are never seen in training. Every labelled sample is used: a manifest row is
+one single-hand frame, and "every 10th frame" of a sequence dataset (METHOD.md 8) is
+applied when its manifest is written (the dataset importers' frame stride).
+
+Force classes: an item's class of F_i is counted against the bin edges the dataset
+is given (the model's: fitted to the training split's forces, :func:`force_values`).
 """
 
 from __future__ import annotations
@@ -36,11 +38,13 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
+from forcelabel.points import force_class
+
 ROTATION_NONE = "none"
 ROTATION_VERTICAL = "vertical"
 
 _ITEM_COLUMNS = [
-    "points", "normals", "contact", "part", "force", "force_class",
+    "points", "normals", "contact", "part", "force",
     "rotation", "com", "gravity_object", "weight",
 ]
 
@@ -113,6 +117,20 @@ def split_objects(
     return train, test
 
 
+def force_values(entries: Sequence[Entry]) -> np.ndarray:
+    """Every point force F_i (N) of the samples of ``entries``, concatenated: what the
+    force classes are fitted to. Reads the ``force`` column alone."""
+    by_path: dict[str, set[int]] = {}
+    for e in entries:
+        by_path.setdefault(e.path, set()).add(e.row_group)
+    out = []
+    for path in sorted(by_path):
+        pf = pq.ParquetFile(path)
+        for rg in sorted(by_path[path]):
+            out.append(_flat(pf.read_row_group(rg, columns=["force"])["force"], np.float64))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
     """The item order of an epoch: a permutation from (seed, epoch) alone."""
     return np.random.default_rng([seed, epoch, 0x0DE]).permutation(n)
@@ -137,9 +155,10 @@ class PointsDataset(torch.utils.data.Dataset):
     """The samples of the points shards, one item per sample, in the model frame.
 
     ``entries``: from :func:`scan` (filter them first, e.g. by object); ``rotation``:
-    "vertical" (augment) or "none"; call :meth:`set_epoch` before each epoch.
-    Items are dicts of tensors: xyz (N, 3) m, normals (N, 3), gravity (3,) m/s^2,
-    contact (N,), part (N,), force (N,) N, force_class (N,), weight (), index ().
+    "vertical" (augment) or "none"; ``edges``: the force classes' bin edges (N);
+    call :meth:`set_epoch` before each epoch. Items are dicts of tensors: xyz (N, 3)
+    m, normals (N, 3), gravity (3,) m/s^2, contact (N,), part (N,), force (N,) N,
+    force_class (N,) (with ``edges``), weight (), index ().
     """
 
     def __init__(
@@ -149,6 +168,7 @@ class PointsDataset(torch.utils.data.Dataset):
         rotation_deg: float = 180.0,
         seed: int = 0,
         open_files: int = 8,
+        edges: np.ndarray | None = None,
     ):
         if rotation not in (ROTATION_NONE, ROTATION_VERTICAL):
             raise ValueError(f"rotation: {rotation!r} is not 'vertical' or 'none'")
@@ -157,6 +177,7 @@ class PointsDataset(torch.utils.data.Dataset):
         self.rotation_deg = float(rotation_deg)
         self.seed = int(seed)
         self.epoch = 0
+        self.edges = None if edges is None else np.asarray(edges, dtype=np.float64)
         self._files: OrderedDict[str, pq.ParquetFile] = OrderedDict()
         self._open_files = open_files
 
@@ -183,7 +204,6 @@ class PointsDataset(torch.utils.data.Dataset):
             "contact": _flat(t["contact"], np.float32),
             "part": _flat(t["part"], np.int64),
             "force": _flat(t["force"], np.float64),
-            "force_class": _flat(t["force_class"], np.int64),
             "rotation": _flat(t["rotation"], np.float64).reshape(3, 3),
             "com": _flat(t["com"], np.float64),
             "gravity_object": _flat(t["gravity_object"], np.float64),
@@ -203,17 +223,19 @@ class PointsDataset(torch.utils.data.Dataset):
         rot = vertical_rotation(gravity_world, self.angle(k)) @ s["rotation"]
         xyz = (s["points"] - s["com"]) @ rot.T
         normals = s["normals"] @ rot.T
-        return {
+        item = {
             "xyz": torch.from_numpy(xyz.astype(np.float32)),
             "normals": torch.from_numpy(normals.astype(np.float32)),
             "gravity": torch.from_numpy((rot @ s["gravity_object"]).astype(np.float32)),
             "contact": torch.from_numpy(s["contact"]),
             "part": torch.from_numpy(s["part"]),
             "force": torch.from_numpy(s["force"].astype(np.float32)),
-            "force_class": torch.from_numpy(s["force_class"]),
             "weight": torch.tensor(s["weight"]),
             "index": torch.tensor(k),
         }
+        if self.edges is not None:
+            item["force_class"] = torch.from_numpy(force_class(s["force"], self.edges))
+        return item
 
 
 def batches(n: int, batch_size: int, seed: int, epoch: int, shuffle: bool = True) -> list[np.ndarray]:

@@ -118,7 +118,7 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     entries = scan(shard_paths(points))
     train_ds = PointsDataset([e for e in entries if e.object_id in split["train_objects"]])
     test_entries = [e for e in entries if e.object_id in split["test_objects"]]
-    test_ds = PointsDataset(test_entries)
+    test_ds = PointsDataset(test_entries, edges=np.asarray(meta["force_bin_edges"]))
     average = average_predictor(train_ds, c_th)
     avg, avg_w, avg_part = average.point_forces, average.weighted_point_forces, average.part_totals
 

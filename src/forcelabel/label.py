@@ -55,6 +55,7 @@ def sample_paths(results: str | Path, sample_id: str, object_key: str) -> dict[s
     return {
         "object_hulls": results / "work" / "object_hulls" / f"{object_key}.npz",
         "hand_hulls": results / "work" / "hand_hulls" / f"{sample_id}.npz",
+        "work_scene": results / "work" / "scenes" / sample_id,
         "scene": results / "scenes" / sample_id,
         "sweep": results / "work" / "sweep" / f"{sample_id}.npz",
         "labels": results / "work" / "labels" / f"{sample_id}.npz",
@@ -97,8 +98,8 @@ def label_samples(
     """Run every per-sample stage for ``sample_ids``; return their label files.
 
     ``prepared`` is the prepared manifest; the object hulls (rule decompose_object)
-    must exist. Hand hulls and sweeps are removed after use unless
-    ``keep_intermediate``; scenes unless ``keep_scenes``.
+    must exist. Hand hulls, the sweep's scenes and sweeps are removed after use unless
+    ``keep_intermediate``; the scenes users open unless ``keep_scenes``.
     """
     import shutil
 
@@ -113,17 +114,19 @@ def label_samples(
         sample = prepared.sample(sample_id)
         paths = sample_paths(results, sample_id, prepared.key(sample_id))
         out.append(paths["labels"])
-        if is_labelled(paths["labels"], settings):
+        if is_labelled(paths["labels"], settings) and (paths["scene"].is_dir() or not keep_scenes):
             log.info("%s: labelled already", sample_id)
             continue
         run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], config)
         # the scene is compiled once, and its model handed on
-        model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["scene"], config)
-        run_simulate(paths["scene"], paths["sweep"], config, nthread=nthread, model=model)
-        run_select(paths["scene"], paths["sweep"], paths["labels"], config, model=model)
+        model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], config)
+        run_simulate(paths["work_scene"], paths["sweep"], config, nthread=nthread, model=model)
+        run_select(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], config,
+                   mirrored=sample.side == "left", model=model)
         if not keep_intermediate:
             paths["hand_hulls"].unlink(missing_ok=True)
             paths["sweep"].unlink(missing_ok=True)
+            shutil.rmtree(paths["work_scene"], ignore_errors=True)
         if not keep_scenes:
             shutil.rmtree(paths["scene"], ignore_errors=True)
         del model

@@ -159,8 +159,8 @@ def label_problems(labels: np.ndarray, n_vertices: int, n_parts: int) -> list[st
     return problems
 
 
-# x -> -x: the reflection across the yz plane.
-_REFLECT = np.array([-1.0, 1.0, 1.0])
+#: x -> -x, the reflection M = diag(-1, 1, 1) across the yz plane (a row-vector factor).
+REFLECT = np.array([-1.0, 1.0, 1.0])
 
 
 def mirror_left(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -171,7 +171,7 @@ def mirror_left(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np
     placed at :func:`mirror_pose` of its pose: together that equals x -> -x on the
     object's world-frame vertices. Vertex order is kept, so labels stay aligned.
     """
-    vertices = np.asarray(vertices, dtype=np.float64) * _REFLECT
+    vertices = np.asarray(vertices, dtype=np.float64) * REFLECT
     faces = np.asarray(faces, dtype=np.int64)[:, [0, 2, 1]]
     return vertices, faces
 
@@ -184,7 +184,7 @@ def mirror_pose(position: np.ndarray, quaternion: np.ndarray) -> tuple[np.ndarra
     with M = diag(-1, 1, 1), and M R M is the rotation of quaternion (w, x, -y, -z)
     (w-first, MuJoCo's order).
     """
-    position = np.asarray(position, dtype=np.float64) * _REFLECT
+    position = np.asarray(position, dtype=np.float64) * REFLECT
     w, x, y, z = np.asarray(quaternion, dtype=np.float64)
     return position, np.array([w, x, -y, -z])
 
@@ -207,3 +207,15 @@ def transform(vertices: np.ndarray, position: np.ndarray, quaternion: np.ndarray
     return np.asarray(vertices, dtype=np.float64) @ quat_to_matrix(quaternion).T + np.asarray(
         position, dtype=np.float64
     )
+
+
+def centre_of_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The centre of mass (3,) m of a closed mesh of uniform density; of its surface
+    otherwise. (A labelled sample's is its hulls', as simulated: the samples table's
+    ``com_object``; this is for a mesh with no hulls, such as a new object.)"""
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    if mesh.is_volume:
+        return np.asarray(mesh.center_mass, dtype=np.float64)
+    return np.asarray(mesh.triangles_center.T @ mesh.area_faces / mesh.area, dtype=np.float64)

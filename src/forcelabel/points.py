@@ -3,39 +3,41 @@
 For every labelled sample, n points p_i with outward normals n_i are sampled on the
 object's surface (its own frame) and given
 
+- the hand's nearest surface point q_i by the *normal-fixed distance* of the
+  appendix, d = |p - q| + w (1 + n_p . n_q) with the hand's outward normal n_q
+  (reversed, so that a hand surface facing the object's surface costs nothing),
+  w = points.normal_weight (:func:`nearest_hand_points`). Plain Euclidean nearness
+  leaks through thin walls: a fingertip on one face of a 3 mm wall would be the
+  nearest hand point of the far face too;
 - the contact value C_i, ContactGen's contact map (Liu et al. 2023, which takes
-  ContactOpt's capsule function): a capsule along n_i from p_i + top n_i to
-  p_i + bottom n_i (0.5 mm outside to 1.5 mm inside), of radius r = 3 mm; with q_i the
-  hand's nearest surface point, C_i = clip(1 / (dist(q_i, axis) / r + 1e-4), 0, 1):
-  1 where the hand is within r of the axis, falling as r / distance beyond
-  (C = 0.5 at 6.5 mm in front of the surface, 0.1 at 3 cm);
-- the part h_i of the hand's nearest surface point q_i (the label of the nearest
-  vertex of q_i's triangle);
+  ContactOpt's capsule function) of q_i: a capsule along n_i from p_i + top n_i to
+  p_i + bottom n_i (0.5 mm outside to 1.5 mm inside), of radius r = 3 mm;
+  C_i = clip(1 / (dist(q_i, axis) / r + 1e-4), 0, 1): 1 where the hand is within r
+  of the axis, falling as r / distance beyond (C = 0.5 at 6.5 mm in front of the
+  surface, 0.1 at 3 cm);
+- the part h_i of q_i (the label of the nearest vertex of q_i's triangle);
 - the force F_i: with the normal-fixed distance
-  d({p1,n1},{p2,n2}) = |p1 - p2| + w (1 - n1.n2), w = points.normal_weight, each
-  point with C_i > C_th joins the affinity set A_j of its nearest label j (contact
-  point c_j with the object's outward normal there, -O_local[0]); F_i = N_j / |A_j|,
-  and 0 outside every set. A label whose set is empty (another label is nearer to
-  every point around it, or no point near it has C_i > C_th) gives its N_j to the
-  point nearest to it: so sum_i F_i = sum_j N_j always (``n_fallback`` counts them);
-- the force class: points.force_classes - 1 geometric bin edges from
-  points.force_min_n to points.force_max_n (:func:`force_bin_edges`); class 0 is
-  F_i below the first edge (no force), class k >= 1 is edges[k-1] <= F_i < edges[k],
-  the last class F_i >= force_max_n. The edges are in each shard's metadata.
+  d({p1,n1},{p2,n2}) = |p1 - p2| + w (1 - n1.n2), each point with C_i > C_th joins
+  the affinity set A_j of its nearest label j (contact point c_j with the object's
+  outward normal there, -O_local[0]); F_i = N_j / |A_j|, and 0 outside every set.
+  A label whose set is empty (labels closer together than the point spacing, where
+  a neighbour is nearer to every point) has its N_j spread over its contact patch:
+  the contact points within points.patch_radius_m of it on its side of the surface,
+  weighted by 1 - distance / radius (:func:`affinity_sets`). Every label's shares sum to
+  its N_j, so sum_i F_i = sum_j N_j always (``n_empty_sets`` counts the spread ones).
 
-Frames. Everything is in the object's own frame, the frame of the contacts table's
-``point_object``. Left-hand samples are labelled mirrored (METHOD.md 1: hand and
-object x -> -x, see :mod:`forcelabel.meshes`), so their points are sampled on the
-*mirrored* object mesh (x -> -x in its own frame) and their maps belong to that
-mirror image (``mirrored`` is true); x -> -x of ``points`` and ``normals`` puts them
-on the original object. The hand is brought into the object frame with the object's
-pose *at the label frame*, recovered exactly from the labels themselves (the rigid
-map point_object -> point_world, by Kabsch, when a sample has three or more
-non-collinear contacts), so that contact map, part map and forces describe the one
-state the forces were measured in; a sample with fewer contacts uses its manifest
-pose (``pose_source``). ``rotation`` and ``translation`` place the object in the
-world at that pose (world = R p + t), ``com`` is the object's centre of mass (the
-mesh's, uniform density), ``gravity_object`` the gravity vector in the object frame.
+Force classes are not made here: they are fitted to the training split's forces
+when the model is trained (:mod:`forcelabel.train`, :func:`fit_force_edges`).
+
+Frames. The labels, the object's pose at the label frame and its centre of mass
+come from the samples and contacts tables, in the frames of the manifest. The maps
+are computed there, with the hand and the object as given. The model learns right
+hands (METHOD.md 1): a left sample's row is then mirrored, x -> -x in the object's
+own frame (``mirrored`` is true: its points lie on the object's mirror image, as
+the left hand's grasp is the mirror image of a right hand's). ``rotation`` and
+``translation`` place the (mirrored) object in the (mirrored) world at the label
+frame (world = R p + t), ``com`` is its centre of mass (the hulls', as simulated),
+``gravity_object`` the gravity vector in its frame.
 
 The stage reads the manifest's meshes, the shard's samples and contacts tables, and
 writes a table with a row per labelled sample (failed samples get no maps), one
@@ -55,24 +57,36 @@ import pyarrow.parquet as pq
 
 from forcelabel import __version__
 from forcelabel.config import section_settings as settings
+from forcelabel.meshes import REFLECT
 
-POSE_CONTACTS = "contacts"
-POSE_MANIFEST = "manifest"
-
-#: A second singular value of the centred contact points under this (m) makes them
-#: collinear for the pose fit; a fit residual over this (m) rejects the fit.
-_COLLINEAR_M = 1e-4
-_FIT_RESIDUAL_M = 1e-6
+#: Object points whose nearest hand point is resolved by brute force at a time.
+_CHUNK = 256
 
 
-# ---------------------------------------------------------------------------- core
+# ---------------------------------------------------------------------------- force classes
 
 
 def force_bin_edges(force_min: float, force_max: float, n_classes: int) -> np.ndarray:
     """The ``n_classes - 1`` geometric bin edges (N) from ``force_min`` to ``force_max``."""
     if not 0 < force_min < force_max:
-        raise ValueError(f"force bins need 0 < force_min_n < force_max_n, got {force_min}, {force_max}")
+        raise ValueError(f"force bins need 0 < force_min < force_max, got {force_min}, {force_max}")
     return np.geomspace(force_min, force_max, n_classes - 1)
+
+
+def fit_force_edges(forces: np.ndarray, n_classes: int, sigmas: float = 3.0) -> np.ndarray:
+    """Bin edges (N) fitted to forces (METHOD.md 7): log F ~ N(mu, sigma) over the
+    forces above 0; ``n_classes - 1`` geometric edges from exp(mu - sigmas sigma) to
+    exp(mu + sigmas sigma), i.e. ``n_classes - 2`` intervals, class 0 below them (no
+    force) and one class above."""
+    f = np.asarray(forces, dtype=np.float64).ravel()
+    f = f[np.isfinite(f) & (f > 0)]
+    if f.size < 2:
+        raise ValueError("fitting force classes needs at least two forces above 0")
+    log_f = np.log(f)
+    mu, sigma = float(log_f.mean()), float(log_f.std())
+    if sigma <= 0:
+        raise ValueError("fitting force classes: every force is the same")
+    return np.exp(np.linspace(mu - sigmas * sigma, mu + sigmas * sigma, n_classes - 1))
 
 
 def force_class(force: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -87,6 +101,9 @@ def class_values(edges: np.ndarray) -> np.ndarray:
     ratio = edges[1] / edges[0] if len(edges) > 1 else 2.0
     centres = np.sqrt(edges[:-1] * edges[1:])
     return np.concatenate([[0.0], centres, [edges[-1] * np.sqrt(ratio)]])
+
+
+# ---------------------------------------------------------------------------- maps
 
 
 def normal_fixed_distance(p1: np.ndarray, n1: np.ndarray, p2: np.ndarray, n2: np.ndarray, w: float) -> np.ndarray:
@@ -111,46 +128,93 @@ def capsule_contact(points, normals, hand_points, top: float, bottom: float, rad
     return np.clip(1.0 / (dist / radius + 1e-4), 0.0, 1.0)
 
 
+def hand_face_normals(mesh) -> np.ndarray:
+    """Outward unit normals (F, 3) of a hand mesh's faces (reversed for a mesh wound
+    inward, whose signed volume is negative; an open MANO hand's sign still holds)."""
+    normals = np.asarray(mesh.face_normals, dtype=np.float64)
+    return -normals if mesh.volume < 0 else normals
+
+
 def nearest_hand_points(
     query: np.ndarray,
+    query_normals: np.ndarray,
     vertices: np.ndarray,
     faces: np.ndarray,
     labels: np.ndarray,
+    w: float,
     n_samples: int = 50000,
     exact_within: float = 0.01,
     seed: int = 0,
+    k: int = 16,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The hand's nearest surface point to each query point, its distance and part.
+    """Each query point's nearest hand surface point by the normal-fixed distance.
 
-    A k-d tree over ``n_samples`` area-uniform surface samples (plus the vertices)
-    finds it for every point; where that is nearer than ``exact_within`` (m) it is
-    replaced by the exact nearest point of the mesh. The part is the label of the
-    nearest vertex of the point's triangle.
+    For an object point p (outward normal n_p) and a hand point q (outward normal
+    n_q), d = |p - q| + w (1 + n_p . n_q): the hand's normal reversed, as the hand
+    surface that touches p faces it. Among ``n_samples`` area-uniform surface samples
+    (plus the vertices, each with a face's normal) the minimiser is exact: the ``k``
+    Euclidean-nearest candidates give a bound D, and a point whose k-th candidate is
+    nearer than D is searched over every sample. Where D is under ``exact_within``
+    (m) the minimiser is then found on the mesh itself: on a triangle the normal is
+    constant, so its best point is its Euclidean closest point (every triangle within
+    D is tried). The part is the label of the nearest vertex of the point's triangle.
+
+    Returns the points (n, 3) m, their Euclidean distances (n,) m and parts (n,).
     """
     import trimesh
     from scipy.spatial import cKDTree
+    from scipy.spatial.distance import cdist
 
-    query = np.asarray(query, dtype=np.float64)
+    query = np.asarray(query, dtype=np.float64).reshape(-1, 3)
+    qn = np.asarray(query_normals, dtype=np.float64).reshape(-1, 3)
     mesh = trimesh.Trimesh(vertices, faces, process=False)
+    face_normals = hand_face_normals(mesh)
     samples, sample_faces = trimesh.sample.sample_surface(mesh, n_samples, seed=seed)
     vertex_face = np.full(len(vertices), -1, dtype=np.int64)
-    vertex_face[faces[:, 0]] = np.arange(len(faces))
-    vertex_face[faces[:, 1]] = np.arange(len(faces))
-    vertex_face[faces[:, 2]] = np.arange(len(faces))
+    for corner in range(3):
+        vertex_face[faces[:, corner]] = np.arange(len(faces))
     used = vertex_face >= 0
     cloud = np.concatenate([samples, vertices[used]])
     cloud_face = np.concatenate([sample_faces, vertex_face[used]])
-    dist, idx = cKDTree(cloud).query(query)
-    closest = cloud[idx]
-    tri = cloud_face[idx]
-    near = dist < exact_within
-    if near.any():
-        c_near, d_near, t_near = trimesh.proximity.closest_point(mesh, query[near])
-        closest[near], dist[near], tri[near] = c_near, d_near, t_near
+    cloud_normal = face_normals[cloud_face]
+
+    k = min(k, len(cloud))
+    dist, idx = cKDTree(cloud).query(query, k=k)
+    dist, idx = dist.reshape(len(query), k), idx.reshape(len(query), k)
+    cost = dist + w * (1.0 + np.einsum("nd,nkd->nk", qn, cloud_normal[idx]))
+    pick = np.argmin(cost, axis=1)
+    rows = np.arange(len(query))
+    best, bound = idx[rows, pick], cost[rows, pick]
+    unresolved = np.flatnonzero(bound > dist[:, -1])
+    for start in range(0, len(unresolved), _CHUNK):
+        sel = unresolved[start : start + _CHUNK]
+        c = cdist(query[sel], cloud) + w * (1.0 + qn[sel] @ cloud_normal.T)
+        j = np.argmin(c, axis=1)
+        best[sel], bound[sel] = j, c[np.arange(len(sel)), j]
+    closest = cloud[best].copy()
+    tri = cloud_face[best].copy()
+
+    near = np.flatnonzero(bound < exact_within)
+    if near.size:
+        tree = mesh.triangles_tree
+        pairs_point, pairs_face = [], []
+        for i in near:
+            lo, hi = query[i] - bound[i], query[i] + bound[i]
+            cand = np.fromiter(tree.intersection(np.concatenate([lo, hi])), dtype=np.int64)
+            pairs_point.append(np.full(cand.size, i))
+            pairs_face.append(np.sort(cand))
+        pp, pf = np.concatenate(pairs_point), np.concatenate(pairs_face)
+        on_tri = trimesh.triangles.closest_point(mesh.triangles[pf], query[pp])
+        c = np.linalg.norm(on_tri - query[pp], axis=1) + w * (1.0 + np.einsum("nd,nd->n", qn[pp], face_normals[pf]))
+        order = np.lexsort((pf, c, pp))  # per point: least cost, then lowest face index
+        first = order[np.r_[True, pp[order][1:] != pp[order][:-1]]]
+        better = c[first] < bound[pp[first]]
+        keep = first[better]
+        closest[pp[keep]], tri[pp[keep]] = on_tri[keep], pf[keep]
     corners = vertices[faces[tri]]  # (n, 3, 3)
     nearest_corner = np.argmin(np.linalg.norm(corners - closest[:, None, :], axis=-1), axis=1)
     part = labels[faces[tri, nearest_corner]]
-    return closest, dist, part.astype(np.int64)
+    return closest, np.linalg.norm(closest - query, axis=1), part.astype(np.int64)
 
 
 def affinity_sets(
@@ -161,34 +225,51 @@ def affinity_sets(
     label_normals: np.ndarray,
     w: float,
     contact_threshold: float,
-) -> tuple[np.ndarray, list[np.ndarray], int]:
-    """The affinity sets A_j of eq. (1), with the fallback of an empty set.
+    patch_radius: float,
+) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]], int]:
+    """The affinity sets A_j of eq. (1), and how each label's force is shared.
 
-    Returns the label of each point's set (-1: in none), the index array of each A_j
-    (a label whose set would be empty gets the one point nearest to it, which keeps
-    its own set too), and the number of such labels.
+    Returns the label of each point's set (-1: in none); per label, the points that
+    carry its force and the fraction of N_j each carries (summing to 1): its set
+    A_j in equal shares, or, for a label whose set is empty, its contact patch, the
+    points with C_i > C_th within ``patch_radius`` (m) of it on its side of the
+    surface (normals less than 90 degrees apart, so not through a wall), weighted by
+    1 - distance / patch_radius (failing those, such points of any C_i; failing
+    those, its nearest point by the normal-fixed distance); and the number of
+    empty sets.
     """
+    points, normals = np.asarray(points, dtype=np.float64), np.asarray(normals, dtype=np.float64)
     n, n_labels = len(points), len(label_points)
     if n_labels == 0:
         return np.full(n, -1, dtype=np.int64), [], 0
     d = normal_fixed_distance(points, normals, label_points, label_normals, w)
     nearest = np.argmin(d, axis=1)
-    assign = np.where(np.asarray(contact) > contact_threshold, nearest, -1)
-    sets, n_fallback = [], 0
+    in_contact = np.asarray(contact) > contact_threshold
+    assign = np.where(in_contact, nearest, -1)
+    shares, n_empty = [], 0
     for j in range(n_labels):
         members = np.flatnonzero(assign == j)
-        if len(members) == 0:
-            members = np.array([int(np.argmin(d[:, j]))])
-            n_fallback += 1
-        sets.append(members)
-    return assign, sets, n_fallback
+        if members.size:
+            shares.append((members, np.full(members.size, 1.0 / members.size)))
+            continue
+        n_empty += 1
+        dist = np.linalg.norm(points - label_points[j], axis=1)
+        near = (dist < patch_radius) & (normals @ np.asarray(label_normals[j], dtype=np.float64) > 0)
+        patch = np.flatnonzero(near & in_contact)
+        if patch.size == 0:
+            patch = np.flatnonzero(near)
+        if patch.size == 0:
+            patch, dist = np.array([int(np.argmin(d[:, j]))]), np.zeros(n)
+        kernel = np.maximum(1.0 - dist[patch] / patch_radius, 1e-12)
+        shares.append((patch, kernel / kernel.sum()))
+    return assign, shares, n_empty
 
 
-def force_map(sets: list[np.ndarray], normal_force: np.ndarray, n: int) -> np.ndarray:
-    """F_i = sum over the sets A_j holding i of N_j / |A_j|: each label's force shared."""
+def force_map(shares: list[tuple[np.ndarray, np.ndarray]], normal_force: np.ndarray, n: int) -> np.ndarray:
+    """F_i (n,) N: each label's N_j shared over its points (:func:`affinity_sets`)."""
     force = np.zeros(n, dtype=np.float64)
-    for members, n_j in zip(sets, np.asarray(normal_force, dtype=np.float64), strict=True):
-        np.add.at(force, members, n_j / len(members))
+    for (members, fraction), n_j in zip(shares, np.asarray(normal_force, dtype=np.float64), strict=True):
+        np.add.at(force, members, n_j * fraction)
     return force
 
 
@@ -198,13 +279,17 @@ class PointMaps:
 
     points: np.ndarray        # (n, 3) m
     normals: np.ndarray       # (n, 3) outward unit normals
-    hand_distance: np.ndarray  # (n,) m, to the hand's nearest surface point
+    hand_distance: np.ndarray  # (n,) m, to the hand's nearest point q_i (normal-fixed)
     contact: np.ndarray       # (n,) C_i in [0, 1]
     part: np.ndarray          # (n,) h_i, 0..15
     force: np.ndarray         # (n,) F_i, N
-    force_class: np.ndarray   # (n,) 0..s-1
     affinity: np.ndarray      # (n,) j of the point's set A_j, -1 if none
-    n_fallback: int           # labels whose set was empty (see affinity_sets)
+    n_empty_sets: int         # labels whose set was empty (spread over their patch)
+
+    def mirrored(self) -> "PointMaps":
+        """The maps of the mirror image, x -> -x (points and normals)."""
+        return PointMaps(self.points * REFLECT, self.normals * REFLECT, self.hand_distance, self.contact,
+                         self.part, self.force, self.affinity, self.n_empty_sets)
 
 
 def point_maps(
@@ -226,18 +311,16 @@ def point_maps(
     pts = settings(config, "points")
     cap = pts["contact"]
     closest, dist, part = nearest_hand_points(
-        points, hand_vertices, hand_faces, hand_labels, pts["hand_samples"], pts["exact_within_m"], seed
+        points, normals, hand_vertices, hand_faces, hand_labels, pts["normal_weight"], pts["hand_samples"],
+        pts["exact_within_m"], seed,
     )
     contact = capsule_contact(points, normals, closest, cap["capsule_top_m"], cap["capsule_bottom_m"], cap["capsule_radius_m"])
-    assign, sets, n_fallback = affinity_sets(
-        points, normals, contact, label_points, label_normals, pts["normal_weight"], pts["contact_threshold"]
+    assign, shares, n_empty = affinity_sets(
+        points, normals, contact, label_points, label_normals, pts["normal_weight"], pts["contact_threshold"],
+        pts["patch_radius_m"],
     )
-    force = force_map(sets, normal_force, len(points))
-    edges = force_bin_edges(pts["force_min_n"], pts["force_max_n"], pts["force_classes"])
-    return PointMaps(
-        np.asarray(points), np.asarray(normals), dist, contact, part, force,
-        force_class(force, edges), assign, n_fallback,
-    )
+    force = force_map(shares, normal_force, len(points))
+    return PointMaps(np.asarray(points), np.asarray(normals), dist, contact, part, force, assign, n_empty)
 
 
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -247,38 +330,6 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     points, face_index = trimesh.sample.sample_surface(mesh, n, seed=seed)
     return np.asarray(points), np.asarray(mesh.face_normals[face_index])
-
-
-def centre_of_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """The centre of mass of a closed mesh of uniform density; of its surface otherwise."""
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    if mesh.is_volume:
-        return np.asarray(mesh.center_mass, dtype=np.float64)
-    return np.asarray(mesh.triangles_center.T @ mesh.area_faces / mesh.area, dtype=np.float64)
-
-
-def fit_pose(point_object: np.ndarray, point_world: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """The rigid pose (R, t), world = R p + t, mapping ``point_object`` onto ``point_world``.
-
-    None when the points are fewer than three or collinear, or do not fit a rigid
-    map to 1e-6 m (Kabsch's algorithm, proper rotations only).
-    """
-    p = np.asarray(point_object, dtype=np.float64).reshape(-1, 3)
-    q = np.asarray(point_world, dtype=np.float64).reshape(-1, 3)
-    if len(p) < 3:
-        return None
-    pc, qc = p.mean(axis=0), q.mean(axis=0)
-    u, s, vt = np.linalg.svd((p - pc).T @ (q - qc))
-    if np.linalg.svd(p - pc, compute_uv=False)[1] < _COLLINEAR_M:
-        return None
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    t = qc - rot @ pc
-    if np.abs(p @ rot.T + t - q).max() > _FIT_RESIDUAL_M:
-        return None
-    return rot, t
 
 
 def sample_seed(seed: int, sample_id: str) -> int:
@@ -301,50 +352,38 @@ POINTS_SCHEMA = pa.schema(
         _field("object_id", pa.string(), "", "the object (manifest object_id)"),
         _field("object_key", pa.string(), "", "the object mesh's content key"),
         _field("side", pa.string(), "", "the hand's side in the manifest"),
-        _field("mirrored", pa.bool_(), "", "true for left samples: points and maps are on the mirrored object (x -> -x in its own frame)"),
+        _field("mirrored", pa.bool_(), "", "true for left samples: the row is the mirror image (x -> -x in the object's frame), the grasp of a right hand"),
         _field("weight", pa.float64(), "", "the sample's training weight (samples table)"),
         _field("stable", pa.bool_(), "", "the sample's displacement < label.d_th_m (samples table)"),
         _field("n_labels", pa.int32(), "", "contact labels of the sample"),
-        _field("n_fallback", pa.int32(), "", "labels whose affinity set was empty: their N_j went to their nearest point"),
+        _field("n_empty_sets", pa.int32(), "", "labels whose affinity set was empty: their N_j was spread over their contact patch"),
         _field("total_normal_force", pa.float64(), "N", "sum_j N_j = sum_i F_i"),
-        _field("pose_source", pa.string(), "", "'contacts' (the label frame's pose, fitted to the labels) or 'manifest'"),
         _field("rotation", pa.list_(pa.float64(), 9), "", "R, row-major: world = R p + t at the label frame"),
         _field("translation", pa.list_(pa.float64(), 3), "m", "t of world = R p + t"),
-        _field("com", pa.list_(pa.float64(), 3), "m", "the object's centre of mass, object frame"),
+        _field("com", pa.list_(pa.float64(), 3), "m", "the object's centre of mass, object frame (its hulls', as simulated)"),
         _field("gravity_object", pa.list_(pa.float64(), 3), "m/s^2", "gravity in the object frame, R^T g"),
         _field("points", pa.list_(_VEC3), "m", "the n surface points p_i, object frame"),
         _field("normals", pa.list_(_VEC3), "", "their outward unit normals n_i"),
-        _field("hand_distance", pa.list_(pa.float32()), "m", "distance from p_i to the hand's surface"),
+        _field("hand_distance", pa.list_(pa.float32()), "m", "distance from p_i to its nearest hand point q_i (by the normal-fixed distance)"),
         _field("contact", pa.list_(pa.float32()), "", "contact value C_i in [0, 1] (ContactGen's capsule function)"),
         _field("part", pa.list_(pa.int8()), "", "part h_i (0..15) of the hand's nearest point"),
-        _field("force", pa.list_(pa.float64()), "N", "force F_i: N_j / |A_j| for i in A_j, else 0"),
-        _field("force_class", pa.list_(pa.int8()), "", "force class of F_i (bin edges in the table metadata)"),
+        _field("force", pa.list_(pa.float64()), "N", "force F_i: each label's N_j shared over its affinity set (or its patch)"),
         _field("affinity", pa.list_(pa.int16()), "", "the contact_index j of the set A_j holding i, -1 if none"),
     ]
 )
 
 
 def table_metadata(config: dict) -> dict[bytes, bytes]:
-    """The table-level metadata: the points settings and the force bin edges."""
-    pts = settings(config, "points")
-    edges = force_bin_edges(pts["force_min_n"], pts["force_max_n"], pts["force_classes"])
+    """The table-level metadata: the points settings."""
     meta = {
         "forcelabel.table": "points",
         "forcelabel.version": __version__,
-        "forcelabel.points": json.dumps(pts, sort_keys=True),
-        "forcelabel.force_bin_edges": json.dumps(edges.tolist()),
-        "forcelabel.force_class_values": json.dumps(class_values(edges).tolist()),
+        "forcelabel.points": json.dumps(settings(config, "points"), sort_keys=True),
     }
     return {k.encode(): v.encode() for k, v in meta.items()}
 
 
-def read_bin_edges(path: str | Path) -> np.ndarray:
-    """The force bin edges (N) stored in a points shard's metadata."""
-    meta = pq.read_schema(path).metadata
-    return np.asarray(json.loads(meta[b"forcelabel.force_bin_edges"]))
-
-
-def _row(sample, key, srow, maps: PointMaps, n_labels, total_n, pose_source, rot, t, com, gravity) -> dict:
+def _row(sample, key, srow, maps: PointMaps, n_labels, total_n, rot, t, com, gravity) -> dict:
     return {
         "sample_id": sample.sample_id,
         "object_id": sample.object_id,
@@ -354,9 +393,8 @@ def _row(sample, key, srow, maps: PointMaps, n_labels, total_n, pose_source, rot
         "weight": float(srow["weight"]),
         "stable": bool(srow["stable"]),
         "n_labels": int(n_labels),
-        "n_fallback": int(maps.n_fallback),
+        "n_empty_sets": int(maps.n_empty_sets),
         "total_normal_force": float(total_n),
-        "pose_source": pose_source,
         "rotation": rot.reshape(9).tolist(),
         "translation": t.tolist(),
         "com": com.tolist(),
@@ -367,7 +405,6 @@ def _row(sample, key, srow, maps: PointMaps, n_labels, total_n, pose_source, rot
         "contact": maps.contact.astype(np.float32),
         "part": maps.part.astype(np.int8),
         "force": maps.force,
-        "force_class": maps.force_class.astype(np.int8),
         "affinity": maps.affinity.astype(np.int16),
     }
 
@@ -395,7 +432,7 @@ def to_table(rows: list[dict], config: dict) -> pa.Table:
 def sample_maps(sample, srow: dict, contacts: dict, config: dict, meshes: dict | None = None):
     """The points row of one labelled sample: manifest ``sample``, its samples-table row
     and its contacts (columns as arrays). ``meshes`` caches meshes read by path."""
-    from forcelabel.meshes import mirror_left, mirror_pose, quat_to_matrix, read_checked_mesh, read_labels
+    from forcelabel.meshes import quat_to_matrix, read_checked_mesh, read_labels
 
     meshes = {} if meshes is None else meshes
 
@@ -405,37 +442,27 @@ def sample_maps(sample, srow: dict, contacts: dict, config: dict, meshes: dict |
         return meshes[path]
 
     pts = settings(config, "points")
-    left = sample.side == "left"
     obj_v, obj_f = mesh(sample.object_mesh)
     hand_v, hand_f = read_checked_mesh(sample.hand_mesh)
     hand_labels = read_labels(sample.hand_labels)
-    position, quaternion = sample.position, sample.quaternion
-    if left:
-        obj_v, obj_f = mirror_left(obj_v, obj_f)
-        hand_v, hand_f = mirror_left(hand_v, hand_f)
-        position, quaternion = mirror_pose(position, quaternion)
+    rot = quat_to_matrix(np.asarray(srow["object_quaternion"], dtype=np.float64))
+    t = np.asarray(srow["object_position"], dtype=np.float64)
+    com = np.asarray(srow["com_object"], dtype=np.float64)
 
     p_obj = np.asarray(contacts["point_object"], dtype=np.float64).reshape(-1, 3)
-    p_world = np.asarray(contacts["point_world"], dtype=np.float64).reshape(-1, 3)
     frames = np.asarray(contacts["o_local"], dtype=np.float64).reshape(-1, 3, 3)
     normal_force = np.asarray(contacts["normal_force"], dtype=np.float64).reshape(-1)
-    pose = fit_pose(p_obj, p_world)
-    if pose is not None:
-        rot, t = pose
-        pose_source = POSE_CONTACTS
-    else:
-        rot, t = quat_to_matrix(quaternion), np.asarray(position, dtype=np.float64)
-        pose_source = POSE_MANIFEST
     hand_obj = (hand_v - t) @ rot  # R^T (x - t), row-wise
     label_normals = -(frames[:, 0, :] @ rot)  # outward object normal, object frame
 
     seed = sample_seed(pts["seed"], sample.sample_id)
     points, normals = sample_surface(obj_v, obj_f, pts["n_points"], seed)
     maps = point_maps(points, normals, hand_obj, hand_f, hand_labels, p_obj, label_normals, normal_force, config, seed)
-    com = centre_of_mass(obj_v, obj_f)
     gravity = rot.T @ np.asarray(config["world"]["gravity_m_s2"], dtype=np.float64)
-    return maps, dict(n_labels=len(p_obj), total_n=float(normal_force.sum()), pose_source=pose_source,
-                      rot=rot, t=t, com=com, gravity=gravity)
+    if sample.side == "left":
+        m = np.diag(REFLECT)
+        maps, rot, t, com, gravity = maps.mirrored(), m @ rot @ m, t * REFLECT, com * REFLECT, gravity * REFLECT
+    return maps, dict(n_labels=len(p_obj), total_n=float(normal_force.sum()), rot=rot, t=t, com=com, gravity=gravity)
 
 
 def points_table(manifest, samples_table: pa.Table, contacts_table: pa.Table, config: dict) -> pa.Table:
@@ -448,7 +475,7 @@ def points_table(manifest, samples_table: pa.Table, contacts_table: pa.Table, co
     by_sample: dict[str, list[int]] = {}
     for k, sid in enumerate(contacts["sample_id"]):
         by_sample.setdefault(sid, []).append(k)
-    columns = ("point_object", "point_world", "o_local", "normal_force")
+    columns = ("point_object", "o_local", "normal_force")
     rows, meshes = [], {}
     for srow in samples_table.to_pylist():
         if srow["status"] != STATUS_LABELLED:
@@ -483,9 +510,8 @@ __all__ = [
     "PointMaps",
     "affinity_sets",
     "capsule_contact",
-    "centre_of_mass",
     "class_values",
-    "fit_pose",
+    "fit_force_edges",
     "force_bin_edges",
     "force_class",
     "force_map",
@@ -493,7 +519,6 @@ __all__ = [
     "normal_fixed_distance",
     "point_maps",
     "points_table",
-    "read_bin_edges",
     "run_points",
     "sample_surface",
     "to_table",

@@ -178,7 +178,8 @@ def run_predict(model_dir, mesh, out_dir, draws: int = 5, seed: int = 0, quatern
     """Edge: sample the maps of mesh ``mesh`` and write them to ``out_dir``; the files."""
     from forcelabel.io import write_bytes_atomic
     from forcelabel.meshes import mirror_left, quat_to_matrix, read_checked_mesh
-    from forcelabel.points import centre_of_mass, sample_surface
+    from forcelabel.meshes import centre_of_mass
+    from forcelabel.points import sample_surface
 
     model, meta = load_model(model_dir)
     vertices, faces = read_checked_mesh(mesh)

@@ -25,9 +25,10 @@ from forcelabel.prepare import read_prepared
 STAGE_OUTPUTS = (
     ("decompose_object", "work/object_hulls/{key}.npz"),
     ("decompose_hand", "work/hand_hulls/{sample}.npz"),
-    ("mjcf", "scenes/{sample}"),
+    ("mjcf", "work/scenes/{sample}"),
     ("simulate", "work/sweep/{sample}.npz"),
     ("select", "work/labels/{sample}.npz"),
+    ("select", "scenes/{sample}"),
 )
 
 #: The run's outputs built from every shard, relative to the results folder.

@@ -15,17 +15,38 @@ Decisions the source leaves open, settled here:
   object's own frame.
 - The searched damping ratio r is set on the hand geoms' ``solref``, and the hand
   geoms get ``priority`` 1, so that a contact uses the hand's parameters as they are
-  (MuJoCo would otherwise average the two geoms' solref). Friction, solimp, margin
-  and condim are equal on hand and object, so priority changes nothing else.
+  (MuJoCo would otherwise average the two geoms' solref). Friction, solimp and
+  condim are equal on hand and object, so priority changes nothing else.
+- The contact margin is set on the hand geoms alone (the object's are 0). MuJoCo
+  combines the two geoms' margins of a pair (4.0.1 adds them; priority does not
+  apply to margins), so a margin on both would make every contact count from twice
+  ``scene.margin_m``; this way ``contact.includemargin`` is ``scene.margin_m``.
 - Hand geoms are named ``hand_<PartName>`` (``hand_Thumb3``), object geoms
   ``object_hull_<k>``; the part of a contact is read from its hand geom's name.
+- The free joint's damping (METHOD.md 3, 6: 1 N s/m, so that a 1 kg object falls
+  the appendix's 3.61 m in 1 s) acts on the object's translation alone
+  (``scene.free_joint_damping``); its rotation is damped by
+  ``scene.free_joint_angular_damping`` (0 by default). A MuJoCo free joint's
+  ``damping`` acts on all six DOFs alike, and 1 N m s/rad on an object of inertia
+  ~1e-3 kg m^2 is a rotational time constant of ~1 ms: it holds objects balanced on
+  one fingertip against gravity's torque, and the labelled contact forces of such
+  "stable" samples leave an unbalanced moment (measured on the demo: median 11 %,
+  up to 63 % of m g l, all of it the damping torque). The joint's ``damping`` is
+  the angular value; three velocity actuators (``object_damper_x/y/z``, gear along
+  one world axis each, force -(linear - angular) v) add the rest along the axes.
 
-The scene folder is self-contained: ``scene.xml`` plus ``meshes/*.stl``; open it with
+The scene folder is self-contained: ``scene.xml`` plus ``meshes/*.stl``. This stage
+writes it with the hand's damping ratio at 1, the sweep's starting point
+(``results/work/scenes/<sample>/``); once the sweep has chosen r, the label stage
+writes the folder users open, ``results/scenes/<sample>/``, with the chosen r in it
+and a keyframe ``label`` at the label frame (:func:`write_viewer_scene`), so that
+MuJoCo's viewer replays the labelled run itself:
 ``python -m mujoco.viewer --mjcf=results/scenes/<sample>/scene.xml``.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +66,7 @@ OBJECT_BODY = "object"
 OBJECT_COM_NUMERIC = "forcelabel_object_com"
 HAND_GEOM_PREFIX = "hand_"
 OBJECT_GEOM_PREFIX = "object_hull_"
+DAMPER_PREFIX = "object_damper_"
 SCENE_FILE = "scene.xml"
 FAILURE_FILE = "failure.json"
 
@@ -86,9 +108,9 @@ def object_geom_names(n_hulls: int) -> list[str]:
     return [f"{OBJECT_GEOM_PREFIX}{k:03d}" for k in range(n_hulls)]
 
 
-def _set_contact(geom: mujoco.MjsGeom, scene_cfg: dict) -> None:
+def _set_contact(geom: mujoco.MjsGeom, scene_cfg: dict, margin: float) -> None:
     geom.solimp = list(scene_cfg["solimp"])
-    geom.margin = scene_cfg["margin_m"]
+    geom.margin = margin
     geom.friction = list(scene_cfg["friction"])
     geom.condim = scene_cfg["condim"]
 
@@ -139,7 +161,7 @@ def build_spec(
         geom = spec.worldbody.add_geom(
             name=geom_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=geom_name
         )
-        _set_contact(geom, scene_cfg)
+        _set_contact(geom, scene_cfg, scene_cfg["margin_m"])
         geom.solref = [scene_cfg["solref_timeconst_s"], dampratio]
         geom.priority = 1
         geom.rgba = [0.85, 0.65, 0.55, 1.0]
@@ -153,7 +175,20 @@ def build_spec(
         quat=quaternion.tolist(),
     )
     joint = body.add_freejoint(name=OBJECT_BODY)
-    joint.damping = [scene_cfg["free_joint_damping"], 0.0, 0.0]
+    linear, angular = scene_cfg["free_joint_damping"], scene_cfg["free_joint_angular_damping"]
+    # a free joint's damping acts on all six of its DOFs: the angular part here, the
+    # rest of the linear part as three velocity dampers along the world axes
+    joint.damping = [angular, 0.0, 0.0]
+    if linear != angular:
+        for axis in range(3):
+            gear = [0.0] * 6
+            gear[axis] = 1.0
+            damper = spec.add_actuator(name=f"{DAMPER_PREFIX}{'xyz'[axis]}", target=OBJECT_BODY, gear=gear)
+            damper.trntype = mujoco.mjtTrn.mjTRN_JOINT
+            damper.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+            damper.gainprm = [0.0] * 10
+            damper.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+            damper.biasprm = [0.0, 0.0, -(linear - angular)] + [0.0] * 7
     volumes = hull_volumes(object_hulls)
     mass = config["decompose"]["object_mass_kg"]
     for k, ((verts, faces), geom_name) in enumerate(zip(object_hulls, object_geom_names(len(object_hulls)))):
@@ -161,7 +196,7 @@ def build_spec(
         geom = body.add_geom(
             name=geom_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=geom_name
         )
-        _set_contact(geom, scene_cfg)
+        _set_contact(geom, scene_cfg, 0.0)
         geom.mass = mass * volumes[k] / volumes.sum()
         geom.rgba = [0.35, 0.55, 0.85, 1.0]
 
@@ -247,6 +282,70 @@ def read_scene_failure(scene_dir: str | Path) -> Failure | None:
     return Failure(record["stage"], record["reason"])
 
 
+VIEWER_KEY = "label"
+
+
+def _xml_floats(values) -> str:
+    """Floats as MJCF text that MuJoCo reads back exactly (Python's shortest repr;
+    ``MjSpec.to_xml`` keeps 6 significant digits)."""
+    return " ".join(repr(float(v)) for v in np.asarray(values, dtype=np.float64).ravel())
+
+
+def viewer_scene_xml(
+    xml: str, timeconst: float, dampratio: float, time_s: float, qpos: np.ndarray, qvel: np.ndarray
+) -> str:
+    """The scene's MJCF text with the hand geoms' solref (timeconst s, the chosen
+    damping ratio) and a keyframe ``label`` (time s, qpos (nq,), qvel (nv,)) at the
+    label frame (pure).
+
+    Every other attribute keeps its text, so the model compiled from the result is the
+    one the sweep simulated with r set: MuJoCo's viewer replays the labelled run.
+    """
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(xml)
+    for geom in root.iter("geom"):
+        if geom.get("name", "").startswith(HAND_GEOM_PREFIX):
+            geom.set("solref", _xml_floats([timeconst, dampratio]))
+    for old in root.findall("keyframe"):
+        root.remove(old)
+    keyframe = ET.SubElement(root, "keyframe")
+    ET.SubElement(
+        keyframe, "key", name=VIEWER_KEY, time=_xml_floats([time_s]), qpos=_xml_floats(qpos), qvel=_xml_floats(qvel)
+    )
+    ET.indent(root, space="  ")
+    return ET.tostring(root, encoding="unicode") + "\n"
+
+
+def write_viewer_scene(
+    scene_dir: str | Path, out_dir: str | Path, model: mujoco.MjModel, dampratio: float, state: np.ndarray,
+    state_spec: int,
+) -> None:
+    """Write ``out_dir``: the scene of ``scene_dir`` with the chosen damping ratio and a
+    keyframe ``label`` at the labelled ``state`` (a recorded ``state_spec`` state of
+    ``model``), meshes copied; written beside its destination and renamed into place."""
+    out_dir = Path(out_dir)
+    data = mujoco.MjData(model)
+    mujoco.mj_setState(model, data, np.asarray(state, dtype=np.float64), state_spec)
+    hand = index_scene(model).hand_geoms
+    text = viewer_scene_xml(
+        (Path(scene_dir) / SCENE_FILE).read_text(), float(np.max(model.geom_solref[hand, 0], initial=0.0)),
+        dampratio, data.time, data.qpos, data.qvel,
+    )
+    tmp = out_dir.with_name(f".{out_dir.name}.{os.getpid()}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    try:
+        shutil.copytree(Path(scene_dir) / "meshes", tmp / "meshes")
+        (tmp / SCENE_FILE).write_text(text)
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        tmp.rename(out_dir)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+
+
 def load_model(scene_dir: str | Path) -> mujoco.MjModel:
     """Compile ``scene_dir/scene.xml`` (and its meshes) into an ``MjModel``."""
     return mujoco.MjModel.from_xml_path(str(Path(scene_dir) / SCENE_FILE))
@@ -305,8 +404,10 @@ __all__ = [
     "n_steps",
     "object_com",
     "read_scene_failure",
+    "viewer_scene_xml",
     "write_scene",
     "write_scene_failure",
+    "write_viewer_scene",
 ]
 
 

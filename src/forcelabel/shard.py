@@ -44,6 +44,8 @@ CONTACTS_SCHEMA = pa.schema(
     [
         _field("sample_id", pa.string(), "", "the sample (manifest sample_id)", False),
         _field("object_id", pa.string(), "", "the object (manifest object_id)", False),
+        _field("side", pa.string(), "", "the hand's side in the manifest", False),
+        _field("mirrored", pa.bool_(), "", "simulated as its mirror image (a left hand); every value here is mirrored back into the frames of the manifest", False),
         _field("contact_index", pa.int32(), "", "index j of the contact within its sample", False),
         _field("part_id", pa.int8(), "", "hand part 0..15 in MANO's order (METHOD.md 1)", False),
         _field("part_name", pa.string(), "", "hand part name (Palm, Index1, ..., Thumb3)", False),
@@ -53,6 +55,8 @@ CONTACTS_SCHEMA = pa.schema(
         _field("f_local", _vec(3), "N", "force of the hand on the object in O_local: normal force N_j, then the two tangential components", False),
         _field("normal_force", pa.float64(), "N", "N_j = f_local[0] >= 0", False),
         _field("force_world", _vec(3), "N", "the same force in the world frame, O_local^T f_local", False),
+        _field("torque_local", _vec(3), "N m", "contact torque of the hand on the object in O_local: torsional, then the two rolling components (zero with scene.condim 3)", False),
+        _field("torque_world", _vec(3), "N m", "the same torque in the world frame, O_local^T torque_local", False),
         _field("distance", pa.float64(), "m", "MuJoCo's signed contact distance (negative: penetration)", False),
     ]
 )
@@ -61,15 +65,20 @@ SAMPLES_SCHEMA = pa.schema(
     [
         _field("sample_id", pa.string(), "", "the sample (manifest sample_id)", False),
         _field("object_id", pa.string(), "", "the object (manifest object_id)", False),
-        _field("side", pa.string(), "", "the hand's side in the manifest (left hands are mirrored to right)", False),
+        _field("side", pa.string(), "", "the hand's side in the manifest", False),
+        _field("mirrored", pa.bool_(), "", "simulated as its mirror image (a left hand, simulated as a right one); its labels are mirrored back into the frames of the manifest", False),
         _field("status", pa.string(), "", "'labelled' or 'failed'", False),
         _field("failed_stage", pa.string(), "", "the stage that failed (null if labelled)"),
         _field("failed_reason", pa.string(), "", "why it failed (null if labelled)"),
         _field("dampratio", pa.float64(), "", "the chosen damping ratio r of the hand's solref"),
+        _field("dampratio_at_edge", pa.bool_(), "", "r is the least or greatest candidate searched: the optimum may lie outside the range"),
         _field("displacement", _vec(3), "m", "final displacement p_T - p_0 of the object's centre of mass"),
         _field("displacement_norm", pa.float64(), "m", "|p_T - p_0|"),
-        _field("label_frame", pa.int32(), "", "frame index (0..T) of the label"),
+        _field("label_frame", pa.int32(), "", "frame index k (1..T-1) of the label: least |p_k-1 + p_k+1 - 2 p_k| under d_th; forces of state k"),
         _field("label_time", pa.float64(), "s", "simulated time of the label frame"),
+        _field("object_position", _vec(3), "m", "the object's pose at the label frame: position of its own frame's origin, world frame"),
+        _field("object_quaternion", _vec(4), "", "... and its orientation (w, x, y, z): world = R u + position"),
+        _field("com_object", _vec(3), "m", "the object's centre of mass in its own frame (its hulls', uniform density: as simulated)"),
         _field("stable", pa.bool_(), "", "displacement_norm < label.d_th_m"),
         _field("weight", pa.float64(), "", "training weight min(1, weight_scale_m / displacement_norm)"),
         _field("n_contacts", pa.int32(), "", "number of contact labels"),
@@ -89,6 +98,11 @@ class SampleRecord:
     object_id: str
     side: str
 
+    @property
+    def mirrored(self) -> bool:
+        """Left hands are simulated as their mirror image (METHOD.md 1)."""
+        return self.side == "left"
+
 
 def _with_metadata(schema: pa.Schema, table: str, extra: dict) -> pa.Schema:
     meta = {
@@ -105,10 +119,14 @@ def empty_label_row() -> dict:
         "failed_stage": None,
         "failed_reason": None,
         "dampratio": None,
+        "dampratio_at_edge": None,
         "displacement": None,
         "displacement_norm": None,
         "label_frame": None,
         "label_time": None,
+        "object_position": None,
+        "object_quaternion": None,
+        "com_object": None,
         "stable": None,
         "weight": None,
         "n_contacts": 0,
@@ -133,7 +151,7 @@ def tables(
     sample_rows: list[dict] = []
     contact_cols: dict[str, list] = {f.name: [] for f in CONTACTS_SCHEMA}
     for rec, lab, fail in zip(samples, labels, failures, strict=True):
-        row = {"sample_id": rec.sample_id, "object_id": rec.object_id, "side": rec.side}
+        row = {"sample_id": rec.sample_id, "object_id": rec.object_id, "side": rec.side, "mirrored": rec.mirrored}
         row.update(empty_label_row())
         if fail is not None:
             row["failed_stage"] = fail.stage
@@ -147,10 +165,14 @@ def tables(
         row.update(
             status=STATUS_LABELLED,
             dampratio=float(lab["dampratio"]),
+            dampratio_at_edge=bool(lab["dampratio_at_edge"]),
             displacement=lab["displacement"].tolist(),
             displacement_norm=float(lab["displacement_norm"]),
             label_frame=int(lab["label_frame"]),
             label_time=float(lab["label_time"]),
+            object_position=lab["object_position"].tolist(),
+            object_quaternion=lab["object_quaternion"].tolist(),
+            com_object=lab["com_object"].tolist(),
             stable=bool(lab["stable"]),
             weight=float(lab["weight"]),
             n_contacts=n,
@@ -162,6 +184,8 @@ def tables(
         sample_rows.append(row)
         contact_cols["sample_id"] += [rec.sample_id] * n
         contact_cols["object_id"] += [rec.object_id] * n
+        contact_cols["side"] += [rec.side] * n
+        contact_cols["mirrored"] += [rec.mirrored] * n
         contact_cols["contact_index"] += list(range(n))
         contact_cols["part_id"] += lab["part"].tolist()
         contact_cols["part_name"] += [PART_NAMES[p] for p in lab["part"]]
@@ -171,6 +195,8 @@ def tables(
         contact_cols["f_local"] += lab["force_local"].tolist()
         contact_cols["normal_force"] += lab["force_local"][:, 0].tolist()
         contact_cols["force_world"] += lab["force_world"].tolist()
+        contact_cols["torque_local"] += lab["torque_local"].tolist()
+        contact_cols["torque_world"] += lab["torque_world"].tolist()
         contact_cols["distance"] += lab["dist"].tolist()
     label_cfg = {"scene": config["scene"], "sweep": config["sweep"], "label": config["label"]}
     samples_table = pa.Table.from_pylist(sample_rows, schema=_with_metadata(SAMPLES_SCHEMA, "samples", label_cfg))

@@ -25,6 +25,13 @@ def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str) -> 
         lines.append(f"- stable: {stable} of {len(labelled)} labelled ({100.0 * stable / len(labelled):.1f} %)")
         lines.append(f"- median final displacement: {100.0 * float(np.median(disp)):.2f} cm")
         lines.append(f"- contact labels: {contacts_rows}")
+        edge = [k for k in labelled if samples.get("dampratio_at_edge", [None] * n)[k]]
+        if edge:
+            top = sum(samples["dampratio"][k] >= max(samples["fine_dampratios"][k]) for k in edge)
+            lines.append(
+                f"- damping ratio at the edge of the searched range: {len(edge)} of {len(labelled)} "
+                f"({top} at the top, {len(edge) - top} at the bottom; their optimum may lie outside it)"
+            )
     if failed:
         reasons = Counter((samples["failed_stage"][k], samples["failed_reason"][k]) for k in failed)
         lines.append("- failures by stage and reason:")

@@ -41,12 +41,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from forcelabel.data import PointsDataset, batches, load_batch, scan, shard_paths, split_objects
+from forcelabel.data import PointsDataset, batches, force_values, load_batch, scan, shard_paths, split_objects
 from forcelabel.io import atomic_path, write_json_atomic
 from forcelabel.model.cvae import ForceCVAE, ModelSpec
 from forcelabel.config import section_settings as settings
 from forcelabel.model.losses import kl_weight, total_loss
-from forcelabel.points import class_values, read_bin_edges
+from forcelabel.points import class_values, fit_force_edges, force_bin_edges
 
 log = logging.getLogger(__name__)
 
@@ -119,6 +119,15 @@ def fingerprint(paths: list[str], payload: dict) -> str:
     return h.hexdigest()
 
 
+def force_edges(s: dict, train_entries) -> np.ndarray:
+    """The force classes' bin edges (N) of a run (``train.force_edges``): fitted to the
+    training split's point forces (:func:`forcelabel.points.fit_force_edges`), or fixed."""
+    if s["force_edges"] == "fitted":
+        return fit_force_edges(force_values(train_entries), int(s["force_classes"]), float(s["force_edges_sigmas"]))
+    lo, hi = s["force_fixed_edges_n"]
+    return force_bin_edges(float(lo), float(hi), int(s["force_classes"]))
+
+
 class Setup:
     """Everything a run builds from its data and config, before any epoch."""
 
@@ -138,15 +147,16 @@ class Setup:
         self.test_entries = [e for e in entries if e.object_id in self.test_objects]
         if not self.train_entries:
             raise ValueError("no training samples (every object is held out?)")
-        self.edges = read_bin_edges(self.paths[0])
+        self.edges = force_edges(self.s, self.train_entries)
         self.class_values = class_values(self.edges)
         self.spec = model_spec(self.s, len(self.class_values))
         self.gravity = list(config["world"]["gravity_m_s2"])
         self.mass = float(config["decompose"]["object_mass_kg"])
         self.device = torch.device(device) if device is not None else default_device()
         seed = int(self.s["seed"])
-        self.train_ds = PointsDataset(self.train_entries, self.s["rotation"], self.s["rotation_deg"], seed)
-        self.test_ds = PointsDataset(self.test_entries, "none", 0.0, seed)
+        self.train_ds = PointsDataset(self.train_entries, self.s["rotation"], self.s["rotation_deg"], seed,
+                                      edges=self.edges)
+        self.test_ds = PointsDataset(self.test_entries, "none", 0.0, seed, edges=self.edges)
         self.n_batches = math.ceil(len(self.train_ds) / int(self.s["batch_size"]))
         self.total_steps = self.n_batches * int(self.s["epochs"])
         self.fingerprint = fingerprint(

@@ -1,6 +1,6 @@
-# Stage 2: one MJCF scene per sample, built with MjSpec; kept by default so that
+# Stage 2: one MJCF scene per sample, built with MjSpec, for the sweep (hand damping
+# ratio 1). The label stage writes the scene users open, with the chosen r:
 #   python -m mujoco.viewer --mjcf=results/scenes/<sample>/scene.xml
-# shows any sample.
 
 
 rule mjcf:
@@ -9,7 +9,7 @@ rule mjcf:
         hand=f"{WORK}/hand_hulls/{{sample}}.npz",
         object=object_hulls,
     output:
-        scene=keep(directory(f"{RESULTS}/scenes/{{sample}}"), "keep_scenes"),
+        scene=keep(directory(f"{WORK}/scenes/{{sample}}"), "keep_intermediate"),
     params:
         config=stage_config("world", "scene", "decompose"),
     log:

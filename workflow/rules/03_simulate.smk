@@ -4,7 +4,7 @@
 
 rule simulate:
     input:
-        scene=f"{RESULTS}/scenes/{{sample}}",
+        scene=f"{WORK}/scenes/{{sample}}",
     output:
         sweep=keep(f"{WORK}/sweep/{{sample}}.npz", "keep_intermediate"),
     params:

@@ -62,10 +62,18 @@ def tangent_basis(normals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return b, torch.cross(n, b, dim=-1)
 
 
-def _project_cone(u: torch.Tensor) -> torch.Tensor:
-    """Each pair (gamma_i, delta_i) of u (B, N, 2) onto the unit disk."""
-    norm = u.norm(dim=-1, keepdim=True)
-    return u / norm.clamp_min(1.0)
+CONE_BOX = "box"
+CONE_DISK = "disk"
+
+
+def _project_cone(u: torch.Tensor, cone: str = CONE_BOX) -> torch.Tensor:
+    """Each pair (gamma_i, delta_i) of u (B, N, 2) onto the box [-1, 1]^2 (the
+    appendix's) or the unit disk."""
+    if cone == CONE_BOX:
+        return u.clamp(-1.0, 1.0)
+    if cone == CONE_DISK:
+        return u / u.norm(dim=-1, keepdim=True).clamp_min(1.0)
+    raise ValueError(f"friction cone {cone!r} is not 'box' or 'disk'")
 
 
 def wrench_system(points, normals, force, gravity, mass, mu):
@@ -89,8 +97,8 @@ def wrench_system(points, normals, force, gravity, mass, mu):
 
 
 @torch.no_grad()
-def solve_friction(a: torch.Tensor, b: torch.Tensor, iterations: int = 50) -> torch.Tensor:
-    """argmin_u |A u + b|^2 with every (gamma_i, delta_i) in the unit disk.
+def solve_friction(a: torch.Tensor, b: torch.Tensor, iterations: int = 50, cone: str = CONE_BOX) -> torch.Tensor:
+    """argmin_u |A u + b|^2 with every (gamma_i, delta_i) in the cone (box or disk).
 
     Starts at the minimum-norm unconstrained solution, projected, then runs FISTA
     (projected accelerated gradient, step 1 / lambda_max(A A^T)). Float64 inside.
@@ -103,13 +111,13 @@ def solve_friction(a: torch.Tensor, b: torch.Tensor, iterations: int = 50) -> to
     eye = torch.eye(6, dtype=a.dtype, device=a.device)
     y = torch.linalg.solve(aat + eps[:, None, None] * eye, -b.unsqueeze(-1))
     u = (a.transpose(1, 2) @ y).squeeze(-1)
-    u = _project_cone(u.reshape(bsz, -1, 2)).reshape(bsz, m)
+    u = _project_cone(u.reshape(bsz, -1, 2), cone).reshape(bsz, m)
     lam = torch.linalg.eigvalsh(aat)[:, -1].clamp_min(1e-30)
     step = (1.0 / lam)[:, None]
     x, z, t = u, u, 1.0
     for _ in range(iterations):
         grad = (a.transpose(1, 2) @ ((a @ z.unsqueeze(-1)).squeeze(-1) + b).unsqueeze(-1)).squeeze(-1)
-        x_new = _project_cone((z - step * grad).reshape(bsz, -1, 2)).reshape(bsz, m)
+        x_new = _project_cone((z - step * grad).reshape(bsz, -1, 2), cone).reshape(bsz, m)
         t_new = 0.5 * (1.0 + (1.0 + 4.0 * t * t) ** 0.5)
         z = x_new + ((t - 1.0) / t_new) * (x_new - x)
         x, t = x_new, t_new
@@ -129,28 +137,35 @@ def stability_loss(
     mass: float = 1.0,
     mu: float = 1.0,
     iterations: int = 50,
+    cone: str = CONE_BOX,
 ) -> torch.Tensor:
     r"""Net force and torque on the object of per-point forces plus gravity, per sample.
 
     Points p_i (B, N, 3) in metres relative to the object's centre of mass, outward
     normals n_i, normal forces F_i >= 0 (B, N) in N (pushing along -n_i, into the
     object), gravity g (B, 3) in m/s^2 acting on mass m at the centre of mass. Each
-    point may add friction in its tangent plane (b_i, t_i) up to mu F_i:
+    point may add friction in its tangent plane (b_i, t_i, :func:`tangent_basis`):
 
-        f_i   = F_i (-n_i + mu (gamma_i b_i + delta_i t_i)),  gamma_i^2 + delta_i^2 <= 1
+        f_i   = F_i (-n_i + mu (gamma_i b_i + delta_i t_i))
         R_F   = sum_i f_i + m g
         R_tau = sum_i p_i x f_i
         L     = min over (gamma, delta) of |R_F|^2 / (m |g|)^2 + |R_tau|^2 / (m |g| l)^2
 
-    with l = sqrt(mean_i |p_i|^2) the object's size, so that L is dimensionless:
-    L = 1 for no force at all, 0 for any force set that can hold the object still
-    with friction inside the cone of mu (the friction is the best one for the
-    forces, as in a static equilibrium). The inner minimum is solved without gradient
-    (:func:`solve_friction`); by Danskin's theorem the gradient of L in F is then
-    that of the residual at the minimiser. Returns L per sample, (B,).
+    with (gamma_i, delta_i) in the box [-1, 1]^2 (``cone`` "box", the appendix's
+    F_f = mu gamma b + mu delta t, read relative to the normal force as Coulomb's
+    law has it) or the unit disk ("disk", the isotropic cone), and l = sqrt(mean_i
+    |p_i|^2) the object's size, so that L is dimensionless: L = 1 for no force at
+    all, 0 for any force set that can hold the object still with friction inside
+    the cone (the friction is the best one for the forces, as in a static
+    equilibrium). Closed forms (tested): one support under the centre of mass
+    carrying m g gives 0, carrying m g / 2 gives 1/4; one support carrying m g at a
+    horizontal offset a, a depth h below the centre of mass gives a^2 / (l^2 + h^2)
+    (friction trades torque for net force). The inner minimum is solved without
+    gradient (:func:`solve_friction`); by Danskin's theorem the gradient of L in F
+    is then that of the residual at the minimiser. Returns L per sample, (B,).
     """
     a, b = wrench_system(points, normals, force, gravity, mass, mu)
-    u = solve_friction(a.detach(), b.detach(), iterations)
+    u = solve_friction(a.detach(), b.detach(), iterations, cone)
     r = (a @ u.unsqueeze(-1)).squeeze(-1) + b
     return r.pow(2).sum(-1)
 
@@ -207,7 +222,8 @@ def total_loss(
     in_contact = batch["contact"] > contact_threshold
     force = out["force"] * in_contact.to(out["force"].dtype)
     stab = (batch["weight"] * stability_loss(
-        batch["xyz"], batch["normals"], force, batch["gravity"], mass, s["friction_mu"], s["stability_iterations"]
+        batch["xyz"], batch["normals"], force, batch["gravity"], mass, s["friction_mu"], s["stability_iterations"],
+        s["friction_cone"],
     )).mean()
     weight_n = mass * batch["gravity"].norm(dim=-1).clamp_min(1e-12)
     part_force = (batch["weight"] * part_force_loss(

@@ -124,7 +124,8 @@ def build_report(labels: Labels, scenes_dir: str | Path, config: dict, labels_na
     from forcelabel import __version__
     from forcelabel.report import figures as F
     from forcelabel.report import html
-    from forcelabel.report.gallery import load_geometry, sample_panel, tile, viewer_command
+    from forcelabel.meshes import quat_to_matrix
+    from forcelabel.report.gallery import load_geometry, mirrored, sample_panel, tile, viewer_command
 
     settings = report_settings(config)
     dpi = int(settings["dpi"])
@@ -167,11 +168,15 @@ def build_report(labels: Labels, scenes_dir: str | Path, config: dict, labels_na
         except Exception as err:  # a scene MuJoCo cannot read: draw without it
             log.warning("sample %s: scene not drawn: %s", sid, err)
             geometry = None
+        if geometry is not None and labels.mirrored[k]:
+            geometry = mirrored(geometry)
+        rot = quat_to_matrix(labels.object_quaternion[k])
+        pose = (rot, rot @ labels.com_object[k] + labels.object_position[k])
         c = labels.contacts_of(sid)
         stable = bool(labels.stable[k])
         disp_cm = 100.0 * float(labels.displacement_norm[k])
         fig = sample_panel(
-            geometry, labels.point_world[c], labels.point_object[c], labels.force_world[c], labels.part_id[c],
+            geometry, pose, labels.point_world[c], labels.force_world[c], labels.part_id[c],
             phys["weight_n"], sid,
             f"{'stable' if stable else 'unstable'}: displacement {disp_cm:.3g} cm, {len(c)} contacts, "
             f"r = {labels.dampratio[k]:.3g}",

@@ -52,8 +52,10 @@ class Labels:
     Samples (one entry per row): ``sample_id``, ``object_id``, ``status``,
     ``failed_stage``, ``failed_reason`` (None where labelled), ``displacement_norm`` (m,
     NaN where failed), ``stable`` (bool, False where failed), ``dampratio`` (NaN where
-    failed), ``n_contacts`` and the sweep lists (``coarse_dampratios`` ...: one
-    array per sample, empty where absent). Contacts (one entry per contact):
+    failed), ``dampratio_at_edge`` and ``mirrored`` (bool), the object's pose at the
+    label frame ``object_position`` (m, (n, 3)), ``object_quaternion`` ((n, 4)) and
+    ``com_object`` (m, (n, 3); NaN where failed), ``n_contacts`` and the sweep lists
+    (``coarse_dampratios`` ...: one array per sample, empty where absent). Contacts (one entry per contact):
     ``c_sample_id``, ``part_id``, ``normal_force`` (N), ``point_world``,
     ``point_object`` (m, (n, 3)), ``force_world`` (N, (n, 3)).
     ``shard_config``: the scene/sweep/label sections the shards were made with
@@ -68,6 +70,11 @@ class Labels:
     displacement_norm: np.ndarray
     stable: np.ndarray
     dampratio: np.ndarray
+    dampratio_at_edge: np.ndarray
+    mirrored: np.ndarray
+    object_position: np.ndarray
+    object_quaternion: np.ndarray
+    com_object: np.ndarray
     n_contacts: np.ndarray
     coarse_dampratios: list[np.ndarray]
     coarse_displacements: list[np.ndarray]
@@ -105,6 +112,10 @@ def _vectors(column: pa.ChunkedArray, n: int) -> np.ndarray:
     return np.asarray(flat.to_numpy(zero_copy_only=False), dtype=np.float64).reshape(-1, n)
 
 
+def _rows(values, n: int) -> np.ndarray:
+    return np.array([[np.nan] * n if v is None else v for v in values], dtype=np.float64).reshape(-1, n)
+
+
 def labels_from_tables(samples: pa.Table, contacts: pa.Table, shard_config: dict | None = None) -> Labels:
     """:class:`Labels` of a samples and a contacts table (pure)."""
     s = samples.to_pydict()
@@ -121,6 +132,11 @@ def labels_from_tables(samples: pa.Table, contacts: pa.Table, shard_config: dict
         displacement_norm=_floats(s["displacement_norm"]),
         stable=np.array([bool(v) for v in s["stable"]], dtype=bool),
         dampratio=_floats(s["dampratio"]),
+        dampratio_at_edge=np.array([bool(v) for v in s["dampratio_at_edge"]], dtype=bool),
+        mirrored=np.array([bool(v) for v in s["mirrored"]], dtype=bool),
+        object_position=_rows(s["object_position"], 3),
+        object_quaternion=_rows(s["object_quaternion"], 4),
+        com_object=_rows(s["com_object"], 3),
         n_contacts=np.array([int(v or 0) for v in s["n_contacts"]], dtype=np.int64),
         coarse_dampratios=lists("coarse_dampratios"),
         coarse_displacements=lists("coarse_displacements"),
@@ -266,6 +282,11 @@ def statistics(labels: Labels, settings: dict, phys: dict) -> dict:
         "free_fall_cm": 100.0 * phys["free_fall_m"],
         "undamped_fall_cm": 100.0 * phys["undamped_fall_m"],
         "n_contacts": int(labels.normal_force.size),
+        "n_dampratio_at_edge": int((labels.dampratio_at_edge & labelled).sum()),
+        "n_dampratio_at_top": int(sum(
+            bool(labels.dampratio_at_edge[k]) and labels.dampratio[k] >= labels.fine_dampratios[k].max()
+            for k in np.flatnonzero(labelled)
+        )),
     }
     rest = counts[1:]
     if rest.size and rest.max() > 0:

@@ -4,12 +4,10 @@ Each panel draws, with matplotlib's 3D axes (software, headless):
 
 - the hand's part hulls and the object's hulls as the sample's scene holds them
   (``scenes/<sample>/scene.xml``, compiled by MuJoCo: exactly the geometry that was
-  simulated), semi-transparent and shaded, depth-sorted together;
-- the object at its pose *at the label frame*: the rigid motion that takes the
-  labels' ``point_object`` to their ``point_world`` (a least-squares fit, exact to
-  rounding for three or more non-collinear contacts); with one or two contacts, at
-  its initial orientation moved so that they fit; with none, at its initial pose
-  (the label frame lies within d_th = 5 cm of it anyway); the panel says which;
+  simulated; a left hand's scene, simulated mirrored, mirrored back as its labels
+  are), semi-transparent and shaded, depth-sorted together;
+- the object at its pose *at the label frame* (the samples table's
+  ``object_position``, ``object_quaternion``);
 - every contact force of the hand on the object as an arrow from its contact point,
   ``report.arrow_cm_per_n`` cm per N (default 1 cm per N), coloured by finger;
 - gravity m g as a grey arrow at the object's centre of mass, at the same scale.
@@ -108,27 +106,18 @@ def load_geometry(scene_dir: str | Path) -> SceneGeometry | None:
     )
 
 
-def pose_from_contacts(
-    point_body: np.ndarray, point_world: np.ndarray, tol_m: float = 1e-6
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """The rigid motion (R, t) with R point_body + t = point_world (Kabsch), or None
-    where the points do not fix it (fewer than three, collinear) or do not fit one."""
-    q = np.asarray(point_body, dtype=np.float64)
-    p = np.asarray(point_world, dtype=np.float64)
-    if len(q) < 3:
-        return None
-    qm, pm = q.mean(axis=0), p.mean(axis=0)
-    qc, pc = q - qm, p - pm
-    spread = np.linalg.svd(qc, compute_uv=False)
-    if spread[1] <= 1e-7:
-        return None
-    u, _, vt = np.linalg.svd(qc.T @ pc)
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    t = pm - rot @ qm
-    if np.abs(q @ rot.T + t - p).max() > tol_m:
-        return None
-    return rot, t
+def mirrored(geometry: SceneGeometry) -> SceneGeometry:
+    """The geometry of a mirrored simulation (a left hand's) in the frames the user gave."""
+    from forcelabel.meshes import REFLECT
+
+    m = np.diag(REFLECT)
+    return SceneGeometry(
+        hand_tris=geometry.hand_tris * REFLECT,
+        object_tris=geometry.object_tris * REFLECT,
+        body_pos=geometry.body_pos * REFLECT,
+        body_rot=m @ geometry.body_rot @ m,
+        object_com=geometry.object_com * REFLECT,
+    )
 
 
 def wrap_path(text: str, width: int) -> list[str]:
@@ -200,8 +189,8 @@ def _arrows(ax, tails, vectors, view, colour, width: float, zorder: int) -> None
 
 def sample_panel(
     geometry: SceneGeometry | None,
+    pose: tuple[np.ndarray, np.ndarray] | None,
     point_world: np.ndarray,
-    point_object: np.ndarray,
     force_world: np.ndarray,
     part_id: np.ndarray,
     weight_n: np.ndarray,
@@ -210,26 +199,15 @@ def sample_panel(
     command: str,
     arrow_cm_per_n: float = 1.0,
 ) -> Figure:
-    """One gallery panel (see the module docstring). Forces in N, points in m."""
+    """One gallery panel (see the module docstring). Forces in N, points in m; ``pose``:
+    the object's orientation (3, 3) and centre of mass (3,) m at the label frame."""
     point_world = np.asarray(point_world, dtype=np.float64).reshape(-1, 3)
     force_world = np.asarray(force_world, dtype=np.float64).reshape(-1, 3)
     part_id = np.asarray(part_id, dtype=np.int64)
     scale = arrow_cm_per_n / 100.0  # m per N
     note = ""
     if geometry is not None:
-        body_points = np.asarray(point_object, dtype=np.float64).reshape(-1, 3) - geometry.object_com
-        pose = pose_from_contacts(body_points, point_world)
-        if pose is not None:
-            rot, com = pose
-        elif len(point_world):
-            # too few contacts to fix a rotation: the initial orientation, moved so
-            # that the contacts sit where they were labelled
-            rot = geometry.body_rot
-            com = (point_world - body_points @ rot.T).mean(axis=0)
-            note = "object turned as at its initial pose"
-        else:
-            rot, com = geometry.body_rot, geometry.body_pos
-            note = "object at its initial pose"
+        rot, com = pose if pose is not None else (geometry.body_rot, geometry.body_pos)
         obj_tris = geometry.object_tris @ rot.T + com
         hand_tris = geometry.hand_tris
     else:

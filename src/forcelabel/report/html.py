@@ -124,6 +124,12 @@ def page(
         ),
         ("contact labels", value("n-contacts", s["n_contacts"], str(s["n_contacts"]))),
         (
+            "damping ratio at the edge of the searched range (the optimum may lie beyond it)",
+            value("n-dampratio-at-edge", s["n_dampratio_at_edge"], str(s["n_dampratio_at_edge"]))
+            + f' <span class="muted">({s["n_dampratio_at_top"]} at the top, '
+            f'{s["n_dampratio_at_edge"] - s["n_dampratio_at_top"]} at the bottom)</span>',
+        ),
+        (
             "part with the largest mean normal force",
             value("largest-mean-part", s["largest_mean_part"], s["largest_mean_part"] or "n/a")
             + (

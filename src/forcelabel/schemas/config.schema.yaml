@@ -128,16 +128,36 @@ properties:
         items: {type: number, minimum: 0}
         default: [0.7, 0.9, 0.006, 0.5, 2.0]
         description: d0, dwidth (each in [0, 1)), width (m), midpoint, power
-      margin_m: {$ref: "#/definitions/nonneg", default: 0.003}
       friction:
         type: array
         minItems: 3
         maxItems: 3
         items: {type: number, minimum: 0}
         default: [1.0, 0.5, 0.01]
-      condim: {type: integer, enum: [1, 3, 4, 6], default: 6}
+      condim:
+        type: integer
+        enum: [1, 3, 4, 6]
+        default: 3
+        description: >
+          MuJoCo's default (the appendix: "all other parameters are set to default");
+          with 4 or 6 the contacts also carry torques, stored as torque_local
+      margin_m:
+        $ref: "#/definitions/nonneg"
+        default: 0.003
+        description: >
+          a hand-object pair is a contact from this distance on (set on the hand geoms,
+          so that MuJoCo's contact.includemargin is this value)
       solref_timeconst_s: {$ref: "#/definitions/positive", default: 0.02}
-      free_joint_damping: {$ref: "#/definitions/nonneg", default: 1.0}
+      free_joint_damping:
+        $ref: "#/definitions/nonneg"
+        default: 1.0
+        description: N s/m, the object's translation (a 1 kg object falls 3.61 m in 1 s)
+      free_joint_angular_damping:
+        $ref: "#/definitions/nonneg"
+        default: 0.0
+        description: >
+          N m s/rad, the object's rotation; 1 is a MuJoCo free joint's damping="1" on
+          all six DOFs, which holds objects against gravity's torque
 
   sweep:
     type: object
@@ -198,12 +218,17 @@ properties:
       n_points: {$ref: "#/definitions/count", default: 2048}
       normal_weight: {$ref: "#/definitions/nonneg", default: 0.1}
       contact_threshold: {type: number, minimum: 0, maximum: 1, default: 0.5}
-      force_classes: {type: integer, minimum: 2, default: 16}
       seed:
         type: integer
         minimum: 0
         default: 0
         description: surface sampling; sample s draws its points from (seed, sample_id)
+      patch_radius_m:
+        $ref: "#/definitions/positive"
+        default: 0.01
+        description: >
+          a label whose affinity set is empty has its force spread over the contact
+          points within this distance of it (m), on its side of the surface
       contact:
         type: object
         additionalProperties: false
@@ -217,13 +242,6 @@ properties:
           capsule_top_m: {type: number, default: 0.0005}
           capsule_bottom_m: {type: number, default: -0.0015}
           capsule_radius_m: {$ref: "#/definitions/positive", default: 0.003}
-      force_min_n:
-        $ref: "#/definitions/positive"
-        default: 0.002
-        description: >
-          force classes: force_classes - 1 geometric bin edges from force_min_n to
-          force_max_n (N); class 0 is F < force_min_n (no force), the last F >= force_max_n
-      force_max_n: {$ref: "#/definitions/positive", default: 5.0}
       hand_samples:
         $ref: "#/definitions/count"
         default: 50000
@@ -255,7 +273,32 @@ properties:
       w_rec: {$ref: "#/definitions/nonneg", default: 1.0}
       w_stability: {$ref: "#/definitions/nonneg", default: 2.0}
       friction_mu: {$ref: "#/definitions/nonneg", default: 1.0}
-      frame_stride: {$ref: "#/definitions/count", default: 10}
+      friction_cone:
+        enum: [box, disk]
+        default: box
+        description: >
+          the stability loss's friction at a point: box, the appendix's
+          mu F (gamma b + delta t) with gamma, delta in [-1, 1]; disk, gamma^2 + delta^2 <= 1
+      force_classes:
+        type: integer
+        minimum: 3
+        default: 16
+        description: "s: class 0 (no force), s - 2 intervals, one class above"
+      force_edges:
+        enum: [fitted, fixed]
+        default: fitted
+        description: >
+          the force classes' edges: fitted, geometric over [mu - k sigma, mu + k sigma]
+          of log F on the training split's forces (k = force_edges_sigmas); fixed,
+          geometric over force_fixed_edges_n
+      force_edges_sigmas: {$ref: "#/definitions/positive", default: 3.0}
+      force_fixed_edges_n:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {$ref: "#/definitions/positive"}
+        default: [0.002, 5.0]
+        description: the first and last edge (N) of force_edges fixed
       seed: {type: integer, minimum: 0, default: 0, description: "weights, item order, augmentation, latent draws"}
       kl_min:
         $ref: "#/definitions/nonneg"

@@ -1,0 +1,131 @@
+"""The built-in demo labelled end to end (``snakemake -j2``, the default config): the
+labels are the appendix's, checked on every sample against what physics fixes.
+
+- every stable sample's labelled forces hold the object: they balance gravity in
+  force and in moment about its centre of mass (the label carries the whole wrench);
+- a left hand's labels are in the frames of the manifest: its contact points lie on
+  the object as given (within the contact margin), not on its mirror image;
+- every sample's scene in ``results/scenes/`` replays its label in MuJoCo: simulated
+  from the file as the viewer does, the object ends where the label says.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pyarrow.dataset as ds
+import pytest
+import trimesh
+import yaml
+
+from forcelabel.config import default_config
+from forcelabel.meshes import quat_to_matrix, read_mesh
+from test_workflow import REPO, RUN_TIMEOUT_S, _env
+
+pytestmark = pytest.mark.slow
+
+CONFIG = default_config()
+G = 9.81 * CONFIG["decompose"]["object_mass_kg"]
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """The demo, labelled by ``snakemake -j2`` with the default config, into a folder of its own."""
+    root = tmp_path_factory.mktemp("demo")
+    config = root / "here.yaml"
+    config.write_text(yaml.safe_dump({"results": str(root / "results"),
+                                      "decompose": {"object": {"cache": str(root / "cache")}}}))
+    proc = subprocess.run(
+        [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(root / "wd"), "-j2",
+         "--configfile", str(REPO / "config.yaml"), str(config)],
+        cwd=root, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=2 * RUN_TIMEOUT_S,
+    )
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    results = root / "results"
+    samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
+    contacts = ds.dataset(results / "labels" / "contacts").to_table().to_pylist()
+    manifest = {r["sample_id"]: r for r in ds.dataset(results / "manifest.parquet").to_table().to_pylist()}
+    by_sample: dict[str, list[dict]] = {}
+    for c in contacts:
+        by_sample.setdefault(c["sample_id"], []).append(c)
+    return results, samples, by_sample, manifest
+
+
+def _object(manifest_row) -> trimesh.Trimesh:
+    return trimesh.Trimesh(*read_mesh(manifest_row["object_mesh"]), process=False)
+
+
+def _size(mesh: trimesh.Trimesh, com: np.ndarray) -> float:
+    """l: the rms distance of the object's surface from its centre of mass, m."""
+    points, _ = trimesh.sample.sample_surface(mesh, 4000, seed=0)
+    return float(np.sqrt(((points - com) ** 2).sum(axis=1).mean()))
+
+
+def test_every_stable_demo_sample_balances_gravity_in_force_and_moment(demo):
+    results, samples, contacts, manifest = demo
+    stable = [r for r in samples if r["status"] == "labelled" and r["stable"]]
+    assert len(stable) >= 8
+    for row in stable:
+        c = contacts[row["sample_id"]]
+        rot = quat_to_matrix(np.array(row["object_quaternion"]))
+        com = rot @ np.array(row["com_object"]) + np.array(row["object_position"])
+        points = np.array([x["point_world"] for x in c])
+        forces = np.array([x["force_world"] for x in c])
+        torques = np.array([x["torque_world"] for x in c])
+        net = forces.sum(axis=0) + np.array(CONFIG["world"]["gravity_m_s2"]) * CONFIG["decompose"]["object_mass_kg"]
+        moment = np.cross(points - com, forces).sum(axis=0) + torques.sum(axis=0)
+        size = _size(_object(manifest[row["sample_id"]]), np.array(row["com_object"]))
+        assert np.linalg.norm(net) < 0.02 * G, row["sample_id"]
+        assert np.linalg.norm(moment) < 0.02 * G * size, (row["sample_id"], np.linalg.norm(moment) / (G * size))
+
+
+def test_left_demo_samples_lie_on_the_object_as_given(demo):
+    results, samples, contacts, manifest = demo
+    margin = CONFIG["scene"]["margin_m"]
+    left = [r for r in samples if r["side"] == "left" and r["status"] == "labelled" and contacts.get(r["sample_id"])]
+    assert len(left) >= 3 and all(r["mirrored"] for r in left)
+    assert not any(r["mirrored"] for r in samples if r["side"] == "right")
+    for row in left:
+        mesh = _object(manifest[row["sample_id"]])
+        c = contacts[row["sample_id"]]
+        assert all(x["mirrored"] and x["side"] == "left" for x in c)
+        _, d_object, _ = trimesh.proximity.closest_point(mesh, np.array([x["point_object"] for x in c]))
+        assert d_object.max() < margin, row["sample_id"]
+        rot = quat_to_matrix(np.array(row["object_quaternion"]))
+        placed = trimesh.Trimesh(mesh.vertices @ rot.T + np.array(row["object_position"]), mesh.faces, process=False)
+        _, d_world, _ = trimesh.proximity.closest_point(placed, np.array([x["point_world"] for x in c]))
+        assert d_world.max() < margin, row["sample_id"]
+        frames = np.array([x["o_local"] for x in c]).reshape(-1, 3, 3)
+        np.testing.assert_allclose(np.linalg.det(frames), 1.0, atol=1e-9)
+        f = np.einsum("jki,jk->ji", frames, np.array([x["f_local"] for x in c]))
+        np.testing.assert_allclose(f, np.array([x["force_world"] for x in c]), atol=1e-12)
+
+
+def test_every_demo_scene_replays_its_label(demo):
+    """``results/scenes/<sample>/scene.xml``, simulated from its reset state for the
+    label's duration (what MuJoCo's viewer shows on play), moves the object by the
+    labelled displacement (in the simulation's frame: a left hand's is mirrored).
+    The states are the sweep's bit for bit; the labels' centre of mass carries the
+    body's inertial offset (MuJoCo's mesh inertia puts it ~1e-9 m from the hulls'),
+    which MuJoCo's own ``xipos`` leaves out: 0.1 um of tolerance."""
+    results, samples, _, _ = demo
+    steps = int(round(CONFIG["scene"]["duration_s"] / CONFIG["scene"]["timestep_s"]))
+    for row in samples:
+        if row["status"] != "labelled":
+            continue
+        model = mujoco.MjModel.from_xml_path(str(results / "scenes" / row["sample_id"] / "scene.xml"))
+        data = mujoco.MjData(model)
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+        mujoco.mj_forward(model, data)
+        start = data.xipos[body].copy()
+        for _ in range(steps):
+            mujoco.mj_step(model, data)
+        mujoco.mj_kinematics(model, data)
+        moved = data.xipos[body] - start
+        if row["mirrored"]:
+            moved = moved * np.array([-1.0, 1.0, 1.0])
+        np.testing.assert_allclose(moved, row["displacement"], rtol=0, atol=1e-7, err_msg=row["sample_id"])
