@@ -392,3 +392,51 @@ def test_mirrored_labels_are_in_the_frames_given(config):
     # the normal still points from the hand into the object: up, into the box on the palm
     assert (labels.frame[:, 0, 2] > 0).all()
     assert labels.force_world[:, 2].sum() == pytest.approx(9.81, rel=0.02)
+
+
+def test_free_fall_and_resting_support_hold_through_the_pipeline(config, tmp_path):
+    """The stages as a shard job runs them (real CoACD, the scene files, the sweep, the
+    label, the Parquet tables), on a manifest of two samples: a box that nothing
+    holds falls the damped 3.61 m, and a box resting on the palm-up hand is stable,
+    its labelled forces carrying its weight (9.81 N up)."""
+    import pyarrow.parquet as pq
+
+    from forcelabel.decompose import run_decompose_object
+    from forcelabel.label import label_samples, sample_paths
+    from forcelabel.prepare import prepare_manifest, read_prepared
+    from forcelabel.shard import run_shard
+
+    _, _, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    trimesh.Trimesh(posed.vertices, posed.faces, process=False).export(str(tmp_path / "hand.ply"))
+    np.save(tmp_path / "hand.labels.npy", posed.part_labels)
+    trimesh.creation.box(extents=[0.05, 0.05, 0.03]).export(str(tmp_path / "box.ply"))
+    palm = posed.vertices[posed.part_labels == 0]
+    rest = [palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005]
+    away = [rest[0], rest[1] + 0.4, rest[2]]
+    header = "sample_id hand_mesh hand_labels side object_id object_mesh obj_x obj_y obj_z obj_qw obj_qx obj_qy obj_qz"
+    rows = [header.split()] + [
+        [sid, "hand.ply", "hand.labels.npy", "right", "box", "box.ply", *(repr(float(v)) for v in pos), "1", "0", "0", "0"]
+        for sid, pos in (("rest", rest), ("fall", away))
+    ]
+    (tmp_path / "m.tsv").write_text("\n".join("\t".join(r) for r in rows) + "\n")
+    prepare_manifest(tmp_path / "m.tsv", tmp_path / "manifest.parquet")
+    prepared = read_prepared(tmp_path / "manifest.parquet")
+    results = tmp_path / "results"
+    hulls = sample_paths(results, "rest", prepared.key("rest"))["object_hulls"]
+    run_decompose_object(tmp_path / "box.ply", hulls, config, cache_dir=tmp_path / "cache")
+    labels = label_samples(prepared, ["rest", "fall"], results, config, nthread=2)
+    run_shard(tmp_path / "manifest.parquet", labels, tmp_path / "s.parquet", tmp_path / "c.parquet", config)
+    samples = {r["sample_id"]: r for r in pq.read_table(tmp_path / "s.parquet").to_pylist()}
+    contacts = pq.read_table(tmp_path / "c.parquet").to_pylist()
+
+    b, t = config["scene"]["free_joint_damping"], config["scene"]["duration_s"]
+    fall = samples["fall"]
+    assert fall["status"] == "labelled" and not fall["stable"] and fall["n_contacts"] == 0
+    assert fall["displacement_norm"] == pytest.approx(9.81 / b * (t - (1 - math.exp(-b * t)) / b), rel=0.01)
+    assert fall["displacement_norm"] == pytest.approx(3.61, abs=0.04)
+    np.testing.assert_allclose(fall["displacement"][:2], 0.0, atol=1e-9)  # straight down
+
+    resting = samples["rest"]
+    assert resting["status"] == "labelled" and resting["stable"]
+    z = sum(c["force_world"][2] for c in contacts if c["sample_id"] == "rest")
+    assert z == pytest.approx(9.81, rel=0.01)

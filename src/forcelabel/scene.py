@@ -1,9 +1,9 @@
 """Stage 2 (rule ``mjcf``): one MuJoCo scene (MJCF + mesh files) per sample, built with ``MjSpec``.
 
 The scene follows METHOD.md section 3: the hand's part hulls are 16 static geoms of
-the world body (no joints); the object is one body with a free joint (damping 1),
-carrying its CoACD hulls, 1 kg spread uniformly over them. Every number comes from
-the config's ``scene`` and ``decompose`` sections.
+the world body (no joints); the object is one body with a free joint (damping 1 on
+its translation, see below), carrying its CoACD hulls, 1 kg spread uniformly over
+them. Every number comes from the config's ``scene`` and ``decompose`` sections.
 
 Decisions the source leaves open, settled here:
 
