@@ -52,8 +52,10 @@ def _label(displacement_m: float, points: np.ndarray, forces_n: np.ndarray, part
     coarse_d = np.array([3.6, 2.0, np.inf, 0.5, displacement_m * 1.5])
     fine = np.linspace(coarse[3], coarse[4] * 1.2, 4)
     fine_d = np.array([0.4, displacement_m, displacement_m * 1.1, np.inf])
+    at_top = displacement_m > 3.6  # s_fall_b: r at the top of the searched range
     return label_arrays(**{
-        "dampratio": np.array(fine[1]),
+        "dampratio": np.array(fine[-1] if at_top else fine[1]),
+        "dampratio_at_edge": np.array(at_top),
         "displacement": np.array([0.0, 0.0, -displacement_m]),
         "displacement_norm": np.array(displacement_m),
         "label_frame": np.array(12),
@@ -225,10 +227,12 @@ def test_page_numbers_equal_those_of_the_shards(report, dataset):
     assert v["free-fall-cm"] == pytest.approx(100 * 9.81 / math.e, rel=1e-3)  # METHOD.md 6: 3.61 m
     assert v["failed-samples"] == ["s_bad_mesh", "s_blew_up"]
     assert "no-labels" not in v
+    assert v["n-dampratio-at-edge"] == labelled.dampratio_at_edge.sum() == 1
 
     stats = json.loads((report.parent / "statistics.json").read_text())
     assert stats["n_labelled"] == v["n-labelled"] and stats["first_bin_share"] == v["first-bin-share"]
     assert sum(stats["bin_counts"]) == len(labelled)
+    assert stats["n_dampratio_at_top"] == 1
     text = report.read_text()
     assert "CoACD ran out of time (600 s)" in text and "the simulation went unstable" in text
     tsv = pd.read_csv(report.parent / "failures.tsv", sep="\t")
