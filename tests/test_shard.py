@@ -38,7 +38,9 @@ def _label(n_contacts, displacement, config):
 
 def _shard(config):
     records = [SampleRecord("a", "mug", "right"), SampleRecord("b", "mug", "left"), SampleRecord("c", "box", "right")]
-    labels = [_label(3, 0.01, config), {}, _label(2, 3.6, config)]
+    fell = _label(2, 3.6, config)
+    fell.update(dampratio=np.array(0.8), dampratio_at_edge=np.array(True))  # the greatest candidate
+    labels = [_label(3, 0.01, config), {}, fell]
     failures = [None, Failure("decompose_hand", "file not found: b.ply"), None]
     return tables(records, labels, failures, config)
 
@@ -81,5 +83,6 @@ def test_written_shards_are_reproducible_and_summarised(tmp_path, config):
     assert "stable: 1 of 2 labelled (50.0 %)" in text
     assert "1 x decompose_hand: file not found: b.ply" in text
     assert "contact labels: 5" in text
+    assert "damping ratio at the edge of the searched range: 1 of 2 (1 at the top, 0 at the bottom" in text
     assert str(stray) in text  # a leftover shard is named
     assert ds.dataset(tmp_path / "one" / "contacts").count_rows() == 5
