@@ -9,7 +9,7 @@ hull count and hull vertex count, which the CoACD settings of
 - max_convex_hull 8: at most 8 hulls (CoACD merges down to it);
 - max_ch_vertex 32 with decimate true: fewer vertices per hull;
 
-this runs CoACD in this process (:func:`forcelabel.decompose.coacd_hulls`, the
+this runs CoACD in this process (:func:`forcelabel.labelling.decompose.coacd_hulls`, the
 config's other parameters unchanged, timed), builds the scene of the same seeded
 demo power grasps for every setting, times a contact-rich simulation on one thread
 (dampratio 1, ``--steps`` steps after a warm-up, best of ``--repeats``) in microseconds per step,
@@ -39,13 +39,13 @@ import mujoco
 import numpy as np
 
 from forcelabel.config import default_config
-from forcelabel.decompose import coacd_hulls, coacd_params, hand_part_hulls
-from forcelabel.demo.grasps import GraspPlanner, plan_grasp
-from forcelabel.demo.objects import demo_objects
+from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
+from forcelabel.datasets.demo.objects import demo_objects
 from forcelabel.hand import make_hand
-from forcelabel.scene import build_spec, index_scene
-from forcelabel.select import contact_labels, label_frame
-from forcelabel.sweep import run_sweep, simulate
+from forcelabel.labelling.decompose import coacd_hulls, coacd_params, hand_part_hulls
+from forcelabel.labelling.scene import build_spec, index_scene
+from forcelabel.labelling.select import contact_labels, label_frame
+from forcelabel.labelling.sweep import run_sweep, simulate
 
 #: name -> overrides of config["decompose"]["object"]; the first is the reference.
 SETTINGS: list[tuple[str, dict]] = [

@@ -59,12 +59,12 @@ import numpy as np  # noqa: E402
 from mujoco import batch  # noqa: E402
 
 from forcelabel.config import default_config  # noqa: E402
-from forcelabel.decompose import run_decompose_object  # noqa: E402
-from forcelabel.demo.dataset import write_demo  # noqa: E402
+from forcelabel.datasets.demo.dataset import write_demo  # noqa: E402
+from forcelabel.datasets.prepare import prepare_manifest, read_prepared  # noqa: E402
 from forcelabel.io import load_npz  # noqa: E402
-from forcelabel.prepare import prepare_manifest, read_prepared  # noqa: E402
-from forcelabel.scene import index_scene, load_model, n_steps  # noqa: E402
-from forcelabel.sweep import run_sweep, set_dampratio  # noqa: E402
+from forcelabel.labelling.decompose import run_decompose_object  # noqa: E402
+from forcelabel.labelling.scene import index_scene, load_model, n_steps  # noqa: E402
+from forcelabel.labelling.sweep import run_sweep, set_dampratio  # noqa: E402
 
 
 def run_job(cmd: list[str]) -> tuple[float, float]:

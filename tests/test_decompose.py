@@ -14,7 +14,9 @@ import pytest
 import trimesh
 
 from forcelabel.config import default_config
-from forcelabel.decompose import (
+from forcelabel.hand.parts import PART_NAMES
+from forcelabel.io import Failure, StageFailure
+from forcelabel.labelling.decompose import (
     ObjectResult,
     cache_key,
     coacd_hulls,
@@ -26,8 +28,6 @@ from forcelabel.decompose import (
     run_decompose_object,
     save_hulls,
 )
-from forcelabel.hand.parts import PART_NAMES
-from forcelabel.io import Failure, StageFailure
 
 CONFIG = default_config()
 N_PARTS = CONFIG["hand"]["n_parts"]
@@ -239,7 +239,7 @@ def test_isolated_coacd_is_bit_identical_and_cached_by_content(tmp_path: Path, c
     config = fast_config()
     cache = tmp_path / "cache"
     a, b = tmp_path / "a.npz", tmp_path / "b.npz"
-    caplog.set_level(logging.INFO, logger="forcelabel.decompose")
+    caplog.set_level(logging.INFO, logger="forcelabel.labelling.decompose")
 
     first = run_decompose_object(tmp_path / "u.ply", a, config, cache_dir=cache)
     assert isinstance(first, ObjectResult)

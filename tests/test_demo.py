@@ -10,8 +10,8 @@ import pytest
 import trimesh
 
 from forcelabel.config import default_config
-from forcelabel.demo.dataset import write_demo
-from forcelabel.manifest import read_manifest, validate_manifest
+from forcelabel.datasets.demo.dataset import write_demo
+from forcelabel.datasets.manifest import read_manifest, validate_manifest
 from forcelabel.meshes import transform
 
 
@@ -69,7 +69,7 @@ def test_demo_objects_are_household_sized_and_watertight(demo):
 def test_object_variants_are_new_shapes_of_each_family():
     """demo.object_variants v: 6 v distinct objects, the first six the canonical ones,
     each variant a watertight mesh that its own signed distance function describes."""
-    from forcelabel.demo.objects import FAMILIES, demo_objects
+    from forcelabel.datasets.demo.objects import FAMILIES, demo_objects
 
     canonical = demo_objects()
     objects = demo_objects(variants=3, seed=0, scale=(0.8, 1.25))

@@ -21,10 +21,10 @@ import pyarrow.dataset as ds
 import pytest
 import trimesh
 import yaml
+from test_workflow import REPO, RUN_TIMEOUT_S, _env
 
 from forcelabel.config import default_config
 from forcelabel.meshes import quat_to_matrix, read_mesh
-from test_workflow import REPO, RUN_TIMEOUT_S, _env
 
 pytestmark = pytest.mark.slow
 

@@ -13,9 +13,9 @@ import pyarrow.parquet as pq
 import pytest
 import trimesh
 
-from forcelabel import manifest as manifest_mod
 from forcelabel.config import MANIFEST_SCHEMA, default_config
-from forcelabel.manifest import (
+from forcelabel.datasets import manifest as manifest_mod
+from forcelabel.datasets.manifest import (
     COLUMNS,
     ManifestError,
     Problem,

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from forcelabel.model.cvae import ForceCVAE, ModelSpec
 from forcelabel.config import section_settings as settings
-from forcelabel.model.encoder import ball_group, farthest_point_sample, gather, three_nn
-from forcelabel.model.losses import kl_weight, part_force_loss, stability_loss, tangent_basis, total_loss
-from forcelabel.points import class_values, force_bin_edges
+from forcelabel.learning.model.cvae import ForceCVAE, ModelSpec
+from forcelabel.learning.model.encoder import ball_group, farthest_point_sample, gather, three_nn
+from forcelabel.learning.model.losses import kl_weight, part_force_loss, stability_loss, tangent_basis, total_loss
+from forcelabel.learning.points import class_values, force_bin_edges
 
 torch.set_num_threads(1)
 
@@ -99,7 +99,7 @@ def test_stability_loss_box_cone_is_the_appendix_s():
     """A pinch whose friction must lie on a diagonal of each point's tangent basis
     (b, t): the box cone (gamma, delta in [-1, 1], the appendix's) holds the weight
     with mu F sqrt(2) per point; the disk cone only mu F: L = (1 - 1 / sqrt(2))^2."""
-    from forcelabel.model.losses import tangent_basis
+    from forcelabel.learning.model.losses import tangent_basis
 
     n = torch.tensor([[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]], dtype=torch.float64)
     p = 0.03 * n
@@ -190,7 +190,7 @@ def synthetic_batch(b=4, n=128, seed=0):
             + (dirs[..., 1].abs() > 0.5).long()) % 16
     edges = force_bin_edges(0.002, 5.0, 16)
     force = contact * (0.05 + 0.2 * dirs[..., 2].abs())
-    from forcelabel.points import force_class
+    from forcelabel.learning.points import force_class
 
     cls = torch.from_numpy(force_class(force.numpy(), edges))
     return {

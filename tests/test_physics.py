@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from forcelabel.decompose import hand_part_hulls
 from forcelabel.hand import make_hand
-from forcelabel.scene import build_spec, index_scene, n_steps
-from forcelabel.meshes import quat_to_matrix
-from forcelabel.select import accelerations, contact_labels, label_frame, sample_weight
-from forcelabel.sweep import (
+from forcelabel.labelling.decompose import hand_part_hulls
+from forcelabel.labelling.scene import build_spec, index_scene, n_steps
+from forcelabel.labelling.select import accelerations, contact_labels, label_frame, sample_weight
+from forcelabel.labelling.sweep import (
     coarse_candidates,
     fine_candidates,
     fine_range,
@@ -20,6 +19,7 @@ from forcelabel.sweep import (
     set_dampratio,
     simulate,
 )
+from forcelabel.meshes import quat_to_matrix
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -296,7 +296,7 @@ def test_resting_box_labels_balance_gravity_in_force_and_moment(config, condim):
     """The labelled forces (and with condim 6 the labelled torques) of a box resting
     on the palm hold its weight and have no moment about its centre of mass: the
     label stores the whole wrench that holds the object."""
-    from forcelabel.select import object_pose
+    from forcelabel.labelling.select import object_pose
 
     config["scene"]["condim"] = condim
     model, index, box, _ = _palm_up_box_scene(config)
@@ -318,8 +318,8 @@ def test_viewer_scene_replays_the_label(config, tmp_path):
     """The scene written for the viewer holds the chosen r: simulated from its reset
     state as MuJoCo's viewer does, it moves the object exactly as the labelled run,
     and its keyframe is the label frame's state."""
-    from forcelabel.scene import VIEWER_KEY, load_model, write_scene, write_viewer_scene
-    from forcelabel.sweep import STATE_SPEC
+    from forcelabel.labelling.scene import VIEWER_KEY, load_model, write_scene, write_viewer_scene
+    from forcelabel.labelling.sweep import STATE_SPEC
 
     cfg = config
     cfg["sweep"]["coarse"]["n"], cfg["sweep"]["fine"]["n"] = 5, 4
@@ -356,9 +356,9 @@ def test_viewer_scene_replays_the_label(config, tmp_path):
 def test_mirrored_labels_are_in_the_frames_given(config):
     """A left sample is simulated as its mirror image; its labels, mirrored back, lie
     on the object as given, and its frames stay rotations with O^T f the force."""
-    from forcelabel.decompose import mirror_hulls
+    from forcelabel.labelling.decompose import mirror_hulls
+    from forcelabel.labelling.select import mirror_labels, mirror_object_pose, object_pose
     from forcelabel.meshes import mirror_left, mirror_pose
-    from forcelabel.select import mirror_labels, mirror_object_pose, object_pose
 
     # a sheared box, so that its mirror image differs: the object as the user gives it
     box = trimesh.creation.box(extents=[0.05, 0.05, 0.03])
@@ -401,10 +401,10 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(config, tmp_pat
     its labelled forces carrying its weight (9.81 N up)."""
     import pyarrow.parquet as pq
 
-    from forcelabel.decompose import run_decompose_object
-    from forcelabel.label import label_samples, sample_paths
-    from forcelabel.prepare import prepare_manifest, read_prepared
-    from forcelabel.shard import run_shard
+    from forcelabel.datasets.prepare import prepare_manifest, read_prepared
+    from forcelabel.labelling.decompose import run_decompose_object
+    from forcelabel.labelling.label_shard import label_samples, sample_paths
+    from forcelabel.labelling.shard import run_shard
 
     _, _, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
     trimesh.Trimesh(posed.vertices, posed.faces, process=False).export(str(tmp_path / "hand.ply"))

@@ -10,8 +10,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import trimesh
+from helpers import label_arrays
 
-from forcelabel.points import (
+from forcelabel.learning.points import (
     POINTS_SCHEMA,
     affinity_sets,
     capsule_contact,
@@ -25,7 +26,6 @@ from forcelabel.points import (
     point_maps,
     run_points,
 )
-from helpers import label_arrays
 
 
 def test_normal_fixed_distance_is_the_formula():
@@ -244,8 +244,8 @@ def shard(tmp_path, config):
     right and left, each touched on its face x = 0.06 by a small cube 'hand' (every
     vertex Thumb3); the labels, as the label stage writes them, in the frames of the
     manifest."""
-    from forcelabel.prepare import prepare_manifest
-    from forcelabel.shard import SampleRecord, tables
+    from forcelabel.datasets.prepare import prepare_manifest
+    from forcelabel.labelling.shard import SampleRecord, tables
 
     # an object off-centre in x, so that mirroring moves it
     box = trimesh.creation.box(extents=[0.06, 0.04, 0.08])

@@ -2,8 +2,8 @@
 those computed from the shards; an empty or all-failed shard folder says so.
 
 The shards are made here from hand-made label arrays through the real
-``forcelabel.shard.tables`` (no simulation); two samples get real scene folders
-(``forcelabel.scene.write_scene`` from box hulls), the others none, so that the
+``forcelabel.labelling.shard.tables`` (no simulation); two samples get real scene folders
+(``forcelabel.labelling.scene.write_scene`` from box hulls), the others none, so that the
 gallery's mesh and mesh-less paths are both drawn.
 """
 
@@ -20,16 +20,16 @@ import numpy as np
 import pandas as pd
 import pytest
 import trimesh
+from helpers import label_arrays
 from PIL import Image
 
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.io import Failure
+from forcelabel.labelling.scene import write_scene
+from forcelabel.labelling.shard import SampleRecord, tables, write_table
 from forcelabel.report import FIGURES, ReportError, run_report
 from forcelabel.report.data import bin_edges_cm, histogram_counts, pick_spread
 from forcelabel.report.gallery import wrap_path
-from forcelabel.scene import write_scene
-from forcelabel.shard import SampleRecord, tables, write_table
-from helpers import label_arrays
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 OBJECT_POS = {"s_stable_a": np.array([0.0, 0.0, 0.10]), "s_fall_a": np.array([0.02, -0.01, 0.12])}
@@ -43,7 +43,7 @@ def _box(extents, centre=(0.0, 0.0, 0.0)):
 
 def _label(displacement_m: float, points: np.ndarray, forces_n: np.ndarray, parts: list[int],
            position: np.ndarray, d_th: float = 0.05) -> dict:
-    """Label arrays as forcelabel.select.label_arrays writes them (object not turned)."""
+    """Label arrays as forcelabel.labelling.select.label_arrays writes them (object not turned)."""
     n = len(parts)
     frames = np.repeat(np.eye(3)[None], n, axis=0)
     force_local = np.zeros((n, 3))

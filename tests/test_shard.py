@@ -3,11 +3,11 @@
 import numpy as np
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
+from helpers import label_arrays
 
 from forcelabel.io import Failure
-from forcelabel.shard import CONTACTS_SCHEMA, SampleRecord, tables, write_table
-from forcelabel.summary import run_summary
-from helpers import label_arrays
+from forcelabel.labelling.shard import CONTACTS_SCHEMA, SampleRecord, tables, write_table
+from forcelabel.labelling.summary import run_summary
 
 
 def _label(n_contacts, displacement, config):

@@ -10,8 +10,8 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from forcelabel.data import PointsDataset, scan, split_objects
-from forcelabel.points import to_table, write_points_table
+from forcelabel.learning.dataset import PointsDataset, scan, split_objects
+from forcelabel.learning.points import to_table, write_points_table
 
 torch.set_num_threads(1)
 
@@ -73,7 +73,7 @@ def dataset(tmp_path, config):
 
 
 def test_cosine_learning_rate_falls_from_the_rate_to_its_final_fraction():
-    from forcelabel.train import learning_rate
+    from forcelabel.learning.train import learning_rate
 
     rates = [learning_rate(k, 101, 0.01, "cosine", 0.01) for k in range(101)]
     assert rates[0] == pytest.approx(0.01) and rates[-1] == pytest.approx(1e-4)
@@ -126,7 +126,7 @@ def _same(m1, m2):
 
 
 def test_resume_after_interruption_equals_an_uninterrupted_run(dataset, tmp_path):
-    from forcelabel.train import MODEL_FILE, OUTPUTS, train
+    from forcelabel.learning.train import MODEL_FILE, OUTPUTS, train
 
     folder, _, cfg = dataset
     full = train(folder, tmp_path / "full", cfg, state_path=tmp_path / "full.state", device="cpu")
@@ -155,8 +155,8 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(dataset, tmp_path
     used = json.loads((tmp_path / "full" / "config.json").read_text())
     assert used["train"]["epochs"] == 3 and used["split"]["test_objects"] == ["mug"]
     # the force classes: fitted to the training split's forces, stored with the model
-    from forcelabel.data import force_values
-    from forcelabel.points import fit_force_edges
+    from forcelabel.learning.dataset import force_values
+    from forcelabel.learning.points import fit_force_edges
 
     train_entries = [e for e in scan(folder) if e.object_id != "mug"]
     fitted = fit_force_edges(force_values(train_entries), cfg["train"]["force_classes"], 3.0)
@@ -175,9 +175,9 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(dataset, tmp_path
 def test_predict_and_evaluate(dataset, tmp_path):
     import trimesh
 
-    from forcelabel.evaluate import run_evaluate
-    from forcelabel.predict import run_predict
-    from forcelabel.train import train
+    from forcelabel.learning.evaluate import run_evaluate
+    from forcelabel.learning.predict import run_predict
+    from forcelabel.learning.train import train
 
     folder, _, cfg = dataset
     cfg["train"]["epochs"] = 1

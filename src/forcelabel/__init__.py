@@ -1,16 +1,21 @@
 """forcelabel: label hand-object grasps with contact forces by physics simulation.
 
-The pipeline's stages, in order, each a module with a pure core and its file I/O at
-the edge:
+The code is laid out by the data's way through the project, a package per phase;
+no module imports one of a later phase (tested):
 
-- :mod:`forcelabel.hand`       the hand models (procedural, MANO) and their kinematics
-- :mod:`forcelabel.manifest`   the sample manifest: reading and validation
-- :mod:`forcelabel.demo`       the built-in demo dataset
-- :mod:`forcelabel.decompose`  convex decomposition of hand parts and objects (CoACD)
-- :mod:`forcelabel.scene`      one MJCF scene per sample, built with ``MjSpec``
-- :mod:`forcelabel.sweep`      the coarse/fine damping-ratio sweep, run in parallel
-- :mod:`forcelabel.select`     the label frame and the contact labels
-- :mod:`forcelabel.shard`      Parquet label shards and the run summary
+- shared plumbing: :mod:`forcelabel.config` (the validated configuration),
+  :mod:`forcelabel.io` (atomic writes, failure records), :mod:`forcelabel.meshes`
+  (mesh reading, checks, mirroring), :mod:`forcelabel.cliargs`;
+- :mod:`forcelabel.hand`: the hand models (procedural, MANO) and their kinematics;
+- :mod:`forcelabel.datasets`: the manifest, its preparation, the demo dataset;
+- :mod:`forcelabel.labelling`: decomposition, scene, sweep, label, shards;
+- :mod:`forcelabel.learning`: per-point maps, the training dataset, the model,
+  training, evaluation, prediction;
+- :mod:`forcelabel.generation`: grasps generated from the predicted maps;
+- :mod:`forcelabel.scoring`: the field's grasp metrics;
+- :mod:`forcelabel.report`: the report of a run;
+- :mod:`forcelabel.cli`: the ``forcelabel`` command, assembled from each phase's
+  ``cli`` module.
 """
 
 __version__ = "0.1.0"

@@ -139,13 +139,6 @@ def read_labels(path: str | Path) -> np.ndarray:
     raise MeshError(path, f"unsupported label file type {suffix!r} (use .npy or .txt)")
 
 
-def part_name(part: int) -> str:
-    """The name of hand part ``part`` (``forcelabel.hand.parts.PART_NAMES``)."""
-    from forcelabel.hand.parts import PART_NAMES
-
-    return PART_NAMES[part] if 0 <= part < len(PART_NAMES) else f"part{part}"
-
-
 def label_problems(labels: np.ndarray, n_vertices: int, n_parts: int) -> list[str]:
     """What makes part labels unusable for a hand of ``n_vertices`` vertices."""
     problems = []

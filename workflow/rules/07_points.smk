@@ -1,6 +1,6 @@
 # Stage 7: per-point training maps (METHOD.md 7), a points shard per label shard:
 # n object points with normals, contact C_i, part h_i, force F_i and its class, of
-# every labelled sample (results/labels/points/, schema in forcelabel.points).
+# every labelled sample (results/labels/points/, schema in forcelabel.learning.points).
 
 
 def points_shards(wildcards=None):

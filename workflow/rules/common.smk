@@ -5,9 +5,9 @@ from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
 
-from forcelabel.label import label_settings
-from forcelabel.manifest import ManifestError
-from forcelabel.prepare import prepare, read_prepared
+from forcelabel.labelling.settings import label_settings
+from forcelabel.datasets.manifest import ManifestError
+from forcelabel.datasets.prepare import prepare, read_prepared
 
 RESULTS = config["results"]
 WORK = f"{RESULTS}/work"

@@ -37,6 +37,11 @@ PARENTS: tuple[int, ...] = (-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14)
 N_PARTS: int = len(PART_NAMES)
 """Number of parts (and joints): 16."""
 
+
+def part_name(part: int) -> str:
+    """The name of hand part ``part`` (``part<k>`` outside 0..15)."""
+    return PART_NAMES[part] if 0 <= part < len(PART_NAMES) else f"part{part}"
+
 FINGERS: dict[str, tuple[int, int, int]] = {
     "index": (1, 2, 3),
     "middle": (4, 5, 6),

@@ -122,9 +122,9 @@ def build_report(labels: Labels, scenes_dir: str | Path, config: dict, labels_na
     """Every file of the report as bytes, by name relative to the report folder (pure
     but for reading the scene folders of the gallery's samples)."""
     from forcelabel import __version__
+    from forcelabel.meshes import quat_to_matrix
     from forcelabel.report import figures as F
     from forcelabel.report import html
-    from forcelabel.meshes import quat_to_matrix
     from forcelabel.report.gallery import load_geometry, mirrored, sample_panel, tile, viewer_command
 
     settings = report_settings(config)

@@ -32,7 +32,8 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from forcelabel.hand.parts import PART_NAMES
-from forcelabel.shard import CONTACTS_SCHEMA, SAMPLES_SCHEMA, STATUS_LABELLED
+from forcelabel.labelling.shard import CONTACTS_SCHEMA, SAMPLES_SCHEMA, STATUS_LABELLED
+
 
 class ReportError(Exception):
     """The report cannot be made (no shard folder where one was named)."""

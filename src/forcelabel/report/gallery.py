@@ -71,7 +71,7 @@ def load_geometry(scene_dir: str | Path) -> SceneGeometry | None:
     """The triangles of a scene folder, or None where it holds no scene."""
     import mujoco
 
-    from forcelabel.scene import index_scene, load_model
+    from forcelabel.labelling.scene import index_scene, load_model
 
     scene_dir = Path(scene_dir)
     if not (scene_dir / "scene.xml").is_file():

@@ -319,7 +319,7 @@ properties:
         description: >
           weight, inside the force term, of the part-force L1 loss: each hand part's
           force (the sum of its contact points' forces) against the labels', over the
-          object's weight (forcelabel.model.losses); 0: the class cross-entropy alone
+          object's weight (forcelabel.learning.model.losses); 0: the class cross-entropy alone
       contact_weight:
         $ref: "#/definitions/nonneg"
         default: 5.0

@@ -7,7 +7,7 @@ description: >
   mesh is in the world frame, the object mesh in the object's own frame, placed in the
   world by the pose (obj_x, obj_y, obj_z; obj_qw, obj_qx, obj_qy, obj_qz). Checks that
   a schema cannot express (files, unit quaternion, finiteness, duplicate ids) are made
-  by forcelabel.manifest. Extra columns are allowed and ignored.
+  by forcelabel.datasets.manifest. Extra columns are allowed and ignored.
 type: object
 properties:
   sample_id:

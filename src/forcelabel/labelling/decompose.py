@@ -20,7 +20,7 @@ an object. The object of a left-hand sample is decomposed unmirrored (one cache 
 per content); the scene builder mirrors its hulls with :func:`mirror_hulls` and its
 pose with :func:`forcelabel.meshes.mirror_pose`.
 
-``python -m forcelabel.decompose _child IN.npz OUT.npz PARAMS.json`` is the child
+``python -m forcelabel.labelling.decompose _child IN.npz OUT.npz PARAMS.json`` is the child
 process's entry point.
 """
 
@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from forcelabel.hand.parts import part_name
 from forcelabel.io import (
     Failure,
     StageFailure,
@@ -56,7 +57,6 @@ from forcelabel.meshes import (
     label_problems,
     mirror_left,
     object_key,
-    part_name,
     read_checked_mesh,
     read_labels,
 )
@@ -286,7 +286,7 @@ def decompose_object_isolated(
         cmd = [
             sys.executable,
             "-m",
-            "forcelabel.decompose",
+            "forcelabel.labelling.decompose",
             "_child",
             str(tmp / "in.npz"),
             str(tmp / "out.npz"),
@@ -442,6 +442,6 @@ if __name__ == "__main__":
     if len(sys.argv) == 5 and sys.argv[1] == "_child":
         sys.exit(_child(*sys.argv[2:]))
     print(
-        "usage: python -m forcelabel.decompose _child IN.npz OUT.npz PARAMS.json", file=sys.stderr
+        "usage: python -m forcelabel.labelling.decompose _child IN.npz OUT.npz PARAMS.json", file=sys.stderr
     )
     sys.exit(2)

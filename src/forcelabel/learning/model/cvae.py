@@ -24,7 +24,7 @@ the true maps (teacher forcing, as ContactGen's direction decoder sees the true
 parts); at sampling each stage feeds the next with its own prediction (the argmax
 part, the sampled contact map). The expected force F_i = sum_k p_ik v_k over the
 class probabilities, with v_k a representative force of class k
-(:func:`forcelabel.points.class_values`), is what the stability loss sees.
+(:func:`forcelabel.learning.points.class_values`), is what the stability loss sees.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from forcelabel.model.encoder import PointNet2Encoder
+from forcelabel.learning.model.encoder import PointNet2Encoder
 
 
 class PointMLP(nn.Module):

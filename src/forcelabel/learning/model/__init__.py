@@ -5,6 +5,6 @@
 - :mod:`.losses`: reconstruction, part, force, KL (annealed) and stability losses;
 - :mod:`.defaults`: the settings beyond ``config.yaml`` (no torch import).
 
-Import the submodules (``from forcelabel.model.cvae import ForceCVAE``); this
+Import the submodules (``from forcelabel.learning.model.cvae import ForceCVAE``); this
 package itself imports nothing, so that :mod:`.defaults` stays light.
 """

@@ -30,9 +30,9 @@ from dataclasses import dataclass, replace
 import mujoco
 import numpy as np
 
+from forcelabel.labelling.scene import SceneIndex
+from forcelabel.labelling.sweep import STATE_SPEC, set_dampratio
 from forcelabel.meshes import REFLECT, mirror_pose
-from forcelabel.scene import SceneIndex
-from forcelabel.sweep import STATE_SPEC, set_dampratio
 
 
 def accelerations(com: np.ndarray) -> np.ndarray:
@@ -295,8 +295,8 @@ def run_select(
     here); otherwise it is loaded from ``scene_dir``.
     """
     from forcelabel.io import Failure, load_npz, read_failure, save_npz, write_failure
-    from forcelabel.label import settings_key
-    from forcelabel.scene import index_scene, load_model, write_scene_failure, write_viewer_scene
+    from forcelabel.labelling.scene import index_scene, load_model, write_scene_failure, write_viewer_scene
+    from forcelabel.labelling.settings import settings_key
 
     sweep = load_npz(sweep_path)
     failure = read_failure(sweep)

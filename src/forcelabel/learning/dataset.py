@@ -2,7 +2,7 @@
 
 :class:`PointsDataset` indexes the shards by reading two small columns (sample and
 object ids, and the weight); each item is then read alone, one Parquet row group (a
-shard holds one sample per row group, :mod:`forcelabel.points`), so no dataset is
+shard holds one sample per row group, :mod:`forcelabel.learning.points`), so no dataset is
 ever loaded whole.
 
 An item is in the *model frame*: the object as it stood in the world at its label
@@ -38,7 +38,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
-from forcelabel.points import force_class
+from forcelabel.learning.points import force_class
 
 ROTATION_NONE = "none"
 ROTATION_VERTICAL = "vertical"

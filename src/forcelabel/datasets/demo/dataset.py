@@ -4,7 +4,7 @@
 
 - ``objects/<object>.ply``: the objects in their own frames (m): the six canonical
   ones, and with ``demo.object_variants`` v > 1 the variants of each family
-  (:func:`forcelabel.demo.objects.demo_objects`), the grasps spread evenly over them;
+  (:func:`forcelabel.datasets.demo.objects.demo_objects`), the grasps spread evenly over them;
 - ``hands/<sample>.ply`` and ``hands/<sample>.labels.npy``: each grasp's hand in the
   world frame and its part label per vertex;
 - ``manifest.tsv``: one row per grasp (README "Input format").
@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from forcelabel.demo.grasps import GraspPlanner, kinds, plan_grasp
-from forcelabel.demo.objects import demo_objects
+from forcelabel.datasets.demo.grasps import GraspPlanner, kinds, plan_grasp
+from forcelabel.datasets.demo.objects import demo_objects
 from forcelabel.hand import make_hand
 from forcelabel.io import write_bytes_atomic, write_text_atomic
 

@@ -20,8 +20,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from forcelabel.datasets.manifest import COLUMNS, PATH_COLUMNS, Sample, read_manifest
 from forcelabel.io import write_bytes_atomic
-from forcelabel.manifest import COLUMNS, PATH_COLUMNS, Sample, read_manifest
 from forcelabel.meshes import object_key
 
 KEY_COLUMN = "object_key"

@@ -8,14 +8,13 @@ same per-sample files, so that its shards are byte-identical to the per-sample
 rules'.
 
 A sample whose label file is already there, written with the same label settings
-(:func:`settings_key`), is not redone: a job that was killed resumes at the sample
-it was on, and a retried shard redoes only its failed samples.
+(:func:`forcelabel.labelling.settings.settings_key`), is not redone: a job that was
+killed resumes at the sample it was on, and a retried shard redoes only its failed
+samples.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 from pathlib import Path
 from typing import Iterable
@@ -23,31 +22,9 @@ from typing import Iterable
 import numpy as np
 
 from forcelabel.io import load_npz
+from forcelabel.labelling.settings import settings_key
 
 log = logging.getLogger(__name__)
-
-#: The config sections a label depends on (through any stage).
-LABEL_SECTIONS = ("world", "hand", "decompose", "scene", "sweep", "label")
-#: Settings that change how a stage runs, not what it writes.
-OPERATIONAL = {("decompose", "object", "timeout_s"), ("decompose", "object", "cache")}
-
-
-def label_settings(config: dict) -> dict:
-    """The settings a label depends on: :data:`LABEL_SECTIONS` less time limits and caches."""
-    sections = json.loads(json.dumps({s: config[s] for s in LABEL_SECTIONS}))
-    for path in OPERATIONAL:
-        node = sections
-        for key in path[:-1]:
-            node = node[key]
-        node.pop(path[-1], None)
-    return sections
-
-
-def settings_key(config: dict) -> str:
-    """A short hash of :func:`label_settings`."""
-    blob = json.dumps(label_settings(config), sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
 
 def sample_paths(results: str | Path, sample_id: str, object_key: str) -> dict[str, Path]:
     """The per-sample files of the pipeline, as the per-sample rules name them."""
@@ -103,10 +80,10 @@ def label_samples(
     """
     import shutil
 
-    from forcelabel.decompose import run_decompose_hand
-    from forcelabel.scene import run_scene
-    from forcelabel.select import run_select
-    from forcelabel.sweep import run_simulate
+    from forcelabel.labelling.decompose import run_decompose_hand
+    from forcelabel.labelling.scene import run_scene
+    from forcelabel.labelling.select import run_select
+    from forcelabel.labelling.sweep import run_simulate
 
     settings = settings_key(config)
     out = []

@@ -145,7 +145,7 @@ def tables(
 ) -> tuple[pa.Table, pa.Table]:
     """The samples and contacts tables of one shard (pure: arrays in, tables out).
 
-    ``labels[k]`` holds the arrays of :func:`forcelabel.select.label_arrays` for
+    ``labels[k]`` holds the arrays of :func:`forcelabel.labelling.select.label_arrays` for
     sample k, or is ignored when ``failures[k]`` is set.
     """
     sample_rows: list[dict] = []
@@ -222,8 +222,8 @@ def run_shard(manifest, label_paths, samples_out, contacts_out, config: dict) ->
     ``label_paths`` are the per-sample label files (``labels/<sample>.npz``), in the
     manifest order of the shard's samples.
     """
+    from forcelabel.datasets.prepare import read_prepared
     from forcelabel.io import load_npz, read_failure
-    from forcelabel.prepare import read_prepared
 
     prepared = read_prepared(manifest)
     records, labels, failures = [], [], []

@@ -27,7 +27,7 @@ object's surface (its own frame) and given
   its N_j, so sum_i F_i = sum_j N_j always (``n_empty_sets`` counts the spread ones).
 
 Force classes are not made here: they are fitted to the training split's forces
-when the model is trained (:mod:`forcelabel.train`, :func:`fit_force_edges`).
+when the model is trained (:mod:`forcelabel.learning.train`, :func:`fit_force_edges`).
 
 Frames. The labels, the object's pose at the label frame and its centre of mass
 come from the samples and contacts tables, in the frames of the manifest. The maps
@@ -41,7 +41,7 @@ frame (world = R p + t), ``com`` is its centre of mass (the hulls', as simulated
 
 The stage reads the manifest's meshes, the shard's samples and contacts tables, and
 writes a table with a row per labelled sample (failed samples get no maps), one
-row group per row, so that :mod:`forcelabel.data` reads one sample at a time.
+row group per row, so that :mod:`forcelabel.learning.dataset` reads one sample at a time.
 """
 
 from __future__ import annotations
@@ -467,8 +467,8 @@ def sample_maps(sample, srow: dict, contacts: dict, config: dict, meshes: dict |
 
 def points_table(manifest, samples_table: pa.Table, contacts_table: pa.Table, config: dict) -> pa.Table:
     """The points table of one shard (labelled samples, in the samples table's order)."""
-    from forcelabel.prepare import read_prepared
-    from forcelabel.shard import STATUS_LABELLED
+    from forcelabel.datasets.prepare import read_prepared
+    from forcelabel.labelling.shard import STATUS_LABELLED
 
     prepared = read_prepared(manifest) if not hasattr(manifest, "sample") else manifest
     contacts = contacts_table.to_pydict()

@@ -5,7 +5,7 @@ object's surface (``points.n_points`` points of the model's training settings, s
 places it in the world by ``--quaternion`` (w, x, y, z; default the identity: the
 mesh's own frame is the world's, gravity (0, 0, -9.81) as always), and draws ``N``
 sets of maps from the cVAE's prior, each stage fed by the one before
-(:meth:`forcelabel.model.cvae.ForceCVAE.sample`). Written to ``--out``:
+(:meth:`forcelabel.learning.model.cvae.ForceCVAE.sample`). Written to ``--out``:
 
 - ``maps.parquet``: a row per draw (``draw``), the points and normals (object frame,
   m) and the maps: ``contact`` C_i, ``part`` h_i, ``force`` F_i (N, the expected
@@ -16,7 +16,7 @@ sets of maps from the cVAE's prior, each stage fed by the one before
   force: log scale, dark to bright), every map also as a vertex property.
 
 A left hand's maps: mirror the mesh (x -> -x) with ``--mirror``, as the labels of
-left samples are (:mod:`forcelabel.points`); the maps are then on the mirrored
+left samples are (:mod:`forcelabel.learning.points`); the maps are then on the mirrored
 object and its points are written mirrored back onto the original.
 """
 
@@ -31,14 +31,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
-from forcelabel.model.cvae import ForceCVAE, ModelSpec
+from forcelabel.learning.model.cvae import ForceCVAE, ModelSpec
 
 N_PARTS = 16
 
 
 def load_model(model_dir, device=None) -> tuple[ForceCVAE, dict]:
     """The trained model of ``model_dir`` (eval mode) and its checkpoint's metadata."""
-    from forcelabel.train import MODEL_FILE, default_device
+    from forcelabel.learning.train import MODEL_FILE, default_device
 
     device = torch.device(device) if device is not None else default_device()
     ckpt = torch.load(Path(model_dir) / MODEL_FILE, map_location=device, weights_only=False)
@@ -143,7 +143,7 @@ def write_ply(path, points, normals, colours, props: dict[str, np.ndarray]) -> N
 
 
 def maps_table(points, normals, maps: dict, meta: dict) -> pa.Table:
-    from forcelabel.points import _VEC3
+    from forcelabel.learning.points import _VEC3
 
     d, n = maps["contact"].shape
 
@@ -177,9 +177,8 @@ def maps_table(points, normals, maps: dict, meta: dict) -> pa.Table:
 def run_predict(model_dir, mesh, out_dir, draws: int = 5, seed: int = 0, quaternion=None, mirror: bool = False) -> list[Path]:
     """Edge: sample the maps of mesh ``mesh`` and write them to ``out_dir``; the files."""
     from forcelabel.io import write_bytes_atomic
-    from forcelabel.meshes import mirror_left, quat_to_matrix, read_checked_mesh
-    from forcelabel.meshes import centre_of_mass
-    from forcelabel.points import sample_surface
+    from forcelabel.learning.points import sample_surface
+    from forcelabel.meshes import centre_of_mass, mirror_left, quat_to_matrix, read_checked_mesh
 
     model, meta = load_model(model_dir)
     vertices, faces = read_checked_mesh(mesh)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from forcelabel.demo.objects import DemoObject
+from forcelabel.datasets.demo.objects import DemoObject
 from forcelabel.hand.kinematics import HandModel
 from forcelabel.hand.parts import descendants
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pyarrow.dataset as ds
 
-from forcelabel.prepare import read_prepared
+from forcelabel.datasets.prepare import read_prepared
 
 #: A sample's per-stage outputs, in pipeline order, relative to the results folder.
 STAGE_OUTPUTS = (

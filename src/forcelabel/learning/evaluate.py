@@ -1,7 +1,7 @@
 """Stage 9: the trained model on the held-out objects, beside the average predictor.
 
 For each held-out sample (objects the model never saw; no augmentation), against
-its labels (:mod:`forcelabel.points`), with the contact points those with
+its labels (:mod:`forcelabel.learning.points`), with the contact points those with
 C_i > C_th:
 
 - contact-map error: mean |C^_i - C_i| over all points, the maps drawn from the prior
@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from forcelabel.data import PointsDataset, batches, load_batch, scan, shard_paths
+from forcelabel.learning.dataset import PointsDataset, batches, load_batch, scan, shard_paths
 
 N_PARTS = 16
 
@@ -108,7 +108,7 @@ def _masked_mae(pred: np.ndarray, true: np.ndarray, mask: np.ndarray) -> float |
 @torch.no_grad()
 def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=None) -> dict:
     """The evaluation of the model in ``model_dir`` on the held-out samples of ``points``."""
-    from forcelabel.predict import load_model
+    from forcelabel.learning.predict import load_model
 
     model, meta = load_model(model_dir, device)
     dev = meta["device"]

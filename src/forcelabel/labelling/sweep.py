@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 from mujoco import batch
 
-from forcelabel.scene import SceneIndex, n_steps
+from forcelabel.labelling.scene import SceneIndex, n_steps
 
 #: The state recorded after every step: everything ``mj_forward`` needs to
 #: reproduce that step's contacts and forces exactly (qpos, qvel, warm start, ...).
@@ -280,13 +280,13 @@ def run_simulate(scene_dir, out_path, config: dict, nthread: int = 1, model: muj
 
     A scene folder holding a failure record passes it on; a sweep whose every
     candidate went unstable is recorded as a failure of this stage. ``model``: the
-    scene's model as :func:`forcelabel.scene.load_model` compiled it, when the caller
+    scene's model as :func:`forcelabel.labelling.scene.load_model` compiled it, when the caller
     holds it already (``forcelabel label-shard``); otherwise it is loaded.
     """
     import logging
 
     from forcelabel.io import Failure, save_npz, write_failure
-    from forcelabel.scene import index_scene, load_model, read_scene_failure
+    from forcelabel.labelling.scene import index_scene, load_model, read_scene_failure
 
     log = logging.getLogger(__name__)
     failure = read_scene_failure(scene_dir)

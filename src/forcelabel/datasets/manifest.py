@@ -24,12 +24,12 @@ from typing import Any
 import numpy as np
 
 from forcelabel.config import MANIFEST_SCHEMA
+from forcelabel.hand.parts import part_name
 from forcelabel.meshes import (
     MeshError,
     label_problems,
     mesh_problems,
     object_key,
-    part_name,
     read_labels,
     read_mesh,
 )

@@ -3,14 +3,14 @@
 Adam from ``train.learning_rate`` (L2 penalty ``train.weight_decay``, ContactGen's
 reg_coef; the rate follows ``train.lr_schedule``, :func:`learning_rate`) for
 ``train.epochs`` epochs of batches of ``train.batch_size`` training
-samples (objects held out by :func:`forcelabel.data.split_objects` are never seen),
-with the loss of :mod:`forcelabel.model.losses`. It
+samples (objects held out by :func:`forcelabel.learning.dataset.split_objects` are never seen),
+with the loss of :mod:`forcelabel.learning.model.losses`. It
 runs on the GPU when torch sees one, on the CPU otherwise.
 
 Outputs (``out_dir``, written when training ends):
 
 - ``model.pt``: the weights, the model's hyperparameters, the force classes, the
-  split and the settings (everything :mod:`forcelabel.predict` needs);
+  split and the settings (everything :mod:`forcelabel.learning.predict` needs);
 - ``config.json``: the settings it trained with (train and points sections,
   defaults filled in, the epochs it ran, gravity, mass) and the split;
 - ``metrics.json``: a record per epoch: the train and test losses and their terms,
@@ -41,12 +41,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from forcelabel.data import PointsDataset, batches, force_values, load_batch, scan, shard_paths, split_objects
-from forcelabel.io import atomic_path, write_json_atomic
-from forcelabel.model.cvae import ForceCVAE, ModelSpec
 from forcelabel.config import section_settings as settings
-from forcelabel.model.losses import kl_weight, total_loss
-from forcelabel.points import class_values, fit_force_edges, force_bin_edges
+from forcelabel.io import atomic_path, write_json_atomic
+from forcelabel.learning.dataset import (
+    PointsDataset,
+    batches,
+    force_values,
+    load_batch,
+    scan,
+    shard_paths,
+    split_objects,
+)
+from forcelabel.learning.model.cvae import ForceCVAE, ModelSpec
+from forcelabel.learning.model.losses import kl_weight, total_loss
+from forcelabel.learning.points import class_values, fit_force_edges, force_bin_edges
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +129,7 @@ def fingerprint(paths: list[str], payload: dict) -> str:
 
 def force_edges(s: dict, train_entries) -> np.ndarray:
     """The force classes' bin edges (N) of a run (``train.force_edges``): fitted to the
-    training split's point forces (:func:`forcelabel.points.fit_force_edges`), or fixed."""
+    training split's point forces (:func:`forcelabel.learning.points.fit_force_edges`), or fixed."""
     if s["force_edges"] == "fitted":
         return fit_force_edges(force_values(train_entries), int(s["force_classes"]), float(s["force_edges_sigmas"]))
     lo, hi = s["force_fixed_edges_n"]

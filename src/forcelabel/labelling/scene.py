@@ -422,7 +422,7 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
     """
     import logging
 
-    from forcelabel.decompose import load_hulls
+    from forcelabel.labelling.decompose import load_hulls
     from forcelabel.meshes import mirror_pose
 
     log = logging.getLogger(__name__)
@@ -436,7 +436,7 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
     object_hulls, _ = obj
     position, quaternion = sample.position, sample.quaternion
     if sample.side == "left":
-        from forcelabel.decompose import mirror_hulls
+        from forcelabel.labelling.decompose import mirror_hulls
 
         object_hulls = mirror_hulls(object_hulls)
         position, quaternion = mirror_pose(position, quaternion)

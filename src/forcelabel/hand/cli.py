@@ -1,0 +1,36 @@
+"""``forcelabel hand``: the hand model's subcommands."""
+
+from __future__ import annotations
+
+import argparse
+
+from forcelabel.cliargs import add_config
+from forcelabel.config import load_config
+
+
+def _cmd_hand_export(args: argparse.Namespace) -> int:
+    from forcelabel.hand.export import export_hand
+
+    config = load_config(args.config)
+    written = export_hand(args.out, config, pose_path=args.pose)
+    for path in written:
+        print(path)
+    return 0
+
+
+def add_hand(sub) -> None:
+    p = sub.add_parser("hand", help="the hand model")
+    hand_sub = p.add_subparsers(dest="hand_command", required=True, metavar="HAND_COMMAND")
+    p = hand_sub.add_parser("export", help="write the posed hand (mesh + part labels)")
+    p.add_argument("--out", required=True, help="output mesh file (.ply, .obj, .stl)")
+    p.add_argument(
+        "--pose",
+        default=None,
+        help="pose file (.npy or .json): MANO layout, 3 global rotation + 45 joint "
+        "rotations (axis-angle, rad) + 3 translation (m); default: the zero pose",
+    )
+    add_config(p)
+    p.set_defaults(func=_cmd_hand_export)
+
+
+COMMANDS = {"hand": add_hand}

@@ -1,0 +1,201 @@
+"""The labelling phase's subcommands: ``retry``, and the stages as the rules call them
+(``decompose-object`` ... ``label-shard``, ``summary``)."""
+
+from __future__ import annotations
+
+import argparse
+
+from forcelabel.cliargs import add_stage_config, stage_config
+
+
+def _sample(args: argparse.Namespace):
+    from forcelabel.datasets.prepare import read_prepared
+
+    return read_prepared(args.manifest).sample(args.sample)
+
+
+def _cmd_decompose_object(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.decompose import run_decompose_object
+
+    config = stage_config(args)
+    if args.timeout_s is not None:
+        config["decompose"]["object"]["timeout_s"] = args.timeout_s
+    run_decompose_object(args.mesh, args.out, config, cache_dir=args.cache or None)
+    return 0
+
+
+def _cmd_decompose_hand(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.decompose import run_decompose_hand
+
+    sample = _sample(args)
+    run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, args.out, stage_config(args))
+    return 0
+
+
+def _cmd_mjcf(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.scene import run_scene
+
+    run_scene(_sample(args), args.hand_hulls, args.object_hulls, args.out, stage_config(args))
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.sweep import run_simulate
+
+    run_simulate(args.scene, args.out, stage_config(args), nthread=args.threads)
+    return 0
+
+
+def _cmd_select(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.select import run_select
+
+    sample = _sample(args)
+    run_select(args.scene, args.sweep, args.out, args.viewer_scene, stage_config(args),
+               mirrored=sample.side == "left")
+    return 0
+
+
+def _cmd_shard(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.shard import run_shard
+
+    run_shard(args.manifest, args.labels, args.samples_out, args.contacts_out, stage_config(args))
+    return 0
+
+
+def _cmd_label_shard(args: argparse.Namespace) -> int:
+    from forcelabel.datasets.prepare import read_prepared
+    from forcelabel.labelling.label_shard import label_samples
+    from forcelabel.labelling.shard import run_shard
+
+    config = stage_config(args)
+    prepared = read_prepared(args.manifest)
+    sample_ids = prepared.shards(config["shard"]["samples_per_shard"])[args.shard]
+    labels = label_samples(
+        prepared, sample_ids, args.results, config, nthread=args.threads,
+        keep_intermediate=config["shard"]["keep_intermediate"], keep_scenes=config["shard"]["keep_scenes"],
+    )
+    run_shard(args.manifest, labels, args.samples_out, args.contacts_out, config)
+    return 0
+
+
+def _cmd_summary(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.summary import run_summary
+
+    text = run_summary(args.samples, args.contacts, args.out)
+    print(text)
+    return 0
+
+
+def _cmd_retry(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.retry import retry_failed
+
+    removed = retry_failed(args.results, dry_run=args.dry_run)
+    for sample_id, stage, paths in removed:
+        print(f"{sample_id}: failed at {stage}; {'would remove' if args.dry_run else 'removed'} "
+              + ", ".join(str(p) for p in paths))
+    if not removed:
+        print("no failed samples")
+    elif not args.dry_run:
+        print("now run: snakemake -j2")
+    return 0
+
+
+def add_retry(sub) -> None:
+    p = sub.add_parser("retry", help="forget the failed samples' outputs so that the next run retries them")
+    p.add_argument("--results", default="results", help="results folder (default: results)")
+    p.add_argument("-n", "--dry-run", action="store_true", help="only list what would be removed")
+    p.set_defaults(func=_cmd_retry)
+
+
+def add_decompose_object(sub) -> None:
+    p = sub.add_parser("decompose-object", help="stage 1: CoACD hulls of one object mesh")
+    p.add_argument("--mesh", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--cache", default=None, help="hull cache folder")
+    p.add_argument("--timeout-s", type=float, default=None, help="CoACD time limit, s")
+    add_stage_config(p)
+    p.set_defaults(func=_cmd_decompose_object)
+
+
+def add_decompose_hand(sub) -> None:
+    p = sub.add_parser("decompose-hand", help="stage 1: the 16 part hulls of a sample's hand")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--sample", required=True)
+    p.add_argument("--out", required=True)
+    add_stage_config(p)
+    p.set_defaults(func=_cmd_decompose_hand)
+
+
+def add_mjcf(sub) -> None:
+    p = sub.add_parser("mjcf", help="stage 2: the sample's MJCF scene")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--sample", required=True)
+    p.add_argument("--hand-hulls", required=True)
+    p.add_argument("--object-hulls", required=True)
+    p.add_argument("--out", required=True, help="scene folder")
+    add_stage_config(p)
+    p.set_defaults(func=_cmd_mjcf)
+
+
+def add_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="stage 3: the coarse/fine damping-ratio sweep")
+    p.add_argument("--scene", required=True, help="scene folder")
+    p.add_argument("--out", required=True)
+    p.add_argument("--threads", type=int, default=1)
+    add_stage_config(p)
+    p.set_defaults(func=_cmd_simulate)
+
+
+def add_select(sub) -> None:
+    p = sub.add_parser("select", help="stage 4: the label frame and contact labels")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--sample", required=True)
+    p.add_argument("--scene", required=True, help="the sweep's scene folder")
+    p.add_argument("--sweep", required=True)
+    p.add_argument("--out", required=True, help="label file (.npz)")
+    p.add_argument("--viewer-scene", required=True, help="the scene folder to open in MuJoCo's viewer (written)")
+    add_stage_config(p)
+    p.set_defaults(func=_cmd_select)
+
+
+def add_shard(sub) -> None:
+    p = sub.add_parser("shard", help="stage 5: Parquet shards of K samples' labels")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--labels", nargs="+", required=True, help="the samples' label files")
+    p.add_argument("--samples-out", required=True)
+    p.add_argument("--contacts-out", required=True)
+    add_stage_config(p)
+    p.set_defaults(func=_cmd_shard)
+
+
+def add_label_shard(sub) -> None:
+    p = sub.add_parser("label-shard", help="stages 1-5 for every sample of one shard, in one process")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--shard", type=int, required=True, help="shard index")
+    p.add_argument("--results", required=True, help="results folder (per-sample files go under it)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--samples-out", required=True)
+    p.add_argument("--contacts-out", required=True)
+    add_stage_config(p)
+    p.set_defaults(func=_cmd_label_shard)
+
+
+def add_summary(sub) -> None:
+    p = sub.add_parser("summary", help="stage 6: summarise the labels of a run")
+    p.add_argument("--samples", nargs="+", required=True, help="the samples shards")
+    p.add_argument("--contacts", nargs="+", required=True, help="the contacts shards")
+    p.add_argument("--out", required=True, help="summary file (.md)")
+    p.set_defaults(func=_cmd_summary)
+
+
+COMMANDS = {
+    "retry": add_retry,
+    "decompose-object": add_decompose_object,
+    "decompose-hand": add_decompose_hand,
+    "mjcf": add_mjcf,
+    "simulate": add_simulate,
+    "select": add_select,
+    "shard": add_shard,
+    "label-shard": add_label_shard,
+    "summary": add_summary,
+}

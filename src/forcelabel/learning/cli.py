@@ -1,0 +1,81 @@
+"""The learning phase's subcommands: ``points``, ``train``, ``evaluate``, ``predict``."""
+
+from __future__ import annotations
+
+import argparse
+
+from forcelabel.cliargs import add_stage_config, stage_config
+
+
+def _cmd_points(args: argparse.Namespace) -> int:
+    from forcelabel.learning.points import run_points
+
+    run_points(args.manifest, args.samples, args.contacts, args.out, stage_config(args))
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from forcelabel.learning.train import run_train
+
+    run_train(args.points, args.out, stage_config(args), state_path=args.state, epochs=args.epochs,
+              threads=args.threads, progress=not args.no_progress)
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from forcelabel.learning.evaluate import run_evaluate
+
+    print(run_evaluate(args.model, args.points, args.out, threads=args.threads))
+    return 0
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    from forcelabel.learning.predict import run_predict
+
+    for path in run_predict(args.model, args.object, args.out, draws=args.draws, seed=args.seed):
+        print(path)
+    return 0
+
+
+def add_points(sub) -> None:
+    p = sub.add_parser("points", help="stage 7: per-point training maps of one label shard")
+    p.add_argument("--manifest", required=True, help="prepared manifest")
+    p.add_argument("--samples", required=True, help="samples shard")
+    p.add_argument("--contacts", required=True, help="contacts shard")
+    p.add_argument("--out", required=True, help="points shard (.parquet)")
+    add_stage_config(p)
+    p.set_defaults(func=_cmd_points)
+
+
+def add_train(sub) -> None:
+    p = sub.add_parser("train", help="stage 8: train the force-aware cVAE on points shards")
+    p.add_argument("--points", nargs="+", required=True, help="points shards")
+    p.add_argument("--out", required=True, help="model folder")
+    p.add_argument("--state", default=None, help="training state file (resume from it)")
+    p.add_argument("--epochs", type=int, default=None, help="default: train.epochs")
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_stage_config(p)
+    p.set_defaults(func=_cmd_train)
+
+
+def add_evaluate(sub) -> None:
+    p = sub.add_parser("evaluate", help="stage 8: the model on the held-out objects")
+    p.add_argument("--model", required=True, help="model folder")
+    p.add_argument("--points", nargs="+", required=True, help="points shards")
+    p.add_argument("--out", required=True, help="eval.json")
+    p.add_argument("--threads", type=int, default=None)
+    p.set_defaults(func=_cmd_evaluate)
+
+
+def add_predict(sub) -> None:
+    p = sub.add_parser("predict", help="sample contact, part and force maps for an object mesh")
+    p.add_argument("--model", required=True, help="model folder")
+    p.add_argument("--object", required=True, help="object mesh (its own frame, m)")
+    p.add_argument("--out", required=True, help="output folder (Parquet + a coloured PLY per map)")
+    p.add_argument("--draws", type=int, default=5, help="latent draws")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_predict)
+
+
+COMMANDS = {"points": add_points, "train": add_train, "evaluate": add_evaluate, "predict": add_predict}
