@@ -2,6 +2,7 @@
 #
 #   snakemake -j2            label the dataset of config.yaml (the demo by default)
 #   snakemake -j2 train      ... and train the force-aware cVAE on its labels
+#                            (every run also scores the dataset's grasps: results/metrics/)
 #   snakemake -n             show what would run
 #
 # The stages, one include each, in pipeline order; input functions in common.smk.
@@ -28,6 +29,7 @@ include: "workflow/rules/05_shard.smk"
 include: "workflow/rules/06_report.smk"
 include: "workflow/rules/07_points.smk"
 include: "workflow/rules/08_train.smk"
+include: "workflow/rules/09_grasp_metrics.smk"
 
 
 rule all:

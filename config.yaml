@@ -162,6 +162,25 @@ train:
     sa_radius_m: [0.02, 0.04]  # ball radius (m) and
     sa_neighbours: [32, 32]  # neighbours grouped per point
 
+# The field's grasp metrics (METHOD.md 9), of the dataset's grasps and of generated ones.
+metrics:
+  sd:                        # simulation displacement, the field's protocol (PyBullet)
+    object_mass_kg: 1.0
+    lateral_friction: 3.0    # hand and object
+    hand_restitution: 0.0
+    object_restitution: 0.5
+    timestep_s: 0.004166666666666667   # 1/240 s
+    steps: 35
+    gravity_m_s2: [0.0, 0.0, -9.8]
+    stable_cm: 2.0           # the share of grasps under this displacement
+  iv_voxel_m: 0.005          # IV's voxel protocol: the object's surface voxels inside the hand
+  contact_distance_m: 0.005  # CR: a hand vertex this near the object's surface, or inside it
+  diversity: {clusters: 20, seed: 0}   # k-means of the 21 hand joints, whitened
+  published_sd_cm:           # mean, std: printed beside ours
+    GrabNet (GRAB): [1.02, 2.07]
+    ContactGen (GRAB): [2.32, 3.47]
+    the paper (GRAB): [0.61, 1.37]
+
 # Optimising a hand pose to predicted maps (METHOD.md 8).
 optimise:
   n_keypoints: 5

@@ -440,3 +440,14 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(config, tmp_pat
     assert resting["status"] == "labelled" and resting["stable"]
     z = sum(c["force_world"][2] for c in contacts if c["sample_id"] == "rest")
     assert z == pytest.approx(9.81, rel=0.01)
+
+    # the same two grasps by the field's metrics (PyBullet) beside the labelling's own
+    from forcelabel.scoring.grasp_metrics import run_grasp_metrics
+
+    run_grasp_metrics(tmp_path / "manifest.parquet", tmp_path / "metrics.parquet", config,
+                      hulls_dir=results / "work" / "object_hulls", samples=[tmp_path / "s.parquet"])
+    metrics = {r["sample_id"]: r for r in pq.read_table(tmp_path / "metrics.parquet").to_pylist()}
+    assert metrics["rest"]["sd_cm"] < 0.5 and metrics["rest"]["label_displacement_cm"] < 0.5
+    assert metrics["rest"]["label_stable"] and metrics["rest"]["touches"]
+    assert metrics["fall"]["sd_cm"] == pytest.approx(10.68, rel=0.01) and not metrics["fall"]["touches"]
+    assert metrics["fall"]["label_displacement_cm"] == pytest.approx(100 * fall["displacement_norm"])

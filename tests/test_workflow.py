@@ -264,7 +264,8 @@ def test_dry_run_lists_every_job(tmp_path):
     assert (n, n_objects, N_SHARDS) == (6, 2, 2)
     expected = {
         "prepare_manifest": 1, "decompose_object": n_objects, "decompose_hand": n, "mjcf": n,
-        "simulate": n, "select": n, "shard": N_SHARDS, "summary": 1, "report": 1, "all": 1,
+        "simulate": n, "select": n, "shard": N_SHARDS, "summary": 1, "grasp_metrics": N_SHARDS,
+        "grasp_metrics_summary": 1, "report": 1, "all": 1,
     }
     expected["total"] = sum(expected.values())
     assert job_stats(proc.stdout) == expected
@@ -323,6 +324,21 @@ def test_run_labels_every_sample_with_units(reference):
     }
     assert summary in reference.output  # onsuccess prints it
 
+    # the dataset's grasps scored by the field's metrics, a row each, in the report
+    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
+    assert [m["sample_id"] for m in metrics] == SAMPLE_IDS
+    assert all(m["status"] == "scored" and m["sd_cm"] >= 0 and m["label_displacement_cm"] is not None for m in metrics)
+    by_id = {r["sample_id"]: r for r in samples.to_pylist()}
+    for m in metrics:
+        assert m["label_displacement_cm"] == pytest.approx(100 * by_id[m["sample_id"]]["displacement_norm"])
+    import json
+
+    grasp_summary = json.loads((results / "metrics" / "dataset" / "summary.json").read_text())
+    assert grasp_summary["n_scored"] == len(SAMPLE_IDS)
+    assert grasp_summary["label_stable_share"] == pytest.approx(sum(stable) / len(stable))
+    page = (results / "report" / "index.html").read_text()
+    assert 'id="grasp-metrics-table"' in page and "dataset grasps" in page
+
     # temp() intermediates are gone (shard.keep_intermediate is false), scenes kept
     for folder in ("hand_hulls", "sweep", "scenes"):
         assert not any(p.is_file() for p in (results / "work" / folder).rglob("*")), folder
@@ -358,7 +374,8 @@ def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(referenc
     assert proc.returncode == 0, proc.stdout[-4000:]
     assert job_stats(proc.stdout) == {
         "prepare_manifest": 1, "decompose_object": 2, "label_shard": N_SHARDS,
-        "summary": 1, "report": 1, "all": 1, "total": 6 + N_SHARDS,
+        "summary": 1, "grasp_metrics": N_SHARDS, "grasp_metrics_summary": 1, "report": 1, "all": 1,
+        "total": 7 + 2 * N_SHARDS,
     }
     assert table_bytes(project.results) == table_bytes(reference.results)
     assert (project.results / "scenes" / SAMPLE_IDS[0] / "scene.xml").exists()
@@ -436,10 +453,10 @@ def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, co
     for rule, wildcards in executed_jobs(proc.stdout):
         if rule in ("decompose_hand", "mjcf", "simulate", "select"):
             assert wildcards == f"sample={BROKEN}", (rule, wildcards)
-        elif rule == "shard":
+        elif rule in ("shard", "grasp_metrics"):
             assert wildcards == f"shard={BROKEN_SHARD}"
         else:
-            assert rule in ("summary", "report", "all"), rule
+            assert rule in ("summary", "grasp_metrics_summary", "report", "all"), rule
     assert mtimes(kept) == before  # no other sample's outputs were touched
 
     samples = read_table(results, "samples")
@@ -486,7 +503,7 @@ def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(refere
 #: What retrying one sample runs: its chain, its shard, the summary.
 RETRY_JOBS = {
     "decompose_hand": 1, "mjcf": 1, "simulate": 1, "select": 1, "shard": 1,
-    "summary": 1, "report": 1, "all": 1, "total": 8,
+    "summary": 1, "grasp_metrics": 1, "grasp_metrics_summary": 1, "report": 1, "all": 1, "total": 10,
 }
 
 

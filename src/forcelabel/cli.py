@@ -16,6 +16,7 @@ from forcelabel.hand import cli as hand_cli
 from forcelabel.labelling import cli as labelling_cli
 from forcelabel.learning import cli as learning_cli
 from forcelabel.report import cli as report_cli
+from forcelabel.scoring import cli as scoring_cli
 
 log = logging.getLogger("forcelabel")
 
@@ -26,6 +27,7 @@ ORDER = (
     # the pipeline's stages, as the Snakemake rules call them
     "prepare", "decompose-object", "decompose-hand", "mjcf", "simulate", "select", "shard",
     "label-shard", "points", "train", "evaluate", "predict", "summary",
+    "grasp-metrics", "grasp-metrics-summary",
 )
 
 
@@ -35,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     commands = {
         **datasets_cli.COMMANDS, **hand_cli.COMMANDS, **labelling_cli.COMMANDS,
-        **learning_cli.COMMANDS, **report_cli.COMMANDS,
+        **learning_cli.COMMANDS, **report_cli.COMMANDS, **scoring_cli.COMMANDS,
     }
     for name in ORDER:
         commands[name](sub)

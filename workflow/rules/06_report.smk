@@ -31,6 +31,7 @@ rule report:
     input:
         unpack(all_shards),
         scenes=report_scenes,
+        metrics=f"{RESULTS}/metrics/dataset/summary.json",
     output:
         page=report(f"{REPORT}/index.html", caption="../report/page.rst", category=REPORT_CATEGORY),
         histogram=report(
@@ -94,4 +95,4 @@ rule report:
         f"{RESULTS}/benchmarks/report.tsv"
     shell:
         "forcelabel report --labels {params.labels} --scenes {params.scenes} --out {params.out}"
-        " --config-json {params.config:q} > {log} 2>&1"
+        " --metrics 'dataset grasps={input.metrics}' --config-json {params.config:q} > {log} 2>&1"

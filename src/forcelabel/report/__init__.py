@@ -118,7 +118,10 @@ def _sweep_record(labels: Labels, k: int) -> dict:
     }
 
 
-def build_report(labels: Labels, scenes_dir: str | Path, config: dict, labels_name: str = "") -> dict:
+def build_report(
+    labels: Labels, scenes_dir: str | Path, config: dict, labels_name: str = "",
+    grasp_metrics: dict[str, dict] | None = None,
+) -> dict:
     """Every file of the report as bytes, by name relative to the report folder (pure
     but for reading the scene folders of the gallery's samples)."""
     from forcelabel import __version__
@@ -226,9 +229,11 @@ def build_report(labels: Labels, scenes_dir: str | Path, config: dict, labels_na
     files[FAILURES_TSV] = buf.getvalue().encode()
     public = {**stats, "gallery_samples": [g["sample_id"] for g in gallery_items],
               "sweep_samples": [s["sample_id"] for s in sweeps], "settings": settings}
+    if grasp_metrics:
+        public["grasp_metrics"] = grasp_metrics
     files[STATISTICS] = (json.dumps(public, indent=1, sort_keys=True) + "\n").encode()
     files[PAGE] = html.page(
-        stats, labels_name, str(scenes_dir), pngs, captions, gallery_items, __version__, settings
+        stats, labels_name, str(scenes_dir), pngs, captions, gallery_items, __version__, settings, grasp_metrics
     ).encode()
     return files
 
@@ -238,13 +243,16 @@ def run_report(
     out_dir: str | Path,
     scenes_dir: str | Path | None = None,
     config: dict | None = None,
+    metrics: dict[str, str | Path] | None = None,
 ) -> Path:
     """Write the report of ``labels_dir``'s shards into ``out_dir``; return its page.
 
     ``scenes_dir`` holds the samples' scene folders (default: ``scenes/`` beside
     ``labels_dir``, as in a run's results); ``config`` the validated configuration
     (default: the method's values). Raises :class:`ReportError` where ``labels_dir``
-    holds no ``samples/`` folder. Stale gallery images in ``out_dir`` are removed.
+    holds no ``samples/`` folder. ``metrics``: set name -> the grasp-metrics summary
+    (JSON) of that set, shown side by side. Stale gallery images in ``out_dir`` are
+    removed.
     """
     from forcelabel.config import default_config
     from forcelabel.io import write_bytes_atomic
@@ -254,7 +262,8 @@ def run_report(
     config = config if config is not None else default_config()
     labels = read_labels(labels_dir)
     log.info("report of %d samples from %s", len(labels.sample_id), labels_dir)
-    files = build_report(labels, scenes_dir, config, str(labels_dir))
+    grasp_metrics = {name: json.loads(Path(path).read_text()) for name, path in (metrics or {}).items()}
+    files = build_report(labels, scenes_dir, config, str(labels_dir), grasp_metrics or None)
     (out_dir / GALLERY_DIR).mkdir(parents=True, exist_ok=True)
     for stale in sorted((out_dir / GALLERY_DIR).glob("*.png")):
         if f"{GALLERY_DIR}/{stale.name}" not in files:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import math
 from typing import Sequence
 
 CSS = """
@@ -53,6 +54,53 @@ def figure(png: bytes, alt: str, caption_html: str, id_: str) -> str:
     return f'<figure id="{esc(id_)}">{img(png, alt)}<figcaption>{caption_html}</figcaption></figure>'
 
 
+def _pm(stats: dict | None, digits: int = 3) -> str:
+    if not stats or stats.get("mean") is None:
+        return "n/a"
+    return f"{stats['mean']:.{digits}g} &plusmn; {stats['std']:.{digits}g}"
+
+
+def _share(x) -> str:
+    return "n/a" if x is None else f"{100 * x:.1f} %"
+
+
+def metrics_section(sets: dict[str, dict]) -> list[str]:
+    """The grasp metrics of each set (name -> a :func:`forcelabel.scoring.grasp_metrics.summarise`
+    summary), a column each, and the published SD beside."""
+    names = list(sets)
+    first = sets[names[0]]
+    stable_cm = first.get("sd_stable_cm", 2.0)
+    rows = [
+        ("grasps scored (of all)", lambda m: f"{m['n_scored']} ({m['n_grasps']})"),
+        ("SD, the field's protocol (PyBullet), cm", lambda m: _pm(m["sd_cm"])),
+        (f"SD under {stable_cm:g} cm", lambda m: _share(m["sd_share_stable"])),
+        ("displacement in our labelling physics (MuJoCo, 1 s), cm", lambda m: _pm(m["label_displacement_cm"])),
+        ("stable in our labelling physics", lambda m: _share(m["label_stable_share"])),
+        ("PD, penetration depth, cm", lambda m: _pm(m["pd_cm"])),
+        ("IV, exact, cm^3", lambda m: _pm(m["iv_cm3"])),
+        ("IV, the field's voxel protocol, cm^3", lambda m: _pm(m["iv_voxel_cm3"])),
+        ("CR, contact ratio", lambda m: _share(m["contact_ratio"])),
+        ("diversity: entropy (of ln k), cluster size",
+         lambda m: "n/a" if m["diversity_k"] == 0 else
+         f"{m['diversity_entropy']:.3f} (of {math.log(m['diversity_k']):.3f}), {m['diversity_cluster_size']:.3g}"),
+    ]
+    out = ['<h2 id="grasp-metrics">Grasp metrics</h2>',
+           "<p>The field's metrics of each set of grasps (SD: PyBullet, the hand static, the object its CoACD "
+           "hulls, 35 steps of 1/240 s; IV's voxel protocol counts the object's surface voxels inside the hand, "
+           "a biased measure printed beside the exact volume).</p>",
+           '<table id="grasp-metrics-table"><tr><th></th>' + "".join(f"<th>{esc(n)}</th>" for n in names) + "</tr>"]
+    for label, cell in rows:
+        out.append(f"<tr><th>{esc(label)}</th>" + "".join(f'<td class="num">{cell(sets[n])}</td>' for n in names) + "</tr>")
+    out.append("</table>")
+    out.append('<script type="application/json" id="grasp-metrics-data">'
+               + esc(json.dumps(sets, sort_keys=True, default=str)) + "</script>")
+    published = first.get("published_sd_cm") or {}
+    if published:
+        out.append("<p>Published SD (cm, mean &plusmn; std): "
+                   + "; ".join(f"{esc(k)} {v[0]:g} &plusmn; {v[1]:g}" for k, v in published.items()) + ".</p>")
+    return out
+
+
 def page(
     stats: dict,
     labels_dir: str,
@@ -62,6 +110,7 @@ def page(
     gallery: Sequence[dict],
     version: str,
     settings: dict,
+    grasp_metrics: dict[str, dict] | None = None,
 ) -> str:
     """The page. ``figures``: name -> PNG bytes; ``gallery``: per sample, ``sample_id``,
     ``stable``, ``png``, ``displacement_cm``, ``n_contacts``, ``dampratio``, ``command``,
@@ -141,6 +190,8 @@ def page(
     out.append("<h2>Summary</h2><table>")
     out += [f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows]
     out.append("</table>")
+    if grasp_metrics:
+        out += metrics_section(grasp_metrics)
 
     out.append("<h2>Final displacements (Fig. 5)</h2>")
     out.append(figure(figures["displacement_histogram"], "histogram of final displacements",

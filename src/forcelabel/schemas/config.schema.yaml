@@ -379,6 +379,62 @@ properties:
             default: [32, 32]
             description: neighbours grouped per point at each level
 
+  metrics:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: the field's grasp metrics (forcelabel.scoring), scored per grasp
+    properties:
+      sd:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: >
+          simulation displacement by the field's protocol (ObMan / GraspTTA's simulate.py,
+          the authors' variant): PyBullet, the hand a static triangle mesh, the object its
+          convex hulls
+        properties:
+          object_mass_kg: {$ref: "#/definitions/positive", default: 1.0}
+          lateral_friction: {$ref: "#/definitions/nonneg", default: 3.0, description: "hand and object"}
+          hand_restitution: {$ref: "#/definitions/nonneg", default: 0.0}
+          object_restitution: {$ref: "#/definitions/nonneg", default: 0.5}
+          timestep_s: {$ref: "#/definitions/positive", default: 0.004166666666666667, description: "1/240 s"}
+          steps: {$ref: "#/definitions/count", default: 35}
+          gravity_m_s2:
+            type: array
+            items: {type: number}
+            minItems: 3
+            maxItems: 3
+            default: [0.0, 0.0, -9.8]
+          stable_cm: {$ref: "#/definitions/positive", default: 2.0, description: "the share of grasps under this SD"}
+      iv_voxel_m:
+        $ref: "#/definitions/positive"
+        default: 0.005
+        description: the voxel protocol's pitch (the object's surface voxels inside the hand)
+      contact_distance_m:
+        $ref: "#/definitions/nonneg"
+        default: 0.005
+        description: CR, a grasp touches when a hand vertex is this near the object's surface, or inside it
+      diversity:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          clusters: {$ref: "#/definitions/count", default: 20}
+          seed: {type: integer, minimum: 0, default: 0}
+      published_sd_cm:
+        type: object
+        default:
+          GrabNet (GRAB): [1.02, 2.07]
+          ContactGen (GRAB): [2.32, 3.47]
+          the paper (GRAB): [0.61, 1.37]
+        additionalProperties:
+          type: array
+          items: {type: number}
+          minItems: 2
+          maxItems: 2
+        description: published SD, mean and std (cm), printed beside ours
+
   optimise:
     type: object
     additionalProperties: false

@@ -1,0 +1,65 @@
+# Stage 9: the field's grasp metrics (SD by PyBullet, PD, IV, CR, diversity) of the
+# dataset's own grasps, a shard at a time, on the labelling's object hulls; beside SD
+# the labelling's own displacement. results/metrics/dataset/: grasps/part-*.parquet (a
+# row per grasp) and summary.json (the set's means, shares, diversity), in the report.
+
+METRICS = f"{RESULTS}/metrics"
+
+
+def metrics_config():
+    """The settings the metrics read, as JSON (their params: a change rescores)."""
+    return json.dumps(
+        {
+            "metrics": config["metrics"],
+            "hand": config["hand"],
+            "shard": {"samples_per_shard": config["shard"]["samples_per_shard"]},
+            "decompose": {
+                "hand": config["decompose"]["hand"],
+                "object": {"max_ch_vertex": config["decompose"]["object"]["max_ch_vertex"]},
+            },
+        },
+        sort_keys=True,
+    )
+
+
+def dataset_metrics_parts(wildcards=None):
+    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
+    return [f"{METRICS}/dataset/grasps/part-{k:05d}.parquet" for k in range(n)]
+
+
+rule grasp_metrics:
+    input:
+        manifest=rules.prepare_manifest.output.manifest,
+        objects=shard_object_hulls,
+        hands=shard_hand_files,
+        samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
+    output:
+        metrics=f"{METRICS}/dataset/grasps/part-{{shard}}.parquet",
+    params:
+        config=metrics_config(),
+        hulls=f"{WORK}/object_hulls",
+    threads: 2
+    log:
+        f"{RESULTS}/logs/grasp_metrics/{{shard}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/grasp_metrics/{{shard}}.tsv"
+    shell:
+        "forcelabel grasp-metrics --manifest {input.manifest} --shard {wildcards.shard}"
+        " --hulls {params.hulls} --samples {input.samples} --out {output.metrics}"
+        " --threads {threads} --config-json {params.config:q} > {log} 2>&1"
+
+
+rule grasp_metrics_summary:
+    input:
+        parts=dataset_metrics_parts,
+    output:
+        summary=f"{METRICS}/dataset/summary.json",
+    params:
+        config=metrics_config(),
+    log:
+        f"{RESULTS}/logs/grasp_metrics_summary.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/grasp_metrics_summary.tsv"
+    shell:
+        "forcelabel grasp-metrics-summary --metrics {input.parts} --out {output.summary}"
+        " --config-json {params.config:q} > {log} 2>&1"
