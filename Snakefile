@@ -2,7 +2,8 @@
 #
 #   snakemake -j2            label the dataset of config.yaml (the demo by default)
 #   snakemake -j2 train      ... and train the force-aware cVAE on its labels
-#                            (every run also scores the dataset's grasps: results/metrics/)
+#   snakemake -j2 optimise   ... and generate grasps for the held-out objects, scored
+#                            beside the dataset's own (every run scores those: results/metrics/)
 #   snakemake -n             show what would run
 #
 # The stages, one include each, in pipeline order; input functions in common.smk.
@@ -30,6 +31,7 @@ include: "workflow/rules/06_report.smk"
 include: "workflow/rules/07_points.smk"
 include: "workflow/rules/08_train.smk"
 include: "workflow/rules/09_grasp_metrics.smk"
+include: "workflow/rules/10_optimise.smk"
 
 
 rule all:

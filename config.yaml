@@ -181,7 +181,7 @@ metrics:
     ContactGen (GRAB): [2.32, 3.47]
     the paper (GRAB): [0.61, 1.37]
 
-# Optimising a hand pose to predicted maps (METHOD.md 8).
+# Optimising a hand pose to predicted maps (METHOD.md 8b): `snakemake -j2 optimise`.
 optimise:
   n_keypoints: 5
   init_iterations: 200
@@ -190,8 +190,20 @@ optimise:
   learning_rate: 0.005
   w_c: 0.1
   w_pene: 0.5
+  w_pene_hand: 1.0           # ours: hand vertices under the object's surface (0: the method's terms alone)
+  nearest_every: 10          # ... each vertex's nearest object point found again every this many steps,
+  nearest_margin_m: 0.01     # ... for the vertices then this near the object
   w_kp: 0.2
   w_reg: 0.01
+  target_offset_m: 0.005     # a keypoint's target: this far outside the surface, against its force
+  penetration_tolerance_m: 0.001   # object points deeper than this inside the hand are penalised
+  cluster_distance_m: 0.02   # a part's contact points linked within this (normal-fixed) are one cluster
+  rotations: 5               # random rotations of each test object (gravity stays -z) ...
+  draws: 4                   # ... and latent draws of each: 20 grasps an object and method
+  batch_size: 20             # grasps optimised together (the paper's batches of 20)
+  seed: 0
+  objects: null              # dataset object ids (null: the training split's held-out objects)
+  meshes: []                 # more objects by mesh path (own frame, m; the stem is the id)
 
 # The built-in demo dataset (METHOD.md 10).
 demo:

@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
+import trimesh
 import yaml
 
 pytestmark = pytest.mark.slow
@@ -620,6 +621,49 @@ def test_train_target_maps_trains_and_evaluates(tmp_path):
 
     again = project.snakemake("-j2", "train", configfiles=(extra,))
     assert again.returncode == 0 and "Nothing to be done" in again.stdout, again.stdout[-3000:]
+
+    # `snakemake -j2 optimise`, reduced (a few iterations, 1 rotation x 2 draws): the
+    # held-out object's grasps by both methods, their hands, labels, metrics and report
+    reduced = tmp_path / "optimise.yaml"
+    reduced.write_text(extra.read_text() + "optimise: {init_iterations: 5, iterations: 10, rotations: 1, draws: 2}\n")
+    proc = project.snakemake("-j2", "optimise", configfiles=(reduced,))
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    assert "train_model" not in proc.stdout  # the trained model is reused
+    _check_optimised(project.results, result["test_objects"])
+
+
+def _check_optimised(results: Path, test_objects: list[str]) -> None:
+    import json
+
+    from forcelabel.config import default_config
+    from forcelabel.datasets.prepare import prepare
+    from forcelabel.hand import make_hand
+
+    opt = results / "optimise"
+    rows = ds.dataset(opt / "grasps").to_table().to_pylist()
+    assert sorted({r["object_id"] for r in rows}) == sorted(test_objects)
+    assert sorted((r["object_id"], r["method"], r["rotation"], r["draw"]) for r in rows) == sorted(
+        (o, m, 0, d) for o in test_objects for m in ("force_aware", "baseline") for d in (0, 1))
+    hand = make_hand(default_config())
+    for r in rows:
+        assert np.isfinite(r["loss_total"]) and r["loss_total"] >= 0
+        w = np.array(r["keypoint_weights"])
+        assert len(w) == len(r["keypoint_parts"]) and (len(w) == 0 or abs(w.sum() - 1) < 1e-6)
+        # the hand mesh written is the pose in the table, in the object's world
+        ply = trimesh.load(opt / r["method"] / "hands" / f"{r['sample_id']}.ply", process=False)
+        posed = hand.pose(np.array(r["global_orient"]), np.array(r["hand_pose"]).reshape(15, 3), np.array(r["transl"]))
+        np.testing.assert_allclose(ply.vertices, posed.vertices, atol=1e-6)
+    for method in ("force_aware", "baseline"):
+        for o in test_objects:
+            # the manifest is the labeller's own input, and every grasp has its label row
+            prepared = prepare(opt / method / "manifest" / f"{o}.tsv")
+            labelled = pq.read_table(opt / method / "labels" / "samples" / f"{o}.parquet").to_pylist()
+            assert sorted(s.sample_id for s in prepared.samples) == sorted(r["sample_id"] for r in labelled)
+        summary = json.loads((opt / method / "metrics" / "summary.json").read_text())
+        assert summary["n_grasps"] == 2 * len(test_objects)
+        assert summary["sd_cm"]["n"] + summary["n_failed"] == summary["n_grasps"]
+    page = (opt / "report" / "index.html").read_text()
+    assert "force-aware" in page and "baseline" in page and "dataset grasps" in page
 
 
 def test_demo_families_config_plans_the_demo_of_36_objects(tmp_path):

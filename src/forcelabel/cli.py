@@ -12,6 +12,7 @@ import sys
 
 from forcelabel.config import ConfigError
 from forcelabel.datasets import cli as datasets_cli
+from forcelabel.generation import cli as generation_cli
 from forcelabel.hand import cli as hand_cli
 from forcelabel.labelling import cli as labelling_cli
 from forcelabel.learning import cli as learning_cli
@@ -27,7 +28,7 @@ ORDER = (
     # the pipeline's stages, as the Snakemake rules call them
     "prepare", "decompose-object", "decompose-hand", "mjcf", "simulate", "select", "shard",
     "label-shard", "points", "train", "evaluate", "predict", "summary",
-    "grasp-metrics", "grasp-metrics-summary",
+    "grasp-metrics", "grasp-metrics-summary", "optimise",
 )
 
 
@@ -37,7 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     commands = {
         **datasets_cli.COMMANDS, **hand_cli.COMMANDS, **labelling_cli.COMMANDS,
-        **learning_cli.COMMANDS, **report_cli.COMMANDS, **scoring_cli.COMMANDS,
+        **learning_cli.COMMANDS, **generation_cli.COMMANDS, **report_cli.COMMANDS,
+        **scoring_cli.COMMANDS,
     }
     for name in ORDER:
         commands[name](sub)

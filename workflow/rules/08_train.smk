@@ -33,7 +33,7 @@ def train_config():
     )
 
 
-rule train_model:
+checkpoint train_model:
     input:
         points=points_shards,
     output:
@@ -59,7 +59,7 @@ rule train_model:
 
 rule evaluate_model:
     input:
-        model=rules.train_model.output.model,
+        model=f"{MODEL}/model.pt",
         points=points_shards,
     output:
         eval=f"{MODEL}/eval.json",
@@ -75,5 +75,8 @@ rule evaluate_model:
 
 rule train:
     input:
-        rules.train_model.output,
+        f"{MODEL}/model.pt",
+        f"{MODEL}/config.json",
+        f"{MODEL}/metrics.json",
+        f"{MODEL}/loss.png",
         rules.evaluate_model.output.eval,

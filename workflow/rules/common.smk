@@ -7,7 +7,7 @@ from snakemake.exceptions import WorkflowError
 
 from forcelabel.labelling.settings import label_settings
 from forcelabel.datasets.manifest import ManifestError
-from forcelabel.datasets.prepare import prepare, read_prepared
+from forcelabel.datasets.prepare import content_key, prepare, read_prepared
 
 RESULTS = config["results"]
 WORK = f"{RESULTS}/work"
@@ -61,8 +61,15 @@ def prepared():
     return USER_MANIFEST
 
 
+#: optimise.meshes, objects given by path: mesh -> content key (decomposed like the dataset's)
+OPTIMISE_MESHES = {str(Path(m)): content_key(Path(m)) for m in config["optimise"]["meshes"]}
+
+
 def object_mesh(wildcards):
-    return str(prepared().mesh_of_key()[wildcards.key])
+    meshes = prepared().mesh_of_key()
+    if wildcards.key in meshes:
+        return str(meshes[wildcards.key])
+    return {key: path for path, key in OPTIMISE_MESHES.items()}[wildcards.key]
 
 
 def hand_files(wildcards):

@@ -85,7 +85,15 @@ class ProceduralHand(HandModel):
         flexion_limits: (15, 2) rad, [min, max] flexion of joints 1..15.
         abduction_limits: (15, 2) rad, [min, max] abduction of joints 1..15 ([0, 0]
             where the joint has none).
+        phalanx_shapes: (16, 3) each phalanx's tapered capsule in its part frame: the
+            length (m) of its axis from the joint along +x, and its radii (m) at the
+            joint and at the axis's end (row 0, the palm: zeros).
+        palm_shape: (7,) the palm's rounded box: its centre (3,) m and half extents
+            (3,) m in the model frame at rest, and its rounding radius (m).
+        palmar_direction: (3,) the palm's outward normal on its grasping side at rest.
     """
+
+    palmar_direction = np.array([0.0, 0.0, -1.0])
 
     def __init__(self, config: dict):
         p = config["hand"]["procedural"]
@@ -108,6 +116,7 @@ class ProceduralHand(HandModel):
         flex_lim = np.zeros((N_PARTS - 1, 2))
         abd_lim = np.zeros((N_PARTS - 1, 2))
         tips = np.zeros((len(FINGERS), 3))
+        phalanx_shapes = np.zeros((N_PARTS, 3))
         part_local: dict[int, np.ndarray] = {}
         part_faces: dict[int, np.ndarray] = {}
 
@@ -116,6 +125,7 @@ class ProceduralHand(HandModel):
             (palm_len / 2, palm_w / 2, palm_t / 2), palm_t / 2, _PALM_SPACING_M
         )
         part_local[0], part_faces[0] = pv + np.array([palm_len / 2, 0.0, 0.0]), pf
+        palm_shape = np.array([palm_len / 2, 0.0, 0.0, palm_len / 2, palm_w / 2, palm_t / 2, palm_t / 2])
 
         for fi, (finger, chain) in enumerate(FINGERS.items()):
             lengths = np.asarray(p[_CONFIG_KEYS[finger]], dtype=np.float64)
@@ -146,6 +156,7 @@ class ProceduralHand(HandModel):
                 frames[j] = frame
                 flex_axes[j] = flex_axis
                 end = lengths[seg] - (tip_cap if seg == 2 else 0.0)
+                phalanx_shapes[j] = (end, radius(starts[seg]), radius(starts[seg] + end))
                 verts, faces = _tapered_capsule(
                     end, radius(starts[seg]), radius(starts[seg] + end), _PHALANX_SPACING_M
                 )
@@ -181,6 +192,8 @@ class ProceduralHand(HandModel):
         self.abduction_axes = _frozen(abd_axes)
         self.flexion_limits = _frozen(flex_lim)
         self.abduction_limits = _frozen(abd_lim)
+        self.phalanx_shapes = _frozen(phalanx_shapes)
+        self.palm_shape = _frozen(palm_shape)
 
     # --- joint axes and limits ------------------------------------------------------
 

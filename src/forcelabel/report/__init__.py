@@ -121,6 +121,7 @@ def _sweep_record(labels: Labels, k: int) -> dict:
 def build_report(
     labels: Labels, scenes_dir: str | Path, config: dict, labels_name: str = "",
     grasp_metrics: dict[str, dict] | None = None,
+    title: str | None = None,
 ) -> dict:
     """Every file of the report as bytes, by name relative to the report folder (pure
     but for reading the scene folders of the gallery's samples)."""
@@ -233,7 +234,8 @@ def build_report(
         public["grasp_metrics"] = grasp_metrics
     files[STATISTICS] = (json.dumps(public, indent=1, sort_keys=True) + "\n").encode()
     files[PAGE] = html.page(
-        stats, labels_name, str(scenes_dir), pngs, captions, gallery_items, __version__, settings, grasp_metrics
+        stats, labels_name, str(scenes_dir), pngs, captions, gallery_items, __version__, settings, grasp_metrics,
+        title,
     ).encode()
     return files
 
@@ -244,6 +246,7 @@ def run_report(
     scenes_dir: str | Path | None = None,
     config: dict | None = None,
     metrics: dict[str, str | Path] | None = None,
+    title: str | None = None,
 ) -> Path:
     """Write the report of ``labels_dir``'s shards into ``out_dir``; return its page.
 
@@ -263,7 +266,7 @@ def run_report(
     labels = read_labels(labels_dir)
     log.info("report of %d samples from %s", len(labels.sample_id), labels_dir)
     grasp_metrics = {name: json.loads(Path(path).read_text()) for name, path in (metrics or {}).items()}
-    files = build_report(labels, scenes_dir, config, str(labels_dir), grasp_metrics or None)
+    files = build_report(labels, scenes_dir, config, str(labels_dir), grasp_metrics or None, title)
     (out_dir / GALLERY_DIR).mkdir(parents=True, exist_ok=True)
     for stale in sorted((out_dir / GALLERY_DIR).glob("*.png")):
         if f"{GALLERY_DIR}/{stale.name}" not in files:

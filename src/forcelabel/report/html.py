@@ -111,6 +111,7 @@ def page(
     version: str,
     settings: dict,
     grasp_metrics: dict[str, dict] | None = None,
+    title: str | None = None,
 ) -> str:
     """The page. ``figures``: name -> PNG bytes; ``gallery``: per sample, ``sample_id``,
     ``stable``, ``png``, ``displacement_cm``, ``n_contacts``, ``dampratio``, ``command``,
@@ -119,9 +120,9 @@ def page(
     out: list[str] = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>forcelabel label report: {esc(labels_dir)}</title>",
+        f"<title>{esc(title or 'forcelabel label report')}: {esc(labels_dir)}</title>",
         f"<style>{CSS}</style></head><body>",
-        "<h1>forcelabel label report</h1>",
+        f"<h1>{esc(title or 'forcelabel label report')}</h1>",
         f'<p class="muted">labels <code>{esc(labels_dir)}</code>, scenes <code>{esc(scenes_dir)}</code>; '
         f"forcelabel {esc(version)}. The figures follow the technical appendix of <i>Force-Aware 3D Contact "
         "Modeling for Stable Grasp Generation</i> (METHOD.md section 6).</p>",

@@ -447,8 +447,47 @@ properties:
       learning_rate: {$ref: "#/definitions/positive", default: 0.005}
       w_c: {$ref: "#/definitions/nonneg", default: 0.1}
       w_pene: {$ref: "#/definitions/nonneg", default: 0.5}
+      w_pene_hand:
+        $ref: "#/definitions/nonneg"
+        default: 1.0
+        description: ours, beside the method's terms - hand vertices under the object's surface (by the nearest object point's normal), which the object-points term cannot see when a part is wholly inside (0 - the method's terms alone)
+      nearest_every:
+        type: integer
+        minimum: 1
+        default: 10
+        description: the hand-vertex term's nearest object points are found again every this many Adam steps
+      nearest_margin_m:
+        $ref: "#/definitions/positive"
+        default: 0.01
+        description: the hand-vertex term reads the vertices this near the object's points when their nearest points are found
       w_kp: {$ref: "#/definitions/nonneg", default: 0.2}
       w_reg: {$ref: "#/definitions/nonneg", default: 0.01}
+      target_offset_m:
+        $ref: "#/definitions/nonneg"
+        default: 0.005
+        description: a keypoint's target lies this far outside the object's surface, against its force
+      penetration_tolerance_m:
+        $ref: "#/definitions/nonneg"
+        default: 0.001
+        description: the penetration loss counts object points deeper than this inside the hand
+      cluster_distance_m:
+        $ref: "#/definitions/positive"
+        default: 0.02
+        description: a part's contact points form one cluster when linked within this normal-fixed distance
+      rotations: {$ref: "#/definitions/count", default: 5, description: "random rotations of each test object, gravity staying -z"}
+      draws: {$ref: "#/definitions/count", default: 4, description: "latent draws per rotation"}
+      batch_size: {$ref: "#/definitions/count", default: 20, description: "grasps optimised together"}
+      seed: {type: integer, minimum: 0, default: 0, description: "the rotations, the surface points, the draws"}
+      objects:
+        type: [array, "null"]
+        items: {type: string}
+        default: null
+        description: "the dataset's object ids to optimise for; null, the training split's held-out objects"
+      meshes:
+        type: array
+        items: {type: string}
+        default: []
+        description: more objects by mesh path (its own frame, metres; the file's stem is its id)
 
   demo:
     type: object

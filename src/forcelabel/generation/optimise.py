@@ -1,0 +1,265 @@
+"""The optimisation stage (``forcelabel optimise``): grasps generated for an object.
+
+For one object (a mesh in its own frame, metres, with the labelling's CoACD hulls),
+``optimise.rotations`` random rotations of it (seeded; gravity stays -z: the world is
+the model's frame, the object's centre of mass at the origin), ``optimise.draws``
+latent draws of the trained model's maps each (:func:`forcelabel.learning.predict.predict_maps`),
+and two methods on the same maps:
+
+- ``force_aware``: keypoints from the force map (:mod:`forcelabel.generation.keypoints`),
+  the rigid fit, the initialisation stage and the optimisation with L_kp
+  (:mod:`forcelabel.generation.fit`);
+- ``baseline``, the paper's: the contact and part maps alone; the same rigid fit and
+  initialisation on targets from the contact and part maps
+  (:func:`~forcelabel.generation.keypoints.contact_targets`, so that both start
+  alike), and no L_kp in the optimisation.
+
+Written under the stage's folder (``results/optimise/`` by default):
+
+- ``grasps/<object>.parquet``: a row per grasp (:data:`GRASPS_SCHEMA`: method,
+  rotation, draw, the object's pose, the hand's pose, keypoint parts and targets,
+  final loss terms, seconds);
+- ``<method>/hands/<sample>.ply``: the generated hands (the world frame), with
+  ``<method>/hands/hand.labels.npy``, their part labels;
+- ``<method>/manifest/<object>.tsv``: the generated grasps in the labeller's input
+  format (README "Input format"), which the labelling and the grasp metrics read;
+- ``<method>/labels/{samples,contacts}/<object>.parquet`` and
+  ``<method>/scenes/<sample>/``: the generated grasps labelled by the same physics as
+  the dataset (so their stability in our protocol is known and their MuJoCo scenes open
+  in the viewer).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import torch
+import trimesh
+
+from forcelabel import __version__
+from forcelabel.config import section_settings
+
+log = logging.getLogger(__name__)
+
+METHODS = ("force_aware", "baseline")
+
+
+def _field(name, type_, unit, description):
+    return pa.field(name, type_, nullable=True, metadata={"unit": unit, "description": description})
+
+
+GRASPS_SCHEMA = pa.schema([
+    _field("sample_id", pa.string(), "", "the generated grasp's id (its manifest row)"),
+    _field("object_id", pa.string(), "", "the object"),
+    _field("method", pa.string(), "", "force_aware or baseline"),
+    _field("rotation", pa.int32(), "", "index of the object's random rotation"),
+    _field("draw", pa.int32(), "", "index of the latent draw"),
+    _field("object_position", pa.list_(pa.float64(), 3), "m", "the object's pose: world = R u + position"),
+    _field("object_quaternion", pa.list_(pa.float64(), 4), "", "R, w first"),
+    _field("global_orient", pa.list_(pa.float64(), 3), "rad", "the hand's global rotation (axis-angle, about the wrist)"),
+    _field("hand_pose", pa.list_(pa.float64(), 45), "rad", "its 15 joint rotations (axis-angle, MANO's layout)"),
+    _field("transl", pa.list_(pa.float64(), 3), "m", "its translation"),
+    _field("keypoint_parts", pa.list_(pa.int8()), "", "the keypoints' hand parts (0..15)"),
+    _field("keypoint_targets", pa.list_(pa.float64()), "m", "their targets y_k, flattened (K x 3), world frame"),
+    _field("keypoint_weights", pa.list_(pa.float64()), "", "their weights w_k"),
+    _field("keypoint_residual", pa.float64(), "", "the chosen keypoints' stability residual (force_aware)"),
+    _field("loss_contact", pa.float64(), "m", "final sum_i C_i |phi_h_i(p_i)|"),
+    _field("loss_penetration", pa.float64(), "m", "final sum_i relu(-phi(p_i) - tol)"),
+    _field("loss_keypoints", pa.float64(), "m^2", "final L_kp (reported for both methods; the baseline does not minimise it)"),
+    _field("loss_regulariser", pa.float64(), "rad^2", "final |pose|^2 + joint-limit penalty"),
+    _field("loss_hand_penetration", pa.float64(), "m", "final sum of the hand vertices' depths under the object's surface"),
+    _field("loss_total", pa.float64(), "", "final weighted total the method minimised"),
+    _field("seconds", pa.float64(), "s", "the grasp's share of its batch's optimisation time (not reproducible)"),
+])
+
+
+def object_points(vertices, faces, n: int, seed: int, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """n surface points (n, 3) and normals of a mesh, seeded by (seed, key)."""
+    from forcelabel.learning.points import sample_surface
+
+    s = int.from_bytes(hashlib.sha256(f"{seed}:{key}".encode()).digest()[:4], "little")
+    return sample_surface(vertices, faces, n, s)
+
+
+def _rel(path: Path, start: Path) -> str:
+    import os
+
+    return os.path.relpath(Path(path).resolve(), Path(start).resolve())
+
+
+def _quaternion(rot: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(rot).as_quat()
+    q = np.array([w, x, y, z])
+    return q if q[0] >= 0 else -q
+
+
+def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir, config: dict,
+                    device=None, progress: bool = True, label: bool = True) -> dict[str, float]:
+    """Generate, write and label the grasps of one object (module docstring); return the
+    seconds per grasp of each method."""
+    from forcelabel.generation.anchors import Anchors
+    from forcelabel.generation.fit import Pose, Posing, Problem, optimise, random_rotation, rigid_fit
+    from forcelabel.generation.hand_sdf import part_sdf
+    from forcelabel.generation.keypoints import contact_targets, force_keypoints
+    from forcelabel.hand import make_hand
+    from forcelabel.io import Failure, write_bytes_atomic, write_text_atomic
+    from forcelabel.labelling.decompose import load_hulls
+    from forcelabel.labelling.scene import object_com
+    from forcelabel.learning.predict import load_model, predict_maps
+    from forcelabel.meshes import centre_of_mass, read_checked_mesh
+
+    s = section_settings(config, "optimise")
+    out_dir = Path(out_dir)
+    model, meta = load_model(model_dir, device)
+    dev = meta["device"]
+    vertices, faces = read_checked_mesh(object_mesh)
+    hulls = load_hulls(hulls_path) if hulls_path is not None else None
+    com = object_com(hulls[0]) if hulls is not None and not isinstance(hulls, Failure) else centre_of_mass(vertices, faces)
+    points, normals = object_points(vertices, faces, int(meta["points"]["n_points"]), int(s["seed"]), object_id)
+    train = meta["train"]
+    stability = {"gravity_m_s2": meta["gravity_m_s2"], "mass_kg": float(meta["object_mass_kg"]),
+                 "mu": float(train["friction_mu"]), "iterations": int(train["stability_iterations"]),
+                 "cone": train.get("friction_cone", "box")}
+    kp_settings = {**s, "contact_threshold": float(meta["points"]["contact_threshold"]),
+                   "normal_weight": float(meta["points"]["normal_weight"])}
+
+    hand = make_hand(config)
+    posing, sdf, anchors = Posing(hand), part_sdf(hand), Anchors(hand)
+    zero = torch.zeros((1, 3), dtype=torch.float64)
+    rest_v, rest_j, rest_t = posing(Pose(zero, torch.zeros((1, 15, 3), dtype=torch.float64), zero))
+    rest_anchors = anchors(rest_j, rest_v, rest_t)[0].numpy()
+    palm_normal = np.array([0.0, 0.0, -1.0])  # the hand's palm faces -z at rest (both models' convention)
+
+    grasps = []  # (rotation, draw, rot, world points, normals, maps of the draw)
+    for r in range(int(s["rotations"])):
+        rot = random_rotation(int(s["seed"]), object_id, r)
+        maps = predict_maps(model, meta, points, normals, com, rot, int(s["draws"]),
+                            seed=int.from_bytes(hashlib.sha256(f"{s['seed']}:{object_id}:{r}".encode()).digest()[:4], "little"))
+        wp, wn = (points - com) @ rot.T, normals @ rot.T
+        for d in range(int(s["draws"])):
+            grasps.append((r, d, rot, wp, wn, {k: v[d] for k, v in maps.items()}))
+
+    rows, seconds, manifests = [], {}, {}
+    for method in METHODS:
+        keypoints = []
+        for r, d, rot, wp, wn, m in grasps:
+            if method == "force_aware":
+                keypoints.append(force_keypoints(wp, wn, m["contact"], m["part"], m["force"], kp_settings, stability))
+            else:
+                keypoints.append(contact_targets(wp, wn, m["contact"], m["part"], kp_settings))
+        elapsed = 0.0
+        poses, terms = [], []
+        size = int(s["batch_size"])
+        for start in range(0, len(grasps), size):
+            batch = list(range(start, min(start + size, len(grasps))))
+            t0 = time.perf_counter()
+            init = [rigid_fit(rest_anchors, hand.rest_joints[0], keypoints[i].parts, keypoints[i].targets,
+                              keypoints[i].weights, palm_normal) if len(keypoints[i].parts) else (np.zeros(3), np.zeros(3))
+                    for i in batch]
+            k_max = max(1, max(len(keypoints[i].parts) for i in batch))
+
+            def pad(i, attr, shape, fill=0.0):
+                a = np.full((k_max, *shape), fill, dtype=np.float64)
+                v = getattr(keypoints[i], attr)
+                a[: len(v)] = v
+                return a
+
+            t = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=dev)  # noqa: E731
+            problem = Problem(
+                points=t([grasps[i][3] for i in batch]),
+                contact=t([grasps[i][5]["contact"] for i in batch]),
+                part=t([grasps[i][5]["part"] for i in batch], torch.int64),
+                kp_parts=t([pad(i, "parts", ()) for i in batch], torch.int64),
+                targets=t([pad(i, "targets", (3,)) for i in batch]),
+                weights=t([pad(i, "weights", ()) for i in batch]),
+                normals=t([grasps[i][4] for i in batch]),
+            )
+            pose = Pose(t([g for g, _ in init]), torch.zeros((len(batch), 15, 3), device=dev), t([tr for _, tr in init]))
+            pose, term = optimise(pose, problem, posing, sdf, anchors, s, use_keypoints=method == "force_aware",
+                                  progress=progress)
+            elapsed += time.perf_counter() - t0
+            poses += [(pose.global_orient[b].cpu().double().numpy(), pose.hand_pose[b].cpu().double().numpy(),
+                       pose.transl[b].cpu().double().numpy()) for b in range(len(batch))]
+            terms += [{k: float(v[b]) for k, v in term.items()} for b in range(len(batch))]
+        seconds[method] = elapsed / max(1, len(grasps))
+        log.info("%s, %s: %d grasps, %.2f s a grasp", object_id, method, len(grasps), seconds[method])
+
+        # the hands, the rows, the manifest
+        folder = out_dir / method
+        labels_file = folder / "hands" / "hand.labels.npy"
+        if not labels_file.exists():
+            import io
+
+            buf = io.BytesIO()
+            np.save(buf, np.asarray(hand.part_labels, dtype=np.int64))
+            write_bytes_atomic(labels_file, buf.getvalue())
+        lines = ["\t".join(("sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
+                            "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz"))]
+        for (r, d, rot, *_), kp, (go, hp, tr), term in zip(grasps, keypoints, poses, terms):
+            sample_id = f"{method}_{object_id}_r{r}_d{d}"
+            posed = hand.pose(go, hp, tr)
+            ply = trimesh.exchange.ply.export_ply(trimesh.Trimesh(posed.vertices, posed.faces, process=False),
+                                                  encoding="binary")
+            write_bytes_atomic(folder / "hands" / f"{sample_id}.ply", ply)
+            position = -rot @ com
+            quat = _quaternion(rot)
+            here = folder / "manifest"  # paths relative to the manifest's folder
+            lines.append("\t".join([sample_id, _rel(folder / "hands" / f"{sample_id}.ply", here),
+                                    _rel(labels_file, here), "right", object_id, _rel(Path(object_mesh), here),
+                                    *(repr(float(v)) for v in position), *(repr(float(v)) for v in quat)]))
+            rows.append({
+                "sample_id": sample_id, "object_id": object_id, "method": method, "rotation": r, "draw": d,
+                "object_position": position.tolist(), "object_quaternion": quat.tolist(),
+                "global_orient": go.tolist(), "hand_pose": hp.reshape(-1).tolist(), "transl": tr.tolist(),
+                "keypoint_parts": kp.parts.astype(np.int8).tolist(), "keypoint_targets": kp.targets.reshape(-1).tolist(),
+                "keypoint_weights": kp.weights.tolist(),
+                "keypoint_residual": None if not np.isfinite(kp.residual) else kp.residual,
+                "loss_contact": term["contact"], "loss_penetration": term["penetration"],
+                "loss_keypoints": term["keypoints"], "loss_regulariser": term["regulariser"],
+                "loss_hand_penetration": term.get("hand_penetration", 0.0),
+                "loss_total": term["total"], "seconds": seconds[method],
+            })
+        manifest = folder / "manifest" / f"{object_id}.tsv"
+        write_text_atomic(manifest, "\n".join(lines) + "\n")
+        manifests[method] = manifest
+
+    from forcelabel.labelling.shard import write_table
+
+    meta_table = {"forcelabel.table": "generated_grasps", "forcelabel.version": __version__}
+    write_table(out_dir / "grasps" / f"{object_id}.parquet",
+                pa.Table.from_pylist(rows, schema=GRASPS_SCHEMA.with_metadata(meta_table)))
+    if label:
+        for method, manifest in manifests.items():
+            label_generated(manifest, out_dir / method, object_id, hulls_path, config)
+    return seconds
+
+
+def label_generated(manifest, results, object_id: str, hulls_path, config: dict) -> None:
+    """Label the generated grasps of ``manifest`` by the dataset's own physics, in
+    ``results`` (its labels/{samples,contacts}/<object>.parquet and scenes/)."""
+    from forcelabel.datasets.prepare import prepare
+    from forcelabel.labelling.label_shard import label_samples, sample_paths
+    from forcelabel.labelling.shard import run_shard
+
+    prepared = prepare(manifest)
+    results = Path(results)
+    ids = [s.sample_id for s in prepared.samples]
+    if hulls_path is not None and ids:
+        target = sample_paths(results, ids[0], prepared.key(ids[0]))["object_hulls"]
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(hulls_path, target)
+    labels = label_samples(prepared, ids, results, config, nthread=1)
+    prepared_path = results / "work" / f"{object_id}.manifest.parquet"
+    from forcelabel.datasets.prepare import prepare_manifest
+
+    prepare_manifest(manifest, prepared_path)
+    run_shard(prepared_path, labels, results / "labels" / "samples" / f"{object_id}.parquet",
+              results / "labels" / "contacts" / f"{object_id}.parquet", config)

@@ -1,0 +1,195 @@
+"""The optimisation stage (METHOD.md 8b) on cases whose answers are known: the part
+distances, the rigid fit, keypoint selection on a pinched box, and a demo grasp
+recovered from its own ground-truth maps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from forcelabel.generation.anchors import Anchors
+from forcelabel.generation.fit import Pose, Posing, Problem, optimise, random_rotation, rigid_fit
+from forcelabel.generation.hand_sdf import HullSDF, ProceduralSDF
+from forcelabel.generation.keypoints import force_keypoints
+from forcelabel.hand import make_hand
+from forcelabel.hand.kinematics import forward_kinematics
+
+torch.set_num_threads(1)
+
+
+def _t(a, dtype=torch.float64):
+    return torch.as_tensor(np.array(a), dtype=dtype)
+
+
+@pytest.fixture(scope="module")
+def hand():
+    from forcelabel.config import default_config
+
+    return make_hand(default_config())
+
+
+def _posed(hand, go, hp, tr):
+    posed = hand.pose(go, hp, tr)
+    _, transforms = forward_kinematics(_t(go)[None], _t(hp)[None], _t(tr)[None], _t(hand.rest_joints))
+    return posed, transforms
+
+
+def test_part_distances_are_the_parts_surfaces(hand):
+    """The analytic distances of the built-in hand's capsules and palm against the
+    mesh's own signed distance (its 16-gon sections: within 0.5 mm), and the hull
+    distances exact inside; pairs and deep pairs equal the dense evaluation."""
+    rng = np.random.default_rng(0)
+    go, hp, tr = rng.normal(size=3) * 0.5, hand.pose_from_angles(np.full(15, 0.5)), np.array([0.01, 0.02, -0.01])
+    posed, transforms = _posed(hand, go, hp, tr)
+    pts = posed.vertices[rng.choice(len(posed.vertices), 400)] + rng.normal(scale=0.006, size=(400, 3))
+    sdf = ProceduralSDF(hand)
+    phi = sdf(_t(pts)[None], transforms)[0].numpy()
+    hull = HullSDF(hand)(_t(pts)[None], transforms, _t(posed.vertices)[None])[0].numpy()
+    for k in (0, 3, 6, 9, 12, 13, 15):
+        part = trimesh.Trimesh(posed.vertices, posed.faces[posed.face_labels == k])
+        truth = -trimesh.proximity.signed_distance(part, pts)  # negative inside, as phi
+        assert np.abs(truth - phi[:, k]).max() < 5e-4, k
+        inside = truth < 0
+        assert np.abs(truth[inside] - hull[inside, k]).max() < 1e-4, k
+    b = np.zeros(400 * 16, dtype=np.int64)
+    i, k = np.repeat(np.arange(400), 16), np.tile(np.arange(16), 400)
+    pairs = sdf.pairs(_t(pts)[i], torch.as_tensor(b), torch.as_tensor(k), transforms).numpy()
+    np.testing.assert_allclose(pairs.reshape(400, 16), phi, atol=1e-12)
+    pb, pi, pk = sdf.deep_pairs(_t(pts)[None], transforms, 0.001)
+    dense = np.argwhere(phi < -0.001)
+    assert sorted(zip(pi.tolist(), pk.tolist())) == sorted(map(tuple, dense.tolist()))
+
+
+def _rest_anchors(hand):
+    posing, anchors = Posing(hand), Anchors(hand)
+    z = torch.zeros((1, 3), dtype=torch.float64)
+    v, j, t = posing(Pose(z, torch.zeros((1, 15, 3), dtype=torch.float64), z))
+    return anchors(j, v, t)[0].numpy(), posing, anchors
+
+
+def test_rigid_fit_and_stage_two_recover_a_known_pose(hand):
+    """Targets made from the hand's own anchors by a known rotation and shift: the
+    rigid fit recovers them to 1e-6 m; targets of a known posed hand (fingers bent):
+    the initialisation stage (200 Adam steps on L_kp) recovers them to 2 mm."""
+    from forcelabel.config import default_config
+
+    rest, posing, anchors = _rest_anchors(hand)
+    rot, shift = random_rotation(0, "test", 0), np.array([0.1, -0.2, 0.05])
+    parts = np.array([0, 3, 6, 12, 15])
+    targets = rest[parts] @ rot.T + shift
+    go, tr = rigid_fit(rest, hand.rest_joints[0], parts, targets, np.full(5, 0.2), np.array([0.0, 0.0, -1.0]))
+    v, j, t = posing(Pose(_t(go)[None], torch.zeros((1, 15, 3), dtype=torch.float64), _t(tr)[None]))
+    assert np.abs(anchors(j, v, t)[0].numpy()[parts] - targets).max() < 1e-6
+
+    flexion = np.zeros(15)
+    flexion[[0, 1, 2, 3, 4, 5]] = [0.6, 0.5, 0.3, 0.5, 0.6, 0.4]
+    hp = hand.pose_from_angles(flexion)
+    v, j, t = posing(Pose(_t(go)[None], _t(hp)[None], _t(tr)[None]))
+    goal = anchors(j, v, t)[0].numpy()
+    parts = np.array([0, 2, 3, 5, 6, 15])
+    problem = Problem(torch.zeros((1, 1, 3)), torch.zeros((1, 1)), torch.zeros((1, 1), dtype=torch.int64),
+                      torch.as_tensor(parts)[None], _t(goal[parts], torch.float32)[None],
+                      torch.full((1, len(parts)), 1 / len(parts)))
+    s = {**default_config()["optimise"], "iterations": 0}
+    fitted, terms = optimise(Pose(_t(go, torch.float32)[None], torch.zeros((1, 15, 3)), _t(tr, torch.float32)[None]),
+                             problem, posing, ProceduralSDF(hand), anchors, s)
+    v, j, t = posing(fitted)
+    assert np.abs(anchors(j, v, t)[0].numpy()[parts] - goal[parts]).max() < 0.002
+
+
+def _box_maps(n_side=12, size=0.06):
+    """A 6 cm cube's face points, centre of mass at the origin: normals, and parts."""
+    box = trimesh.creation.box([size] * 3)
+    pts, face = trimesh.sample.sample_surface_even(box, 2000, seed=0)
+    return np.asarray(pts), np.asarray(box.face_normals[face])
+
+
+def test_a_pinched_box_chooses_the_pinching_parts():
+    """Thumb tip and index tip squeeze two side faces (6 N each: with mu = 1 they hold
+    the 9.81 N weight), the palm pushes lightly down on top (0.5 N, against holding):
+    the two keypoints chosen are the pinching parts."""
+    from forcelabel.config import default_config
+
+    cfg = default_config()
+    pts, nrm = _box_maps()
+    contact = np.zeros(len(pts))
+    part = np.zeros(len(pts), dtype=np.int64)
+    force = np.zeros(len(pts))
+    for axis_sign, k, total in (((0, 1.0), 15, 6.0), ((0, -1.0), 3, 6.0), ((2, 1.0), 0, 0.5), ((1, 1.0), 6, 0.3)):
+        axis, sign = axis_sign
+        sel = (nrm[:, axis] * sign > 0.9) & (np.linalg.norm(np.delete(pts, axis, axis=1), axis=1) < 0.01)
+        contact[sel], part[sel], force[sel] = 1.0, k, total / sel.sum()
+    settings = {**cfg["optimise"], "n_keypoints": 2, "contact_threshold": 0.5, "normal_weight": 0.1}
+    stability = {"gravity_m_s2": [0.0, 0.0, -9.81], "mass_kg": 1.0, "mu": 1.0, "iterations": 50, "cone": "box"}
+    kp = force_keypoints(pts, nrm, contact, part, force, settings, stability)
+    assert sorted(kp.parts.tolist()) == [3, 15]
+    assert kp.residual < 1e-3
+    np.testing.assert_allclose(kp.weights, 0.5, atol=1e-9)
+    # the targets lie 5 mm outside the squeezed faces
+    for target in kp.targets:
+        assert abs(abs(target[0]) - 0.035) < 1e-9
+    settings["n_keypoints"] = 5
+    everything = force_keypoints(pts, nrm, contact, part, force, settings, stability)
+    assert sorted(everything.parts.tolist()) == [0, 3, 6, 15]  # fewer touch than asked: all
+
+
+def test_a_demo_grasp_is_recovered_from_its_own_maps(hand):
+    """A planned power grasp of the demo ball, labelled by the pipeline's physics; its
+    ground-truth maps, optimised from the rigid fit: within 1 cm mean vertex error of
+    the grasp, and under 2 mm of penetration."""
+    from forcelabel.config import default_config
+    from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
+    from forcelabel.datasets.demo.objects import demo_objects
+    from forcelabel.generation.hand_sdf import part_sdf
+    from forcelabel.learning.points import point_maps, sample_surface
+    from forcelabel.scoring.contact import hand_proximity
+
+    cfg = default_config()
+    ball = next(o for o in demo_objects() if o.object_id == "ball")
+    pos, quat = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+    planner = GraspPlanner(hand, ball, pos, quat, hand.flexion_limits)
+    grasp = plan_grasp(planner, np.random.default_rng(3), "power", 0.0015, cfg["demo"]["standoff_m"], pos, quat)
+    labels = _label(hand, grasp, ball, cfg)
+    com = np.asarray(ball.mesh.center_mass)
+    points, normals = sample_surface(ball.mesh.vertices, ball.mesh.faces, 2048, 0)
+    maps = point_maps(points, normals, grasp.vertices, hand.faces, hand.part_labels, labels.point_object,
+                      -labels.frame[:, 0, :], labels.force_local[:, 0], cfg)
+    wp = points - com  # the world: the object unturned, its centre of mass at the origin
+    settings = {**cfg["optimise"], "contact_threshold": 0.5, "normal_weight": 0.1}
+    stability = {"gravity_m_s2": [0.0, 0.0, -9.81], "mass_kg": 1.0, "mu": 1.0, "iterations": 50, "cone": "box"}
+    kp = force_keypoints(wp, normals, maps.contact, maps.part, maps.force, settings, stability)
+    rest, posing, anchors = _rest_anchors(hand)
+    go, tr = rigid_fit(rest, hand.rest_joints[0], kp.parts, kp.targets, kp.weights, np.array([0.0, 0.0, -1.0]))
+    f32 = lambda a, d=torch.float32: torch.as_tensor(np.array(a), dtype=d)[None]  # noqa: E731
+    problem = Problem(f32(wp), f32(maps.contact), f32(maps.part, torch.int64), f32(kp.parts, torch.int64),
+                      f32(kp.targets), f32(kp.weights), f32(normals))
+    pose, _ = optimise(Pose(f32(go), torch.zeros((1, 15, 3)), f32(tr)), problem, posing, part_sdf(hand), anchors,
+                       cfg["optimise"])
+    result = hand.pose(pose.global_orient[0].double().numpy(), pose.hand_pose[0].double().numpy(),
+                       pose.transl[0].double().numpy()).vertices + com
+    error = np.linalg.norm(result - grasp.vertices, axis=1).mean()
+    print(f"mean vertex error {1000 * error:.2f} mm")
+    assert error < 0.01
+    assert hand_proximity(result, ball.mesh, 0.01).penetration_m < 0.002
+
+
+def _label(hand, grasp, obj, cfg):
+    """The grasp's contact labels by the labelling's physics (the ball's own convex hull)."""
+    from forcelabel.labelling.decompose import convex_hull, hand_part_hulls
+    from forcelabel.labelling.scene import build_spec, index_scene
+    from forcelabel.labelling.select import contact_labels, label_frame
+    from forcelabel.labelling.sweep import run_sweep
+
+    hulls, _ = hand_part_hulls(grasp.vertices, hand.part_labels, 16, 4)
+    model = build_spec(hulls, list(range(16)), [convex_hull(obj.mesh.vertices)], grasp.object_pos,
+                       grasp.object_quat, cfg).compile()
+    index = index_scene(model)
+    result = run_sweep(model, index, cfg, nthread=1)
+    frame = label_frame(result.com, cfg["label"]["d_th_m"])
+    labels = contact_labels(model, index, result.dampratio, result.state[frame])
+    assert len(labels) > 3 and np.linalg.norm(result.com[-1] - result.com[0]) < 0.05  # it holds the ball
+    return labels

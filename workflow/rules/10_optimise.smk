@@ -1,0 +1,145 @@
+# Stage 10: the optimisation rule. `snakemake -j2 optimise` trains if needed, then for
+# each test object (the training split's held-out objects, or optimise.objects, and
+# any optimise.meshes) generates optimise.rotations x optimise.draws grasps by the
+# force-aware method and by the paper's baseline, labels them by the dataset's own
+# physics, scores them by the field's metrics and reports them beside the dataset's
+# own grasps: results/optimise/ (report/index.html). A job per object: an interrupted
+# run resumes at the objects not done.
+
+OPTIMISE = f"{RESULTS}/optimise"
+OPTIMISE_METHODS = ("force_aware", "baseline")
+
+
+wildcard_constraints:
+    method="force_aware|baseline",
+
+
+def optimise_config():
+    """The settings the optimisation and its labelling read, as JSON (a change reruns)."""
+    sections = ("optimise", "hand", "world", "decompose", "scene", "sweep", "label", "shard", "points")
+    return json.dumps({s: config[s] for s in sections}, sort_keys=True)
+
+
+def optimise_objects():
+    """object id -> (mesh, content key) of every test object. The held-out objects are
+    the trained model's own split (config.json), so this waits for the training."""
+    p = prepared()
+    by_id = {}
+    for s in p.samples:
+        by_id.setdefault(s.object_id, (str(s.object_mesh), p.key(s.sample_id)))
+    ids = config["optimise"]["objects"]
+    if ids is None:
+        split = json.loads(Path(checkpoints.train_model.get().output.config).read_text())["split"]
+        ids = split["test_objects"]
+    unknown = sorted(set(ids) - set(by_id))
+    if unknown:
+        raise WorkflowError(f"optimise.objects: not in the dataset: {', '.join(unknown)}")
+    out = {i: by_id[i] for i in ids}
+    for path, key in OPTIMISE_MESHES.items():
+        out[Path(path).stem] = (path, key)
+    return out
+
+
+def optimise_mesh(wildcards):
+    return optimise_objects()[wildcards.object][0]
+
+
+def optimise_hulls(wildcards):
+    return f"{WORK}/object_hulls/{optimise_objects()[wildcards.object][1]}.npz"
+
+
+def optimise_parts(method):
+    def parts(wildcards):
+        return [f"{OPTIMISE}/{method}/metrics/grasps/{o}.parquet" for o in optimise_objects()]
+
+    return parts
+
+
+rule optimise_object:
+    input:
+        model=f"{MODEL}/model.pt",
+        mesh=optimise_mesh,
+        hulls=optimise_hulls,
+    output:
+        grasps=f"{OPTIMISE}/grasps/{{object}}.parquet",
+        manifests=expand(f"{OPTIMISE}/{{method}}/manifest/{{{{object}}}}.tsv", method=OPTIMISE_METHODS),
+        samples=expand(f"{OPTIMISE}/{{method}}/labels/samples/{{{{object}}}}.parquet", method=OPTIMISE_METHODS),
+        contacts=expand(f"{OPTIMISE}/{{method}}/labels/contacts/{{{{object}}}}.parquet", method=OPTIMISE_METHODS),
+    params:
+        config=optimise_config(),
+        model=MODEL,
+        out=OPTIMISE,
+    threads: 2
+    log:
+        f"{RESULTS}/logs/optimise/{{object}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/optimise/{{object}}.tsv"
+    shell:
+        "forcelabel optimise --model {params.model} --object-id {wildcards.object} --mesh {input.mesh:q}"
+        " --hulls {input.hulls} --out {params.out} --threads {threads} --config-json {params.config:q}"
+        " 2>&1 | tee {log}"
+
+
+rule optimise_metrics:
+    input:
+        manifest=f"{OPTIMISE}/{{method}}/manifest/{{object}}.tsv",
+        samples=f"{OPTIMISE}/{{method}}/labels/samples/{{object}}.parquet",
+        hulls=optimise_hulls,
+    output:
+        metrics=f"{OPTIMISE}/{{method}}/metrics/grasps/{{object}}.parquet",
+    params:
+        config=metrics_config(),
+        hulls=f"{WORK}/object_hulls",
+    threads: 2
+    log:
+        f"{RESULTS}/logs/optimise_metrics/{{method}}/{{object}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/optimise_metrics/{{method}}/{{object}}.tsv"
+    shell:
+        "forcelabel grasp-metrics --manifest {input.manifest} --hulls {params.hulls} --samples {input.samples}"
+        " --out {output.metrics} --threads {threads} --config-json {params.config:q} > {log} 2>&1"
+
+
+rule optimise_summary:
+    input:
+        parts=lambda wildcards: optimise_parts(wildcards.method)(wildcards),
+    output:
+        summary=f"{OPTIMISE}/{{method}}/metrics/summary.json",
+    params:
+        config=metrics_config(),
+    log:
+        f"{RESULTS}/logs/optimise_summary/{{method}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/optimise_summary/{{method}}.tsv"
+    shell:
+        "forcelabel grasp-metrics-summary --metrics {input.parts} --out {output.summary}"
+        " --config-json {params.config:q} > {log} 2>&1"
+
+
+rule optimise_report:
+    input:
+        dataset=f"{METRICS}/dataset/summary.json",
+        force_aware=f"{OPTIMISE}/force_aware/metrics/summary.json",
+        baseline=f"{OPTIMISE}/baseline/metrics/summary.json",
+        samples=lambda wildcards: [f"{OPTIMISE}/force_aware/labels/samples/{o}.parquet" for o in optimise_objects()],
+    output:
+        page=f"{OPTIMISE}/report/index.html",
+    params:
+        labels=f"{OPTIMISE}/force_aware/labels",
+        scenes=f"{OPTIMISE}/force_aware/scenes",
+        out=f"{OPTIMISE}/report",
+        config=report_config(),
+    log:
+        f"{RESULTS}/logs/optimise_report.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/optimise_report.tsv"
+    shell:
+        "forcelabel report --labels {params.labels} --scenes {params.scenes} --out {params.out}"
+        " --title 'forcelabel generated grasps' --metrics 'dataset grasps={input.dataset}'"
+        " 'force-aware={input.force_aware}' 'baseline={input.baseline}'"
+        " --config-json {params.config:q} > {log} 2>&1"
+
+
+rule optimise:
+    input:
+        rules.optimise_report.output.page,
