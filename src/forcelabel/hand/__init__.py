@@ -5,6 +5,7 @@ interface (:class:`~forcelabel.hand.kinematics.HandModel`): ``pose(global_orient
 hand_pose, transl) -> PosedHand`` in numpy float64 and a differentiable
 ``forward_torch``. Poses use MANO's layout: 3 global axis-angle + 15 x 3 joint axis-angle
 (rad) + 3 translation (m). Parts follow MANO's joint order (:mod:`.parts`).
+:mod:`.params` poses hands that a manifest gives by their MANO parameters.
 """
 
 from __future__ import annotations

@@ -168,6 +168,38 @@ class ManoHand(HandModel):
             face_labels=self.face_labels.copy(),
         )
 
+    def replace(self, **arrays: np.ndarray) -> "ManoHand":
+        """A copy with some model arrays replaced (``v_template``, ``shapedirs``), the
+        arrays that follow from them (rest joints) recomputed. Shapes must not change.
+
+        A per-subject template (GRAB's ``vtemp``: the subject's hand in MANO's topology,
+        metres) replaces ``v_template``; the joints are then regressed from it."""
+        unknown = set(arrays) - {"v_template", "shapedirs"}
+        if unknown:
+            raise ValueError(f"ManoHand.replace: cannot replace {sorted(unknown)}")
+        out = object.__new__(ManoHand)
+        out.__dict__.update({k: v for k, v in self.__dict__.items() if k != "_tensor_cache"})
+        for key, value in arrays.items():
+            value = _frozen(np.asarray(value, dtype=np.float64))
+            have = getattr(self, key).shape
+            if value.shape != have:
+                raise ValueError(f"MANO model: a {key} of shape {value.shape}, the model's is {have}")
+            setattr(out, key, value)
+        out.rest_vertices = out.v_template
+        out.rest_joints = _frozen(out.J_regressor @ out.v_template)
+        return out
+
+    def rest_root(self, betas: np.ndarray | None = None) -> np.ndarray:
+        """The root joint (the wrist, joint 0) of the shaped rest hand (3,) m: the point
+        ``global_orient`` turns the hand about; ``betas`` (n <= S,) or None (zeros)."""
+        v = self.v_template
+        if betas is not None and len(betas):
+            b = np.asarray(betas, dtype=np.float64).reshape(-1)
+            if len(b) > self.n_betas:
+                raise ValueError(f"{len(b)} betas given, the model has {self.n_betas}")
+            v = v + self.shapedirs[..., : len(b)] @ b
+        return self.J_regressor[0] @ v
+
     def pose_from_pca(self, coeffs: np.ndarray) -> np.ndarray:
         """``hand_pose`` (15, 3) rad from n <= 45 PCA coefficients (``hands_components``
         rows), in this model's convention (the mean is added iff flat_hand_mean)."""
@@ -206,6 +238,27 @@ def load_mano(
         raise ValueError(f"{path}: not a MANO model (a pickled dict)")
     params = {str(k): _plain(v) for k, v in params.items()}
     return ManoHand(params, is_right=(side == "right"), flat_hand_mean=flat_hand_mean)
+
+
+def left_shapedirs_fixed(left: ManoHand, right: ManoHand) -> ManoHand | None:
+    """The community's fix of MANO_LEFT.pkl's shape blend shapes, or None if not needed.
+
+    The left model's ``shapedirs`` are known to hold the x component of the right
+    model's with the wrong sign (smplx issue 48; the fix of manopth, HaMeR, ARCTIC):
+    a left hand's betas then widen it where they should mirror the right hand's
+    change. The left model is the mirror image of the right (x -> -x), so its x
+    components should be the right's negated: when they lie nearer the right's own
+    than their negation (summed absolute difference), they are negated here.
+    Returns the fixed left model, or None when its x components are already mirrored.
+    """
+    lx, rx = left.shapedirs[:, 0, :], right.shapedirs[:, 0, :]
+    if lx.shape != rx.shape:
+        raise ValueError(f"MANO models: left shapedirs {left.shapedirs.shape}, right {right.shapedirs.shape}")
+    if not np.abs(lx - rx).sum() < np.abs(lx + rx).sum():
+        return None
+    shapedirs = np.array(left.shapedirs)
+    shapedirs[:, 0, :] *= -1.0
+    return left.replace(shapedirs=shapedirs)
 
 
 # --- chumpy-free unpickling ---------------------------------------------------------
