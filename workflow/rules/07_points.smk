@@ -17,7 +17,7 @@ rule points:
     output:
         points=f"{RESULTS}/labels/points/part-{{shard}}.parquet",
     params:
-        config=stage_config("points", "world"),
+        config=stage_config("points", "world", "hand"),
     log:
         f"{RESULTS}/logs/points/{{shard}}.log",
     benchmark:

@@ -6,6 +6,12 @@ row per sample, with the columns of ``schemas/manifest.schema.yaml``:
     sample_id  hand_mesh  hand_labels  side  object_id  object_mesh
     obj_x  obj_y  obj_z  obj_qw  obj_qx  obj_qy  obj_qz
 
+The hand is a mesh (``hand_mesh``, ``hand_labels``) or MANO parameters
+(``mano_global_orient``, ``mano_hand_pose``, ``mano_transl``, optional ``mano_betas``,
+``mano_v_template``, ``mano_model``: :data:`MANO_COLUMNS`), posed with the user's MANO
+when a stage needs the hand (:mod:`forcelabel.hand.params`). In a TSV file a list
+cell holds its numbers separated by spaces or commas.
+
 Relative paths are relative to the manifest's folder. :func:`read_manifest` reads it
 into :class:`Sample` rows (checking the table, not the files); :func:`validate_manifest`
 checks the table and every file it names and lists every problem it finds.
@@ -24,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from forcelabel.config import MANIFEST_SCHEMA
+from forcelabel.hand.params import ManoParams, model_files, model_folder
 from forcelabel.hand.parts import part_name
 from forcelabel.meshes import (
     MeshError,
@@ -36,6 +43,7 @@ from forcelabel.meshes import (
 
 __all__ = [
     "COLUMNS",
+    "MANO_COLUMNS",
     "ManifestError",
     "Problem",
     "Sample",
@@ -57,6 +65,13 @@ COLUMNS = (
     "object_id",
     "object_mesh",
 ) + NUMERIC_COLUMNS
+#: The two ways of giving a hand: a mesh with part labels, or MANO parameters.
+MESH_HAND = ("hand_mesh", "hand_labels")
+MANO_HAND = ("mano_global_orient", "mano_hand_pose", "mano_transl")
+#: The MANO parameter columns (README "Input format"): lists of numbers, and paths.
+MANO_LIST_COLUMNS = MANO_HAND + ("mano_betas",)
+MANO_PATH_COLUMNS = ("mano_v_template", "mano_model")
+MANO_COLUMNS = MANO_LIST_COLUMNS + MANO_PATH_COLUMNS
 
 # How far from 1 a quaternion's norm may be: a numerical tolerance (float32 sources
 # give ~1e-7), not a parameter of the method.
@@ -79,11 +94,14 @@ class Problem:
 
 @dataclass(frozen=True)
 class Sample:
-    """One manifest row, paths absolute. The pose places the object in the world frame."""
+    """One manifest row, paths absolute. The pose places the object in the world frame.
+
+    The hand is ``hand_mesh`` with ``hand_labels``, or ``mano`` (its MANO parameters;
+    the two paths are then None)."""
 
     sample_id: str
-    hand_mesh: Path
-    hand_labels: Path
+    hand_mesh: Path | None
+    hand_labels: Path | None
     side: str
     object_id: str
     object_mesh: Path
@@ -94,6 +112,19 @@ class Sample:
     obj_qx: float
     obj_qy: float
     obj_qz: float
+    mano: ManoParams | None = None
+
+    def hand_inputs(self, default_model: str | Path | None = None) -> list[Path]:
+        """The files the hand depends on: its mesh and labels, or its template and
+        MANO model files (``default_model``: ``hand.mano_path``, for a row naming none)."""
+        if self.mano is None:
+            return [p for p in (self.hand_mesh, self.hand_labels) if p is not None]
+        files = [self.mano.v_template] if self.mano.v_template is not None else []
+        try:
+            files += model_files(model_folder(self.mano.model, default_model), self.mano.side)
+        except ValueError:  # no model named: the hand stage records it
+            pass
+        return files
 
     @property
     def position(self) -> np.ndarray:
@@ -136,6 +167,8 @@ def _read_tsv(path: Path) -> tuple[list[str], list[dict[str, Any]], list[Problem
                     record[name] = float(cell)
                 except ValueError:
                     record[name] = cell  # not a number: the schema reports it
+            elif name in MANO_LIST_COLUMNS:
+                record[name] = _number_list(cell)
             else:
                 record[name] = cell
         if len(line) > len(header):
@@ -145,6 +178,16 @@ def _read_tsv(path: Path) -> tuple[list[str], list[dict[str, Any]], list[Problem
             )
         rows.append(record)
     return header, rows, problems
+
+
+def _number_list(cell: str) -> list[float] | str:
+    """A TSV list cell, numbers separated by spaces or commas (brackets allowed), as
+    floats; the cell itself if it is not one (the schema reports it)."""
+    text = cell.strip().strip("[]").replace(",", " ")
+    try:
+        return [float(v) for v in text.split()]
+    except ValueError:
+        return cell
 
 
 def _read_parquet(path: Path) -> tuple[list[str], list[dict[str, Any]], list[Problem]]:
@@ -211,6 +254,15 @@ def _schema_cause(err) -> tuple[str | None, str]:
         return column, f"bad value {value!r}: must be a {err.validator_value}"
     if err.validator == "minLength":
         return column, "missing value"
+    if err.validator == "anyOf" and not err.path:  # neither way of giving a hand
+        present = err.instance if isinstance(err.instance, dict) else {}
+        missing = min(([c for c in cols if c not in present] for cols in (MESH_HAND, MANO_HAND)), key=len)
+        return missing[0], (
+            "no hand: give hand_mesh and hand_labels, or mano_global_orient, mano_hand_pose and "
+            f"mano_transl (missing: {', '.join(missing)})"
+        )
+    if err.validator in ("minItems", "maxItems"):
+        return column, f"{len(value)} numbers: {err.message.split(' is ', 1)[-1]}"
     return column, err.message
 
 
@@ -261,6 +313,15 @@ def _row_value_problems(row: int, record: dict[str, Any]) -> list[Problem]:
                 numbers[name] = float(value)
             else:
                 problems.append(Problem(row, sid, name, f"non-finite value {value!r}"))
+    for name in MANO_LIST_COLUMNS:
+        value = record.get(name)
+        if isinstance(value, (list, tuple)) and all(isinstance(v, (int, float)) for v in value):
+            if not all(math.isfinite(v) for v in value):
+                problems.append(Problem(row, sid, name, "non-finite value (NaN or inf) in the list"))
+    if any(name in record for name in MESH_HAND) and any(name in record for name in MANO_COLUMNS):
+        problems.append(
+            Problem(row, sid, "hand_mesh", "both a hand mesh and MANO parameters: give one of the two")
+        )
     if all(name in numbers for name in QUATERNION_COLUMNS):
         norm = math.sqrt(sum(numbers[name] ** 2 for name in QUATERNION_COLUMNS))
         if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
@@ -278,7 +339,10 @@ def _row_value_problems(row: int, record: dict[str, Any]) -> list[Problem]:
 
 def _table_problems(header: list[str], rows: list[dict[str, Any]]) -> list[Problem]:
     """Every problem of the table itself (not of the files it names)."""
-    problems = [Problem(0, None, c, "missing column") for c in COLUMNS if c not in header]
+    hand_columns = MESH_HAND if all(c in header for c in MESH_HAND) or not any(
+        c in header for c in MANO_HAND) else MANO_HAND
+    required = [c for c in COLUMNS if c not in MESH_HAND] + list(hand_columns)
+    problems = [Problem(0, None, c, "missing column") for c in required if c not in header]
     missing = {p.column for p in problems}
     first_row: dict[str, int] = {}
     for i, record in enumerate(rows, start=1):
@@ -298,7 +362,7 @@ def _table_problems(header: list[str], rows: list[dict[str, Any]]) -> list[Probl
 
 
 def _sort(problems: list[Problem]) -> list[Problem]:
-    order = {c: k for k, c in enumerate(COLUMNS)}
+    order = {c: k for k, c in enumerate(COLUMNS + MANO_COLUMNS)}
     return sorted(problems, key=lambda p: (p.row, order.get(p.column or "", -1)))
 
 
@@ -318,26 +382,56 @@ def read_manifest(path: str | Path) -> list[Sample]:
     if problems:
         raise ManifestError(format_problems(problems, path))
     base = path.resolve().parent
-    samples = []
-    for record in rows:
-        values = {name: record[name] for name in COLUMNS}
-        for name in PATH_COLUMNS:
-            values[name] = _resolve(base, values[name])
-        for name in NUMERIC_COLUMNS:
-            values[name] = float(values[name])
-        samples.append(Sample(**values))
-    return samples
+    return [sample_of(record, base) for record in rows]
+
+
+def sample_of(record: dict[str, Any], base: Path) -> Sample:
+    """The :class:`Sample` of a checked row (a dict of its columns; absent or None for
+    an empty cell); relative paths resolved against ``base``."""
+    values = {name: record.get(name) for name in COLUMNS}
+    for name in PATH_COLUMNS:
+        values[name] = _resolve(base, values[name]) if values[name] else None
+    for name in NUMERIC_COLUMNS:
+        values[name] = float(values[name])
+    return Sample(**values, mano=_mano_of(record, base))
+
+
+def _mano_of(record: dict[str, Any], base: Path) -> ManoParams | None:
+    if record.get(MANO_HAND[0]) is None:
+        return None
+
+    def numbers(name):
+        value = record.get(name)
+        return None if value is None else tuple(float(v) for v in value)
+
+    def path(name):
+        value = record.get(name)
+        return _resolve(base, value) if value else None
+
+    return ManoParams(
+        side=record["side"],
+        global_orient=numbers("mano_global_orient"),
+        hand_pose=numbers("mano_hand_pose"),
+        transl=numbers("mano_transl"),
+        betas=numbers("mano_betas"),
+        v_template=path("mano_v_template"),
+        model=path("mano_model"),
+    )
 
 
 def validate_manifest(path: str | Path, config: dict[str, Any]) -> list[Problem]:
     """Check a manifest and every file it names; return every problem found (or []).
 
-    Table: missing columns, schema (types, side, sample id characters), finite
-    position, unit quaternion, duplicate sample ids. Files: missing, unreadable,
+    Table: missing columns, schema (types, side, sample id characters, list lengths),
+    finite position and parameters, unit quaternion, duplicate sample ids, a row with
+    no hand or two. Files: missing, unreadable,
     empty (no vertices or no faces), non-finite vertices; part labels that do not
     match the hand's vertex count or lie outside 0..hand.n_parts-1, parts with fewer
     than decompose.hand.min_part_vertices vertices; an object id naming two meshes of
-    different content. Each distinct object mesh (by content) is read once.
+    different content. Each distinct object mesh (by content) is read once. A hand
+    given by MANO parameters: its MANO model (the row's ``mano_model`` or
+    ``hand.mano_path``) must load, its template have the model's vertex count, its
+    betas be no more than the model's; each model and template is read once.
     """
     path = Path(path)
     try:
@@ -396,6 +490,9 @@ def validate_manifest(path: str | Path, config: dict[str, Any]) -> list[Problem]
                         ]
                     problems += [Problem(i, sid, "hand_labels", f"{c}: {lp}") for c in causes]
 
+        if record.get(MANO_HAND[0]) is not None and record.get("side") in ("right", "left"):
+            problems += _mano_problems(i, sid, record, base, config)
+
         if "object_mesh" in paths:
             op = paths["object_mesh"]
             if op not in key_cache:
@@ -435,6 +532,37 @@ def validate_manifest(path: str | Path, config: dict[str, Any]) -> list[Problem]
                         )
                     )
     return _sort(problems)
+
+
+def _mano_problems(row: int, sid: str | None, record: dict[str, Any], base: Path, config: dict) -> list[Problem]:
+    """The problems of a hand given by MANO parameters: its model, template and betas."""
+    from forcelabel.hand.params import mano_model
+
+    template, model = (
+        _resolve(base, record[c]) if isinstance(record.get(c), str) and record[c] else None
+        for c in ("mano_v_template", "mano_model")
+    )
+    side = record["side"]
+    try:
+        folder = model_folder(model, config["hand"].get("mano_path"))
+        hand = mano_model(folder, side)
+    except (OSError, ValueError) as err:
+        return [Problem(row, sid, "mano_model", str(err))]
+    except Exception as err:  # an unpicklable or foreign file
+        return [Problem(row, sid, "mano_model", f"unreadable MANO model in {folder} ({type(err).__name__}: {err})")]
+    problems = []
+    if template is not None:
+        try:
+            mano_model(folder, side, template)
+        except (MeshError, ValueError) as err:
+            problems.append(Problem(row, sid, "mano_v_template", str(err)))
+    betas = record.get("mano_betas")
+    if isinstance(betas, (list, tuple)) and len(betas) > hand.n_betas:
+        problems.append(Problem(row, sid, "mano_betas", f"{len(betas)} betas, the MANO model has {hand.n_betas}"))
+    if isinstance(betas, (list, tuple)) and side == "left" and getattr(hand, "unchecked_left", False):
+        problems.append(Problem(row, sid, "mano_betas", f"betas on a left hand need MANO_RIGHT.pkl beside "
+                                f"MANO_LEFT.pkl in {folder} (the left shapedirs fix)"))
+    return problems
 
 
 def format_problems(problems: list[Problem], path: str | Path) -> str:

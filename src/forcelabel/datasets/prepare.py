@@ -20,7 +20,15 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from forcelabel.datasets.manifest import COLUMNS, PATH_COLUMNS, Sample, read_manifest
+from forcelabel.datasets.manifest import (
+    COLUMNS,
+    MANO_COLUMNS,
+    MANO_LIST_COLUMNS,
+    PATH_COLUMNS,
+    Sample,
+    read_manifest,
+    sample_of,
+)
 from forcelabel.io import write_bytes_atomic
 from forcelabel.meshes import object_key
 
@@ -50,14 +58,21 @@ def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
     import io
 
     prep = prepare(manifest)
-    columns: dict[str, list] = {name: [] for name in COLUMNS}
+    columns: dict[str, list] = {name: [] for name in COLUMNS + MANO_COLUMNS}
     for sample in prep.samples:
         for name in COLUMNS:
             value = getattr(sample, name)
-            columns[name].append(str(value) if name in PATH_COLUMNS else value)
+            columns[name].append(str(value) if name in PATH_COLUMNS and value is not None else value)
+        for name in MANO_COLUMNS:
+            value = None if sample.mano is None else getattr(sample.mano, name[len("mano_"):])
+            columns[name].append(str(value) if isinstance(value, Path) else value)
     columns[KEY_COLUMN] = prep.keys
+    types = {name: pa.list_(pa.float64()) for name in MANO_LIST_COLUMNS}
+    types.update({name: pa.string() for name in COLUMNS + MANO_COLUMNS if name not in types})
+    types.update({name: pa.float64() for name in COLUMNS if name.startswith("obj_")})
+    table = pa.table({name: pa.array(values, types.get(name)) for name, values in columns.items()})
     buf = io.BytesIO()
-    pq.write_table(pa.table(columns), buf)
+    pq.write_table(table, buf)
     write_bytes_atomic(out, buf.getvalue())
 
 
@@ -104,10 +119,7 @@ def read_prepared(path: str | Path) -> Prepared:
     """Read a prepared manifest written by :func:`prepare_manifest`."""
     table = pq.read_table(path).to_pydict()
     n = len(table[KEY_COLUMN])
-    samples = []
-    for k in range(n):
-        values = {name: table[name][k] for name in COLUMNS}
-        for name in PATH_COLUMNS:
-            values[name] = Path(values[name])
-        samples.append(Sample(**values))
+    names = [name for name in table if name != KEY_COLUMN]
+    samples = [sample_of({name: table[name][k] for name in names}, Path("/")) for k in range(n)]
     return Prepared(samples, list(table[KEY_COLUMN]))
+

@@ -28,7 +28,8 @@ def _cmd_decompose_hand(args: argparse.Namespace) -> int:
     from forcelabel.labelling.decompose import run_decompose_hand
 
     sample = _sample(args)
-    run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, args.out, stage_config(args))
+    run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, args.out, stage_config(args),
+                       mano=sample.mano)
     return 0
 
 

@@ -182,9 +182,13 @@ def run_decompose_hand(
     side: str,
     out_path: str | Path,
     config: dict[str, Any],
+    mano=None,
 ) -> Failure | None:
     """Hand stage: part hulls of the (left: mirrored) hand mesh, written to ``out_path``.
 
+    ``mano`` (:class:`forcelabel.hand.params.ManoParams`), for a hand given by its
+    MANO parameters, is posed with the user's MANO (``hand.mano_path`` unless the row
+    names a model) instead of reading ``hand_mesh`` and ``hand_labels``.
     A bad input writes a failure record (stage ``decompose_hand``) and returns it.
     """
     n_parts = int(config["hand"]["n_parts"])
@@ -193,8 +197,12 @@ def run_decompose_hand(
         if side not in ("right", "left"):
             raise StageFailure("decompose_hand", f"side {side!r} is neither 'right' nor 'left'")
         try:
-            vertices, faces = read_checked_mesh(hand_mesh)
-            labels = read_labels(hand_labels)
+            if mano is not None:
+                vertices, faces, labels = _posed_mano(mano, config)
+                hand_mesh = hand_labels = "MANO parameters"
+            else:
+                vertices, faces = read_checked_mesh(hand_mesh)
+                labels = read_labels(hand_labels)
         except MeshError as err:
             raise StageFailure("decompose_hand", str(err)) from None
         problems = label_problems(labels, len(vertices), n_parts)
@@ -212,6 +220,19 @@ def run_decompose_hand(
         return failure
     save_hulls(out_path, hulls, part_ids=np.arange(n_parts))
     return None
+
+
+def _posed_mano(mano, config: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A hand given by MANO parameters, posed: vertices (V, 3) m, faces, part labels."""
+    from forcelabel.hand.params import pose_params
+
+    try:
+        posed = pose_params(mano, config["hand"].get("mano_path"))
+    except MeshError:
+        raise
+    except Exception as err:  # a missing, foreign or mismatched model or template
+        raise StageFailure("decompose_hand", f"cannot pose the MANO hand: {err}") from None
+    return posed.vertices, posed.faces, posed.part_labels
 
 
 # ---------------------------------------------------------------------------- object

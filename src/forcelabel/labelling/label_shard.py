@@ -94,7 +94,8 @@ def label_samples(
         if is_labelled(paths["labels"], settings) and (paths["scene"].is_dir() or not keep_scenes):
             log.info("%s: labelled already", sample_id)
             continue
-        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], config)
+        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], config,
+                           mano=sample.mano)
         # the scene is compiled once, and its model handed on
         model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], config)
         run_simulate(paths["work_scene"], paths["sweep"], config, nthread=nthread, model=model)

@@ -443,8 +443,14 @@ def sample_maps(sample, srow: dict, contacts: dict, config: dict, meshes: dict |
 
     pts = settings(config, "points")
     obj_v, obj_f = mesh(sample.object_mesh)
-    hand_v, hand_f = read_checked_mesh(sample.hand_mesh)
-    hand_labels = read_labels(sample.hand_labels)
+    if sample.mano is not None:  # a hand given by MANO parameters, posed as the hand stage posed it
+        from forcelabel.hand.params import pose_params
+
+        posed = pose_params(sample.mano, (config.get("hand") or {}).get("mano_path"))
+        hand_v, hand_f, hand_labels = posed.vertices, posed.faces, posed.part_labels
+    else:
+        hand_v, hand_f = read_checked_mesh(sample.hand_mesh)
+        hand_labels = read_labels(sample.hand_labels)
     rot = quat_to_matrix(np.asarray(srow["object_quaternion"], dtype=np.float64))
     t = np.asarray(srow["object_position"], dtype=np.float64)
     com = np.asarray(srow["com_object"], dtype=np.float64)
