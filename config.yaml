@@ -4,7 +4,7 @@
 
 # Where the samples come from: "demo" builds the bundled demo dataset (results/demo/)
 # as the first step; any other value is the path of a sample manifest (TSV or Parquet,
-# see README "Input format").
+# see README "Input format"), or of a GRAB or HO-3D root, imported first (see "import").
 dataset: demo
 
 # Where everything is written.
@@ -173,6 +173,20 @@ optimise:
   w_pene: 0.5
   w_kp: 0.2
   w_reg: 0.01
+
+# The dataset importers (README "Labelling GRAB", "Labelling HO-3D"): forcelabel import
+# grab | ho3d, or dataset: a GRAB or HO-3D root (hand.mano_path: your MANO folder).
+import:
+  grab:
+    frame_stride: 10         # every 10th single-hand frame of a sequence (the appendix's)
+    keep_body_contact: false # drop frames where another body part touches the object too
+    gravity: [0.0, 0.0, -1.0]  # GRAB's world is z up
+    splits: [train, val, test] # GRAB's split by object (test: mug, wineglass, camera, ...)
+  ho3d:
+    frame_stride: 1
+    gravity_camera: [0.0, -1.0, 0.0]  # in HO-3D's OpenGL camera frame (y up): the camera's down
+    subsets: [train]         # evaluation frames carry no hand pose
+    ycb_path: null           # YCB models folder (models/<name>/textured_simple.obj)
 
 # The built-in demo dataset (METHOD.md 10).
 demo:

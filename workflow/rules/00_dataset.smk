@@ -1,5 +1,9 @@
-# Stage 0: the dataset. The demo is built when config dataset is "demo"; any
-# manifest is then read, checked and its objects keyed by content.
+# Stage 0: the dataset. The demo is built when config dataset is "demo", a GRAB or
+# HO-3D root is imported (MANO hands, README "Labelling GRAB"); any manifest is then
+# read, checked and its objects keyed by content.
+
+
+import shlex
 
 
 rule demo:
@@ -12,6 +16,33 @@ rule demo:
         f"{RESULTS}/logs/demo.log",
     shell:
         "forcelabel demo --out {params.out} --config-json {params.config:q} > {log} 2>&1"
+
+
+if DATASET_KIND in ("grab", "ho3d"):
+    if not config["hand"]["mano_path"]:
+        raise WorkflowError(
+            f"dataset {config['dataset']} is a {DATASET_KIND} root: set hand.mano_path to your MANO "
+            "folder (MANO_RIGHT.pkl, MANO_LEFT.pkl) in a --configfile"
+        )
+    if DATASET_KIND == "ho3d" and not config["import"]["ho3d"]["ycb_path"]:
+        raise WorkflowError(f"dataset {config['dataset']} is an HO-3D root: set import.ho3d.ycb_path")
+
+
+rule import_dataset:
+    output:
+        manifest=IMPORTED,
+    params:
+        kind=DATASET_KIND,
+        root=config["dataset"],
+        mano=config["hand"]["mano_path"],
+        ycb=(f" --ycb {shlex.quote(str(config['import']['ho3d']['ycb_path']))}"
+             if DATASET_KIND == "ho3d" else ""),
+        config=stage_config("import"),
+    log:
+        f"{RESULTS}/logs/import.log",
+    shell:
+        "forcelabel import {params.kind} --root {params.root:q} --mano {params.mano:q}{params.ycb}"
+        " --out {output.manifest} --config-json {params.config:q} > {log} 2>&1"
 
 
 checkpoint prepare_manifest:

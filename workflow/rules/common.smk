@@ -8,9 +8,15 @@ from snakemake.exceptions import WorkflowError
 from forcelabel.labelling.settings import label_settings
 from forcelabel.datasets.manifest import ManifestError
 from forcelabel.datasets.prepare import prepare, read_prepared
+from forcelabel.datasets.kind import dataset_kind
 
 RESULTS = config["results"]
 WORK = f"{RESULTS}/work"
+try:  # demo, manifest, or a GRAB or HO-3D root (imported by rule import_dataset)
+    DATASET_KIND = dataset_kind(config["dataset"])
+except ValueError as err:
+    raise WorkflowError(str(err)) from None
+IMPORTED = f"{RESULTS}/import/manifest.parquet"
 
 
 wildcard_constraints:
@@ -35,13 +41,15 @@ def manifest_source():
     """The user's manifest, or the demo's (built by rule demo)."""
     if config["dataset"] == "demo":
         return f"{RESULTS}/demo/manifest.tsv"
+    if DATASET_KIND in ("grab", "ho3d"):
+        return IMPORTED
     return config["dataset"]
 
 
 def _read_user_manifest():
     """A user's manifest, read (table only) when the workflow is parsed; a broken
     table stops the run before any job, with every problem listed."""
-    if config["dataset"] == "demo":
+    if DATASET_KIND != "manifest":
         return None
     try:
         return prepare(config["dataset"])
@@ -55,8 +63,8 @@ USER_MANIFEST = _read_user_manifest()
 def prepared():
     """The prepared manifest. A user's manifest is read when the workflow is parsed
     (so that a dry-run shows every job); the demo's exists only after rule demo, so
-    its jobs wait for checkpoint prepare_manifest."""
-    if config["dataset"] == "demo":
+    its jobs wait for checkpoint prepare_manifest (so do an imported dataset's)."""
+    if DATASET_KIND != "manifest":
         return read_prepared(checkpoints.prepare_manifest.get().output.manifest)
     return USER_MANIFEST
 
@@ -69,7 +77,7 @@ def hand_files(wildcards):
     """The sample's hand mesh and labels, those that exist: a changed file reruns the
     sample; a missing one is recorded as the sample's failure, not the run's."""
     sample = prepared().sample(wildcards.sample)
-    return [str(p) for p in (sample.hand_mesh, sample.hand_labels) if p.exists()]
+    return [str(p) for p in sample.hand_inputs(config["hand"]["mano_path"]) if p.exists()]
 
 
 def object_hulls(wildcards):
@@ -94,7 +102,7 @@ def shard_hand_files(wildcards):
     files = []
     for s in shard_ids(wildcards):
         sample = p.sample(s)
-        files += [str(f) for f in (sample.hand_mesh, sample.hand_labels) if f.exists()]
+        files += [str(f) for f in sample.hand_inputs(config["hand"]["mano_path"]) if f.exists()]
     return sorted(set(files))
 
 

@@ -5,5 +5,9 @@
 - :mod:`~forcelabel.datasets.prepare`: stage 0, the prepared manifest (objects keyed by
   their mesh content), what every later stage reads;
 - :mod:`~forcelabel.datasets.demo`: the built-in demo dataset (procedural hand, six
-  object families, planned grasps).
+  object families, planned grasps);
+- :mod:`~forcelabel.datasets.grab`, :mod:`~forcelabel.datasets.ho3d`: ``forcelabel
+  import``, a GRAB or HO-3D download as a manifest of MANO hands, with what they
+  share in :mod:`~forcelabel.datasets.importing`; :mod:`~forcelabel.datasets.kind`
+  tells the workflow which kind of dataset ``dataset:`` names.
 """

@@ -1,4 +1,5 @@
-"""The dataset phase's subcommands: ``validate``, ``demo`` and the ``prepare`` stage."""
+"""The dataset phase's subcommands: ``validate``, ``demo``, ``import`` (GRAB, HO-3D) and
+the ``prepare`` stage."""
 
 from __future__ import annotations
 
@@ -43,6 +44,55 @@ def _cmd_prepare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_import(args: argparse.Namespace) -> int:
+    from forcelabel.datasets.importing import write_import
+
+    config = stage_config(args)
+    if args.frame_stride is not None:
+        config["import"][args.dataset]["frame_stride"] = args.frame_stride
+    try:
+        if args.dataset == "grab":
+            from forcelabel.datasets.grab import import_grab
+
+            imported = import_grab(args.root, args.mano, config)
+        else:
+            from forcelabel.datasets.ho3d import import_ho3d
+
+            if args.gravity is not None:
+                config["import"]["ho3d"]["gravity_camera"] = args.gravity
+            imported = import_ho3d(args.root, args.ycb, args.mano, config)
+    except (OSError, ValueError) as err:  # no dataset or no MANO there: nothing to import
+        print(f"forcelabel import {args.dataset}: {err}", file=sys.stderr)
+        return 1
+    written = write_import(args.out, imported)
+    print(imported.summary())
+    for reason in sorted({s.reason for s in imported.skipped})[:10]:
+        n = sum(s.reason == reason for s in imported.skipped)
+        print(f"skipped ({n}): {reason}")
+    for path in written:
+        print(path)
+    return 0
+
+
+def add_import(sub) -> None:
+    p = sub.add_parser("import", help="a GRAB or HO-3D download as a manifest of MANO hands")
+    kinds = p.add_subparsers(dest="dataset", required=True, metavar="DATASET")
+    g = kinds.add_parser("grab", help="GRAB: grab/s*/*.npz sequences, every n-th single-hand frame")
+    g.add_argument("--root", required=True, help="the GRAB folder holding grab/ and tools/")
+    h = kinds.add_parser("ho3d", help="HO-3D v2/v3: <subset>/<sequence>/meta/*.pkl frames")
+    h.add_argument("--root", required=True, help="the HO-3D folder holding train/ (and evaluation/)")
+    h.add_argument("--ycb", required=True, help="the YCB folder holding models/<name>/textured_simple.obj")
+    h.add_argument("--gravity", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="gravity's direction in the OpenGL camera frame (default: import.ho3d.gravity_camera)")
+    for q in (g, h):
+        q.add_argument("--mano", required=True, help="your MANO folder (MANO_RIGHT.pkl, MANO_LEFT.pkl)")
+        q.add_argument("--out", required=True, help="the manifest to write (.parquet)")
+        q.add_argument("--frame-stride", type=int, default=None,
+                       help="keep every n-th frame (default: import.<dataset>.frame_stride)")
+        add_stage_config(q)
+        q.set_defaults(func=_cmd_import)
+
+
 def add_validate(sub) -> None:
     p = sub.add_parser("validate", help="check a sample manifest and every file it names")
     p.add_argument("manifest", help="manifest file (.tsv or .parquet)")
@@ -68,4 +118,4 @@ def add_prepare(sub) -> None:
     p.set_defaults(func=_cmd_prepare)
 
 
-COMMANDS = {"validate": add_validate, "demo": add_demo, "prepare": add_prepare}
+COMMANDS = {"validate": add_validate, "demo": add_demo, "import": add_import, "prepare": add_prepare}

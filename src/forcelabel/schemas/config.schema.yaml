@@ -24,7 +24,9 @@ properties:
   dataset:
     type: string
     default: demo
-    description: '"demo" for the bundled demo dataset, else the path of a sample manifest'
+    description: >
+      "demo" for the bundled demo dataset, else the path of a sample manifest, of a
+      GRAB root or of an HO-3D root (imported first; hand.mano_path names MANO)
   results:
     type: string
     default: results
@@ -393,6 +395,73 @@ properties:
       w_pene: {$ref: "#/definitions/nonneg", default: 0.5}
       w_kp: {$ref: "#/definitions/nonneg", default: 0.2}
       w_reg: {$ref: "#/definitions/nonneg", default: 0.01}
+
+  import:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: the dataset importers (forcelabel import grab | ho3d; README "Labelling GRAB", "Labelling HO-3D")
+    properties:
+      grab:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          frame_stride:
+            type: integer
+            minimum: 1
+            default: 10
+            description: every n-th single-hand frame of a sequence is kept (the appendix's 10)
+          keep_body_contact:
+            type: boolean
+            default: false
+            description: >
+              keep single-hand frames in which another body part touches the object
+              too (false: only the hand holds it, as the simulation assumes)
+          gravity:
+            type: array
+            items: {type: number}
+            minItems: 3
+            maxItems: 3
+            default: [0.0, 0.0, -1.0]
+            description: gravity's direction in GRAB's world (z up), turned onto -z
+          splits:
+            type: array
+            items: {type: string, enum: [train, val, test]}
+            minItems: 1
+            uniqueItems: true
+            default: [train, val, test]
+            description: the GRAB splits (by object) to import
+      ho3d:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          frame_stride:
+            type: integer
+            minimum: 1
+            default: 1
+            description: every n-th frame of a sequence is kept
+          gravity_camera:
+            type: array
+            items: {type: number}
+            minItems: 3
+            maxItems: 3
+            default: [0.0, -1.0, 0.0]
+            description: >
+              gravity's direction in HO-3D's OpenGL camera frame (x right, y up, -z
+              forward; default the camera's down), turned onto -z
+          subsets:
+            type: array
+            items: {type: string, enum: [train, evaluation]}
+            minItems: 1
+            uniqueItems: true
+            default: [train]
+            description: HO-3D's subsets to read (evaluation frames carry no hand pose)
+          ycb_path:
+            type: ["string", "null"]
+            default: null
+            description: the YCB models folder (models/<name>/textured_simple.obj), for dataset = an HO-3D root
 
   demo:
     type: object

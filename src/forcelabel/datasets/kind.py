@@ -1,0 +1,30 @@
+"""Which kind of dataset ``config["dataset"]`` names (the workflow's stage 0 asks)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def dataset_kind(dataset: str) -> str:
+    """What ``config["dataset"]`` names: ``demo``, ``manifest`` (a TSV or Parquet
+    file), ``grab`` (a GRAB root: a folder with ``grab/s*/*.npz``, or the ``grab``
+    folder itself) or ``ho3d`` (an HO-3D root: ``train/<sequence>/meta/*.pkl``).
+
+    Raises ValueError for a folder that is neither.
+    """
+    if dataset == "demo":
+        return "demo"
+    path = Path(dataset).expanduser()
+    if not path.is_dir():
+        return "manifest"
+    from forcelabel.datasets.grab import is_grab_root
+    from forcelabel.datasets.ho3d import is_ho3d_root
+
+    if is_grab_root(path):
+        return "grab"
+    if is_ho3d_root(path):
+        return "ho3d"
+    raise ValueError(
+        f"dataset {dataset}: a folder that is neither a GRAB root (grab/s*/*.npz beside tools/) nor an "
+        "HO-3D root (train/<sequence>/meta/*.pkl); name a manifest file, a GRAB or HO-3D root, or demo"
+    )
