@@ -1,0 +1,365 @@
+"""Format-faithful synthetic datasets for the importer tests: a fake MANO, a GRAB tree and
+an HO-3D tree. Nothing here is licensed data: every array is made from forcelabel's
+own procedural hand and demo objects.
+
+- :func:`write_fake_mano`: ``MANO_RIGHT.pkl`` / ``MANO_LEFT.pkl`` pickled as MANO's are
+  (protocol 2, a chumpy ``Ch`` for ``shapedirs``, a ``scipy.sparse`` joint regressor),
+  derived from the procedural right hand: its rest mesh as ``v_template``, one-hot
+  skinning weights by part, a joint regressor that regresses the procedural hand's
+  own joints exactly (affine weights over each part's vertices: posed with the same
+  parameters, the fake MANO *is* the procedural hand, so the demo's grasp planner
+  makes its grasps), zero pose blend shapes, and shape blend shapes that scale the
+  hand about its wrist along x, y and z by 1-3 % per unit beta. The left model is the
+  mirror image (x -> -x, faces re-wound), but, like MANO_LEFT.pkl, it stores the
+  x components of its shapedirs unmirrored (the known left-hand bug).
+- :func:`write_grab`: a GRAB root (``grab/s1/*.npz`` of 0-d object arrays, float32
+  parameters, int8 contacts from the geometry, PLY meshes under ``tools/``) of two
+  30-frame sequences, see :data:`GRAB_SEQUENCES`.
+- :func:`write_ho3d`: an HO-3D root (three meta pickles, one with None fields, in an
+  OpenGL camera's frame) and a YCB folder (``models/<name>/textured_simple.obj``).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import pickle
+import sys
+import types
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse
+import trimesh
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from forcelabel.config import default_config
+from forcelabel.hand.parts import PARENTS
+
+M = np.diag([-1.0, 1.0, 1.0])
+#: Shape blend shapes of the fake MANO: beta k scales the hand about its wrist along
+#: axis k % 3 by SHAPE_SCALE[k // 3 % 3] per unit.
+SHAPE_SCALE = (0.01, 0.02, 0.03)
+#: An object vertex this near a hand vertex is in contact (GRAB's contact codes).
+CONTACT_M = 0.004
+
+
+class Ch:
+    """A stand-in for chumpy's ``Ch``, pickled as ``chumpy.ch.Ch`` with its state layout."""
+
+    def __init__(self, x):
+        self.x = np.asarray(x, dtype=np.float64)
+        self._dirty_vars = set()
+        self._itr = None
+        self._depends_on_deps = {}
+
+
+Ch.__module__ = "chumpy.ch"
+
+
+def procedural_hand(config: dict | None = None):
+    from forcelabel.hand import make_hand
+
+    config = copy.deepcopy(config or default_config())
+    config["hand"]["model"] = "procedural"
+    return make_hand(config)
+
+
+def _regressor(vertices: np.ndarray, labels: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """(16, V) affine weights over each part's vertices (min-norm offset from the mean)
+    with regressor @ vertices = joints exactly."""
+    reg = np.zeros((len(joints), len(vertices)))
+    for j, target in enumerate(joints):
+        idx = np.flatnonzero(labels == j)
+        pts = vertices[idx]
+        u = np.full(len(idx), 1.0 / len(idx))
+        a = np.vstack([pts.T, np.ones(len(idx))])  # (4, n)
+        b = np.append(target, 1.0)
+        w = u + a.T @ np.linalg.solve(a @ a.T, b - a @ u)
+        reg[j, idx] = w
+    return reg
+
+
+def fake_mano_params(hand, side: str) -> dict:
+    """The pickled dict of a fake MANO model of ``side`` derived from the procedural hand."""
+    v = np.asarray(hand.rest_vertices, dtype=np.float64)
+    labels = np.asarray(hand.part_labels)
+    reg = _regressor(v, labels, np.asarray(hand.rest_joints))
+    root = reg[0] @ v
+    shapedirs = np.zeros((len(v), 3, 10))
+    for k in range(10):
+        axis = k % 3
+        shapedirs[:, axis, k] = SHAPE_SCALE[k // 3 % 3] * (v - root)[:, axis]
+    faces = np.asarray(hand.faces)
+    if side == "left":
+        v, faces = v @ M, faces[:, [0, 2, 1]]
+        # MANO_LEFT.pkl's bug: the x components are the right model's, not mirrored;
+        # the y and z components are the mirrored hand's own (unchanged by x -> -x)
+    weights = np.zeros((len(v), 16))
+    weights[np.arange(len(v)), labels] = 1.0
+    kintree = np.array([[np.iinfo(np.uint32).max if p < 0 else p for p in PARENTS], list(range(16))], dtype=np.int64)
+    return {
+        "v_template": v,
+        "f": faces.astype(np.uint32),
+        "weights": weights,
+        "kintree_table": kintree,
+        "J_regressor": scipy.sparse.csc_matrix(reg),
+        "shapedirs": Ch(shapedirs),
+        "posedirs": Ch(np.zeros((len(v), 3, 135))),
+        "hands_components": np.eye(45),
+        "hands_mean": np.full(45, 0.1),  # a model that adds it would bend every finger
+        "bs_style": "lbs",
+        "bs_type": "lrotmin",
+    }
+
+
+def write_fake_mano(folder: Path, config: dict | None = None) -> Path:
+    """Write MANO_RIGHT.pkl and MANO_LEFT.pkl (see the module docstring) into ``folder``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    hand = procedural_hand(config)
+    chumpy, chumpy_ch = types.ModuleType("chumpy"), types.ModuleType("chumpy.ch")
+    chumpy_ch.Ch, chumpy.ch = Ch, chumpy_ch
+    saved = {k: sys.modules.get(k) for k in ("chumpy", "chumpy.ch")}
+    sys.modules["chumpy"], sys.modules["chumpy.ch"] = chumpy, chumpy_ch
+    try:
+        for side, name in (("right", "MANO_RIGHT.pkl"), ("left", "MANO_LEFT.pkl")):
+            (folder / name).write_bytes(pickle.dumps(fake_mano_params(hand, side), protocol=2))
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                sys.modules.pop(k, None)
+            else:
+                sys.modules[k] = v
+    return folder
+
+
+# ---------------------------------------------------------------------------- grasps
+
+
+@dataclass
+class Scene:
+    """A hand holding an object, z up: the hand's MANO parameters (full pose), the
+    object mesh (own frame) and its pose world = R u + p."""
+
+    side: str
+    global_orient: np.ndarray
+    hand_pose: np.ndarray  # (45,)
+    transl: np.ndarray
+    mesh: trimesh.Trimesh
+    rotation: np.ndarray
+    position: np.ndarray
+
+    def moved(self, rot: np.ndarray, shift: np.ndarray) -> "Scene":
+        """The scene moved rigidly by x -> rot x + shift (the procedural wrist is at
+        the origin, so the hand's parameters turn about it)."""
+        go = Rotation.from_matrix(rot @ Rotation.from_rotvec(self.global_orient).as_matrix()).as_rotvec()
+        return Scene(self.side, go, self.hand_pose, rot @ self.transl + shift, self.mesh,
+                     rot @ self.rotation, rot @ self.position + shift)
+
+    def mirrored(self) -> "Scene":
+        """The left-hand scene: x -> -x of everything (the object, symmetric under
+        y -> -y, keeps its own mesh, turned by half a turn about its z axis)."""
+        flip = lambda r: -(M @ r)  # noqa: E731  axis-angle of M R M
+        rz = Rotation.from_rotvec([0.0, 0.0, math.pi]).as_matrix()
+        return Scene("left", flip(self.global_orient), np.concatenate([flip(r) for r in self.hand_pose.reshape(15, 3)]),
+                     M @ self.transl, self.mesh, M @ self.rotation @ M @ rz, M @ self.position)
+
+    def world_object(self) -> np.ndarray:
+        return np.asarray(self.mesh.vertices) @ self.rotation.T + self.position
+
+
+def plan_scene(object_name: str, seed: int, kind: str = "power", config: dict | None = None, yaw: float = 0.3) -> Scene:
+    """A grasp of a demo object planned by the demo's planner with the procedural hand."""
+    from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
+    from forcelabel.datasets.demo.objects import demo_objects
+
+    hand = procedural_hand(config)
+    obj = {o.object_id: o for o in demo_objects(1, 0, (0.8, 1.25))}[object_name]
+    pos = np.array([0.02, -0.01, 0.0])
+    quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    rng = np.random.default_rng(seed)
+    grasp = plan_grasp(GraspPlanner(hand, obj, pos, quat, hand.flexion_limits), rng, kind, 0.0015, 0.01, pos, quat)
+    mesh = obj.mesh.copy()
+    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=0.006)
+    rot = Rotation.from_quat(quat, scalar_first=True).as_matrix()
+    return Scene("right", np.asarray(grasp.global_orient, dtype=np.float64),
+                 np.asarray(grasp.hand_pose, dtype=np.float64).reshape(45), np.asarray(grasp.transl, dtype=np.float64),
+                 trimesh.Trimesh(v, f, process=False), rot, pos.copy())
+
+
+def posed_fake_mano(mano_dir: Path, side: str, global_orient, hand_pose, transl, betas=None):
+    from forcelabel.hand.params import ManoParams, pose_params
+
+    params = ManoParams(side, tuple(np.ravel(global_orient)), tuple(np.ravel(hand_pose)), tuple(np.ravel(transl)),
+                        None if betas is None else tuple(np.ravel(betas)), None, Path(mano_dir))
+    return pose_params(params)
+
+
+# ---------------------------------------------------------------------------- GRAB
+
+#: The fixture's two sequences: (file, GRAB object name, demo object, planner seed,
+#: side, frames of no contact, of one hand's, of both hands', of another body part's).
+#: The seeds plan power grasps that hold their object (stable under forcelabel's
+#: default labelling, as about a third of the demo planner's power grasps are).
+GRAB_SEQUENCES = (
+    ("s1/toothpaste_pass_1.npz", "toothpaste", "box", 2, "right", range(0, 4), range(4, 24), range(24, 30), (10,)),
+    ("s1/cylindermedium_lift.npz", "cylindermedium", "can", 6, "left", range(0, 3), range(3, 28), range(28, 30), ()),
+)
+GRAB_FRAMES = 30
+#: What the importer must keep at the default stride (10): (sequence stem, frame, side).
+GRAB_EXPECTED = (
+    ("toothpaste_pass_1", 4, "right"), ("toothpaste_pass_1", 15, "right"),
+    ("cylindermedium_lift", 3, "left"), ("cylindermedium_lift", 13, "left"), ("cylindermedium_lift", 23, "left"),
+)  # fmt: skip
+_PART_CODE = {"right": (22, 40), "left": (21, 25)}  # palm code, finger base offset (code = offset + part)
+
+
+def _ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(trimesh.exchange.ply.export_ply(trimesh.Trimesh(vertices, faces, process=False),
+                                                     encoding="binary"))
+
+
+def _contact_codes(object_world: np.ndarray, hand_vertices: np.ndarray, labels: np.ndarray, side: str) -> np.ndarray:
+    """GRAB's contact code of each object vertex: the touching hand part's, else 0."""
+    dist, idx = cKDTree(hand_vertices).query(object_world)
+    part = labels[idx]
+    palm, offset = _PART_CODE[side]
+    codes = np.where(part == 0, palm, offset + part)
+    return np.where(dist < CONTACT_M, codes, 0).astype(np.int8)
+
+
+def grab_frame_motion(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rigid motion of frame k of a fixture sequence: a lift of 2 mm and a turn of
+    0.01 rad about z per frame."""
+    return Rotation.from_rotvec([0.0, 0.0, 0.01 * k]).as_matrix(), np.array([0.0, 0.0, 0.002 * k])
+
+
+def write_grab(root: Path, mano_dir: Path, config: dict | None = None) -> dict:
+    """Write the GRAB fixture under ``root``; return {sequence stem: [Scene per frame]}."""
+    root = Path(root)
+    hand = procedural_hand(config)
+    labels = np.asarray(hand.part_labels)
+    templates = {}
+    for side, key in (("right", "rhand"), ("left", "lhand")):
+        params = fake_mano_params(hand, side)
+        rel = f"tools/subject_meshes/male/s1_{key}.ply"
+        _ply(root / rel, params["v_template"], params["f"].astype(np.int64))
+        templates[side] = rel
+    scenes = {}
+    for rel, name, demo_name, seed, side, none, single, both, body in GRAB_SEQUENCES:
+        base = plan_scene(demo_name, seed, config=config)
+        if side == "left":
+            base = base.mirrored()
+        mesh_rel = f"tools/object_meshes/contact_meshes/{name}.ply"
+        _ply(root / mesh_rel, base.mesh.vertices, base.mesh.faces)
+        t = GRAB_FRAMES
+        p = {s: {"global_orient": np.zeros((t, 3)), "fullpose": np.zeros((t, 45)), "transl": np.zeros((t, 3))}
+             for s in ("right", "left")}
+        other = "left" if side == "right" else "right"
+        p[other]["transl"][:] = [0.5, 0.5, 0.5]  # the other hand rests far away
+        obj = {"global_orient": np.zeros((t, 3)), "transl": np.zeros((t, 3))}
+        contact = np.zeros((t, len(base.mesh.vertices)), dtype=np.int8)
+        frames = []
+        for k in range(t):
+            scene = base.moved(*grab_frame_motion(k))
+            if k in none:  # the hand still on its way: 40 cm above
+                scene = Scene(scene.side, scene.global_orient, scene.hand_pose, scene.transl + [0.0, 0.0, 0.4],
+                              scene.mesh, scene.rotation, scene.position)
+            frames.append(scene)
+            p[side]["global_orient"][k], p[side]["fullpose"][k], p[side]["transl"][k] = (
+                scene.global_orient, scene.hand_pose, scene.transl)
+            obj["global_orient"][k] = Rotation.from_matrix(scene.rotation.T).as_rotvec()  # GRAB: v @ R + t
+            obj["transl"][k] = scene.position
+            posed = posed_fake_mano(mano_dir, side, scene.global_orient, scene.hand_pose, scene.transl)
+            contact[k] = _contact_codes(scene.world_object(), posed.vertices, labels, side)
+            if k in single:
+                assert (contact[k] != 0).any(), f"{rel} frame {k}: the planned grasp touches nothing"
+            else:
+                assert k in none or k in both
+            if k in both:  # the other hand touches too (palm and index)
+                contact[k, :3] = _PART_CODE[other][0]
+                contact[k, 3:6] = _PART_CODE[other][1] + 1
+            if k in body:  # so does the forearm (GRAB code 19 or 20)
+                contact[k, -2:] = 20
+        f32 = lambda d: {k: np.asarray(v, dtype=np.float32) for k, v in d.items()}  # noqa: E731
+        hands = {}
+        for s, key in (("right", "rhand"), ("left", "lhand")):
+            params = f32(p[s])
+            params["hand_pose"] = np.zeros((t, 24), dtype=np.float32)  # the PCA pose: not to be used
+            hands[key] = {"params": params, "vtemp": templates[s]}
+        stem = Path(rel).stem
+        data = {
+            "gender": "male", "sbj_id": "s1", "obj_name": name, "motion_intent": stem.split("_")[1],
+            "framerate": 120.0, "n_frames": t,
+            "body": {"params": {"transl": np.zeros((t, 3), np.float32), "global_orient": np.zeros((t, 3), np.float32)},
+                     "vtemp": "tools/subject_meshes/male/s1.ply"},
+            **hands,
+            "object": {"params": f32(obj), "object_mesh": mesh_rel},
+            "table": {"params": {"transl": np.zeros((t, 3), np.float32), "global_orient": np.zeros((t, 3), np.float32)},
+                      "table_mesh": "tools/object_meshes/contact_meshes/table.ply"},
+            "contact": {"body": np.zeros((t, 16), dtype=np.int8), "object": contact},
+        }  # fmt: skip
+        out = root / "grab" / rel
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(out, **{k: np.array(v, dtype=object) for k, v in data.items()})
+        scenes[stem] = frames
+    return scenes
+
+
+# ---------------------------------------------------------------------------- HO-3D
+
+HO3D_OBJECT = "005_tomato_soup_can"
+HO3D_BETAS = np.array([0.3, -0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+#: The camera that saw the fixture: world (z up) -> OpenGL camera, c = C w + t_c, the
+#: world's down (-z) the camera's down (-y).
+HO3D_CAMERA = (Rotation.from_rotvec([-math.pi / 2, 0.0, 0.0]).as_matrix(), np.array([0.05, -0.02, -0.5]))
+HO3D_NONE_FRAME = "0001"
+
+
+def write_ho3d(root: Path, ycb: Path, mano_dir: Path, config: dict | None = None) -> dict:
+    """Write the HO-3D fixture (train/MC1/meta/0000..0002.pkl, frame 0001 with None
+    fields) and its YCB model; return {frame: Scene in the world (z up)}."""
+    from forcelabel.hand.params import mano_model, turn_params
+
+    root, ycb = Path(root), Path(ycb)
+    base = plan_scene("can", 0, config=config)
+    model = ycb / "models" / HO3D_OBJECT
+    model.mkdir(parents=True, exist_ok=True)
+    v, f = base.mesh.vertices, base.mesh.faces
+    uv = np.c_[v[:, 0] - v[:, 0].min(), v[:, 2] - v[:, 2].min()] * 5.0
+    lines = ["mtllib textured_simple.obj.mtl", "usemtl material_0"]
+    lines += [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in v]
+    lines += [f"vt {a:.6f} {b:.6f}" for a, b in uv]
+    lines += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in f]
+    (model / "textured_simple.obj").write_text("\n".join(lines) + "\n")
+    (model / "textured_simple.obj.mtl").write_text("newmtl material_0\nKa 0.2 0.2 0.2\nKd 0.8 0.8 0.8\n")
+    cam_rot, cam_t = HO3D_CAMERA
+    root_joint = mano_model(mano_dir, "right").rest_root(HO3D_BETAS)
+    scenes = {}
+    for k, frame in enumerate(("0000", HO3D_NONE_FRAME, "0002")):
+        scene = base.moved(*grab_frame_motion(k))
+        go, tr = turn_params(scene.global_orient, scene.transl, root_joint, cam_rot, cam_t)
+        meta = {
+            "handPose": np.concatenate([go, scene.hand_pose]).astype(np.float32),
+            "handTrans": tr.astype(np.float32),
+            "handBeta": HO3D_BETAS.astype(np.float32),
+            "objRot": Rotation.from_matrix(cam_rot @ scene.rotation).as_rotvec().reshape(3, 1).astype(np.float32),
+            "objTrans": (cam_rot @ scene.position + cam_t).astype(np.float32),
+            "objName": HO3D_OBJECT,
+            "objLabel": 5,
+            "camMat": np.array([[617.3, 0, 315.2], [0, 617.1, 242.3], [0, 0, 1]], dtype=np.float32),
+            "handJoints3D": np.zeros((21, 3), dtype=np.float32),
+            "objCorners3DRest": np.zeros((8, 3), dtype=np.float32),
+            "objCorners3D": np.zeros((8, 3), dtype=np.float32),
+        }
+        if frame == HO3D_NONE_FRAME:  # an unannotated training frame
+            meta.update(handPose=None, handTrans=None, handBeta=None)
+        path = root / "train" / "MC1" / "meta" / f"{frame}.pkl"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(pickle.dumps(meta, protocol=2))
+        scenes[frame] = scene
+    return scenes

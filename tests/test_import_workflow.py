@@ -1,0 +1,115 @@
+"""``snakemake -j2 --config dataset=<GRAB root>``: the GRAB fixture imported and labelled
+end to end by a real Snakemake in a subprocess (real CoACD, MuJoCo, Parquet), with
+the reduced sweep of CI's .test/two-meshes config and the fake MANO of
+tests/dataset_fixtures.py as hand.mano_path."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.dataset as ds
+import pytest
+import trimesh
+import yaml
+
+from dataset_fixtures import GRAB_EXPECTED
+from forcelabel.meshes import read_mesh
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[1]
+TWO_MESHES = yaml.safe_load((REPO / ".test" / "two-meshes" / "config.yaml").read_text())
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    return env
+
+
+def _snakemake(root: Path, *args: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(root / "wd"),
+           "--configfile", str(root / "config.yaml"), *args]
+    return subprocess.run(cmd, cwd=root, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          timeout=600)
+
+
+def _project(root: Path, mano: Path | None) -> Path:
+    config = {key: TWO_MESHES[key] for key in ("scene", "sweep", "shard")}
+    config["results"] = str(root / "results")
+    config["decompose"] = {"object": {"cache": str(root / "cache")}}
+    if mano is not None:
+        config["hand"] = {"mano_path": str(mano)}
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "config.yaml").write_text(yaml.safe_dump(config))
+    (root / "wd").mkdir(exist_ok=True)
+    shutil.copy(REPO / "config.yaml", root / "wd" / "config.yaml")
+    return root
+
+
+@pytest.fixture(scope="module")
+def grab_run(grab_fixture, fake_mano, tmp_path_factory):
+    root = _project(tmp_path_factory.mktemp("grab_run"), fake_mano)
+    proc = _snakemake(root, "-j2", "--config", f"dataset={grab_fixture[0]}")
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    return root, proc.stdout
+
+
+def test_snakemake_labels_a_grab_root_end_to_end(grab_run):
+    root, output = grab_run
+    results = root / "results"
+    samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
+    want = sorted(f"grab_s1_{stem}_{frame:05d}" for stem, frame, _ in GRAB_EXPECTED)
+    assert sorted(s["sample_id"] for s in samples) == want
+    assert all(s["status"] == "labelled" for s in samples), [s["failed_reason"] for s in samples]
+    sides = {s["sample_id"]: (s["side"], s["mirrored"]) for s in samples}
+    for stem, frame, side in GRAB_EXPECTED:
+        assert sides[f"grab_s1_{stem}_{frame:05d}"] == (side, side == "left")
+    assert all(s["n_contacts"] > 0 for s in samples)
+    assert "- samples: 5; labelled 5, failed 0" in (results / "summary.md").read_text()
+    assert "single-hand frames kept (every n-th): 5" in (results / "logs" / "import.log").read_text()
+    assert (results / "import" / "manifest.skipped.tsv").read_text() == "source\tframe\treason\n"
+    assert (results / "report" / "index.html").is_file()
+
+
+def test_labels_lie_on_the_objects_as_grab_placed_them(grab_run, grab_fixture):
+    """Every contact point, left hands' too (simulated mirrored, written back), lies on
+    the object in GRAB's own frame: within the 3 mm margin of its surface."""
+    root, _ = grab_run
+    contacts = ds.dataset(root / "results" / "labels" / "contacts").to_table().to_pylist()
+    meshes = {}
+    for name in ("toothpaste", "cylindermedium"):
+        v, f = read_mesh(grab_fixture[0] / "tools" / "object_meshes" / "contact_meshes" / f"{name}.ply")
+        meshes[name] = trimesh.Trimesh(v, f, process=False)
+    for side in ("right", "left"):
+        mine = [c for c in contacts if c["side"] == side]
+        assert mine
+        for obj in {c["object_id"] for c in mine}:
+            points = np.array([c["point_object"] for c in mine if c["object_id"] == obj])
+            _, dist, _ = trimesh.proximity.closest_point(meshes[obj], points)
+            assert dist.max() < 0.0035, (side, obj, dist.max())
+
+
+def test_stable_samples_hold_their_object_against_gravity(grab_run):
+    """Where the sweep found a hold, the hand's labelled forces carry the 1 kg object's
+    weight: their sum is m g (within 2 %), in GRAB's frame, left hands included."""
+    root, _ = grab_run
+    samples = ds.dataset(root / "results" / "labels" / "samples").to_table().to_pylist()
+    contacts = ds.dataset(root / "results" / "labels" / "contacts").to_table().to_pylist()
+    stable = [s for s in samples if s["stable"]]
+    assert {s["side"] for s in stable} == {"right", "left"}
+    for s in stable:
+        force = np.sum([c["force_world"] for c in contacts if c["sample_id"] == s["sample_id"]], axis=0)
+        assert np.linalg.norm(force - [0.0, 0.0, 9.81]) < 0.02 * 9.81, (s["sample_id"], force)
+
+
+def test_a_grab_root_without_mano_stops_before_any_job(grab_fixture, tmp_path):
+    root = _project(tmp_path, None)
+    proc = _snakemake(root, "-n", "--config", f"dataset={grab_fixture[0]}")
+    assert proc.returncode != 0
+    assert "is a grab root: set hand.mano_path" in proc.stdout
