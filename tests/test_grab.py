@@ -160,11 +160,16 @@ def test_manifest_validates_and_bad_sequences_are_skipped_with_a_reason(grab_fix
     obj["object_mesh"] = "tools/object_meshes/contact_meshes/missing.ply"
     seq["object"] = np.array(obj, dtype=object)
     np.savez(bad / "grab" / "s1" / "cylindermedium_pass_1.npz", **seq)
+    seq = dict(np.load(bad / "grab" / GRAB_SEQUENCES[1][0], allow_pickle=True))
+    seq["table"] = np.array(shutil.copy, dtype=object)  # a pickle that would load a function
+    np.savez(bad / "grab" / "s1" / "hammer_use_1.npz", **seq)
     out = _import(bad, fake_mano, tmp_path / "bad")
     skipped = out.with_name("manifest.skipped.tsv").read_text().splitlines()
     assert skipped[0] == "source\tframe\treason"
     reasons = {line.split("\t")[0]: line.split("\t")[2] for line in skipped[1:]}
-    assert set(reasons) == {"grab/s1/airplane_fly_1.npz", "grab/s1/cylindermedium_pass_1.npz"}
+    assert set(reasons) == {"grab/s1/airplane_fly_1.npz", "grab/s1/cylindermedium_pass_1.npz",
+                            "grab/s1/hammer_use_1.npz"}
+    assert reasons["grab/s1/hammer_use_1.npz"] == "UnpicklingError: refusing to load shutil.copy"
     assert reasons["grab/s1/airplane_fly_1.npz"] == "not a sequence file: not an .npz archive"
     assert reasons["grab/s1/cylindermedium_pass_1.npz"].startswith("object mesh not found: ")
     assert len(pq.read_table(out)) == len(GRAB_EXPECTED)  # the good sequences, all of them

@@ -93,7 +93,8 @@ def test_missing_ycb_model_and_foreign_pickles_are_skipped(ho3d_fixture, fake_ma
     reasons = {s.source: s.reason for s in result.skipped}
     assert reasons["train/MC1/meta/0000.pkl"] == (
         f"YCB model not found: {ycb.resolve()}/models/019_pitcher_base/textured_simple.obj")
-    assert reasons["train/MC1/meta/0002.pkl"].startswith("unreadable meta (UnpicklingError: HO-3D meta: refusing")
+    assert reasons["train/MC1/meta/0002.pkl"].startswith(
+        "unreadable meta (UnpicklingError: refusing to load shutil.copy")
 
 
 def test_dataset_kind(ho3d_fixture, grab_fixture, tmp_path):

@@ -35,7 +35,15 @@ from typing import Any
 
 import numpy as np
 
-from forcelabel.datasets.importing import Imported, Skipped, gravity_turn, hand_params, object_pose, row
+from forcelabel.datasets.importing import (
+    Imported,
+    Skipped,
+    gravity_turn,
+    hand_params,
+    object_pose,
+    read_npz,
+    row,
+)
 
 log = logging.getLogger(__name__)
 
@@ -135,13 +143,14 @@ def sequence_files(root: Path) -> list[Path]:
 
 
 def read_sequence(path: Path) -> dict[str, Any]:
-    """A GRAB sequence file: each key's 0-d object array unpacked (``.item()``)."""
-    import zipfile
-
-    if not zipfile.is_zipfile(path):
-        raise ValueError("not a sequence file: not an .npz archive")
-    with np.load(path, allow_pickle=True) as npz:
-        return {k: (npz[k].item() if npz[k].shape == () else npz[k]) for k in npz.files}
+    """A GRAB sequence file: each key's 0-d object array unpacked (``.item()``), read
+    as ``np.load(path, allow_pickle=True)`` reads it but unpickling numpy arrays and
+    builtins alone (:func:`~forcelabel.datasets.importing.read_npz`)."""
+    try:
+        arrays = read_npz(path)
+    except ValueError as err:
+        raise ValueError(f"not a sequence file: {err}") from None
+    return {k: (v.item() if isinstance(v, np.ndarray) and v.shape == () else v) for k, v in arrays.items()}
 
 
 def _params(seq: dict, key: str, names: tuple[str, ...], n_frames: int) -> dict[str, np.ndarray]:

@@ -25,13 +25,20 @@ HO-3D subset is in ``source``.
 from __future__ import annotations
 
 import logging
-import pickle
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from forcelabel.datasets.importing import Imported, Skipped, gravity_turn, hand_params, object_pose, row
+from forcelabel.datasets.importing import (
+    Imported,
+    SafeUnpickler,
+    Skipped,
+    gravity_turn,
+    hand_params,
+    object_pose,
+    row,
+)
 
 log = logging.getLogger(__name__)
 
@@ -54,34 +61,10 @@ def meta_files(root: Path, subsets: list[str]) -> list[tuple[str, str, Path]]:
     return out
 
 
-class _MetaUnpickler(pickle.Unpickler):
-    """Unpickles HO-3D metas (Python 2 and 3 pickles of numpy arrays): numpy's array
-    reconstruction and plain builtins only."""
-
-    _NUMPY = {"_reconstruct", "ndarray", "dtype", "scalar", "_frombuffer"}
-    _BUILTINS = {"object", "dict", "list", "tuple", "int", "float", "bool", "str", "bytes", "set", "frozenset"}
-
-    def __init__(self, fh):
-        super().__init__(fh, encoding="latin1")
-
-    def find_class(self, module: str, name: str):
-        if (module == "numpy" or module.startswith("numpy.")) and name in self._NUMPY:
-            if module.startswith("numpy.core"):
-                module = "numpy._core" + module[len("numpy.core"):]
-            return super().find_class(module, name)
-        if module in ("copy_reg", "copyreg") and name == "_reconstructor":
-            return super().find_class(module, name)
-        if module in ("__builtin__", "builtins") and name in self._BUILTINS:
-            return super().find_class(module, name)
-        if module == "_codecs" and name == "encode":
-            return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"HO-3D meta: refusing to load {module}.{name}")
-
-
 def read_meta(path: Path) -> dict[str, Any]:
-    """An HO-3D meta file as a dict."""
+    """An HO-3D meta file as a dict (numpy arrays and builtins alone are unpickled)."""
     with open(path, "rb") as fh:
-        meta = _MetaUnpickler(fh).load()
+        meta = SafeUnpickler(fh).load()
     if not isinstance(meta, dict):
         raise ValueError(f"not an HO-3D meta (a pickled {type(meta).__name__}, not a dict)")
     return meta

@@ -1,5 +1,5 @@
-"""What the dataset importers share: the manifest they write, the frames they skip,
-the turn that brings a dataset's gravity onto -z, and which kind of dataset a path is.
+"""What the dataset importers share: reading a dataset's pickles safely, the manifest
+they write, the frames they skip, and the turn that brings a dataset's gravity onto -z.
 
 An importer (:mod:`forcelabel.datasets.grab`, :mod:`forcelabel.datasets.ho3d`) turns a
 dataset's own files into rows of a manifest (README "Input format") whose hands are
@@ -20,6 +20,8 @@ settings give the same bytes.
 from __future__ import annotations
 
 import io
+import pickle
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,6 +73,58 @@ class Imported:
         lines += [f"rows {key}: {n}" for key, n in sorted(by.items())]
         lines.append(f"rows: {len(self.rows)}, skipped for bad input: {len(self.skipped)}")
         return "\n".join(lines)
+
+
+class SafeUnpickler(pickle.Unpickler):
+    """Unpickles a dataset's own pickles (HO-3D metas, the object arrays of GRAB's
+    sequence files; Python 2 or 3): numpy arrays and plain builtins only, so that a
+    file cannot run code when it is read."""
+
+    _NUMPY = {"_reconstruct", "ndarray", "dtype", "scalar", "_frombuffer"}
+    _BUILTINS = {"object", "dict", "list", "tuple", "int", "float", "complex", "bool", "str", "bytes",
+                 "bytearray", "set", "frozenset", "slice"}  # fmt: skip
+
+    def __init__(self, fh):
+        super().__init__(fh, encoding="latin1")
+
+    def find_class(self, module: str, name: str):
+        if (module == "numpy" or module.startswith("numpy.")) and name in self._NUMPY:
+            if module.startswith("numpy.core"):
+                module = "numpy._core" + module[len("numpy.core"):]
+            return super().find_class(module, name)
+        if module in ("copy_reg", "copyreg") and name == "_reconstructor":
+            return super().find_class(module, name)
+        if module in ("__builtin__", "builtins") and name in self._BUILTINS:
+            return super().find_class(module, name)
+        if module == "_codecs" and name == "encode":
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
+
+
+def read_npz(path: Path) -> dict[str, Any]:
+    """An ``.npz`` archive's arrays, object arrays unpickled by :class:`SafeUnpickler`
+    (what ``np.load(path, allow_pickle=True)`` reads, without running a file's code)."""
+    if not zipfile.is_zipfile(path):
+        raise ValueError("not an .npz archive")
+    out = {}
+    with zipfile.ZipFile(path) as zf:
+        for member in zf.namelist():
+            if not member.endswith(".npy"):
+                continue
+            with zf.open(member) as fh:
+                version = np.lib.format.read_magic(fh)
+                if version == (1, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+                elif version == (2, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+                else:
+                    raise ValueError(f"{member}: .npy format version {version} not read")
+                if dtype.hasobject:
+                    arr = SafeUnpickler(fh).load()
+                else:
+                    arr = np.frombuffer(fh.read(), dtype=dtype).reshape(shape, order="F" if fortran else "C")
+            out[member[: -len(".npy")]] = arr
+    return out
 
 
 def gravity_turn(gravity: np.ndarray) -> np.ndarray:
@@ -168,11 +222,13 @@ def write_import(out: str | Path, imported: Imported) -> list[Path]:
 __all__ = [
     "IMPORT_COLUMNS",
     "Imported",
+    "SafeUnpickler",
     "Skipped",
     "gravity_turn",
     "hand_params",
     "manifest_table",
     "object_pose",
+    "read_npz",
     "row",
     "sidecar",
     "write_import",
