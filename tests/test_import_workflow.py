@@ -113,3 +113,19 @@ def test_a_grab_root_without_mano_stops_before_any_job(grab_fixture, tmp_path):
     proc = _snakemake(root, "-n", "--config", f"dataset={grab_fixture[0]}")
     assert proc.returncode != 0
     assert "is a grab root: set hand.mano_path" in proc.stdout
+
+
+def test_an_ho3d_root_is_imported_by_the_workflow(ho3d_fixture, fake_mano, tmp_path):
+    root = _project(tmp_path, fake_mano)
+    config = yaml.safe_load((root / "config.yaml").read_text())
+    config["import"] = {"ho3d": {"ycb_path": str(ho3d_fixture[1])}}
+    (root / "config.yaml").write_text(yaml.safe_dump(config))
+    target = str(root / "results" / "manifest.parquet")  # the prepared manifest: import, then prepare
+    proc = _snakemake(root, "-n", "-p", target, "--config", f"dataset={ho3d_fixture[0]}")
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    assert "rule import_dataset:" in proc.stdout and "checkpoint prepare_manifest:" in proc.stdout
+    assert f"forcelabel import ho3d --root {ho3d_fixture[0]} --mano {fake_mano} --ycb {ho3d_fixture[1]}" in proc.stdout
+    del config["import"]
+    (root / "config.yaml").write_text(yaml.safe_dump(config))
+    proc = _snakemake(root, "-n", "--config", f"dataset={ho3d_fixture[0]}")
+    assert proc.returncode != 0 and "is an HO-3D root: set import.ho3d.ycb_path" in proc.stdout
