@@ -162,7 +162,26 @@ train:
     sa_radius_m: [0.02, 0.04]  # ball radius (m) and
     sa_neighbours: [32, 32]  # neighbours grouped per point
 
-# Optimising a hand pose to predicted maps (METHOD.md 8).
+# The field's grasp metrics (METHOD.md 9), of the dataset's grasps and of generated ones.
+metrics:
+  sd:                        # simulation displacement, the field's protocol (PyBullet)
+    object_mass_kg: 1.0
+    lateral_friction: 3.0    # hand and object
+    hand_restitution: 0.0
+    object_restitution: 0.5
+    timestep_s: 0.004166666666666667   # 1/240 s
+    steps: 35
+    gravity_m_s2: [0.0, 0.0, -9.8]
+    stable_cm: 2.0           # the share of grasps under this displacement
+  iv_voxel_m: 0.005          # IV's voxel protocol: the object's surface voxels inside the hand
+  contact_distance_m: 0.005  # CR: a hand vertex this near the object's surface, or inside it
+  diversity: {clusters: 20, seed: 0}   # k-means of the 21 hand joints, whitened
+  published_sd_cm:           # mean, std: printed beside ours
+    GrabNet (GRAB): [1.02, 2.07]
+    ContactGen (GRAB): [2.32, 3.47]
+    the paper (GRAB): [0.61, 1.37]
+
+# Optimising a hand pose to predicted maps (METHOD.md 8b): `snakemake -j2 optimise`.
 optimise:
   n_keypoints: 5
   init_iterations: 200
@@ -171,8 +190,20 @@ optimise:
   learning_rate: 0.005
   w_c: 0.1
   w_pene: 0.5
+  w_pene_hand: 1.0           # ours: hand vertices under the object's surface (0: the method's terms alone)
+  nearest_every: 10          # ... each vertex's nearest object point found again every this many steps,
+  nearest_margin_m: 0.01     # ... for the vertices then this near the object
   w_kp: 0.2
   w_reg: 0.01
+  target_offset_m: 0.005     # a keypoint's target: this far outside the surface, against its force
+  penetration_tolerance_m: 0.001   # object points deeper than this inside the hand are penalised
+  cluster_distance_m: 0.02   # a part's contact points linked within this (normal-fixed) are one cluster
+  rotations: 5               # random rotations of each test object (gravity stays -z) ...
+  draws: 4                   # ... and latent draws of each: 20 grasps an object and method
+  batch_size: 20             # grasps optimised together (the paper's batches of 20)
+  seed: 0
+  objects: null              # dataset object ids (null: the training split's held-out objects)
+  meshes: []                 # more objects by mesh path (own frame, m; the stem is the id)
 
 # The dataset importers (README "Labelling GRAB", "Labelling HO-3D"): forcelabel import
 # grab | ho3d, or dataset: a GRAB or HO-3D root (hand.mano_path: your MANO folder).
