@@ -75,6 +75,10 @@ def test_snakemake_labels_a_grab_root_end_to_end(grab_run):
     assert "single-hand frames kept (every n-th): 5" in (results / "logs" / "import.log").read_text()
     assert (results / "import" / "manifest.skipped.tsv").read_text() == "source\tframe\treason\n"
     assert (results / "report" / "index.html").is_file()
+    # the grasp metrics pose the MANO hands as the labeller did: every grasp scored
+    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
+    assert sorted(m["sample_id"] for m in metrics) == want
+    assert all(m["status"] == "scored" and m["sd_cm"] >= 0 for m in metrics), [m["failed_reason"] for m in metrics]
 
 
 def test_labels_lie_on_the_objects_as_grab_placed_them(grab_run, grab_fixture):

@@ -230,6 +230,19 @@ def test_a_hand_from_parameters_labels_as_the_same_hand_given_as_a_mesh(twin_man
         for k in ("points", "hand_distance", "contact", "part", "force", "affinity"):
             assert np.array_equal(getattr(maps[0], k), getattr(maps[1], k)), k
         assert maps[0].contact.max() > 0.5
+    # and the grasp metrics, which pose it once more: the same scores, metric for metric
+    from forcelabel.scoring.grasp_metrics import score_grasp
+
+    key_of = {mesh: key for key, mesh in prepared.mesh_of_key().items()}
+    for mesh_id, mano_id in (ids[0:2], ids[2:4]):
+        rows = []
+        for sid in (mesh_id, mano_id):
+            sample = prepared.sample(sid)
+            hulls = tmp_path / "work" / "object_hulls" / f"{key_of[sample.object_mesh]}.npz"
+            rows.append(score_grasp(sample, hulls, config)[0])
+        assert rows[0]["status"] == "scored" and rows[0]["sd_cm"] >= 0, rows[0]["failed_reason"]
+        assert {k: v for k, v in rows[0].items() if k != "sample_id"} == {
+            k: v for k, v in rows[1].items() if k != "sample_id"}
 
 
 def test_a_missing_mano_model_fails_the_hand_alone(tmp_path, config):
