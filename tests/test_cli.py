@@ -19,6 +19,13 @@ def test_help_lists_every_stage():
         assert command in out
 
 
+def test_version_is_the_package_s():
+    from forcelabel import __version__
+
+    proc = forcelabel("--version")
+    assert proc.returncode == 0 and proc.stdout.strip() == f"forcelabel {__version__}"
+
+
 def test_hand_export_writes_mesh_and_labels(tmp_path):
     pose = np.zeros(51)
     pose[3 + 3 * 3 + 1] = 1.0  # Middle1 (joint 4) flexed 1 rad about its axis

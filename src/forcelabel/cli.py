@@ -34,6 +34,9 @@ ORDER = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="forcelabel", description=__doc__.splitlines()[0])
+    from forcelabel import __version__
+
+    parser.add_argument("--version", action="version", version=f"forcelabel {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     commands = {
