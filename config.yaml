@@ -183,3 +183,30 @@ demo:
   object_variants: 1         # shapes per object family: 1, the six objects; v, 6 v objects
   variant_scale: [0.8, 1.25] # a variant's dimensions scaled by factors drawn from this
   train_epochs: 30           # `snakemake train` on the demo trains this many (null: train.epochs)
+
+# What each rule's job asks a scheduler for (README "On a cluster"): its threads, and
+# the peak memory (mem_mb, MB) and wall seconds (s) of one job as the rules'
+# benchmarks (results/benchmarks/) measured them on a 2-core x86_64 machine, plus
+# what grows with the job's work (forcelabel.resources says which work), all times
+# margin. A SLURM job over its memory or time is killed (and resumes when rerun):
+# raise margin for slower nodes.
+resources:
+  margin: 2.0                # measured memory and time are multiplied by this
+  min_runtime_min: 5         # the least time a job asks for, minutes
+  threads: 2                 # threads of simulate, label_shard, train_model, evaluate_model
+  train_gpus: 0              # GPUs the train_model job asks for (0: none)
+  demo: {mem_mb: 300, s: 5.0, s_per_sample: 0.5}   # per grasp
+  prepare_manifest: {mem_mb: 200, s: 3.0, s_per_sample: 0.01}
+  decompose_object: {mem_mb: 600, s: 5.0}   # + decompose.object.timeout_s
+  decompose_hand: {mem_mb: 250, s: 4.0}
+  mjcf: {mem_mb: 300, s: 5.0}
+  # CPU seconds per 1000 simulated steps: a sweep runs (coarse.n + fine.n) duration_s / timestep_s
+  simulate: {mem_mb: 200, s: 2.0, cpu_s_per_kstep: 0.05}
+  select: {mem_mb: 200, s: 2.0}
+  shard: {mem_mb: 200, s: 2.0, s_per_sample: 0.05}   # per sample of the shard
+  label_shard: {mem_mb: 350, s: 3.0, s_per_sample: 0.1, cpu_s_per_kstep: 0.05}
+  summary: {mem_mb: 200, mb_per_sample: 0.02, s: 2.0, s_per_sample: 0.001}   # per sample of the dataset
+  report: {mem_mb: 350, mb_per_sample: 0.02, s: 5.0, s_per_sample: 0.01}
+  points: {mem_mb: 500, s: 3.0, s_per_kpoint: 0.1}   # per 1000 points of each sample
+  train_model: {mem_mb: 800, mb_per_batch_kpoint: 40.0, s: 10.0, cpu_s_per_kpoint_epoch: 0.1}
+  evaluate_model: {mem_mb: 800, mb_per_batch_kpoint: 40.0, s: 10.0, cpu_s_per_kpoint_draw: 0.05}

@@ -22,6 +22,7 @@ PHASES = {
     "forcelabel.io": 0,
     "forcelabel.meshes": 0,
     "forcelabel.cliargs": 0,
+    "forcelabel.resources": 0,
     "forcelabel.hand": 1,
     "forcelabel.datasets": 2,
     "forcelabel.labelling": 3,

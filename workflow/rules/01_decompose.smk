@@ -11,7 +11,10 @@ rule decompose_object:
     params:
         config=object_config(),
         cache=config["decompose"]["object"]["cache"],
+    threads: rule_threads("decompose_object")
     resources:
+        mem_mb=mem_mb("decompose_object"),
+        runtime=runtime_min("decompose_object"),
         coacd_timeout_s=config["decompose"]["object"]["timeout_s"],
     log:
         f"{RESULTS}/logs/decompose_object/{{key}}.log",
@@ -31,6 +34,10 @@ rule decompose_hand:
         hulls=keep(f"{WORK}/hand_hulls/{{sample}}.npz", "keep_intermediate"),
     params:
         config=stage_config("hand", "decompose"),
+    threads: rule_threads("decompose_hand")
+    resources:
+        mem_mb=mem_mb("decompose_hand"),
+        runtime=runtime_min("decompose_hand"),
     log:
         f"{RESULTS}/logs/decompose_hand/{{sample}}.log",
     benchmark:

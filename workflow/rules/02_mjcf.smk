@@ -12,6 +12,10 @@ rule mjcf:
         scene=keep(directory(f"{WORK}/scenes/{{sample}}"), "keep_intermediate"),
     params:
         config=stage_config("world", "scene", "decompose"),
+    threads: rule_threads("mjcf")
+    resources:
+        mem_mb=mem_mb("mjcf"),
+        runtime=runtime_min("mjcf"),
     log:
         f"{RESULTS}/logs/mjcf/{{sample}}.log",
     benchmark:

@@ -9,7 +9,10 @@ rule simulate:
         sweep=keep(f"{WORK}/sweep/{{sample}}.npz", "keep_intermediate"),
     params:
         config=stage_config("scene", "sweep"),
-    threads: 2
+    threads: rule_threads("simulate")
+    resources:
+        mem_mb=mem_mb("simulate"),
+        runtime=runtime_min("simulate"),
     log:
         f"{RESULTS}/logs/simulate/{{sample}}.log",
     benchmark:

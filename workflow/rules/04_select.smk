@@ -14,6 +14,10 @@ rule select:
         scene=keep(directory(f"{RESULTS}/scenes/{{sample}}"), "keep_scenes"),
     params:
         config=json.dumps(label_settings(config), sort_keys=True),
+    threads: rule_threads("select")
+    resources:
+        mem_mb=mem_mb("select"),
+        runtime=runtime_min("select"),
     log:
         f"{RESULTS}/logs/select/{{sample}}.log",
     benchmark:

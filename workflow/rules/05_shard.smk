@@ -12,8 +12,14 @@ if config["execution"]["jobs"] == "sample":
             contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
         params:
             config=stage_config("scene", "sweep", "label"),
+        threads: rule_threads("shard")
+        resources:
+            mem_mb=mem_mb("shard"),
+            runtime=runtime_min("shard"),
         log:
             f"{RESULTS}/logs/shard/{{shard}}.log",
+        benchmark:
+            f"{RESULTS}/benchmarks/shard/{{shard}}.tsv"
         shell:
             "forcelabel shard --manifest {input.manifest} --labels {input.labels}"
             " --samples-out {output.samples} --contacts-out {output.contacts}"
@@ -35,7 +41,10 @@ else:
         params:
             config=json.dumps({**label_settings(config), "shard": config["shard"]}, sort_keys=True),
             results=RESULTS,
-        threads: 2
+        threads: rule_threads("label_shard")
+        resources:
+            mem_mb=mem_mb("label_shard"),
+            runtime=runtime_min("label_shard"),
         log:
             f"{RESULTS}/logs/label_shard/{{shard}}.log",
         benchmark:
@@ -49,11 +58,18 @@ else:
 
 rule summary:
     input:
-        unpack(all_shards),
+        samples=all_shard_files("samples"),
+        contacts=all_shard_files("contacts"),
     output:
         summary=f"{RESULTS}/summary.md",
+    threads: rule_threads("summary")
+    resources:
+        mem_mb=mem_mb("summary"),
+        runtime=runtime_min("summary"),
     log:
         f"{RESULTS}/logs/summary.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/summary.tsv"
     shell:
         "forcelabel summary --samples {input.samples} --contacts {input.contacts}"
         " --out {output.summary} > {log} 2>&1"

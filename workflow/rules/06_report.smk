@@ -29,7 +29,8 @@ def report_config():
 
 rule report:
     input:
-        unpack(all_shards),
+        samples=all_shard_files("samples"),
+        contacts=all_shard_files("contacts"),
         scenes=report_scenes,
     output:
         page=report(f"{REPORT}/index.html", caption="../report/page.rst", category=REPORT_CATEGORY),
@@ -88,6 +89,10 @@ rule report:
         scenes=f"{RESULTS}/scenes",
         out=REPORT,
         config=report_config(),
+    threads: rule_threads("report")
+    resources:
+        mem_mb=mem_mb("report"),
+        runtime=runtime_min("report"),
     log:
         f"{RESULTS}/logs/report.log",
     benchmark:

@@ -18,6 +18,10 @@ rule points:
         points=f"{RESULTS}/labels/points/part-{{shard}}.parquet",
     params:
         config=stage_config("points", "world"),
+    threads: rule_threads("points")
+    resources:
+        mem_mb=mem_mb("points"),
+        runtime=runtime_min("points"),
     log:
         f"{RESULTS}/logs/points/{{shard}}.log",
     benchmark:

@@ -13,13 +13,6 @@ import json
 MODEL = f"{RESULTS}/model"
 
 
-def train_epochs():
-    """train.epochs; the built-in demo (dataset "demo") trains demo.train_epochs."""
-    if config["dataset"] == "demo" and config["demo"]["train_epochs"]:
-        return int(config["demo"]["train_epochs"])
-    return int(config["train"]["epochs"])
-
-
 def train_config():
     """The config the training reads, as JSON (its params: a change retrains)."""
     return json.dumps(
@@ -43,10 +36,14 @@ rule train_model:
         curve=f"{MODEL}/loss.png",
     params:
         config=train_config(),
-        epochs=train_epochs(),
+        epochs=job_requests.train_epochs(config),
         out=MODEL,
         state=f"{WORK}/train/state.pt",
-    threads: 2
+    threads: rule_threads("train_model")
+    resources:
+        mem_mb=mem_mb("train_model"),
+        runtime=runtime_min("train_model"),
+        gpu=config["resources"]["train_gpus"],
     log:
         f"{RESULTS}/logs/train.log",
     benchmark:
@@ -65,9 +62,14 @@ rule evaluate_model:
         eval=f"{MODEL}/eval.json",
     params:
         model=MODEL,
-    threads: 2
+    threads: rule_threads("evaluate_model")
+    resources:
+        mem_mb=mem_mb("evaluate_model"),
+        runtime=runtime_min("evaluate_model"),
     log:
         f"{RESULTS}/logs/evaluate.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/evaluate.tsv"
     shell:
         "forcelabel evaluate --model {params.model} --points {input.points}"
         " --out {output.eval} --threads {threads} 2>&1 | tee {log}"

@@ -8,6 +8,7 @@ from snakemake.exceptions import WorkflowError
 from forcelabel.labelling.settings import label_settings
 from forcelabel.datasets.manifest import ManifestError
 from forcelabel.datasets.prepare import prepare, read_prepared
+from forcelabel import resources as job_requests
 
 RESULTS = config["results"]
 WORK = f"{RESULTS}/work"
@@ -106,6 +107,54 @@ def all_shards(wildcards):
     }
 
 
+def all_shard_files(table):
+    """Every shard of ``table`` ("samples" or "contacts"), as an input function (a
+    named input each, not unpack(): a dry-run before the demo exists then lists
+    these jobs instead of failing to format their commands)."""
+    return lambda wildcards: all_shards(wildcards)[table]
+
+
 def keep(path, flag):
     """``path`` as a temp() output unless config shard.<flag> keeps it."""
     return path if config["shard"][flag] else temp(path)
+
+
+# ---------------------------------------------------------------- job resources
+# Every rule asks for its threads, memory (mem_mb, MB) and time (runtime, minutes):
+# config resources: (the rules' measured benchmarks) scaled by the job's work, in
+# forcelabel.resources; a scheduler (README "On a cluster") reserves exactly that.
+
+
+def n_samples():
+    """The dataset's samples: the demo's grasps, or the manifest's rows (known when the
+    workflow is parsed, before the demo exists)."""
+    if config["dataset"] == "demo":
+        return int(config["demo"]["n_grasps"])
+    return len(USER_MANIFEST.samples)
+
+
+def _job_request(rule, wildcards):
+    """``rule``'s request for the job of ``wildcards``: what its work is counted in
+    (forcelabel.resources.SCOPE) decides the samples it is scaled by."""
+    scope = job_requests.SCOPE[rule]
+    if scope == "shard":
+        samples = len(shard_ids(wildcards))
+    elif scope == "dataset":
+        samples = n_samples()
+    else:
+        samples = 1
+    return job_requests.job_resources(config, rule, samples)
+
+
+def rule_threads(rule):
+    return job_requests.threads(config, rule)
+
+
+def mem_mb(rule):
+    """The job's memory request, MB (a function of its wildcards)."""
+    return lambda wildcards: _job_request(rule, wildcards).mem_mb
+
+
+def runtime_min(rule):
+    """The job's time request, minutes (a function of its wildcards)."""
+    return lambda wildcards: _job_request(rule, wildcards).runtime_min

@@ -429,3 +429,134 @@ properties:
         description: >
           epochs of `snakemake train` on the built-in demo (dataset "demo"), so that a
           fresh clone trains in minutes; null: train.epochs
+
+  resources:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      What each rule's job asks a scheduler for (README "On a cluster"; forcelabel.resources):
+      its threads, and the peak memory (mem_mb, MB) and wall seconds (s) of one job as the
+      rules' benchmarks measured them, plus what grows with the job's work, all times margin
+    properties:
+      margin: {type: number, minimum: 1, default: 2.0, description: measured memory and time are multiplied by this}
+      min_runtime_min: {$ref: "#/definitions/count", default: 5, description: the least time a job asks for (minutes)}
+      threads: {$ref: "#/definitions/count", default: 2, description: threads of simulate, label_shard, train_model and evaluate_model}
+      train_gpus: {type: integer, minimum: 0, default: 0, description: GPUs the train_model job asks for (0 none)}
+      demo:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 300}
+          s: {$ref: "#/definitions/nonneg", default: 5.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.5, description: per demo grasp}
+      prepare_manifest:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 200}
+          s: {$ref: "#/definitions/nonneg", default: 3.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.01, description: per sample of the dataset}
+      decompose_object:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: the time asked adds decompose.object.timeout_s (CoACD's time limit)
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 600}
+          s: {$ref: "#/definitions/nonneg", default: 5.0}
+      decompose_hand:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 250}
+          s: {$ref: "#/definitions/nonneg", default: 4.0}
+      mjcf:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 300}
+          s: {$ref: "#/definitions/nonneg", default: 5.0}
+      simulate:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 200}
+          s: {$ref: "#/definitions/nonneg", default: 2.0}
+          cpu_s_per_kstep:
+            $ref: "#/definitions/nonneg"
+            default: 0.05
+            description: CPU seconds per 1000 simulated steps of one candidate (the sweep runs (coarse.n + fine.n) duration_s / timestep_s), shared by the threads
+      select:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 200}
+          s: {$ref: "#/definitions/nonneg", default: 2.0}
+      shard:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 200}
+          s: {$ref: "#/definitions/nonneg", default: 2.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.05, description: per sample of the shard}
+      label_shard:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 350}
+          s: {$ref: "#/definitions/nonneg", default: 3.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.1, description: per sample of the shard, besides its sweep}
+          cpu_s_per_kstep: {$ref: "#/definitions/nonneg", default: 0.05, description: per 1000 simulated steps of each sample's sweep (as simulate's)}
+      summary:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 200}
+          mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.02, description: per sample of the dataset}
+          s: {$ref: "#/definitions/nonneg", default: 2.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.001, description: per sample of the dataset}
+      report:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 350}
+          mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.02, description: per sample of the dataset}
+          s: {$ref: "#/definitions/nonneg", default: 5.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.01, description: per sample of the dataset}
+      points:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 500}
+          s: {$ref: "#/definitions/nonneg", default: 3.0}
+          s_per_kpoint: {$ref: "#/definitions/nonneg", default: 0.1, description: per 1000 points (points.n_points) of each sample of the shard}
+      train_model:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 800}
+          mb_per_batch_kpoint: {$ref: "#/definitions/nonneg", default: 40.0, description: per 1000 points of each sample of a batch (train.batch_size)}
+          s: {$ref: "#/definitions/nonneg", default: 10.0}
+          cpu_s_per_kpoint_epoch: {$ref: "#/definitions/nonneg", default: 0.1, description: CPU seconds per epoch and 1000 points of each sample of the dataset}
+      evaluate_model:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 800}
+          mb_per_batch_kpoint: {$ref: "#/definitions/nonneg", default: 40.0, description: per 1000 points of each sample of a batch}
+          s: {$ref: "#/definitions/nonneg", default: 10.0}
+          cpu_s_per_kpoint_draw: {$ref: "#/definitions/nonneg", default: 0.05, description: CPU seconds per latent draw (train.eval_draws) and 1000 points of each sample of the dataset}

@@ -1,0 +1,148 @@
+"""What each rule's job asks a scheduler for: threads, memory (MB), time (minutes).
+
+The figures come from config ``resources:`` (README "On a cluster"): per rule, the
+peak memory and the seconds of one job as its ``benchmark:`` file measured them, and
+how they grow with what drives the rule:
+
+========================  =====================================================
+rule                      grows with
+========================  =====================================================
+demo                      its grasps (``demo.n_grasps``)
+prepare_manifest          the dataset's samples
+decompose_object          nothing measured: CoACD's time limit is the bound
+decompose_hand, mjcf,     nothing (one sample)
+select
+simulate                  the sweep's simulated steps (:func:`sweep_ksteps`)
+shard                     the shard's samples
+label_shard               the shard's samples and each sample's sweep steps
+summary, report           the dataset's samples
+points                    the shard's samples x ``points.n_points``
+train_model               the dataset's samples x ``points.n_points`` x epochs;
+                          memory with a batch's points
+evaluate_model            the dataset's samples x ``points.n_points`` x
+                          ``train.eval_draws``; memory with a batch's points
+========================  =====================================================
+
+CPU-bound terms are CPU seconds (``cpu_s_*``: the benchmark's ``cpu_time``) divided
+by the job's threads. Memory and time are then multiplied by ``resources.margin``
+(nodes differ, and a job over its request is killed), and no job asks for less than
+``resources.min_runtime_min``. Pure functions of the config: the rules call
+:func:`job_resources`, ``bench/cluster_plan.py`` sums them over a dataset.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+#: Every rule that runs a command, in pipeline order, and the samples its job's work
+#: is counted in: "demo" (the demo's grasps), "dataset" (all samples), "shard" (the
+#: shard's samples) or "one" (none: a sample or an object). The aggregate targets
+#: ``all`` and ``train`` run nothing and are never submitted.
+SCOPE = {
+    "demo": "demo",
+    "prepare_manifest": "dataset",
+    "decompose_object": "one",
+    "decompose_hand": "one",
+    "mjcf": "one",
+    "simulate": "one",
+    "select": "one",
+    "shard": "shard",
+    "label_shard": "shard",
+    "summary": "dataset",
+    "report": "dataset",
+    "points": "shard",
+    "train_model": "dataset",
+    "evaluate_model": "dataset",
+}
+RULES = tuple(SCOPE)
+
+#: The rules that run on ``resources.threads`` threads (the others on one).
+THREADED = ("simulate", "label_shard", "train_model", "evaluate_model")
+
+
+@dataclass(frozen=True)
+class JobResources:
+    """One job's request: ``threads`` (cores), ``mem_mb`` (MB, the whole job),
+    ``runtime_min`` (minutes of wall time), ``gpus`` (0: none)."""
+
+    threads: int
+    mem_mb: int
+    runtime_min: int
+    gpus: int = 0
+
+    def resources(self) -> dict[str, int]:
+        """As Snakemake's ``resources:`` (``runtime`` in minutes; ``gpu`` only when asked)."""
+        out = {"mem_mb": self.mem_mb, "runtime": self.runtime_min}
+        if self.gpus:
+            out["gpu"] = self.gpus
+        return out
+
+
+def sweep_ksteps(config: dict[str, Any]) -> float:
+    """Thousands of simulation steps in one sample's sweep: every coarse and fine
+    candidate runs ``scene.duration_s / scene.timestep_s`` steps."""
+    sweep, scene = config["sweep"], config["scene"]
+    candidates = sweep["coarse"]["n"] + sweep["fine"]["n"]
+    return candidates * round(scene["duration_s"] / scene["timestep_s"]) / 1000.0
+
+
+def threads(config: dict[str, Any], rule: str) -> int:
+    """The threads ``rule`` runs on."""
+    _check(rule)
+    return int(config["resources"]["threads"]) if rule in THREADED else 1
+
+
+def measured(config: dict[str, Any], rule: str, samples: int = 1) -> tuple[float, float]:
+    """(peak MB, wall seconds) that one job of ``rule`` on ``samples`` samples (a
+    shard's, the dataset's or the demo's grasps, as the module docstring says; ignored
+    by the per-sample rules) is expected to take, before the margin."""
+    _check(rule)
+    c = config["resources"][rule]
+    n = max(int(samples), 0)
+    cores = threads(config, rule)
+    kpoints = config["points"]["n_points"] / 1000.0
+    mem = float(c["mem_mb"]) + c.get("mb_per_sample", 0.0) * n
+    s = float(c["s"]) + c.get("s_per_sample", 0.0) * n
+    if rule == "decompose_object":
+        s += config["decompose"]["object"]["timeout_s"]
+    elif rule == "simulate":
+        s += c["cpu_s_per_kstep"] * sweep_ksteps(config) / cores
+    elif rule == "label_shard":
+        s += n * c["cpu_s_per_kstep"] * sweep_ksteps(config) / cores
+    elif rule == "points":
+        s += n * kpoints * c["s_per_kpoint"]
+    elif rule in ("train_model", "evaluate_model"):
+        batch = min(n, config["train"]["batch_size"])
+        mem += c["mb_per_batch_kpoint"] * batch * kpoints
+        if rule == "train_model":
+            s += c["cpu_s_per_kpoint_epoch"] * n * kpoints * train_epochs(config) / cores
+        else:
+            s += c["cpu_s_per_kpoint_draw"] * n * kpoints * config["train"]["eval_draws"] / cores
+    return mem, s
+
+
+def job_resources(config: dict[str, Any], rule: str, samples: int = 1) -> JobResources:
+    """What one job of ``rule`` on ``samples`` samples asks for: the measured memory and
+    time of :func:`measured` times ``resources.margin`` (memory in whole MB, time in
+    whole minutes, at least ``resources.min_runtime_min``), its threads, and for
+    ``train_model`` the ``resources.train_gpus``."""
+    res = config["resources"]
+    mem, s = measured(config, rule, samples)
+    runtime = max(int(res["min_runtime_min"]), math.ceil(res["margin"] * s / 60.0))
+    gpus = int(res["train_gpus"]) if rule == "train_model" else 0
+    return JobResources(threads(config, rule), math.ceil(res["margin"] * mem), runtime, gpus)
+
+
+def train_epochs(config: dict[str, Any]) -> int:
+    """The epochs ``train_model`` runs: ``train.epochs``; the built-in demo (dataset
+    "demo") trains ``demo.train_epochs`` (unless null)."""
+    if config["dataset"] == "demo" and config["demo"]["train_epochs"]:
+        return int(config["demo"]["train_epochs"])
+    return int(config["train"]["epochs"])
+
+
+def _check(rule: str) -> None:
+    if rule not in RULES:
+        raise KeyError(f"no resources for rule {rule!r}: config resources has {', '.join(RULES)}")

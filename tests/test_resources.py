@@ -1,0 +1,225 @@
+"""Every rule asks for its threads, memory and time (config ``resources:``), scaled by
+the work of its job; a rule without them fails here.
+
+The workflow half reads what real Snakemake dry-runs say each job asks for, on CI's
+dataset in both execution modes and on the demo, with no default resources at all (a
+rule that names none shows only ``tmpdir``).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from forcelabel.config import validate_config
+from forcelabel.resources import RULES, SCOPE, THREADED, job_resources, measured, sweep_ksteps, threads
+
+REPO = Path(__file__).resolve().parents[1]
+TWO_MESHES = REPO / ".test" / "two-meshes"
+
+#: Rules that run nothing (targets): never submitted, so they need no resources.
+TARGETS = {"all", "train"}
+
+
+def with_(config: dict, **sections) -> dict:
+    """``config`` with the given sections' keys replaced (a validated copy)."""
+    out = copy.deepcopy(config)
+    for section, values in sections.items():
+        out[section] = {**out.get(section, {}), **values} if isinstance(values, dict) else values
+    return validate_config(out)
+
+
+# ------------------------------------------------------------------ the pure model
+
+
+def test_sweep_steps_are_the_candidates_times_the_duration(config):
+    # METHOD.md: 25 coarse + 20 fine candidates, 1 s at 1 ms: 45 000 steps
+    assert sweep_ksteps(config) == 45.0
+    two = validate_config(yaml.safe_load((TWO_MESHES / "config.yaml").read_text()))
+    assert sweep_ksteps(two) == pytest.approx((5 + 4) * 300 / 1000)
+
+
+def test_a_shard_job_grows_with_its_samples_and_their_sweep(config):
+    c = config["resources"]["label_shard"]
+    n, cores = 64, config["resources"]["threads"]
+    mem, s = measured(config, "label_shard", n)
+    assert mem == c["mem_mb"]  # the asset cache is emptied after each sample
+    assert s == pytest.approx(c["s"] + n * (c["s_per_sample"] + c["cpu_s_per_kstep"] * 45.0 / cores))
+    # twice the samples: twice the per-sample time; half the steps: half the sweep's
+    _, s2 = measured(config, "label_shard", 2 * n)
+    assert s2 - c["s"] == pytest.approx(2 * (s - c["s"]))
+    short = with_(config, scene={"duration_s": 0.5})
+    _, s_half = measured(short, "label_shard", n)
+    assert s_half == pytest.approx(c["s"] + n * (c["s_per_sample"] + c["cpu_s_per_kstep"] * 22.5 / cores))
+    # more threads share the sweep's CPU time
+    eight = with_(config, resources={"threads": 8})
+    assert threads(eight, "label_shard") == 8
+    _, s8 = measured(eight, "label_shard", n)
+    assert s8 == pytest.approx(c["s"] + n * (c["s_per_sample"] + c["cpu_s_per_kstep"] * 45.0 / 8))
+
+
+def test_the_request_is_the_measure_times_the_margin_in_whole_units(config):
+    for rule in RULES:
+        for n in (1, 64, 100_000):
+            mem, s = measured(config, rule, n)
+            req = job_resources(config, rule, n)
+            margin = config["resources"]["margin"]
+            assert req.mem_mb == math.ceil(margin * mem), rule
+            assert req.runtime_min == max(config["resources"]["min_runtime_min"], math.ceil(margin * s / 60)), rule
+            assert req.threads == (config["resources"]["threads"] if rule in THREADED else 1), rule
+    wide = with_(config, resources={"margin": 3.0})
+    assert job_resources(wide, "report", 100_000).mem_mb == math.ceil(3.0 * measured(config, "report", 100_000)[0])
+
+
+def test_coacd_jobs_ask_for_its_time_limit(config):
+    req = job_resources(config, "decompose_object")
+    assert req.runtime_min * 60 >= config["decompose"]["object"]["timeout_s"]
+    longer = with_(config, decompose={"object": {**config["decompose"]["object"], "timeout_s": 3600}})
+    assert job_resources(longer, "decompose_object").runtime_min * 60 >= 2 * 3600  # the margin
+
+
+def test_training_scales_with_samples_points_and_epochs_and_asks_for_gpus(config):
+    c = config["resources"]["train_model"]
+    cores = config["resources"]["threads"]
+    full = with_(config, dataset="data.tsv")  # not the demo: train.epochs (100)
+    _, s = measured(full, "train_model", 1000)
+    assert s == pytest.approx(c["s"] + c["cpu_s_per_kpoint_epoch"] * 1000 * 2.048 * 100 / cores)
+    fewer = with_(full, train={"epochs": 10}, points={"n_points": 1024})
+    _, s_small = measured(fewer, "train_model", 1000)
+    assert s_small - c["s"] == pytest.approx((s - c["s"]) / 20)
+    # memory follows a batch's points: more samples than a batch add nothing
+    assert measured(full, "train_model", 64)[0] == measured(full, "train_model", 10_000)[0]
+    assert measured(full, "train_model", 64)[0] > measured(full, "train_model", 8)[0]
+    assert job_resources(full, "train_model").gpus == 0 and "gpu" not in job_resources(full, "train_model").resources()
+    gpu = with_(full, resources={"train_gpus": 1})
+    assert job_resources(gpu, "train_model").resources()["gpu"] == 1
+    assert job_resources(gpu, "evaluate_model").gpus == 0
+
+
+def test_every_rule_has_its_figures_in_the_config(config):
+    assert set(RULES) == set(SCOPE)
+    figures = {k for k, v in config["resources"].items() if isinstance(v, dict)}
+    assert figures == set(RULES)
+    with pytest.raises(KeyError, match="no resources for rule 'nope'"):
+        job_resources(config, "nope")
+
+
+# ------------------------------------------------------------ what the rules ask
+
+
+def dry_run(tmp_path: Path, *args: str, configfiles: tuple[Path, ...] = ()) -> str:
+    """A dry-run of the workflow (its own results and working directory), every job
+    printed; stdout and stderr together."""
+    wd = tmp_path / "wd"
+    wd.mkdir(exist_ok=True)
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(wd), "-n", "--cores", "64", *args,
+           "--configfile", *map(str, configfiles)]
+    proc = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    return proc.stdout
+
+
+def job_requests(output: str) -> list[tuple[str, str, dict[str, str]]]:
+    """(rule, wildcards, resources and threads) of every job a Snakemake output lists."""
+    jobs = []
+    blocks = re.finditer(r"^(?:local)?(?:rule|checkpoint) (\w+):\n((?:    .*\n?)*)", output, re.M)
+    for m in blocks:
+        body = m[2]
+        wildcards = re.search(r"^    wildcards: (.*)$", body, re.M)
+        res = re.search(r"^    resources: (.*)$", body, re.M)
+        asked = dict(item.split("=", 1) for item in res[1].split(", ")) if res else {}
+        t = re.search(r"^    threads: (\d+)$", body, re.M)
+        asked["threads"] = t[1] if t else "1"
+        jobs.append((m[1], wildcards[1] if wildcards else "", asked))
+    return jobs
+
+
+def lacking(output: str) -> list[str]:
+    """The jobs of a dry-run that ask for no memory or no time."""
+    return [f"{rule} {w}".strip() for rule, w, asked in job_requests(output)
+            if rule not in TARGETS and not {"mem_mb", "runtime"} <= set(asked)]
+
+
+def test_the_check_finds_a_rule_without_resources(tmp_path):
+    """The check itself: a workflow with a rule that names no resources fails it."""
+    snakefile = tmp_path / "Snakefile"
+    snakefile.write_text(
+        'rule all:\n    input: "a", "b"\n\n'
+        'rule bare:\n    output: "a"\n    shell: "touch {output}"\n\n'
+        'rule asks:\n    output: "b"\n    threads: 2\n    resources:\n        mem_mb=100,\n        runtime=5,\n'
+        '    shell: "touch {output}"\n'
+    )
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(snakefile), "-d", str(tmp_path), "-n", "--cores", "64"],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout
+    assert lacking(proc.stdout) == ["bare"]
+    assert {r: a["threads"] for r, _, a in job_requests(proc.stdout)} == {"bare": "1", "asks": "2", "all": "1"}
+
+
+def two_meshes_config(tmp_path: Path, **over) -> Path:
+    config = yaml.safe_load((TWO_MESHES / "config.yaml").read_text())
+    config["dataset"] = str(TWO_MESHES / "data" / "manifest.tsv")
+    config["results"] = str(tmp_path / "results")
+    config["decompose"]["object"]["cache"] = str(tmp_path / "cache")
+    config.update(over)
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+@pytest.mark.slow
+def test_every_rule_asks_for_what_the_model_says(tmp_path):
+    """Both execution modes and the training, on CI's dataset, and the demo's first
+    rules: every job of every rule that runs a command asks for memory, time and
+    threads, the figures of forcelabel.resources for that job's samples."""
+    seen: dict[str, int] = {}
+    defined: set[str] = set()
+    for mode in ("sample", "shard"):
+        folder = tmp_path / mode
+        folder.mkdir()
+        configfile = two_meshes_config(folder, execution={"jobs": mode})
+        config = validate_config(yaml.safe_load(configfile.read_text()))
+        out = dry_run(folder, "all", "train", configfiles=(configfile,))
+        assert lacking(out) == []
+        per_shard = config["shard"]["samples_per_shard"]
+        n = 6  # the dataset's samples: two shards, of 4 and 2
+        for rule, wildcards, asked in job_requests(out):
+            if rule in TARGETS:
+                continue
+            samples = {"shard": per_shard if wildcards == "shard=00000" else n - per_shard,
+                       "dataset": n}.get(SCOPE[rule], 1)
+            req = job_resources(config, rule, samples)
+            assert int(asked["mem_mb"]) == req.mem_mb, (rule, wildcards, asked)
+            assert int(asked["runtime"]) == req.runtime_min, (rule, wildcards, asked)
+            assert int(asked["threads"]) == req.threads, (rule, wildcards, asked)
+            assert int(asked.get("gpu", 0)) == req.gpus, (rule, asked)
+            seen[rule] = seen.get(rule, 0) + 1
+        listed = subprocess.run(
+            [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(folder / "wd"),
+             "--list-rules", "--configfile", str(configfile)],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
+        assert listed.returncode == 0, listed.stdout
+        defined |= {line.strip() for line in listed.stdout.splitlines() if re.fullmatch(r"\s*\w+", line)}
+    # the demo: its dataset rule and the checkpoint, before the demo exists
+    demo = tmp_path / "demo"
+    demo.mkdir()
+    override = demo / "here.yaml"
+    override.write_text(f"results: {demo / 'results'}\n")
+    out = dry_run(demo, configfiles=(override,))
+    assert lacking(out) == []
+    config = validate_config({})
+    for rule, _, asked in job_requests(out):
+        if rule in ("demo", "prepare_manifest"):
+            req = job_resources(config, rule, config["demo"]["n_grasps"])
+            assert (int(asked["mem_mb"]), int(asked["runtime"])) == (req.mem_mb, req.runtime_min), rule
+            seen[rule] = seen.get(rule, 0) + 1
+    # every rule of the workflow was seen, and the model knows every rule that runs
+    assert set(seen) == set(RULES), sorted(set(RULES) - set(seen))
+    assert defined - TARGETS == set(RULES), defined
