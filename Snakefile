@@ -30,6 +30,13 @@ include: "workflow/rules/07_points.smk"
 include: "workflow/rules/08_train.smk"
 
 
+# On a cluster these two run where Snakemake runs, not as jobs: each takes a second or
+# two (10^5 samples: seconds), less than a SLURM job's own start (README "On a cluster")
+localrules:
+    prepare_manifest,
+    summary,
+
+
 rule all:
     input:
         f"{RESULTS}/summary.md",

@@ -195,18 +195,18 @@ resources:
   min_runtime_min: 5         # the least time a job asks for, minutes
   threads: 2                 # threads of simulate, label_shard, train_model, evaluate_model
   train_gpus: 0              # GPUs the train_model job asks for (0: none)
-  demo: {mem_mb: 300, s: 5.0, s_per_sample: 0.5}   # per grasp
-  prepare_manifest: {mem_mb: 200, s: 3.0, s_per_sample: 0.01}
-  decompose_object: {mem_mb: 600, s: 5.0}   # + decompose.object.timeout_s
-  decompose_hand: {mem_mb: 250, s: 4.0}
-  mjcf: {mem_mb: 300, s: 5.0}
+  demo: {mem_mb: 400, s: 5.0, s_per_sample: 0.5}   # per grasp
+  prepare_manifest: {mem_mb: 150, s: 2.0, s_per_sample: 0.0005}
+  decompose_object: {mem_mb: 300, s: 20.0}   # CoACD; the job adds decompose.object.timeout_s
+  decompose_hand: {mem_mb: 250, s: 3.0}
+  mjcf: {mem_mb: 250, s: 3.0}
   # CPU seconds per 1000 simulated steps: a sweep runs (coarse.n + fine.n) duration_s / timestep_s
-  simulate: {mem_mb: 200, s: 2.0, cpu_s_per_kstep: 0.05}
+  simulate: {mem_mb: 250, s: 2.5, cpu_s_per_kstep: 0.036}
   select: {mem_mb: 200, s: 2.0}
-  shard: {mem_mb: 200, s: 2.0, s_per_sample: 0.05}   # per sample of the shard
-  label_shard: {mem_mb: 350, s: 3.0, s_per_sample: 0.1, cpu_s_per_kstep: 0.05}
-  summary: {mem_mb: 200, mb_per_sample: 0.02, s: 2.0, s_per_sample: 0.001}   # per sample of the dataset
-  report: {mem_mb: 350, mb_per_sample: 0.02, s: 5.0, s_per_sample: 0.01}
-  points: {mem_mb: 500, s: 3.0, s_per_kpoint: 0.1}   # per 1000 points of each sample
-  train_model: {mem_mb: 800, mb_per_batch_kpoint: 40.0, s: 10.0, cpu_s_per_kpoint_epoch: 0.1}
-  evaluate_model: {mem_mb: 800, mb_per_batch_kpoint: 40.0, s: 10.0, cpu_s_per_kpoint_draw: 0.05}
+  shard: {mem_mb: 150, s: 2.0, s_per_sample: 0.02}   # per sample of the shard
+  label_shard: {mem_mb: 350, s: 3.0, s_per_sample: 0.55, cpu_s_per_kstep: 0.036}
+  summary: {mem_mb: 150, mb_per_sample: 0.012, s: 3.0, s_per_sample: 0.0002}   # per sample of the dataset
+  report: {mem_mb: 400, mb_per_sample: 0.028, s: 10.0, s_per_sample: 0.004}
+  points: {mem_mb: 600, s: 3.0, s_per_kpoint: 0.7}   # per 1000 points of each sample
+  train_model: {mem_mb: 500, mb_per_batch_kpoint: 35.0, s: 10.0, cpu_s_per_kpoint_epoch: 0.13}
+  evaluate_model: {mem_mb: 500, mb_per_batch_kpoint: 2.0, s: 5.0, cpu_s_per_kpoint_draw: 0.05}

@@ -72,17 +72,21 @@ def test_the_request_is_the_measure_times_the_margin_in_whole_units(config):
             req = job_resources(config, rule, n)
             margin = config["resources"]["margin"]
             assert req.mem_mb == math.ceil(margin * mem), rule
-            assert req.runtime_min == max(config["resources"]["min_runtime_min"], math.ceil(margin * s / 60)), rule
+            limit = config["decompose"]["object"]["timeout_s"] if rule == "decompose_object" else 0
+            assert req.runtime_min == max(config["resources"]["min_runtime_min"], math.ceil((margin * s + limit) / 60)), rule
             assert req.threads == (config["resources"]["threads"] if rule in THREADED else 1), rule
     wide = with_(config, resources={"margin": 3.0})
     assert job_resources(wide, "report", 100_000).mem_mb == math.ceil(3.0 * measured(config, "report", 100_000)[0])
 
 
-def test_coacd_jobs_ask_for_its_time_limit(config):
+def test_coacd_jobs_ask_for_its_time_limit_once(config):
+    """CoACD is stopped at decompose.object.timeout_s: the job asks for that limit
+    once, beyond its measured time times the margin."""
+    c, margin = config["resources"]["decompose_object"], config["resources"]["margin"]
     req = job_resources(config, "decompose_object")
-    assert req.runtime_min * 60 >= config["decompose"]["object"]["timeout_s"]
+    assert req.runtime_min == math.ceil((margin * c["s"] + config["decompose"]["object"]["timeout_s"]) / 60)
     longer = with_(config, decompose={"object": {**config["decompose"]["object"], "timeout_s": 3600}})
-    assert job_resources(longer, "decompose_object").runtime_min * 60 >= 2 * 3600  # the margin
+    assert job_resources(longer, "decompose_object").runtime_min == math.ceil((margin * c["s"] + 3600) / 60)
 
 
 def test_training_scales_with_samples_points_and_epochs_and_asks_for_gpus(config):

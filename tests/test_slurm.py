@@ -36,6 +36,8 @@ PROFILE = REPO / "profiles" / "slurm"
 LIVE_ARGS = ("--profile", str(PROFILE), "--slurm-status-command", "squeue",
              "--slurm-init-seconds-before-status-checks", "1")
 SLURM_TIMEOUT_S = 1200
+#: The Snakefile's localrules: they run where Snakemake runs, never as SLURM jobs.
+LOCAL_RULES = {"prepare_manifest", "summary"}
 
 
 def no_scheduler() -> str | None:
@@ -190,10 +192,12 @@ def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_refere
         assert table_bytes(project.results) == table_bytes(local_reference.results)
         assert sorted(table_bytes(project.results)) == sorted(table_bytes(local_reference.results))
 
-        ran = [(rule, w) for rule, w in executed_jobs(proc.stdout) if rule != "all"]
+        ran = [rule for rule, _ in executed_jobs(proc.stdout) if rule != "all"]
+        assert LOCAL_RULES <= set(ran)
+        submitted = [rule for rule in ran if rule not in LOCAL_RULES]
         jobs = squeue(name)  # MinJobAge keeps finished jobs in squeue for minutes
         assert {j["state"] for j in jobs} == {"COMPLETED"}, jobs
-        assert len(jobs) == len(ran) == len(re.findall(r"has been submitted with SLURM jobid", proc.stdout))
+        assert len(jobs) == len(submitted) == len(re.findall(r"has been submitted with SLURM jobid", proc.stdout))
         config = project_config(project)
         per_shard = TEST_CONFIG["shard"]["samples_per_shard"]
         shards = {"shard_00000": per_shard, "shard_00001": len(SAMPLE_IDS) - per_shard}
@@ -208,8 +212,7 @@ def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_refere
             assert minutes(job["time"]) == req.runtime_min, job
             assert int(job["cpus"]) == req.threads, job
             seen.add(name_)
-        assert seen == {"prepare_manifest", "decompose_object", "decompose_hand", "mjcf", "simulate", "select",
-                        "shard", "summary", "report"}
+        assert seen == {"decompose_object", "decompose_hand", "mjcf", "simulate", "select", "shard", "report"}
     finally:
         cancel_run(name)
 

@@ -9,7 +9,7 @@ rule                      grows with
 ========================  =====================================================
 demo                      its grasps (``demo.n_grasps``)
 prepare_manifest          the dataset's samples
-decompose_object          nothing measured: CoACD's time limit is the bound
+decompose_object          nothing (one object); its time limit is added
 decompose_hand, mjcf,     nothing (one sample)
 select
 simulate                  the sweep's simulated steps (:func:`sweep_ksteps`)
@@ -105,9 +105,7 @@ def measured(config: dict[str, Any], rule: str, samples: int = 1) -> tuple[float
     kpoints = config["points"]["n_points"] / 1000.0
     mem = float(c["mem_mb"]) + c.get("mb_per_sample", 0.0) * n
     s = float(c["s"]) + c.get("s_per_sample", 0.0) * n
-    if rule == "decompose_object":
-        s += config["decompose"]["object"]["timeout_s"]
-    elif rule == "simulate":
+    if rule == "simulate":
         s += c["cpu_s_per_kstep"] * sweep_ksteps(config) / cores
     elif rule == "label_shard":
         s += n * c["cpu_s_per_kstep"] * sweep_ksteps(config) / cores
@@ -127,10 +125,14 @@ def job_resources(config: dict[str, Any], rule: str, samples: int = 1) -> JobRes
     """What one job of ``rule`` on ``samples`` samples asks for: the measured memory and
     time of :func:`measured` times ``resources.margin`` (memory in whole MB, time in
     whole minutes, at least ``resources.min_runtime_min``), its threads, and for
-    ``train_model`` the ``resources.train_gpus``."""
+    ``train_model`` the ``resources.train_gpus``. A ``decompose_object`` job adds
+    CoACD's time limit, ``decompose.object.timeout_s``, once: a bound, not a measure."""
     res = config["resources"]
     mem, s = measured(config, rule, samples)
-    runtime = max(int(res["min_runtime_min"]), math.ceil(res["margin"] * s / 60.0))
+    seconds = res["margin"] * s
+    if rule == "decompose_object":
+        seconds += config["decompose"]["object"]["timeout_s"]
+    runtime = max(int(res["min_runtime_min"]), math.ceil(seconds / 60.0))
     gpus = int(res["train_gpus"]) if rule == "train_model" else 0
     return JobResources(threads(config, rule), math.ceil(res["margin"] * mem), runtime, gpus)
 

@@ -448,7 +448,7 @@ properties:
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 300}
+          mem_mb: {$ref: "#/definitions/positive", default: 400}
           s: {$ref: "#/definitions/nonneg", default: 5.0}
           s_per_sample: {$ref: "#/definitions/nonneg", default: 0.5, description: per demo grasp}
       prepare_manifest:
@@ -456,41 +456,41 @@ properties:
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 200}
-          s: {$ref: "#/definitions/nonneg", default: 3.0}
-          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.01, description: per sample of the dataset}
+          mem_mb: {$ref: "#/definitions/positive", default: 150}
+          s: {$ref: "#/definitions/nonneg", default: 2.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.0005, description: per sample of the dataset}
       decompose_object:
         type: object
         additionalProperties: false
         default: {}
-        description: the time asked adds decompose.object.timeout_s (CoACD's time limit)
+        description: one CoACD run; the time asked adds decompose.object.timeout_s (its limit) once, beyond the margin
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 600}
-          s: {$ref: "#/definitions/nonneg", default: 5.0}
+          mem_mb: {$ref: "#/definitions/positive", default: 300}
+          s: {$ref: "#/definitions/nonneg", default: 20.0}
       decompose_hand:
         type: object
         additionalProperties: false
         default: {}
         properties:
           mem_mb: {$ref: "#/definitions/positive", default: 250}
-          s: {$ref: "#/definitions/nonneg", default: 4.0}
+          s: {$ref: "#/definitions/nonneg", default: 3.0}
       mjcf:
         type: object
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 300}
-          s: {$ref: "#/definitions/nonneg", default: 5.0}
+          mem_mb: {$ref: "#/definitions/positive", default: 250}
+          s: {$ref: "#/definitions/nonneg", default: 3.0}
       simulate:
         type: object
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 200}
-          s: {$ref: "#/definitions/nonneg", default: 2.0}
+          mem_mb: {$ref: "#/definitions/positive", default: 250}
+          s: {$ref: "#/definitions/nonneg", default: 2.5}
           cpu_s_per_kstep:
             $ref: "#/definitions/nonneg"
-            default: 0.05
+            default: 0.036
             description: CPU seconds per 1000 simulated steps of one candidate (the sweep runs (coarse.n + fine.n) duration_s / timestep_s), shared by the threads
       select:
         type: object
@@ -504,9 +504,9 @@ properties:
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 200}
+          mem_mb: {$ref: "#/definitions/positive", default: 150}
           s: {$ref: "#/definitions/nonneg", default: 2.0}
-          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.05, description: per sample of the shard}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.02, description: per sample of the shard}
       label_shard:
         type: object
         additionalProperties: false
@@ -514,49 +514,49 @@ properties:
         properties:
           mem_mb: {$ref: "#/definitions/positive", default: 350}
           s: {$ref: "#/definitions/nonneg", default: 3.0}
-          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.1, description: per sample of the shard, besides its sweep}
-          cpu_s_per_kstep: {$ref: "#/definitions/nonneg", default: 0.05, description: per 1000 simulated steps of each sample's sweep (as simulate's)}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.55, description: per sample of the shard, besides its sweep}
+          cpu_s_per_kstep: {$ref: "#/definitions/nonneg", default: 0.036, description: per 1000 simulated steps of each sample's sweep (as simulate's)}
       summary:
         type: object
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 200}
-          mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.02, description: per sample of the dataset}
-          s: {$ref: "#/definitions/nonneg", default: 2.0}
-          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.001, description: per sample of the dataset}
+          mem_mb: {$ref: "#/definitions/positive", default: 150}
+          mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.012, description: per sample of the dataset}
+          s: {$ref: "#/definitions/nonneg", default: 3.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.0002, description: per sample of the dataset}
       report:
         type: object
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 350}
-          mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.02, description: per sample of the dataset}
-          s: {$ref: "#/definitions/nonneg", default: 5.0}
-          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.01, description: per sample of the dataset}
+          mem_mb: {$ref: "#/definitions/positive", default: 400}
+          mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.028, description: per sample of the dataset}
+          s: {$ref: "#/definitions/nonneg", default: 10.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.004, description: per sample of the dataset}
       points:
         type: object
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 500}
+          mem_mb: {$ref: "#/definitions/positive", default: 600}
           s: {$ref: "#/definitions/nonneg", default: 3.0}
-          s_per_kpoint: {$ref: "#/definitions/nonneg", default: 0.1, description: per 1000 points (points.n_points) of each sample of the shard}
+          s_per_kpoint: {$ref: "#/definitions/nonneg", default: 0.7, description: per 1000 points (points.n_points) of each sample of the shard}
       train_model:
         type: object
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 800}
-          mb_per_batch_kpoint: {$ref: "#/definitions/nonneg", default: 40.0, description: per 1000 points of each sample of a batch (train.batch_size)}
+          mem_mb: {$ref: "#/definitions/positive", default: 500}
+          mb_per_batch_kpoint: {$ref: "#/definitions/nonneg", default: 35.0, description: per 1000 points of each sample of a batch (train.batch_size)}
           s: {$ref: "#/definitions/nonneg", default: 10.0}
-          cpu_s_per_kpoint_epoch: {$ref: "#/definitions/nonneg", default: 0.1, description: CPU seconds per epoch and 1000 points of each sample of the dataset}
+          cpu_s_per_kpoint_epoch: {$ref: "#/definitions/nonneg", default: 0.13, description: CPU seconds per epoch and 1000 points of each sample of the dataset}
       evaluate_model:
         type: object
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 800}
-          mb_per_batch_kpoint: {$ref: "#/definitions/nonneg", default: 40.0, description: per 1000 points of each sample of a batch}
-          s: {$ref: "#/definitions/nonneg", default: 10.0}
+          mem_mb: {$ref: "#/definitions/positive", default: 500}
+          mb_per_batch_kpoint: {$ref: "#/definitions/nonneg", default: 2.0, description: per 1000 points of each sample of a batch}
+          s: {$ref: "#/definitions/nonneg", default: 5.0}
           cpu_s_per_kpoint_draw: {$ref: "#/definitions/nonneg", default: 0.05, description: CPU seconds per latent draw (train.eval_draws) and 1000 points of each sample of the dataset}
