@@ -5,7 +5,8 @@ shard``, it lists every rule's jobs with their threads, memory and time requests
 (config ``resources:``, forcelabel.resources: the rules' measured benchmarks scaled
 by each job's work, times ``resources.margin``), the core-hours the jobs are expected
 to hold (their measured time, no margin, times their threads) and the core-hours
-they ask the scheduler for. ``--train`` adds the maps, the training and its
+they ask the scheduler for (the local rules run where Snakemake runs, not as
+jobs). ``--train`` adds the maps, the training and its
 evaluation. ``--dag`` also times the dry-run of that DAG (bench/dag_scale.py's
 synthetic manifest). README "On a cluster" quotes its output.
 
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from forcelabel.config import load_config  # noqa: E402
-from forcelabel.resources import SCOPE, job_resources, measured  # noqa: E402
+from forcelabel.resources import LOCAL, SCOPE, job_resources, measured  # noqa: E402
 
 
 def plan(config: dict, n_samples: int, n_objects: int, train: bool) -> list[tuple[str, int, int]]:
@@ -65,7 +66,8 @@ def main() -> None:
         total_jobs += jobs
         total_expected += expected
         total_requested += requested
-        print(f"| {rule} | {jobs} | {req.threads} | {req.mem_mb} | {req.runtime_min} | {expected:.1f} | {requested:.1f} |")
+        where = " (local)" if rule in LOCAL else ""
+        print(f"| {rule}{where} | {jobs} | {req.threads} | {req.mem_mb} | {req.runtime_min} | {expected:.1f} | {requested:.1f} |")
     print(f"| all | {int(total_jobs)} | | | | {total_expected:.1f} | {total_requested:.1f} |")
     if args.dag:
         import dag_scale

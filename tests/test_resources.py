@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from forcelabel.config import validate_config
-from forcelabel.resources import RULES, SCOPE, THREADED, job_resources, measured, sweep_ksteps, threads
+from forcelabel.resources import LOCAL, RULES, SCOPE, THREADED, job_resources, measured, sweep_ksteps, threads
 
 REPO = Path(__file__).resolve().parents[1]
 TWO_MESHES = REPO / ".test" / "two-meshes"
@@ -113,6 +113,14 @@ def test_every_rule_has_its_figures_in_the_config(config):
     assert figures == set(RULES)
     with pytest.raises(KeyError, match="no resources for rule 'nope'"):
         job_resources(config, "nope")
+
+
+def test_the_local_rules_are_the_snakefiles():
+    text = (REPO / "Snakefile").read_text()
+    block = re.search(r"^localrules:\n((?:    \w+,?\n)+)", text, re.M)
+    assert block, "the Snakefile has no localrules"
+    assert tuple(re.findall(r"\w+", block[1])) == LOCAL
+    assert set(LOCAL) <= set(RULES)
 
 
 # ------------------------------------------------------------ what the rules ask

@@ -22,7 +22,7 @@ import pytest
 import yaml
 
 from forcelabel.config import validate_config
-from forcelabel.resources import job_resources
+from forcelabel.resources import LOCAL, job_resources
 from test_workflow import (
     REPO, SAMPLE_IDS, TEST_CONFIG, Project, _env, executed_jobs, make_project, mtimes, read_table,
     table_bytes,
@@ -37,7 +37,7 @@ LIVE_ARGS = ("--profile", str(PROFILE), "--slurm-status-command", "squeue",
              "--slurm-init-seconds-before-status-checks", "1")
 SLURM_TIMEOUT_S = 1200
 #: The Snakefile's localrules: they run where Snakemake runs, never as SLURM jobs.
-LOCAL_RULES = {"prepare_manifest", "summary"}
+LOCAL_RULES = set(LOCAL)
 
 
 def no_scheduler() -> str | None:

@@ -58,6 +58,10 @@ SCOPE = {
 }
 RULES = tuple(SCOPE)
 
+#: The Snakefile's ``localrules``: a second or two each, they run where Snakemake
+#: runs, never as a cluster job (their requests still bound them there).
+LOCAL = ("prepare_manifest", "summary")
+
 #: The rules that run on ``resources.threads`` threads (the others on one).
 THREADED = ("simulate", "label_shard", "train_model", "evaluate_model")
 
