@@ -223,10 +223,12 @@ def test_every_rule_asks_for_what_the_model_says(tmp_path):
     demo = tmp_path / "demo"
     demo.mkdir()
     override = demo / "here.yaml"
-    override.write_text(f"results: {demo / 'results'}\n")
+    # many grasps, so that the demo's request is above the least a job asks for
+    override.write_text(f"results: {demo / 'results'}\ndemo: {{n_grasps: 2000}}\n")
     out = dry_run(demo, configfiles=(override,))
     assert lacking(out) == []
-    config = validate_config({})
+    config = validate_config({"demo": {"n_grasps": 2000}})
+    assert job_resources(config, "demo", 2000).runtime_min > config["resources"]["min_runtime_min"]
     for rule, _, asked in job_requests(out):
         if rule in ("demo", "prepare_manifest"):
             req = job_resources(config, rule, config["demo"]["n_grasps"])

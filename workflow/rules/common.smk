@@ -141,6 +141,8 @@ def _job_request(rule, wildcards):
         samples = len(shard_ids(wildcards))
     elif scope == "dataset":
         samples = n_samples()
+    elif scope == "demo":
+        samples = int(config["demo"]["n_grasps"])
     else:
         samples = 1
     return job_requests.job_resources(config, rule, samples)
