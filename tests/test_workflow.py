@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
+import trimesh
 import yaml
 
 pytestmark = pytest.mark.slow
@@ -264,7 +265,8 @@ def test_dry_run_lists_every_job(tmp_path):
     assert (n, n_objects, N_SHARDS) == (6, 2, 2)
     expected = {
         "prepare_manifest": 1, "decompose_object": n_objects, "decompose_hand": n, "mjcf": n,
-        "simulate": n, "select": n, "shard": N_SHARDS, "summary": 1, "report": 1, "all": 1,
+        "simulate": n, "select": n, "shard": N_SHARDS, "summary": 1, "grasp_metrics": N_SHARDS,
+        "grasp_metrics_summary": 1, "report": 1, "all": 1,
     }
     expected["total"] = sum(expected.values())
     assert job_stats(proc.stdout) == expected
@@ -323,6 +325,21 @@ def test_run_labels_every_sample_with_units(reference):
     }
     assert summary in reference.output  # onsuccess prints it
 
+    # the dataset's grasps scored by the field's metrics, a row each, in the report
+    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
+    assert [m["sample_id"] for m in metrics] == SAMPLE_IDS
+    assert all(m["status"] == "scored" and m["sd_cm"] >= 0 and m["label_displacement_cm"] is not None for m in metrics)
+    by_id = {r["sample_id"]: r for r in samples.to_pylist()}
+    for m in metrics:
+        assert m["label_displacement_cm"] == pytest.approx(100 * by_id[m["sample_id"]]["displacement_norm"])
+    import json
+
+    grasp_summary = json.loads((results / "metrics" / "dataset" / "summary.json").read_text())
+    assert grasp_summary["n_scored"] == len(SAMPLE_IDS)
+    assert grasp_summary["label_stable_share"] == pytest.approx(sum(stable) / len(stable))
+    page = (results / "report" / "index.html").read_text()
+    assert 'id="grasp-metrics-table"' in page and "dataset grasps" in page
+
     # temp() intermediates are gone (shard.keep_intermediate is false), scenes kept
     for folder in ("hand_hulls", "sweep", "scenes"):
         assert not any(p.is_file() for p in (results / "work" / folder).rglob("*")), folder
@@ -358,7 +375,8 @@ def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(referenc
     assert proc.returncode == 0, proc.stdout[-4000:]
     assert job_stats(proc.stdout) == {
         "prepare_manifest": 1, "decompose_object": 2, "label_shard": N_SHARDS,
-        "summary": 1, "report": 1, "all": 1, "total": 6 + N_SHARDS,
+        "summary": 1, "grasp_metrics": N_SHARDS, "grasp_metrics_summary": 1, "report": 1, "all": 1,
+        "total": 7 + 2 * N_SHARDS,
     }
     assert table_bytes(project.results) == table_bytes(reference.results)
     assert (project.results / "scenes" / SAMPLE_IDS[0] / "scene.xml").exists()
@@ -436,10 +454,10 @@ def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, co
     for rule, wildcards in executed_jobs(proc.stdout):
         if rule in ("decompose_hand", "mjcf", "simulate", "select"):
             assert wildcards == f"sample={BROKEN}", (rule, wildcards)
-        elif rule == "shard":
+        elif rule in ("shard", "grasp_metrics"):
             assert wildcards == f"shard={BROKEN_SHARD}"
         else:
-            assert rule in ("summary", "report", "all"), rule
+            assert rule in ("summary", "grasp_metrics_summary", "report", "all"), rule
     assert mtimes(kept) == before  # no other sample's outputs were touched
 
     samples = read_table(results, "samples")
@@ -486,7 +504,7 @@ def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(refere
 #: What retrying one sample runs: its chain, its shard, the summary.
 RETRY_JOBS = {
     "decompose_hand": 1, "mjcf": 1, "simulate": 1, "select": 1, "shard": 1,
-    "summary": 1, "report": 1, "all": 1, "total": 8,
+    "summary": 1, "grasp_metrics": 1, "grasp_metrics_summary": 1, "report": 1, "all": 1, "total": 10,
 }
 
 
@@ -603,6 +621,49 @@ def test_train_target_maps_trains_and_evaluates(tmp_path):
 
     again = project.snakemake("-j2", "train", configfiles=(extra,))
     assert again.returncode == 0 and "Nothing to be done" in again.stdout, again.stdout[-3000:]
+
+    # `snakemake -j2 optimise`, reduced (a few iterations, 1 rotation x 2 draws): the
+    # held-out object's grasps by both methods, their hands, labels, metrics and report
+    reduced = tmp_path / "optimise.yaml"
+    reduced.write_text(extra.read_text() + "optimise: {init_iterations: 5, iterations: 10, rotations: 1, draws: 2}\n")
+    proc = project.snakemake("-j2", "optimise", configfiles=(reduced,))
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    assert "train_model" not in proc.stdout  # the trained model is reused
+    _check_optimised(project.results, result["test_objects"])
+
+
+def _check_optimised(results: Path, test_objects: list[str]) -> None:
+    import json
+
+    from forcelabel.config import default_config
+    from forcelabel.datasets.prepare import prepare
+    from forcelabel.hand import make_hand
+
+    opt = results / "optimise"
+    rows = ds.dataset(opt / "grasps").to_table().to_pylist()
+    assert sorted({r["object_id"] for r in rows}) == sorted(test_objects)
+    assert sorted((r["object_id"], r["method"], r["rotation"], r["draw"]) for r in rows) == sorted(
+        (o, m, 0, d) for o in test_objects for m in ("force_aware", "baseline") for d in (0, 1))
+    hand = make_hand(default_config())
+    for r in rows:
+        assert np.isfinite(r["loss_total"]) and r["loss_total"] >= 0
+        w = np.array(r["keypoint_weights"])
+        assert len(w) == len(r["keypoint_parts"]) and (len(w) == 0 or abs(w.sum() - 1) < 1e-6)
+        # the hand mesh written is the pose in the table, in the object's world
+        ply = trimesh.load(opt / r["method"] / "hands" / f"{r['sample_id']}.ply", process=False)
+        posed = hand.pose(np.array(r["global_orient"]), np.array(r["hand_pose"]).reshape(15, 3), np.array(r["transl"]))
+        np.testing.assert_allclose(ply.vertices, posed.vertices, atol=1e-6)
+    for method in ("force_aware", "baseline"):
+        for o in test_objects:
+            # the manifest is the labeller's own input, and every grasp has its label row
+            prepared = prepare(opt / method / "manifest" / f"{o}.tsv")
+            labelled = pq.read_table(opt / method / "labels" / "samples" / f"{o}.parquet").to_pylist()
+            assert sorted(s.sample_id for s in prepared.samples) == sorted(r["sample_id"] for r in labelled)
+        summary = json.loads((opt / method / "metrics" / "summary.json").read_text())
+        assert summary["n_grasps"] == 2 * len(test_objects)
+        assert summary["sd_cm"]["n"] + summary["n_failed"] == summary["n_grasps"]
+    page = (opt / "report" / "index.html").read_text()
+    assert "force-aware" in page and "baseline" in page and "dataset grasps" in page
 
 
 def test_demo_families_config_plans_the_demo_of_36_objects(tmp_path):

@@ -32,6 +32,7 @@ rule report:
         samples=all_shard_files("samples"),
         contacts=all_shard_files("contacts"),
         scenes=report_scenes,
+        metrics=f"{RESULTS}/metrics/dataset/summary.json",
     output:
         page=report(f"{REPORT}/index.html", caption="../report/page.rst", category=REPORT_CATEGORY),
         histogram=report(
@@ -99,4 +100,4 @@ rule report:
         f"{RESULTS}/benchmarks/report.tsv"
     shell:
         "forcelabel report --labels {params.labels} --scenes {params.scenes} --out {params.out}"
-        " --config-json {params.config:q} > {log} 2>&1"
+        " --metrics 'dataset grasps={input.metrics}' --config-json {params.config:q} > {log} 2>&1"
