@@ -34,11 +34,13 @@ include: "workflow/rules/09_grasp_metrics.smk"
 include: "workflow/rules/10_optimise.smk"
 
 
-# On a cluster these two run where Snakemake runs, not as jobs: each takes a second or
-# two (10^5 samples: seconds), less than a SLURM job's own start (README "On a cluster")
+# On a cluster these run where Snakemake runs, not as jobs: each takes a second or two
+# (10^5 samples: seconds), less than a SLURM job's own start (README "On a cluster")
 localrules:
     prepare_manifest,
     summary,
+    grasp_metrics_summary,
+    optimise_summary,
 
 
 rule all:

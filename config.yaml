@@ -224,7 +224,7 @@ demo:
 resources:
   margin: 2.0                # measured memory and time are multiplied by this
   min_runtime_min: 5         # the least time a job asks for, minutes
-  threads: 2                 # threads of simulate, label_shard, train_model, evaluate_model
+  threads: 2                 # threads of simulate, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object, optimise_metrics
   train_gpus: 0              # GPUs the train_model job asks for (0: none)
   demo: {mem_mb: 400, s: 5.0, s_per_sample: 0.5}   # per grasp
   prepare_manifest: {mem_mb: 150, s: 2.0, s_per_sample: 0.0005}
@@ -241,3 +241,12 @@ resources:
   points: {mem_mb: 600, s: 3.0, s_per_kpoint: 0.7}   # per 1000 points of each sample
   train_model: {mem_mb: 500, mb_per_batch_kpoint: 35.0, s: 10.0, cpu_s_per_kpoint_epoch: 0.13}
   evaluate_model: {mem_mb: 500, mb_per_batch_kpoint: 2.0, s: 5.0, cpu_s_per_kpoint_draw: 0.05}
+  # CPU seconds per grasp (bench/grasp_metrics.py: SD, PD and CR, both IVs on one core)
+  grasp_metrics: {mem_mb: 550, s: 2.0, cpu_s_per_sample: 1.36}   # per grasp of the shard
+  grasp_metrics_summary: {mem_mb: 200, mb_per_sample: 0.01, s: 2.0, s_per_sample: 0.001}
+  # an object's grasps by both methods: CPU seconds per 1000 optimisation steps (init_iterations + iterations)
+  # of a batch and of each grasp in it (bench/optimise.py: batches of 2 and 20), then each grasp's labelling sweep
+  optimise_object: {mem_mb: 520, mb_per_batch_grasp: 7.0, s: 10.0, cpu_s_per_batch_kiteration: 112.0, cpu_s_per_grasp_kiteration: 6.25, cpu_s_per_kstep: 0.036}
+  optimise_metrics: {mem_mb: 550, s: 2.0, cpu_s_per_sample: 1.36}   # per grasp of the object and method
+  optimise_summary: {mem_mb: 200, s: 2.5, s_per_sample: 0.001}   # per generated grasp of the method
+  optimise_report: {mem_mb: 300, mb_per_sample: 0.028, s: 5.0, s_per_sample: 0.004}

@@ -6,7 +6,7 @@ shard``, it lists every rule's jobs with their threads, memory and time requests
 by each job's work, times ``resources.margin``), the core-hours the jobs are expected
 to hold (their measured time, no margin, times their threads) and the core-hours
 they ask the scheduler for (the local rules run where Snakemake runs, not as
-jobs). ``--train`` adds the maps, the training and its
+jobs); the labelling's jobs include the grasp metrics of every shard. ``--train`` adds the maps, the training and its
 evaluation. ``--dag`` also times the dry-run of that DAG (bench/dag_scale.py's
 synthetic manifest). README "On a cluster" quotes its output.
 
@@ -35,6 +35,7 @@ def plan(config: dict, n_samples: int, n_objects: int, train: bool) -> list[tupl
     shards = math.ceil(n_samples / per_shard)
     rules = [("prepare_manifest", 1, n_samples), ("decompose_object", n_objects, 1),
              ("label_shard", shards, min(per_shard, n_samples)), ("summary", 1, n_samples),
+             ("grasp_metrics", shards, min(per_shard, n_samples)), ("grasp_metrics_summary", 1, n_samples),
              ("report", 1, n_samples)]
     if train:
         rules += [("points", shards, min(per_shard, n_samples)), ("train_model", 1, n_samples),

@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 TWO_MESHES = REPO / ".test" / "two-meshes"
 
 #: Rules that run nothing (targets): never submitted, so they need no resources.
-TARGETS = {"all", "train"}
+TARGETS = {"all", "train", "optimise"}
 
 
 def with_(config: dict, **sections) -> dict:
@@ -107,6 +107,42 @@ def test_training_scales_with_samples_points_and_epochs_and_asks_for_gpus(config
     assert job_resources(gpu, "evaluate_model").gpus == 0
 
 
+def test_grasp_metrics_share_a_grasps_cpu_time_over_the_threads(config):
+    for rule in ("grasp_metrics", "optimise_metrics"):
+        c, cores = config["resources"][rule], config["resources"]["threads"]
+        assert threads(config, rule) == cores
+        _, s = measured(config, rule, 64)
+        assert s == pytest.approx(c["s"] + 64 * c["cpu_s_per_sample"] / cores), rule
+        _, s8 = measured(with_(config, resources={"threads": 8}), rule, 64)
+        assert s8 - c["s"] == pytest.approx((s - c["s"]) * cores / 8), rule
+
+
+def test_an_objects_optimisation_grows_with_both_methods_grasps_steps_and_sweep(config):
+    """optimise_object runs both methods on rotations x draws grasps: each batch's and
+    each grasp's optimisation steps, each grasp's labelling sweep; memory with a
+    batch's grasps."""
+    c, cores, opt = config["resources"]["optimise_object"], config["resources"]["threads"], config["optimise"]
+    n = opt["rotations"] * opt["draws"]
+    assert n == opt["batch_size"] == 20  # one batch
+    mem, s = measured(config, "optimise_object", n)
+    kiter = (opt["init_iterations"] + opt["iterations"]) / 1000  # 1.2
+    steps = kiter * (c["cpu_s_per_batch_kiteration"] + n * c["cpu_s_per_grasp_kiteration"])
+    sweeps = n * c["cpu_s_per_kstep"] * 45.0
+    assert s == pytest.approx(c["s"] + 2 * (steps + sweeps) / cores)
+    assert mem == pytest.approx(c["mem_mb"] + c["mb_per_batch_grasp"] * n)
+    # a tenth of the steps: the optimisation's share a tenth
+    few = with_(config, optimise={"init_iterations": 20, "iterations": 100})
+    _, s_few = measured(few, "optimise_object", n)
+    assert s_few == pytest.approx(c["s"] + 2 * (steps / 10 + sweeps) / cores)
+    # two batches: twice the time, memory as one batch's
+    mem2, s2 = measured(config, "optimise_object", 2 * n)
+    assert (mem2, s2 - c["s"]) == (pytest.approx(mem), pytest.approx(2 * (s - c["s"])))
+    # 21 grasps: a second batch of one
+    _, s21 = measured(config, "optimise_object", n + 1)
+    assert s21 - s == pytest.approx(2 * (kiter * (c["cpu_s_per_batch_kiteration"] + c["cpu_s_per_grasp_kiteration"])
+                                         + c["cpu_s_per_kstep"] * 45.0) / cores)
+
+
 def test_every_rule_has_its_figures_in_the_config(config):
     assert set(RULES) == set(SCOPE)
     figures = {k for k, v in config["resources"].items() if isinstance(v, dict)}
@@ -175,6 +211,10 @@ def test_the_check_finds_a_rule_without_resources(tmp_path):
     assert {r: a["threads"] for r, _, a in job_requests(proc.stdout)} == {"bare": "1", "asks": "2", "all": "1"}
 
 
+#: the optimisation the dry-run plans: both objects of CI's dataset, 6 grasps each
+OPTIMISE = {"objects": ["can", "box"], "rotations": 2, "draws": 3}
+
+
 def two_meshes_config(tmp_path: Path, **over) -> Path:
     config = yaml.safe_load((TWO_MESHES / "config.yaml").read_text())
     config["dataset"] = str(TWO_MESHES / "data" / "manifest.tsv")
@@ -188,11 +228,13 @@ def two_meshes_config(tmp_path: Path, **over) -> Path:
 
 @pytest.mark.slow
 def test_every_rule_asks_for_what_the_model_says(tmp_path):
-    """Both execution modes and the training, on CI's dataset, and the demo's first
-    rules: every job of every rule that runs a command asks for memory, time and
+    """Both execution modes, the training and the optimisation, on CI's dataset, and
+    the demo's first rules: every job of every rule that runs a command asks for memory, time and
     threads, the figures of forcelabel.resources for that job's samples."""
     seen: dict[str, int] = {}
     defined: set[str] = set()
+    optimise = tmp_path / "optimise.yaml"
+    optimise.write_text(yaml.safe_dump({"optimise": OPTIMISE}))
     for mode in ("sample", "shard"):
         folder = tmp_path / mode
         folder.mkdir()
@@ -202,11 +244,16 @@ def test_every_rule_asks_for_what_the_model_says(tmp_path):
         assert lacking(out) == []
         per_shard = config["shard"]["samples_per_shard"]
         n = 6  # the dataset's samples: two shards, of 4 and 2
+        if mode == "shard":
+            # the optimisation of two named objects (optimise.objects: no training to
+            # wait for, so a dry-run lists its jobs), 2 rotations x 3 draws each
+            out += dry_run(folder, "optimise", configfiles=(configfile, optimise))
+            config = validate_config({**config, "optimise": {**config["optimise"], **OPTIMISE}})
         for rule, wildcards, asked in job_requests(out):
             if rule in TARGETS:
                 continue
             samples = {"shard": per_shard if wildcards == "shard=00000" else n - per_shard,
-                       "dataset": n}.get(SCOPE[rule], 1)
+                       "dataset": n, "object": 2 * 3, "generated": 2 * 2 * 3}.get(SCOPE[rule], 1)
             req = job_resources(config, rule, samples)
             assert int(asked["mem_mb"]) == req.mem_mb, (rule, wildcards, asked)
             assert int(asked["runtime"]) == req.runtime_min, (rule, wildcards, asked)

@@ -21,6 +21,16 @@ train_model               the dataset's samples x ``points.n_points`` x epochs;
                           memory with a batch's points
 evaluate_model            the dataset's samples x ``points.n_points`` x
                           ``train.eval_draws``; memory with a batch's points
+grasp_metrics             the shard's samples (grasps)
+grasp_metrics_summary     the dataset's samples
+optimise_object           an object's grasps (``optimise.rotations`` x
+                          ``optimise.draws``) by both methods: each batch's
+                          and each grasp's ``optimise.init_iterations +
+                          iterations`` steps, each grasp's labelling sweep;
+                          memory with a batch's grasps
+optimise_metrics          an object's grasps by one method
+optimise_summary,         the generated grasps of one method (test objects x
+optimise_report           rotations x draws)
 ========================  =====================================================
 
 CPU-bound terms are CPU seconds (``cpu_s_*``: the benchmark's ``cpu_time``) divided
@@ -38,8 +48,10 @@ from typing import Any
 
 #: Every rule that runs a command, in pipeline order, and the samples its job's work
 #: is counted in: "demo" (the demo's grasps), "dataset" (all samples), "shard" (the
-#: shard's samples) or "one" (none: a sample or an object). The aggregate targets
-#: ``all`` and ``train`` run nothing and are never submitted.
+#: shard's samples), "object" (the grasps generated for one test object by one
+#: method: ``optimise.rotations`` x ``optimise.draws``), "generated" (those of every
+#: test object) or "one" (none: a sample or an object). The aggregate targets
+#: ``all``, ``train`` and ``optimise`` run nothing and are never submitted.
 SCOPE = {
     "demo": "demo",
     "prepare_manifest": "dataset",
@@ -55,15 +67,26 @@ SCOPE = {
     "points": "shard",
     "train_model": "dataset",
     "evaluate_model": "dataset",
+    "grasp_metrics": "shard",
+    "grasp_metrics_summary": "dataset",
+    "optimise_object": "object",
+    "optimise_metrics": "object",
+    "optimise_summary": "generated",
+    "optimise_report": "generated",
 }
 RULES = tuple(SCOPE)
 
 #: The Snakefile's ``localrules``: a second or two each, they run where Snakemake
 #: runs, never as a cluster job (their requests still bound them there).
-LOCAL = ("prepare_manifest", "summary")
+LOCAL = ("prepare_manifest", "summary", "grasp_metrics_summary", "optimise_summary")
 
 #: The rules that run on ``resources.threads`` threads (the others on one).
-THREADED = ("simulate", "label_shard", "train_model", "evaluate_model")
+THREADED = ("simulate", "label_shard", "train_model", "evaluate_model", "grasp_metrics", "optimise_object",
+            "optimise_metrics")
+
+#: The methods rule optimise_object runs on each object's grasps (force-aware and
+#: the paper's baseline, forcelabel.generation): its work is twice one method's.
+OPTIMISE_METHODS = 2
 
 
 @dataclass(frozen=True)
@@ -115,6 +138,15 @@ def measured(config: dict[str, Any], rule: str, samples: int = 1) -> tuple[float
         s += n * c["cpu_s_per_kstep"] * sweep_ksteps(config) / cores
     elif rule == "points":
         s += n * kpoints * c["s_per_kpoint"]
+    elif rule in ("grasp_metrics", "optimise_metrics"):
+        s += n * c["cpu_s_per_sample"] / cores
+    elif rule == "optimise_object":
+        opt = config["optimise"]
+        batches = math.ceil(n / opt["batch_size"])
+        kiterations = (opt["init_iterations"] + opt["iterations"]) / 1000.0
+        mem += c["mb_per_batch_grasp"] * min(n, opt["batch_size"])
+        step = batches * c["cpu_s_per_batch_kiteration"] + n * c["cpu_s_per_grasp_kiteration"]
+        s += OPTIMISE_METHODS * (kiterations * step + n * c["cpu_s_per_kstep"] * sweep_ksteps(config)) / cores
     elif rule in ("train_model", "evaluate_model"):
         batch = min(n, config["train"]["batch_size"])
         mem += c["mb_per_batch_kpoint"] * batch * kpoints

@@ -38,7 +38,10 @@ rule grasp_metrics:
     params:
         config=metrics_config(),
         hulls=f"{WORK}/object_hulls",
-    threads: 2
+    threads: rule_threads("grasp_metrics")
+    resources:
+        mem_mb=mem_mb("grasp_metrics"),
+        runtime=runtime_min("grasp_metrics"),
     log:
         f"{RESULTS}/logs/grasp_metrics/{{shard}}.log",
     benchmark:
@@ -56,6 +59,10 @@ rule grasp_metrics_summary:
         summary=f"{METRICS}/dataset/summary.json",
     params:
         config=metrics_config(),
+    threads: rule_threads("grasp_metrics_summary")
+    resources:
+        mem_mb=mem_mb("grasp_metrics_summary"),
+        runtime=runtime_min("grasp_metrics_summary"),
     log:
         f"{RESULTS}/logs/grasp_metrics_summary.log",
     benchmark:

@@ -69,7 +69,10 @@ rule optimise_object:
         config=optimise_config(),
         model=MODEL,
         out=OPTIMISE,
-    threads: 2
+    threads: rule_threads("optimise_object")
+    resources:
+        mem_mb=mem_mb("optimise_object"),
+        runtime=runtime_min("optimise_object"),
     log:
         f"{RESULTS}/logs/optimise/{{object}}.log",
     benchmark:
@@ -90,7 +93,10 @@ rule optimise_metrics:
     params:
         config=metrics_config(),
         hulls=f"{WORK}/object_hulls",
-    threads: 2
+    threads: rule_threads("optimise_metrics")
+    resources:
+        mem_mb=mem_mb("optimise_metrics"),
+        runtime=runtime_min("optimise_metrics"),
     log:
         f"{RESULTS}/logs/optimise_metrics/{{method}}/{{object}}.log",
     benchmark:
@@ -107,6 +113,10 @@ rule optimise_summary:
         summary=f"{OPTIMISE}/{{method}}/metrics/summary.json",
     params:
         config=metrics_config(),
+    threads: rule_threads("optimise_summary")
+    resources:
+        mem_mb=mem_mb("optimise_summary"),
+        runtime=runtime_min("optimise_summary"),
     log:
         f"{RESULTS}/logs/optimise_summary/{{method}}.log",
     benchmark:
@@ -129,6 +139,10 @@ rule optimise_report:
         scenes=f"{OPTIMISE}/force_aware/scenes",
         out=f"{OPTIMISE}/report",
         config=report_config(),
+    threads: rule_threads("optimise_report")
+    resources:
+        mem_mb=mem_mb("optimise_report"),
+        runtime=runtime_min("optimise_report"),
     log:
         f"{RESULTS}/logs/optimise_report.log",
     benchmark:

@@ -150,6 +150,12 @@ def _job_request(rule, wildcards):
         samples = n_samples()
     elif scope == "demo":
         samples = int(config["demo"]["n_grasps"])
+    elif scope in ("object", "generated"):
+        # an object's grasps by one method; "generated": every test object's (known
+        # when the job is made: after the training, or from optimise.objects)
+        samples = int(config["optimise"]["rotations"]) * int(config["optimise"]["draws"])
+        if scope == "generated":
+            samples *= len(optimise_objects())
     else:
         samples = 1
     return job_requests.job_resources(config, rule, samples)

@@ -536,7 +536,7 @@ properties:
     properties:
       margin: {type: number, minimum: 1, default: 2.0, description: measured memory and time are multiplied by this}
       min_runtime_min: {$ref: "#/definitions/count", default: 5, description: the least time a job asks for (minutes)}
-      threads: {$ref: "#/definitions/count", default: 2, description: threads of simulate, label_shard, train_model and evaluate_model}
+      threads: {$ref: "#/definitions/count", default: 2, description: threads of simulate, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object and optimise_metrics}
       train_gpus: {type: integer, minimum: 0, default: 0, description: GPUs the train_model job asks for (0 none)}
       demo:
         type: object
@@ -655,3 +655,57 @@ properties:
           mb_per_batch_kpoint: {$ref: "#/definitions/nonneg", default: 2.0, description: per 1000 points of each sample of a batch}
           s: {$ref: "#/definitions/nonneg", default: 5.0}
           cpu_s_per_kpoint_draw: {$ref: "#/definitions/nonneg", default: 0.05, description: CPU seconds per latent draw (train.eval_draws) and 1000 points of each sample of the dataset}
+      grasp_metrics:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 550}
+          s: {$ref: "#/definitions/nonneg", default: 2.0}
+          cpu_s_per_sample: {$ref: "#/definitions/nonneg", default: 1.36, description: CPU seconds per grasp of the shard (SD, PD, CR, both IVs), shared by the threads}
+      grasp_metrics_summary:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 200}
+          mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.01, description: per sample of the dataset}
+          s: {$ref: "#/definitions/nonneg", default: 2.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.001, description: per sample of the dataset}
+      optimise_object:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: both methods' grasps of one object (optimise.rotations x optimise.draws each), optimised and labelled
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 520}
+          mb_per_batch_grasp: {$ref: "#/definitions/nonneg", default: 7.0, description: per grasp of a batch (optimise.batch_size)}
+          s: {$ref: "#/definitions/nonneg", default: 10.0}
+          cpu_s_per_batch_kiteration: {$ref: "#/definitions/nonneg", default: 112.0, description: CPU seconds per batch (of optimise.batch_size grasps) and 1000 optimisation steps (optimise.init_iterations + iterations), whatever its grasps}
+          cpu_s_per_grasp_kiteration: {$ref: "#/definitions/nonneg", default: 6.25, description: CPU seconds per grasp of a batch and 1000 optimisation steps}
+          cpu_s_per_kstep: {$ref: "#/definitions/nonneg", default: 0.036, description: per 1000 simulated steps of each grasp's labelling sweep (as simulate's)}
+      optimise_metrics:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 550}
+          s: {$ref: "#/definitions/nonneg", default: 2.0}
+          cpu_s_per_sample: {$ref: "#/definitions/nonneg", default: 1.36, description: CPU seconds per grasp of the object and method (as grasp_metrics')}
+      optimise_summary:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 200}
+          s: {$ref: "#/definitions/nonneg", default: 2.5}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.001, description: per generated grasp of the method}
+      optimise_report:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 300}
+          mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.028, description: per generated grasp (as report's)}
+          s: {$ref: "#/definitions/nonneg", default: 5.0}
+          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.004, description: per generated grasp (as report's)}
