@@ -193,7 +193,7 @@ def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_refere
         assert sorted(table_bytes(project.results)) == sorted(table_bytes(local_reference.results))
 
         ran = [rule for rule, _ in executed_jobs(proc.stdout) if rule != "all"]
-        assert LOCAL_RULES <= set(ran)
+        assert LOCAL_RULES - {"optimise_summary"} <= set(ran)  # `all` optimises nothing
         submitted = [rule for rule in ran if rule not in LOCAL_RULES]
         jobs = squeue(name)  # MinJobAge keeps finished jobs in squeue for minutes
         assert {j["state"] for j in jobs} == {"COMPLETED"}, jobs
