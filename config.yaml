@@ -228,3 +228,42 @@ demo:
   object_variants: 1         # shapes per object family: 1, the six objects; v, 6 v objects
   variant_scale: [0.8, 1.25] # a variant's dimensions scaled by factors drawn from this
   train_epochs: 30           # `snakemake train` on the demo trains this many (null: train.epochs)
+
+# What each rule's job asks a scheduler for (README "On a cluster"): its threads, and
+# the peak memory (mem_mb, MB) and wall seconds (s) of one job as the rules'
+# benchmarks (results/benchmarks/) measured them on a 2-core x86_64 machine, plus
+# what grows with the job's work (forcelabel.resources says which work), all times
+# margin. A SLURM job over its memory or time is killed (and resumes when rerun):
+# raise margin for slower nodes.
+resources:
+  margin: 2.0                # measured memory and time are multiplied by this
+  min_runtime_min: 5         # the least time a job asks for, minutes
+  threads: 2                 # threads of simulate, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object, optimise_metrics
+  train_gpus: 0              # GPUs the train_model job asks for (0: none)
+  # a GRAB or HO-3D import reads every sequence once: about 0.1 CPU s a kept frame (bench/import_speed.py),
+  # so an hour bounds GRAB's full release at its stride of 10; its frames are unknown before it runs
+  import_dataset: {mem_mb: 2000, s: 3600.0}
+  demo: {mem_mb: 400, s: 5.0, s_per_sample: 0.5}   # per grasp
+  prepare_manifest: {mem_mb: 150, s: 2.0, s_per_sample: 0.0005}
+  decompose_object: {mem_mb: 300, s: 20.0}   # CoACD; the job adds decompose.object.timeout_s
+  decompose_hand: {mem_mb: 250, s: 3.0}
+  mjcf: {mem_mb: 250, s: 3.0}
+  # CPU seconds per 1000 simulated steps: a sweep runs (coarse.n + fine.n) duration_s / timestep_s
+  simulate: {mem_mb: 250, s: 2.5, cpu_s_per_kstep: 0.036}
+  select: {mem_mb: 200, s: 2.0}
+  shard: {mem_mb: 150, s: 2.0, s_per_sample: 0.02}   # per sample of the shard
+  label_shard: {mem_mb: 350, s: 3.0, s_per_sample: 0.55, cpu_s_per_kstep: 0.036}
+  summary: {mem_mb: 150, mb_per_sample: 0.012, s: 3.0, s_per_sample: 0.0002}   # per sample of the dataset
+  report: {mem_mb: 400, mb_per_sample: 0.028, s: 10.0, s_per_sample: 0.004}
+  points: {mem_mb: 600, s: 3.0, s_per_kpoint: 0.7}   # per 1000 points of each sample
+  train_model: {mem_mb: 500, mb_per_batch_kpoint: 35.0, s: 10.0, cpu_s_per_kpoint_epoch: 0.13}
+  evaluate_model: {mem_mb: 500, mb_per_batch_kpoint: 2.0, s: 5.0, cpu_s_per_kpoint_draw: 0.05}
+  # CPU seconds per grasp (bench/grasp_metrics.py: SD, PD and CR, both IVs on one core)
+  grasp_metrics: {mem_mb: 550, s: 2.0, cpu_s_per_sample: 1.36}   # per grasp of the shard
+  grasp_metrics_summary: {mem_mb: 200, mb_per_sample: 0.01, s: 2.0, s_per_sample: 0.001}
+  # an object's grasps by both methods: CPU seconds per 1000 optimisation steps (init_iterations + iterations)
+  # of a batch and of each grasp in it (bench/optimise.py: batches of 2 and 20), then each grasp's labelling sweep
+  optimise_object: {mem_mb: 520, mb_per_batch_grasp: 7.0, s: 10.0, cpu_s_per_batch_kiteration: 112.0, cpu_s_per_grasp_kiteration: 6.25, cpu_s_per_kstep: 0.036}
+  optimise_metrics: {mem_mb: 550, s: 2.0, cpu_s_per_sample: 1.36}   # per grasp of the object and method
+  optimise_summary: {mem_mb: 200, s: 2.5, s_per_sample: 0.001}   # per generated grasp of the method
+  optimise_report: {mem_mb: 300, mb_per_sample: 0.028, s: 5.0, s_per_sample: 0.004}

@@ -12,8 +12,14 @@ rule demo:
     params:
         config=stage_config("demo", "hand"),
         out=f"{RESULTS}/demo",
+    threads: rule_threads("demo")
+    resources:
+        mem_mb=mem_mb("demo"),
+        runtime=runtime_min("demo"),
     log:
         f"{RESULTS}/logs/demo.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/demo.tsv"
     shell:
         "forcelabel demo --out {params.out} --config-json {params.config:q} > {log} 2>&1"
 
@@ -38,8 +44,14 @@ rule import_dataset:
         ycb=(f" --ycb {shlex.quote(str(config['import']['ho3d']['ycb_path']))}"
              if DATASET_KIND == "ho3d" else ""),
         config=stage_config("import"),
+    threads: rule_threads("import_dataset")
+    resources:
+        mem_mb=mem_mb("import_dataset"),
+        runtime=runtime_min("import_dataset"),
     log:
         f"{RESULTS}/logs/import.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/import.tsv"
     shell:
         "forcelabel import {params.kind} --root {params.root:q} --mano {params.mano:q}{params.ycb}"
         " --out {output.manifest} --config-json {params.config:q} > {log} 2>&1"
@@ -50,7 +62,13 @@ checkpoint prepare_manifest:
         manifest=manifest_source(),
     output:
         manifest=f"{RESULTS}/manifest.parquet",
+    threads: rule_threads("prepare_manifest")
+    resources:
+        mem_mb=mem_mb("prepare_manifest"),
+        runtime=runtime_min("prepare_manifest"),
     log:
         f"{RESULTS}/logs/prepare_manifest.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/prepare_manifest.tsv"
     shell:
         "forcelabel prepare --manifest {input.manifest} --out {output.manifest} > {log} 2>&1"
