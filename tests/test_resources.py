@@ -227,7 +227,7 @@ def two_meshes_config(tmp_path: Path, **over) -> Path:
 
 
 @pytest.mark.slow
-def test_every_rule_asks_for_what_the_model_says(tmp_path):
+def test_every_rule_asks_for_what_the_model_says(tmp_path, grab_fixture, fake_mano):
     """Both execution modes, the training and the optimisation, on CI's dataset, and
     the demo's first rules: every job of every rule that runs a command asks for memory, time and
     threads, the figures of forcelabel.resources for that job's samples."""
@@ -279,6 +279,19 @@ def test_every_rule_asks_for_what_the_model_says(tmp_path):
     for rule, _, asked in job_requests(out):
         if rule in ("demo", "prepare_manifest"):
             req = job_resources(config, rule, config["demo"]["n_grasps"])
+            assert (int(asked["mem_mb"]), int(asked["runtime"])) == (req.mem_mb, req.runtime_min), rule
+            seen[rule] = seen.get(rule, 0) + 1
+    # an imported dataset (a GRAB root): its import rule, before the import exists
+    grab = tmp_path / "grab"
+    grab.mkdir()
+    override = grab / "here.yaml"
+    override.write_text(yaml.safe_dump({"results": str(grab / "results"), "dataset": str(grab_fixture[0]),
+                                        "hand": {"mano_path": str(fake_mano)}}))
+    out = dry_run(grab, configfiles=(override,))
+    assert lacking(out) == []
+    for rule, _, asked in job_requests(out):
+        if rule == "import_dataset":
+            req = job_resources(validate_config({}), rule, 1)
             assert (int(asked["mem_mb"]), int(asked["runtime"])) == (req.mem_mb, req.runtime_min), rule
             seen[rule] = seen.get(rule, 0) + 1
     # every rule of the workflow was seen, and the model knows every rule that runs

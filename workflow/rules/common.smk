@@ -142,9 +142,16 @@ def keep(path, flag):
 
 def n_samples():
     """The dataset's samples: the demo's grasps, or the manifest's rows (known when the
-    workflow is parsed, before the demo exists)."""
+    workflow is parsed, before the demo exists), or an imported dataset's."""
     if config["dataset"] == "demo":
         return int(config["demo"]["n_grasps"])
+    if USER_MANIFEST is None:  # an imported dataset: its rows once imported, else unknown
+        # (only the local prepare_manifest is planned before the import has run)
+        if Path(IMPORTED).is_file():
+            import pyarrow.parquet as pq
+
+            return pq.ParquetFile(IMPORTED).metadata.num_rows
+        return 1
     return len(USER_MANIFEST.samples)
 
 
