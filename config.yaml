@@ -54,7 +54,7 @@ decompose:
     threshold: 0.05          # CoACD concavity threshold
     seed: 0
     max_convex_hull: -1      # -1: no limit
-    preprocess_resolution: 50
+    preprocess_resolution: 50     # CoACD's surface rebuild (open meshes); at least 5
     resolution: 2000
     mcts_nodes: 20
     mcts_iterations: 150
@@ -62,8 +62,10 @@ decompose:
     merge: true
     decimate: false
     max_ch_vertex: 256
-    timeout_s: 600           # CoACD's child process is stopped after this
-    cache: results/cache/coacd   # hulls by mesh content; share it between datasets
+    timeout_s: 600           # CoACD's time limit, CPU seconds of its process (load-independent)
+    wall_timeout_s: 7200     # and a wall-clock backstop (null: none)
+    max_faces: 200000        # larger object meshes are refused (simplify them first)
+    cache: null              # hulls by mesh content; null: <results>/cache/coacd. Share one between datasets
   object_mass_kg: 1.0        # uniform density over the hulls
 
 # The MuJoCo scene (METHOD.md 3).
@@ -77,6 +79,7 @@ scene:
   solref_timeconst_s: 0.02
   free_joint_damping: 1.0               # N s/m on the object's translation (its free fall: 3.61 m in 1 s)
   free_joint_angular_damping: 0.0       # N m s/rad on its rotation (1 would hold objects against gravity's torque)
+  max_hull_vertices: 1024               # larger hand or object hulls are reduced before MuJoCo sees them
 
 # The damping-ratio sweep (METHOD.md 4).
 sweep:
@@ -93,6 +96,16 @@ sweep:
 label:
   d_th_m: 0.05               # displacement threshold for the label frame and 'stable'
   weight_scale_m: 0.05       # weight = min(1, weight_scale_m / displacement)
+
+# Label-sanity flags (samples table `flags`): a labelled sample whose start or forces
+# say its label is likely wrong is flagged, and training drops it (train.drop_flagged).
+# Changing a threshold re-flags the shards; it relabels nothing.
+sanity:
+  max_penetration_m: 0.01        # deepest hand vertex inside the object mesh at the start
+  max_hull_penetration_m: 0.01   # deepest hand-object hull overlap at the first frame (as simulated)
+  max_normal_force_ratio: 10.0   # sum of the label's normal forces over m |g|
+  object_size_m: [0.005, 1.5]    # the object's largest extent (a mesh in mm is 1000x too big)
+  hand_size_m: [0.05, 0.5]       # the hand's largest extent
 
 # Parquet label shards.
 shard:
@@ -154,6 +167,7 @@ train:
   grad_clip: 10.0
   weight_decay: 5.0e-4       # Adam's L2 penalty (ContactGen's reg_coef)
   eval_draws: 5              # latent draws per held-out sample in the evaluation
+  drop_flagged: true         # leave the samples the sanity checks flagged out of training
   model:
     hidden: 32               # point feature channels (ContactGen: 64)
     latent: 16               # latent size of each cVAE (ContactGen: 16)

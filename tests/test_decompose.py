@@ -245,7 +245,8 @@ def test_isolated_coacd_is_bit_identical_and_cached_by_content(tmp_path: Path, c
     assert isinstance(first, ObjectResult)
     assert first.failure is None and not first.cache_hit and first.n_hulls >= 3
     assert caplog.text.count("CoACD run for object key") == 1
-    assert list(cache.iterdir()) == [cache / f"{first.key}.npz"]
+    assert list(cache.glob("*.npz")) == [cache / f"{first.key}.npz"]
+    assert [p.name for p in (cache / "locks").iterdir()] == [f"{first.key}.lock"]
     assert (cache / f"{first.key}.npz").read_bytes() == a.read_bytes()
 
     # same input, no cache: CoACD runs again and gives the same bytes
@@ -292,9 +293,9 @@ def test_timeout_gives_a_failure_record_and_no_orphan(tmp_path: Path):
     failure = load_hulls(out)
     assert failure == result.failure
     assert failure.stage == "decompose_object"
-    assert "CoACD ran past its 0.01 s time limit (decompose.object.timeout_s)" in failure.reason
+    assert "CoACD ran past its 0.01 s time limit (decompose.object.timeout_s, CPU seconds)" in failure.reason
     assert str(tmp_path / "u.ply") in failure.reason
-    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").iterdir())
+    assert not list((tmp_path / "cache").glob("*.npz"))
     assert _children(os.getpid()) == before
     with pytest.raises(StageFailure, match="time limit"):
         decompose_object_isolated(tmp_path / "u.ply", config["decompose"]["object"], 0.01)
@@ -328,4 +329,137 @@ def test_bad_object_meshes_give_failure_records(tmp_path: Path):
         assert isinstance(failure, Failure) and failure == result.failure
         assert failure.stage == "decompose_object"
         assert cause in failure.reason and str(tmp_path / name) in failure.reason, failure.reason
-    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").iterdir())
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").glob("*.npz"))
+
+
+# ---------------------------------------------------------------------------- limits
+
+
+CHILD = """
+import sys, time
+from pathlib import Path
+from forcelabel.io import write_bytes_atomic
+write_bytes_atomic(Path(sys.argv[1]), repr(time.process_time()).encode())  # "CoACD starts"
+end = time.monotonic() + float(sys.argv[3])
+if sys.argv[2] == "busy":
+    while time.monotonic() < end:
+        pass
+else:
+    time.sleep(float(sys.argv[3]))
+"""
+
+
+def _watched(tmp_path: Path, kind: str, seconds: float, cpu_limit: float, wall_limit=None):
+    import subprocess
+    import sys
+
+    from forcelabel.labelling.decompose import _kill, _watch
+
+    started = tmp_path / f"started-{kind}"
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(started), kind, str(seconds)], start_new_session=True)
+    t0 = time.monotonic()
+    try:
+        _watch(proc, started, tmp_path / "m.ply", cpu_limit, wall_limit)
+    except StageFailure as err:
+        wall = time.monotonic() - t0
+        _kill(proc)
+        return err, wall
+    return None, time.monotonic() - t0
+
+
+def test_time_limit_counts_cpu_seconds_and_keeps_fractions(tmp_path: Path):
+    """decompose.object.timeout_s is CPU time from CoACD's start: a child that waits
+    (as one on a loaded machine) outlives it by far; one that computes is stopped
+    once it has used that much CPU (0.4 s, not rounded to 0 or 1)."""
+    err, wall = _watched(tmp_path, "sleep", 1.5, cpu_limit=0.4)
+    assert err is None and wall > 1.4
+    err, wall = _watched(tmp_path, "busy", 60.0, cpu_limit=0.4)
+    assert err is not None and err.stage == "decompose_object"
+    assert "CoACD ran past its 0.4 s time limit (decompose.object.timeout_s, CPU seconds)" in err.reason
+    assert 0.4 <= wall < 30.0  # (the machine's load decides how long 0.4 CPU seconds take)
+    # the wall-clock backstop stops a child that stalls
+    err, wall = _watched(tmp_path, "sleep", 30.0, cpu_limit=10.0, wall_limit=0.5)
+    assert "wall-clock limit of 0.5 s (decompose.object.wall_timeout_s" in err.reason
+    assert 0.5 <= wall < 5.0
+
+
+def test_object_meshes_are_read_merged_hands_in_file_order(tmp_path: Path):
+    """An STL stores every triangle's own vertices: the object is given to CoACD as the
+    closed surface it is (8 vertices for a box), a hand keeps its file's vertex order
+    (its part labels are per vertex)."""
+    from forcelabel.labelling.decompose import object_mesh_for_coacd
+    from forcelabel.meshes import open_edges, read_mesh
+
+    box = trimesh.creation.box(extents=(0.05, 0.06, 0.07))
+    box.export(tmp_path / "box.stl")
+    loose, faces = read_mesh(tmp_path / "box.stl")
+    assert len(loose) == 36 and open_edges(faces) == 36  # 12 loose triangles
+    vertices, faces = object_mesh_for_coacd(tmp_path / "box.stl")
+    assert len(vertices) == 8 and len(faces) == 12 and open_edges(faces) == 0
+    assert trimesh.Trimesh(vertices, faces).volume == pytest.approx(0.05 * 0.06 * 0.07)
+    np.testing.assert_array_equal(loose, trimesh.load(tmp_path / "box.stl", process=False).vertices)
+
+
+def test_too_large_and_open_object_meshes(tmp_path: Path, caplog):
+    """A mesh of more faces than decompose.object.max_faces is refused before CoACD
+    with the fix in the reason; an open one is decomposed with a warning in the log."""
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)  # 5120 faces
+    sphere.export(tmp_path / "big.ply")
+    config = fast_config(max_faces=5000)
+    out = tmp_path / "big.npz"
+    start = time.monotonic()
+    result = run_decompose_object(tmp_path / "big.ply", out, config, cache_dir=tmp_path / "cache")
+    assert time.monotonic() - start < 5.0
+    assert result.failure == load_hulls(out)
+    assert result.failure.stage == "decompose_object"
+    assert "the mesh has 5120 faces, more than decompose.object.max_faces = 5000" in result.failure.reason
+    assert "simplify it first" in result.failure.reason and str(tmp_path / "big.ply") in result.failure.reason
+
+    box = trimesh.creation.box(extents=(0.05, 0.06, 0.07))
+    trimesh.Trimesh(box.vertices, box.faces[1:], process=False).export(tmp_path / "open.ply")
+    caplog.set_level(logging.WARNING, logger="forcelabel.labelling.decompose")
+    # (an open box costs CoACD minutes: its time limit cuts it short, the warning is logged first)
+    result = run_decompose_object(tmp_path / "open.ply", tmp_path / "open.npz", fast_config(timeout_s=0.05), None)
+    assert "is not a closed surface (3 open edges after merging its vertices)" in caplog.text
+    assert "time limit" in result.failure.reason
+
+
+def test_a_hull_too_large_for_mujoco_is_reduced_before_it_sees_it(tmp_path: Path, config):
+    """MuJoCo reads at most 200 000 faces from an STL: a hand part of 101 000 hull
+    vertices made the scene fail (naming a temporary folder). The scene stage reduces
+    every hull to scene.max_hull_vertices first; the reduced hull lies inside the
+    original and within a fraction of a millimetre of it."""
+    from forcelabel.datasets.manifest import Sample
+    from forcelabel.labelling.decompose import convex_hull, reduce_hull
+    from forcelabel.labelling.sanity import depth_in_convex
+    from forcelabel.labelling.scene import run_scene, write_scene
+
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(101_000, 3))
+    points = 0.01 * points / np.linalg.norm(points, axis=1, keepdims=True) + [0.0, 0.0, 0.1]
+    big = convex_hull(points)
+    assert len(big[1]) > 200_000
+    tiny = convex_hull(rng.normal(size=(8, 3)) * 0.005 + [0.0, 0.05, 0.1])
+    hand = [big] + [tiny] * (N_PARTS - 1)
+    box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    with pytest.raises(StageFailure) as err:  # what MuJoCo says without the reduction
+        write_scene(tmp_path / "raw", hand, list(range(N_PARTS)), [(box.vertices, box.faces)],
+                    np.zeros(3), np.array([1.0, 0, 0, 0]), config, "raw")
+    assert "200000" in err.value.reason and str(tmp_path / "raw" / "meshes") in err.value.reason
+    assert ".tmp" not in err.value.reason  # the scene's own folder, not the temporary one
+
+    small = reduce_hull(big, 256)
+    assert len(small[0]) == 256
+    assert depth_in_convex(small[0], *big).min() >= 0.0  # inside the original (its vertices are big's)
+    assert np.isin(small[0].view("f8,f8,f8"), big[0].view("f8,f8,f8")).all()
+    outside = trimesh.Trimesh(*small).nearest.signed_distance(big[0][::50])  # the original's vertices
+    assert np.abs(outside).max() < 0.1 * 0.01  # within a tenth of the part's radius
+    save_hulls(tmp_path / "hand.npz", hand, part_ids=np.arange(N_PARTS))
+    save_hulls(tmp_path / "object.npz", [(box.vertices, box.faces)])
+    sample = Sample("s", tmp_path / "h.ply", tmp_path / "h.txt", "right", "box", tmp_path / "b.ply",
+                    0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    cfg = copy.deepcopy(config)
+    cfg["scene"]["max_hull_vertices"] = 256
+    model = run_scene(sample, tmp_path / "hand.npz", tmp_path / "object.npz", tmp_path / "scene", cfg)
+    assert model is not None and model.nmesh == N_PARTS + 1
+    assert model.mesh_vertnum.max() <= 256

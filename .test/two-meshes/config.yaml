@@ -7,9 +7,6 @@ dataset: .test/two-meshes/data/manifest.tsv
 execution:
   jobs: sample
 results: .test/two-meshes/results
-decompose:
-  object:
-    cache: .test/two-meshes/results/cache/coacd
 scene:
   duration_s: 0.3
 sweep:

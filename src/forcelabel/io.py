@@ -5,7 +5,9 @@ labelled for a reason a rerun cannot fix (a bad mesh, CoACD failing, an unstable
 simulation) the stage writes a *failure record* in place of its output, and the
 stages after it pass the record on, so that the sample still gets its row in the
 samples table. Nothing is ever half-written: files are written next to their
-destination and renamed into place.
+destination, under a name of their own writer's, and renamed into place, so that
+two processes writing one path (two runs sharing a CoACD cache) never mix their
+bytes, and a reader sees the old file or the new one, whole.
 """
 
 from __future__ import annotations
@@ -14,6 +16,9 @@ import contextlib
 import io
 import json
 import os
+import secrets
+import shutil
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -38,22 +43,139 @@ class Failure:
     reason: str
 
 
+#: Temporary names: ``.<name>.<host>.<pid>.<random>.tmp`` beside the destination.
+_TMP_SUFFIX = ".tmp"
+
+
+def _tmp_name(name: str) -> str:
+    """A temporary name for ``name`` that no other writer uses: this host, this
+    process and a random part (two threads, or a file and its folder, never meet)."""
+    return f".{name}.{socket.gethostname()}.{os.getpid()}.{secrets.token_hex(4)}{_TMP_SUFFIX}"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: str | Path, depth: int = 3) -> list[Path]:
+    """Remove, in ``folder`` and its sub-folders ``depth`` levels down, the temporaries
+    that killed writers left behind: those of this host whose process is gone.
+    Another host's, and a live writer's, are left alone. Returns what was removed.
+
+    A write never looks for them itself (that would list a folder of 10^5 label
+    files on every write); the run summary sweeps the results folder at the end of
+    every run (3 levels: ``work/labels/`` and the like, and the scene folders' tops),
+    and a CoACD cache entry's writer sweeps the cache folder.
+    """
+    import re
+
+    pattern = re.compile(rf"^\..+\.{re.escape(socket.gethostname())}\.(\d+)\.[0-9a-f]{{8}}{re.escape(_TMP_SUFFIX)}$")
+    removed = []
+    top = len(Path(folder).parts)
+    for root, dirs, files in os.walk(folder):
+        if len(Path(root).parts) - top >= depth - 1:
+            dirs_below = list(dirs)
+            dirs[:] = []  # list this folder, descend no further
+        else:
+            dirs_below = dirs
+        for name in [*files, *dirs_below]:
+            m = pattern.match(name)
+            if m is None or _pid_alive(int(m[1])):
+                continue
+            tmp = Path(root) / name
+            try:
+                shutil.rmtree(tmp) if tmp.is_dir() and not tmp.is_symlink() else tmp.unlink()
+            except FileNotFoundError:
+                continue
+            removed.append(tmp)
+            if name in dirs:
+                dirs.remove(name)
+    return sorted(removed)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; rename it into place on success.
 
-    The temporary name is fixed (``.<name>.tmp``): one job writes one output, so a
-    write that a kill interrupted is overwritten by the rerun, never left behind.
+    The temporary name is the writer's own (:func:`_tmp_name`): two processes that
+    write the same path at once each rename a whole file of theirs, the last one
+    wins, and no reader ever sees a mix. A temporary that a killed writer left is
+    removed by :func:`remove_stale_temporaries`.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp_path = path.with_name(f".{path.name}.tmp")
+    tmp_path = path.with_name(_tmp_name(path.name))
     try:
         yield tmp_path
         os.replace(tmp_path, path)
     finally:
-        if tmp_path.exists():
+        if tmp_path.is_dir() and not tmp_path.is_symlink():
+            shutil.rmtree(tmp_path, ignore_errors=True)
+        elif tmp_path.exists() or tmp_path.is_symlink():
             tmp_path.unlink()
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | Path) -> Iterator[Path]:
+    """Yield a new, empty temporary folder next to ``path``; on success it takes the
+    place of ``path`` (an older folder there is first moved aside under a temporary
+    name and removed after): a reader finds the old folder, the new one, or for a
+    moment none, never a half-written one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(_tmp_name(path.name))
+    tmp.mkdir()
+    try:
+        yield tmp
+        for _ in range(10):  # another writer of the same folder may come between
+            old = None
+            if path.is_dir() and not path.is_symlink():
+                old = path.with_name(_tmp_name(path.name))
+                try:
+                    os.rename(path, old)
+                except FileNotFoundError:
+                    old = None
+            elif path.exists() or path.is_symlink():
+                path.unlink(missing_ok=True)
+            try:
+                os.rename(tmp, path)
+            except OSError:  # a folder appeared there (ENOTEMPTY, EEXIST): again
+                continue
+            finally:
+                if old is not None:
+                    shutil.rmtree(old, ignore_errors=True)
+            return
+        raise OSError(f"could not move a new folder into place at {path}")
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def file_lock(path: str | Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (created if needed) while the block runs;
+    another process that asks for it waits. POSIX record locks (``fcntl.lockf``):
+    they work across processes and, with lock support, on NFS, and are released
+    when the holder dies, even by ``kill -9``."""
+    import fcntl
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.lockf(fd, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.lockf(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:

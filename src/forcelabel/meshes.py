@@ -50,12 +50,16 @@ def _check_file(path: Path) -> None:
         raise MeshError(path, "not a file")
 
 
-def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a mesh file as it is: vertices (V, 3) float64, faces (F, 3) int64.
+def read_mesh(path: str | Path, merge: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Read a mesh file: vertices (V, 3) float64, faces (F, 3) int64.
 
-    Nothing is merged or reordered (``process=False``, ``maintain_order=True``), so
-    vertex i of the file is vertex i here and per-vertex labels stay aligned. Raises
-    :class:`MeshError` for a missing or unreadable file; no other checks (see
+    By default nothing is merged or reordered (``process=False``,
+    ``maintain_order=True``), so vertex i of the file is vertex i here and per-vertex
+    labels stay aligned: hands are read so. ``merge=True`` (objects) merges the
+    vertices that coincide, as trimesh's processing does: an STL file stores each
+    triangle's own three vertices, and read loose, a closed surface is a heap of
+    triangles that CoACD would rebuild (slowly, coarsely) instead of decomposing.
+    Raises :class:`MeshError` for a missing or unreadable file; no other checks (see
     :func:`mesh_problems`).
     """
     import trimesh
@@ -70,7 +74,31 @@ def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise MeshError(path, f"unreadable mesh (trimesh read a {type(mesh).__name__})")
     vertices = np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3)
     faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    if merge and len(vertices) and len(faces) and np.isfinite(vertices).all():
+        if faces.min() >= 0 and faces.max() < len(vertices):
+            vertices, faces = merge_vertices(vertices, faces)
     return vertices, faces
+
+
+def merge_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh with coinciding vertices merged (trimesh's ``merge_vertices``: equal to
+    its default precision, 1e-8 m) and unused ones dropped; faces re-indexed."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    mesh.merge_vertices()
+    mesh.remove_unreferenced_vertices()
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def open_edges(faces: np.ndarray) -> int:
+    """Edges (of a mesh's faces (F, 3)) used by one face only: 0 for a closed surface."""
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if not len(faces):
+        return 0
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return int((counts == 1).sum())
 
 
 def mesh_problems(vertices: np.ndarray, faces: np.ndarray) -> list[str]:
@@ -93,9 +121,9 @@ def mesh_problems(vertices: np.ndarray, faces: np.ndarray) -> list[str]:
     return problems
 
 
-def read_checked_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+def read_checked_mesh(path: str | Path, merge: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """:func:`read_mesh`, then raise :class:`MeshError` if :func:`mesh_problems`."""
-    vertices, faces = read_mesh(path)
+    vertices, faces = read_mesh(path, merge=merge)
     problems = mesh_problems(vertices, faces)
     if problems:
         raise MeshError(path, "; ".join(problems))

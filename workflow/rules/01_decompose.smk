@@ -5,32 +5,38 @@
 
 rule decompose_object:
     input:
-        mesh=object_mesh,
+        mesh=object_mesh,  # none when missing: the failure is its samples'
     output:
         hulls=f"{WORK}/object_hulls/{{key}}.npz",
     params:
         config=object_config(),
-        cache=config["decompose"]["object"]["cache"],
+        cache=COACD_CACHE,
+        mesh=object_mesh_path,
+    # the limits are resources, not params: a change redoes no object that succeeded
     resources:
-        coacd_timeout_s=config["decompose"]["object"]["timeout_s"],
+        coacd_cpu_limit_ms=coacd_limit_ms("timeout_s"),
+        coacd_wall_limit_ms=coacd_limit_ms("wall_timeout_s"),
+        coacd_max_faces=config["decompose"]["object"]["max_faces"],
     log:
         f"{RESULTS}/logs/decompose_object/{{key}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/decompose_object/{{key}}.tsv"
     shell:
-        "forcelabel decompose-object --mesh {input.mesh:q} --out {output.hulls}"
-        " --cache {params.cache:q} --timeout-s {resources.coacd_timeout_s}"
+        "forcelabel decompose-object --mesh {params.mesh:q} --out {output.hulls}"
+        " --cache {params.cache:q} --cpu-limit-ms {resources.coacd_cpu_limit_ms}"
+        " --wall-limit-ms {resources.coacd_wall_limit_ms} --max-faces {resources.coacd_max_faces}"
         " --config-json {params.config:q} > {log} 2>&1"
 
 
 rule decompose_hand:
     input:
-        manifest=rules.prepare_manifest.output.manifest,
+        manifest=prepared_manifest(),
         hand=hand_files,
     output:
         hulls=keep(f"{WORK}/hand_hulls/{{sample}}.npz", "keep_intermediate"),
     params:
         config=stage_config("hand", "decompose"),
+        row=sample_row,
     log:
         f"{RESULTS}/logs/decompose_hand/{{sample}}.log",
     benchmark:

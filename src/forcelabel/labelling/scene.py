@@ -46,7 +46,6 @@ MuJoCo's viewer replays the labelled run itself:
 
 from __future__ import annotations
 
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,7 +55,7 @@ import mujoco
 import numpy as np
 
 from forcelabel.hand.parts import PART_NAMES
-from forcelabel.io import Failure, StageFailure, write_json_atomic
+from forcelabel.io import Failure, StageFailure, atomic_dir, write_json_atomic
 from forcelabel.meshes import quat_to_matrix
 
 #: A convex hull: vertices (k, 3) in metres and triangle faces (m, 3).
@@ -228,11 +227,8 @@ def write_scene(
     will not compile the scene.
     """
     scene_dir = Path(scene_dir)
-    tmp = scene_dir.with_name(f".{scene_dir.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    (tmp / "meshes").mkdir(parents=True)
-    try:
+    with atomic_dir(scene_dir) as tmp:
+        (tmp / "meshes").mkdir()
         com = object_com(object_hulls)
         mesh_files: dict[str, str] = {}
         hand_names = hand_geom_names(hand_part_ids)
@@ -252,23 +248,16 @@ def write_scene(
             (tmp / SCENE_FILE).write_text(spec.to_xml())
             model = load_model(tmp)
         except Exception as err:  # MuJoCo's compiler raises ValueError
-            raise StageFailure("mjcf", f"MuJoCo will not compile the scene: {err}") from None
-        if scene_dir.exists():
-            shutil.rmtree(scene_dir)
-        tmp.rename(scene_dir)
-        return model
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
+            # name the scene's own folder, not the temporary one it was built in
+            message = str(err).replace(str(tmp), str(scene_dir)).strip()
+            raise StageFailure("mjcf", f"MuJoCo will not compile the scene: {message}") from None
+    return model
 
 
 def write_scene_failure(scene_dir: str | Path, failure: Failure) -> None:
     """Write a scene folder that holds only the failure record of its sample."""
-    scene_dir = Path(scene_dir)
-    if scene_dir.exists():
-        shutil.rmtree(scene_dir)
-    scene_dir.mkdir(parents=True)
-    write_json_atomic(scene_dir / FAILURE_FILE, {"stage": failure.stage, "reason": failure.reason})
+    with atomic_dir(scene_dir) as tmp:
+        write_json_atomic(tmp / FAILURE_FILE, {"stage": failure.stage, "reason": failure.reason})
 
 
 def read_scene_failure(scene_dir: str | Path) -> Failure | None:
@@ -332,18 +321,9 @@ def write_viewer_scene(
         (Path(scene_dir) / SCENE_FILE).read_text(), float(np.max(model.geom_solref[hand, 0], initial=0.0)),
         dampratio, data.time, data.qpos, data.qvel,
     )
-    tmp = out_dir.with_name(f".{out_dir.name}.{os.getpid()}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    try:
+    with atomic_dir(out_dir) as tmp:
         shutil.copytree(Path(scene_dir) / "meshes", tmp / "meshes")
         (tmp / SCENE_FILE).write_text(text)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
 
 
 def load_model(scene_dir: str | Path) -> mujoco.MjModel:
@@ -411,12 +391,35 @@ __all__ = [
 ]
 
 
+def _bounded(hulls: Sequence[Hull], names: Sequence[str], config: dict, sample_id: str) -> list[Hull]:
+    """``hulls`` with each one of more than ``scene.max_hull_vertices`` vertices reduced
+    to that many (:func:`forcelabel.labelling.decompose.reduce_hull`), logged."""
+    import logging
+
+    from forcelabel.labelling.decompose import reduce_hull
+
+    limit = int(config["scene"]["max_hull_vertices"])
+    out = []
+    for hull, name in zip(hulls, names, strict=True):
+        if len(hull[0]) > limit:
+            logging.getLogger(__name__).warning(
+                "sample %s: hull %s has %d vertices, reduced to %d (scene.max_hull_vertices)",
+                sample_id, name, len(hull[0]), limit,
+            )
+            hull = reduce_hull(hull, limit)
+        out.append(hull)
+    return out
+
+
 def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict) -> mujoco.MjModel | None:
     """Edge of the stage: write the scene folder of ``sample`` (a manifest Sample);
     return its compiled model (None when the folder holds a failure record).
 
     A failure record in either hull file is passed on as the scene folder's failure
     record; a scene MuJoCo will not compile is recorded as a failure of this stage.
+    A hull of more than ``scene.max_hull_vertices`` vertices is reduced to that many
+    first, so that MuJoCo never sees a hull it cannot read (its STL reader takes
+    200 000 faces at most) or one that makes every step slow.
     A left hand's hulls are already mirrored (decompose_hand); its object is
     mirrored here, hulls and pose (METHOD.md 1).
     """
@@ -434,6 +437,8 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
             return None
     hand_hulls, part_ids = hand
     object_hulls, _ = obj
+    hand_hulls = _bounded(hand_hulls, hand_geom_names(part_ids), config, sample.sample_id)
+    object_hulls = _bounded(object_hulls, object_geom_names(len(object_hulls)), config, sample.sample_id)
     position, quaternion = sample.position, sample.quaternion
     if sample.side == "left":
         from forcelabel.labelling.decompose import mirror_hulls

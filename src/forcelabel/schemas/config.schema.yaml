@@ -102,7 +102,13 @@ properties:
           threshold: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.05}
           seed: {type: integer, minimum: 0, default: 0}
           max_convex_hull: {type: integer, minimum: -1, default: -1}
-          preprocess_resolution: {$ref: "#/definitions/count", default: 50}
+          preprocess_resolution:
+            type: integer
+            minimum: 5
+            default: 50
+            description: >
+              CoACD's voxel resolution when it rebuilds a mesh's surface (CoACD aborts
+              below 5; its authors advise 20-100)
           resolution: {$ref: "#/definitions/count", default: 2000}
           mcts_nodes: {$ref: "#/definitions/count", default: 20}
           mcts_iterations: {$ref: "#/definitions/count", default: 150}
@@ -110,8 +116,30 @@ properties:
           merge: {type: boolean, default: true}
           decimate: {type: boolean, default: false}
           max_ch_vertex: {type: integer, minimum: 4, default: 256}
-          timeout_s: {$ref: "#/definitions/positive", default: 600}
-          cache: {type: string, default: results/cache/coacd}
+          timeout_s:
+            $ref: "#/definitions/positive"
+            default: 600
+            description: >
+              CoACD's time limit, in CPU seconds of its process (user + system, all
+              threads, from CoACD's start): a loaded machine does not shorten it.
+              Fractions count (0.4). A change does not redo objects that succeeded.
+          wall_timeout_s:
+            type: ["number", "null"]
+            exclusiveMinimum: 0
+            default: 7200
+            description: >
+              a wall-clock backstop for a CoACD child that stalls (null: none)
+          max_faces:
+            $ref: "#/definitions/count"
+            default: 200000
+            description: >
+              an object mesh of more faces is refused (its samples fail with the
+              reason) before CoACD spends hours on it: simplify it first
+          cache:
+            type: ["string", "null"]
+            default: null
+            description: >
+              hull cache folder, shared between datasets; null: <results>/cache/coacd
       object_mass_kg: {$ref: "#/definitions/positive", default: 1.0}
 
   scene:
@@ -148,6 +176,14 @@ properties:
           a hand-object pair is a contact from this distance on (set on the hand geoms,
           so that MuJoCo's contact.includemargin is this value)
       solref_timeconst_s: {$ref: "#/definitions/positive", default: 0.02}
+      max_hull_vertices:
+        type: integer
+        minimum: 4
+        default: 1024
+        description: >
+          a hand or object hull of more vertices is reduced to this many (farthest-point
+          sampled, re-hulled) before MuJoCo sees it (MuJoCo reads at most 200000 faces
+          from an STL file, and a step's cost grows with the hulls' vertices)
       free_joint_damping:
         $ref: "#/definitions/nonneg"
         default: 1.0
@@ -188,6 +224,42 @@ properties:
     properties:
       d_th_m: {$ref: "#/definitions/positive", default: 0.05}
       weight_scale_m: {$ref: "#/definitions/positive", default: 0.05}
+
+  sanity:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      label-sanity flags (samples table `flags`): a labelled sample whose start or
+      forces say that its label is likely wrong is flagged, and training drops it
+      (train.drop_flagged). A change re-flags the shards, it relabels nothing.
+    properties:
+      max_penetration_m:
+        $ref: "#/definitions/positive"
+        default: 0.01
+        description: the deepest hand vertex inside the object mesh at the start (m)
+      max_hull_penetration_m:
+        $ref: "#/definitions/positive"
+        default: 0.01
+        description: the deepest overlap of hand and object hulls at the first frame (m), as simulated
+      max_normal_force_ratio:
+        $ref: "#/definitions/positive"
+        default: 10.0
+        description: the sum of the label's normal forces over the object's weight m |g|
+      object_size_m:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {$ref: "#/definitions/positive"}
+        default: [0.005, 1.5]
+        description: the object's largest extent (m) lies in this range (a mesh in mm is 1000x too big)
+      hand_size_m:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {$ref: "#/definitions/positive"}
+        default: [0.05, 0.5]
+        description: the hand's largest extent (m) lies in this range
 
   shard:
     type: object
@@ -352,6 +424,12 @@ properties:
         default: 5.0e-4
         description: Adam's L2 penalty (ContactGen's reg_coef)
       eval_draws: {$ref: "#/definitions/count", default: 5, description: "latent draws per held-out sample in the evaluation"}
+      drop_flagged:
+        type: boolean
+        default: true
+        description: >
+          leave out the samples whose labels the sanity checks flagged (samples table
+          `flagged`, sanity:) from training and evaluation
       model:
         type: object
         additionalProperties: false
