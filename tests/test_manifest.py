@@ -21,6 +21,7 @@ from forcelabel.datasets.manifest import (
     Problem,
     format_problems,
     read_manifest,
+    read_rows,
     validate_manifest,
 )
 from forcelabel.meshes import (
@@ -159,9 +160,9 @@ def test_every_problem_is_reported(data: Path, monkeypatch):
     reads: list[Path] = []
     real = manifest_mod.read_mesh
 
-    def counting(p):
+    def counting(p, **kw):
         reads.append(Path(p))
-        return real(p)
+        return real(p, **kw)
 
     monkeypatch.setattr(manifest_mod, "read_mesh", counting)
     problems = validate_manifest(path, CONFIG)
@@ -325,3 +326,70 @@ def test_mirror_pose_equals_mirroring_world_vertices():
         np.testing.assert_allclose(
             R, np.diag([-1, 1, 1]) @ quat_to_matrix(q) @ np.diag([-1, 1, 1]), atol=1e-12
         )
+
+
+def test_sample_ids_starting_with_a_dash_are_rejected(data: Path):
+    """'-rf' passed the id pattern and then broke the per-stage commands' arguments."""
+    path = write_tsv(data / "manifest.tsv", good_rows() + [row("-rf", obj="sub/mug.obj")])
+    problems = validate_manifest(path, CONFIG)
+    assert [(p.row, p.sample_id, p.column) for p in problems] == [(4, "-rf", "sample_id")]
+    assert "not starting with '-'" in problems[0].cause and "command-line argument" in problems[0].cause
+    for read in (read_manifest, read_rows):
+        with pytest.raises(ManifestError, match="ROW 4 \\(sample -rf\\) sample_id: bad value '-rf'"):
+            read(path)
+    # '-' inside an id, and ids of digits or dots, stay valid
+    ok = write_tsv(data / "ok.tsv", [row(sid, obj="sub/mug.obj") for sid in ("a-b", "1.5", "_x")])
+    assert validate_manifest(ok, CONFIG) == []
+
+
+def test_a_header_only_manifest_is_rejected(data: Path):
+    path = write_tsv(data / "manifest.tsv", [])
+    (problem,) = validate_manifest(path, CONFIG)
+    assert (problem.row, problem.cause) == (0, "no samples: the manifest has a header row and no data rows")
+    for read in (read_manifest, read_rows):
+        with pytest.raises(ManifestError, match="HEADER: no samples"):
+            read(path)
+
+
+def test_a_run_fails_a_bad_row_alone_as_validate_reports_it(data: Path):
+    """read_rows (what a run reads): a bad quaternion, side or number, a second mesh for
+    an object id are their own samples' reasons, worded as validate words them; only a
+    problem that leaves no sample to fail (a sample id) stops the run."""
+    from forcelabel.datasets.prepare import prepare
+
+    rows = good_rows() + [
+        row("s04", quat=(1.0, 0.1, 0.0, 0.0), obj="sub/mug.obj"),  # 4 non-unit quaternion
+        row("s05", side="up", obj="sub/mug.obj"),  # 5
+        row("s06", pos=("x", 0.0, 0.0), obj="sub/mug.obj"),  # 6 not a number
+        row("s07", oid="mug", obj="ball.stl"),  # 7 mug: a second mesh
+        row("s08", obj="missing.ply", oid="gone"),  # 8 a missing file: the stage's to record
+    ]
+    path = write_tsv(data / "manifest.tsv", rows)
+    samples, reasons = read_rows(path)
+    assert [s.sample_id for s in samples] == [r["sample_id"] for r in rows]
+    assert sorted(reasons) == ["s04", "s05", "s06"]
+    assert np.isnan(samples[5].obj_x) and samples[4].side == "up"
+    prepared = prepare(path)
+    assert sorted(prepared.problems) == ["s04", "s05", "s06", "s07"]
+    validated = {p.sample_id: p for p in validate_manifest(path, CONFIG)}
+    for sid, r in (("s04", 4), ("s05", 5), ("s06", 6), ("s07", 7)):
+        p = validated[sid]
+        assert prepared.problem(sid) == f"manifest row {r}, {p.column}: {p.cause}"
+    assert "give each object mesh its own object id" in prepared.problem("s07")
+    assert prepared.problem("s01") is None and prepared.problem("s08") is None
+    # the prepared manifest keeps them, and row keys change with their row alone
+    from forcelabel.datasets.prepare import prepare_manifest, read_prepared
+
+    prepare_manifest(path, data / "prepared.parquet")
+    again = read_prepared(data / "prepared.parquet")
+    assert again.problems == prepared.problems
+    assert [again.row_key(s.sample_id) for s in samples] == [prepared.row_key(s.sample_id) for s in samples]
+    rows[0]["obj_z"] = 0.2
+    moved = prepare(write_tsv(data / "moved.tsv", rows))
+    changed = [s.sample_id for s in samples if moved.row_key(s.sample_id) != prepared.row_key(s.sample_id)]
+    assert changed == ["s01"]
+    # a duplicate id leaves no row to fail: the run stops, every problem listed
+    dup = write_tsv(data / "dup.tsv", rows + [row("s01", obj="sub/mug.obj")])
+    with pytest.raises(ManifestError) as err:
+        read_rows(dup)
+    assert "duplicate sample id (first on row 1)" in str(err.value) and "ROW 4 " in str(err.value)

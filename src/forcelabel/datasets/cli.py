@@ -13,7 +13,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from forcelabel.datasets.manifest import format_problems, validate_manifest
 
     config = load_config(args.config)
-    problems = validate_manifest(args.manifest, config)
+    warnings: list = []
+    problems = validate_manifest(args.manifest, config, warnings)
+    if warnings:
+        print(format_problems(warnings, args.manifest, label="WARNING"), file=sys.stderr)
     if problems:
         print(format_problems(problems, args.manifest), file=sys.stderr)
         return 1

@@ -9,6 +9,13 @@ row per sample, with the columns of ``schemas/manifest.schema.yaml``:
 Relative paths are relative to the manifest's folder. :func:`read_manifest` reads it
 into :class:`Sample` rows (checking the table, not the files); :func:`validate_manifest`
 checks the table and every file it names and lists every problem it finds.
+
+What a run does with a problem (README "Failures, resuming, retrying"): a table that
+cannot be read as a whole (a missing column, no data rows, a sample id that is
+missing, duplicated or unsafe as a file name or argument) stops the run before any
+job, every problem listed (:func:`read_rows`); any other problem of a row (a bad
+quaternion, side or number, an object id naming a second mesh) is its sample's
+failed row, stage ``manifest``, and the other samples go on.
 """
 
 from __future__ import annotations
@@ -42,6 +49,7 @@ __all__ = [
     "format_problems",
     "object_key",
     "read_manifest",
+    "read_rows",
     "validate_manifest",
 ]
 
@@ -205,7 +213,8 @@ def _schema_cause(err) -> tuple[str | None, str]:
         return column, f"bad value {value!r}: must be {allowed}"
     if err.validator == "pattern":
         return column, (
-            f"bad value {value!r}: must be letters, digits, '_', '.', '-' (safe as a " "file name)"
+            f"bad value {value!r}: must be letters, digits, '_', '.', '-', not starting with '-' "
+            "and not '.' or '..' (it names files and is a command-line argument)"
         )
     if err.validator == "type":
         return column, f"bad value {value!r}: must be a {err.validator_value}"
@@ -302,6 +311,10 @@ def _sort(problems: list[Problem]) -> list[Problem]:
     return sorted(problems, key=lambda p: (p.row, order.get(p.column or "", -1)))
 
 
+def _no_rows(path: Path) -> Problem:
+    return Problem(0, None, None, "no samples: the manifest has a header row and no data rows")
+
+
 def read_manifest(path: str | Path) -> list[Sample]:
     """Read a manifest (TSV or Parquet) into samples, paths made absolute.
 
@@ -310,26 +323,88 @@ def read_manifest(path: str | Path) -> list[Sample]:
     finite pose, a unit quaternion and a unique sample id; the files are not opened
     (see :func:`validate_manifest`).
     Raises :class:`ManifestError` listing every problem, or if the file cannot be
-    parsed at all.
+    parsed at all or has no data rows. (A run reads it with :func:`read_rows`, which
+    lets a row's own problems fail that sample alone.)
     """
     path = Path(path)
     header, rows, problems = _read_table(path)
     problems = _sort(problems + _table_problems(header, rows))
+    if not rows:
+        problems = [_no_rows(path)] + problems
     if problems:
         raise ManifestError(format_problems(problems, path))
     base = path.resolve().parent
-    samples = []
-    for record in rows:
-        values = {name: record[name] for name in COLUMNS}
-        for name in PATH_COLUMNS:
-            values[name] = _resolve(base, values[name])
-        for name in NUMERIC_COLUMNS:
-            values[name] = float(values[name])
-        samples.append(Sample(**values))
-    return samples
+    return [_sample(base, record) for record in rows]
 
 
-def validate_manifest(path: str | Path, config: dict[str, Any]) -> list[Problem]:
+def stops_the_run(problem: Problem) -> bool:
+    """Whether a table problem leaves no sample row to fail (the header, the file, a
+    sample id), so that a run must stop before any job."""
+    return problem.row == 0 or problem.column == "sample_id" or problem.sample_id is None
+
+
+def problem_reason(problems: list[Problem]) -> str:
+    """A sample's failure reason from its row's problems: each as ``manifest row N,
+    column: cause``, joined by '; '."""
+    return "; ".join(
+        f"manifest row {p.row}" + (f", {p.column}" if p.column else "") + f": {p.cause}" for p in problems
+    )
+
+
+def read_rows(path: str | Path) -> tuple[list[Sample], dict[str, str]]:
+    """Read a manifest as a run does: (every row as a Sample, sample id -> the reason
+    its row cannot be labelled).
+
+    A problem that leaves no sample to fail (:func:`stops_the_run`: the file, the
+    header, no data rows, a missing, duplicate or unsafe sample id) raises
+    :class:`ManifestError` listing every problem of the table. Any other problem of
+    a row is returned as its sample's reason; its Sample holds what the row gives
+    (NaN for a number it lacks, '' for a string).
+    """
+    path = Path(path)
+    header, rows, problems = _read_table(path)
+    problems = _sort(problems + _table_problems(header, rows))
+    if not rows:
+        problems = [_no_rows(path)] + problems
+    if any(stops_the_run(p) for p in problems):
+        raise ManifestError(format_problems(problems, path))
+    base = path.resolve().parent
+    by_sample: dict[str, list[Problem]] = {}
+    for p in problems:
+        by_sample.setdefault(p.sample_id, []).append(p)
+    reasons = {sid: problem_reason(ps) for sid, ps in by_sample.items()}
+    return [_sample(base, record, strict=False) for record in rows], reasons
+
+
+def _sample(base: Path, record: dict[str, Any], strict: bool = True) -> Sample:
+    """The Sample of a table row; ``strict=False``: of a row with problems (a missing
+    or non-numeric number is NaN, a missing string '')."""
+    values: dict[str, Any] = {}
+    for name in COLUMNS:
+        value = record.get(name)
+        if name in NUMERIC_COLUMNS:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            values[name] = float(value) if ok or strict else math.nan
+        elif name in PATH_COLUMNS:
+            values[name] = _resolve(base, value if strict else str(value if value is not None else ""))
+        else:
+            values[name] = value if strict else str(value if value is not None else "")
+    return Sample(**values)
+
+
+def object_id_conflict(oid: str, first_row: int, first_path: Path, first_key: str, key: str, path: Path) -> str:
+    """The cause of a row whose object id names another mesh (by content) than on its
+    first row: what :func:`validate_manifest` reports and a run fails the row with."""
+    return (
+        f"object id {oid!r} names a different mesh than on row {first_row} "
+        f"({first_path}, content key {first_key}; here {key}): {path}; give each object "
+        "mesh its own object id"
+    )
+
+
+def validate_manifest(
+    path: str | Path, config: dict[str, Any], warnings: list[Problem] | None = None
+) -> list[Problem]:
     """Check a manifest and every file it names; return every problem found (or []).
 
     Table: missing columns, schema (types, side, sample id characters), finite
@@ -337,7 +412,12 @@ def validate_manifest(path: str | Path, config: dict[str, Any]) -> list[Problem]
     empty (no vertices or no faces), non-finite vertices; part labels that do not
     match the hand's vertex count or lie outside 0..hand.n_parts-1, parts with fewer
     than decompose.hand.min_part_vertices vertices; an object id naming two meshes of
-    different content. Each distinct object mesh (by content) is read once.
+    different content. Each distinct object mesh (by content) is read once, with its
+    coinciding vertices merged as the decomposition reads it.
+
+    ``warnings``, if given, gets what does not stop a sample but costs it: an object
+    mesh that is not a closed surface (CoACD rebuilds it first: minutes, coarser
+    hulls), one of more faces than decompose.object.max_faces (refused).
     """
     path = Path(path)
     try:
@@ -345,6 +425,8 @@ def validate_manifest(path: str | Path, config: dict[str, Any]) -> list[Problem]
     except ManifestError as err:
         return [Problem(0, None, None, str(err))]
     problems += _table_problems(header, rows)
+    if not rows:
+        problems.append(_no_rows(path))
     n_parts = int(config["hand"]["n_parts"])
     min_part_vertices = int(config["decompose"]["hand"]["min_part_vertices"])
     base = path.resolve().parent
@@ -352,6 +434,7 @@ def validate_manifest(path: str | Path, config: dict[str, Any]) -> list[Problem]
     hand_cache: dict[Path, tuple[int | None, list[str]]] = {}
     key_cache: dict[Path, str | MeshError] = {}
     object_cache: dict[str, list[str]] = {}
+    object_notes: dict[str, list[str]] = {}
     object_first: dict[str, tuple[int, str, Path]] = {}
 
     def hand_mesh(p: Path) -> tuple[int | None, list[str]]:
@@ -412,33 +495,52 @@ def validate_manifest(path: str | Path, config: dict[str, Any]) -> list[Problem]
                 problems.append(Problem(i, sid, "object_mesh", str(key)))
                 continue
             if key not in object_cache:
+                notes: list[str] = []
                 try:
-                    vertices, faces = read_mesh(op)
+                    vertices, faces = read_mesh(op, merge=True)
                 except MeshError as err:
                     object_cache[key] = [err.cause]
                 else:
                     object_cache[key] = mesh_problems(vertices, faces)
+                    if not object_cache[key]:
+                        notes = _object_notes(faces, config)
+                object_notes[key] = notes
             problems += [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in object_cache[key]]
+            if warnings is not None:
+                warnings += [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in object_notes[key]]
             oid = record.get("object_id")
             if isinstance(oid, str):
                 if oid not in object_first:
                     object_first[oid] = (i, key, op)
                 elif object_first[oid][1] != key:
                     r0, k0, p0 = object_first[oid]
-                    problems.append(
-                        Problem(
-                            i,
-                            sid,
-                            "object_mesh",
-                            f"object id {oid!r} names a different mesh than on row {r0} "
-                            f"({p0}, content key {k0}; here {key}): {op}",
-                        )
-                    )
+                    problems.append(Problem(i, sid, "object_mesh", object_id_conflict(oid, r0, p0, k0, key, op)))
     return _sort(problems)
 
 
-def format_problems(problems: list[Problem], path: str | Path) -> str:
-    """One line per problem, ``ROW 3 (sample s03) hand_mesh: cause``, then a count line."""
+def _object_notes(faces: np.ndarray, config: dict[str, Any]) -> list[str]:
+    """The warnings of a readable object mesh (faces (F, 3), vertices merged)."""
+    from forcelabel.meshes import open_edges
+
+    notes = []
+    n_open = open_edges(faces)
+    if n_open:
+        notes.append(
+            f"not a closed surface ({n_open} open edges): CoACD rebuilds its surface first, "
+            "which can take minutes and gives more, coarser hulls; close its holes"
+        )
+    max_faces = config["decompose"]["object"]["max_faces"]
+    if len(faces) > max_faces:
+        notes.append(
+            f"{len(faces)} faces, more than decompose.object.max_faces = {max_faces}: its samples "
+            "will fail; simplify the mesh first"
+        )
+    return notes
+
+
+def format_problems(problems: list[Problem], path: str | Path, label: str = "") -> str:
+    """One line per problem, ``ROW 3 (sample s03) hand_mesh: cause``, then a count line;
+    ``label`` (as ``WARNING``) leads each line and replaces 'problem' in the count."""
     lines = []
     for p in problems:
         where = "HEADER" if p.row == 0 else f"ROW {p.row}"
@@ -446,11 +548,12 @@ def format_problems(problems: list[Problem], path: str | Path) -> str:
             "" if p.row == 0 else (f" (sample {p.sample_id})" if p.sample_id else " (no sample id)")
         )
         col = f" {p.column}" if p.column else ""
-        lines.append(f"{where}{who}{col}: {p.cause}")
+        lines.append(f"{label + ' ' if label else ''}{where}{who}{col}: {p.cause}")
     rows = {p.row for p in problems if p.row > 0}
     n = len(problems)
+    noun = label.lower() if label else "problem"
     lines.append(
-        f"{path}: {n} problem{'s' if n != 1 else ''}"
+        f"{path}: {n} {noun}{'s' if n != 1 else ''}"
         + (f" in {len(rows)} row{'s' if len(rows) != 1 else ''}" if rows else "")
     )
     return "\n".join(lines)

@@ -5,44 +5,70 @@ absolute, and every object mesh keyed by its content (:func:`forcelabel.meshes.
 object_key`), so that each distinct object is decomposed once whatever its file
 name or number of samples. The result is ``results/manifest.parquet``.
 
-A table problem (a missing column, a duplicate sample id, a bad quaternion) stops
-the run here with every problem listed, before any job starts; a problem with a
-file (a missing or corrupt mesh) is left to the stage that reads it, which records
-the sample as failed and lets the others go on.
+A table that cannot be read as a whole (a missing column, no data rows, a missing,
+duplicate or unsafe sample id) stops the run here with every problem listed, before
+any job starts. A problem of one row (a bad quaternion or side, an object id that
+names a second mesh, as ``forcelabel validate`` reports it) is kept as that sample's
+``problem``: its first stage records it as the sample's failure (stage
+``manifest``) and the other samples go on. A problem with a file (a missing or
+corrupt mesh) is left to the stage that reads it, which does the same.
+
+Each sample also has a *row key* (:meth:`Prepared.row_key`), a hash of its prepared
+row: the per-sample rules take it as a param, so that a changed row reruns its
+sample alone, while the prepared manifest itself, rewritten whenever the manifest
+or an object mesh changes, is an ``ancient`` input that reruns nothing by itself.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from forcelabel.datasets.manifest import COLUMNS, PATH_COLUMNS, Sample, read_manifest
+from forcelabel.datasets.manifest import COLUMNS, PATH_COLUMNS, Sample, object_id_conflict, read_rows
 from forcelabel.io import write_bytes_atomic
 from forcelabel.meshes import object_key
 
 KEY_COLUMN = "object_key"
+PROBLEM_COLUMN = "problem"
+MISSING_PREFIX = "missing-"
 
 
 def content_key(path: Path) -> str:
-    """The object key of a mesh file; a missing file gets a key of its path."""
+    """The object key of a mesh file; a missing or unreadable file gets a key of its path."""
     try:
         return object_key(path)
     except OSError:
-        return "missing-" + hashlib.sha256(str(path).encode()).hexdigest()[:16]
+        return MISSING_PREFIX + hashlib.sha256(str(path).encode()).hexdigest()[:16]
 
 
 def prepare(manifest: str | Path) -> "Prepared":
-    """Read ``manifest`` and key each object mesh by its content (each file once)."""
-    samples = read_manifest(manifest)
+    """Read ``manifest`` (:func:`forcelabel.datasets.manifest.read_rows`) and key each
+    object mesh by its content (each file once); a row whose object id names another
+    mesh than the id's first row gets that as its problem, as ``validate`` says it."""
+    samples, problems = read_rows(manifest)
     keys: dict[Path, str] = {}
     for sample in samples:
         if sample.object_mesh not in keys:
             keys[sample.object_mesh] = content_key(sample.object_mesh)
-    return Prepared(samples, [keys[s.object_mesh] for s in samples])
+    first: dict[str, tuple[int, Sample, str]] = {}
+    for row, sample in enumerate(samples, start=1):
+        key = keys[sample.object_mesh]
+        if not sample.object_id or key.startswith(MISSING_PREFIX):
+            continue
+        if sample.object_id not in first:
+            first[sample.object_id] = (row, sample, key)
+        elif first[sample.object_id][2] != key:
+            r0, s0, k0 = first[sample.object_id]
+            cause = object_id_conflict(sample.object_id, r0, s0.object_mesh, k0, key, sample.object_mesh)
+            reason = f"manifest row {row}, object_mesh: {cause}"
+            old = problems.get(sample.sample_id)
+            problems[sample.sample_id] = f"{old}; {reason}" if old else reason
+    return Prepared(samples, [keys[s.object_mesh] for s in samples], problems)
 
 
 def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
@@ -56,22 +82,53 @@ def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
             value = getattr(sample, name)
             columns[name].append(str(value) if name in PATH_COLUMNS else value)
     columns[KEY_COLUMN] = prep.keys
+    columns[PROBLEM_COLUMN] = [prep.problem(s.sample_id) for s in prep.samples]
     buf = io.BytesIO()
-    pq.write_table(pa.table(columns), buf)
+    table = pa.table({k: pa.array(v, pa.string()) if k == PROBLEM_COLUMN else v for k, v in columns.items()})
+    pq.write_table(table, buf)
     write_bytes_atomic(out, buf.getvalue())
 
 
 @dataclass
 class Prepared:
-    """The prepared manifest: samples in manifest order and their object keys."""
+    """The prepared manifest: samples in manifest order, their object keys, and the
+    problems of the rows that cannot be labelled (sample id -> reason)."""
 
     samples: list[Sample]
     keys: list[str]
+    problems: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._index = {s.sample_id: k for k, s in enumerate(self.samples)}
         self._shards: dict[int, list[list[str]]] = {}
         self._mesh_of_key: dict[str, Path] | None = None
+        self._row_keys: dict[str, str] = {}
+
+    def problem(self, sample_id: str) -> str | None:
+        """Why the row of ``sample_id`` cannot be labelled (None: it can)."""
+        return self.problems.get(sample_id)
+
+    def row_key(self, sample_id: str) -> str:
+        """A hash (16 hex digits) of the sample's prepared row: every manifest field,
+        its object key and its problem. A per-sample rule's param: a changed row
+        reruns its sample's jobs, and no other's."""
+        if sample_id not in self._row_keys:
+            sample = self.sample(sample_id)
+            row = {name: str(getattr(sample, name)) if name in PATH_COLUMNS else getattr(sample, name) for name in COLUMNS}
+            row.update({KEY_COLUMN: self.key(sample_id), PROBLEM_COLUMN: self.problem(sample_id)})
+            blob = json.dumps(row, sort_keys=True, default=repr)
+            self._row_keys[sample_id] = hashlib.sha256(blob.encode()).hexdigest()[:16]
+        return self._row_keys[sample_id]
+
+    def rows_key(self, sample_ids) -> str:
+        """A hash of the row keys of ``sample_ids`` (a shard's), in order."""
+        blob = ",".join(self.row_key(s) for s in sample_ids)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def keys_digest(self) -> str:
+        """A hash of every object key: the prepare rule's param, so that the prepared
+        manifest is rewritten when an object mesh changes (its key does), even in place."""
+        return hashlib.sha256(",".join(self.keys).encode()).hexdigest()[:16]
 
     def sample(self, sample_id: str) -> Sample:
         """The sample of id ``sample_id``."""
@@ -110,4 +167,6 @@ def read_prepared(path: str | Path) -> Prepared:
         for name in PATH_COLUMNS:
             values[name] = Path(values[name])
         samples.append(Sample(**values))
-    return Prepared(samples, list(table[KEY_COLUMN]))
+    found = table.get(PROBLEM_COLUMN, [None] * n)
+    problems = {s.sample_id: p for s, p in zip(samples, found) if p}
+    return Prepared(samples, list(table[KEY_COLUMN]), problems)

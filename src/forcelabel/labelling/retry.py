@@ -79,7 +79,10 @@ def retry_failed(results: str | Path, dry_run: bool = False) -> list[tuple[str, 
 
     done = []
     for sample_id, (stage, shard_name) in failed.items():
-        first = stages.index(stage) if stage in stages else 0
+        # a manifest row's failure is recorded by the sample's first stage, decompose_hand:
+        # its object's hulls (other samples' too) are left alone
+        stage_on = "decompose_hand" if stage == "manifest" else stage
+        first = stages.index(stage_on) if stage_on in stages else 0
         removed: list[Path] = []
         for _, pattern in STAGE_OUTPUTS[first:]:
             remove(results / pattern.format(sample=sample_id, key=prepared.key(sample_id)), removed)

@@ -12,9 +12,9 @@ type: object
 properties:
   sample_id:
     type: string
-    description: unique id of the sample, safe as a file name
-    # letters, digits, '_', '.', '-'; not '.' or '..'
-    pattern: "^(?!\\.{1,2}$)[A-Za-z0-9_.-]+$"
+    description: unique id of the sample, safe as a file name and as a command-line argument
+    # letters, digits, '_', '.', '-'; not '.' or '..'; not starting with '-' (an option)
+    pattern: "^(?!\\.{1,2}$)(?!-)[A-Za-z0-9_.-]+$"
   hand_mesh:
     type: string
     minLength: 1
