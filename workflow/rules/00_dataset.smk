@@ -19,6 +19,8 @@ checkpoint prepare_manifest:
         manifest=manifest_source(),
     output:
         manifest=f"{RESULTS}/manifest.parquet",
+    params:
+        objects=manifest_keys(),
     log:
         f"{RESULTS}/logs/prepare_manifest.log",
     shell:

@@ -5,13 +5,14 @@
 
 rule mjcf:
     input:
-        manifest=rules.prepare_manifest.output.manifest,
+        manifest=prepared_manifest(),
         hand=f"{WORK}/hand_hulls/{{sample}}.npz",
         object=object_hulls,
     output:
         scene=keep(directory(f"{WORK}/scenes/{{sample}}"), "keep_intermediate"),
     params:
         config=stage_config("world", "scene", "decompose"),
+        row=sample_row,
     log:
         f"{RESULTS}/logs/mjcf/{{sample}}.log",
     benchmark:

@@ -6,7 +6,7 @@
 
 rule select:
     input:
-        manifest=rules.prepare_manifest.output.manifest,
+        manifest=prepared_manifest(),
         scene=f"{WORK}/scenes/{{sample}}",
         sweep=f"{WORK}/sweep/{{sample}}.npz",
     output:
@@ -14,6 +14,7 @@ rule select:
         scene=keep(directory(f"{RESULTS}/scenes/{{sample}}"), "keep_scenes"),
     params:
         config=json.dumps(label_settings(config), sort_keys=True),
+        row=sample_row,
     log:
         f"{RESULTS}/logs/select/{{sample}}.log",
     benchmark:

@@ -5,13 +5,14 @@ if config["execution"]["jobs"] == "sample":
 
     rule shard:
         input:
-            manifest=rules.prepare_manifest.output.manifest,
+            manifest=prepared_manifest(),
             labels=shard_labels,
         output:
             samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
             contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
         params:
-            config=stage_config("scene", "sweep", "label"),
+            config=stage_config("scene", "sweep", "label", "sanity"),
+            rows=shard_rows,
         log:
             f"{RESULTS}/logs/shard/{{shard}}.log",
         shell:
@@ -26,14 +27,17 @@ else:
     # the same bytes
     rule label_shard:
         input:
-            manifest=rules.prepare_manifest.output.manifest,
+            manifest=prepared_manifest(),
             objects=shard_object_hulls,
             hands=shard_hand_files,
         output:
             samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
             contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
         params:
-            config=json.dumps({**label_settings(config), "shard": config["shard"]}, sort_keys=True),
+            config=json.dumps(
+                {**label_settings(config), "shard": config["shard"], "sanity": config["sanity"]}, sort_keys=True
+            ),
+            rows=shard_rows,
             results=RESULTS,
         threads: 2
         log:
@@ -52,8 +56,10 @@ rule summary:
         unpack(all_shards),
     output:
         summary=f"{RESULTS}/summary.md",
+    params:
+        results=RESULTS,
     log:
         f"{RESULTS}/logs/summary.log",
     shell:
         "forcelabel summary --samples {input.samples} --contacts {input.contacts}"
-        " --out {output.summary} > {log} 2>&1"
+        " --results {params.results:q} --out {output.summary} > {log} 2>&1"

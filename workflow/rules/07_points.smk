@@ -11,7 +11,7 @@ def points_shards(wildcards=None):
 
 rule points:
     input:
-        manifest=rules.prepare_manifest.output.manifest,
+        manifest=prepared_manifest(),
         samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
         contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
     output:

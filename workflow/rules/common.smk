@@ -1,6 +1,7 @@
 # Shared settings and input functions of the forcelabel workflow.
 
 import json
+import sys
 from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
@@ -11,10 +12,12 @@ from forcelabel.datasets.prepare import prepare, read_prepared
 
 RESULTS = config["results"]
 WORK = f"{RESULTS}/work"
+# the CoACD hull cache: decompose.object.cache, or under the results folder
+COACD_CACHE = config["decompose"]["object"]["cache"] or f"{RESULTS}/cache/coacd"
 
 
 wildcard_constraints:
-    sample=r"[A-Za-z0-9_.-]+",
+    sample=r"[A-Za-z0-9_.][A-Za-z0-9_.-]*",
     key=r"[A-Za-z0-9-]+",
     shard=r"\d{5}",
 
@@ -26,9 +29,19 @@ def stage_config(*sections):
 
 
 def object_config():
-    """CoACD's settings that change its hulls (not its time limit or cache folder)."""
-    obj = {k: v for k, v in config["decompose"]["object"].items() if k not in ("timeout_s", "cache")}
+    """CoACD's settings that change its hulls (not its time limits, size limit or cache
+    folder: they decide whether it may run, not what it makes)."""
+    operational = ("timeout_s", "wall_timeout_s", "max_faces", "cache")
+    obj = {k: v for k, v in config["decompose"]["object"].items() if k not in operational}
     return json.dumps({"decompose": {"object": obj}}, sort_keys=True)
+
+
+def coacd_limit_ms(key):
+    """decompose.object.<key> (s, or null: 0) in integer milliseconds, a Snakemake
+    resource (not a param: a longer limit does not redo objects that succeeded;
+    resources are integers, so seconds would lose their fractions)."""
+    value = config["decompose"]["object"][key]
+    return 0 if value is None else max(1, int(round(float(value) * 1000)))
 
 
 def manifest_source():
@@ -44,9 +57,18 @@ def _read_user_manifest():
     if config["dataset"] == "demo":
         return None
     try:
-        return prepare(config["dataset"])
+        prep = prepare(config["dataset"])
     except ManifestError as err:
         raise WorkflowError(f"dataset {config['dataset']}: {err}") from None
+    if prep.problems:
+        ids = list(prep.problems)
+        shown = ", ".join(ids[:10]) + (f", ... ({len(ids)} in all)" if len(ids) > 10 else "")
+        print(
+            f"forcelabel: {len(ids)} manifest row(s) cannot be labelled and will be failed rows "
+            f"(stage manifest; `forcelabel validate {config['dataset']}` says why): {shown}",
+            file=sys.stderr,
+        )
+    return prep
 
 
 USER_MANIFEST = _read_user_manifest()
@@ -61,7 +83,39 @@ def prepared():
     return USER_MANIFEST
 
 
+def prepared_manifest():
+    """The prepared manifest as an input of the per-sample and shard jobs: ``ancient``,
+    so that they wait for it but do not all rerun when it is rewritten (it is, when
+    the manifest or an object mesh changes); a changed row reruns its own jobs by
+    their params (:func:`sample_row`, :func:`shard_rows`) and inputs."""
+    return ancient(f"{RESULTS}/manifest.parquet")
+
+
+def manifest_keys():
+    """The prepare rule's param: a hash of the object meshes' content keys, so that a
+    mesh changed (or repaired) in place rewrites the prepared manifest. The demo's
+    objects are unknown when the workflow is parsed: rule demo's output reruns it."""
+    return USER_MANIFEST.keys_digest() if USER_MANIFEST is not None else ""
+
+
+def sample_row(wildcards):
+    """The sample's row key (every field of its row, its object key, its problem)."""
+    return prepared().row_key(wildcards.sample)
+
+
+def shard_rows(wildcards):
+    """The row keys of the shard's samples, hashed."""
+    return prepared().rows_key(shard_ids(wildcards))
+
+
 def object_mesh(wildcards):
+    """The object's mesh, if it exists: a missing one is recorded as its samples'
+    failure (stage decompose_object), not the run's."""
+    mesh = prepared().mesh_of_key()[wildcards.key]
+    return [str(mesh)] if mesh.is_file() else []
+
+
+def object_mesh_path(wildcards):
     return str(prepared().mesh_of_key()[wildcards.key])
 
 

@@ -14,12 +14,25 @@ def _sample(args: argparse.Namespace):
     return read_prepared(args.manifest).sample(args.sample)
 
 
+def _prepared(args: argparse.Namespace):
+    from forcelabel.datasets.prepare import read_prepared
+
+    return read_prepared(args.manifest)
+
+
 def _cmd_decompose_object(args: argparse.Namespace) -> int:
     from forcelabel.labelling.decompose import run_decompose_object
 
     config = stage_config(args)
+    obj = config["decompose"]["object"]
     if args.timeout_s is not None:
-        config["decompose"]["object"]["timeout_s"] = args.timeout_s
+        obj["timeout_s"] = args.timeout_s
+    if args.cpu_limit_ms is not None:
+        obj["timeout_s"] = args.cpu_limit_ms / 1000.0
+    if args.wall_limit_ms is not None:
+        obj["wall_timeout_s"] = args.wall_limit_ms / 1000.0 if args.wall_limit_ms > 0 else None
+    if args.max_faces is not None:
+        obj["max_faces"] = args.max_faces
     run_decompose_object(args.mesh, args.out, config, cache_dir=args.cache or None)
     return 0
 
@@ -27,8 +40,10 @@ def _cmd_decompose_object(args: argparse.Namespace) -> int:
 def _cmd_decompose_hand(args: argparse.Namespace) -> int:
     from forcelabel.labelling.decompose import run_decompose_hand
 
-    sample = _sample(args)
-    run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, args.out, stage_config(args))
+    prepared = _prepared(args)
+    sample = prepared.sample(args.sample)
+    run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, args.out, stage_config(args),
+                       problem=prepared.problem(args.sample))
     return 0
 
 
@@ -48,10 +63,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_select(args: argparse.Namespace) -> int:
     from forcelabel.labelling.select import run_select
+    from forcelabel.labelling.settings import label_inputs
 
-    sample = _sample(args)
-    run_select(args.scene, args.sweep, args.out, args.viewer_scene, stage_config(args),
-               mirrored=sample.side == "left")
+    prepared = _prepared(args)
+    sample = prepared.sample(args.sample)
+    config = stage_config(args)
+    run_select(args.scene, args.sweep, args.out, args.viewer_scene, config, mirrored=sample.side == "left",
+               sample=sample, inputs=label_inputs(sample, prepared.key(args.sample), config))
     return 0
 
 
@@ -81,7 +99,7 @@ def _cmd_label_shard(args: argparse.Namespace) -> int:
 def _cmd_summary(args: argparse.Namespace) -> int:
     from forcelabel.labelling.summary import run_summary
 
-    text = run_summary(args.samples, args.contacts, args.out)
+    text = run_summary(args.samples, args.contacts, args.out, results=args.results)
     print(text)
     return 0
 
@@ -96,7 +114,11 @@ def _cmd_retry(args: argparse.Namespace) -> int:
     if not removed:
         print("no failed samples")
     elif not args.dry_run:
-        print("now run: snakemake -j2")
+        print(
+            f"now run snakemake again exactly as the run that wrote {args.results} was started: the same "
+            "--configfile and --config options (a bare `snakemake -j2` labels config.yaml's dataset into "
+            "results/ instead); for example: snakemake -j2 --configfile my_dataset.yaml"
+        )
     return 0
 
 
@@ -112,7 +134,14 @@ def add_decompose_object(sub) -> None:
     p.add_argument("--mesh", required=True)
     p.add_argument("--out", required=True)
     p.add_argument("--cache", default=None, help="hull cache folder")
-    p.add_argument("--timeout-s", type=float, default=None, help="CoACD time limit, s")
+    p.add_argument("--timeout-s", type=float, default=None,
+                   help="CoACD's time limit, CPU seconds (default: decompose.object.timeout_s)")
+    p.add_argument("--cpu-limit-ms", type=int, default=None,
+                   help="the same in milliseconds (what the rule passes: a Snakemake resource is an integer)")
+    p.add_argument("--wall-limit-ms", type=int, default=None,
+                   help="CoACD's wall-clock limit, ms; 0: none (default: decompose.object.wall_timeout_s)")
+    p.add_argument("--max-faces", type=int, default=None,
+                   help="refuse meshes of more faces (default: decompose.object.max_faces)")
     add_stage_config(p)
     p.set_defaults(func=_cmd_decompose_object)
 
@@ -185,6 +214,8 @@ def add_summary(sub) -> None:
     p.add_argument("--samples", nargs="+", required=True, help="the samples shards")
     p.add_argument("--contacts", nargs="+", required=True, help="the contacts shards")
     p.add_argument("--out", required=True, help="summary file (.md)")
+    p.add_argument("--results", default=None,
+                   help="the run's results folder: swept for temporaries that killed writers left")
     p.set_defaults(func=_cmd_summary)
 
 

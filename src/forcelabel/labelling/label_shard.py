@@ -7,10 +7,11 @@ the same stage functions, in the same order, for each of its samples and writes 
 same per-sample files, so that its shards are byte-identical to the per-sample
 rules'.
 
-A sample whose label file is already there, written with the same label settings
-(:func:`forcelabel.labelling.settings.settings_key`), is not redone: a job that was
-killed resumes at the sample it was on, and a retried shard redoes only its failed
-samples.
+A sample whose label file is already there, made from the same inputs (the content
+of its hand mesh and labels, its object, its pose, the label settings:
+:func:`forcelabel.labelling.settings.label_inputs`), is not redone: a job that was
+killed resumes at the sample it was on, a retried shard redoes only its failed
+samples, and a sample whose hand or object changed is labelled again, alone.
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ from typing import Iterable
 
 import numpy as np
 
-from forcelabel.io import load_npz
-from forcelabel.labelling.settings import settings_key
+from forcelabel.io import load_npz, read_failure
+from forcelabel.labelling.settings import label_inputs
 
 log = logging.getLogger(__name__)
 
@@ -39,15 +40,16 @@ def sample_paths(results: str | Path, sample_id: str, object_key: str) -> dict[s
     }
 
 
-def is_labelled(path: Path, settings: str) -> bool:
-    """Whether ``path`` holds a label file written with ``settings``."""
+def is_labelled(path: Path, inputs: str) -> bool:
+    """Whether ``path`` holds a label (not a failure record) made from ``inputs``
+    (:func:`forcelabel.labelling.settings.label_inputs`)."""
     if not path.is_file():
         return False
     try:
         arrays = load_npz(path)
     except Exception:  # a damaged file: redo it
         return False
-    return str(arrays.get("settings", np.array(""))) == settings
+    return "failed_stage" not in arrays and str(arrays.get("inputs", np.array(""))) == inputs
 
 
 def release_memory() -> None:
@@ -85,21 +87,22 @@ def label_samples(
     from forcelabel.labelling.select import run_select
     from forcelabel.labelling.sweep import run_simulate
 
-    settings = settings_key(config)
     out = []
     for sample_id in sample_ids:
         sample = prepared.sample(sample_id)
         paths = sample_paths(results, sample_id, prepared.key(sample_id))
         out.append(paths["labels"])
-        if is_labelled(paths["labels"], settings) and (paths["scene"].is_dir() or not keep_scenes):
+        inputs = label_inputs(sample, prepared.key(sample_id), config)
+        if is_labelled(paths["labels"], inputs) and (paths["scene"].is_dir() or not keep_scenes):
             log.info("%s: labelled already", sample_id)
             continue
-        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], config)
+        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], config,
+                           problem=prepared.problem(sample_id))
         # the scene is compiled once, and its model handed on
         model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], config)
         run_simulate(paths["work_scene"], paths["sweep"], config, nthread=nthread, model=model)
         run_select(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], config,
-                   mirrored=sample.side == "left", model=model)
+                   mirrored=sample.side == "left", model=model, sample=sample, inputs=inputs)
         if not keep_intermediate:
             paths["hand_hulls"].unlink(missing_ok=True)
             paths["sweep"].unlink(missing_ok=True)
@@ -108,5 +111,9 @@ def label_samples(
             shutil.rmtree(paths["scene"], ignore_errors=True)
         del model
         release_memory()
-        log.info("%s: labelled", sample_id)
+        failure = read_failure(load_npz(paths["labels"]))
+        if failure is not None:
+            log.info("%s: failed at %s: %s", sample_id, failure.stage, failure.reason)
+        else:
+            log.info("%s: labelled", sample_id)
     return out

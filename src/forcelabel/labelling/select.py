@@ -283,7 +283,7 @@ def label_arrays(
 
 def run_select(
     scene_dir, sweep_path, out_path, viewer_dir, config: dict, mirrored: bool,
-    model: mujoco.MjModel | None = None,
+    model: mujoco.MjModel | None = None, sample=None, inputs: str = "",
 ) -> None:
     """Edge of the stage: label the chosen trajectory of ``sweep_path``; write the label
     file ``out_path`` and the scene users open, ``viewer_dir`` (the scene of
@@ -292,11 +292,14 @@ def run_select(
     A failure record in the sweep's output is passed on to both. ``mirrored``: the
     sample is a left hand, simulated mirrored; its labels are mirrored back. ``model``:
     the scene's compiled model when the caller holds it (its damping ratio is set
-    here); otherwise it is loaded from ``scene_dir``.
+    here); otherwise it is loaded from ``scene_dir``. ``sample``: its manifest row,
+    for the sanity measures of its meshes (:mod:`forcelabel.labelling.sanity`).
+    ``inputs``: what the label was made from
+    (:func:`forcelabel.labelling.settings.label_inputs`), recorded in the label file.
     """
     from forcelabel.io import Failure, load_npz, read_failure, save_npz, write_failure
+    from forcelabel.labelling.sanity import sample_measures
     from forcelabel.labelling.scene import index_scene, load_model, write_scene_failure, write_viewer_scene
-    from forcelabel.labelling.settings import settings_key
 
     sweep = load_npz(sweep_path)
     failure = read_failure(sweep)
@@ -311,10 +314,15 @@ def run_select(
     dampratio = float(sweep["dampratio"])
     state = sweep["state"][frame]
     labels = contact_labels(model, index, dampratio, state)
+    # the start, as simulated: how deep the hand's and the object's hulls overlap
+    first = _forward(model, index, dampratio, sweep["state"][0])
+    start = contact_labels(model, index, dampratio, sweep["state"][0])
+    hull_penetration = max(0.0, -float(start.dist.min())) if len(start) else 0.0
+    measures = sample_measures(sample, hull_penetration, labels.force_local[:, 0], model, first, index, config)
     pose = object_pose(model, index, state)
     if mirrored:
         labels, pose = mirror_labels(labels), mirror_object_pose(pose)
     write_viewer_scene(scene_dir, viewer_dir, model, dampratio, state, STATE_SPEC)
-    # which settings made this label: a shard job skips samples labelled alike
-    save_npz(out_path, **label_arrays(sweep, labels, pose, frame, mirrored, config),
-             settings=np.array(settings_key(config)))
+    # what made this label: a shard job skips the samples labelled from the same inputs
+    save_npz(out_path, **label_arrays(sweep, labels, pose, frame, mirrored, config), **measures,
+             inputs=np.array(inputs))
