@@ -12,6 +12,7 @@ import torch
 
 from forcelabel.learning.dataset import PointsDataset, scan, split_objects
 from forcelabel.learning.points import to_table, write_points_table
+from forcelabel.learning.train import Setup
 
 torch.set_num_threads(1)
 
@@ -92,6 +93,32 @@ def test_split_by_object_never_leaks():
     assert split_objects(ids, 0.3, 0, test_objects=["o1"])[1] == ["o1"]
     with pytest.raises(ValueError):
         split_objects(ids, 0.3, 0, test_objects=["nope"])
+
+
+def test_flagged_samples_are_left_out_of_training_when_the_setting_says(tmp_path, config):
+    """The samples table's `flagged` travels through the points shards; with
+    train.drop_flagged (the default) those samples neither train nor evaluate, and the
+    split of objects is the same either way."""
+    cfg = tiny_config(config)
+    rng = np.random.default_rng(0)
+    rows = [_row(k, o, cfg, rng) for o in OBJECTS for k in range(3)]
+    flagged = {rows[1]["sample_id"], rows[7]["sample_id"]}  # a training and a held-out sample
+    for r in rows:
+        r["flagged"] = r["sample_id"] in flagged
+    path = tmp_path / "points" / "part-00000.parquet"
+    path.parent.mkdir()
+    write_points_table(path, to_table(rows, cfg))
+    assert {e.sample_id for e in scan(path) if e.flagged} == flagged
+    assert cfg["train"]["drop_flagged"] is True
+    dropped = Setup(path, cfg)
+    kept_cfg = json.loads(json.dumps(cfg))
+    kept_cfg["train"]["drop_flagged"] = False
+    kept = Setup(path, kept_cfg)
+    assert (dropped.train_objects, dropped.test_objects) == (kept.train_objects, kept.test_objects)
+    used = {e.sample_id for e in dropped.train_entries + dropped.test_entries}
+    assert used == {r["sample_id"] for r in rows} - flagged
+    assert {e.sample_id for e in kept.train_entries + kept.test_entries} == {r["sample_id"] for r in rows}
+    assert dropped.n_flagged == kept.n_flagged == 2
 
 
 def test_dataset_streams_rotates_and_is_reproducible(dataset):

@@ -54,6 +54,8 @@ SAMPLES_COLUMNS = {  # name: unit, the documented samples table
     "failed_reason": "", "dampratio": "", "dampratio_at_edge": "", "displacement": "m",
     "displacement_norm": "m", "label_frame": "", "label_time": "s", "object_position": "m",
     "object_quaternion": "", "com_object": "m", "stable": "", "weight": "", "n_contacts": "",
+    "penetration": "m", "hull_penetration": "m", "normal_force_ratio": "", "object_size": "m", "hand_size": "m",
+    "flags": "", "flagged": "",
     "coarse_dampratios": "", "coarse_displacements": "m", "fine_dampratios": "",
     "fine_displacements": "m",
 }

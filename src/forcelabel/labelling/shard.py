@@ -82,6 +82,13 @@ SAMPLES_SCHEMA = pa.schema(
         _field("stable", pa.bool_(), "", "displacement_norm < label.d_th_m"),
         _field("weight", pa.float64(), "", "training weight min(1, weight_scale_m / displacement_norm)"),
         _field("n_contacts", pa.int32(), "", "number of contact labels"),
+        _field("penetration", pa.float64(), "m", "label sanity: the deepest hand vertex inside the object mesh at the start (inside its hulls where the mesh is not closed)"),
+        _field("hull_penetration", pa.float64(), "m", "label sanity: the deepest overlap of a hand hull and an object hull at the first frame, as simulated"),
+        _field("normal_force_ratio", pa.float64(), "", "label sanity: the sum of the label's normal forces over the object's weight m |g|"),
+        _field("object_size", pa.float64(), "m", "label sanity: the object mesh's largest bounding-box extent"),
+        _field("hand_size", pa.float64(), "m", "label sanity: the hand mesh's largest bounding-box extent"),
+        _field("flags", pa.list_(pa.string()), "", "label-sanity flags (config sanity): penetration, hull_penetration, normal_force, object_scale, hand_scale; empty: none (null if failed)"),
+        _field("flagged", pa.bool_(), "", "the sanity checks flag the label (training drops it: train.drop_flagged)"),
         _field("coarse_dampratios", pa.list_(pa.float64()), "", "the coarse sweep's candidates, eq. (3)"),
         _field("coarse_displacements", pa.list_(pa.float64()), "m", "their scores |p_T - p_0| (inf: unstable)"),
         _field("fine_dampratios", pa.list_(pa.float64()), "", "the fine sweep's candidates, eqs. (4)-(6)"),
@@ -130,6 +137,13 @@ def empty_label_row() -> dict:
         "stable": None,
         "weight": None,
         "n_contacts": 0,
+        "penetration": None,
+        "hull_penetration": None,
+        "normal_force_ratio": None,
+        "object_size": None,
+        "hand_size": None,
+        "flags": None,
+        "flagged": None,
         "coarse_dampratios": None,
         "coarse_displacements": None,
         "fine_dampratios": None,
@@ -146,8 +160,13 @@ def tables(
     """The samples and contacts tables of one shard (pure: arrays in, tables out).
 
     ``labels[k]`` holds the arrays of :func:`forcelabel.labelling.select.label_arrays` for
-    sample k, or is ignored when ``failures[k]`` is set.
+    sample k (and its sanity measures, :mod:`forcelabel.labelling.sanity`, flagged here
+    against config ``sanity``), or is ignored when ``failures[k]`` is set.
     """
+    from forcelabel.config import section_settings
+    from forcelabel.labelling.sanity import MEASURES, flags
+
+    sanity = section_settings(config, "sanity")
     sample_rows: list[dict] = []
     contact_cols: dict[str, list] = {f.name: [] for f in CONTACTS_SCHEMA}
     for rec, lab, fail in zip(samples, labels, failures, strict=True):
@@ -162,6 +181,9 @@ def tables(
             sample_rows.append(row)
             continue
         n = int(lab["part"].shape[0])
+        measures = {m: (float(lab[m]) if m in lab and np.isfinite(lab[m]) else None) for m in MEASURES}
+        found = flags(measures, sanity)
+        row.update(**measures, flags=found, flagged=bool(found))
         row.update(
             status=STATUS_LABELLED,
             dampratio=float(lab["dampratio"]),

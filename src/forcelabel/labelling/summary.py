@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.dataset as ds
 
-from forcelabel.io import write_text_atomic
+from forcelabel.io import remove_stale_temporaries, write_text_atomic
 
 
 def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str) -> str:
@@ -25,6 +25,17 @@ def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str) -> 
         lines.append(f"- stable: {stable} of {len(labelled)} labelled ({100.0 * stable / len(labelled):.1f} %)")
         lines.append(f"- median final displacement: {100.0 * float(np.median(disp)):.2f} cm")
         lines.append(f"- contact labels: {contacts_rows}")
+        flagged = [k for k in labelled if samples.get("flagged", [None] * n)[k]]
+        if flagged:
+            kinds = Counter(f for k in flagged for f in samples["flags"][k])
+            lines.append(
+                f"- label-sanity flags: {len(flagged)} of {len(labelled)} labelled ("
+                + ", ".join(f"{name} {count}" for name, count in sorted(kinds.items()))
+                + "; thresholds: sanity in the config): "
+                + ", ".join(samples["sample_id"][k] for k in flagged)
+            )
+        else:
+            lines.append(f"- label-sanity flags: none of {len(labelled)} labelled")
         edge = [k for k in labelled if samples.get("dampratio_at_edge", [None] * n)[k]]
         if edge:
             top = sum(samples["dampratio"][k] >= max(samples["fine_dampratios"][k]) for k in edge)
@@ -40,21 +51,24 @@ def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str) -> 
         lines.append("- failed samples: " + ", ".join(samples["sample_id"][k] for k in failed))
         results = Path(labels_dir).parent
         lines.append(
-            f"- after fixing a cause: `forcelabel retry --results {results} && snakemake -j2`"
-            " (with this run's snakemake options) retries them alone"
+            f"- after fixing a cause: `forcelabel retry --results {results}`, then run snakemake again "
+            "exactly as this run was started (the same --configfile and --config): it retries them alone"
         )
     lines.append(f"- labels: {labels_dir}/samples/ and {labels_dir}/contacts/ (Parquet datasets)")
     return "\n".join(lines) + "\n"
 
 
-def run_summary(samples_files, contacts_files, out) -> str:
+def run_summary(samples_files, contacts_files, out, results=None) -> str:
     """Edge: summarise this run's shards into ``out``; return the text.
 
     Only the given shard files are read. A Parquet file in the labels folders that
     the run did not write (a leftover of a run with another ``shard.samples_per_
     shard``) would be read by anyone reading the folder as a dataset: the summary
-    names it, to be removed.
+    names it, to be removed. ``results``: the run's results folder, swept for the
+    temporaries of writers that were killed (:func:`forcelabel.io.remove_stale_temporaries`).
     """
+    if results is not None:
+        remove_stale_temporaries(results)
     samples_files = [Path(p) for p in samples_files]
     contacts_files = [Path(p) for p in contacts_files]
     labels_dir = samples_files[0].parent.parent

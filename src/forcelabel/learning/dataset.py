@@ -16,7 +16,10 @@ forces. ``gravity`` (m/s^2, model frame) comes with every item, and the model ta
 its direction as an input, so a dataset with other rotations stays consistent.
 
 Split: :func:`split_objects` holds out whole objects (by ``object_id``), so test
-objects are never seen in training. Every labelled sample is used: a manifest row is
+objects are never seen in training. Samples whose labels the sanity checks flagged
+(``flagged``, :mod:`forcelabel.labelling.sanity`) are left out of training and
+evaluation with ``train.drop_flagged`` (the default), after the split, so that the
+split does not depend on the flags. Every other labelled sample is used: a manifest row is
 one single-hand frame, and "every 10th frame" of a sequence dataset (METHOD.md 8) is
 applied when its manifest is written (the dataset importers' frame stride).
 
@@ -59,6 +62,7 @@ class Entry:
     object_id: str
     weight: float
     stable: bool
+    flagged: bool = False
 
 
 def shard_paths(points: str | Path | Sequence[str | Path]) -> list[str]:
@@ -75,18 +79,23 @@ def shard_paths(points: str | Path | Sequence[str | Path]) -> list[str]:
 
 
 def scan(points) -> list[Entry]:
-    """Every sample of the shards, reading only the id, weight and stable columns."""
+    """Every sample of the shards, reading only the id, weight, stable and flagged
+    columns (a shard written before ``flagged`` existed reads as not flagged)."""
     entries = []
     for path in shard_paths(points):
         pf = pq.ParquetFile(path)
-        table = pf.read(columns=["sample_id", "object_id", "weight", "stable"]).to_pydict()
+        columns = ["sample_id", "object_id", "weight", "stable"]
+        has_flag = "flagged" in pf.schema_arrow.names
+        table = pf.read(columns=columns + (["flagged"] if has_flag else [])).to_pydict()
+        flagged = table["flagged"] if has_flag else [False] * len(table["sample_id"])
         # one sample per row group (points.run_points); count rows per group anyway
         rg_of_row = np.repeat(np.arange(pf.num_row_groups), [pf.metadata.row_group(k).num_rows for k in range(pf.num_row_groups)])
         within = np.concatenate([np.arange(pf.metadata.row_group(k).num_rows) for k in range(pf.num_row_groups)]) if pf.num_row_groups else np.zeros(0, int)
         for r, sid in enumerate(table["sample_id"]):
             if within[r] != 0:
                 raise ValueError(f"{path}: row group {rg_of_row[r]} holds more than one sample")
-            entries.append(Entry(path, int(rg_of_row[r]), sid, table["object_id"][r], float(table["weight"][r]), bool(table["stable"][r])))
+            entries.append(Entry(path, int(rg_of_row[r]), sid, table["object_id"][r], float(table["weight"][r]),
+                                 bool(table["stable"][r]), bool(flagged[r])))
     return entries
 
 

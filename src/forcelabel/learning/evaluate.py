@@ -116,6 +116,8 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     c_th = float(meta["points"]["contact_threshold"])
     draws = int(meta["train"].get("eval_draws", 5) if draws is None else draws)
     entries = scan(shard_paths(points))
+    if meta["train"].get("drop_flagged", False):  # as the model trained: flagged labels left out
+        entries = [e for e in entries if not e.flagged]
     train_ds = PointsDataset([e for e in entries if e.object_id in split["train_objects"]])
     test_entries = [e for e in entries if e.object_id in split["test_objects"]]
     test_ds = PointsDataset(test_entries, edges=np.asarray(meta["force_bin_edges"]))

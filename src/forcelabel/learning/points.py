@@ -355,6 +355,7 @@ POINTS_SCHEMA = pa.schema(
         _field("mirrored", pa.bool_(), "", "true for left samples: the row is the mirror image (x -> -x in the object's frame), the grasp of a right hand"),
         _field("weight", pa.float64(), "", "the sample's training weight (samples table)"),
         _field("stable", pa.bool_(), "", "the sample's displacement < label.d_th_m (samples table)"),
+        _field("flagged", pa.bool_(), "", "the label-sanity checks flag the sample's label (samples table); training drops it (train.drop_flagged)"),
         _field("n_labels", pa.int32(), "", "contact labels of the sample"),
         _field("n_empty_sets", pa.int32(), "", "labels whose affinity set was empty: their N_j was spread over their contact patch"),
         _field("total_normal_force", pa.float64(), "N", "sum_j N_j = sum_i F_i"),
@@ -392,6 +393,7 @@ def _row(sample, key, srow, maps: PointMaps, n_labels, total_n, rot, t, com, gra
         "mirrored": sample.side == "left",
         "weight": float(srow["weight"]),
         "stable": bool(srow["stable"]),
+        "flagged": bool(srow.get("flagged") or False),
         "n_labels": int(n_labels),
         "n_empty_sets": int(maps.n_empty_sets),
         "total_normal_force": float(total_n),
@@ -414,7 +416,7 @@ def to_table(rows: list[dict], config: dict) -> pa.Table:
     schema = POINTS_SCHEMA.with_metadata(table_metadata(config))
     cols = {}
     for f in POINTS_SCHEMA:
-        values = [r[f.name] for r in rows]
+        values = [r.get(f.name, False) if f.name == "flagged" else r[f.name] for r in rows]
         if f.name in ("points", "normals"):
             flat = np.concatenate([v.reshape(-1) for v in values]) if values else np.zeros(0, np.float32)
             inner = pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), 3)

@@ -151,6 +151,10 @@ class Setup:
         self.train_objects, self.test_objects = split_objects(
             [e.object_id for e in entries], self.s["test_fraction"], self.s["split_seed"], self.s["test_objects"]
         )
+        # the split is of every object; flagged labels are then left out (train.drop_flagged)
+        self.n_flagged = sum(e.flagged for e in entries)
+        if self.s["drop_flagged"]:
+            entries = [e for e in entries if not e.flagged]
         self.train_entries = [e for e in entries if e.object_id in self.train_objects]
         self.test_entries = [e for e in entries if e.object_id in self.test_objects]
         if not self.train_entries:
@@ -330,6 +334,9 @@ def train(
         len(setup.train_entries), setup.train_objects, len(setup.test_entries), setup.test_objects,
         setup.s["epochs"], setup.n_batches, setup.device,
     )
+    if setup.n_flagged:
+        log.info("%d samples' labels are flagged by the sanity checks: %s (train.drop_flagged)",
+                 setup.n_flagged, "left out" if setup.s["drop_flagged"] else "kept")
     model, opt = setup.build()
     start, metrics = load_state(state_path, setup, model, opt)
     done = 0

@@ -13,6 +13,8 @@ tests take them from there:
   the *first-bin share* is the labelled samples with displacement under one bin
   width over all labelled samples (failed samples have no displacement);
 - *second peak*: the fullest bin after the first (ties: the lower bin);
+- *flagged*: labelled samples whose label the sanity checks flag (``flags``,
+  :mod:`forcelabel.labelling.sanity`), counted by flag;
 - *free fall*: the distance the object falls in the simulated time when nothing
   holds it, x(T) = g (m/b) (T - (m/b)(1 - e^{-bT/m})) with the free joint's
   damping b and the object's mass m (METHOD.md 6: 3.61 m for 1 kg, b = 1, T = 1 s).
@@ -55,7 +57,8 @@ class Labels:
     NaN where failed), ``stable`` (bool, False where failed), ``dampratio`` (NaN where
     failed), ``dampratio_at_edge`` and ``mirrored`` (bool), the object's pose at the
     label frame ``object_position`` (m, (n, 3)), ``object_quaternion`` ((n, 4)) and
-    ``com_object`` (m, (n, 3); NaN where failed), ``n_contacts`` and the sweep lists
+    ``com_object`` (m, (n, 3); NaN where failed), ``flags`` (the label-sanity flags,
+    [] where none or failed), ``n_contacts`` and the sweep lists
     (``coarse_dampratios`` ...: one array per sample, empty where absent). Contacts (one entry per contact):
     ``c_sample_id``, ``part_id``, ``normal_force`` (N), ``point_world``,
     ``point_object`` (m, (n, 3)), ``force_world`` (N, (n, 3)).
@@ -77,6 +80,7 @@ class Labels:
     object_quaternion: np.ndarray
     com_object: np.ndarray
     n_contacts: np.ndarray
+    flags: list[list[str]]
     coarse_dampratios: list[np.ndarray]
     coarse_displacements: list[np.ndarray]
     fine_dampratios: list[np.ndarray]
@@ -139,6 +143,7 @@ def labels_from_tables(samples: pa.Table, contacts: pa.Table, shard_config: dict
         object_quaternion=_rows(s["object_quaternion"], 4),
         com_object=_rows(s["com_object"], 3),
         n_contacts=np.array([int(v or 0) for v in s["n_contacts"]], dtype=np.int64),
+        flags=[list(v or []) for v in s.get("flags", [None] * len(s["sample_id"]))],
         coarse_dampratios=lists("coarse_dampratios"),
         coarse_displacements=lists("coarse_displacements"),
         fine_dampratios=lists("fine_dampratios"),
@@ -289,6 +294,10 @@ def statistics(labels: Labels, settings: dict, phys: dict) -> dict:
             for k in np.flatnonzero(labelled)
         )),
     }
+    flagged = [k for k in np.flatnonzero(labelled) if labels.flags[k]]
+    stats["n_flagged"] = len(flagged)
+    stats["flags"] = dict(sorted(Counter(f for k in flagged for f in labels.flags[k]).items()))
+    stats["flagged_samples"] = [{"sample_id": labels.sample_id[k], "flags": labels.flags[k]} for k in flagged]
     rest = counts[1:]
     if rest.size and rest.max() > 0:
         k = int(np.argmax(rest)) + 1

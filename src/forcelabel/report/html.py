@@ -130,6 +130,17 @@ def page(
             f'{s["n_dampratio_at_edge"] - s["n_dampratio_at_top"]} at the bottom)</span>',
         ),
         (
+            "labels the sanity checks flag (training leaves them out: train.drop_flagged)",
+            value("n-flagged", s["n_flagged"], str(s["n_flagged"]))
+            + (
+                ' <span class="muted">(' + ", ".join(f"{esc(k)} {v}" for k, v in s["flags"].items()) + "; "
+                + value("flagged-samples", [f["sample_id"] for f in s["flagged_samples"]],
+                        ", ".join(f["sample_id"] for f in s["flagged_samples"]))
+                + ")</span>"
+                if s["n_flagged"] else ""
+            ),
+        ),
+        (
             "part with the largest mean normal force",
             value("largest-mean-part", s["largest_mean_part"], s["largest_mean_part"] or "n/a")
             + (

@@ -1,0 +1,110 @@
+"""Label-sanity measures and flags, and what a label file records it was made from."""
+
+from __future__ import annotations
+
+import copy
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from forcelabel.datasets.manifest import Sample
+from forcelabel.io import save_npz
+from forcelabel.labelling.label_shard import is_labelled
+from forcelabel.labelling.sanity import (
+    depth_in_convex,
+    flags,
+    hulls_penetration,
+    largest_extent,
+    mesh_penetration,
+    normal_force_ratio,
+)
+from forcelabel.labelling.settings import label_inputs
+
+
+def test_depth_inside_a_convex_hull_is_the_distance_to_its_nearest_face():
+    box = trimesh.creation.box(extents=(0.2, 0.1, 0.06))  # faces at x = +-0.1, y = +-0.05, z = +-0.03
+    points = np.array([[0.0, 0.0, 0.0], [0.09, 0.0, 0.0], [0.0, 0.04, 0.01], [0.3, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    np.testing.assert_allclose(depth_in_convex(points, box.vertices, box.faces), [0.03, 0.01, 0.01, 0.0, 0.0], atol=1e-12)
+    assert hulls_penetration(points, [(box.vertices, box.faces)]) == pytest.approx(0.03)
+    assert hulls_penetration(points + [1.0, 0, 0], [(box.vertices, box.faces)]) == 0.0
+
+
+def test_mesh_penetration_is_the_deepest_vertex_inside_a_closed_mesh():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    inside = np.array([[0.0, 0.0, 0.045], [0.0, 0.03, 0.0], [0.2, 0.0, 0.0]])  # 5 mm, 2 cm deep, outside
+    depth = mesh_penetration(inside, sphere.vertices, sphere.faces)
+    assert depth == pytest.approx(0.02, abs=2e-4)  # the icosphere's faces lie a little inside r
+    assert mesh_penetration(inside[2:], sphere.vertices, sphere.faces) == 0.0
+    assert mesh_penetration(inside, sphere.vertices, sphere.faces[1:]) is None  # open: inside is undefined
+
+
+def test_force_ratio_extent_and_flags(config):
+    assert normal_force_ratio(np.array([4.0, 5.81]), 1.0, [0.0, 0.0, -9.81]) == pytest.approx(1.0)
+    assert normal_force_ratio(np.zeros(0), 1.0, [0.0, 0.0, -9.81]) == 0.0
+    assert largest_extent(np.array([[0, 0, 0], [0.1, 0.3, -0.2]])) == pytest.approx(0.3)
+    s = config["sanity"]
+    fine = dict(penetration=0.002, hull_penetration=0.004, normal_force_ratio=2.0, object_size=0.12, hand_size=0.18)
+    assert flags(fine, s) == []
+    assert flags({**fine, "penetration": 0.089, "hull_penetration": 0.09}, s) == ["penetration", "hull_penetration"]
+    assert flags({**fine, "normal_force_ratio": 180.0 / 9.81}, s) == ["normal_force"]  # the audit's 180 N on 1 kg
+    assert flags({**fine, "object_size": 120.0}, s) == ["object_scale"]  # a mesh in millimetres
+    assert flags({**fine, "hand_size": 180.0}, s) == ["hand_scale"]
+    assert flags({**fine, "penetration": float("nan"), "object_size": None}, s) == []  # not measured
+    assert s == {"max_penetration_m": 0.01, "max_hull_penetration_m": 0.01, "max_normal_force_ratio": 10.0,
+                 "object_size_m": [0.005, 1.5], "hand_size_m": [0.05, 0.5]}
+
+
+def _sample(tmp: Path, **kw) -> Sample:
+    values = dict(sample_id="s", hand_mesh=tmp / "hand.ply", hand_labels=tmp / "labels.txt", side="right",
+                  object_id="box", object_mesh=tmp / "box.ply", obj_x=0.0, obj_y=0.0, obj_z=0.1,
+                  obj_qw=1.0, obj_qx=0.0, obj_qy=0.0, obj_qz=0.0)
+    values.update(kw)
+    return Sample(**values)
+
+
+def test_a_label_records_the_content_of_what_made_it(tmp_path, config):
+    """A shard job's 'labelled already' holds only for the same hand mesh and labels
+    (by content, not name), object, side, pose and label settings."""
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+    sphere.export(tmp_path / "hand.ply")
+    (tmp_path / "labels.txt").write_text("\n".join(str(k % 16) for k in range(len(sphere.vertices))) + "\n")
+    sample = _sample(tmp_path)
+    inputs = label_inputs(sample, "k1", config)
+    label = tmp_path / "label.npz"
+    save_npz(label, dampratio=np.array(1.0), inputs=np.array(inputs))
+    assert is_labelled(label, inputs)
+    assert json.loads(inputs)["side"] == "right"
+
+    # the same content under another name: the same inputs
+    shutil.copy(tmp_path / "hand.ply", tmp_path / "renamed.ply")
+    assert label_inputs(_sample(tmp_path, hand_mesh=tmp_path / "renamed.ply"), "k1", config) == inputs
+    # a time limit does not change a label
+    slow = copy.deepcopy(config)
+    slow["decompose"]["object"]["timeout_s"] = 6000
+    assert label_inputs(sample, "k1", slow) == inputs
+
+    moved = sphere.copy()
+    moved.vertices = moved.vertices + [0.01, 0.0, 0.0]
+    moved.export(tmp_path / "hand.ply")  # moved 1 cm, in place
+    changed = [label_inputs(sample, "k1", config)]
+    sphere.export(tmp_path / "hand.ply")
+    assert label_inputs(sample, "k1", config) == inputs
+    changed.append(label_inputs(sample, "k2", config))  # another object
+    changed.append(label_inputs(_sample(tmp_path, obj_z=0.1000001), "k1", config))
+    changed.append(label_inputs(_sample(tmp_path, side="left"), "k1", config))
+    finer = copy.deepcopy(config)
+    finer["sweep"]["fine"]["n"] = 21
+    changed.append(label_inputs(sample, "k1", finer))
+    for other in changed:
+        assert other != inputs and not is_labelled(label, other)
+    # a failure record is never "labelled", nor a missing or damaged file
+    save_npz(tmp_path / "failed.npz", failed_stage=np.array("simulate"), failed_reason=np.array("x"),
+             inputs=np.array(inputs))
+    assert not is_labelled(tmp_path / "failed.npz", inputs)
+    assert not is_labelled(tmp_path / "none.npz", inputs)
+    (tmp_path / "torn.npz").write_bytes(label.read_bytes()[:40])
+    assert not is_labelled(tmp_path / "torn.npz", inputs)
