@@ -34,6 +34,9 @@ def test_method_numbers(config):
         ({"scene": {"timestep_s": -0.001}}, ["timestep_s", "-0.001"]),
         ({"scene": {"timestpe_s": 0.001}}, ["timestpe_s"]),
         ({"sweep": {"coarse": {"n": "many"}}}, ["many"]),
+        # CoACD aborts below 5 ("prep resolution < 5, this is probably a bug")
+        ({"decompose": {"object": {"preprocess_resolution": 4}}}, ["preprocess_resolution", "4 is less than the minimum of 5"]),
+        ({"sanity": {"max_penetration_m": 0}}, ["max_penetration_m"]),
     ],
 )
 def test_bad_config_is_a_clear_error(bad, words):

@@ -429,3 +429,26 @@ def test_a_table_that_cannot_be_read_stops_before_any_job(tmp_path, case, mode):
         assert message in proc.stdout, proc.stdout
     assert "Job stats" not in proc.stdout and not executed_jobs(proc.stdout)
     assert not project.results.exists()
+
+
+def test_results_moves_the_coacd_cache_unless_one_is_set(tmp_path):
+    """Item 10: with no decompose.object.cache, `--config results=DIR` puts the hull
+    cache in DIR/cache/coacd (it stayed in the checkout's results/cache/coacd); a cache
+    that is set stays where it is set."""
+    project = make_project(tmp_path)
+    config = yaml.safe_load(project.config.read_text())
+    del config["decompose"]["object"]["cache"]
+    project.config.write_text(yaml.safe_dump(config))
+    elsewhere = tmp_path / "elsewhere"
+    proc = project.snakemake("-n", "-p", "--config", f"results={elsewhere}")
+    assert proc.returncode == 0, proc.stdout
+    commands = [line for line in proc.stdout.splitlines() if "forcelabel decompose-object" in line]
+    assert len(commands) == 2, proc.stdout
+    assert all(f"--cache {elsewhere}/cache/coacd " in line for line in commands), commands
+    shared = tmp_path / "shared-cache"
+    extra = tmp_path / "cache.yaml"
+    extra.write_text(f"decompose:\n  object:\n    cache: {shared}\n")
+    proc = project.snakemake("-n", "-p", "--config", f"results={elsewhere}", configfiles=(extra,))
+    assert proc.returncode == 0, proc.stdout
+    assert all(f"--cache {shared} " in line for line in proc.stdout.splitlines() if "decompose-object" in line)
+    assert not elsewhere.exists()  # a dry run writes nothing
