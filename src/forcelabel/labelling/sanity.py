@@ -27,6 +27,7 @@ changing a threshold re-flags the shards and relabels nothing.
 
 from __future__ import annotations
 
+import functools
 import logging
 from pathlib import Path
 
@@ -64,9 +65,31 @@ def depth_in_convex(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray)
     return np.maximum(inside.min(axis=1), 0.0) if len(normals) else np.zeros(len(points))
 
 
-def mesh_penetration(hand_vertices: np.ndarray, object_vertices: np.ndarray, object_faces: np.ndarray) -> float | None:
+def object_trimesh(path) -> "trimesh.Trimesh":  # noqa: F821
+    """The object mesh of ``path``, read merged, as a ``trimesh.Trimesh``: kept for the
+    next samples of the same object in this process (a shard job labels many), with
+    what trimesh caches of it (its convex hull, its face tree). Keyed by path, size and
+    modification time, so that a changed file is read again."""
+    path = Path(path)
+    stat = path.stat()
+    return _object_trimesh(str(path), stat.st_size, stat.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=4)
+def _object_trimesh(path: str, size: int, mtime_ns: int):
+    import trimesh
+
+    from forcelabel.meshes import read_checked_mesh
+
+    vertices, faces = read_checked_mesh(path, merge=True)
+    return trimesh.Trimesh(vertices, faces, process=False)
+
+
+def mesh_penetration(hand_vertices: np.ndarray, object_vertices: np.ndarray, object_faces: np.ndarray | None = None) -> float | None:
     """The deepest of ``hand_vertices`` (n, 3) inside a closed object mesh (m), all in
-    the object's frame; 0 if none is inside; None if the mesh is not closed.
+    the object's frame; 0 if none is inside; None if the mesh is not closed. The mesh:
+    ``object_vertices`` (k, 3) and ``object_faces`` (m, 3), or a ``trimesh.Trimesh``
+    as ``object_vertices`` alone.
 
     Each point's nearest surface point decides (trimesh's ``closest_point``), its side
     by the angle-weighted pseudo-normal of the nearest feature (the face's normal, the
@@ -76,7 +99,10 @@ def mesh_penetration(hand_vertices: np.ndarray, object_vertices: np.ndarray, obj
     """
     import trimesh
 
-    mesh = trimesh.Trimesh(object_vertices, object_faces, process=False)
+    if object_faces is None:
+        mesh = object_vertices
+    else:
+        mesh = trimesh.Trimesh(object_vertices, object_faces, process=False)
     if not mesh.is_watertight:
         return None
     lo, hi = mesh.bounds
@@ -184,15 +210,15 @@ def sample_measures(sample, hull_penetration: float, normal_forces: np.ndarray, 
     if sample is not None:
         try:
             hand_v, _ = read_checked_mesh(Path(sample.hand_mesh))
-            obj_v, obj_f = read_checked_mesh(Path(sample.object_mesh), merge=True)
+            obj = object_trimesh(sample.object_mesh)
         except (MeshError, OSError) as err:
             log.warning("sample %s: no mesh sanity measures (%s)", sample.sample_id, err)
         else:
             out["hand_size"] = largest_extent(hand_v)
-            out["object_size"] = largest_extent(obj_v)
+            out["object_size"] = largest_extent(obj.vertices)
             rot = quat_to_matrix(np.asarray(sample.quaternion, dtype=np.float64))
             hand_object = (hand_v - np.asarray(sample.position, dtype=np.float64)) @ rot  # R^T (x - p)
-            depth = mesh_penetration(hand_object, obj_v, obj_f)
+            depth = mesh_penetration(hand_object, obj)
             if depth is None:  # not closed: inside the hulls, as simulated (world frame)
                 world = hand_v * REFLECT if sample.side == "left" else hand_v
                 depth = hulls_penetration(world, model_object_hulls(model, data, index.object_body))
