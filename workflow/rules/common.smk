@@ -8,7 +8,7 @@ from snakemake.exceptions import WorkflowError
 
 from forcelabel.labelling.settings import label_settings
 from forcelabel.datasets.manifest import ManifestError
-from forcelabel.datasets.prepare import prepare, read_prepared
+from forcelabel.datasets.prepare import content_key, prepare, read_prepared
 
 RESULTS = config["results"]
 WORK = f"{RESULTS}/work"
@@ -108,15 +108,23 @@ def shard_rows(wildcards):
     return prepared().rows_key(shard_ids(wildcards))
 
 
-def object_mesh(wildcards):
-    """The object's mesh, if it exists: a missing one is recorded as its samples'
-    failure (stage decompose_object), not the run's."""
-    mesh = prepared().mesh_of_key()[wildcards.key]
-    return [str(mesh)] if mesh.is_file() else []
+#: optimise.meshes, objects given by path: mesh -> content key (decomposed like the dataset's)
+OPTIMISE_MESHES = {str(Path(m)): content_key(Path(m)) for m in config["optimise"]["meshes"]}
 
 
 def object_mesh_path(wildcards):
-    return str(prepared().mesh_of_key()[wildcards.key])
+    """The mesh of object key ``wildcards.key``: the dataset's, or one of optimise.meshes."""
+    meshes = prepared().mesh_of_key()
+    if wildcards.key in meshes:
+        return str(meshes[wildcards.key])
+    return {key: path for path, key in OPTIMISE_MESHES.items()}[wildcards.key]
+
+
+def object_mesh(wildcards):
+    """The object's mesh, if it exists: a missing one is recorded as its samples'
+    failure (stage decompose_object), not the run's."""
+    mesh = object_mesh_path(wildcards)
+    return [mesh] if Path(mesh).is_file() else []
 
 
 def hand_files(wildcards):

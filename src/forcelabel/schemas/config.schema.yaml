@@ -457,6 +457,62 @@ properties:
             default: [32, 32]
             description: neighbours grouped per point at each level
 
+  metrics:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: the field's grasp metrics (forcelabel.scoring), scored per grasp
+    properties:
+      sd:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: >
+          simulation displacement by the field's protocol (ObMan / GraspTTA's simulate.py,
+          the authors' variant): PyBullet, the hand a static triangle mesh, the object its
+          convex hulls
+        properties:
+          object_mass_kg: {$ref: "#/definitions/positive", default: 1.0}
+          lateral_friction: {$ref: "#/definitions/nonneg", default: 3.0, description: "hand and object"}
+          hand_restitution: {$ref: "#/definitions/nonneg", default: 0.0}
+          object_restitution: {$ref: "#/definitions/nonneg", default: 0.5}
+          timestep_s: {$ref: "#/definitions/positive", default: 0.004166666666666667, description: "1/240 s"}
+          steps: {$ref: "#/definitions/count", default: 35}
+          gravity_m_s2:
+            type: array
+            items: {type: number}
+            minItems: 3
+            maxItems: 3
+            default: [0.0, 0.0, -9.8]
+          stable_cm: {$ref: "#/definitions/positive", default: 2.0, description: "the share of grasps under this SD"}
+      iv_voxel_m:
+        $ref: "#/definitions/positive"
+        default: 0.005
+        description: the voxel protocol's pitch (the object's surface voxels inside the hand)
+      contact_distance_m:
+        $ref: "#/definitions/nonneg"
+        default: 0.005
+        description: CR, a grasp touches when a hand vertex is this near the object's surface, or inside it
+      diversity:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          clusters: {$ref: "#/definitions/count", default: 20}
+          seed: {type: integer, minimum: 0, default: 0}
+      published_sd_cm:
+        type: object
+        default:
+          GrabNet (GRAB): [1.02, 2.07]
+          ContactGen (GRAB): [2.32, 3.47]
+          the paper (GRAB): [0.61, 1.37]
+        additionalProperties:
+          type: array
+          items: {type: number}
+          minItems: 2
+          maxItems: 2
+        description: published SD, mean and std (cm), printed beside ours
+
   optimise:
     type: object
     additionalProperties: false
@@ -469,8 +525,47 @@ properties:
       learning_rate: {$ref: "#/definitions/positive", default: 0.005}
       w_c: {$ref: "#/definitions/nonneg", default: 0.1}
       w_pene: {$ref: "#/definitions/nonneg", default: 0.5}
+      w_pene_hand:
+        $ref: "#/definitions/nonneg"
+        default: 1.0
+        description: ours, beside the method's terms - hand vertices under the object's surface (by the nearest object point's normal), which the object-points term cannot see when a part is wholly inside (0 - the method's terms alone)
+      nearest_every:
+        type: integer
+        minimum: 1
+        default: 10
+        description: the hand-vertex term's nearest object points are found again every this many Adam steps
+      nearest_margin_m:
+        $ref: "#/definitions/positive"
+        default: 0.01
+        description: the hand-vertex term reads the vertices this near the object's points when their nearest points are found
       w_kp: {$ref: "#/definitions/nonneg", default: 0.2}
       w_reg: {$ref: "#/definitions/nonneg", default: 0.01}
+      target_offset_m:
+        $ref: "#/definitions/nonneg"
+        default: 0.005
+        description: a keypoint's target lies this far outside the object's surface, against its force
+      penetration_tolerance_m:
+        $ref: "#/definitions/nonneg"
+        default: 0.001
+        description: the penetration loss counts object points deeper than this inside the hand
+      cluster_distance_m:
+        $ref: "#/definitions/positive"
+        default: 0.02
+        description: a part's contact points form one cluster when linked within this normal-fixed distance
+      rotations: {$ref: "#/definitions/count", default: 5, description: "random rotations of each test object, gravity staying -z"}
+      draws: {$ref: "#/definitions/count", default: 4, description: "latent draws per rotation"}
+      batch_size: {$ref: "#/definitions/count", default: 20, description: "grasps optimised together"}
+      seed: {type: integer, minimum: 0, default: 0, description: "the rotations, the surface points, the draws"}
+      objects:
+        type: [array, "null"]
+        items: {type: string}
+        default: null
+        description: "the dataset's object ids to optimise for; null, the training split's held-out objects"
+      meshes:
+        type: array
+        items: {type: string}
+        default: []
+        description: more objects by mesh path (its own frame, metres; the file's stem is its id)
 
   demo:
     type: object
