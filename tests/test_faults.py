@@ -259,6 +259,15 @@ def test_each_bad_input_fails_its_sample_alone(reference, faulty, mode):
     assert "bad_quat, twin_can" in run.output
     summary = (run.project.results / "summary.md").read_text()
     assert "- samples: 16; labelled 9, failed 7" in summary
+    # the grasp metrics too: a failed sample is a failed metrics row, the box in mm is
+    # scored without its voxel IV (too large to voxelise), and the run goes on
+    import pyarrow.dataset as ds
+
+    metrics = {r["sample_id"]: r for r in ds.dataset(run.project.results / "metrics" / "dataset" / "grasps",
+                                                     format="parquet").to_table().to_pylist()}
+    assert sorted(metrics) == sorted(run.rows)
+    assert {s for s, r in metrics.items() if r["status"] != "scored"} == set(FAULTS)
+    assert metrics["mm_box"]["iv_voxel_cm3"] is None and "no voxel IV" in metrics["mm_box"]["notes"]
     assert stray_files(run.project.results) == []
 
 

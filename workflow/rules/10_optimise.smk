@@ -16,7 +16,7 @@ wildcard_constraints:
 
 def optimise_config():
     """The settings the optimisation and its labelling read, as JSON (a change reruns)."""
-    sections = ("optimise", "hand", "world", "decompose", "scene", "sweep", "label", "shard", "points")
+    sections = ("optimise", "hand", "world", "decompose", "scene", "sweep", "label", "sanity", "shard", "points")
     return json.dumps({s: config[s] for s in sections}, sort_keys=True)
 
 

@@ -160,7 +160,10 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
     hand_mesh = trimesh.Trimesh(hand_v, hand_f, process=False)
     iv_voxel = None
     if hand_mesh.is_watertight:
-        iv_voxel = voxel_volume(hand_mesh, obj_world, float(m["iv_voxel_m"])) * 1e6
+        try:
+            iv_voxel = voxel_volume(hand_mesh, obj_world, float(m["iv_voxel_m"])) * 1e6
+        except ValueError as err:  # trimesh cannot subdivide it (an object in mm: 1000x too big)
+            notes.append(f"no voxel IV: the object cannot be voxelised at metrics.iv_voxel_m ({err}); is it in metres?")
     else:
         notes.append("hand mesh not watertight: no voxel IV (its inside is undefined; the exact IV uses its part hulls)")
     seconds["iv_voxel"] = time.perf_counter() - t0
@@ -190,8 +193,17 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
 
 
 def _score(args):
+    """One grasp's row; an error of its own is its failed row, so that it costs this
+    grasp alone (the others of the shard are scored)."""
     sample, hulls_path, config = args
-    return score_grasp(sample, hulls_path, config)
+    try:
+        return score_grasp(sample, hulls_path, config)
+    except Exception as err:  # noqa: BLE001 - any error of one grasp's input
+        log.exception("grasp %s: scoring failed", sample.sample_id)
+        row = {"sample_id": sample.sample_id, "object_id": sample.object_id, "side": sample.side}
+        row.update({f.name: None for f in METRICS_SCHEMA if f.name not in row})
+        row.update(status=STATUS_FAILED, failed_reason=f"scoring failed: {type(err).__name__}: {err}")
+        return row, {}
 
 
 def score_grasps(samples, hull_paths, config: dict, threads: int = 1, progress: bool = True):
