@@ -200,10 +200,15 @@ def _score(args):
         return score_grasp(sample, hulls_path, config)
     except Exception as err:  # noqa: BLE001 - any error of one grasp's input
         log.exception("grasp %s: scoring failed", sample.sample_id)
-        row = {"sample_id": sample.sample_id, "object_id": sample.object_id, "side": sample.side}
-        row.update({f.name: None for f in METRICS_SCHEMA if f.name not in row})
-        row.update(status=STATUS_FAILED, failed_reason=f"scoring failed: {type(err).__name__}: {err}")
-        return row, {}
+        return failed_row(sample, f"scoring failed: {type(err).__name__}: {err}"), {}
+
+
+def failed_row(sample, reason: str) -> dict:
+    """The metrics row of a grasp that is not scored, and why."""
+    row = {"sample_id": sample.sample_id, "object_id": sample.object_id, "side": sample.side}
+    row.update({f.name: None for f in METRICS_SCHEMA if f.name not in row})
+    row.update(status=STATUS_FAILED, failed_reason=reason)
+    return row
 
 
 def score_grasps(samples, hull_paths, config: dict, threads: int = 1, progress: bool = True):
@@ -325,9 +330,14 @@ def run_grasp_metrics(manifest, out, config: dict, hulls_dir=None, samples=None,
     ids = [s.sample_id for s in prepared.samples]
     if shard is not None:
         ids = prepared.shards(config["shard"]["samples_per_shard"])[shard]
-    chosen = [prepared.sample(i) for i in ids]
+    # a row the manifest fails (a bad quaternion, an object id naming a second mesh) is
+    # a failed metrics row with the manifest's reason, as it is a failed label row
+    problems = {i: prepared.problem(i) for i in ids if prepared.problem(i)}
+    chosen = [prepared.sample(i) for i in ids if i not in problems]
     hulls = [object_hull_path(prepared.key(s.sample_id), s.object_mesh, hulls_dir, config) for s in chosen]
-    rows, seconds = score_grasps(chosen, hulls, config, threads=threads)
+    scored, seconds = score_grasps(chosen, hulls, config, threads=threads)
+    by_id = {r["sample_id"]: r for r in scored}
+    rows = [by_id[i] if i not in problems else failed_row(prepared.sample(i), problems[i]) for i in ids]
     samples_table = None
     if samples:
         paths = [Path(samples)] if isinstance(samples, (str, Path)) else [Path(p) for p in samples]
