@@ -3,15 +3,18 @@
 The user's manifest (or the demo's) is read and schema-checked, its paths made
 absolute, and every object mesh keyed by its content (:func:`forcelabel.meshes.
 object_key`), so that each distinct object is decomposed once whatever its file
-name or number of samples. The result is ``results/manifest.parquet``.
+name or number of samples. The result is ``results/manifest.parquet``; a hand given
+by MANO parameters keeps them in its row (the MANO columns, :func:`mano_columns`).
 
 A table that cannot be read as a whole (a missing column, no data rows, a missing,
 duplicate or unsafe sample id) stops the run here with every problem listed, before
-any job starts. A problem of one row (a bad quaternion or side, an object id that
-names a second mesh, as ``forcelabel validate`` reports it) is kept as that sample's
+any job starts. A problem of one row (a bad quaternion or side, a MANO list of the
+wrong length, an object id that names a second mesh, as ``forcelabel validate``
+reports it) is kept as that sample's
 ``problem``: its first stage records it as the sample's failure (stage
 ``manifest``) and the other samples go on. A problem with a file (a missing or
-corrupt mesh) is left to the stage that reads it, which does the same.
+corrupt mesh, a MANO model that does not load) is left to the stage that reads it,
+which does the same.
 
 Each sample also has a *row key* (:meth:`Prepared.row_key`), a hash of its prepared
 row: the per-sample rules take it as a param, so that a changed row reruns its
@@ -29,7 +32,16 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from forcelabel.datasets.manifest import COLUMNS, PATH_COLUMNS, Sample, object_id_conflict, read_rows
+from forcelabel.datasets.manifest import (
+    COLUMNS,
+    MANO_COLUMNS,
+    MANO_LIST_COLUMNS,
+    PATH_COLUMNS,
+    Sample,
+    object_id_conflict,
+    read_rows,
+    sample_of,
+)
 from forcelabel.io import write_bytes_atomic
 from forcelabel.meshes import object_key
 
@@ -71,20 +83,38 @@ def prepare(manifest: str | Path) -> "Prepared":
     return Prepared(samples, [keys[s.object_mesh] for s in samples], problems)
 
 
+def mano_columns(sample: Sample) -> dict[str, list[float] | str | None]:
+    """The MANO columns of a sample's prepared row (lists of numbers, paths as
+    strings); {} for a hand given by a mesh."""
+    if sample.mano is None:
+        return {}
+    out = {}
+    for name in MANO_COLUMNS:
+        value = getattr(sample.mano, name[len("mano_"):])
+        out[name] = str(value) if isinstance(value, Path) else (None if value is None else list(value))
+    return out
+
+
 def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
     """Write the prepared manifest (Parquet) of ``manifest`` to ``out``."""
     import io
 
     prep = prepare(manifest)
-    columns: dict[str, list] = {name: [] for name in COLUMNS}
+    columns: dict[str, list] = {name: [] for name in COLUMNS + MANO_COLUMNS}
     for sample in prep.samples:
         for name in COLUMNS:
             value = getattr(sample, name)
-            columns[name].append(str(value) if name in PATH_COLUMNS else value)
+            columns[name].append(str(value) if name in PATH_COLUMNS and value is not None else value)
+        mano = mano_columns(sample)
+        for name in MANO_COLUMNS:
+            columns[name].append(mano.get(name))
     columns[KEY_COLUMN] = prep.keys
     columns[PROBLEM_COLUMN] = [prep.problem(s.sample_id) for s in prep.samples]
+    types = {name: pa.list_(pa.float64()) for name in MANO_LIST_COLUMNS}
+    types.update({name: pa.string() for name in COLUMNS + MANO_COLUMNS + (PROBLEM_COLUMN,) if name not in types})
+    types.update({name: pa.float64() for name in COLUMNS if name.startswith("obj_")})
+    table = pa.table({name: pa.array(values, types.get(name)) for name, values in columns.items()})
     buf = io.BytesIO()
-    table = pa.table({k: pa.array(v, pa.string()) if k == PROBLEM_COLUMN else v for k, v in columns.items()})
     pq.write_table(table, buf)
     write_bytes_atomic(out, buf.getvalue())
 
@@ -109,12 +139,13 @@ class Prepared:
         return self.problems.get(sample_id)
 
     def row_key(self, sample_id: str) -> str:
-        """A hash (16 hex digits) of the sample's prepared row: every manifest field,
-        its object key and its problem. A per-sample rule's param: a changed row
+        """A hash (16 hex digits) of the sample's prepared row: every manifest field
+        (a MANO hand's parameters too), its object key and its problem. A per-sample rule's param: a changed row
         reruns its sample's jobs, and no other's."""
         if sample_id not in self._row_keys:
             sample = self.sample(sample_id)
             row = {name: str(getattr(sample, name)) if name in PATH_COLUMNS else getattr(sample, name) for name in COLUMNS}
+            row.update(mano_columns(sample))  # a mesh hand's key as before MANO hands
             row.update({KEY_COLUMN: self.key(sample_id), PROBLEM_COLUMN: self.problem(sample_id)})
             blob = json.dumps(row, sort_keys=True, default=repr)
             self._row_keys[sample_id] = hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -161,12 +192,8 @@ def read_prepared(path: str | Path) -> Prepared:
     """Read a prepared manifest written by :func:`prepare_manifest`."""
     table = pq.read_table(path).to_pydict()
     n = len(table[KEY_COLUMN])
-    samples = []
-    for k in range(n):
-        values = {name: table[name][k] for name in COLUMNS}
-        for name in PATH_COLUMNS:
-            values[name] = Path(values[name])
-        samples.append(Sample(**values))
+    names = [name for name in table if name != KEY_COLUMN]
+    samples = [sample_of({name: table[name][k] for name in names}, Path("/"), strict=False) for k in range(n)]
     found = table.get(PROBLEM_COLUMN, [None] * n)
     problems = {s.sample_id: p for s, p in zip(samples, found) if p}
     return Prepared(samples, list(table[KEY_COLUMN]), problems)

@@ -43,7 +43,7 @@ def _cmd_decompose_hand(args: argparse.Namespace) -> int:
     prepared = _prepared(args)
     sample = prepared.sample(args.sample)
     run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, args.out, stage_config(args),
-                       problem=prepared.problem(args.sample))
+                       problem=prepared.problem(args.sample), mano=sample.mano)
     return 0
 
 
