@@ -192,7 +192,8 @@ def flags(values: dict, settings: dict) -> list[str]:
 
 def sample_measures(sample, hull_penetration: float, normal_forces: np.ndarray, model, data, index, config: dict) -> dict[str, np.ndarray]:
     """The measures of one sample (:data:`MEASURES`, as label-file arrays), from its
-    manifest files (``sample``: a manifest Sample; None: the mesh measures are NaN) and
+    manifest files (``sample``: a manifest Sample, its hand a mesh or posed from its
+    MANO parameters; None: the mesh measures are NaN) and
     its simulation (``model`` at the first frame's state in ``data``, the hand-object
     overlap found there, the label's normal forces). A mesh that cannot be read here
     leaves its measures NaN (the stages before read it already)."""
@@ -209,9 +210,14 @@ def sample_measures(sample, hull_penetration: float, normal_forces: np.ndarray, 
     }
     if sample is not None:
         try:
-            hand_v, _ = read_checked_mesh(Path(sample.hand_mesh))
+            if getattr(sample, "mano", None) is not None:  # posed as the hand stage posed it
+                from forcelabel.hand.params import pose_params
+
+                hand_v = pose_params(sample.mano, config["hand"].get("mano_path")).vertices
+            else:
+                hand_v, _ = read_checked_mesh(Path(sample.hand_mesh))
             obj = object_trimesh(sample.object_mesh)
-        except (MeshError, OSError) as err:
+        except (MeshError, OSError, ValueError) as err:
             log.warning("sample %s: no mesh sanity measures (%s)", sample.sample_id, err)
         else:
             out["hand_size"] = largest_extent(hand_v)

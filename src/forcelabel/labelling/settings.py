@@ -1,17 +1,21 @@
 """What a label depends on: its settings, and the content of its inputs.
 
 A label file records :func:`label_inputs`: the content keys of the hand mesh and its
-part labels, the object's key (its mesh's content), the sample's side and pose, and
-:func:`settings_key` of the config that made it. A shard job skips a sample whose
-label file records the same (:mod:`forcelabel.labelling.label_shard`): a sample
-whose hand mesh, labels, object, pose or settings changed is labelled again, and
-only it; the per-sample rules rerun on the same changes by their inputs and params.
+part labels (or of a MANO hand: its parameters, and the keys of its template and
+MANO model files), the object's key (its mesh's content), the sample's side and
+pose, and :func:`settings_key` of the config that made it. A shard job skips a
+sample whose label file records the same (:mod:`forcelabel.labelling.label_shard`):
+a sample whose hand mesh, labels, MANO parameters, object, pose or settings changed
+is labelled again, and only it; the per-sample rules rerun on the same changes by
+their inputs and params.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
+import os
 
 #: The config sections a label depends on (through any stage).
 LABEL_SECTIONS = ("world", "hand", "decompose", "scene", "sweep", "label")
@@ -44,28 +48,53 @@ def settings_key(config: dict) -> str:
 
 
 def file_key(path) -> str:
-    """The content key of a file (sha256, 16 hex digits); ``missing`` if it cannot be read."""
-    from forcelabel.meshes import object_key
-
+    """The content key of a file (sha256, 16 hex digits); ``missing`` if it cannot be
+    read (or is None). Each file is hashed once per process while its size and
+    modification time stay (a shard job keys one MANO model for all its samples)."""
+    if path is None:
+        return "missing"
     try:
-        return object_key(path)
+        st = os.stat(path)
+        return _file_key(os.fspath(path), st.st_mtime_ns, st.st_size)
     except OSError:
         return "missing"
 
 
+@functools.lru_cache(maxsize=256)
+def _file_key(path: str, mtime_ns: int, size: int) -> str:
+    from forcelabel.meshes import object_key
+
+    return object_key(path)
+
+
 def label_inputs(sample, object_key: str, config: dict) -> str:
     """What the label of ``sample`` (a manifest Sample) is made from, as sorted JSON:
-    the content keys of its hand mesh and labels, its object's key, side and pose
-    (exact), and the label settings' key."""
-    return json.dumps(
-        {
-            "hand_mesh": file_key(sample.hand_mesh),
-            "hand_labels": file_key(sample.hand_labels),
-            "object": object_key,
-            "side": sample.side,
-            "position": [float(v) for v in sample.position],
-            "quaternion": [float(v) for v in sample.quaternion],
-            "settings": settings_key(config),
-        },
-        sort_keys=True,
-    )
+    the content keys of its hand mesh and labels, or for a hand given by MANO
+    parameters (``sample.mano``) those parameters (exact) and the content keys of its
+    template and MANO model files; its object's key, side and pose (exact), and the
+    label settings' key."""
+    inputs = {
+        "object": object_key,
+        "side": sample.side,
+        "position": [float(v) for v in sample.position],
+        "quaternion": [float(v) for v in sample.quaternion],
+        "settings": settings_key(config),
+    }
+    mano = getattr(sample, "mano", None)
+    if mano is None:
+        inputs.update(hand_mesh=file_key(sample.hand_mesh), hand_labels=file_key(sample.hand_labels))
+    else:
+        inputs["mano"] = {
+            "global_orient": _numbers(mano.global_orient),
+            "hand_pose": _numbers(mano.hand_pose),
+            "transl": _numbers(mano.transl),
+            "betas": _numbers(mano.betas),
+            "v_template": None if mano.v_template is None else file_key(mano.v_template),
+            "model": [file_key(f) for f in sample.hand_inputs(config["hand"].get("mano_path"))
+                      if f != mano.v_template],
+        }
+    return json.dumps(inputs, sort_keys=True)
+
+
+def _numbers(values) -> list[float] | None:
+    return None if values is None else [float(v) for v in values]
