@@ -6,6 +6,7 @@ MuJoCo, CoACD and Parquet."""
 from __future__ import annotations
 
 import copy
+import json
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -152,6 +153,93 @@ def test_manifest_takes_mano_columns_and_names_their_problems(fake_mano, tmp_pat
                for p in problems)
 
 
+def test_a_run_fails_a_bad_mano_row_alone_and_keeps_the_parameters(fake_mano, tmp_path, config):
+    """What a run reads (read_rows, prepare): a MANO row's table problems are its own
+    failed row, stage manifest, worded as validate words them; a model that does not
+    load fails at the hand stage with validate's cause; the prepared manifest carries
+    the MANO columns and the problems, and a changed pose changes its row key alone."""
+    import trimesh
+
+    from forcelabel.datasets.manifest import read_rows
+    from forcelabel.datasets.prepare import prepare
+    from forcelabel.labelling.decompose import run_decompose_hand
+
+    trimesh.creation.box((0.05, 0.05, 0.05)).export(tmp_path / "box.ply")
+    pose = ["0", "0", "0", "1", "0", "0", "0"]
+    zero45, zero3 = _cell(np.zeros(45)), "0,0,0"
+    header = ["sample_id", "side", "object_id", "object_mesh", *HEADER_MESH[6:], *HEADER_MANO[:4], "mano_betas",
+              "hand_mesh", "hand_labels"]  # fmt: skip
+    rows = [
+        ["a", "right", "box", "box.ply", *pose, "0.1 0.2 0.3", zero45, zero3, str(fake_mano), "0.5 0.1", "", ""],
+        ["c", "right", "box", "box.ply", *pose, zero3, _cell(np.zeros(44)), zero3, str(fake_mano), "", "", ""],
+        ["d", "right", "box", "box.ply", *pose, "0 nan 0", zero45, zero3, str(fake_mano), "", "", ""],
+        ["e", "right", "box", "box.ply", *pose, zero3, zero45, zero3, str(fake_mano), "", "h.ply", "h.npy"],
+        ["f", "right", "box", "box.ply", *pose, "", "", "", "", "", "", ""],
+        ["g", "left", "box", "box.ply", *pose, zero3, zero45, zero3, str(tmp_path), "", "", ""],
+        ["h", "left", "box", "box.ply", *pose, zero3, "x y", zero3, str(fake_mano), "", "", ""],
+    ]  # fmt: skip
+    path = _tsv(tmp_path / "m.tsv", header, rows)
+    samples, reasons = read_rows(path)
+    assert [s.sample_id for s in samples] == list("acdefgh")
+    assert sorted(reasons) == list("cdefh")
+    assert samples[0].mano.global_orient == (0.1, 0.2, 0.3) and samples[0].hand_mesh is None
+    assert samples[1].mano.hand_pose == (0.0,) * 44 and samples[6].mano.hand_pose is None  # kept, or None
+    assert samples[4].mano is None and samples[4].hand_mesh is None
+    prepared = prepare(path)
+    validated = validate_manifest(path, config)
+    for sid in "cdefh":
+        mine = [f"manifest row {p.row}, {p.column}: {p.cause}" for p in validated if p.sample_id == sid]
+        if sid == "e":  # validate names its missing hand files too: the hand stage's to find
+            mine = [m for m in mine if "file not found" not in m]
+        assert prepared.problem(sid) == "; ".join(mine)
+    assert "44 numbers" in prepared.problem("c") and "both a hand mesh and MANO" in prepared.problem("e")
+    # g: a model folder without MANO files is the hand stage's failure, in validate's words
+    (model_problem,) = [p for p in validated if p.sample_id == "g"]
+    assert prepared.problem("g") is None and model_problem.column == "mano_model"
+    failure = run_decompose_hand(None, None, "left", tmp_path / "g.npz", config, mano=prepared.sample("g").mano)
+    assert failure.stage == "decompose_hand" and model_problem.cause in failure.reason
+    # the first stage records a row's problem as its failure, stage manifest, posing nothing
+    failure = run_decompose_hand(None, None, "right", tmp_path / "c.npz", config, problem=prepared.problem("c"),
+                                 mano=prepared.sample("c").mano)  # fmt: skip
+    assert (failure.stage, failure.reason) == ("manifest", prepared.problem("c"))
+    # the prepared manifest: MANO columns, problems and row keys as prepared
+    prepare_manifest(path, tmp_path / "prepared.parquet")
+    table = pq.read_table(tmp_path / "prepared.parquet")
+    assert table.column("mano_global_orient").to_pylist()[0] == [0.1, 0.2, 0.3]
+    assert table.column("mano_betas").to_pylist()[0] == [0.5, 0.1]
+    assert table.column("mano_model").to_pylist()[0] == str(fake_mano)
+    again = read_prepared(tmp_path / "prepared.parquet")
+    assert again.problems == prepared.problems
+    assert again.sample("a") == prepared.sample("a")
+    assert [again.row_key(s) for s in "acdefgh"] == [prepared.row_key(s) for s in "acdefgh"]
+    rows[0][11] = _cell(np.full(45, 0.01))  # a's hand pose changed
+    moved = prepare(_tsv(tmp_path / "moved.tsv", header, rows))
+    assert [s for s in "acdefgh" if moved.row_key(s) != prepared.row_key(s)] == ["a"]
+
+
+def test_a_mano_hands_label_inputs_are_its_parameters_and_model_contents(fake_mano, tmp_path, config):
+    """A label file records what its label was made from: for a MANO hand its parameters
+    (a changed pose relabels) and its model files' content (not their folder)."""
+    from forcelabel.datasets.manifest import Sample
+    from forcelabel.labelling.settings import label_inputs
+
+    params = ManoParams("left", (0.1, 0.2, 0.3), (0.0,) * 45, (0.0, 0.0, 0.1), betas=(0.5,), model=fake_mano)
+    sample = Sample("s", None, None, "left", "box", tmp_path / "box.ply", 0, 0, 0, 1, 0, 0, 0, mano=params)
+    inputs = label_inputs(sample, "k", config)
+    recorded = json.loads(inputs)["mano"]
+    assert recorded["global_orient"] == [0.1, 0.2, 0.3] and recorded["betas"] == [0.5]
+    assert len(recorded["model"]) == 2 and "missing" not in recorded["model"]  # the left and the right model
+    copied = tmp_path / "copied"
+    shutil.copytree(fake_mano, copied)
+    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", config) == inputs
+    changed = [replace(params, hand_pose=(0.0,) * 44 + (1e-9,)), replace(params, transl=(0.0, 0.0, 0.1000001)),
+               replace(params, betas=None), replace(params, model=tmp_path / "nowhere")]  # fmt: skip
+    for other in changed:
+        assert label_inputs(replace(sample, mano=other), "k", config) != inputs
+    (copied / "MANO_RIGHT.pkl").write_bytes((copied / "MANO_RIGHT.pkl").read_bytes() + b"\0")
+    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", config) != inputs
+
+
 # ---------------------------------------------------------------------------- labels
 
 
@@ -211,6 +299,12 @@ def test_a_hand_from_parameters_labels_as_the_same_hand_given_as_a_mesh(twin_man
         assert "part" in a and len(a["part"]) > 0  # labelled, with contacts
         assert sorted(a) == sorted(b)
         for k in a:
+            if k == "inputs":  # what made the label: a mesh's content keys, the twin's parameters
+                ia, ib = json.loads(str(a[k])), json.loads(str(b[k]))
+                assert "hand_mesh" in ia and "mano" not in ia and "mano" in ib and "hand_mesh" not in ib
+                assert {k: v for k, v in ia.items() if k not in ("hand_mesh", "hand_labels")} == {
+                    k: v for k, v in ib.items() if k != "mano"}
+                continue
             assert np.array_equal(a[k], b[k]), k  # label for label, bit for bit
         hulls.append(a)
     assert bool(hulls[1]["mirrored"]) and not bool(hulls[0]["mirrored"])
