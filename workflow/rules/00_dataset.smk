@@ -62,6 +62,8 @@ checkpoint prepare_manifest:
         manifest=manifest_source(),
     output:
         manifest=f"{RESULTS}/manifest.parquet",
+    params:
+        objects=manifest_keys(),
     threads: rule_threads("prepare_manifest")
     resources:
         mem_mb=mem_mb("prepare_manifest"),

@@ -5,13 +5,14 @@ if config["execution"]["jobs"] == "sample":
 
     rule shard:
         input:
-            manifest=rules.prepare_manifest.output.manifest,
+            manifest=prepared_manifest(),
             labels=shard_labels,
         output:
             samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
             contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
         params:
-            config=stage_config("scene", "sweep", "label"),
+            config=stage_config("scene", "sweep", "label", "sanity"),
+            rows=shard_rows,
         threads: rule_threads("shard")
         resources:
             mem_mb=mem_mb("shard"),
@@ -32,14 +33,17 @@ else:
     # the same bytes
     rule label_shard:
         input:
-            manifest=rules.prepare_manifest.output.manifest,
+            manifest=prepared_manifest(),
             objects=shard_object_hulls,
             hands=shard_hand_files,
         output:
             samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
             contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
         params:
-            config=json.dumps({**label_settings(config), "shard": config["shard"]}, sort_keys=True),
+            config=json.dumps(
+                {**label_settings(config), "shard": config["shard"], "sanity": config["sanity"]}, sort_keys=True
+            ),
+            rows=shard_rows,
             results=RESULTS,
         threads: rule_threads("label_shard")
         resources:
@@ -62,6 +66,8 @@ rule summary:
         contacts=all_shard_files("contacts"),
     output:
         summary=f"{RESULTS}/summary.md",
+    params:
+        results=RESULTS,
     threads: rule_threads("summary")
     resources:
         mem_mb=mem_mb("summary"),
@@ -72,4 +78,4 @@ rule summary:
         f"{RESULTS}/benchmarks/summary.tsv"
     shell:
         "forcelabel summary --samples {input.samples} --contacts {input.contacts}"
-        " --out {output.summary} > {log} 2>&1"
+        " --results {params.results:q} --out {output.summary} > {log} 2>&1"

@@ -29,7 +29,7 @@ def dataset_metrics_parts(wildcards=None):
 
 rule grasp_metrics:
     input:
-        manifest=rules.prepare_manifest.output.manifest,
+        manifest=prepared_manifest(),  # ancient: a changed row rescores through its samples shard
         objects=shard_object_hulls,
         hands=shard_hand_files,
         samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
