@@ -219,7 +219,7 @@ def two_meshes_config(tmp_path: Path, **over) -> Path:
     config = yaml.safe_load((TWO_MESHES / "config.yaml").read_text())
     config["dataset"] = str(TWO_MESHES / "data" / "manifest.tsv")
     config["results"] = str(tmp_path / "results")
-    config["decompose"]["object"]["cache"] = str(tmp_path / "cache")
+    config.setdefault("decompose", {}).setdefault("object", {})["cache"] = str(tmp_path / "cache")
     config.update(over)
     path = tmp_path / "config.yaml"
     path.write_text(yaml.safe_dump(config))
