@@ -1,4 +1,4 @@
-# forcelabel configuration. Every number of the method (METHOD.md) lives here, with the
+# forcelabel configuration. Every number of the method (docs/method.md) lives here, with the
 # method's value as its default; workflow/schemas/config.schema.yaml validates this file
 # (types, ranges, defaults) before any job starts. Units are in the key names.
 
@@ -18,16 +18,16 @@ results: results
 execution:
   jobs: shard
 
-# The world (METHOD.md 1).
+# The world (docs/method.md 1).
 world:
   gravity_m_s2: [0.0, 0.0, -9.81]
 
-# The hand (METHOD.md 1, 10).
+# The hand (docs/method.md 1, 10).
 hand:
   model: procedural          # procedural (built in, licence-free) | mano
   mano_path: null            # folder with the user's own MANO_RIGHT.pkl / MANO_LEFT.pkl
   n_parts: 16
-  # The built-in procedural hand: adult proportions (METHOD.md 10), metres.
+  # The built-in procedural hand: adult proportions (docs/method.md 10), metres.
   procedural:
     palm_length_m: 0.100
     palm_width_m: 0.085
@@ -46,7 +46,7 @@ hand:
     abduction_deg: [-15.0, 15.0]
     thumb_base_deg: [-30.0, 60.0]
 
-# Convex decomposition (METHOD.md 2).
+# Convex decomposition (docs/method.md 2).
 decompose:
   hand:
     min_part_vertices: 4     # a part with fewer vertices has no hull: reported
@@ -68,7 +68,7 @@ decompose:
     cache: null              # hulls by mesh content; null: <results>/cache/coacd. Share one between datasets
   object_mass_kg: 1.0        # uniform density over the hulls
 
-# The MuJoCo scene (METHOD.md 3).
+# The MuJoCo scene (docs/method.md 3).
 scene:
   timestep_s: 0.001
   duration_s: 1.0
@@ -81,7 +81,7 @@ scene:
   free_joint_angular_damping: 0.0       # N m s/rad on its rotation (1 would hold objects against gravity's torque)
   max_hull_vertices: 1024               # larger hand or object hulls are reduced before MuJoCo sees them
 
-# The damping-ratio sweep (METHOD.md 4).
+# The damping-ratio sweep (docs/method.md 4).
 sweep:
   coarse:
     n: 25
@@ -92,7 +92,7 @@ sweep:
     low_end_factor: 0.1      # r'_min = 0.1 r_i0 when i0 is the first coarse value
     high_end_factor: 1.2     # r'_max = 1.2 r_i0 when i0 is the last coarse value
 
-# The label (METHOD.md 5).
+# The label (docs/method.md 5).
 label:
   d_th_m: 0.05               # displacement threshold for the label frame and 'stable'
   weight_scale_m: 0.05       # weight = min(1, weight_scale_m / displacement)
@@ -113,7 +113,7 @@ shard:
   keep_scenes: true          # keep results/scenes/{sample}/ (MJCF + meshes) for the viewer
   keep_intermediate: false   # keep hulls, trajectories and per-sample labels
 
-# The label report (results/report/, METHOD.md 6).
+# The label report (results/report/, docs/method.md 6).
 report:
   gallery_size: 8            # samples in the gallery, half of them unstable (Fig. 6)
   sweep_samples: 4           # samples whose damping-ratio sweep is drawn
@@ -122,7 +122,7 @@ report:
   arrow_cm_per_n: 1.0        # force arrows in the gallery
   dpi: 100
 
-# Per-point training maps (METHOD.md 7).
+# Per-point training maps (docs/method.md 7).
 points:
   n_points: 2048
   normal_weight: 0.1         # w of the normal-fixed distance
@@ -135,7 +135,7 @@ points:
   hand_samples: 50000        # hand surface samples for the nearest-point search
   exact_within_m: 0.01       # nearest hand point exact for object points this near
 
-# Training the cVAE (METHOD.md 8).
+# Training the cVAE (docs/method.md 8).
 train:
   epochs: 100
   learning_rate: 0.01
@@ -176,7 +176,7 @@ train:
     sa_radius_m: [0.02, 0.04]  # ball radius (m) and
     sa_neighbours: [32, 32]  # neighbours grouped per point
 
-# The field's grasp metrics (METHOD.md 9), of the dataset's grasps and of generated ones.
+# The field's grasp metrics (docs/method.md 9), of the dataset's grasps and of generated ones.
 metrics:
   sd:                        # simulation displacement, the field's protocol (PyBullet)
     object_mass_kg: 1.0
@@ -195,7 +195,7 @@ metrics:
     ContactGen (GRAB): [2.32, 3.47]
     the paper (GRAB): [0.61, 1.37]
 
-# Optimising a hand pose to predicted maps (METHOD.md 8b): `snakemake -j2 optimise`.
+# Optimising a hand pose to predicted maps (docs/method.md 8b): `snakemake -j2 optimise`.
 optimise:
   n_keypoints: 5
   init_iterations: 200
@@ -233,7 +233,7 @@ import:
     subsets: [train]         # evaluation frames carry no hand pose
     ycb_path: null           # YCB models folder (models/<name>/textured_simple.obj)
 
-# The built-in demo dataset (METHOD.md 10).
+# The built-in demo dataset (docs/method.md 10).
 demo:
   seed: 0
   n_grasps: 48

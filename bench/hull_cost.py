@@ -4,7 +4,7 @@ Contact-rich steps dominate the labelling time, and their cost follows the objec
 hull count and hull vertex count, which the CoACD settings of
 ``config["decompose"]["object"]`` decide. For a few demo objects and a few settings
 
-- default: METHOD.md's values (threshold 0.05, no hull limit, max_ch_vertex 256);
+- default: docs/method.md's values (threshold 0.05, no hull limit, max_ch_vertex 256);
 - threshold 0.1 and 0.2: a coarser concavity threshold, fewer hulls;
 - max_convex_hull 8: at most 8 hulls (CoACD merges down to it);
 - max_ch_vertex 32 with decimate true: fewer vertices per hull;
@@ -19,7 +19,7 @@ dampratio, the final displacement and the sum of the normal forces N_j at the
 label frame, each against the default setting's value for the same grasp.
 
 The sweep is reduced by default (coarse n 9, fine n 5, the same log range and end
-factors) to keep the run cheap; ``--full-sweep`` runs METHOD.md's 25 + 20.
+factors) to keep the run cheap; ``--full-sweep`` runs docs/method.md's 25 + 20.
 
     python bench/hull_cost.py [--objects mug,bowl] [--grasps 2] [--threads 1]
                               [--steps 300] [--repeats 5] [--full-sweep] [--seed 0]
@@ -115,7 +115,7 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=1, help="threads of the sweep (the us/step timing uses one)")
     ap.add_argument("--steps", type=int, default=300, help="steps of the us/step timing")
     ap.add_argument("--repeats", type=int, default=5, help="timings per scene, best kept")
-    ap.add_argument("--full-sweep", action="store_true", help="METHOD.md's 25 + 20 candidates")
+    ap.add_argument("--full-sweep", action="store_true", help="docs/method.md's 25 + 20 candidates")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -135,7 +135,7 @@ def main() -> int:
     print(f"- machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
           f"MuJoCo {mujoco.__version__}")
     print(f"- sweep: coarse n {base['sweep']['coarse']['n']}, fine n {base['sweep']['fine']['n']}"
-          + ("" if args.full_sweep else " (reduced; METHOD.md: 25 + 20, --full-sweep)")
+          + ("" if args.full_sweep else " (reduced; docs/method.md: 25 + 20, --full-sweep)")
           + f", {args.threads} thread(s); us/step: {args.steps} steps at dampratio 1 on one thread, "
           f"best of {args.repeats}")
     print(f"- grasps: {args.grasps} seeded power grasp(s) per object (seed {args.seed}), "

@@ -1,4 +1,4 @@
-"""Seconds and peak memory per batch of 20 generated grasps (METHOD.md 8b), on CPU.
+"""Seconds and peak memory per batch of 20 generated grasps (docs/method.md 8b), on CPU.
 
 One object of a trained run (its model and the object's mesh), one batch of
 ``optimise.batch_size`` grasps (rotations x draws of the object) by the force-aware

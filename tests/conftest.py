@@ -5,7 +5,7 @@ from forcelabel.config import default_config
 
 @pytest.fixture
 def config():
-    """The complete default configuration (METHOD.md's values)."""
+    """The complete default configuration (docs/method.md's values)."""
     return default_config()
 
 

@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_config_yaml_equals_the_schema_defaults():
-    """Every value of config.yaml is the schema's default: METHOD.md's numbers, once."""
+    """Every value of config.yaml is the schema's default: docs/method.md's numbers, once."""
     assert load_config(ROOT / "config.yaml") == default_config()
     raw = yaml.safe_load((ROOT / "config.yaml").read_text())
     assert raw == default_config()  # config.yaml spells out every key

@@ -1,4 +1,4 @@
-"""The optimisation stage (METHOD.md 8b) on cases whose answers are known: the part
+"""The optimisation stage (docs/method.md 8b) on cases whose answers are known: the part
 distances, the rigid fit, keypoint selection on a pinched box, and a demo grasp
 recovered from its own ground-truth maps."""
 

@@ -1,4 +1,4 @@
-"""The model (METHOD.md 8): stability loss, encoder ops, gradients, and that it learns."""
+"""The model (docs/method.md 8): stability loss, encoder ops, gradients, and that it learns."""
 
 from __future__ import annotations
 
@@ -73,7 +73,7 @@ def _size(p):
 @pytest.mark.parametrize("cone", ["box", "disk"])
 def test_stability_loss_closed_forms_of_the_hand_made_cases(cone):
     """L = |R_F|^2 / (m g)^2 + |R_tau|^2 / (m g l)^2, minimised over the friction
-    (METHOD.md 8's cases): no force 1; one support under the centre of mass carrying
+    (docs/method.md 8's cases): no force 1; one support under the centre of mass carrying
     m g 0, and m g / 2 1/4; two supports off the centre of mass sharing m g 0; one
     support carrying m g at a horizontal offset a, a depth h below the centre of mass
     a^2 / (l^2 + h^2) (friction trades torque for net force); what w_stability = 2 then

@@ -1,4 +1,4 @@
-"""Per-point maps (METHOD.md 7): the normal-fixed nearest hand point (no leak through
+"""Per-point maps (docs/method.md 7): the normal-fixed nearest hand point (no leak through
 a thin wall), contact function, affinity sets, the spread of empty sets and their
 force conservation, fitted force classes, and the stage on a small synthetic shard
 with a right and a left sample."""

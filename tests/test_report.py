@@ -224,7 +224,7 @@ def test_page_numbers_equal_those_of_the_shards(report, dataset):
     assert v["largest-mean-part"] == means.idxmax() == "Thumb3"
     assert v["largest-mean-force-n"] == pytest.approx(means.max())
     assert v["second-peak-cm"] == [350.0, 360.0]
-    assert v["free-fall-cm"] == pytest.approx(100 * 9.81 / math.e, rel=1e-3)  # METHOD.md 6: 3.61 m
+    assert v["free-fall-cm"] == pytest.approx(100 * 9.81 / math.e, rel=1e-3)  # docs/method.md 6: 3.61 m
     assert v["failed-samples"] == ["s_bad_mesh", "s_blew_up"]
     assert "no-labels" not in v
     assert v["n-dampratio-at-edge"] == labelled.dampratio_at_edge.sum() == 1

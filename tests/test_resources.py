@@ -40,7 +40,7 @@ def with_(config: dict, **sections) -> dict:
 
 
 def test_sweep_steps_are_the_candidates_times_the_duration(config):
-    # METHOD.md: 25 coarse + 20 fine candidates, 1 s at 1 ms: 45 000 steps
+    # docs/method.md: 25 coarse + 20 fine candidates, 1 s at 1 ms: 45 000 steps
     assert sweep_ksteps(config) == 45.0
     two = validate_config(yaml.safe_load((TWO_MESHES / "config.yaml").read_text()))
     assert sweep_ksteps(two) == pytest.approx((5 + 4) * 300 / 1000)

@@ -1,4 +1,4 @@
-"""The field's grasp metrics (METHOD.md 9) on hand-made grasps whose answers are known:
+"""The field's grasp metrics (docs/method.md 9) on hand-made grasps whose answers are known:
 SD by PyBullet, PD, IV (exact and the voxel protocol), CR and diversity; and the
 stage's rows for grasps that cannot be scored."""
 

@@ -1,4 +1,4 @@
-"""Training (METHOD.md 8): the data stream and split, resume after an interruption,
+"""Training (docs/method.md 8): the data stream and split, resume after an interruption,
 the model directory, inference and evaluation, on a small synthetic points dataset."""
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ def add_config(p: argparse.ArgumentParser) -> None:
         "--config",
         metavar="FILE",
         default=None,
-        help="config YAML (default: the method's values, METHOD.md)",
+        help="config YAML (default: the method's values, docs/method.md)",
     )
 
 

@@ -49,7 +49,7 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
 
 
 def default_config() -> dict[str, Any]:
-    """The complete default configuration: the method's values (METHOD.md)."""
+    """The complete default configuration: the method's values (docs/method.md)."""
     return validate_config({})
 
 

@@ -5,7 +5,7 @@ There is one implementation of "is this mesh readable, non-empty and finite" and
 :func:`label_problems`. The manifest validator reports their causes as problems; the
 decomposition stage turns them into failure records.
 
-Left hands (METHOD.md 1) are mirrored to right hands by x -> -x with the faces
+Left hands (docs/method.md 1) are mirrored to right hands by x -> -x with the faces
 re-wound (:func:`mirror_left`). The object of a left-hand sample is mirrored with it:
 x -> -x on its *world-frame* vertices. Because a reflection is not a rotation, the
 mirrored object is placed as the mirrored object-frame mesh (:func:`mirror_left` of
@@ -187,7 +187,7 @@ REFLECT = np.array([-1.0, 1.0, 1.0])
 def mirror_left(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mirror a mesh by x -> -x and re-wind its faces so the normals stay outward.
 
-    Used on a left hand's world-frame mesh to make it a right hand (METHOD.md 1), and
+    Used on a left hand's world-frame mesh to make it a right hand (docs/method.md 1), and
     on the object-frame mesh (or hulls) of a left-hand sample's object, which is then
     placed at :func:`mirror_pose` of its pose: together that equals x -> -x on the
     object's world-frame vertices. Vertex order is kept, so labels stay aligned.

@@ -1,4 +1,4 @@
-# Stage 7: per-point training maps (METHOD.md 7), a points shard per label shard:
+# Stage 7: per-point training maps (docs/method.md 7), a points shard per label shard:
 # n object points with normals, contact C_i, part h_i, force F_i and its class, of
 # every labelled sample (results/labels/points/, schema in forcelabel.learning.points).
 

@@ -1,4 +1,4 @@
-# Stage 8: train the force-aware cVAE on the points shards (METHOD.md 8) and evaluate
+# Stage 8: train the force-aware cVAE on the points shards (docs/method.md 8) and evaluate
 # it on the held-out objects: results/model/ (model.pt, config.json, metrics.json,
 # loss.png, eval.json).
 #

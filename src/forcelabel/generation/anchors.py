@@ -1,4 +1,4 @@
-"""The hand's part anchors c_k(theta): where each part meets its keypoint (METHOD.md 8b).
+"""The hand's part anchors c_k(theta): where each part meets its keypoint (docs/method.md 8b).
 
 Part k's anchor sits at the joint-to-child midpoint of a finger's proximal and middle
 segments, at the tip of a distal part, and at the palm's centre, as the method says;

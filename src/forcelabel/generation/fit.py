@@ -1,4 +1,4 @@
-"""The hand fitted to a grasp's targets and maps (METHOD.md 8b), batched, in torch.
+"""The hand fitted to a grasp's targets and maps (docs/method.md 8b), batched, in torch.
 
 A batch of B grasps, each on its object's points p_i (the world frame: gravity down),
 with its contact map C_i, part map h_i and keypoints (parts k, targets y_k, weights

@@ -1,4 +1,4 @@
-"""Keypoints from the predicted maps (METHOD.md 8b): which hand parts push where.
+"""Keypoints from the predicted maps (docs/method.md 8b): which hand parts push where.
 
 From a sample's maps on the object's points p_i (normals n_i, contact C_i, part h_i,
 force F_i, N), in the world frame (gravity down, the centre of mass at the origin):

@@ -2,7 +2,7 @@
 
 MANO's model files (``MANO_RIGHT.pkl``, ``MANO_LEFT.pkl``) are under a
 non-redistribution licence: forcelabel never ships them nor anything computed from them;
-``hand.mano_path`` points at the user's own copy (METHOD.md 1).
+``hand.mano_path`` points at the user's own copy (docs/method.md 1).
 
 The files are Python 2 pickles holding numpy arrays, a ``scipy.sparse`` joint regressor
 and chumpy objects (``shapedirs``, sometimes others). :func:`load_mano` reads them with a

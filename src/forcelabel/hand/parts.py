@@ -1,6 +1,6 @@
 """The hand's 16 parts in MANO's joint order, and the posed, part-labelled hand mesh.
 
-Part ``k`` is the rigid segment driven by joint ``k`` (METHOD.md 1): 0 Palm (driven by
+Part ``k`` is the rigid segment driven by joint ``k`` (docs/method.md 1): 0 Palm (driven by
 the wrist/root joint), 1-3 Index1..3, 4-6 Middle1..3, 7-9 Pinky1..3, 10-12 Ring1..3,
 13-15 Thumb1..3 (metacarpal, proximal, distal; 'Thumb3' is the thumb tip segment).
 """

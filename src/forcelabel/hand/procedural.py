@@ -21,7 +21,7 @@ towards +y, about +z; ring and pinky towards -y, about -z); the thumb base's sec
 degree of freedom moves it perpendicular to its flexion plane (positive: away from the
 index finger, radially and slightly palmar).
 
-Every dimension comes from ``config["hand"]["procedural"]`` (METHOD.md 10). Each part
+Every dimension comes from ``config["hand"]["procedural"]`` (docs/method.md 10). Each part
 is a closed, watertight surface: a phalanx is a tapered capsule (hemispherical ends
 centred on its joints, so neighbouring segments overlap at the joints and no gap opens
 when a joint flexes; the fingertip's cap ends exactly at the tip), the palm a slab with

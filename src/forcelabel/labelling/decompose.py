@@ -1,4 +1,4 @@
-"""Convex decomposition of the hand and the object (METHOD.md 2).
+"""Convex decomposition of the hand and the object (docs/method.md 2).
 
 - Hand: the convex hull of each part's vertices (:func:`hand_part_hulls`).
 - Object: CoACD (:func:`coacd_hulls`), once per distinct object mesh *content*, in a
@@ -203,7 +203,7 @@ def convex_hull(points: np.ndarray) -> Hull:
 def hand_part_hulls(
     vertices: np.ndarray, labels: np.ndarray, n_parts: int, min_vertices: int
 ) -> tuple[list[Hull | None], list[str]]:
-    """The convex hull of each hand part's vertices (METHOD.md 2).
+    """The convex hull of each hand part's vertices (docs/method.md 2).
 
     Returns one (vertices, faces) per part, or None for a part with fewer than
     ``min_vertices`` vertices or whose vertices span no volume, and a problem string

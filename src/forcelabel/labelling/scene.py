@@ -1,6 +1,6 @@
 """Stage 2 (rule ``mjcf``): one MuJoCo scene (MJCF + mesh files) per sample, built with ``MjSpec``.
 
-The scene follows METHOD.md section 3: the hand's part hulls are 16 static geoms of
+The scene follows docs/method.md 3: the hand's part hulls are 16 static geoms of
 the world body (no joints); the object is one body with a free joint (damping 1 on
 its translation, see below), carrying its CoACD hulls, 1 kg spread uniformly over
 them. Every number comes from the config's ``scene`` and ``decompose`` sections.
@@ -9,7 +9,7 @@ Decisions the source leaves open, settled here:
 
 - The object body's frame sits at the object's centre of mass, oriented as the
   object: a free joint's linear damping acts at the body frame's origin, and only at
-  the centre of mass does a 1 kg body with damping 1 fall the 3.61 m of METHOD.md 6
+  the centre of mass does a 1 kg body with damping 1 fall the 3.61 m of docs/method.md 6
   without spinning. The object-frame position of that centre is stored in the model
   as the numeric ``forcelabel_object_com`` (m), so that labels can be given in the
   object's own frame.
@@ -23,7 +23,7 @@ Decisions the source leaves open, settled here:
   ``scene.margin_m``; this way ``contact.includemargin`` is ``scene.margin_m``.
 - Hand geoms are named ``hand_<PartName>`` (``hand_Thumb3``), object geoms
   ``object_hull_<k>``; the part of a contact is read from its hand geom's name.
-- The free joint's damping (METHOD.md 3, 6: 1 N s/m, so that a 1 kg object falls
+- The free joint's damping (docs/method.md 3, 6: 1 N s/m, so that a 1 kg object falls
   the appendix's 3.61 m in 1 s) acts on the object's translation alone
   (``scene.free_joint_damping``); its rotation is damped by
   ``scene.free_joint_angular_damping`` (0 by default). A MuJoCo free joint's
@@ -129,7 +129,7 @@ def build_spec(
 
     Args:
       hand_hulls: the hand's part hulls in the world frame (m).
-      hand_part_ids: the part (0..15, METHOD.md 1) of each hand hull.
+      hand_part_ids: the part (0..15, docs/method.md 1) of each hand hull.
       object_hulls: the object's hulls in the object's own frame (m).
       position, quaternion: the object's pose in the world, (3,) m and (4,) w-first.
       config: the validated configuration.
@@ -371,7 +371,7 @@ def index_scene(model: mujoco.MjModel) -> SceneIndex:
 
 
 def n_steps(config: dict) -> int:
-    """Steps of one simulation: duration / timestep (1000 for METHOD.md's values)."""
+    """Steps of one simulation: duration / timestep (1000 for docs/method.md's values)."""
     return int(round(config["scene"]["duration_s"] / config["scene"]["timestep_s"]))
 
 
@@ -421,7 +421,7 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
     first, so that MuJoCo never sees a hull it cannot read (its STL reader takes
     200 000 faces at most) or one that makes every step slow.
     A left hand's hulls are already mirrored (decompose_hand); its object is
-    mirrored here, hulls and pose (METHOD.md 1).
+    mirrored here, hulls and pose (docs/method.md 1).
     """
     import logging
 

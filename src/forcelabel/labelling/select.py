@@ -1,4 +1,4 @@
-"""Stage 5: the label frame and the contact labels (METHOD.md section 5).
+"""Stage 5: the label frame and the contact labels (docs/method.md 5).
 
 On the chosen trajectory p_0..p_T, a_i = |p_i + p_{i+2} - 2 p_{i+1}| is the
 acceleration of frame i + 1 (times dt^2): MuJoCo's step from state k computes the
@@ -17,7 +17,7 @@ components. The global force, the same force in the world frame, is
 O_local^T F_local. With condim 4 or 6 a contact also carries a torque (torsional,
 then the two rolling components, N m), stored the same way: the whole wrench.
 
-Frames. A left hand is simulated as its mirror image (METHOD.md 1), but its labels
+Frames. A left hand is simulated as its mirror image (docs/method.md 1), but its labels
 are written in the frames the user gave: every point, force and frame is mirrored
 back (:func:`mirror_labels`; the frame stays a rotation, its second tangent
 reversed with its force component), and so is the object's pose at the label frame.
@@ -59,7 +59,7 @@ def label_frame(com: np.ndarray, d_th: float) -> int:
 
 
 def sample_weight(displacement: float, weight_scale: float) -> float:
-    """The training weight min(1, weight_scale / displacement) (METHOD.md 5)."""
+    """The training weight min(1, weight_scale / displacement) (docs/method.md 5)."""
     if displacement <= 0:
         return 1.0
     return float(min(1.0, weight_scale / displacement))
@@ -68,7 +68,7 @@ def sample_weight(displacement: float, weight_scale: float) -> float:
 def dampratio_at_edge(best_coarse: int, best_fine: int, n_coarse: int, n_fine: int) -> bool:
     """Whether the chosen r is the least or the greatest of every candidate searched
     (the first fine candidate below the first coarse one, or the last above the last):
-    the optimum may lie outside the searched range (METHOD.md 4)."""
+    the optimum may lie outside the searched range (docs/method.md 4)."""
     return (best_coarse == 0 and best_fine == 0) or (best_coarse == n_coarse - 1 and best_fine == n_fine - 1)
 
 

@@ -47,7 +47,7 @@ CONTACTS_SCHEMA = pa.schema(
         _field("side", pa.string(), "", "the hand's side in the manifest", False),
         _field("mirrored", pa.bool_(), "", "simulated as its mirror image (a left hand); every value here is mirrored back into the frames of the manifest", False),
         _field("contact_index", pa.int32(), "", "index j of the contact within its sample", False),
-        _field("part_id", pa.int8(), "", "hand part 0..15 in MANO's order (METHOD.md 1)", False),
+        _field("part_id", pa.int8(), "", "hand part 0..15 in MANO's order (docs/method.md 1)", False),
         _field("part_name", pa.string(), "", "hand part name (Palm, Index1, ..., Thumb3)", False),
         _field("point_world", _vec(3), "m", "contact point c_j in the world frame", False),
         _field("point_object", _vec(3), "m", "contact point c_j in the object's own frame", False),
@@ -107,7 +107,7 @@ class SampleRecord:
 
     @property
     def mirrored(self) -> bool:
-        """Left hands are simulated as their mirror image (METHOD.md 1)."""
+        """Left hands are simulated as their mirror image (docs/method.md 1)."""
         return self.side == "left"
 
 

@@ -1,4 +1,4 @@
-"""Stage 4: the coarse-to-fine damping-ratio sweep (METHOD.md section 4).
+"""Stage 4: the coarse-to-fine damping-ratio sweep (docs/method.md 4).
 
 For each candidate damping ratio r the scene is reset, the hand held fixed and the
 object set free for ``duration_s`` (1 s, 1000 steps); its score is the distance its
@@ -32,7 +32,7 @@ def coarse_candidates(n: int, log_r_min: float, log_r_max: float) -> np.ndarray:
     """Eq. (3): n damping ratios (n,), uniform in natural-log space.
 
     r_i = exp((n - i)/(n - 1) log r_min + (i - 1)/(n - 1) log r_max), i = 1..n,
-    where log r_min and log r_max are given (METHOD.md: -3 and 3).
+    where log r_min and log r_max are given (docs/method.md: -3 and 3).
     """
     return np.array(
         [
@@ -216,7 +216,7 @@ class SweepResult:
 def run_sweep(
     model: mujoco.MjModel, index: SceneIndex, config: dict, nthread: int = 1, plain: bool = False
 ) -> SweepResult:
-    """The coarse then fine sweep of METHOD.md 4 on one scene.
+    """The coarse then fine sweep of docs/method.md 4 on one scene.
 
     If every coarse candidate is unstable the result's ``unstable_reason`` says why
     and ``dampratio`` is NaN; the caller records the sample as failed. ``plain``: the

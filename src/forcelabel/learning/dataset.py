@@ -20,7 +20,7 @@ objects are never seen in training. Samples whose labels the sanity checks flagg
 (``flagged``, :mod:`forcelabel.labelling.sanity`) are left out of training and
 evaluation with ``train.drop_flagged`` (the default), after the split, so that the
 split does not depend on the flags. Every other labelled sample is used: a manifest row is
-one single-hand frame, and "every 10th frame" of a sequence dataset (METHOD.md 8) is
+one single-hand frame, and "every 10th frame" of a sequence dataset (docs/method.md 8) is
 applied when its manifest is written (the dataset importers' frame stride).
 
 Force classes: an item's class of F_i is counted against the bin edges the dataset

@@ -1,4 +1,4 @@
-"""Stage 7: per-point training maps (METHOD.md 7), one Parquet shard per label shard.
+"""Stage 7: per-point training maps (docs/method.md 7), one Parquet shard per label shard.
 
 For every labelled sample, n points p_i with outward normals n_i are sampled on the
 object's surface (its own frame) and given
@@ -32,7 +32,7 @@ when the model is trained (:mod:`forcelabel.learning.train`, :func:`fit_force_ed
 Frames. The labels, the object's pose at the label frame and its centre of mass
 come from the samples and contacts tables, in the frames of the manifest. The maps
 are computed there, with the hand and the object as given. The model learns right
-hands (METHOD.md 1): a left sample's row is then mirrored, x -> -x in the object's
+hands (docs/method.md 1): a left sample's row is then mirrored, x -> -x in the object's
 own frame (``mirrored`` is true: its points lie on the object's mirror image, as
 the left hand's grasp is the mirror image of a right hand's). ``rotation`` and
 ``translation`` place the (mirrored) object in the (mirrored) world at the label
@@ -74,7 +74,7 @@ def force_bin_edges(force_min: float, force_max: float, n_classes: int) -> np.nd
 
 
 def fit_force_edges(forces: np.ndarray, n_classes: int, sigmas: float = 3.0) -> np.ndarray:
-    """Bin edges (N) fitted to forces (METHOD.md 7): log F ~ N(mu, sigma) over the
+    """Bin edges (N) fitted to forces (docs/method.md 7): log F ~ N(mu, sigma) over the
     forces above 0; ``n_classes - 1`` geometric edges from exp(mu - sigmas sigma) to
     exp(mu + sigmas sigma), i.e. ``n_classes - 2`` intervals, class 0 below them (no
     force) and one class above."""

@@ -1,4 +1,4 @@
-"""Stage 8: train the force-aware cVAE on the points shards (METHOD.md 8).
+"""Stage 8: train the force-aware cVAE on the points shards (docs/method.md 8).
 
 Adam from ``train.learning_rate`` (L2 penalty ``train.weight_decay``, ContactGen's
 reg_coef; the rate follows ``train.lr_schedule``, :func:`learning_rate`) for

@@ -1,4 +1,4 @@
-"""The label report: the appendix's figures (METHOD.md section 6) drawn from the shards.
+"""The label report: the appendix's figures (docs/method.md 6) drawn from the shards.
 
 :func:`run_report` reads a shard folder (``labels/samples/``, ``labels/contacts/``)
 and writes into ``out_dir``:

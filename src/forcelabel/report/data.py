@@ -17,7 +17,7 @@ tests take them from there:
   :mod:`forcelabel.labelling.sanity`), counted by flag;
 - *free fall*: the distance the object falls in the simulated time when nothing
   holds it, x(T) = g (m/b) (T - (m/b)(1 - e^{-bT/m})) with the free joint's
-  damping b and the object's mass m (METHOD.md 6: 3.61 m for 1 kg, b = 1, T = 1 s).
+  damping b and the object's mass m (docs/method.md 6: 3.61 m for 1 kg, b = 1, T = 1 s).
 """
 
 from __future__ import annotations

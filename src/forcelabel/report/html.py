@@ -125,7 +125,7 @@ def page(
         f"<h1>{esc(title or 'forcelabel label report')}</h1>",
         f'<p class="muted">labels <code>{esc(labels_dir)}</code>, scenes <code>{esc(scenes_dir)}</code>; '
         f"forcelabel {esc(version)}. The figures follow the technical appendix of <i>Force-Aware 3D Contact "
-        "Modeling for Stable Grasp Generation</i> (METHOD.md section 6).</p>",
+        "Modeling for Stable Grasp Generation</i> (docs/method.md 6).</p>",
     ]
     if s["n_labelled"] == 0:
         why = "the shard folder holds no samples" if s["n_samples"] == 0 else f"all {s['n_samples']} samples failed"

@@ -1,6 +1,6 @@
 $schema: "https://json-schema.org/draft/2020-12/schema"
 description: >
-  forcelabel's configuration. Every number of the method (METHOD.md) with its value as
+  forcelabel's configuration. Every number of the method (docs/method.md) with its value as
   the default; config.yaml repeats them so that a user sees and edits every one.
 type: object
 additionalProperties: false

@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 title: forcelabel sample manifest row
 description: >
   One row of a sample manifest (TSV with a header row, or Parquet): one right or left
-  hand in contact with one rigid object (METHOD.md 1). Relative paths are relative to
+  hand in contact with one rigid object (docs/method.md 1). Relative paths are relative to
   the manifest's folder. Meshes are in metres, in any format trimesh reads; the hand
   mesh is in the world frame, the object mesh in the object's own frame, placed in the
   world by the pose (obj_x, obj_y, obj_z; obj_qw, obj_qx, obj_qy, obj_qz). The hand is

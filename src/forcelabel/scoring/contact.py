@@ -1,6 +1,6 @@
 """PD and CR: how deep the hand goes into the object, and whether it touches it.
 
-- PD, penetration depth (METHOD.md 9): the largest distance to the object's surface
+- PD, penetration depth (docs/method.md 9): the largest distance to the object's surface
   among the hand's vertices inside the object (m; 0 when none is inside);
 - CR, contact ratio: a grasp touches its object when a hand vertex lies within
   ``metrics.contact_distance_m`` (5 mm) of the object's surface or inside it; the

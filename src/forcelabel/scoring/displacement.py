@@ -1,4 +1,4 @@
-"""SD, the simulation displacement of a grasp, by the field's protocol (METHOD.md 9).
+"""SD, the simulation displacement of a grasp, by the field's protocol (docs/method.md 9).
 
 The protocol of ObMan / GraspTTA's ``simulate.py``, in the variant of the method's
 authors: PyBullet (DIRECT), the hand a static triangle mesh (mass 0, concave), the

@@ -1,6 +1,6 @@
 """The demo's grasp planner: palm placed along an approach, fingers closed to contact.
 
-As a grasp planner would (METHOD.md 10): the palm is turned to face the object along
+As a grasp planner would (docs/method.md 10): the palm is turned to face the object along
 an approach direction, with a wrist roll, and moved in until the open hand is a
 standoff away from the surface (a power grasp presses the palm in by the squeeze);
 then each taking part finger is closed from its base joint outwards, each joint until

@@ -1,4 +1,4 @@
-"""The force-aware cascade of cVAEs (METHOD.md 8): encoder, cVAE, losses.
+"""The force-aware cascade of cVAEs (docs/method.md 8): encoder, cVAE, losses.
 
 - :mod:`.encoder`: a PointNet++-style point-cloud encoder in plain torch;
 - :mod:`.cvae`: :class:`~.cvae.ForceCVAE`, contact -> part -> force;

@@ -1,4 +1,4 @@
-"""ContactGen's cascade of cVAEs with a force branch (METHOD.md 8).
+"""ContactGen's cascade of cVAEs with a force branch (docs/method.md 8).
 
 An object's points x_i (metres, centred on its centre of mass, in a frame whose
 gravity is the input ``gravity``) with normals n_i give per-point features
