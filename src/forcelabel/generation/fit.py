@@ -215,7 +215,7 @@ def grasp_losses(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, s: 
     total = s["w_c"] * contact + s["w_pene"] * pene + s["w_kp"] * kp + s["w_reg"] * reg
     terms = {"contact": contact, "penetration": pene, "keypoints": kp, "regulariser": reg}
     if hand_term:
-        nearest = nearest or NearestPoints(problem.points, 1, float(s["nearest_margin_m"]))
+        nearest = nearest or NearestPoints(problem.points, problem.normals, 1, float(s["nearest_margin_m"]))
         b, v, i = nearest(lambda: posing.all_vertices(verts, transforms))
         terms["hand_penetration"] = hand_penetration(posing.some_vertices(verts, transforms, b, v), b, i, problem, b_n)
         total = total + float(s["w_pene_hand"]) * terms["hand_penetration"]
@@ -239,15 +239,16 @@ class NearPairs:
 
 
 class NearestPoints:
-    """The hand vertices near the object and each one's nearest object point: index
-    arrays (P,) (grasp b, vertex v, object point i), found without gradient over every
-    vertex and kept for ``every`` calls, with the vertices then within ``margin_m`` of
-    the object's points. A vertex's nearest point changes slowly between Adam steps,
-    and the search (a (V, N) distance matrix a grasp) costs more than a step; a vertex
-    ``margin_m`` away cannot reach the surface in ``every`` steps."""
+    """The hand vertices inside or near the object and each one's nearest object point:
+    index arrays (P,) (grasp b, vertex v, object point i), found without gradient over
+    every vertex and kept for ``every`` calls, with the vertices then under the surface
+    (at any depth) or within ``margin_m`` of the object's points outside it. A vertex's
+    nearest point changes slowly between Adam steps, and the search (a (V, N) distance
+    matrix a grasp) costs more than a step; a vertex ``margin_m`` outside cannot reach
+    the surface in ``every`` steps."""
 
-    def __init__(self, points: torch.Tensor, every: int, margin_m: float):
-        self.points, self.every, self.margin = points, max(1, int(every)), float(margin_m)
+    def __init__(self, points: torch.Tensor, normals: torch.Tensor, every: int, margin_m: float):
+        self.points, self.normals, self.every, self.margin = points, normals, max(1, int(every)), float(margin_m)
         self.calls, self.pairs = 0, None
         self.squared = (points * points).sum(-1)  # (B, N)
         self.centre = points.mean(1)  # (B, 3): the points' bounding sphere
@@ -265,7 +266,8 @@ class NearestPoints:
                                   as_tuple=True)[0]
                 near = verts[b, v]
                 least, i = (self.squared[b][None] - 2.0 * near @ self.points[b].T).min(-1)
-                keep = least + (near * near).sum(-1) < self.margin**2
+                inside = ((near - self.points[b, i]) * self.normals[b, i]).sum(-1) < 0
+                keep = inside | (least + (near * near).sum(-1) < self.margin**2)
                 found.append((torch.full_like(v[keep], b), v[keep], i[keep]))
             self.pairs = tuple(torch.cat(x) for x in zip(*found))
         self.calls += 1
@@ -326,7 +328,7 @@ def optimise(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, s: dict
 
     _adam(pose, float(s["init_learning_rate"]), int(s["init_iterations"]), init_loss, "initialise" if progress else None)
     weights = dict(s) if use_keypoints else {**s, "w_kp": 0.0}
-    nearest = NearestPoints(problem.points, int(s["nearest_every"]), float(s["nearest_margin_m"]))
+    nearest = NearestPoints(problem.points, problem.normals, int(s["nearest_every"]), float(s["nearest_margin_m"]))
     deep = NearPairs(sdf, int(s["nearest_every"]), float(s["nearest_margin_m"]))
     _adam(pose, float(s["learning_rate"]), int(s["iterations"]),
           lambda p: grasp_losses(p, problem, posing, sdf, anchors, weights, nearest, deep)["total"],
