@@ -44,38 +44,36 @@ import trimesh
 
 from forcelabel import __version__
 from forcelabel.config import section_settings
+from forcelabel.labelling.shard import schema_field
 
 log = logging.getLogger(__name__)
 
 METHODS = ("force_aware", "baseline")
 
 
-def _field(name, type_, unit, description):
-    return pa.field(name, type_, nullable=True, metadata={"unit": unit, "description": description})
-
 
 GRASPS_SCHEMA = pa.schema([
-    _field("sample_id", pa.string(), "", "the generated grasp's id (its manifest row)"),
-    _field("object_id", pa.string(), "", "the object"),
-    _field("method", pa.string(), "", "force_aware or baseline"),
-    _field("rotation", pa.int32(), "", "index of the object's random rotation"),
-    _field("draw", pa.int32(), "", "index of the latent draw"),
-    _field("object_position", pa.list_(pa.float64(), 3), "m", "the object's pose: world = R u + position"),
-    _field("object_quaternion", pa.list_(pa.float64(), 4), "", "R, w first"),
-    _field("global_orient", pa.list_(pa.float64(), 3), "rad", "the hand's global rotation (axis-angle, about the wrist)"),
-    _field("hand_pose", pa.list_(pa.float64(), 45), "rad", "its 15 joint rotations (axis-angle, MANO's layout)"),
-    _field("transl", pa.list_(pa.float64(), 3), "m", "its translation"),
-    _field("keypoint_parts", pa.list_(pa.int8()), "", "the keypoints' hand parts (0..15)"),
-    _field("keypoint_targets", pa.list_(pa.float64()), "m", "their targets y_k, flattened (K x 3), world frame"),
-    _field("keypoint_weights", pa.list_(pa.float64()), "", "their weights w_k"),
-    _field("keypoint_residual", pa.float64(), "", "the chosen keypoints' stability residual (force_aware)"),
-    _field("loss_contact", pa.float64(), "m", "final sum_i C_i |phi_h_i(p_i)|"),
-    _field("loss_penetration", pa.float64(), "m", "final sum_i relu(-phi(p_i) - tol)"),
-    _field("loss_keypoints", pa.float64(), "m^2", "final L_kp (reported for both methods; the baseline does not minimise it)"),
-    _field("loss_regulariser", pa.float64(), "rad^2", "final |pose|^2 + joint-limit penalty"),
-    _field("loss_hand_penetration", pa.float64(), "m", "final sum of the hand vertices' depths under the object's surface"),
-    _field("loss_total", pa.float64(), "", "final weighted total the method minimised"),
-    _field("seconds", pa.float64(), "s", "the grasp's share of its batch's optimisation time (not reproducible)"),
+    schema_field("sample_id", pa.string(), "", "the generated grasp's id (its manifest row)"),
+    schema_field("object_id", pa.string(), "", "the object"),
+    schema_field("method", pa.string(), "", "force_aware or baseline"),
+    schema_field("rotation", pa.int32(), "", "index of the object's random rotation"),
+    schema_field("draw", pa.int32(), "", "index of the latent draw"),
+    schema_field("object_position", pa.list_(pa.float64(), 3), "m", "the object's pose: world = R u + position"),
+    schema_field("object_quaternion", pa.list_(pa.float64(), 4), "", "R, w first"),
+    schema_field("global_orient", pa.list_(pa.float64(), 3), "rad", "the hand's global rotation (axis-angle, about the wrist)"),
+    schema_field("hand_pose", pa.list_(pa.float64(), 45), "rad", "its 15 joint rotations (axis-angle, MANO's layout)"),
+    schema_field("transl", pa.list_(pa.float64(), 3), "m", "its translation"),
+    schema_field("keypoint_parts", pa.list_(pa.int8()), "", "the keypoints' hand parts (0..15)"),
+    schema_field("keypoint_targets", pa.list_(pa.float64()), "m", "their targets y_k, flattened (K x 3), world frame"),
+    schema_field("keypoint_weights", pa.list_(pa.float64()), "", "their weights w_k"),
+    schema_field("keypoint_residual", pa.float64(), "", "the chosen keypoints' stability residual (force_aware)"),
+    schema_field("loss_contact", pa.float64(), "m", "final sum_i C_i |phi_h_i(p_i)|"),
+    schema_field("loss_penetration", pa.float64(), "m", "final sum_i relu(-phi(p_i) - tol)"),
+    schema_field("loss_keypoints", pa.float64(), "m^2", "final L_kp (reported for both methods; the baseline does not minimise it)"),
+    schema_field("loss_regulariser", pa.float64(), "rad^2", "final |pose|^2 + joint-limit penalty"),
+    schema_field("loss_hand_penetration", pa.float64(), "m", "final sum of the hand vertices' depths under the object's surface"),
+    schema_field("loss_total", pa.float64(), "", "final weighted total the method minimised"),
+    schema_field("seconds", pa.float64(), "s", "the grasp's share of its batch's optimisation time (not reproducible)"),
 ])
 
 

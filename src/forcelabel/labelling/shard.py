@@ -32,7 +32,8 @@ STATUS_LABELLED = "labelled"
 STATUS_FAILED = "failed"
 
 
-def _field(name: str, type_: pa.DataType, unit: str, description: str, nullable: bool = True) -> pa.Field:
+def schema_field(name: str, type_: pa.DataType, unit: str, description: str, nullable: bool = True) -> pa.Field:
+    """A table column (pyarrow field) with its unit and description in the field metadata."""
     return pa.field(name, type_, nullable=nullable, metadata={"unit": unit, "description": description})
 
 
@@ -42,57 +43,57 @@ def _vec(n: int) -> pa.DataType:
 
 CONTACTS_SCHEMA = pa.schema(
     [
-        _field("sample_id", pa.string(), "", "the sample (manifest sample_id)", False),
-        _field("object_id", pa.string(), "", "the object (manifest object_id)", False),
-        _field("side", pa.string(), "", "the hand's side in the manifest", False),
-        _field("mirrored", pa.bool_(), "", "simulated as its mirror image (a left hand); every value here is mirrored back into the frames of the manifest", False),
-        _field("contact_index", pa.int32(), "", "index j of the contact within its sample", False),
-        _field("part_id", pa.int8(), "", "hand part 0..15 in MANO's order (docs/method.md 1)", False),
-        _field("part_name", pa.string(), "", "hand part name (Palm, Index1, ..., Thumb3)", False),
-        _field("point_world", _vec(3), "m", "contact point c_j in the world frame", False),
-        _field("point_object", _vec(3), "m", "contact point c_j in the object's own frame", False),
-        _field("o_local", _vec(9), "", "local contact frame O_local, row-major; first row the normal, pointing from the hand into the object", False),
-        _field("f_local", _vec(3), "N", "force of the hand on the object in O_local: normal force N_j, then the two tangential components", False),
-        _field("normal_force", pa.float64(), "N", "N_j = f_local[0] >= 0", False),
-        _field("force_world", _vec(3), "N", "the same force in the world frame, O_local^T f_local", False),
-        _field("torque_local", _vec(3), "N m", "contact torque of the hand on the object in O_local: torsional, then the two rolling components (zero with scene.condim 3)", False),
-        _field("torque_world", _vec(3), "N m", "the same torque in the world frame, O_local^T torque_local", False),
-        _field("distance", pa.float64(), "m", "MuJoCo's signed contact distance (negative: penetration)", False),
+        schema_field("sample_id", pa.string(), "", "the sample (manifest sample_id)", False),
+        schema_field("object_id", pa.string(), "", "the object (manifest object_id)", False),
+        schema_field("side", pa.string(), "", "the hand's side in the manifest", False),
+        schema_field("mirrored", pa.bool_(), "", "simulated as its mirror image (a left hand); every value here is mirrored back into the frames of the manifest", False),
+        schema_field("contact_index", pa.int32(), "", "index j of the contact within its sample", False),
+        schema_field("part_id", pa.int8(), "", "hand part 0..15 in MANO's order (docs/method.md 1)", False),
+        schema_field("part_name", pa.string(), "", "hand part name (Palm, Index1, ..., Thumb3)", False),
+        schema_field("point_world", _vec(3), "m", "contact point c_j in the world frame", False),
+        schema_field("point_object", _vec(3), "m", "contact point c_j in the object's own frame", False),
+        schema_field("o_local", _vec(9), "", "local contact frame O_local, row-major; first row the normal, pointing from the hand into the object", False),
+        schema_field("f_local", _vec(3), "N", "force of the hand on the object in O_local: normal force N_j, then the two tangential components", False),
+        schema_field("normal_force", pa.float64(), "N", "N_j = f_local[0] >= 0", False),
+        schema_field("force_world", _vec(3), "N", "the same force in the world frame, O_local^T f_local", False),
+        schema_field("torque_local", _vec(3), "N m", "contact torque of the hand on the object in O_local: torsional, then the two rolling components (zero with scene.condim 3)", False),
+        schema_field("torque_world", _vec(3), "N m", "the same torque in the world frame, O_local^T torque_local", False),
+        schema_field("distance", pa.float64(), "m", "MuJoCo's signed contact distance (negative: penetration)", False),
     ]
 )
 
 SAMPLES_SCHEMA = pa.schema(
     [
-        _field("sample_id", pa.string(), "", "the sample (manifest sample_id)", False),
-        _field("object_id", pa.string(), "", "the object (manifest object_id)", False),
-        _field("side", pa.string(), "", "the hand's side in the manifest", False),
-        _field("mirrored", pa.bool_(), "", "simulated as its mirror image (a left hand, simulated as a right one); its labels are mirrored back into the frames of the manifest", False),
-        _field("status", pa.string(), "", "'labelled' or 'failed'", False),
-        _field("failed_stage", pa.string(), "", "the stage that failed (null if labelled)"),
-        _field("failed_reason", pa.string(), "", "why it failed (null if labelled)"),
-        _field("dampratio", pa.float64(), "", "the chosen damping ratio r of the hand's solref"),
-        _field("dampratio_at_edge", pa.bool_(), "", "r is the least or greatest candidate searched: the optimum may lie outside the range"),
-        _field("displacement", _vec(3), "m", "final displacement p_T - p_0 of the object's centre of mass"),
-        _field("displacement_norm", pa.float64(), "m", "|p_T - p_0|"),
-        _field("label_frame", pa.int32(), "", "frame index k (1..T-1) of the label: least |p_k-1 + p_k+1 - 2 p_k| under d_th; forces of state k"),
-        _field("label_time", pa.float64(), "s", "simulated time of the label frame"),
-        _field("object_position", _vec(3), "m", "the object's pose at the label frame: position of its own frame's origin, world frame"),
-        _field("object_quaternion", _vec(4), "", "... and its orientation (w, x, y, z): world = R u + position"),
-        _field("com_object", _vec(3), "m", "the object's centre of mass in its own frame (its hulls', uniform density: as simulated)"),
-        _field("stable", pa.bool_(), "", "displacement_norm < label.d_th_m"),
-        _field("weight", pa.float64(), "", "training weight min(1, weight_scale_m / displacement_norm)"),
-        _field("n_contacts", pa.int32(), "", "number of contact labels"),
-        _field("penetration", pa.float64(), "m", "label sanity: the deepest hand vertex inside the object mesh at the start (inside its hulls where the mesh is not closed)"),
-        _field("hull_penetration", pa.float64(), "m", "label sanity: the deepest overlap of a hand hull and an object hull at the first frame, as simulated"),
-        _field("normal_force_ratio", pa.float64(), "", "label sanity: the sum of the label's normal forces over the object's weight m |g|"),
-        _field("object_size", pa.float64(), "m", "label sanity: the object mesh's largest bounding-box extent"),
-        _field("hand_size", pa.float64(), "m", "label sanity: the hand mesh's largest bounding-box extent"),
-        _field("flags", pa.list_(pa.string()), "", "label-sanity flags (config sanity): penetration, hull_penetration, normal_force, object_scale, hand_scale; empty: none (null if failed)"),
-        _field("flagged", pa.bool_(), "", "the sanity checks flag the label (training drops it: train.drop_flagged)"),
-        _field("coarse_dampratios", pa.list_(pa.float64()), "", "the coarse sweep's candidates, eq. (3)"),
-        _field("coarse_displacements", pa.list_(pa.float64()), "m", "their scores |p_T - p_0| (inf: unstable)"),
-        _field("fine_dampratios", pa.list_(pa.float64()), "", "the fine sweep's candidates, eqs. (4)-(6)"),
-        _field("fine_displacements", pa.list_(pa.float64()), "m", "their scores |p_T - p_0| (inf: unstable)"),
+        schema_field("sample_id", pa.string(), "", "the sample (manifest sample_id)", False),
+        schema_field("object_id", pa.string(), "", "the object (manifest object_id)", False),
+        schema_field("side", pa.string(), "", "the hand's side in the manifest", False),
+        schema_field("mirrored", pa.bool_(), "", "simulated as its mirror image (a left hand, simulated as a right one); its labels are mirrored back into the frames of the manifest", False),
+        schema_field("status", pa.string(), "", "'labelled' or 'failed'", False),
+        schema_field("failed_stage", pa.string(), "", "the stage that failed (null if labelled)"),
+        schema_field("failed_reason", pa.string(), "", "why it failed (null if labelled)"),
+        schema_field("dampratio", pa.float64(), "", "the chosen damping ratio r of the hand's solref"),
+        schema_field("dampratio_at_edge", pa.bool_(), "", "r is the least or greatest candidate searched: the optimum may lie outside the range"),
+        schema_field("displacement", _vec(3), "m", "final displacement p_T - p_0 of the object's centre of mass"),
+        schema_field("displacement_norm", pa.float64(), "m", "|p_T - p_0|"),
+        schema_field("label_frame", pa.int32(), "", "frame index k (1..T-1) of the label: least |p_k-1 + p_k+1 - 2 p_k| under d_th; forces of state k"),
+        schema_field("label_time", pa.float64(), "s", "simulated time of the label frame"),
+        schema_field("object_position", _vec(3), "m", "the object's pose at the label frame: position of its own frame's origin, world frame"),
+        schema_field("object_quaternion", _vec(4), "", "... and its orientation (w, x, y, z): world = R u + position"),
+        schema_field("com_object", _vec(3), "m", "the object's centre of mass in its own frame (its hulls', uniform density: as simulated)"),
+        schema_field("stable", pa.bool_(), "", "displacement_norm < label.d_th_m"),
+        schema_field("weight", pa.float64(), "", "training weight min(1, weight_scale_m / displacement_norm)"),
+        schema_field("n_contacts", pa.int32(), "", "number of contact labels"),
+        schema_field("penetration", pa.float64(), "m", "label sanity: the deepest hand vertex inside the object mesh at the start (inside its hulls where the mesh is not closed)"),
+        schema_field("hull_penetration", pa.float64(), "m", "label sanity: the deepest overlap of a hand hull and an object hull at the first frame, as simulated"),
+        schema_field("normal_force_ratio", pa.float64(), "", "label sanity: the sum of the label's normal forces over the object's weight m |g|"),
+        schema_field("object_size", pa.float64(), "m", "label sanity: the object mesh's largest bounding-box extent"),
+        schema_field("hand_size", pa.float64(), "m", "label sanity: the hand mesh's largest bounding-box extent"),
+        schema_field("flags", pa.list_(pa.string()), "", "label-sanity flags (config sanity): penetration, hull_penetration, normal_force, object_scale, hand_scale; empty: none (null if failed)"),
+        schema_field("flagged", pa.bool_(), "", "the sanity checks flag the label (training drops it: train.drop_flagged)"),
+        schema_field("coarse_dampratios", pa.list_(pa.float64()), "", "the coarse sweep's candidates, eq. (3)"),
+        schema_field("coarse_displacements", pa.list_(pa.float64()), "m", "their scores |p_T - p_0| (inf: unstable)"),
+        schema_field("fine_dampratios", pa.list_(pa.float64()), "", "the fine sweep's candidates, eqs. (4)-(6)"),
+        schema_field("fine_displacements", pa.list_(pa.float64()), "m", "their scores |p_T - p_0| (inf: unstable)"),
     ]
 )
 

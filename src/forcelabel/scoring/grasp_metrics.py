@@ -40,6 +40,7 @@ import pyarrow.parquet as pq
 
 from forcelabel import __version__
 from forcelabel.config import section_settings
+from forcelabel.labelling.shard import schema_field
 from forcelabel.meshes import REFLECT, MeshError, quat_to_matrix, read_checked_mesh, read_labels, transform
 
 log = logging.getLogger(__name__)
@@ -49,26 +50,23 @@ STATUS_FAILED = "failed"
 METRIC_NAMES = ("sd", "proximity", "iv", "iv_voxel", "joints")
 
 
-def _field(name, type_, unit, description, nullable=True):
-    return pa.field(name, type_, nullable=nullable, metadata={"unit": unit, "description": description})
-
 
 METRICS_SCHEMA = pa.schema([
-    _field("sample_id", pa.string(), "", "the grasp (manifest sample_id)", False),
-    _field("object_id", pa.string(), "", "the object (manifest object_id)", False),
-    _field("side", pa.string(), "", "the hand's side in the manifest", False),
-    _field("status", pa.string(), "", "'scored' or 'failed'", False),
-    _field("failed_reason", pa.string(), "", "why it could not be scored (null if scored)"),
-    _field("sd_cm", pa.float64(), "cm", "simulation displacement, the field's protocol (PyBullet, 35 steps of 1/240 s)"),
-    _field("label_displacement_cm", pa.float64(), "cm", "the labelling's displacement in 1 s (MuJoCo, the damping-ratio sweep's least)"),
-    _field("label_stable", pa.bool_(), "", "the labelling's stable: label_displacement < label.d_th_m"),
-    _field("pd_cm", pa.float64(), "cm", "penetration depth: the deepest hand vertex inside the object"),
-    _field("touches", pa.bool_(), "", "a hand vertex within metrics.contact_distance_m of the object's surface, or inside it"),
-    _field("distance_mm", pa.float64(), "mm", "the hand's least distance to the object's surface (0 when inside)"),
-    _field("iv_cm3", pa.float64(), "cm^3", "intersection volume, exact: the hand's part hulls' union & the object"),
-    _field("iv_voxel_cm3", pa.float64(), "cm^3", "intersection volume, the field's voxel protocol (surface voxels of the object inside the hand)"),
-    _field("joints", pa.list_(pa.float64(), 63), "m", "21 hand joints (16 part centroids, 5 tips) in the object's frame, a left hand mirrored"),
-    _field("notes", pa.string(), "", "why a metric is missing, or what stood in"),
+    schema_field("sample_id", pa.string(), "", "the grasp (manifest sample_id)", False),
+    schema_field("object_id", pa.string(), "", "the object (manifest object_id)", False),
+    schema_field("side", pa.string(), "", "the hand's side in the manifest", False),
+    schema_field("status", pa.string(), "", "'scored' or 'failed'", False),
+    schema_field("failed_reason", pa.string(), "", "why it could not be scored (null if scored)"),
+    schema_field("sd_cm", pa.float64(), "cm", "simulation displacement, the field's protocol (PyBullet, 35 steps of 1/240 s)"),
+    schema_field("label_displacement_cm", pa.float64(), "cm", "the labelling's displacement in 1 s (MuJoCo, the damping-ratio sweep's least)"),
+    schema_field("label_stable", pa.bool_(), "", "the labelling's stable: label_displacement < label.d_th_m"),
+    schema_field("pd_cm", pa.float64(), "cm", "penetration depth: the deepest hand vertex inside the object"),
+    schema_field("touches", pa.bool_(), "", "a hand vertex within metrics.contact_distance_m of the object's surface, or inside it"),
+    schema_field("distance_mm", pa.float64(), "mm", "the hand's least distance to the object's surface (0 when inside)"),
+    schema_field("iv_cm3", pa.float64(), "cm^3", "intersection volume, exact: the hand's part hulls' union & the object"),
+    schema_field("iv_voxel_cm3", pa.float64(), "cm^3", "intersection volume, the field's voxel protocol (surface voxels of the object inside the hand)"),
+    schema_field("joints", pa.list_(pa.float64(), 63), "m", "21 hand joints (16 part centroids, 5 tips) in the object's frame, a left hand mirrored"),
+    schema_field("notes", pa.string(), "", "why a metric is missing, or what stood in"),
 ])
 
 
