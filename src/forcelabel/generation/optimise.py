@@ -103,7 +103,7 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
                     device=None, progress: bool = True, label: bool = True) -> dict[str, float]:
     """Generate, write and label the grasps of one object (module docstring); return the
     seconds per grasp of each method."""
-    from forcelabel.generation.anchors import Anchors
+    from forcelabel.generation.anchors import Anchors, palmar_direction
     from forcelabel.generation.fit import Pose, Posing, Problem, optimise, random_rotation, rigid_fit
     from forcelabel.generation.hand_sdf import part_sdf
     from forcelabel.generation.keypoints import contact_targets, force_keypoints
@@ -134,7 +134,7 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
     zero = torch.zeros((1, 3), dtype=torch.float64)
     rest_v, rest_j, rest_t = posing(Pose(zero, torch.zeros((1, 15, 3), dtype=torch.float64), zero))
     rest_anchors = anchors(rest_j, rest_v, rest_t)[0].numpy()
-    palm_normal = np.array([0.0, 0.0, -1.0])  # the hand's palm faces -z at rest (both models' convention)
+    palm_normal = palmar_direction(hand)  # the palm's grasping side at rest (the anchors' own)
 
     grasps = []  # (rotation, draw, rot, world points, normals, maps of the draw)
     for r in range(int(s["rotations"])):
