@@ -20,7 +20,7 @@ def test_help_lists_every_stage():
 
 
 def test_version_is_the_package_s():
-    from forcelabel import __version__
+    from forcelabel.version import __version__
 
     proc = forcelabel("--version")
     assert proc.returncode == 0 and proc.stdout.strip() == f"forcelabel {__version__}"

@@ -17,7 +17,7 @@ PACKAGE = SRC / "forcelabel"
 
 #: Each phase and its rank: a module may import its own phase or an earlier one.
 PHASES = {
-    "forcelabel": 0,  # the package root holds the version only
+    "forcelabel.version": 0,
     "forcelabel.config": 0,
     "forcelabel.io": 0,
     "forcelabel.meshes": 0,
@@ -31,6 +31,8 @@ PHASES = {
     "forcelabel.scoring": 6,
     "forcelabel.report": 7,
     "forcelabel.cli": 8,
+    "forcelabel.api": 8,
+    "forcelabel": 8,  # the package root: the version and the Python API (forcelabel.api), lazily
 }
 
 

@@ -15,7 +15,20 @@ no module imports one of a later phase (tested):
 - :mod:`forcelabel.scoring`: the field's grasp metrics;
 - :mod:`forcelabel.report`: the report of a run;
 - :mod:`forcelabel.cli`: the ``forcelabel`` command, assembled from each phase's
-  ``cli`` module.
+  ``cli`` module; :mod:`forcelabel.api`: the Python API, :func:`label_sample`
+  (``forcelabel.label_sample``, imported when first used).
 """
 
-__version__ = "0.1.0"
+from forcelabel.version import __version__
+
+__all__ = ["Label", "__version__", "label_sample"]
+
+
+def __getattr__(name: str):
+    """``forcelabel.label_sample`` and ``forcelabel.Label`` (:mod:`forcelabel.api`),
+    imported on first use so that ``import forcelabel`` stays light."""
+    if name in ("label_sample", "Label"):
+        from forcelabel import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'forcelabel' has no attribute {name!r}")

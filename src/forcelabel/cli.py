@@ -34,7 +34,7 @@ ORDER = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="forcelabel", description=__doc__.splitlines()[0])
-    from forcelabel import __version__
+    from forcelabel.version import __version__
 
     parser.add_argument("--version", action="version", version=f"forcelabel {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")

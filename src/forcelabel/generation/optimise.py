@@ -42,7 +42,7 @@ import pyarrow as pa
 import torch
 import trimesh
 
-from forcelabel import __version__
+from forcelabel.version import __version__
 from forcelabel.config import section_settings
 from forcelabel.labelling.shard import schema_field
 

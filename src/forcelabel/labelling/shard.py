@@ -24,7 +24,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from forcelabel import __version__
+from forcelabel.version import __version__
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.io import Failure, write_bytes_atomic
 

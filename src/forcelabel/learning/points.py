@@ -55,7 +55,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from forcelabel import __version__
+from forcelabel.version import __version__
 from forcelabel.config import section_settings as settings
 from forcelabel.meshes import REFLECT
 

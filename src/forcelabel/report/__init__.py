@@ -125,7 +125,7 @@ def build_report(
 ) -> dict:
     """Every file of the report as bytes, by name relative to the report folder (pure
     but for reading the scene folders of the gallery's samples)."""
-    from forcelabel import __version__
+    from forcelabel.version import __version__
     from forcelabel.meshes import quat_to_matrix
     from forcelabel.report import figures as F
     from forcelabel.report import html

@@ -38,7 +38,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from forcelabel import __version__
+from forcelabel.version import __version__
 from forcelabel.config import section_settings
 from forcelabel.labelling.shard import schema_field
 from forcelabel.meshes import REFLECT, MeshError, quat_to_matrix, read_checked_mesh, read_labels, transform
