@@ -243,6 +243,20 @@ demo:
   variant_scale: [0.8, 1.25] # a variant's dimensions scaled by factors drawn from this
   train_epochs: 30           # `snakemake train` on the demo trains this many (null: train.epochs)
 
+# `forcelabel plan`: grasps of your own object meshes (README "Bring your own grasps"),
+# planned as the demo's are, on a signed distance grid of each mesh.
+plan:
+  per_object: 12             # grasps per mesh (--per-object)
+  squeeze_m: [0.001, 0.002]  # fingers pressed in by a squeeze drawn from this range
+  standoff_m: 0.01           # palm placed this far from the surface along the approach
+  offset_m: 0.05             # the object's centre moved up to this far from the origin in x and y
+  extent_m: [0.01, 0.5]      # a mesh whose largest extent is outside this is warned about (mm?)
+  sdf:
+    spacing_m: 0.001         # grid step of the signed distance
+    padding_m: 0.02          # the grid reaches this far beyond the mesh's bounds
+    band_m: 0.004            # exact distance within this of the surface
+    max_nodes: 4000000       # a bigger grid is coarsened until it has at most this many nodes
+
 # What each rule's job asks a scheduler for (README "On a cluster"): its threads, and
 # the peak memory (mem_mb, MB) and wall seconds (s) of one job as the rules'
 # benchmarks (results/benchmarks/) measured them on a 2-core x86_64 machine, plus

@@ -1,5 +1,5 @@
-"""The dataset phase's subcommands: ``validate``, ``demo``, ``import`` (GRAB, HO-3D) and
-the ``prepare`` stage."""
+"""The dataset phase's subcommands: ``validate``, ``demo``, ``plan`` (grasps of the
+user's meshes), ``import`` (GRAB, HO-3D) and the ``prepare`` stage."""
 
 from __future__ import annotations
 
@@ -38,6 +38,43 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     manifest = write_demo(args.out, config)
     print(manifest)
     return 0
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from forcelabel.datasets.plan import PlanError, write_plan
+
+    config = load_config(args.config)
+    per_object = args.per_object if args.per_object is not None else config["plan"]["per_object"]
+    kinds = None if args.kinds is None else tuple(k.strip() for k in args.kinds.split(",") if k.strip())
+    try:
+        manifest = write_plan(args.out, args.objects, config, per_object, kinds, args.side, args.seed)
+    except PlanError as err:
+        print(f"forcelabel plan: {err}", file=sys.stderr)
+        return 2
+    print(manifest)
+    return 0
+
+
+def add_plan(sub) -> None:
+    p = sub.add_parser(
+        "plan", help="plan grasps of your own object meshes: a manifest ready to label",
+        description="Plan power, precision and weak grasps of each object mesh (metres, its own frame) "
+        "with the built-in hand, as the demo's are, and write hands, objects and manifest.tsv into --out. "
+        "Example: forcelabel plan --objects my_meshes/ --out my_grasps --per-object 12; then "
+        "snakemake -j2 --config dataset=my_grasps/manifest.tsv")
+    p.add_argument("--objects", required=True, nargs="+", metavar="DIR|MESH",
+                   help="mesh files (.ply .obj .stl .off, metres) or folders of them")
+    p.add_argument("--out", required=True, help="output folder (manifest.tsv, hands/, objects/)")
+    p.add_argument("--per-object", type=int, default=None, metavar="N",
+                   help="grasps per mesh (default: plan.per_object, 12)")
+    p.add_argument("--kinds", default=None, metavar="K,K",
+                   help="grasp kinds among power, precision, weak, comma-separated, taken in turn "
+                   "(default: the demo's mix, 60 %% power, 22 %% precision, 18 %% weak)")
+    p.add_argument("--side", choices=("right", "left"), default="right",
+                   help="right or left hands (left: planned on the mirror image, default: right)")
+    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives the same bytes (default: 0)")
+    add_config(p)
+    p.set_defaults(func=_cmd_plan)
 
 
 def _cmd_prepare(args: argparse.Namespace) -> int:
@@ -121,4 +158,4 @@ def add_prepare(sub) -> None:
     p.set_defaults(func=_cmd_prepare)
 
 
-COMMANDS = {"validate": add_validate, "demo": add_demo, "import": add_import, "prepare": add_prepare}
+COMMANDS = {"validate": add_validate, "demo": add_demo, "plan": add_plan, "import": add_import, "prepare": add_prepare}

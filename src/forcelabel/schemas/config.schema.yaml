@@ -672,6 +672,42 @@ properties:
           epochs of `snakemake train` on the built-in demo (dataset "demo"), so that a
           fresh clone trains in minutes; null: train.epochs
 
+  plan:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      `forcelabel plan`: grasps of the user's own meshes, planned as the demo's are on a
+      signed distance grid of each mesh (README "Bring your own grasps")
+    properties:
+      per_object: {$ref: "#/definitions/count", default: 12, description: grasps per mesh}
+      squeeze_m:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {type: number, minimum: 0, maximum: 0.005}
+        default: [0.001, 0.002]
+        description: range of the press-in depth of palm and fingers (m)
+      standoff_m: {$ref: "#/definitions/nonneg", default: 0.01, description: the open hand's gap to the surface before the fingers close (m)}
+      offset_m: {$ref: "#/definitions/nonneg", default: 0.05, description: the object's centre moved up to this far from the origin in x and y (m)}
+      extent_m:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {$ref: "#/definitions/positive"}
+        default: [0.01, 0.5]
+        description: a mesh whose largest extent (m) is outside this range is warned about (millimetres?)
+      sdf:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: the signed distance grid (forcelabel.datasets.sdf)
+        properties:
+          spacing_m: {$ref: "#/definitions/positive", default: 0.001, description: grid step (m)}
+          padding_m: {$ref: "#/definitions/nonneg", default: 0.02, description: the grid reaches this far beyond the mesh's bounds (m)}
+          band_m: {$ref: "#/definitions/nonneg", default: 0.004, description: exact distance within this of the surface (m)}
+          max_nodes: {type: integer, minimum: 1000, default: 4000000, description: a bigger grid is coarsened until it has at most this many nodes}
+
   resources:
     type: object
     additionalProperties: false

@@ -1,0 +1,205 @@
+"""``forcelabel plan`` and its signed distance grid, on real meshes and real files.
+
+The grid's sign and accuracy against the closed forms of a box and a sphere; a plan
+of the CI box mesh that ``validate`` accepts, whose hands touch the object as the
+planner's squeeze fixes (judged with trimesh's exact distance, not the grid), byte
+for byte the same for the same seed; a left-hand plan the exact mirror of a right one;
+user errors as one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from forcelabel.config import load_config
+from forcelabel.datasets.manifest import validate_manifest
+from forcelabel.datasets.plan import load_object, write_plan
+from forcelabel.datasets.sdf import grid_sdf, repair
+from forcelabel.meshes import REFLECT, mirror_left, mirror_pose, read_mesh, transform
+
+ROOT = Path(__file__).resolve().parents[1]
+BOX = ROOT / ".test" / "two-meshes" / "data" / "objects" / "box.ply"
+KINDS = ("power", "precision", "weak")
+PER_OBJECT = 3
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "forcelabel.cli", *args], capture_output=True, text=True)
+
+
+def _near_surface(mesh: trimesh.Trimesh, n: int, band_m: float) -> np.ndarray:
+    """n points (n, 3) m within band_m of the surface, both sides, and a few far."""
+    rng = np.random.default_rng(1)
+    pts, face = trimesh.sample.sample_surface(mesh, n, seed=2)
+    return pts + rng.uniform(-band_m, band_m, (n, 1)) * mesh.face_normals[face]
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_config(None)
+
+
+def _grid(mesh: trimesh.Trimesh, config: dict):
+    s = config["plan"]["sdf"]
+    return grid_sdf(repair(mesh.vertices, mesh.faces).mesh, s["spacing_m"], s["padding_m"], s["band_m"], s["max_nodes"])
+
+
+def test_grid_sdf_of_a_box_is_the_closed_form(config):
+    half = np.array([0.03, 0.045, 0.06])
+    mesh = trimesh.creation.box(extents=2 * half)
+    sdf = _grid(mesh, config)
+    pts = np.vstack([_near_surface(mesh, 4000, 0.004),
+                     np.random.default_rng(3).uniform(-0.08, 0.08, (2000, 3))])  # inside, outside, off the grid
+    d = np.abs(pts) - half
+    exact = np.linalg.norm(np.maximum(d, 0.0), axis=1) + np.minimum(d.max(axis=1), 0.0)
+    got = sdf(pts)
+    band = np.abs(exact) <= 0.004
+    # exact on the faces, within a grid step's interpolation at the edges and corners
+    assert np.median(np.abs(got - exact)[band]) < 1e-5
+    assert np.abs(got - exact)[band].max() < 0.6 * config["plan"]["sdf"]["spacing_m"]
+    # farther out an upper bound, within about a grid step on the grid
+    on_grid = (np.abs(pts) <= half + config["plan"]["sdf"]["padding_m"]).all(axis=1)
+    assert (got[~band] >= exact[~band] - 1e-6).all()
+    far = ~band & on_grid
+    assert far.sum() > 100 and (got[far] - exact[far]).max() < 2 * config["plan"]["sdf"]["spacing_m"]
+    assert (np.sign(got) == np.sign(exact))[np.abs(exact) > 1e-4].all()
+    assert sdf(np.zeros((1, 3)))[0] == pytest.approx(-0.03, abs=1e-4)
+
+
+def test_grid_sdf_of_a_sphere_is_the_closed_form(config):
+    radius = 0.04
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    sdf = _grid(mesh, config)
+    pts = _near_surface(mesh, 4000, 0.004)
+    exact = np.linalg.norm(pts, axis=1) - radius  # the ideal sphere; the facets lie within 0.1 mm of it
+    got = sdf(pts)
+    assert (np.sign(got) == np.sign(exact))[np.abs(exact) > 3e-4].all()
+    assert np.abs(got - exact).max() < 3e-4
+    assert sdf(np.zeros((1, 3)))[0] == pytest.approx(-radius, abs=3e-4)
+
+
+def test_grid_sdf_of_a_mesh_with_a_hole_keeps_its_sign(config):
+    """A sphere with a missing patch, larger than trimesh fills: the majority vote
+    of the three ray directions still tells inside from outside."""
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=0.04)
+    keep = mesh.triangles_center[:, 2] < 0.039  # a cap of about 9 mm across cut off the top
+    holed = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
+    mended = repair(holed.vertices, holed.faces)
+    assert not mended.watertight and "majority vote" in mended.note
+    s = config["plan"]["sdf"]
+    sdf = grid_sdf(mended.mesh, s["spacing_m"], s["padding_m"], s["band_m"], s["max_nodes"])
+    pts = _near_surface(mesh, 3000, 0.004)
+    pts = pts[pts[:, 2] < 0.03]  # away from the hole
+    exact = np.linalg.norm(pts, axis=1) - 0.04
+    got = sdf(pts)
+    assert (np.sign(got) == np.sign(exact))[np.abs(exact) > 3e-4].all()
+
+
+def _plan(out: Path, mesh: Path, config: dict, side: str = "right", seed: int = 0) -> Path:
+    lines: list[str] = []
+    manifest = write_plan(out, [mesh], config, PER_OBJECT, KINDS, side, seed, progress=lines.append)
+    assert any(line.startswith("plan: object 1/1 box:") for line in lines)
+    return manifest
+
+
+@pytest.fixture(scope="module")
+def right_plan(tmp_path_factory, config):
+    return _plan(tmp_path_factory.mktemp("right"), BOX, config)
+
+
+def _rows(manifest: Path) -> list[dict]:
+    with open(manifest) as fh:
+        return list(csv.DictReader(fh, delimiter="\t"))
+
+
+def _pose(row: dict) -> tuple[np.ndarray, np.ndarray]:
+    return (np.array([float(row[k]) for k in ("obj_x", "obj_y", "obj_z")]),
+            np.array([float(row[k]) for k in ("obj_qw", "obj_qx", "obj_qy", "obj_qz")]))
+
+
+def test_plan_writes_a_manifest_validate_accepts(right_plan, config):
+    assert validate_manifest(right_plan, config) == []
+    rows = _rows(right_plan)
+    assert [r["sample_id"] for r in rows] == ["box_000_power", "box_001_precision", "box_002_weak"]
+    assert {r["side"] for r in rows} == {"right"}
+    result = _cli("validate", str(right_plan))
+    assert result.returncode == 0, result.stderr
+
+
+def test_planned_hands_touch_the_object(right_plan, config):
+    """Judged with trimesh's exact distance: no hand vertex deeper than the largest
+    squeeze (plus the grid's error), and the power grasp's palm pressed in by a
+    squeeze from the configured range."""
+    lo, hi = config["plan"]["squeeze_m"]
+    tol = 0.5 * config["plan"]["sdf"]["spacing_m"]
+    base = right_plan.parent
+    for row in _rows(right_plan):
+        ov, of = read_mesh(base / row["object_mesh"])
+        obj = trimesh.Trimesh(transform(ov, *_pose(row)), of, process=False)
+        assert obj.bounds[0][2] == pytest.approx(0.0, abs=1e-9)  # it stands on z = 0
+        hv, _ = read_mesh(base / row["hand_mesh"])
+        least = (-trimesh.proximity.signed_distance(obj, hv)).min()
+        assert least >= -hi - tol, row["sample_id"]
+        if row["sample_id"].endswith("power"):
+            assert least <= -lo + tol, row["sample_id"]
+        assert least <= config["plan"]["standoff_m"] + 0.03, row["sample_id"]  # near it, at worst a weak grasp's gap
+
+
+def test_plan_same_seed_same_bytes(right_plan, tmp_path, config):
+    again = _plan(tmp_path / "again", BOX, config)
+    first = sorted(p.relative_to(right_plan.parent) for p in right_plan.parent.rglob("*") if p.is_file())
+    assert first == sorted(p.relative_to(again.parent) for p in again.parent.rglob("*") if p.is_file())
+    for rel in first:
+        assert (right_plan.parent / rel).read_bytes() == (again.parent / rel).read_bytes(), rel
+
+
+def test_left_plan_is_the_mirror_of_the_right(tmp_path, config):
+    """A left plan of the box is the mirror image of a right plan of the box's mirror
+    image: the pipeline's mirroring (x -> -x of hand and object) of each left sample
+    gives exactly the right grasp that was planned."""
+    v, f = read_mesh(BOX)
+    mv, mf = mirror_left(v, f)
+    mirrored = tmp_path / "mirrored" / "box.ply"
+    mirrored.parent.mkdir()
+    mirrored.write_bytes(trimesh.exchange.ply.export_ply(trimesh.Trimesh(mv, mf, process=False), encoding="binary"))
+    right = _plan(tmp_path / "right", mirrored, config)
+    left = _plan(tmp_path / "left", BOX, config, side="left")
+    assert validate_manifest(left, config) == []
+    for rrow, lrow in zip(_rows(right), _rows(left), strict=True):
+        assert lrow["side"] == "left" and lrow["sample_id"] == rrow["sample_id"]
+        rv, rf = read_mesh(right.parent / rrow["hand_mesh"])
+        lv, lf = read_mesh(left.parent / lrow["hand_mesh"])
+        np.testing.assert_allclose(lv * REFLECT, rv, atol=1e-9)
+        np.testing.assert_array_equal(lf[:, [0, 2, 1]], rf)
+        pos, quat = mirror_pose(*_pose(lrow))
+        np.testing.assert_allclose(pos, _pose(rrow)[0], atol=1e-9)
+        np.testing.assert_allclose(quat, _pose(rrow)[1], atol=1e-12)
+    # the left sample's object is the user's box itself
+    np.testing.assert_allclose(read_mesh(left.parent / "objects" / "box.ply")[0], repair(v, f).mesh.vertices)
+
+
+def test_plan_warns_on_a_millimetre_mesh(tmp_path, config):
+    mesh = trimesh.creation.box(extents=[55.0, 80.0, 130.0])  # a box in millimetres
+    path = tmp_path / "box_mm.stl"
+    mesh.export(path)
+    _, warnings = load_object(path, config)
+    assert len(warnings) == 1 and "millimetres?" in warnings[0] and "box_mm.stl" in warnings[0]
+
+
+@pytest.mark.parametrize("content", [None, b"not a mesh at all\n"])
+def test_plan_of_a_missing_or_unreadable_mesh_is_one_line_exit_2(tmp_path, content):
+    path = tmp_path / "cup.ply"
+    if content is not None:
+        path.write_bytes(content)
+    result = _cli("plan", "--objects", str(BOX), str(path), "--out", str(tmp_path / "out"))
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0], result.stderr
+    assert not (tmp_path / "out").exists()  # nothing half-written
