@@ -92,17 +92,26 @@ def object_id(path: Path) -> str:
     return oid or "object"
 
 
-def load_object(path: Path, config: dict, mirrored: bool = False) -> tuple[PlanObject, list[str]]:
-    """Read, mend and grid one mesh (m); ``mirrored``: its mirror image x -> -x.
-    Returns the object and warnings (a likely unit mistake, what was mended).
-    Raises :class:`PlanError` for a missing or unreadable mesh."""
+def read_object(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh file's vertices (V, 3) m and faces (F, 3), coinciding vertices merged.
+    Raises :class:`PlanError` (one line: the file and the cause) for a missing,
+    unreadable or empty mesh."""
+    try:
+        return read_checked_mesh(path, merge=True)
+    except MeshError as err:
+        raise PlanError(f"{err.path}: {err.cause}") from None
+
+
+def load_object(path: Path, config: dict, mirrored: bool = False,
+                mesh: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[PlanObject, list[str]]:
+    """Read (unless ``mesh`` gives its vertices and faces), mend and grid one mesh (m);
+    ``mirrored``: its mirror image x -> -x. Returns the object and warnings (a likely
+    unit mistake, what was mended). Raises :class:`PlanError` for a missing or
+    unreadable mesh."""
     import trimesh
 
     plan = config["plan"]
-    try:
-        vertices, faces = read_checked_mesh(path, merge=True)
-    except MeshError as err:
-        raise PlanError(f"{err.path}: {err.cause}") from None
+    vertices, faces = read_object(path) if mesh is None else mesh
     warnings = []
     extent = float(np.ptp(vertices, axis=0).max())
     lo, hi = plan["extent_m"]
@@ -164,9 +173,10 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_
                kinds_wanted: tuple[str, ...] | None = None, side: str = "right", seed: int = 0,
                progress: Callable[[str], None] | None = None) -> Path:
     """Plan ``per_object`` grasps of each mesh and write them into ``out`` (module
-    docstring); return the manifest's path. ``kinds_wanted``: see :func:`grasp_kinds`. A progress line per object goes to
-    ``progress`` (default: stderr). Raises :class:`PlanError` before writing anything
-    for a missing or unreadable mesh."""
+    docstring); return the manifest's path. ``kinds_wanted``: see :func:`grasp_kinds`.
+    A progress line per object (and its warnings) goes to ``progress`` (default:
+    stderr). Raises :class:`PlanError` before writing anything for a missing or
+    unreadable mesh; the manifest is written last, so an interrupted plan leaves none."""
     from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
     from forcelabel.hand import make_hand
 
@@ -181,14 +191,15 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_
     plan = config["plan"]
     out = Path(out)
     paths = mesh_files(meshes)
-    loaded = [load_object(p, config, mirrored=side == "left") for p in paths]  # every mesh read before writing
+    read = [read_object(p) for p in paths]  # every mesh read before anything is written
     hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
     labels = _npy(hand.part_labels.astype(np.int64))
     rows = ["\t".join(_HEADER)]
-    for n_obj, (path, (obj, warnings)) in enumerate(zip(paths, loaded), start=1):
+    for n_obj, (path, mesh_arrays) in enumerate(zip(paths, read), start=1):
+        start = time.monotonic()
+        obj, warnings = load_object(path, config, mirrored=side == "left", mesh=mesh_arrays)
         for w in warnings:
             progress(f"WARNING {w}")
-        start = time.monotonic()
         rng = np.random.default_rng([seed, zlib.crc32(obj.object_id.encode())])
         kind_of = grasp_kinds(per_object, None if kinds_wanted is None else tuple(kinds_wanted), rng)
         mesh = obj.mesh
@@ -214,7 +225,7 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_
             ]))
         progress(f"plan: object {n_obj}/{len(paths)} {obj.object_id}: {per_object} {side} grasps "
                  f"({', '.join(f'{kind_of.count(k)} {k}' for k in KINDS if k in kind_of)}) "
-                 f"in {time.monotonic() - start:.1f} s")
+                 f"in {time.monotonic() - start:.1f} s (signed distance grid and planning)")
     manifest = out / "manifest.tsv"
     write_text_atomic(manifest, "\n".join(rows) + "\n")
     return manifest
