@@ -203,3 +203,59 @@ def test_plan_of_a_missing_or_unreadable_mesh_is_one_line_exit_2(tmp_path, conte
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and str(path) in lines[0], result.stderr
     assert not (tmp_path / "out").exists()  # nothing half-written
+
+
+@pytest.mark.slow
+def test_a_planned_left_grasp_labels_end_to_end(tmp_path):
+    """``forcelabel plan --side left`` then ``snakemake -j2 --config dataset=...`` (real
+    Snakemake, CoACD, MuJoCo; CI's reduced sweep): the sample is labelled, simulated
+    mirrored, and its contact points come back in the user's frame: on the left hand
+    as written (not its mirror image) and on the box where the manifest places it."""
+    import os
+
+    import pyarrow.dataset as ds
+    import yaml
+
+    out = tmp_path / "grasps"
+    result = _cli("plan", "--objects", str(BOX), "--out", str(out), "--per-object", "1", "--kinds", "power",
+                  "--side", "left")
+    assert result.returncode == 0, result.stderr
+    assert "plan: object 1/1 box: 1 left grasps (1 power)" in result.stderr
+    two = yaml.safe_load((ROOT / ".test" / "two-meshes" / "config.yaml").read_text())
+    config = {key: two[key] for key in ("scene", "sweep", "shard")}
+    config["results"] = str(tmp_path / "results")
+    config["decompose"] = {"object": {"cache": str(tmp_path / "cache")}}
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
+    wd = tmp_path / "wd"
+    wd.mkdir()
+    (wd / "config.yaml").write_bytes((ROOT / "config.yaml").read_bytes())
+    env = dict(os.environ, PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]))
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"), "-d", str(wd), "-j2",
+                           "--configfile", str(tmp_path / "config.yaml"), "--config", f"dataset={out / 'manifest.tsv'}"],
+                          cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    (sample,) = ds.dataset(tmp_path / "results" / "labels" / "samples").to_table().to_pylist()
+    assert sample["sample_id"] == "box_000_power" and sample["status"] == "labelled", sample["failed_reason"]
+    assert sample["side"] == "left" and sample["mirrored"] and sample["n_contacts"] > 0
+    contacts = ds.dataset(tmp_path / "results" / "labels" / "contacts").to_table().to_pylist()
+    (row,) = _rows(out / "manifest.tsv")
+    ov, of = read_mesh(out / row["object_mesh"])
+    box = trimesh.Trimesh(transform(ov, *_pose(row)), of, process=False)  # as the manifest places it
+    points = np.array([c["point_world"] for c in contacts])
+    # the hand is held fixed: every contact lies on the left hand as the plan wrote it,
+    # on the part it names, and not on the hand's mirror image
+    hv, hf = read_mesh(out / row["hand_mesh"])
+    labels = np.load(out / row["hand_labels"])
+    hand = trimesh.Trimesh(hv, hf, process=False)
+    mirror = trimesh.Trimesh(*mirror_left(hv, hf), process=False)
+    _, on_hand, face = trimesh.proximity.closest_point(hand, points)
+    _, on_mirror, _ = trimesh.proximity.closest_point(mirror, points)
+    print(f"contacts {len(points)}: distance to the hand mm max {on_hand.max() * 1000:.2f}, "
+          f"to its mirror image median {np.median(on_mirror) * 1000:.1f}")
+    assert on_hand.max() < 0.004
+    assert np.median(on_mirror) > 0.01
+    parts = labels[hf[face, 0]]  # the nearest face's part (at a joint, neighbouring hulls overlap)
+    assert np.mean(parts == np.array([c["part_id"] for c in contacts])) > 0.5
+    # and on the user's box where the manifest places it, as it stands before it moves
+    on_box = np.abs(trimesh.proximity.signed_distance(box, points))
+    assert np.median(on_box) < 0.01
