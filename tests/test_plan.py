@@ -259,3 +259,13 @@ def test_a_planned_left_grasp_labels_end_to_end(tmp_path):
     # and on the user's box where the manifest places it, as it stands before it moves
     on_box = np.abs(trimesh.proximity.signed_distance(box, points))
     assert np.median(on_box) < 0.01
+
+
+@pytest.mark.parametrize("args, cause", [(("--kinds", "power,firm"), "--kinds: firm"),
+                                         (("--per-object", "0"), "--per-object: 0")])
+def test_plan_with_a_bad_argument_is_one_line_exit_2(tmp_path, args, cause):
+    result = _cli("plan", "--objects", str(BOX), "--out", str(tmp_path / "out"), *args)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and cause in lines[0], result.stderr
+    assert not (tmp_path / "out").exists()

@@ -186,6 +186,8 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_
     bad = [k for k in kinds_wanted or () if k not in KINDS]
     if bad or kinds_wanted == ():
         raise PlanError(f"--kinds: {','.join(bad) or 'none'} not among {','.join(KINDS)}")
+    if per_object < 1:
+        raise PlanError(f"--per-object: {per_object}, at least 1 grasp per mesh")
     if side not in ("right", "left"):
         raise PlanError(f"--side: {side!r} is neither right nor left")
     plan = config["plan"]
