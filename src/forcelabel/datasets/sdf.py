@@ -5,7 +5,7 @@ distance at every hand vertex a few hundred times a grasp; trimesh's exact one i
 positive inside and takes 0.3-4 s a call. :func:`grid_sdf` computes it once on a
 regular grid and answers by trilinear interpolation (:class:`GridSDF`):
 
-- **sign** at each grid node by ray parity: a ray along +x, +y and +z from the node
+- **sign** at each grid node by ray parity: a ray from the node along -x, -y and -z
   crosses the surface an odd number of times when the node is inside; the three
   votes are combined by majority, so a ray through a small hole of a nearly closed
   mesh (or grazing an edge) is outvoted by the other two;
@@ -102,7 +102,7 @@ def repair(vertices: np.ndarray, faces: np.ndarray) -> Repaired:
 
 def _crossings(tri: np.ndarray, origin: np.ndarray, spacing: float, shape: tuple, axis: int) -> np.ndarray:
     """Inside (nx, ny, nz) bool by the parity of surface crossings of a ray along
-    +``axis`` from each node, for triangles (F, 3, 3) m; a ray through a hole or
+    -``axis`` from each node, for triangles (F, 3, 3) m; a ray through a hole or
     along an edge may be wrong (:func:`inside_grid` outvotes it)."""
     b, c = [k for k in range(3) if k != axis]
     p = (tri - origin) / spacing  # in grid units
