@@ -105,7 +105,7 @@ def test_grid_sdf_of_a_mesh_with_a_hole_keeps_its_sign(config):
 def _plan(out: Path, mesh: Path, config: dict, side: str = "right", seed: int = 0) -> Path:
     lines: list[str] = []
     manifest = write_plan(out, [mesh], config, PER_OBJECT, KINDS, side, seed, progress=lines.append)
-    assert any(line.startswith("plan: object 1/1 box:") for line in lines)
+    assert any(line.startswith(f"plan: object 1/1 {mesh.stem}: {PER_OBJECT} {side} grasps") for line in lines)
     return manifest
 
 
@@ -160,17 +160,25 @@ def test_plan_same_seed_same_bytes(right_plan, tmp_path, config):
         assert (right_plan.parent / rel).read_bytes() == (again.parent / rel).read_bytes(), rel
 
 
+def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(trimesh.exchange.ply.export_ply(trimesh.Trimesh(vertices, faces, process=False), encoding="binary"))
+    return path
+
+
 def test_left_plan_is_the_mirror_of_the_right(tmp_path, config):
-    """A left plan of the box is the mirror image of a right plan of the box's mirror
-    image: the pipeline's mirroring (x -> -x of hand and object) of each left sample
-    gives exactly the right grasp that was planned."""
-    v, f = read_mesh(BOX)
-    mv, mf = mirror_left(v, f)
-    mirrored = tmp_path / "mirrored" / "box.ply"
-    mirrored.parent.mkdir()
-    mirrored.write_bytes(trimesh.exchange.ply.export_ply(trimesh.Trimesh(mv, mf, process=False), encoding="binary"))
+    """A left plan of a wedge (no mirror symmetry: its top leans towards +x and +y) is
+    the mirror image of a right plan of the wedge's mirror image: the pipeline's
+    mirroring (x -> -x of hand and object) of each left sample gives exactly the right
+    grasp that was planned, and the left sample's object is the user's wedge itself."""
+    base = np.array([[0, 0, 0], [0.06, 0, 0], [0.06, 0.05, 0], [0, 0.05, 0]], dtype=float)
+    top = base[:, :2] * 0.7 + [0.025, 0.01]
+    wedge = trimesh.convex.convex_hull(np.vstack([base, np.column_stack([top, np.full(4, 0.11)])]))
+    v, f = np.asarray(wedge.vertices), np.asarray(wedge.faces)
+    own = _write_ply(tmp_path / "own" / "wedge.ply", v, f)
+    mirrored = _write_ply(tmp_path / "mirrored" / "wedge.ply", *mirror_left(v, f))
     right = _plan(tmp_path / "right", mirrored, config)
-    left = _plan(tmp_path / "left", BOX, config, side="left")
+    left = _plan(tmp_path / "left", own, config, side="left")
     assert validate_manifest(left, config) == []
     for rrow, lrow in zip(_rows(right), _rows(left), strict=True):
         assert lrow["side"] == "left" and lrow["sample_id"] == rrow["sample_id"]
@@ -181,8 +189,12 @@ def test_left_plan_is_the_mirror_of_the_right(tmp_path, config):
         pos, quat = mirror_pose(*_pose(lrow))
         np.testing.assert_allclose(pos, _pose(rrow)[0], atol=1e-9)
         np.testing.assert_allclose(quat, _pose(rrow)[1], atol=1e-12)
-    # the left sample's object is the user's box itself
-    np.testing.assert_allclose(read_mesh(left.parent / "objects" / "box.ply")[0], repair(v, f).mesh.vertices)
+    np.testing.assert_allclose(read_mesh(left.parent / "objects" / "wedge.ply")[0], repair(v, f).mesh.vertices)
+    # a right plan of the wedge itself is another grasp: the left one is no plain mirror of it
+    plain = _plan(tmp_path / "plain", own, config)
+    lv, _ = read_mesh(left.parent / _rows(left)[0]["hand_mesh"])
+    pv, _ = read_mesh(plain.parent / _rows(plain)[0]["hand_mesh"])
+    assert np.abs(lv * REFLECT - pv).max() > 0.005
 
 
 def test_plan_warns_on_a_millimetre_mesh(tmp_path, config):
