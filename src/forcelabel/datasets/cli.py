@@ -64,7 +64,7 @@ def add_plan(sub) -> None:
         "snakemake -j2 --config dataset=my_grasps/manifest.tsv")
     p.add_argument("--objects", required=True, nargs="+", metavar="DIR|MESH",
                    help="mesh files (.ply .obj .stl .off, metres) or folders of them")
-    p.add_argument("--out", required=True, help="output folder (manifest.tsv, hands/, objects/)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (manifest.tsv, hands/, objects/)")
     p.add_argument("--per-object", type=int, default=None, metavar="N",
                    help="grasps per mesh (default: plan.per_object, 12)")
     p.add_argument("--kinds", default=None, metavar="K,K",
