@@ -6,6 +6,9 @@
   their mesh content), what every later stage reads;
 - :mod:`~forcelabel.datasets.demo`: the built-in demo dataset (procedural hand, six
   object families, planned grasps);
+- :mod:`~forcelabel.datasets.plan`: ``forcelabel plan``, grasps of the user's own
+  meshes by the demo's planner, on the signed distance grid of
+  :mod:`~forcelabel.datasets.sdf`;
 - :mod:`~forcelabel.datasets.grab`, :mod:`~forcelabel.datasets.ho3d`: ``forcelabel
   import``, a GRAB or HO-3D download as a manifest of MANO hands, with what they
   share in :mod:`~forcelabel.datasets.importing`; :mod:`~forcelabel.datasets.kind`
