@@ -119,7 +119,10 @@ report:
   sweep_samples: 4           # samples whose damping-ratio sweep is drawn
   bin_width_cm: 10.0         # displacement histogram (Fig. 5): bin width ...
   max_displacement_cm: 400.0 # ... and last edge; larger values count in the last bin
-  arrow_cm_per_n: 1.0        # force arrows in the gallery
+  arrow_size_fraction: 0.5   # gallery arrows, per sample: the largest contact force is this part of the object's size
+  gravity_max_fraction: 1.0  # gravity's arrow at that scale, shortened to at most this part of the object's size
+  gallery_thumbnail_px: 400  # a panel's width in gallery.png (each panel's own PNG is 800 px)
+  view_px: 720               # the 3-D pages' canvas, px square
   dpi: 100
 
 # Per-point training maps (docs/method.md 7).

@@ -24,7 +24,7 @@ log = logging.getLogger("forcelabel")
 #: The subcommands in the order ``forcelabel --help`` lists them, each defined by
 #: its phase (``forcelabel.<phase>.cli``).
 ORDER = (
-    "validate", "hand", "demo", "import", "report", "retry",
+    "validate", "view", "hand", "demo", "import", "report", "retry",
     # the pipeline's stages, as the Snakemake rules call them
     "prepare", "decompose-object", "decompose-hand", "mjcf", "simulate", "select", "shard",
     "label-shard", "points", "train", "evaluate", "predict", "summary",

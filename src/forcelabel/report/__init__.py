@@ -8,7 +8,8 @@ and writes into ``out_dir``:
 - ``normal_force_density.png``    Fig. 3: the density of all labelled normal forces;
 - ``part_forces.png``             Fig. 2: a violin of normal forces per hand part;
 - ``gallery.png`` and ``gallery/<sample>.png``  Fig. 6: samples drawn with their
-  contact forces and gravity, stable and unstable apart;
+  contact forces and gravity, stable and unstable apart; ``gallery/<sample>.html``
+  an interactive 3-D view of each (:mod:`forcelabel.report.interactive`);
 - ``sweeps.png``                  the damping-ratio sweep of a few samples;
 - ``failures.png``, ``failures.tsv``  failures by stage and reason, the failed ids;
 - ``statistics.json``             every number the page prints;
@@ -82,11 +83,14 @@ def _captions(stats: dict, settings: dict, phys: dict) -> dict[str, str]:
             "thumb tip with the largest mean force and the five finger tips the top five."
         ),
         "gallery": (
-            f"Samples drawn from their scenes at the label frame: hand (skin) and object (blue) hulls, every contact "
-            f"force of the hand on the object as an arrow from its contact point coloured by finger, gravity m g as "
-            f"the grey arrow at the object's centre of mass; arrows {settings['arrow_cm_per_n']:g} cm per N. Stable "
-            f"samples (displacement &lt; {stats['d_th_cm']:g} cm) first, unstable apart, each picked evenly over its "
-            "kind's displacements. Each caption gives the command that opens the sample in MuJoCo's viewer."
+            f"Samples drawn from their scenes at the label frame: hand (skin) and object (blue) hulls on a ground "
+            f"grid, every contact force of the hand on the object as an arrow from its contact point coloured by "
+            f"finger, gravity m g as the grey arrow at the object's centre of mass. Arrows are scaled per sample: "
+            f"the largest contact force is {100 * settings['arrow_size_fraction']:g} % of the object's size, gravity "
+            f"at the same scale but at most {100 * settings['gravity_max_fraction']:g} % of it (each caption gives "
+            f"the scale in cm per N). Stable samples (displacement &lt; {stats['d_th_cm']:g} cm) first, unstable "
+            "apart, each picked evenly over its kind's displacements. Each caption links the sample's interactive "
+            "3-D view and gives the command that opens it in MuJoCo's viewer at its label frame."
         ),
         "sweeps": (
             "Final displacement against the hand's damping ratio r for a few samples: the coarse candidates "
@@ -128,8 +132,16 @@ def build_report(
     from forcelabel import __version__
     from forcelabel.meshes import quat_to_matrix
     from forcelabel.report import figures as F
-    from forcelabel.report import html
-    from forcelabel.report.gallery import load_geometry, mirrored, sample_panel, tile, viewer_command
+    from forcelabel.report import html, interactive
+    from forcelabel.report.gallery import (
+        load_geometry,
+        mirrored,
+        panel_scene,
+        sample_panel,
+        thumbnail,
+        tile,
+        viewer_command,
+    )
 
     settings = report_settings(config)
     dpi = int(settings["dpi"])
@@ -162,9 +174,10 @@ def build_report(
         put("normal_force_density", F.message_figure("No contact labels", why))
         put("part_forces", F.message_figure("No contact labels", why))
 
-    # the gallery
+    # the gallery: a static panel and a 3-D page per sample, one arrow scale for both
     stable_idx, unstable_idx = choose_samples(labels, int(settings["gallery_size"]))
     gallery_items, panels = [], {True: [], False: []}
+    weight = float(np.linalg.norm(phys["weight_n"]))
     for k in [*stable_idx, *unstable_idx]:
         sid = labels.sample_id[k]
         try:
@@ -179,20 +192,26 @@ def build_report(
         c = labels.contacts_of(sid)
         stable = bool(labels.stable[k])
         disp_cm = 100.0 * float(labels.displacement_norm[k])
-        fig = sample_panel(
-            geometry, pose, labels.point_world[c], labels.force_world[c], labels.part_id[c],
-            phys["weight_n"], sid,
-            f"{'stable' if stable else 'unstable'}: displacement {disp_cm:.3g} cm, {len(c)} contacts, "
-            f"r = {labels.dampratio[k]:.3g}",
-            viewer_command(scenes_dir, sid), float(settings["arrow_cm_per_n"]),
-        )
-        png = F.png_bytes(fig, dpi)
+        scene = panel_scene(geometry, pose, labels.point_world[c], labels.force_world[c], labels.part_id[c],
+                            phys["weight_n"], settings)
+        heading = (f"{'stable' if stable else 'unstable'}: displacement {disp_cm:.3g} cm, {len(c)} contacts, "
+                   f"r = {labels.dampratio[k]:.3g}")
+        command = viewer_command(scenes_dir, sid)
+        png = F.png_bytes(sample_panel(scene, weight, sid, heading), dpi)
         pngs[f"{GALLERY_DIR}/{sid}"] = png
-        panels[stable].append(_png_to_rgba(png))
+        panels[stable].append(thumbnail(_png_to_rgba(png), int(settings["gallery_thumbnail_px"])))
+        page_3d = interactive.page(
+            sid, heading,
+            interactive.scene_data(scene.hand_tris, scene.object_tris, scene.point_world,
+                                   scene.force_world * scene.scale.m_per_n, scene.part_id,
+                                   np.linalg.norm(scene.force_world, axis=1), scene.com, scene.scale.gravity_m,
+                                   scene.ground_z, scene.grid_m),
+            scene.scale.text(weight), command, int(settings["view_px"]))
         gallery_items.append({
             "sample_id": sid, "stable": stable, "png": png, "displacement_cm": disp_cm,
             "n_contacts": int(len(c)), "dampratio": float(labels.dampratio[k]),
-            "command": viewer_command(scenes_dir, sid), "scene_found": geometry is not None,
+            "command": command, "scene_found": geometry is not None,
+            "scale": scene.scale.text(weight), "page": f"{GALLERY_DIR}/{sid}.html", "page_html": page_3d,
         })
     if gallery_items:
         n_st, n_un = stats["n_stable"], stats["n_unstable"]
@@ -222,6 +241,7 @@ def build_report(
     files: dict[str, bytes] = {f"{name}.png": pngs[name] for name in FIGURES}
     for item in gallery_items:
         files[f"{GALLERY_DIR}/{item['sample_id']}.png"] = item["png"]
+        files[item["page"]] = item["page_html"].encode()
     buf = io.StringIO()
     writer = csv.writer(buf, delimiter="\t", lineterminator="\n")
     writer.writerow(["sample_id", "failed_stage", "failed_reason"])
@@ -268,7 +288,7 @@ def run_report(
     grasp_metrics = {name: json.loads(Path(path).read_text()) for name, path in (metrics or {}).items()}
     files = build_report(labels, scenes_dir, config, str(labels_dir), grasp_metrics or None, title)
     (out_dir / GALLERY_DIR).mkdir(parents=True, exist_ok=True)
-    for stale in sorted((out_dir / GALLERY_DIR).glob("*.png")):
+    for stale in sorted([*(out_dir / GALLERY_DIR).glob("*.png"), *(out_dir / GALLERY_DIR).glob("*.html")]):
         if f"{GALLERY_DIR}/{stale.name}" not in files:
             stale.unlink()
     for name, data in files.items():

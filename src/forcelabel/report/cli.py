@@ -1,4 +1,5 @@
-"""``forcelabel report``: the label report of a shard folder."""
+"""``forcelabel report``: the label report of a shard folder; ``forcelabel view``: a
+labelled sample in MuJoCo's viewer at its label frame."""
 
 from __future__ import annotations
 
@@ -38,4 +39,51 @@ def add_report(sub) -> None:
     p.set_defaults(func=_cmd_report)
 
 
-COMMANDS = {"report": add_report}
+def _cmd_view(args: argparse.Namespace) -> int:
+    from forcelabel.report.view import ViewError, describe, labelled_state, launch
+
+    try:
+        state = labelled_state(args.sample, args.results, args.scenes)
+    except ViewError as err:
+        print(f"forcelabel view: {err}", file=sys.stderr)
+        return 2
+    print(describe(state))
+    if args.print:
+        return 0
+    try:
+        launch(state)
+    except ViewError as err:
+        print(f"forcelabel view: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+VIEW_EPILOG = """example:
+  forcelabel view demo_007                      # results/scenes/demo_007/scene.xml
+  forcelabel view can_power --results .test/two-meshes/results
+  forcelabel view demo_007 --print              # say what it would open; no window
+
+The viewer opens at the label frame (the keyframe 'label', with the chosen damping
+ratio): the contacts and forces there are the labelled ones, and it runs on from
+there as the labelled run did. Space pauses and plays; Simulation > Key 0 >
+Load key returns to the label frame (Backspace resets to the scene's start)."""
+
+
+def add_view(sub) -> None:
+    p = sub.add_parser(
+        "view", help="open a labelled sample in MuJoCo's viewer at its label frame",
+        description="Open MuJoCo's viewer on a labelled sample's scene (RESULTS/scenes/SAMPLE/scene.xml), reset "
+                    "to its label frame.",
+        epilog=VIEW_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("sample", metavar="SAMPLE", help="the sample's id, as in the manifest (e.g. demo_007)")
+    p.add_argument("--results", default="results", metavar="DIR",
+                   help="the run's results folder (default: %(default)s)")
+    p.add_argument("--scenes", default=None, metavar="DIR",
+                   help="the scene folders, where not RESULTS/scenes (default: RESULTS/scenes)")
+    p.add_argument("--print", action="store_true",
+                   help="print the scene and label frame it would open, and open no window (no display needed)")
+    p.set_defaults(func=_cmd_view)
+
+
+COMMANDS = {"report": add_report, "view": add_view}

@@ -281,7 +281,20 @@ properties:
       sweep_samples: {type: integer, minimum: 0, default: 4}
       bin_width_cm: {$ref: "#/definitions/positive", default: 10.0}
       max_displacement_cm: {$ref: "#/definitions/positive", default: 400.0}
-      arrow_cm_per_n: {$ref: "#/definitions/positive", default: 1.0}
+      arrow_size_fraction:
+        $ref: "#/definitions/positive"
+        default: 0.5
+        description: >
+          the gallery's force arrows (static panels and 3-D pages) are scaled per sample so that the
+          largest contact force's arrow is this fraction of the object's size (its hulls' largest extent)
+      gravity_max_fraction:
+        $ref: "#/definitions/positive"
+        default: 1.0
+        description: >
+          gravity's arrow, at the same scale, is shortened to at most this fraction of the object's
+          size (the caption says so where it is)
+      gallery_thumbnail_px: {type: integer, minimum: 100, default: 400, description: a panel's width in gallery.png}
+      view_px: {type: integer, minimum: 200, default: 720, description: the 3-D page's canvas (px square)}
       dpi: {type: integer, minimum: 50, maximum: 600, default: 100}
 
   points:
