@@ -243,6 +243,8 @@ def test_page_numbers_equal_those_of_the_shards(report, dataset):
 def test_page_is_self_contained(report):
     text = report.read_text()
     assert text.count("data:image/png;base64,") == len(FIGURES) - 1 + 4  # the gallery's panels, not its tiling
+    for sid in page_values(report).samples:  # the 3-D pages, beside it, linked relatively
+        assert f'<a href="gallery/{sid}.html">' in text
     for remote in ("http://", "https://", "<script", "<link", "src=\"/", "src='"):
         assert remote not in text, remote
 
@@ -255,7 +257,10 @@ def test_gallery_shows_stable_and_unstable_apart_with_viewer_commands(report, da
     stable_part, unstable_part = text.split('id="gallery-unstable"')
     assert "s_stable_a" in stable_part and "s_slip" not in stable_part
     for sid in parsed.samples:
-        assert f"python -m mujoco.viewer --mjcf={dataset / 'scenes' / sid / 'scene.xml'}" in text
+        # the viewer command, once, whole: the scenes are not in the default results folder
+        assert text.count(f"forcelabel view {sid} --results {dataset}<") == 1
+        assert f'<code class="command">forcelabel view {sid} --results {dataset}</code>' in text
+        assert (report.parent / "gallery" / f"{sid}.html").is_file()
     # s_stable_a has a scene folder; s_stable_c has none and is drawn without meshes
     caption = {sid: text.split(f'data-sample="{sid}"')[1].split("</figure>")[0] for sid in parsed.samples}
     assert "scene not found" not in caption["s_stable_a"]
@@ -264,6 +269,50 @@ def test_gallery_shows_stable_and_unstable_apart_with_viewer_commands(report, da
     # the hulls cover far more of the panel than arrows alone
     assert (with_mesh.min(axis=2) < 240).mean() > 3 * (
         assert_image(report.parent / "gallery" / "s_stable_c.png").min(axis=2) < 240).mean()
+
+
+def _pixels_near(pixels: np.ndarray, colour: str, tol: float = 40.0) -> int:
+    from matplotlib.colors import to_rgb
+
+    return int((np.abs(pixels - 255 * np.array(to_rgb(colour))).max(axis=2) < tol).sum())
+
+
+def test_panels_are_800_px_opaque_with_visible_arrows_and_the_scale_printed(report, dataset):
+    from forcelabel.report.figures import FINGER_COLOURS, HAND_COLOUR, OBJECT_COLOUR
+
+    text = report.read_text()
+    pixels = assert_image(report.parent / "gallery" / "s_stable_a.png")
+    assert pixels.shape[:2] == (800, 800)
+    # opaque hulls: the object's blue and the hand's skin, shaded, cover a good part of the panel
+    shaded = lambda c: sum(_pixels_near(pixels, "#%02x%02x%02x" % tuple(int(255 * f * x) for x in c), 12)  # noqa: E731
+                           for f in np.linspace(0.45, 1.0, 12))
+    assert shaded(OBJECT_COLOUR) > 0.03 * 800 * 800 and shaded(HAND_COLOUR) > 0.01 * 800 * 800
+    contacts = pd.read_parquet(dataset / "labels" / "contacts")
+
+    def caption(sid):
+        return text.split(f'data-sample="{sid}"')[1].split("</figure>")[0]
+
+    def largest(sid):
+        return float(np.linalg.norm(np.stack(contacts[contacts.sample_id == sid].force_world), axis=1).max())
+
+    # s_stable_a's largest force, 6 N, is an arrow half the box's 6 cm edge: 3 cm, 0.5 cm per N
+    assert largest("s_stable_a") == pytest.approx(6.0)
+    assert "Arrows 0.5 cm per N: the largest contact force, 6 N, is 3 cm long." in caption("s_stable_a")
+    # so the thumb's 3 and 6 N arrows and the middle finger's 0.5 N one are drawn, not specks
+    assert _pixels_near(pixels, FINGER_COLOURS["Thumb"]) > 300 and _pixels_near(pixels, FINGER_COLOURS["Middle"]) > 20
+    # gravity at that scale, 4.9 cm, is under the box's size: to scale, not shortened
+    assert "Gravity (" not in caption("s_stable_a")
+    # s_slip (no scene: its size is its two contacts' extent, L): its largest force, 0.2 N, is L / 2 long;
+    # gravity, 50 times that, would be 25 L: shortened to L, and said so
+    import re
+
+    found = re.search(r"Arrows ([0-9.]+) cm per N: the largest contact force, ([0-9.]+) N, is ([0-9.]+) cm long. "
+                      r"Gravity \(9.81 N\) shortened to ([0-9.]+) cm \(to scale: ([0-9.]+) cm\).", caption("s_slip"))
+    cm_per_n, force, length, shortened, to_scale = map(float, found.groups())
+    assert force == pytest.approx(largest("s_slip"), rel=1e-3)
+    assert length == pytest.approx(cm_per_n * force, rel=1e-2) and shortened == pytest.approx(2 * length, rel=1e-2)
+    assert to_scale == pytest.approx(9.81 * cm_per_n, rel=1e-2)
+    assert "No contact forces; gravity (9.81 N) drawn" in caption("s_fall_b")
 
 
 def test_same_shards_give_the_same_bytes_whatever_the_rc(report, dataset, report_config, tmp_path):
@@ -315,6 +364,33 @@ def test_histogram_bins_count_the_tail_in_the_last_bin():
     counts = histogram_counts(np.array([0.0, 9.999, 10.0, 361.0, 399.0, 450.0]), edges)
     assert counts.sum() == 6
     assert counts[0] == 2 and counts[1] == 1 and counts[36] == 1 and counts[39] == 2
+
+
+def test_arrow_scale_makes_the_largest_force_a_fixed_part_of_the_object():
+    from forcelabel.report.gallery import arrow_scale
+
+    settings = {"arrow_size_fraction": 0.5, "gravity_max_fraction": 1.0}
+    weight = np.array([0.0, 0.0, -9.81])
+    forces = np.array([[0.17, 0.0, 0.0], [0.0, 0.3, 0.4]])  # 0.17 N and 0.5 N
+    s = arrow_scale(forces, weight, 0.1, settings)
+    assert s.largest_n == pytest.approx(0.5) and s.m_per_n == pytest.approx(0.1)  # 0.5 N -> 5 cm
+    assert 0.17 * s.m_per_n == pytest.approx(0.017)  # the median demo force: 1.7 cm, not 1.7 mm
+    assert s.gravity_shortened and np.linalg.norm(s.gravity_m) == pytest.approx(0.1)
+    np.testing.assert_allclose(s.gravity_m / np.linalg.norm(s.gravity_m), [0, 0, -1])
+    # strong forces: gravity to scale
+    s = arrow_scale(np.array([[0.0, 0.0, 20.0]]), weight, 0.1, settings)
+    assert not s.gravity_shortened and s.gravity_m[2] == pytest.approx(-9.81 * 0.05 / 20)
+    # no contact: the scale is gravity's
+    s = arrow_scale(np.zeros((0, 3)), weight, 0.1, settings)
+    assert s.largest_n == 0 and np.linalg.norm(s.gravity_m) == pytest.approx(0.05)
+
+
+def test_viewer_command_is_short():
+    from forcelabel.report.gallery import viewer_command
+
+    assert viewer_command("results/scenes", "demo_007") == "forcelabel view demo_007"
+    assert viewer_command(Path("runs/a/scenes"), "demo_007") == "forcelabel view demo_007 --results runs/a"
+    assert viewer_command("/x/my_scenes", "d") == "forcelabel view d --scenes /x/my_scenes"
 
 
 def test_helpers():

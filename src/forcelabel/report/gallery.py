@@ -224,6 +224,9 @@ class ArrowScale:
 
     def text(self, weight_n: float) -> str:
         """The scale in words, for a caption."""
+        if self.largest_n <= 0:
+            return (f"No contact forces; gravity ({weight_n:.3g} N) drawn {100 * np.linalg.norm(self.gravity_m):.3g} cm "
+                    f"long ({100 * self.m_per_n:.3g} cm per N).")
         out = (f"Arrows {100 * self.m_per_n:.3g} cm per N: the largest contact force, {self.largest_n:.3g} N, "
                f"is {100 * self.largest_n * self.m_per_n:.3g} cm long.")
         if self.gravity_shortened:

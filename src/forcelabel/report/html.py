@@ -1,5 +1,6 @@
 """The report's HTML page: one self-contained file (PNGs embedded as base64, inline
-CSS, no script, no network), opened from disk by any browser.
+CSS, no script, no network), opened from disk by any browser; its gallery links
+each sample's 3-D page (``gallery/<sample>.html``, :mod:`forcelabel.report.interactive`).
 
 Every number the page prints sits in an element with an ``id`` and the exact value
 in ``data-value`` (JSON: a number, a string or null), e.g.
@@ -25,8 +26,9 @@ td.num { text-align: right; font-variant-numeric: tabular-nums; }
 figure { margin: 0.8em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
 figcaption { font-size: 0.9em; color: #444; max-width: 60em; }
 .grid { display: flex; flex-wrap: wrap; gap: 0.8em; }
-.grid figure { width: 360px; margin: 0; } .grid figcaption { font-size: 0.8em; }
+.grid figure { width: 440px; margin: 0; } .grid figcaption { font-size: 0.85em; }
 code { background: #f4f4f4; padding: 0.05em 0.3em; word-break: break-all; font-size: 0.92em; }
+code.command { word-break: normal; white-space: nowrap; }
 .warn { background: #fff3cd; border: 1px solid #e0c36a; padding: 0.8em 1em; }
 .muted { color: #777; }
 """
@@ -115,7 +117,7 @@ def page(
 ) -> str:
     """The page. ``figures``: name -> PNG bytes; ``gallery``: per sample, ``sample_id``,
     ``stable``, ``png``, ``displacement_cm``, ``n_contacts``, ``dampratio``, ``command``,
-    ``scene_found``."""
+    ``scene_found``, ``scale`` (the arrows' scale in words), ``page`` (the 3-D page, relative)."""
     s = stats
     out: list[str] = [
         "<!DOCTYPE html>",
@@ -240,7 +242,9 @@ def page(
                 f"<b>{esc(g['sample_id'])}</b>: displacement {g['displacement_cm']:.3g} cm, "
                 f"{g['n_contacts']} contacts, r = {g['dampratio']:.3g}"
                 + ("" if g["scene_found"] else " <i>(scene not found: meshes not drawn)</i>")
-                + f"<br><code>{esc(g['command'])}</code>"
+                + f". {esc(g['scale'])}"
+                + f'<br><a href="{esc(g["page"])}">interactive 3-D view</a>; in MuJoCo\'s viewer: '
+                + f'<code class="command">{esc(g["command"])}</code>'
             )
             out.append(
                 f'<figure class="sample" data-sample="{esc(g["sample_id"])}">{img(g["png"], g["sample_id"])}'
