@@ -271,7 +271,7 @@ resources:
   shard: {mem_mb: 150, s: 2.0, s_per_sample: 0.02}   # per sample of the shard
   label_shard: {mem_mb: 350, s: 3.0, s_per_sample: 0.55, cpu_s_per_kstep: 0.036}
   summary: {mem_mb: 150, mb_per_sample: 0.012, s: 3.0, s_per_sample: 0.0002}   # per sample of the dataset
-  report: {mem_mb: 400, mb_per_sample: 0.028, s: 10.0, s_per_sample: 0.004}
+  report: {mem_mb: 500, mb_per_sample: 0.028, s: 10.0, s_per_sample: 0.004}   # 800 px panels and 3-D pages: 494 MB on the demo
   points: {mem_mb: 600, s: 3.0, s_per_kpoint: 0.7}   # per 1000 points of each sample
   train_model: {mem_mb: 500, mb_per_batch_kpoint: 35.0, s: 10.0, cpu_s_per_kpoint_epoch: 0.13}
   evaluate_model: {mem_mb: 500, mb_per_batch_kpoint: 2.0, s: 5.0, cpu_s_per_kpoint_draw: 0.05}

@@ -793,7 +793,7 @@ properties:
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 400}
+          mem_mb: {$ref: "#/definitions/positive", default: 500}
           mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.028, description: per sample of the dataset}
           s: {$ref: "#/definitions/nonneg", default: 10.0}
           s_per_sample: {$ref: "#/definitions/nonneg", default: 0.004, description: per sample of the dataset}
