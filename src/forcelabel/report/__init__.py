@@ -15,6 +15,9 @@ and writes into ``out_dir``:
 - ``statistics.json``             every number the page prints;
 - ``index.html``                  one self-contained page with all of it.
 
+``forcelabel view SAMPLE`` (:mod:`forcelabel.report.view`) opens a sample's scene in
+MuJoCo's viewer at its label frame; the gallery's captions print that command.
+
 Drawing is matplotlib's Agg backend (software: no display, no GPU, no system
 library beyond what pip installs), see :mod:`forcelabel.report.figures`; the
 gallery's meshes come from each sample's scene folder, see
@@ -212,6 +215,7 @@ def build_report(
             "n_contacts": int(len(c)), "dampratio": float(labels.dampratio[k]),
             "command": command, "scene_found": geometry is not None,
             "scale": scene.scale.text(weight), "page": f"{GALLERY_DIR}/{sid}.html", "page_html": page_3d,
+            "png_path": f"{GALLERY_DIR}/{sid}.png",
         })
     if gallery_items:
         n_st, n_un = stats["n_stable"], stats["n_unstable"]

@@ -117,7 +117,8 @@ def page(
 ) -> str:
     """The page. ``figures``: name -> PNG bytes; ``gallery``: per sample, ``sample_id``,
     ``stable``, ``png``, ``displacement_cm``, ``n_contacts``, ``dampratio``, ``command``,
-    ``scene_found``, ``scale`` (the arrows' scale in words), ``page`` (the 3-D page, relative)."""
+    ``scene_found``, ``scale`` (the arrows' scale in words), ``page`` and ``png_path`` (the
+    3-D page and the full-size panel, relative to the page)."""
     s = stats
     out: list[str] = [
         "<!DOCTYPE html>",
@@ -247,7 +248,8 @@ def page(
                 + f'<code class="command">{esc(g["command"])}</code>'
             )
             out.append(
-                f'<figure class="sample" data-sample="{esc(g["sample_id"])}">{img(g["png"], g["sample_id"])}'
+                f'<figure class="sample" data-sample="{esc(g["sample_id"])}">'
+                f'<a href="{esc(g["png_path"])}">{img(g["png"], g["sample_id"])}</a>'
                 f"<figcaption>{cap}</figcaption></figure>"
             )
         out.append("</div>")
