@@ -6,7 +6,7 @@ shards). Then:
 
 - the viewer scene reset to its keyframe ``label`` gives, after ``mj_forward``,
   the label frame's contacts of the contacts table: the same hand-object pairs,
-  positions within 1e-6 m and normal forces within 1e-9 N;
+  positions and normal forces to the bit (the scene's warm start restored);
 - ``forcelabel view`` prints what it opens and exits 0, and gives one line and exit
   2 for a sample with no scene, a failed sample (naming its stage and where the
   failure is recorded) and a machine without a display;
@@ -82,7 +82,7 @@ def _contacts(model: mujoco.MjModel, data: mujoco.MjData):
 @pytest.mark.parametrize("sample_id", SAMPLES)
 def test_the_keyframe_reproduces_the_label_frames_contacts(labelled, sample_id):
     from forcelabel.hand.parts import PART_NAMES
-    from forcelabel.labelling.scene import index_scene
+    from forcelabel.labelling.scene import VIEWER_WARMSTART, index_scene
     from forcelabel.meshes import REFLECT
     from forcelabel.report.view import labelled_state
 
@@ -99,12 +99,16 @@ def test_the_keyframe_reproduces_the_label_frames_contacts(labelled, sample_id):
     assert state.data.time == pytest.approx(int(row.label_frame) * dt, abs=1e-12)
     index = index_scene(state.model)
     assert set(state.model.geom_solref[index.hand_geoms, 1]) == {row.dampratio}
+    warm = mujoco.mj_name2id(state.model, mujoco.mjtObj.mjOBJ_NUMERIC, VIEWER_WARMSTART)
+    assert warm >= 0 and state.model.numeric_size[warm] == state.model.nv
 
     points, forces, pairs = _contacts(state.model, state.data)
     mirror = REFLECT if row.mirrored else np.ones(3)
     assert len(points) == len(table)
-    np.testing.assert_allclose(points * mirror, np.stack(table.point_world.to_numpy()), rtol=0, atol=1e-6)
-    np.testing.assert_allclose(forces, table.normal_force.to_numpy(), rtol=1e-9, atol=1e-9)
+    # the same numbers, to the bit: the warm start restored, MuJoCo's solver takes the label stage's path
+    # (without it, it converges elsewhere within its tolerance: 1e-14 N off here, 3e-6 N on a demo sample)
+    np.testing.assert_array_equal(points * mirror, np.stack(table.point_world.to_numpy()))
+    np.testing.assert_array_equal(forces, table.normal_force.to_numpy())
     parts = [PART_NAMES[index.hand_geom_part[list(index.hand_geoms).index(g1 if g1 in index.hand_geoms else g2)]]
              for g1, g2 in pairs]
     assert parts == table.part_name.tolist()

@@ -272,6 +272,8 @@ def read_scene_failure(scene_dir: str | Path) -> Failure | None:
 
 
 VIEWER_KEY = "label"
+#: The numeric holding the label frame's solver warm start (qacc_warmstart, (nv,)).
+VIEWER_WARMSTART = "forcelabel_label_warmstart"
 
 
 def _xml_floats(values) -> str:
@@ -281,11 +283,15 @@ def _xml_floats(values) -> str:
 
 
 def viewer_scene_xml(
-    xml: str, timeconst: float, dampratio: float, time_s: float, qpos: np.ndarray, qvel: np.ndarray
+    xml: str, timeconst: float, dampratio: float, time_s: float, qpos: np.ndarray, qvel: np.ndarray,
+    warmstart: np.ndarray | None = None,
 ) -> str:
     """The scene's MJCF text with the hand geoms' solref (timeconst s, the chosen
     damping ratio) and a keyframe ``label`` (time s, qpos (nq,), qvel (nv,)) at the
-    label frame (pure).
+    label frame (pure); ``warmstart`` (nv,), the state's solver warm start
+    (qacc_warmstart), goes into the numeric ``forcelabel_label_warmstart``: a
+    keyframe has no place for it, and without it MuJoCo's solver starts elsewhere and
+    ends up to 3e-6 N off the labelled forces (one demo sample in 40).
 
     Every other attribute keeps its text, so the model compiled from the result is the
     one the sweep simulated with r set: MuJoCo's viewer replays the labelled run.
@@ -298,6 +304,15 @@ def viewer_scene_xml(
             geom.set("solref", _xml_floats([timeconst, dampratio]))
     for old in root.findall("keyframe"):
         root.remove(old)
+    if warmstart is not None:
+        custom = root.find("custom")
+        if custom is None:
+            custom = ET.SubElement(root, "custom")
+        for old in custom.findall("numeric"):
+            if old.get("name") == VIEWER_WARMSTART:
+                custom.remove(old)
+        warmstart = np.asarray(warmstart, dtype=np.float64).ravel()
+        ET.SubElement(custom, "numeric", name=VIEWER_WARMSTART, size=str(len(warmstart)), data=_xml_floats(warmstart))
     keyframe = ET.SubElement(root, "keyframe")
     ET.SubElement(
         keyframe, "key", name=VIEWER_KEY, time=_xml_floats([time_s]), qpos=_xml_floats(qpos), qvel=_xml_floats(qvel)
@@ -312,14 +327,15 @@ def write_viewer_scene(
 ) -> None:
     """Write ``out_dir``: the scene of ``scene_dir`` with the chosen damping ratio and a
     keyframe ``label`` at the labelled ``state`` (a recorded ``state_spec`` state of
-    ``model``), meshes copied; written beside its destination and renamed into place."""
+    ``model``; its warm start beside, see :func:`viewer_scene_xml`), meshes copied;
+    written beside its destination and renamed into place."""
     out_dir = Path(out_dir)
     data = mujoco.MjData(model)
     mujoco.mj_setState(model, data, np.asarray(state, dtype=np.float64), state_spec)
     hand = index_scene(model).hand_geoms
     text = viewer_scene_xml(
         (Path(scene_dir) / SCENE_FILE).read_text(), float(np.max(model.geom_solref[hand, 0], initial=0.0)),
-        dampratio, data.time, data.qpos, data.qvel,
+        dampratio, data.time, data.qpos, data.qvel, data.qacc_warmstart,
     )
     with atomic_dir(out_dir) as tmp:
         shutil.copytree(Path(scene_dir) / "meshes", tmp / "meshes")

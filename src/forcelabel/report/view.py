@@ -2,12 +2,13 @@
 
 The label stage writes, per sample, ``<results>/scenes/<sample>/scene.xml`` (see
 :func:`forcelabel.labelling.scene.write_viewer_scene`): the simulated scene with the
-chosen damping ratio r in full precision and a keyframe ``label`` holding the state
-of the label frame (time, qpos, qvel). The pure part here (:func:`labelled_state`)
-finds that scene, compiles it and resets its data to the keyframe, so that
-``mj_forward`` computes the contacts and forces that were labelled (the keyframe
-has no solver warm start, the label stage's state has; MuJoCo's Newton solver
-converges to the same forces from either, within 1e-13 N on the tests' samples,
+chosen damping ratio r in full precision, a keyframe ``label`` holding the state
+of the label frame (time, qpos, qvel) and, beside it, that state's solver warm
+start (the numeric ``forcelabel_label_warmstart``, (nv,); a keyframe has no place
+for it). The pure part here (:func:`labelled_state`) finds that scene, compiles it
+and resets its data to the keyframe with the warm start restored, so that
+``mj_forward`` computes exactly the contacts and forces that were labelled (without
+the warm start MuJoCo's solver ends up to 3e-6 N off on one demo sample in 40;
 tests/test_view.py); :func:`launch` opens MuJoCo's viewer on
 it (the only part that needs a display), where pressing play replays the rest of
 the labelled run from there.
@@ -37,7 +38,7 @@ class LabelledState:
     """A sample's viewer scene compiled, its data at the label frame.
 
     scene: the scene.xml path; model/data: MuJoCo's, data reset to the keyframe
-    ``label`` and ``mj_forward`` run (contacts and forces of the
+    ``label`` with its warm start and ``mj_forward`` run (contacts and forces of the
     label frame in ``data.contact``, ``mj_contactForce``); key: the keyframe's id.
     """
 
@@ -77,15 +78,20 @@ def find_scene(sample_id: str, results: str | Path = DEFAULT_RESULTS, scenes: st
 
 
 def reset_to_label(model: mujoco.MjModel, data: mujoco.MjData) -> int:
-    """Reset ``data`` to the keyframe ``label``, then ``mj_forward``; return the
-    keyframe's id. Raises :class:`ViewError` if the scene has no such keyframe (a
-    scene not written by the label stage)."""
-    from forcelabel.labelling.scene import VIEWER_KEY
+    """Reset ``data`` to the keyframe ``label`` and its warm start (where the scene
+    holds one), then ``mj_forward``; return the keyframe's id. Raises
+    :class:`ViewError` if the scene has no such keyframe (a scene not written by the
+    label stage)."""
+    from forcelabel.labelling.scene import VIEWER_KEY, VIEWER_WARMSTART
 
     key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, VIEWER_KEY)
     if key < 0:
         raise ViewError(f"the scene has no keyframe '{VIEWER_KEY}' (not a scene written by the label stage)")
     mujoco.mj_resetDataKeyframe(model, data, key)
+    numeric = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, VIEWER_WARMSTART)
+    if numeric >= 0 and model.numeric_size[numeric] == model.nv:
+        adr = model.numeric_adr[numeric]
+        data.qacc_warmstart[:] = model.numeric_data[adr : adr + model.nv]
     mujoco.mj_forward(model, data)
     return int(key)
 
