@@ -123,6 +123,10 @@ report:
   gravity_max_fraction: 1.0  # gravity's arrow at that scale, shortened to at most this part of the object's size
   gallery_thumbnail_px: 400  # a panel's width in gallery.png (each panel's own PNG is 800 px)
   view_px: 720               # the 3-D pages' canvas, px square
+  view_distance_sizes: 4.0   # forcelabel view: the camera this many object sizes from its centre of mass
+  view_arrow_width_m: 0.003  # forcelabel view: the force arrows' width (MuJoCo's own: 9 mm on the demo)
+  view_object_alpha: 0.45    # forcelabel view: the object see-through, the arrows into it visible
+  view_arrow_rgba: [0.9, 0.1, 0.1, 1.0]   # forcelabel view: the force arrows' colour (MuJoCo's own is pale cyan)
   dpi: 100
 
 # Per-point training maps (docs/method.md 7).

@@ -118,6 +118,33 @@ def test_the_keyframe_reproduces_the_label_frames_contacts(labelled, sample_id):
     assert not np.array_equal(start.qpos, state.data.qpos)
 
 
+def test_the_viewer_looks_at_the_object_with_the_gallerys_arrow_scale(labelled):
+    from forcelabel.report.data import report_settings
+    from forcelabel.report.view import labelled_state, view_settings
+
+    results, config = labelled
+    settings = report_settings(config)
+    for sid in SAMPLES:
+        state = labelled_state(sid, results)
+        view = view_settings(state, settings)
+        table = pq.read_table(results / "labels" / "contacts").to_pandas()
+        largest = float(np.linalg.norm(np.stack(table[table.sample_id == sid].force_world), axis=1).max())
+        # the largest labelled force's arrow is arrow_size_fraction of the object's size
+        assert largest * view.force_m_per_n == pytest.approx(settings["arrow_size_fraction"] * view.size_m)
+        # the object's size: its hulls' bounding boxes' extent, at least that of the hulls themselves
+        m, d = state.model, state.data
+        world = []
+        for g in view.object_geoms:
+            k = m.geom_dataid[g]
+            v = m.mesh_vert[m.mesh_vertadr[k]: m.mesh_vertadr[k] + m.mesh_vertnum[k]]
+            world.append(d.geom_xpos[g] + v @ d.geom_xmat[g].reshape(3, 3).T)
+        world = np.concatenate(world)
+        extent = float((world.max(axis=0) - world.min(axis=0)).max())
+        assert extent - 1e-9 <= view.size_m < 2 * extent and 0.03 < extent < 0.3
+        np.testing.assert_allclose(view.lookat, state.data.xipos[state.model.geom_bodyid[view.object_geoms[0]]])
+        assert view.distance == pytest.approx(settings["view_distance_sizes"] * view.size_m)
+
+
 def _view(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "forcelabel.cli", "view", *args], capture_output=True, text=True,
                           env=env, timeout=120)

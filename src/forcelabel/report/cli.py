@@ -7,7 +7,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from forcelabel.cliargs import add_stage_config, stage_config
+from forcelabel.cliargs import add_config, add_stage_config, stage_config
+from forcelabel.config import load_config
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -40,7 +41,8 @@ def add_report(sub) -> None:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from forcelabel.report.view import ViewError, describe, labelled_state, launch
+    from forcelabel.report.data import report_settings
+    from forcelabel.report.view import ViewError, describe, labelled_state, launch, view_settings
 
     try:
         state = labelled_state(args.sample, args.results, args.scenes)
@@ -51,7 +53,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     if args.print:
         return 0
     try:
-        launch(state)
+        launch(state, view_settings(state, report_settings(load_config(args.config))))
     except ViewError as err:
         print(f"forcelabel view: {err}", file=sys.stderr)
         return 2
@@ -63,10 +65,11 @@ VIEW_EPILOG = """example:
   forcelabel view can_power --results .test/two-meshes/results
   forcelabel view demo_007 --print              # say what it would open; no window
 
-The viewer opens at the label frame (the keyframe 'label', with the chosen damping
-ratio): the contacts and forces there are the labelled ones, and it runs on from
-there as the labelled run did. Space pauses and plays; Simulation > Key 0 >
-Load key returns to the label frame (Backspace resets to the scene's start)."""
+The viewer opens paused at the label frame (the keyframe 'label', with the chosen
+damping ratio), the contact forces shown: they are the labelled ones.
+Space plays the rest of the labelled run in real time and pauses it; Backspace
+returns to the label frame. Force arrows follow the report's scale (the largest
+contact force half the object's size: report.arrow_size_fraction)."""
 
 
 def add_view(sub) -> None:
@@ -83,6 +86,7 @@ def add_view(sub) -> None:
                    help="the scene folders, where not RESULTS/scenes (default: RESULTS/scenes)")
     p.add_argument("--print", action="store_true",
                    help="print the scene and label frame it would open, and open no window (no display needed)")
+    add_config(p)
     p.set_defaults(func=_cmd_view)
 
 

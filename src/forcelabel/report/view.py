@@ -9,9 +9,11 @@ for it). The pure part here (:func:`labelled_state`) finds that scene, compiles 
 and resets its data to the keyframe with the warm start restored, so that
 ``mj_forward`` computes exactly the contacts and forces that were labelled (without
 the warm start MuJoCo's solver ends up to 3e-6 N off on one demo sample in 40;
-tests/test_view.py); :func:`launch` opens MuJoCo's viewer on
-it (the only part that needs a display), where pressing play replays the rest of
-the labelled run from there.
+tests/test_view.py); :func:`view_settings` aims the camera at the object and
+scales MuJoCo's contact-force arrows by the gallery's rule. :func:`launch` opens MuJoCo's viewer on it (the only part that needs a display),
+paused at the label frame with the contact forces shown: Space plays
+the rest of the labelled run in real time and pauses it, Backspace returns to
+the label frame.
 
 A sample that failed has a scene folder holding only its failure record
 (``failure.json``); it has nothing to show, and :class:`ViewError` says why and
@@ -20,10 +22,12 @@ where the failure is recorded.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
+import numpy as np
 
 #: The results folder a run writes by default (config.yaml ``results``).
 DEFAULT_RESULTS = "results"
@@ -113,6 +117,62 @@ def labelled_state(
     return LabelledState(sample_id, path, model, data, key)
 
 
+@dataclass(frozen=True)
+class ViewSettings:
+    """How the viewer opens on a sample: the free camera looking at ``lookat`` (3,) m,
+    the object's centre of mass, from ``distance`` m at ``azimuth_deg`` (across the
+    line from the hand to the object); the contact forces shown as
+    arrows ``arrow_width_m`` wide, coloured ``arrow_rgba``, ``force_m_per_n`` m per N (the gallery's rule: the
+    largest contact force is ``report.arrow_size_fraction`` of the object's size,
+    ``size_m``) into the object's geoms ``object_geoms``, drawn ``object_alpha``
+    opaque so that the arrows show through."""
+
+    lookat: np.ndarray
+    distance: float
+    azimuth_deg: float
+    force_m_per_n: float
+    size_m: float
+    arrow_width_m: float
+    object_geoms: np.ndarray
+    object_alpha: float
+    arrow_rgba: tuple[float, float, float, float]
+
+
+def view_settings(state: LabelledState, settings: dict) -> ViewSettings:
+    """The camera and force-arrow scale of ``state`` (pure; ``settings``: the config's
+    ``report`` section). The object's size is the largest extent of its geoms'
+    bounding boxes, as the gallery's is of its hulls."""
+    from forcelabel.labelling.scene import index_scene
+    from forcelabel.report.gallery import arrow_scale
+
+    model, data = state.model, state.data
+    index = index_scene(model)
+    com = data.xipos[index.object_body].copy()
+    geoms = np.flatnonzero(model.geom_bodyid == index.object_body)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    corners = [data.geom_xpos[g] + (model.geom_aabb[g, :3] + signs * model.geom_aabb[g, 3:])
+               @ data.geom_xmat[g].reshape(3, 3).T for g in geoms]
+    corners = np.concatenate(corners) if corners else np.zeros((1, 3))
+    size = float((corners.max(axis=0) - corners.min(axis=0)).max()) or 0.1
+    hand, obj = set(index.hand_geoms.tolist()), set(geoms.tolist())
+    forces, wrench = [], np.zeros(6)
+    for c in range(data.ncon):
+        con = data.contact[c]
+        g1, g2 = int(con.geom[0]), int(con.geom[1])
+        if con.efc_address >= 0 and ((g1 in hand and g2 in obj) or (g2 in hand and g1 in obj)):
+            mujoco.mj_contactForce(model, data, c, wrench)
+            forces.append(wrench[:3].copy())
+    weight = model.body_subtreemass[index.object_body] * model.opt.gravity
+    scale = arrow_scale(np.array(forces).reshape(-1, 3), weight, size, settings)
+    # look across the line from the hand to the object, as the gallery's panels do
+    towards = com - data.geom_xpos[index.hand_geoms].mean(axis=0) if len(index.hand_geoms) else np.zeros(3)
+    azimuth = math.degrees(math.atan2(towards[1], towards[0])) + 90.0 if np.hypot(*towards[:2]) > 0 else 90.0
+    return ViewSettings(lookat=com, distance=float(settings["view_distance_sizes"]) * size, azimuth_deg=azimuth,
+                        force_m_per_n=scale.m_per_n, size_m=size, arrow_width_m=float(settings["view_arrow_width_m"]),
+                        object_geoms=geoms, object_alpha=float(settings["view_object_alpha"]),
+                        arrow_rgba=tuple(float(x) for x in settings["view_arrow_rgba"]))
+
+
 def describe(state: LabelledState) -> str:
     """One line: what :func:`launch` opens (scene, keyframe time, contacts)."""
     from forcelabel.labelling.scene import index_scene
@@ -132,13 +192,60 @@ def display_missing() -> str | None:
     return None
 
 
-def launch(state: LabelledState) -> None:  # pragma: no cover - needs a display
-    """Open MuJoCo's viewer on ``state`` (blocks until the window is closed); it
-    starts running from the label frame. Raises :class:`ViewError` without a display."""
+#: GLFW's key codes of the keys :func:`launch` reads.
+KEY_SPACE, KEY_BACKSPACE = 32, 259
+
+
+def launch(state: LabelledState, view: ViewSettings) -> None:  # pragma: no cover - needs a display
+    """Open MuJoCo's viewer on ``state``, paused at the label frame, the camera and
+    force arrows as ``view`` says; blocks until the window is closed. Space plays and
+    pauses (in real time), Backspace returns to the label frame. Raises
+    :class:`ViewError` without a display. (On macOS outside ``mjpython``, where
+    MuJoCo has no passive viewer, it opens running.)"""
+    import sys
+    import time
+
     import mujoco.viewer
 
     missing = display_missing()
     if missing:
         raise ViewError(f"MuJoCo's viewer needs a display: {missing}; --print says what it would open")
+    model, data = state.model, state.data
+    # MuJoCo draws a force |f| map.force / meanmass long and forcewidth meansize wide
+    model.vis.map.force = view.force_m_per_n * model.stat.meanmass
+    model.vis.scale.forcewidth = view.arrow_width_m / model.stat.meansize
+    model.vis.rgba.contactforce[:] = view.arrow_rgba
+    # the object see-through, so that the arrows into it show (display only: no physics reads rgba)
+    model.geom_rgba[view.object_geoms, 3] = view.object_alpha
+    if sys.platform == "darwin" and getattr(mujoco.viewer, "_MJPYTHON", None) is None:
+        mujoco.viewer.launch(model, data)
+        return
+    # the viewer's own Backspace resets to the scene's start in the sync after the key:
+    # back to the label frame after that sync, and after the next one to be sure
+    control = {"play": False, "reset": 0}
 
-    mujoco.viewer.launch(state.model, state.data)
+    def on_key(key: int) -> None:
+        if key == KEY_SPACE:
+            control["play"] = not control["play"]
+        elif key == KEY_BACKSPACE:
+            control["reset"] = 2
+
+    with mujoco.viewer.launch_passive(model, data, key_callback=on_key) as viewer:
+        with viewer.lock():
+            viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+            viewer.cam.lookat[:] = view.lookat
+            viewer.cam.distance = view.distance
+            viewer.cam.azimuth = view.azimuth_deg
+            viewer.cam.elevation = -20.0
+            viewer.opt.flags[mujoco.mjtVisFlag.mjVIS_CONTACTFORCE] = True
+        while viewer.is_running():
+            start = time.perf_counter()
+            viewer.sync()
+            with viewer.lock():
+                if control["reset"]:
+                    reset_to_label(model, data)
+                    control["reset"] -= 1
+                    control["play"] = False
+                elif control["play"]:
+                    mujoco.mj_step(model, data)
+            time.sleep(max(0.0, model.opt.timestep - (time.perf_counter() - start)))

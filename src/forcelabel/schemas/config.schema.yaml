@@ -295,6 +295,19 @@ properties:
           size (the caption says so where it is)
       gallery_thumbnail_px: {type: integer, minimum: 100, default: 400, description: a panel's width in gallery.png}
       view_px: {type: integer, minimum: 200, default: 720, description: the 3-D page's canvas (px square)}
+      view_distance_sizes:
+        $ref: "#/definitions/positive"
+        default: 4.0
+        description: forcelabel view's camera distance from the object's centre of mass, in object sizes
+      view_arrow_width_m: {$ref: "#/definitions/positive", default: 0.003, description: "forcelabel view's force arrows' width (m)"}
+      view_object_alpha: {type: number, minimum: 0, maximum: 1, default: 0.45, description: "forcelabel view's object opacity"}
+      view_arrow_rgba:
+        type: array
+        items: {type: number, minimum: 0, maximum: 1}
+        minItems: 4
+        maxItems: 4
+        default: [0.9, 0.1, 0.1, 1.0]
+        description: "forcelabel view's force arrows' colour (red, green, blue, alpha)"
       dpi: {type: integer, minimum: 50, maximum: 600, default: 100}
 
   points:
