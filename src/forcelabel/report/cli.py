@@ -41,11 +41,11 @@ def add_report(sub) -> None:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from forcelabel.report.data import report_settings
+    from forcelabel.report.data import DEFAULT_RESULTS, report_settings
     from forcelabel.report.view import ViewError, describe, labelled_state, launch, view_settings
 
     try:
-        state = labelled_state(args.sample, args.results, args.scenes)
+        state = labelled_state(args.sample, args.results or DEFAULT_RESULTS, args.scenes)
     except ViewError as err:
         print(f"forcelabel view: {err}", file=sys.stderr)
         return 2
@@ -80,8 +80,8 @@ def add_view(sub) -> None:
         epilog=VIEW_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("sample", metavar="SAMPLE", help="the sample's id, as in the manifest (e.g. demo_007)")
-    p.add_argument("--results", default="results", metavar="DIR",
-                   help="the run's results folder (default: %(default)s)")
+    p.add_argument("--results", default=None, metavar="DIR",
+                   help="the run's results folder (default: results, as config.yaml's results)")
     p.add_argument("--scenes", default=None, metavar="DIR",
                    help="the scene folders, where not RESULTS/scenes (default: RESULTS/scenes)")
     p.add_argument("--print", action="store_true",

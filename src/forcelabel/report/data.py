@@ -37,6 +37,10 @@ from forcelabel.hand.parts import PART_NAMES
 from forcelabel.labelling.shard import CONTACTS_SCHEMA, SAMPLES_SCHEMA, STATUS_LABELLED
 
 
+#: The results folder a run writes by default (config.yaml ``results``).
+DEFAULT_RESULTS = "results"
+
+
 class ReportError(Exception):
     """The report cannot be made (no shard folder where one was named)."""
 

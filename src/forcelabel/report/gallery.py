@@ -74,7 +74,7 @@ def viewer_command(scenes_dir: str | Path, sample_id: str) -> str:
     ``forcelabel view SAMPLE``, with ``--results`` only where the scenes are not in
     the default results folder (and ``--scenes`` where their folder is not named
     scenes)."""
-    from forcelabel.report.view import DEFAULT_RESULTS
+    from forcelabel.report.data import DEFAULT_RESULTS
 
     scenes_dir = Path(scenes_dir)
     if scenes_dir.name != "scenes":

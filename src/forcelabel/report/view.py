@@ -29,8 +29,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-#: The results folder a run writes by default (config.yaml ``results``).
-DEFAULT_RESULTS = "results"
+from forcelabel.report.data import DEFAULT_RESULTS
+
 
 
 class ViewError(Exception):
