@@ -204,7 +204,7 @@ def build_report(
         pngs[f"{GALLERY_DIR}/{sid}"] = png
         panels[stable].append(thumbnail(_png_to_rgba(png), int(settings["gallery_thumbnail_px"])))
         page_3d = interactive.page(
-            sid, heading,
+            sid, heading + (f" ({scene.note})" if scene.note else ""),
             interactive.scene_data(scene.hand_tris, scene.object_tris, scene.point_world,
                                    scene.force_world * scene.scale.m_per_n, scene.part_id,
                                    np.linalg.norm(scene.force_world, axis=1), scene.com, scene.scale.gravity_m,
