@@ -119,7 +119,14 @@ report:
   sweep_samples: 4           # samples whose damping-ratio sweep is drawn
   bin_width_cm: 10.0         # displacement histogram (Fig. 5): bin width ...
   max_displacement_cm: 400.0 # ... and last edge; larger values count in the last bin
-  arrow_cm_per_n: 1.0        # force arrows in the gallery
+  arrow_size_fraction: 0.5   # gallery arrows, per sample: the largest contact force is this part of the object's size
+  gravity_max_fraction: 1.0  # gravity's arrow at that scale, shortened to at most this part of the object's size
+  gallery_thumbnail_px: 400  # a panel's width in gallery.png (each panel's own PNG is 800 px)
+  view_px: 720               # the 3-D pages' canvas, px square
+  view_distance_sizes: 4.0   # forcelabel view: the camera this many object sizes from its centre of mass
+  view_arrow_width_m: 0.003  # forcelabel view: the force arrows' width (MuJoCo's own: 9 mm on the demo)
+  view_object_alpha: 0.45    # forcelabel view: the object see-through, the arrows into it visible
+  view_arrow_rgba: [0.9, 0.1, 0.1, 1.0]   # forcelabel view: the force arrows' colour (MuJoCo's own is pale cyan)
   dpi: 100
 
 # Per-point training maps (docs/method.md 7).
@@ -282,7 +289,7 @@ resources:
   shard: {mem_mb: 150, s: 2.0, s_per_sample: 0.02}   # per sample of the shard
   label_shard: {mem_mb: 350, s: 3.0, s_per_sample: 0.55, cpu_s_per_kstep: 0.036}
   summary: {mem_mb: 150, mb_per_sample: 0.012, s: 3.0, s_per_sample: 0.0002}   # per sample of the dataset
-  report: {mem_mb: 400, mb_per_sample: 0.028, s: 10.0, s_per_sample: 0.004}
+  report: {mem_mb: 500, mb_per_sample: 0.028, s: 10.0, s_per_sample: 0.004}   # 800 px panels and 3-D pages: 494 MB on the demo
   points: {mem_mb: 600, s: 3.0, s_per_kpoint: 0.7}   # per 1000 points of each sample
   train_model: {mem_mb: 500, mb_per_batch_kpoint: 35.0, s: 10.0, cpu_s_per_kpoint_epoch: 0.13}
   evaluate_model: {mem_mb: 500, mb_per_batch_kpoint: 2.0, s: 5.0, cpu_s_per_kpoint_draw: 0.05}

@@ -281,7 +281,33 @@ properties:
       sweep_samples: {type: integer, minimum: 0, default: 4}
       bin_width_cm: {$ref: "#/definitions/positive", default: 10.0}
       max_displacement_cm: {$ref: "#/definitions/positive", default: 400.0}
-      arrow_cm_per_n: {$ref: "#/definitions/positive", default: 1.0}
+      arrow_size_fraction:
+        $ref: "#/definitions/positive"
+        default: 0.5
+        description: >
+          the gallery's force arrows (static panels and 3-D pages) are scaled per sample so that the
+          largest contact force's arrow is this fraction of the object's size (its hulls' largest extent)
+      gravity_max_fraction:
+        $ref: "#/definitions/positive"
+        default: 1.0
+        description: >
+          gravity's arrow, at the same scale, is shortened to at most this fraction of the object's
+          size (the caption says so where it is)
+      gallery_thumbnail_px: {type: integer, minimum: 100, default: 400, description: a panel's width in gallery.png}
+      view_px: {type: integer, minimum: 200, default: 720, description: the 3-D page's canvas (px square)}
+      view_distance_sizes:
+        $ref: "#/definitions/positive"
+        default: 4.0
+        description: forcelabel view's camera distance from the object's centre of mass, in object sizes
+      view_arrow_width_m: {$ref: "#/definitions/positive", default: 0.003, description: "forcelabel view's force arrows' width (m)"}
+      view_object_alpha: {type: number, minimum: 0, maximum: 1, default: 0.45, description: "forcelabel view's object opacity"}
+      view_arrow_rgba:
+        type: array
+        items: {type: number, minimum: 0, maximum: 1}
+        minItems: 4
+        maxItems: 4
+        default: [0.9, 0.1, 0.1, 1.0]
+        description: "forcelabel view's force arrows' colour (red, green, blue, alpha)"
       dpi: {type: integer, minimum: 50, maximum: 600, default: 100}
 
   points:
@@ -816,7 +842,7 @@ properties:
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 400}
+          mem_mb: {$ref: "#/definitions/positive", default: 500}
           mb_per_sample: {$ref: "#/definitions/nonneg", default: 0.028, description: per sample of the dataset}
           s: {$ref: "#/definitions/nonneg", default: 10.0}
           s_per_sample: {$ref: "#/definitions/nonneg", default: 0.004, description: per sample of the dataset}
