@@ -265,12 +265,14 @@ def format_eval(result: dict) -> str:
     return "\n".join(lines)
 
 
-def run_evaluate(model_dir, points, out_path, draws=None, seed: int = 0, threads: int | None = None) -> str:
-    """Edge of the stage: evaluate, write ``out_path`` (JSON), return the printout."""
+def run_evaluate(model_dir, points, out_path, draws=None, seed: int = 0, threads: int | None = None,
+                 device=None) -> str:
+    """Edge of the stage: evaluate on ``device`` (a torch device name; None: the GPU
+    when torch sees one), write ``out_path`` (JSON), return the printout."""
     from forcelabel.io import write_json_atomic
 
     if threads:
         torch.set_num_threads(int(threads))
-    result = evaluate(model_dir, points, draws, seed)
+    result = evaluate(model_dir, points, draws, seed, device=device)
     write_json_atomic(out_path, result)
     return format_eval(result)

@@ -174,13 +174,15 @@ def maps_table(points, normals, maps: dict, meta: dict) -> pa.Table:
     return table.replace_schema_metadata({k.encode(): v.encode() for k, v in md.items()})
 
 
-def run_predict(model_dir, mesh, out_dir, draws: int = 5, seed: int = 0, quaternion=None, mirror: bool = False) -> list[Path]:
-    """Edge: sample the maps of mesh ``mesh`` and write them to ``out_dir``; the files."""
+def run_predict(model_dir, mesh, out_dir, draws: int = 5, seed: int = 0, quaternion=None, mirror: bool = False,
+                device=None) -> list[Path]:
+    """Edge: sample the maps of mesh ``mesh`` and write them to ``out_dir``; the files.
+    ``device``: a torch device name (None: the GPU when torch sees one)."""
     from forcelabel.io import write_bytes_atomic
     from forcelabel.learning.points import sample_surface
     from forcelabel.meshes import centre_of_mass, mirror_left, quat_to_matrix, read_checked_mesh
 
-    model, meta = load_model(model_dir)
+    model, meta = load_model(model_dir, device)
     vertices, faces = read_checked_mesh(mesh)
     if mirror:
         vertices, faces = mirror_left(vertices, faces)

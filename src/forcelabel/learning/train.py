@@ -210,8 +210,10 @@ def learning_rate(step: int, total_steps: int, base: float, schedule: str, final
     return float(final + (base - final) * 0.5 * (1.0 + math.cos(math.pi * t)))
 
 
-def run_epoch(setup: Setup, model, opt, epoch: int, progress: bool = False) -> dict:
-    """One training epoch, then the loss on the held-out objects; the epoch's record."""
+def run_epoch(setup: Setup, model, opt, epoch: int, bar=None) -> dict:
+    """One training epoch, then the loss on the held-out objects; the epoch's record.
+
+    ``bar``: the run's progress bar (tqdm, one step a batch over every epoch), or None."""
     s = setup.s
     t0 = time.perf_counter()
     seed = int(s["seed"])
@@ -221,11 +223,6 @@ def run_epoch(setup: Setup, model, opt, epoch: int, progress: bool = False) -> d
     sums: dict[str, float] = {}
     n_seen = 0
     order = batches(len(setup.train_ds), int(s["batch_size"]), seed, epoch)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(order), desc=f"epoch {epoch + 1}/{s['epochs']}", unit="batch", leave=True, dynamic_ncols=True)
     for k, idx in enumerate(order):
         batch = load_batch(setup.train_ds, idx, setup.device)
         step = epoch * setup.n_batches + k
@@ -246,10 +243,8 @@ def run_epoch(setup: Setup, model, opt, epoch: int, progress: bool = False) -> d
             sums[name] = sums.get(name, 0.0) + v * len(idx)
         n_seen += len(idx)
         if bar is not None:
-            bar.set_postfix(loss=f"{terms['loss']:.4g}")
+            bar.set_postfix_str(f"epoch {epoch + 1}/{s['epochs']}, loss {terms['loss']:.4g}", refresh=False)
             bar.update(1)
-    if bar is not None:
-        bar.close()
     record = {"epoch": epoch + 1}
     record.update({f"train_{k}": v / n_seen for k, v in sums.items()})
     record.update({f"test_{k}": v for k, v in test_losses(setup, model, record["train_w_kl"]).items()})
@@ -340,18 +335,42 @@ def train(
     model, opt = setup.build()
     start, metrics = load_state(state_path, setup, model, opt)
     done = 0
-    for epoch in range(start, int(setup.s["epochs"])):
-        record = run_epoch(setup, model, opt, epoch, progress)
-        metrics.append(record)
-        save_state(state_path, setup, model, opt, epoch + 1, metrics)
-        log.info("epoch %d: %s", epoch + 1, ", ".join(f"{k} {v:.4g}" for k, v in record.items() if k != "epoch"))
-        done += 1
-        if stop_after is not None and done >= stop_after and epoch + 1 < int(setup.s["epochs"]):
-            return None
+    bar = progress_bar(setup, start) if progress else None
+    try:
+        for epoch in range(start, int(setup.s["epochs"])):
+            record = run_epoch(setup, model, opt, epoch, bar)
+            metrics.append(record)
+            save_state(state_path, setup, model, opt, epoch + 1, metrics)
+            log.info("%s", epoch_line(record, int(setup.s["epochs"])))
+            log.debug("epoch %d: %s", epoch + 1, ", ".join(f"{k} {v:.4g}" for k, v in record.items() if k != "epoch"))
+            done += 1
+            if stop_after is not None and done >= stop_after and epoch + 1 < int(setup.s["epochs"]):
+                return None
+    finally:
+        if bar is not None:
+            bar.close()
     write_outputs(out_dir, setup, model, metrics)
     if state_path.exists():
         state_path.unlink()
     return metrics
+
+
+def progress_bar(setup: Setup, start_epoch: int):
+    """One tqdm bar over the whole run, a step a batch (epochs x batches), starting at
+    the resumed epoch; one short line (the epoch and loss in its postfix)."""
+    from tqdm import tqdm
+
+    per_epoch = int(setup.n_batches)
+    return tqdm(total=int(setup.s["epochs"]) * per_epoch, initial=start_epoch * per_epoch, desc="train",
+                unit="batch", ncols=100, mininterval=1.0)
+
+
+def epoch_line(record: dict, epochs: int) -> str:
+    """An epoch's one log line: its train and test loss and seconds (every term of it
+    is in metrics.json and loss.png)."""
+    test = record.get("test_loss")
+    return (f"epoch {record['epoch']}/{epochs}: train loss {record['train_loss']:.4g}"
+            + (f", test loss {test:.4g}" if test is not None else "") + f", {record['seconds']:.1f} s")
 
 
 def checkpoint(setup: Setup, model) -> dict:
@@ -420,8 +439,10 @@ def plot_losses(metrics: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def run_train(points, out_dir, config: dict, state_path=None, epochs=None, threads=None, progress=True) -> list[dict] | None:
-    """Edge of the stage: set the thread count and train."""
+def run_train(points, out_dir, config: dict, state_path=None, epochs=None, threads=None, progress=True,
+              device=None) -> list[dict] | None:
+    """Edge of the stage: set the thread count and train on ``device`` (a torch device
+    name; None: the GPU when torch sees one)."""
     if threads:
         torch.set_num_threads(int(threads))
-    return train(points, out_dir, config, state_path=state_path, epochs=epochs, progress=progress)
+    return train(points, out_dir, config, state_path=state_path, epochs=epochs, progress=progress, device=device)
