@@ -8,7 +8,10 @@
 #
 # The stages, one include each, in pipeline order; input functions in common.smk.
 
+from snakemake.exceptions import WorkflowError
 from snakemake.utils import min_version, validate
+
+from forcelabel.config import config_problem
 
 min_version("9.0")
 
@@ -17,10 +20,25 @@ min_version("9.0")
 configfile: f"{workflow.basedir}/config.yaml"
 
 
+# a bad key or value stops here in one line naming it (and the nearest valid key),
+# before snakemake's own validation fills in the schema's defaults
+_config_problem = config_problem(config)
+if _config_problem:
+    raise WorkflowError(f"invalid config: {_config_problem}")
 validate(config, "workflow/schemas/config.schema.yaml")
 
 
 include: "workflow/rules/common.smk"
+
+
+wildcard_constraints:
+    sample=r"[A-Za-z0-9_.][A-Za-z0-9_.-]*",
+    key=r"[A-Za-z0-9-]+",
+    shard=r"\d{5}",
+    method="force_aware|baseline",
+
+
+
 include: "workflow/rules/00_dataset.smk"
 include: "workflow/rules/01_decompose.smk"
 include: "workflow/rules/02_mjcf.smk"

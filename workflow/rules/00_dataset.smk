@@ -11,7 +11,9 @@ rule demo:
         manifest=f"{RESULTS}/demo/manifest.tsv",
     params:
         config=stage_config("demo", "hand"),
-        out=f"{RESULTS}/demo",
+        out=folder("output", "manifest"),
+    message:
+        "demo dataset: {output.manifest}"
     threads: rule_threads("demo")
     resources:
         mem_mb=mem_mb("demo"),
@@ -44,6 +46,8 @@ rule import_dataset:
         ycb=(f" --ycb {shlex.quote(str(config['import']['ho3d']['ycb_path']))}"
              if DATASET_KIND == "ho3d" else ""),
         config=stage_config("import"),
+    message:
+        "import {params.kind}: {output.manifest}"
     threads: rule_threads("import_dataset")
     resources:
         mem_mb=mem_mb("import_dataset"),
@@ -64,6 +68,8 @@ checkpoint prepare_manifest:
         manifest=f"{RESULTS}/manifest.parquet",
     params:
         objects=manifest_keys(),
+    message:
+        "prepare the manifest: {output.manifest}"
     threads: rule_threads("prepare_manifest")
     resources:
         mem_mb=mem_mb("prepare_manifest"),

@@ -12,6 +12,8 @@ rule decompose_object:
         config=object_config(),
         cache=COACD_CACHE,
         mesh=object_mesh_path,
+    message:
+        "decompose object {wildcards.key} (CoACD)"
     threads: rule_threads("decompose_object")
     # the limits are resources, not params: a change redoes no object that succeeded
     resources:
@@ -40,6 +42,8 @@ rule decompose_hand:
     params:
         config=stage_config("hand", "decompose"),
         row=sample_row,
+    message:
+        "decompose hand {wildcards.sample}"
     threads: rule_threads("decompose_hand")
     resources:
         mem_mb=mem_mb("decompose_hand"),

@@ -13,6 +13,8 @@ rule mjcf:
     params:
         config=stage_config("world", "scene", "decompose"),
         row=sample_row,
+    message:
+        "scene {wildcards.sample}"
     threads: rule_threads("mjcf")
     resources:
         mem_mb=mem_mb("mjcf"),

@@ -9,6 +9,8 @@ rule simulate:
         sweep=keep(f"{WORK}/sweep/{{sample}}.npz", "keep_intermediate"),
     params:
         config=stage_config("scene", "sweep"),
+    message:
+        "simulate {wildcards.sample}"
     threads: rule_threads("simulate")
     resources:
         mem_mb=mem_mb("simulate"),

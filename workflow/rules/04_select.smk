@@ -15,6 +15,8 @@ rule select:
     params:
         config=json.dumps(label_settings(config), sort_keys=True),
         row=sample_row,
+    message:
+        "label frame {wildcards.sample}"
     threads: rule_threads("select")
     resources:
         mem_mb=mem_mb("select"),

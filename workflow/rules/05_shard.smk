@@ -13,6 +13,8 @@ if config["execution"]["jobs"] == "sample":
         params:
             config=stage_config("scene", "sweep", "label", "sanity"),
             rows=shard_rows,
+        message:
+            "shard {wildcards.shard}"
         threads: rule_threads("shard")
         resources:
             mem_mb=mem_mb("shard"),
@@ -44,7 +46,9 @@ else:
                 {**label_settings(config), "shard": config["shard"], "sanity": config["sanity"]}, sort_keys=True
             ),
             rows=shard_rows,
-            results=RESULTS,
+            results=folder("output", "samples", up=3),
+        message:
+            "label shard {wildcards.shard} (log: {log})"
         threads: rule_threads("label_shard")
         resources:
             mem_mb=mem_mb("label_shard"),
@@ -57,7 +61,7 @@ else:
             "forcelabel label-shard --manifest {input.manifest} --shard {wildcards.shard}"
             " --results {params.results} --threads {threads}"
             " --samples-out {output.samples} --contacts-out {output.contacts}"
-            " --config-json {params.config:q} > {log} 2>&1"
+            " --config-json {params.config:q} 2>&1 | tee {log}"
 
 
 rule summary:
@@ -67,7 +71,9 @@ rule summary:
     output:
         summary=f"{RESULTS}/summary.md",
     params:
-        results=RESULTS,
+        results=folder("output", "summary"),
+    message:
+        "summary: {output.summary}"
     threads: rule_threads("summary")
     resources:
         mem_mb=mem_mb("summary"),

@@ -8,25 +8,6 @@
 report: "../report/workflow.rst"
 
 
-REPORT = f"{RESULTS}/report"
-REPORT_CATEGORY = "Label report"
-
-
-def report_scenes(wildcards):
-    """Every sample's scene folder: the gallery draws some of them, and naming them
-    all keeps temp() scenes (shard.keep_scenes: false) until the report is drawn."""
-    if config["execution"]["jobs"] != "sample":
-        return []  # a shard job writes its scenes itself
-    shards = prepared().shards(config["shard"]["samples_per_shard"])
-    return [f"{RESULTS}/scenes/{s}" for ids in shards for s in ids]
-
-
-def report_config():
-    """The config sections the report reads, as JSON (its params: a change redraws it)."""
-    sections = ("world", "scene", "decompose", "label", "report")
-    return json.dumps({s: config[s] for s in sections if s in config}, sort_keys=True)
-
-
 rule report:
     input:
         samples=all_shard_files("samples"),
@@ -88,8 +69,10 @@ rule report:
     params:
         labels=f"{RESULTS}/labels",
         scenes=f"{RESULTS}/scenes",
-        out=REPORT,
+        out=folder("output", "page"),
         config=report_config(),
+    message:
+        "label report: {output.page}"
     threads: rule_threads("report")
     resources:
         mem_mb=mem_mb("report"),

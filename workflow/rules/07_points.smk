@@ -3,12 +3,6 @@
 # every labelled sample (results/labels/points/, schema in forcelabel.learning.points).
 
 
-def points_shards(wildcards=None):
-    """Every points shard of the dataset, in shard order."""
-    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
-    return [f"{RESULTS}/labels/points/part-{k:05d}.parquet" for k in range(n)]
-
-
 rule points:
     input:
         manifest=prepared_manifest(),
@@ -18,6 +12,8 @@ rule points:
         points=f"{RESULTS}/labels/points/part-{{shard}}.parquet",
     params:
         config=stage_config("points", "world", "hand"),
+    message:
+        "points shard {wildcards.shard}"
     threads: rule_threads("points")
     resources:
         mem_mb=mem_mb("points"),

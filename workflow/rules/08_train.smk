@@ -8,24 +8,6 @@
 # so an interrupted job does not lose it): the same command resumes after the last
 # completed epoch. The progress bar and the log go to the terminal and to the log.
 
-import json
-
-MODEL = f"{RESULTS}/model"
-
-
-def train_config():
-    """The config the training reads, as JSON (its params: a change retrains)."""
-    return json.dumps(
-        {
-            "train": config["train"],
-            "points": config["points"],
-            "world": config["world"],
-            "decompose": {"object_mass_kg": config["decompose"]["object_mass_kg"]},
-        },
-        sort_keys=True,
-    )
-
-
 checkpoint train_model:
     input:
         points=points_shards,
@@ -37,8 +19,10 @@ checkpoint train_model:
     params:
         config=train_config(),
         epochs=job_requests.train_epochs(config),
-        out=MODEL,
+        out=folder("output", "model"),
         state=f"{WORK}/train/state.pt",
+    message:
+        "train the cVAE: {output.model} (log: {log})"
     threads: rule_threads("train_model")
     resources:
         mem_mb=mem_mb("train_model"),
@@ -61,7 +45,9 @@ rule evaluate_model:
     output:
         eval=f"{MODEL}/eval.json",
     params:
-        model=MODEL,
+        model=folder("input", "model"),
+    message:
+        "evaluate the model: {output.eval}"
     threads: rule_threads("evaluate_model")
     resources:
         mem_mb=mem_mb("evaluate_model"),

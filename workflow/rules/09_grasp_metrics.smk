@@ -3,30 +3,6 @@
 # the labelling's own displacement. results/metrics/dataset/: grasps/part-*.parquet (a
 # row per grasp) and summary.json (the set's means, shares, diversity), in the report.
 
-METRICS = f"{RESULTS}/metrics"
-
-
-def metrics_config():
-    """The settings the metrics read, as JSON (their params: a change rescores)."""
-    return json.dumps(
-        {
-            "metrics": config["metrics"],
-            "hand": config["hand"],
-            "shard": {"samples_per_shard": config["shard"]["samples_per_shard"]},
-            "decompose": {
-                "hand": config["decompose"]["hand"],
-                "object": {"max_ch_vertex": config["decompose"]["object"]["max_ch_vertex"]},
-            },
-        },
-        sort_keys=True,
-    )
-
-
-def dataset_metrics_parts(wildcards=None):
-    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
-    return [f"{METRICS}/dataset/grasps/part-{k:05d}.parquet" for k in range(n)]
-
-
 rule grasp_metrics:
     input:
         manifest=prepared_manifest(),  # ancient: a changed row rescores through its samples shard
@@ -38,6 +14,8 @@ rule grasp_metrics:
     params:
         config=metrics_config(),
         hulls=f"{WORK}/object_hulls",
+    message:
+        "grasp metrics, shard {wildcards.shard}"
     threads: rule_threads("grasp_metrics")
     resources:
         mem_mb=mem_mb("grasp_metrics"),
@@ -59,6 +37,8 @@ rule grasp_metrics_summary:
         summary=f"{METRICS}/dataset/summary.json",
     params:
         config=metrics_config(),
+    message:
+        "grasp metrics summary: {output.summary}"
     threads: rule_threads("grasp_metrics_summary")
     resources:
         mem_mb=mem_mb("grasp_metrics_summary"),

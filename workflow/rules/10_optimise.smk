@@ -6,55 +6,6 @@
 # own grasps: results/optimise/ (report/index.html). A job per object: an interrupted
 # run resumes at the objects not done.
 
-OPTIMISE = f"{RESULTS}/optimise"
-OPTIMISE_METHODS = ("force_aware", "baseline")
-
-
-wildcard_constraints:
-    method="force_aware|baseline",
-
-
-def optimise_config():
-    """The settings the optimisation and its labelling read, as JSON (a change reruns)."""
-    sections = ("optimise", "hand", "world", "decompose", "scene", "sweep", "label", "sanity", "shard", "points")
-    return json.dumps({s: config[s] for s in sections}, sort_keys=True)
-
-
-def optimise_objects():
-    """object id -> (mesh, content key) of every test object. The held-out objects are
-    the trained model's own split (config.json), so this waits for the training."""
-    p = prepared()
-    by_id = {}
-    for s in p.samples:
-        by_id.setdefault(s.object_id, (str(s.object_mesh), p.key(s.sample_id)))
-    ids = config["optimise"]["objects"]
-    if ids is None:
-        split = json.loads(Path(checkpoints.train_model.get().output.config).read_text())["split"]
-        ids = split["test_objects"]
-    unknown = sorted(set(ids) - set(by_id))
-    if unknown:
-        raise WorkflowError(f"optimise.objects: not in the dataset: {', '.join(unknown)}")
-    out = {i: by_id[i] for i in ids}
-    for path, key in OPTIMISE_MESHES.items():
-        out[Path(path).stem] = (path, key)
-    return out
-
-
-def optimise_mesh(wildcards):
-    return optimise_objects()[wildcards.object][0]
-
-
-def optimise_hulls(wildcards):
-    return f"{WORK}/object_hulls/{optimise_objects()[wildcards.object][1]}.npz"
-
-
-def optimise_parts(method):
-    def parts(wildcards):
-        return [f"{OPTIMISE}/{method}/metrics/grasps/{o}.parquet" for o in optimise_objects()]
-
-    return parts
-
-
 rule optimise_object:
     input:
         model=f"{MODEL}/model.pt",
@@ -67,8 +18,10 @@ rule optimise_object:
         contacts=expand(f"{OPTIMISE}/{{method}}/labels/contacts/{{{{object}}}}.parquet", method=OPTIMISE_METHODS),
     params:
         config=optimise_config(),
-        model=MODEL,
-        out=OPTIMISE,
+        model=folder("input", "model"),
+        out=folder("output", "grasps", up=2),
+    message:
+        "optimise grasps for {wildcards.object} (log: {log})"
     threads: rule_threads("optimise_object")
     resources:
         mem_mb=mem_mb("optimise_object"),
@@ -93,6 +46,8 @@ rule optimise_metrics:
     params:
         config=metrics_config(),
         hulls=f"{WORK}/object_hulls",
+    message:
+        "grasp metrics, {wildcards.method} {wildcards.object}"
     threads: rule_threads("optimise_metrics")
     resources:
         mem_mb=mem_mb("optimise_metrics"),
@@ -113,6 +68,8 @@ rule optimise_summary:
         summary=f"{OPTIMISE}/{{method}}/metrics/summary.json",
     params:
         config=metrics_config(),
+    message:
+        "grasp metrics summary, {wildcards.method}"
     threads: rule_threads("optimise_summary")
     resources:
         mem_mb=mem_mb("optimise_summary"),
@@ -137,8 +94,10 @@ rule optimise_report:
     params:
         labels=f"{OPTIMISE}/force_aware/labels",
         scenes=f"{OPTIMISE}/force_aware/scenes",
-        out=f"{OPTIMISE}/report",
+        out=folder("output", "page"),
         config=report_config(),
+    message:
+        "optimise report: {output.page}"
     threads: rule_threads("optimise_report")
     resources:
         mem_mb=mem_mb("optimise_report"),

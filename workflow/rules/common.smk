@@ -23,10 +23,15 @@ except ValueError as err:
 IMPORTED = f"{RESULTS}/import/manifest.parquet"
 
 
-wildcard_constraints:
-    sample=r"[A-Za-z0-9_.][A-Za-z0-9_.-]*",
-    key=r"[A-Za-z0-9-]+",
-    shard=r"\d{5}",
+def folder(of, name, up=1):
+    """A param: the folder ``up`` levels above the rule's ``of`` ("input" or "output")
+    file ``name``, so that no param hard-codes a path prefix of its files."""
+
+    def param(wildcards, input, output):
+        files = input if of == "input" else output
+        return str(Path(files[name]).parents[up - 1])
+
+    return param
 
 
 def stage_config(*sections):
@@ -190,7 +195,7 @@ def keep(path, flag):
 
 
 # ---------------------------------------------------------------- job resources
-# Every rule asks for its threads, memory (mem_mb, MB) and time (runtime, minutes):
+# Each job asks for its threads, memory (mem_mb, MB) and time (runtime, minutes) --
 # config resources: (the rules' measured benchmarks) scaled by the job's work, in
 # forcelabel.resources; a scheduler (README "On a cluster") reserves exactly that.
 
@@ -243,3 +248,130 @@ def mem_mb(rule):
 def runtime_min(rule):
     """The job's time request, minutes (a function of its wildcards)."""
     return lambda wildcards: _job_request(rule, wildcards).runtime_min
+
+
+# ---------------------------------------------------------------- 06_report
+
+
+REPORT = f"{RESULTS}/report"
+REPORT_CATEGORY = "Label report"
+
+
+def report_scenes(wildcards):
+    """Every sample's scene folder: the gallery draws some of them, and naming them
+    all keeps temp() scenes (shard.keep_scenes: false) until the report is drawn."""
+    if config["execution"]["jobs"] != "sample":
+        return []  # a shard job writes its scenes itself
+    shards = prepared().shards(config["shard"]["samples_per_shard"])
+    return [f"{RESULTS}/scenes/{s}" for ids in shards for s in ids]
+
+
+def report_config():
+    """The config sections the report reads, as JSON (its params: a change redraws it)."""
+    sections = ("world", "scene", "decompose", "label", "report")
+    return json.dumps({s: config[s] for s in sections if s in config}, sort_keys=True)
+
+
+# ---------------------------------------------------------------- 07_points
+
+
+def points_shards(wildcards=None):
+    """Every points shard of the dataset, in shard order."""
+    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
+    return [f"{RESULTS}/labels/points/part-{k:05d}.parquet" for k in range(n)]
+
+
+# ---------------------------------------------------------------- 08_train
+
+
+MODEL = f"{RESULTS}/model"
+
+
+def train_config():
+    """The config the training reads, as JSON (its params: a change retrains)."""
+    return json.dumps(
+        {
+            "train": config["train"],
+            "points": config["points"],
+            "world": config["world"],
+            "decompose": {"object_mass_kg": config["decompose"]["object_mass_kg"]},
+        },
+        sort_keys=True,
+    )
+
+
+# ---------------------------------------------------------------- 09_grasp_metrics
+
+
+METRICS = f"{RESULTS}/metrics"
+
+
+def metrics_config():
+    """The settings the metrics read, as JSON (their params: a change rescores)."""
+    return json.dumps(
+        {
+            "metrics": config["metrics"],
+            "hand": config["hand"],
+            "shard": {"samples_per_shard": config["shard"]["samples_per_shard"]},
+            "decompose": {
+                "hand": config["decompose"]["hand"],
+                "object": {"max_ch_vertex": config["decompose"]["object"]["max_ch_vertex"]},
+            },
+        },
+        sort_keys=True,
+    )
+
+
+def dataset_metrics_parts(wildcards=None):
+    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
+    return [f"{METRICS}/dataset/grasps/part-{k:05d}.parquet" for k in range(n)]
+
+
+# ---------------------------------------------------------------- 10_optimise
+
+
+OPTIMISE = f"{RESULTS}/optimise"
+
+
+OPTIMISE_METHODS = ("force_aware", "baseline")
+
+
+def optimise_config():
+    """The settings the optimisation and its labelling read, as JSON (a change reruns)."""
+    sections = ("optimise", "hand", "world", "decompose", "scene", "sweep", "label", "sanity", "shard", "points")
+    return json.dumps({s: config[s] for s in sections}, sort_keys=True)
+
+
+def optimise_objects():
+    """object id -> (mesh, content key) of every test object. The held-out objects are
+    the trained model's own split (config.json), so this waits for the training."""
+    p = prepared()
+    by_id = {}
+    for s in p.samples:
+        by_id.setdefault(s.object_id, (str(s.object_mesh), p.key(s.sample_id)))
+    ids = config["optimise"]["objects"]
+    if ids is None:
+        split = json.loads(Path(checkpoints.train_model.get().output.config).read_text())["split"]
+        ids = split["test_objects"]
+    unknown = sorted(set(ids) - set(by_id))
+    if unknown:
+        raise WorkflowError(f"optimise.objects: not in the dataset: {', '.join(unknown)}")
+    out = {i: by_id[i] for i in ids}
+    for path, key in OPTIMISE_MESHES.items():
+        out[Path(path).stem] = (path, key)
+    return out
+
+
+def optimise_mesh(wildcards):
+    return optimise_objects()[wildcards.object][0]
+
+
+def optimise_hulls(wildcards):
+    return f"{WORK}/object_hulls/{optimise_objects()[wildcards.object][1]}.npz"
+
+
+def optimise_parts(method):
+    def parts(wildcards):
+        return [f"{OPTIMISE}/{method}/metrics/grasps/{o}.parquet" for o in optimise_objects()]
+
+    return parts
