@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -73,28 +73,36 @@ def label_samples(
     nthread: int = 1,
     keep_intermediate: bool = False,
     keep_scenes: bool = True,
+    progress: Callable[[str], None] | None = None,
 ) -> list[Path]:
     """Run every per-sample stage for ``sample_ids``; return their label files.
 
     ``prepared`` is the prepared manifest; the object hulls (rule decompose_object)
     must exist. Hand hulls, the sweep's scenes and sweeps are removed after use unless
     ``keep_intermediate``; the scenes users open unless ``keep_scenes``.
+    ``progress`` gets one line per sample (:func:`progress_line`: n of N, its outcome,
+    seconds, the shard's ETA); default: the log.
     """
     import shutil
+    import time
 
     from forcelabel.labelling.decompose import run_decompose_hand
     from forcelabel.labelling.scene import run_scene
     from forcelabel.labelling.select import run_select
     from forcelabel.labelling.sweep import run_simulate
 
+    report = progress if progress is not None else log.info
+    sample_ids = list(sample_ids)
     out = []
-    for sample_id in sample_ids:
+    spent: list[float] = []  # seconds of each sample labelled by this call
+    for n, sample_id in enumerate(sample_ids, start=1):
+        t0 = time.perf_counter()
         sample = prepared.sample(sample_id)
         paths = sample_paths(results, sample_id, prepared.key(sample_id))
         out.append(paths["labels"])
         inputs = label_inputs(sample, prepared.key(sample_id), config)
         if is_labelled(paths["labels"], inputs) and (paths["scene"].is_dir() or not keep_scenes):
-            log.info("%s: labelled already", sample_id)
+            report(progress_line(n, len(sample_ids), sample_id, "labelled already", None, spent))
             continue
         run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], config,
                            problem=prepared.problem(sample_id), mano=sample.mano)
@@ -112,8 +120,20 @@ def label_samples(
         del model
         release_memory()
         failure = read_failure(load_npz(paths["labels"]))
-        if failure is not None:
-            log.info("%s: failed at %s: %s", sample_id, failure.stage, failure.reason)
-        else:
-            log.info("%s: labelled", sample_id)
+        spent.append(time.perf_counter() - t0)
+        outcome = "labelled" if failure is None else f"failed at {failure.stage}: {failure.reason}"
+        report(progress_line(n, len(sample_ids), sample_id, outcome, spent[-1], spent))
     return out
+
+
+def progress_line(n: int, total: int, sample_id: str, outcome: str, seconds: float | None,
+                  spent: list[float]) -> str:
+    """One sample's progress line, ``label_shard 3/12 demo_007: labelled, 4.1 s, ETA 37 s``:
+    its place in the shard, its outcome, its seconds (None: not redone) and the
+    remaining samples' time at the mean of ``spent`` (the seconds of those labelled)."""
+    line = f"label_shard {n}/{total} {sample_id}: {outcome}"
+    if seconds is not None:
+        line += f", {seconds:.1f} s"
+    if spent and n < total:
+        line += f", ETA {(total - n) * sum(spent) / len(spent):.0f} s"
+    return line
