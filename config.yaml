@@ -107,6 +107,13 @@ sanity:
   object_size_m: [0.005, 1.5]    # the object's largest extent (a mesh in mm is 1000x too big)
   hand_size_m: [0.05, 0.5]       # the hand's largest extent
 
+# `forcelabel validate`'s warnings (they fail nothing).
+validate:
+  object_size_m: [0.01, 0.5]     # warn outside: the object's largest extent (a mesh in mm is 1000x too big)
+  hand_size_m: [0.01, 0.5]       # warn outside: the hand's largest extent
+  touch_margins: 3.0             # warn when the hand's least distance to the object exceeds this many scene.margin_m
+  touch_points: 2000             # hand vertices whose distance is measured
+
 # Parquet label shards.
 shard:
   samples_per_shard: 64

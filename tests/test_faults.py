@@ -289,8 +289,8 @@ def test_validate_reports_what_the_run_fails(faulty, mode):
         assert cause in text, (sample_id, cause, text)
     assert f"(sample lost_box) object_mesh: file not found: {run.data}/objects/lost.ply" in text
     assert "(sample mended_box) object_mesh: unreadable mesh" in text
-    assert "WARNING ROW 13 (sample open_box) object_mesh: not a closed surface (3 open edges)" in text
-    assert "WARNING ROW 12 (sample huge) object_mesh: 20480 faces, more than decompose.object.max_faces = 10000" in text
+    assert "WARNING LINE 14 (sample open_box) object_mesh: not a closed surface (3 open edges)" in text
+    assert "WARNING LINE 13 (sample huge) object_mesh: 20480 faces, more than decompose.object.max_faces = 10000" in text
 
 
 def _merged_config(run: Run) -> Path:
@@ -394,7 +394,7 @@ def test_repaired_object_and_moved_hand_are_relabelled_alone(reference, faulty, 
     assert mtimes([labels / f"{MOVED}.npz"]) != {k: v for k, v in run.label_mtimes.items() if Path(k).stem == MOVED}
     if mode == "shard":
         log = (results / "logs" / "label_shard" / "00000.log").read_text()  # the second run's
-        assert f"{MOVED}: labelled\n" in log and log.count("labelled already") == 3, log
+        assert f"{MOVED}: labelled," in log and log.count("labelled already") == 3, log
     else:
         relabelled = {w for rule, w in executed_jobs(again) if rule == "select"}
         assert f"sample={MOVED}" in relabelled and f"sample={MOVED_TWIN}" not in relabelled
@@ -406,7 +406,7 @@ BAD_TABLES = {
     "header only": ("", ["no samples: the manifest has a header row and no data rows"]),
     "sample id starting with '-'": (
         "-rf\thands/can_power.ply\thands/hand.labels.txt\tright\tcan\tobjects/can.ply\t0\t0\t0\t1\t0\t0\t0\n",
-        ["ROW 1 (sample -rf) sample_id: bad value '-rf'", "not starting with '-'"],
+        ["LINE 2 (sample -rf) sample_id: bad value '-rf'", "not starting with '-'"],
     ),
 }
 

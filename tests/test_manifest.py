@@ -214,14 +214,15 @@ def test_every_problem_is_reported(data: Path, monkeypatch):
     text = format_problems(problems, path)
     lines = text.splitlines()
     assert len(lines) == len(problems) + 1
-    assert f"ROW 4 (sample s04) hand_mesh: file not found: {data / 'missing_hand.ply'}" in lines
+    # a TSV's rows by the file's lines: the header is line 1, data row 4 line 5
+    assert f"LINE 5 (sample s04) hand_mesh: file not found: {data / 'missing_hand.ply'}" in lines
     assert lines[-1] == f"{path}: {len(problems)} problems in 13 rows"
 
     with pytest.raises(ManifestError) as err:
         read_manifest(path)  # table problems only: rows 8, 11-14
     for r in (8, 11, 12, 13, 14):
-        assert f"ROW {r} " in str(err.value)
-    assert "ROW 4 " not in str(err.value)
+        assert f"LINE {r + 1} " in str(err.value)
+    assert "LINE 5 " not in str(err.value)
 
 
 def test_missing_column_and_unparsable_file(data: Path):
@@ -273,9 +274,11 @@ def test_cli_validate_exit_status_names_every_row(data: Path):
         text=True,
     )
     assert res.returncode != 0
+    lines = path.read_text().splitlines()
     for r, sid in [(4, "s04"), (5, "s05"), (6, "s06"), (7, "s07")]:
-        assert f"ROW {r} (sample {sid})" in res.stderr
-    assert "ROW 1 " not in res.stderr
+        line = r + 1  # the file's line: the header is line 1
+        assert f"LINE {line} (sample {sid})" in res.stderr and lines[line - 1].startswith(f"{sid}\t")
+    assert "LINE 2 " not in res.stderr
     good = write_tsv(data / "good.tsv", good_rows())
     res = subprocess.run(
         [sys.executable, "-m", "forcelabel.cli", "validate", str(good)],
@@ -335,7 +338,7 @@ def test_sample_ids_starting_with_a_dash_are_rejected(data: Path):
     assert [(p.row, p.sample_id, p.column) for p in problems] == [(4, "-rf", "sample_id")]
     assert "not starting with '-'" in problems[0].cause and "command-line argument" in problems[0].cause
     for read in (read_manifest, read_rows):
-        with pytest.raises(ManifestError, match="ROW 4 \\(sample -rf\\) sample_id: bad value '-rf'"):
+        with pytest.raises(ManifestError, match="LINE 5 \\(sample -rf\\) sample_id: bad value '-rf'"):
             read(path)
     # '-' inside an id, and ids of digits or dots, stay valid
     ok = write_tsv(data / "ok.tsv", [row(sid, obj="sub/mug.obj") for sid in ("a-b", "1.5", "_x")])
@@ -392,4 +395,52 @@ def test_a_run_fails_a_bad_row_alone_as_validate_reports_it(data: Path):
     dup = write_tsv(data / "dup.tsv", rows + [row("s01", obj="sub/mug.obj")])
     with pytest.raises(ManifestError) as err:
         read_rows(dup)
-    assert "duplicate sample id (first on row 1)" in str(err.value) and "ROW 4 " in str(err.value)
+    assert "duplicate sample id (first on row 1)" in str(err.value) and "LINE 5 " in str(err.value)
+
+
+def test_validate_warns_on_an_implausible_scale_and_a_hand_that_touches_nothing(data: Path):
+    """A 1 m box (the millimetre mistake), a hand in millimetres and a hand 10 cm from
+    its object are warnings (they fail nothing); the good rows warn of nothing."""
+    trimesh.creation.box(extents=(1.0, 1.0, 1.0)).export(data / "box_1m.obj")
+    hand_mm = trimesh.creation.icosphere(subdivisions=2, radius=50.0)  # the 5 cm hand in mm
+    hand_mm.export(data / "hand_mm.ply")
+    rows = good_rows()
+    rows[1]["obj_z"] = 0.08  # the turned mug's shortest half-extent, 3 cm, above the hand's top (z = 5 cm)
+    rows += [
+        row("s04", oid="big", obj="box_1m.obj", pos=(0.0, 0.0, 0.55)),  # its face touches the hand
+        row("s05", obj="sub/mug.obj", pos=(0.0, 0.0, 0.2)),  # mug bottom at z = 0.15: 10 cm above the hand
+        row("s06", hand="hand_mm.ply", obj="sub/mug.obj"),
+    ]
+    path = write_tsv(data / "manifest.tsv", rows)
+    warnings: list[Problem] = []
+    assert validate_manifest(path, CONFIG, warnings) == []
+    by_row: dict = {}
+    for w in warnings:
+        by_row.setdefault((w.row, w.column), []).append(w.cause)
+    assert sorted(by_row) == [(4, "object_mesh"), (5, "hand_mesh"), (6, "hand_mesh")]
+    assert len(by_row[(4, "object_mesh")]) == 1 and by_row[(4, "object_mesh")][0].startswith("implausible object scale: its largest extent is 100 cm, outside "
+                                                 "validate.object_size_m = 1-50 cm")
+    # the least distance is the gap, 10 cm (the hand's top vertex at z = 5 cm, the mug's bottom at 15 cm)
+    assert by_row[(5, "hand_mesh")] == [
+        "the hand touches nothing: its least distance to the object is 10 cm, more than validate.touch_margins = 3 "
+        "contact margins (0.9 cm); check the object's pose and the hand's frame"
+    ]
+    # a hand in mm: 1000 times too big (and so, engulfing its object, touching nothing)
+    assert by_row[(6, "hand_mesh")][0].startswith("implausible hand scale: its largest extent is 1e+04 cm")
+    # the touch limit is validate.touch_margins x scene.margin_m: at 40 margins (12 cm) s05 touches
+    config = {**CONFIG, "validate": {**CONFIG["validate"], "touch_margins": 40.0}}
+    warnings = []
+    validate_manifest(path, config, warnings)
+    assert (5, "hand_mesh") not in {(w.row, w.column) for w in warnings}
+    res = subprocess.run([sys.executable, "-m", "forcelabel.cli", "validate", str(path)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr  # warnings only
+    assert "WARNING LINE 5 (sample s04) object_mesh: implausible object scale" in res.stderr
+    assert "WARNING LINE 6 (sample s05) hand_mesh: the hand touches nothing" in res.stderr
+
+
+def test_validate_of_an_unreadable_manifest_is_one_line_and_exit_2(data: Path):
+    for path in (data / "nothing.tsv", data / "hand_labels.npy"):
+        res = subprocess.run([sys.executable, "-m", "forcelabel.cli", "validate", str(path)],
+                             capture_output=True, text=True)
+        assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert str(path) in res.stderr and "Traceback" not in res.stderr

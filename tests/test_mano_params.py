@@ -143,11 +143,11 @@ def test_manifest_takes_mano_columns_and_names_their_problems(fake_mano, tmp_pat
     with pytest.raises(ManifestError) as err:
         read_manifest(bad)
     text = str(err.value)
-    assert "ROW 1 (sample c) mano_hand_pose: 44 numbers" in text
-    assert "ROW 2 (sample d) mano_global_orient: non-finite value" in text
-    assert "ROW 3 (sample e) hand_mesh: both a hand mesh and MANO parameters" in text
-    assert "ROW 4 (sample f) hand_mesh: no hand: give hand_mesh and hand_labels, or mano_global_orient" in text
-    assert "ROW 5 (sample g) mano_betas: 11 numbers" in text
+    assert "LINE 2 (sample c) mano_hand_pose: 44 numbers" in text
+    assert "LINE 3 (sample d) mano_global_orient: non-finite value" in text
+    assert "LINE 4 (sample e) hand_mesh: both a hand mesh and MANO parameters" in text
+    assert "LINE 5 (sample f) hand_mesh: no hand: give hand_mesh and hand_labels, or mano_global_orient" in text
+    assert "LINE 6 (sample g) mano_betas: 11 numbers" in text
     problems = validate_manifest(bad, config)
     assert any(p.sample_id == "g" and p.column == "mano_model" and "MANO model file not found" in p.cause
                for p in problems)

@@ -15,7 +15,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)
     warnings: list = []
-    problems = validate_manifest(args.manifest, config, warnings)
+    problems = validate_manifest(args.manifest, config, warnings, unreadable="raise")
     if warnings:
         print(format_problems(warnings, args.manifest, label="WARNING"), file=sys.stderr)
     if problems:
@@ -78,11 +78,15 @@ def _cmd_import(args: argparse.Namespace) -> int:
 
 
 def add_import(sub) -> None:
-    p = sub.add_parser("import", help="a GRAB or HO-3D download as a manifest of MANO hands")
+    p = sub.add_parser("import", help="a GRAB or HO-3D download as a manifest of MANO hands",
+                       epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano --out grab/manifest.parquet")
     kinds = p.add_subparsers(dest="dataset", required=True, metavar="DATASET")
-    g = kinds.add_parser("grab", help="GRAB: grab/s*/*.npz sequences, every n-th single-hand frame")
+    g = kinds.add_parser("grab", help="GRAB: grab/s*/*.npz sequences, every n-th single-hand frame",
+                         epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano --out grab/manifest.parquet")
     g.add_argument("--root", required=True, help="the GRAB folder holding grab/ and tools/")
-    h = kinds.add_parser("ho3d", help="HO-3D v2/v3: <subset>/<sequence>/meta/*.pkl frames")
+    h = kinds.add_parser("ho3d", help="HO-3D v2/v3: <subset>/<sequence>/meta/*.pkl frames",
+                         epilog="example:\n  forcelabel import ho3d --root ~/data/HO3D_v3 --ycb ~/data/YCB --mano ~/mano"
+                                " --out ho3d/manifest.parquet")
     h.add_argument("--root", required=True, help="the HO-3D folder holding train/ (and evaluation/)")
     h.add_argument("--ycb", required=True, help="the YCB folder holding models/<name>/textured_simple.obj")
     h.add_argument("--gravity", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
@@ -97,14 +101,21 @@ def add_import(sub) -> None:
 
 
 def add_validate(sub) -> None:
-    p = sub.add_parser("validate", help="check a sample manifest and every file it names")
+    p = sub.add_parser(
+        "validate", help="check a sample manifest and every file it names",
+        description="Check a sample manifest and every file it names: problems (exit code 1) and warnings "
+        "(an implausible scale, a hand that touches nothing: validate in the config), each on one line "
+        "naming the file's line (the header is line 1).",
+        epilog="example:\n  forcelabel validate my_grasps.tsv",
+    )
     p.add_argument("manifest", help="manifest file (.tsv or .parquet)")
     add_config(p)
     p.set_defaults(func=_cmd_validate)
 
 
 def add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="write the built-in demo dataset (meshes + manifest)")
+    p = sub.add_parser("demo", help="write the built-in demo dataset (meshes + manifest)",
+                       epilog="example:\n  forcelabel demo --out demo && forcelabel validate demo/manifest.tsv")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: demo.seed)")
     p.add_argument("--n-grasps", type=int, default=None, help="grasps (default: demo.n_grasps)")
@@ -116,7 +127,7 @@ def add_demo(sub) -> None:
 
 def add_prepare(sub) -> None:
     p = sub.add_parser("prepare", help="stage 0: read a manifest, key objects by content")
-    p.add_argument("--manifest", required=True)
+    p.add_argument("--manifest", required=True, help="the user's manifest (.tsv or .parquet)")
     p.add_argument("--out", required=True, help="prepared manifest (.parquet)")
     p.set_defaults(func=_cmd_prepare)
 

@@ -512,7 +512,7 @@ def object_id_conflict(oid: str, first_row: int, first_path: Path, first_key: st
 
 
 def validate_manifest(
-    path: str | Path, config: dict[str, Any], warnings: list[Problem] | None = None
+    path: str | Path, config: dict[str, Any], warnings: list[Problem] | None = None, unreadable: str = "problem"
 ) -> list[Problem]:
     """Check a manifest and every file it names; return every problem found (or []).
 
@@ -530,12 +530,21 @@ def validate_manifest(
 
     ``warnings``, if given, gets what does not stop a sample but costs it: an object
     mesh that is not a closed surface (CoACD rebuilds it first: minutes, coarser
-    hulls), one of more faces than decompose.object.max_faces (refused).
+    hulls), one of more faces than decompose.object.max_faces (refused); an object or
+    hand whose largest extent lies outside validate.object_size_m or validate.hand_size_m
+    (:func:`scale_warnings`); a mesh hand that touches nothing (:func:`touch_warning`;
+    a MANO hand is not posed here, so not checked).
+
+    ``unreadable``: "problem" returns a file that cannot be read as a table as the
+    header's problem; "raise" raises its :class:`ManifestError` (the command line's
+    one-line error).
     """
     path = Path(path)
     try:
         header, rows, problems = _read_table(path)
     except ManifestError as err:
+        if unreadable == "raise":
+            raise
         return [Problem(0, None, None, str(err))]
     problems += _table_problems(header, rows)
     if not rows:
@@ -545,6 +554,9 @@ def validate_manifest(
     base = path.resolve().parent
 
     hand_cache: dict[Path, tuple[int | None, list[str]]] = {}
+    hand_vertices: dict[Path, np.ndarray] = {}
+    object_meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    hand_scale_warned: set[Path] = set()
     key_cache: dict[Path, str | MeshError] = {}
     object_cache: dict[str, list[str]] = {}
     object_notes: dict[str, list[str]] = {}
@@ -559,6 +571,8 @@ def validate_manifest(
             else:
                 causes = [f"{c}: {p}" for c in mesh_problems(vertices, faces)]
                 hand_cache[p] = (None if causes else len(vertices), causes)
+                if not causes:
+                    hand_vertices[p] = vertices
         return hand_cache[p]
 
     for i, record in enumerate(rows, start=1):
@@ -619,11 +633,25 @@ def validate_manifest(
                 else:
                     object_cache[key] = mesh_problems(vertices, faces)
                     if not object_cache[key]:
-                        notes = _object_notes(faces, config)
+                        notes = _object_notes(faces, config) + scale_warnings(vertices, None, config)
+                        object_meshes[key] = (vertices, faces)
                 object_notes[key] = notes
             problems += [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in object_cache[key]]
             if warnings is not None:
                 warnings += [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in object_notes[key]]
+                hp = paths.get("hand_mesh")
+                if hp in hand_vertices and hp not in hand_scale_warned:
+                    hand_scale_warned.add(hp)
+                    warnings += [Problem(i, sid, "hand_mesh", f"{c}: {hp}") for c in scale_warnings(None, hand_vertices[hp], config)]
+                if hp in hand_vertices and key in object_meshes:
+                    try:
+                        sample = sample_of(record, base)
+                    except Exception:  # a row with table problems: they are reported already
+                        sample = None
+                    if sample is not None:
+                        note = touch_warning(hand_vertices[hp], *object_meshes[key], sample, config)
+                        if note is not None:
+                            warnings.append(Problem(i, sid, "hand_mesh", note))
             oid = record.get("object_id")
             if isinstance(oid, str):
                 if oid not in object_first:
@@ -632,6 +660,65 @@ def validate_manifest(
                     r0, k0, p0 = object_first[oid]
                     problems.append(Problem(i, sid, "object_mesh", object_id_conflict(oid, r0, p0, k0, key, op)))
     return _sort(problems)
+
+
+def largest_extent_m(vertices: np.ndarray) -> float:
+    """The largest side of the axis-aligned bounding box of vertices (V, 3), m."""
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    return float(np.max(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
+
+
+def scale_warnings(object_vertices: np.ndarray | None, hand_vertices: np.ndarray | None,
+                   config: dict[str, Any]) -> list[str]:
+    """A warning for an object or hand (vertices (V, 3), m) whose largest extent lies
+    outside validate.object_size_m or validate.hand_size_m: a mesh in millimetres
+    (1000 times too big) or centimetres."""
+    from forcelabel.config import section_settings
+
+    settings = section_settings(config, "validate")
+    out = []
+    for what, vertices, key in (("object", object_vertices, "object_size_m"), ("hand", hand_vertices, "hand_size_m")):
+        if vertices is None:
+            continue
+        lo, hi = settings[key]
+        extent = largest_extent_m(vertices)
+        if not lo <= extent <= hi:
+            out.append(
+                f"implausible {what} scale: its largest extent is {100 * extent:.3g} cm, outside "
+                f"validate.{key} = {100 * lo:g}-{100 * hi:g} cm (a mesh in millimetres is 1000 times too big)"
+            )
+    return out
+
+
+def touch_warning(hand_vertices: np.ndarray, object_vertices: np.ndarray, object_faces: np.ndarray,
+                  sample: "Sample", config: dict[str, Any]) -> str | None:
+    """A warning for a hand (vertices (V, 3), world frame, m) whose least distance to
+    the object (its mesh (vertices in its own frame, m; faces), placed by the sample's
+    pose) is more than validate.touch_margins times scene.margin_m: it touches nothing
+    and will fall. The distance is of validate.touch_points hand vertices (evenly
+    strided) to the object's surface (trimesh proximity)."""
+    import trimesh
+
+    from forcelabel.config import section_settings
+    from forcelabel.meshes import quat_to_matrix
+
+    settings = section_settings(config, "validate")
+    margin = float(section_settings(config, "scene")["margin_m"])
+    limit = float(settings["touch_margins"]) * margin
+    hand = np.asarray(hand_vertices, dtype=np.float64)
+    stride = max(1, int(math.ceil(len(hand) / int(settings["touch_points"]))))
+    rotation = quat_to_matrix(sample.quaternion)
+    local = (hand[::stride] - sample.position) @ rotation  # the hand in the object's frame
+    mesh = trimesh.Trimesh(object_vertices, object_faces, process=False)
+    _, distance, _ = trimesh.proximity.closest_point(mesh, local)
+    least = float(np.min(distance))
+    if least <= limit:
+        return None
+    return (
+        f"the hand touches nothing: its least distance to the object is {100 * least:.3g} cm, more than "
+        f"validate.touch_margins = {settings['touch_margins']:g} contact margins ({100 * limit:.3g} cm); "
+        "check the object's pose and the hand's frame"
+    )
 
 
 def _object_notes(faces: np.ndarray, config: dict[str, Any]) -> list[str]:
@@ -686,11 +773,14 @@ def _mano_problems(row: int, sid: str | None, record: dict[str, Any], base: Path
 
 
 def format_problems(problems: list[Problem], path: str | Path, label: str = "") -> str:
-    """One line per problem, ``ROW 3 (sample s03) hand_mesh: cause``, then a count line;
+    """One line per problem, ``LINE 4 (sample s03) hand_mesh: cause`` (a Parquet
+    manifest's: ``ROW 3``, its data rows from 1), then a count line;
     ``label`` (as ``WARNING``) leads each line and replaces 'problem' in the count."""
     lines = []
+    by_line = Path(path).suffix.lower() != ".parquet"
     for p in problems:
-        where = "HEADER" if p.row == 0 else f"ROW {p.row}"
+        # a TSV's rows by the file's lines (the header is line 1, so data row 1 is line 2)
+        where = "HEADER" if p.row == 0 else (f"LINE {p.row + 1}" if by_line else f"ROW {p.row}")
         who = (
             "" if p.row == 0 else (f" (sample {p.sample_id})" if p.sample_id else " (no sample id)")
         )

@@ -263,6 +263,37 @@ properties:
         default: [0.05, 0.5]
         description: the hand's largest extent (m) lies in this range
 
+  validate:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      `forcelabel validate`'s warnings (they fail nothing): an implausible scale, a hand
+      that touches nothing
+    properties:
+      object_size_m:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {$ref: "#/definitions/positive"}
+        default: [0.01, 0.5]
+        description: warn when the object's largest extent (m) lies outside this range (the millimetre mistake)
+      hand_size_m:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {$ref: "#/definitions/positive"}
+        default: [0.01, 0.5]
+        description: warn when the hand's largest extent (m) lies outside this range
+      touch_margins:
+        $ref: "#/definitions/positive"
+        default: 3.0
+        description: warn when the hand's least distance to the object is more than this many scene.margin_m
+      touch_points:
+        $ref: "#/definitions/count"
+        default: 2000
+        description: hand vertices (evenly strided) whose distance to the object is measured
+
   shard:
     type: object
     additionalProperties: false
