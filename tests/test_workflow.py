@@ -389,7 +389,7 @@ def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(referenc
     assert proc.returncode == 0, proc.stdout[-4000:]
     assert mtimes(sorted(labels.glob("*.npz"))) == before
     logs = project.logs("label_shard")
-    assert logs.count("labelled already") == len(SAMPLE_IDS) and ": labelled\n" not in logs
+    assert logs.count("labelled already") == len(SAMPLE_IDS) and ": labelled," not in logs
     assert table_bytes(project.results) == table_bytes(reference.results)
 
 

@@ -1,7 +1,12 @@
-"""The ``forcelabel`` command line: one subcommand per pipeline stage, plus tools.
+"""The ``forcelabel`` command line: the user's commands, and one command per pipeline stage.
 
 Each subcommand parses its arguments and calls the stage module; the Snakemake rules
-call these subcommands, so everything runs without Snakemake too.
+call the stage commands, so everything runs without Snakemake too. ``forcelabel
+--help`` lists the user's commands (:data:`USER`) and, apart, the stages (:data:`STAGES`).
+
+A user's mistake (a bad config key, an unreadable manifest, a missing mesh or model
+file) is one line on stderr naming the file or key, exit code 2; a bug prints its
+traceback, exit code 1.
 """
 
 from __future__ import annotations
@@ -21,32 +26,112 @@ from forcelabel.scoring import cli as scoring_cli
 
 log = logging.getLogger("forcelabel")
 
-#: The subcommands in the order ``forcelabel --help`` lists them, each defined by
-#: its phase (``forcelabel.<phase>.cli``).
-ORDER = (
-    "validate", "hand", "demo", "import", "report", "retry",
-    # the pipeline's stages, as the Snakemake rules call them
-    "prepare", "decompose-object", "decompose-hand", "mjcf", "simulate", "select", "shard",
-    "label-shard", "points", "train", "evaluate", "predict", "summary",
-    "grasp-metrics", "grasp-metrics-summary", "optimise",
+#: The user's commands, in the order ``forcelabel --help`` lists them, each defined
+#: by its phase (``forcelabel.<phase>.cli``).
+USER = (
+    "validate", "demo", "import", "hand", "report", "retry",
+    "train", "evaluate", "predict", "optimise", "grasp-metrics",
 )
+#: The pipeline's stages, as the Snakemake rules call them (listed apart, in the epilog).
+STAGES = (
+    "prepare", "decompose-object", "decompose-hand", "mjcf", "simulate", "select", "shard",
+    "label-shard", "summary", "points", "grasp-metrics-summary",
+)
+ORDER = USER + STAGES
+
+DESCRIPTION = "Label hand-object grasps with contact forces by physics simulation, train a force-aware grasp model, generate grasps."
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="forcelabel", description=__doc__.splitlines()[0])
-    from forcelabel import __version__
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions and epilogs as written (examples keep their lines); every option's
+    default appended to its help unless the help says it already or there is none."""
 
-    parser.add_argument("--version", action="version", version=f"forcelabel {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    commands = {
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            "default" in text
+            or default in (None, False, argparse.SUPPRESS)
+            or not (action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE))
+        ):
+            return text
+        return text + " (default: %(default)s)"
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser with :class:`HelpFormatter` (its subcommands' too)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
+class _Unlisted:
+    """The subparsers action as a stage command sees it: its parser is made, with its
+    one-line help as its description, but left out of the command list (the stages
+    are listed apart, in the epilog)."""
+
+    def __init__(self, sub):
+        self.sub = sub
+        self.listed: list[tuple[str, str]] = []
+
+    def add_parser(self, name: str, **kwargs):
+        text = kwargs.pop("help", "") or ""
+        kwargs.setdefault("description", text)
+        self.listed.append((name, text))
+        return self.sub.add_parser(name, **kwargs)
+
+
+def commands() -> dict:
+    """Every phase's subcommands: name -> the function that adds it to a subparsers action."""
+    return {
         **datasets_cli.COMMANDS, **hand_cli.COMMANDS, **labelling_cli.COMMANDS,
         **learning_cli.COMMANDS, **generation_cli.COMMANDS, **report_cli.COMMANDS,
         **scoring_cli.COMMANDS,
     }
-    for name in ORDER:
-        commands[name](sub)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from forcelabel import __version__
+
+    parser = Parser(prog="forcelabel", description=DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"forcelabel {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", title="commands",
+                                parser_class=Parser)
+    defined = commands()
+    unplaced = sorted(set(defined) - set(ORDER))
+    undefined = sorted(set(ORDER) - set(defined))
+    if unplaced or undefined:  # a new command must be placed in USER or STAGES
+        raise RuntimeError(f"forcelabel.cli: commands not in USER or STAGES: {unplaced}; not defined: {undefined}")
+    for name in USER:
+        defined[name](sub)
+    stages = _Unlisted(sub)
+    for name in STAGES:
+        defined[name](stages)
+    width = max(len(name) for name, _ in stages.listed)
+    parser.epilog = (
+        "pipeline stages (what the Snakemake rules run; each has --help too):\n"
+        + "\n".join(f"  {name:<{width}}  {text}" for name, text in stages.listed)
+        + "\n\nexample: forcelabel demo --out demo && forcelabel validate demo/manifest.tsv"
+    )
     return parser
+
+
+def user_error(err: BaseException) -> str | None:
+    """The one-line message of a user's mistake (None: a bug, which keeps its traceback)."""
+    from forcelabel.datasets.manifest import ManifestError
+    from forcelabel.meshes import MeshError
+
+    if isinstance(err, ConfigError):
+        return f"invalid config: {err}"
+    if isinstance(err, ManifestError):
+        return f"invalid manifest: {err}"
+    if isinstance(err, MeshError):
+        return f"{err.path}: {err.cause}"
+    if isinstance(err, (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)) and err.filename:
+        return f"{err.filename}: {err.strerror or type(err).__name__}"
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,20 +141,16 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    from forcelabel.datasets.manifest import ManifestError
-
+    where = f" (sample {args.sample})" if getattr(args, "sample", None) else ""
     try:
         return int(args.func(args) or 0)
-    except ConfigError as err:
-        print(f"forcelabel: invalid config: {err}", file=sys.stderr)
-        return 2
-    except ManifestError as err:
-        print(f"forcelabel: invalid manifest: {err}", file=sys.stderr)
-        return 2
-    except Exception as err:  # a bug, not bad input: say where, keep the traceback
-        import traceback
+    except Exception as err:
+        message = user_error(err)
+        if message is not None:
+            print(f"forcelabel {args.command}{where}: {message}", file=sys.stderr)
+            return 2
+        import traceback  # a bug, not bad input: say where, keep the traceback
 
-        where = f" (sample {args.sample})" if getattr(args, "sample", None) else ""
         print(f"forcelabel {args.command}{where}: {type(err).__name__}: {err}", file=sys.stderr)
         traceback.print_exc()
         return 1

@@ -40,3 +40,18 @@ def stage_config(args: argparse.Namespace) -> dict:
     if getattr(args, "config_json", None):
         return validate_config(json.loads(args.config_json))
     return load_config(args.config)
+
+
+def add_device(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--device",
+        choices=("auto", "cpu", "cuda"),
+        default="auto",
+        help="torch device; auto: the GPU when torch sees one, else the CPU",
+    )
+
+
+def torch_device(args: argparse.Namespace) -> str | None:
+    """The ``--device`` as torch takes it (None for auto: the stage's own choice)."""
+    device = getattr(args, "device", None)
+    return None if device in (None, "auto") else device

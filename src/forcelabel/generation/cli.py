@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from forcelabel.cliargs import add_stage_config, stage_config
+from forcelabel.cliargs import add_device, add_stage_config, stage_config, torch_device
 
 
 def _cmd_optimise(args: argparse.Namespace) -> int:
@@ -15,7 +15,7 @@ def _cmd_optimise(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(int(args.threads))
     seconds = optimise_object(
-        args.model, args.object_id, args.mesh, args.hulls, args.out, stage_config(args), device=args.device,
+        args.model, args.object_id, args.mesh, args.hulls, args.out, stage_config(args), device=torch_device(args),
         progress=not args.no_progress, label=not args.no_label,
     )
     for method, s in seconds.items():
@@ -24,14 +24,15 @@ def _cmd_optimise(args: argparse.Namespace) -> int:
 
 
 def add_optimise(sub) -> None:
-    p = sub.add_parser("optimise", help="generate grasps for an object: the force-aware method and the baseline")
+    p = sub.add_parser("optimise", help="generate grasps for an object: the force-aware method and the baseline",
+                       epilog="example:\n  forcelabel optimise --model results/model --object-id mug --mesh mug.obj --out mug_grasps")
     p.add_argument("--model", required=True, help="model folder (results/model)")
     p.add_argument("--object-id", required=True, help="the object's id (in file names and the grasps' ids)")
     p.add_argument("--mesh", required=True, help="the object's mesh, its own frame, metres")
     p.add_argument("--hulls", default=None, help="its CoACD hull file (the labelling's), to label the grasps")
     p.add_argument("--out", required=True, help="the stage's folder (results/optimise)")
-    p.add_argument("--device", default=None, help="torch device (default: the GPU when torch sees one)")
-    p.add_argument("--threads", type=int, default=None)
+    add_device(p)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--no-label", action="store_true", help="do not label the generated grasps")
     add_stage_config(p)

@@ -19,9 +19,11 @@ def _cmd_hand_export(args: argparse.Namespace) -> int:
 
 
 def add_hand(sub) -> None:
-    p = sub.add_parser("hand", help="the hand model")
+    p = sub.add_parser("hand", help="the hand model",
+                       epilog="example:\n  forcelabel hand export --out hand.ply --pose pose.json")
     hand_sub = p.add_subparsers(dest="hand_command", required=True, metavar="HAND_COMMAND")
-    p = hand_sub.add_parser("export", help="write the posed hand (mesh + part labels)")
+    p = hand_sub.add_parser("export", help="write the posed hand (mesh + part labels)",
+                            epilog="example:\n  forcelabel hand export --out hand.ply --pose pose.json")
     p.add_argument("--out", required=True, help="output mesh file (.ply, .obj, .stl)")
     p.add_argument(
         "--pose",

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from forcelabel.cliargs import add_stage_config, stage_config
 
@@ -91,6 +92,7 @@ def _cmd_label_shard(args: argparse.Namespace) -> int:
     labels = label_samples(
         prepared, sample_ids, args.results, config, nthread=args.threads,
         keep_intermediate=config["shard"]["keep_intermediate"], keep_scenes=config["shard"]["keep_scenes"],
+        progress=lambda line: print(line, file=sys.stderr, flush=True),
     )
     run_shard(args.manifest, labels, args.samples_out, args.contacts_out, config)
     return 0
@@ -123,17 +125,19 @@ def _cmd_retry(args: argparse.Namespace) -> int:
 
 
 def add_retry(sub) -> None:
-    p = sub.add_parser("retry", help="forget the failed samples' outputs so that the next run retries them")
-    p.add_argument("--results", default="results", help="results folder (default: results)")
+    p = sub.add_parser("retry", help="forget the failed samples' outputs so that the next run retries them",
+                       epilog="example:\n  forcelabel retry --results results -n   # list them\n"
+                              "  forcelabel retry --results results && snakemake -j2")
+    p.add_argument("--results", default="results", help="results folder")
     p.add_argument("-n", "--dry-run", action="store_true", help="only list what would be removed")
     p.set_defaults(func=_cmd_retry)
 
 
 def add_decompose_object(sub) -> None:
     p = sub.add_parser("decompose-object", help="stage 1: CoACD hulls of one object mesh")
-    p.add_argument("--mesh", required=True)
-    p.add_argument("--out", required=True)
-    p.add_argument("--cache", default=None, help="hull cache folder")
+    p.add_argument("--mesh", required=True, help="the object mesh (its own frame, m)")
+    p.add_argument("--out", required=True, help="the hull file to write (.npz)")
+    p.add_argument("--cache", default=None, help="hull cache folder (default: none)")
     p.add_argument("--timeout-s", type=float, default=None,
                    help="CoACD's time limit, CPU seconds (default: decompose.object.timeout_s)")
     p.add_argument("--cpu-limit-ms", type=int, default=None,
@@ -149,8 +153,8 @@ def add_decompose_object(sub) -> None:
 def add_decompose_hand(sub) -> None:
     p = sub.add_parser("decompose-hand", help="stage 1: the 16 part hulls of a sample's hand")
     p.add_argument("--manifest", required=True, help="prepared manifest")
-    p.add_argument("--sample", required=True)
-    p.add_argument("--out", required=True)
+    p.add_argument("--sample", required=True, help="the sample's id")
+    p.add_argument("--out", required=True, help="the hull file to write (.npz)")
     add_stage_config(p)
     p.set_defaults(func=_cmd_decompose_hand)
 
@@ -158,9 +162,9 @@ def add_decompose_hand(sub) -> None:
 def add_mjcf(sub) -> None:
     p = sub.add_parser("mjcf", help="stage 2: the sample's MJCF scene")
     p.add_argument("--manifest", required=True, help="prepared manifest")
-    p.add_argument("--sample", required=True)
-    p.add_argument("--hand-hulls", required=True)
-    p.add_argument("--object-hulls", required=True)
+    p.add_argument("--sample", required=True, help="the sample's id")
+    p.add_argument("--hand-hulls", required=True, help="the hand's hull file (decompose-hand)")
+    p.add_argument("--object-hulls", required=True, help="the object's hull file (decompose-object)")
     p.add_argument("--out", required=True, help="scene folder")
     add_stage_config(p)
     p.set_defaults(func=_cmd_mjcf)
@@ -169,8 +173,8 @@ def add_mjcf(sub) -> None:
 def add_simulate(sub) -> None:
     p = sub.add_parser("simulate", help="stage 3: the coarse/fine damping-ratio sweep")
     p.add_argument("--scene", required=True, help="scene folder")
-    p.add_argument("--out", required=True)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", required=True, help="the sweep file to write (.npz)")
+    p.add_argument("--threads", type=int, default=1, help="threads of the candidates' simulations")
     add_stage_config(p)
     p.set_defaults(func=_cmd_simulate)
 
@@ -178,9 +182,9 @@ def add_simulate(sub) -> None:
 def add_select(sub) -> None:
     p = sub.add_parser("select", help="stage 4: the label frame and contact labels")
     p.add_argument("--manifest", required=True, help="prepared manifest")
-    p.add_argument("--sample", required=True)
+    p.add_argument("--sample", required=True, help="the sample's id")
     p.add_argument("--scene", required=True, help="the sweep's scene folder")
-    p.add_argument("--sweep", required=True)
+    p.add_argument("--sweep", required=True, help="the sweep file (simulate)")
     p.add_argument("--out", required=True, help="label file (.npz)")
     p.add_argument("--viewer-scene", required=True, help="the scene folder to open in MuJoCo's viewer (written)")
     add_stage_config(p)
@@ -191,8 +195,8 @@ def add_shard(sub) -> None:
     p = sub.add_parser("shard", help="stage 5: Parquet shards of K samples' labels")
     p.add_argument("--manifest", required=True, help="prepared manifest")
     p.add_argument("--labels", nargs="+", required=True, help="the samples' label files")
-    p.add_argument("--samples-out", required=True)
-    p.add_argument("--contacts-out", required=True)
+    p.add_argument("--samples-out", required=True, help="the samples shard to write (.parquet)")
+    p.add_argument("--contacts-out", required=True, help="the contacts shard to write (.parquet)")
     add_stage_config(p)
     p.set_defaults(func=_cmd_shard)
 
@@ -202,9 +206,9 @@ def add_label_shard(sub) -> None:
     p.add_argument("--manifest", required=True, help="prepared manifest")
     p.add_argument("--shard", type=int, required=True, help="shard index")
     p.add_argument("--results", required=True, help="results folder (per-sample files go under it)")
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--samples-out", required=True)
-    p.add_argument("--contacts-out", required=True)
+    p.add_argument("--threads", type=int, default=1, help="threads of the sweep's simulations")
+    p.add_argument("--samples-out", required=True, help="the samples shard to write (.parquet)")
+    p.add_argument("--contacts-out", required=True, help="the contacts shard to write (.parquet)")
     add_stage_config(p)
     p.set_defaults(func=_cmd_label_shard)
 
@@ -215,7 +219,8 @@ def add_summary(sub) -> None:
     p.add_argument("--contacts", nargs="+", required=True, help="the contacts shards")
     p.add_argument("--out", required=True, help="summary file (.md)")
     p.add_argument("--results", default=None,
-                   help="the run's results folder: swept for temporaries that killed writers left")
+                   help="the run's results folder: swept for temporaries that killed writers left, "
+                        "and its report named (default: none)")
     p.set_defaults(func=_cmd_summary)
 
 

@@ -27,7 +27,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def add_report(sub) -> None:
-    p = sub.add_parser("report", help="the label report: the appendix's figures and one HTML page of a shard folder")
+    p = sub.add_parser("report", help="the label report: the appendix's figures and one HTML page of a shard folder",
+                       epilog="example:\n  forcelabel report --labels results/labels --out my_report")
     p.add_argument("--labels", required=True, metavar="DIR", help="labels folder (samples/ and contacts/)")
     p.add_argument("--out", required=True, metavar="DIR", help="report folder (index.html and the PNG figures)")
     p.add_argument("--scenes", default=None, metavar="DIR", help="the samples' scene folders (default: scenes/ beside --labels)")

@@ -27,7 +27,9 @@ def _cmd_grasp_metrics_summary(args: argparse.Namespace) -> int:
 
 
 def add_grasp_metrics(sub) -> None:
-    p = sub.add_parser("grasp-metrics", help="score every grasp of a manifest by the field's metrics (SD, PD, IV, CR)")
+    p = sub.add_parser("grasp-metrics", help="score every grasp of a manifest by the field's metrics (SD, PD, IV, CR)",
+                       epilog="example:\n  forcelabel grasp-metrics --manifest my_grasps.tsv --out metrics.parquet"
+                              " --summary summary.json")
     p.add_argument("--manifest", required=True, help="a manifest (.tsv, .parquet) or a prepared one")
     p.add_argument("--out", required=True, help="metrics table (.parquet), a row per grasp")
     p.add_argument("--summary", default=None, help="the set's summary (.json), with its diversity")
@@ -36,7 +38,7 @@ def add_grasp_metrics(sub) -> None:
     p.add_argument("--samples", nargs="*", default=None,
                    help="the labelling's samples shards or folder: its displacement beside SD")
     p.add_argument("--shard", type=int, default=None, help="score only this shard of the manifest")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=int, default=1, help="threads of the SD simulations")
     add_stage_config(p)
     p.set_defaults(func=_cmd_grasp_metrics)
 
