@@ -24,6 +24,7 @@ import yaml
 from test_workflow import REPO, RUN_TIMEOUT_S, _env
 
 from forcelabel.config import default_config
+from forcelabel.datasets.prepare import read_prepared
 from forcelabel.meshes import quat_to_matrix, read_mesh
 
 pytestmark = pytest.mark.slow
@@ -48,7 +49,8 @@ def demo(tmp_path_factory):
     results = root / "results"
     samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
     contacts = ds.dataset(results / "labels" / "contacts").to_table().to_pylist()
-    manifest = {r["sample_id"]: r for r in ds.dataset(results / "manifest.parquet").to_table().to_pylist()}
+    # the prepared manifest's paths are relative to its folder: read_prepared resolves them
+    manifest = {s.sample_id: {"object_mesh": s.object_mesh} for s in read_prepared(results / "manifest.parquet").samples}
     by_sample: dict[str, list[dict]] = {}
     for c in contacts:
         by_sample.setdefault(c["sample_id"], []).append(c)

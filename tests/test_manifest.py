@@ -444,3 +444,34 @@ def test_validate_of_an_unreadable_manifest_is_one_line_and_exit_2(data: Path):
                              capture_output=True, text=True)
         assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
         assert str(path) in res.stderr and "Traceback" not in res.stderr
+
+
+def test_the_prepared_manifest_is_the_same_bytes_in_two_clones(data: Path, tmp_path_factory, monkeypatch):
+    """results/manifest.parquet stores the paths inside the working directory relative
+    to its own folder: two clones (two folders) write the same bytes, and reading it
+    resolves every path to the clone's own files."""
+    from forcelabel.datasets.prepare import prepare_manifest, read_prepared
+
+    outside = tmp_path_factory.mktemp("elsewhere")
+    shutil.copy(data / "ball.stl", outside / "ball.stl")  # a dataset outside the clone: kept absolute
+    rows = good_rows()
+    rows[2]["object_mesh"] = str(outside / "ball.stl")
+    written = []
+    for name in ("clone_a", "clone_b"):
+        clone = tmp_path_factory.mktemp(name)
+        shutil.copytree(data, clone / "data")
+        write_tsv(clone / "data" / "manifest.tsv", rows)
+        monkeypatch.chdir(clone)
+        prepare_manifest("data/manifest.tsv", "results/manifest.parquet")
+        prepared_path = clone / "results" / "manifest.parquet"
+        written.append(prepared_path.read_bytes())
+        stored = pq.read_table(prepared_path).to_pydict()
+        assert stored["hand_mesh"][0] == "../data/hand.ply" and stored["object_mesh"][0] == "../data/sub/mug.obj"
+        assert stored["object_mesh"][2] == str(outside / "ball.stl")
+        assert not any(str(clone) in str(v) for column in stored.values() for v in column)
+        monkeypatch.chdir(outside)  # read from anywhere: resolved against the manifest's folder
+        samples = read_prepared(prepared_path).samples
+        assert samples[0].hand_mesh == clone / "data" / "hand.ply"
+        assert samples[1].hand_labels == clone / "data" / "hand_labels.txt"
+        assert samples[2].object_mesh == outside / "ball.stl"
+    assert written[0] == written[1]

@@ -1,10 +1,13 @@
 """Stage 0: the prepared manifest, from which the workflow builds its jobs.
 
-The user's manifest (or the demo's) is read and schema-checked, its paths made
-absolute, and every object mesh keyed by its content (:func:`forcelabel.meshes.
+The user's manifest (or the demo's) is read and schema-checked, its paths resolved,
+and every object mesh keyed by its content (:func:`forcelabel.meshes.
 object_key`), so that each distinct object is decomposed once whatever its file
 name or number of samples. The result is ``results/manifest.parquet``; a hand given
 by MANO parameters keeps them in its row (the MANO columns, :func:`mano_columns`).
+A file inside the working directory is stored by its path relative to the prepared
+manifest's folder (:func:`stored_path`), so that two clones write the same bytes;
+:func:`read_prepared` resolves it against that folder again.
 
 A table that cannot be read as a whole (a missing column, no data rows, a missing,
 duplicate or unsafe sample id) stops the run here with every problem listed, before
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +40,7 @@ from forcelabel.datasets.manifest import (
     COLUMNS,
     MANO_COLUMNS,
     MANO_LIST_COLUMNS,
+    MANO_PATH_COLUMNS,
     PATH_COLUMNS,
     Sample,
     object_id_conflict,
@@ -95,19 +100,34 @@ def mano_columns(sample: Sample) -> dict[str, list[float] | str | None]:
     return out
 
 
+def stored_path(path: str | Path, folder: str | Path, workdir: str | Path | None = None) -> str:
+    """How the prepared manifest in ``folder`` stores an absolute ``path``: relative to
+    ``folder`` if it lies inside ``workdir`` (default: the working directory), so that
+    the bytes do not depend on where the project is cloned; else as it is (a dataset
+    elsewhere on the machine, the same in every clone)."""
+    workdir = os.path.abspath(workdir if workdir is not None else os.getcwd())
+    path = os.path.abspath(str(path))
+    if os.path.commonpath([path, workdir]) != workdir:
+        return path
+    return Path(os.path.relpath(path, os.path.abspath(str(folder)))).as_posix()
+
+
 def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
-    """Write the prepared manifest (Parquet) of ``manifest`` to ``out``."""
+    """Write the prepared manifest (Parquet) of ``manifest`` to ``out``; its paths as
+    :func:`stored_path` stores them."""
     import io
 
     prep = prepare(manifest)
+    folder = Path(out).parent
     columns: dict[str, list] = {name: [] for name in COLUMNS + MANO_COLUMNS}
     for sample in prep.samples:
         for name in COLUMNS:
             value = getattr(sample, name)
-            columns[name].append(str(value) if name in PATH_COLUMNS and value is not None else value)
+            columns[name].append(stored_path(value, folder) if name in PATH_COLUMNS and value is not None else value)
         mano = mano_columns(sample)
         for name in MANO_COLUMNS:
-            columns[name].append(mano.get(name))
+            value = mano.get(name)
+            columns[name].append(stored_path(value, folder) if name in MANO_PATH_COLUMNS and value else value)
     columns[KEY_COLUMN] = prep.keys
     columns[PROBLEM_COLUMN] = [prep.problem(s.sample_id) for s in prep.samples]
     types = {name: pa.list_(pa.float64()) for name in MANO_LIST_COLUMNS}
@@ -189,11 +209,13 @@ class Prepared:
 
 
 def read_prepared(path: str | Path) -> Prepared:
-    """Read a prepared manifest written by :func:`prepare_manifest`."""
+    """Read a prepared manifest written by :func:`prepare_manifest`: its relative
+    paths resolved against its own folder (absolute again, as :func:`prepare` gives them)."""
     table = pq.read_table(path).to_pydict()
     n = len(table[KEY_COLUMN])
     names = [name for name in table if name != KEY_COLUMN]
-    samples = [sample_of({name: table[name][k] for name in names}, Path("/"), strict=False) for k in range(n)]
+    base = Path(path).resolve().parent
+    samples = [sample_of({name: table[name][k] for name in names}, base, strict=False) for k in range(n)]
     found = table.get(PROBLEM_COLUMN, [None] * n)
     problems = {s.sample_id: p for s, p in zip(samples, found) if p}
     return Prepared(samples, list(table[KEY_COLUMN]), problems)
