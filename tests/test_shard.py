@@ -78,11 +78,36 @@ def test_written_shards_are_reproducible_and_summarised(tmp_path, config):
         [tmp_path / "one" / "samples" / "part-00000.parquet"],
         [tmp_path / "one" / "contacts" / "part-00000.parquet"],
         tmp_path / "summary.md",
+        report="results/report/index.html",
     )
     assert "samples: 3; labelled 2, failed 1" in text
+    # it ends with what to look at: the flagged counts, then the report
+    *_, stray_line, flagged, report = text.splitlines()
+    assert flagged == ("- flagged: 0 labelled with no contacts; 1 with r at the top of the range, 0 at the bottom; "
+                       "0 with label-sanity flags; 1 failed (decompose_hand 1)")
+    assert report == "- report: results/report/index.html (open it in a browser)"
+    assert stray_line.startswith("- WARNING: files in the labels folders")
     assert "stable: 1 of 2 labelled (50.0 %)" in text
     assert "1 x decompose_hand: file not found: b.ply" in text
     assert "contact labels: 5" in text
     assert "damping ratio at the edge of the searched range: 1 of 2 (1 at the top, 0 at the bottom" in text
     assert str(stray) in text  # a leftover shard is named
     assert ds.dataset(tmp_path / "one" / "contacts").count_rows() == 5
+
+
+def test_the_flagged_line_counts_each_kind():
+    from forcelabel.labelling.summary import flagged_line
+
+    samples = {
+        "status": ["labelled", "labelled", "labelled", "failed", "failed", "failed"],
+        "n_contacts": [0, 7, 0, 0, 0, 0],
+        "dampratio_at_edge": [True, True, False, None, None, None],
+        "dampratio": [10.0, 0.001, 1.0, 0.0, 0.0, 0.0],
+        "fine_dampratios": [[1.0, 10.0], [0.001, 0.01], [0.5, 2.0], [], [], []],
+        "flagged": [False, True, True, None, None, None],
+        "failed_stage": [None, None, None, "simulate", "manifest", "simulate"],
+    }
+    assert flagged_line(samples) == (
+        "- flagged: 2 labelled with no contacts; 1 with r at the top of the range, 1 at the bottom; "
+        "2 with label-sanity flags; 3 failed (manifest 1, simulate 2)"
+    )

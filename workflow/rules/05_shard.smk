@@ -72,6 +72,7 @@ rule summary:
         summary=f"{RESULTS}/summary.md",
     params:
         results=folder("output", "summary"),
+        report=f"{REPORT}/index.html",
     message:
         "summary: {output.summary}"
     threads: rule_threads("summary")
@@ -84,4 +85,4 @@ rule summary:
         f"{RESULTS}/benchmarks/summary.tsv"
     shell:
         "forcelabel summary --samples {input.samples} --contacts {input.contacts}"
-        " --results {params.results:q} --out {output.summary} > {log} 2>&1"
+        " --results {params.results:q} --report {params.report:q} --out {output.summary} > {log} 2>&1"

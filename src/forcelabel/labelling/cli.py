@@ -101,7 +101,7 @@ def _cmd_label_shard(args: argparse.Namespace) -> int:
 def _cmd_summary(args: argparse.Namespace) -> int:
     from forcelabel.labelling.summary import run_summary
 
-    text = run_summary(args.samples, args.contacts, args.out, results=args.results)
+    text = run_summary(args.samples, args.contacts, args.out, results=args.results, report=args.report)
     print(text)
     return 0
 
@@ -220,7 +220,8 @@ def add_summary(sub) -> None:
     p.add_argument("--out", required=True, help="summary file (.md)")
     p.add_argument("--results", default=None,
                    help="the run's results folder: swept for temporaries that killed writers left, "
-                        "and its report named (default: none)")
+                        "(default: none)")
+    p.add_argument("--report", default=None, help="the label report's page, named at the summary's end (default: none)")
     p.set_defaults(func=_cmd_summary)
 
 

@@ -11,8 +11,10 @@ import pyarrow.dataset as ds
 from forcelabel.io import remove_stale_temporaries, write_text_atomic
 
 
-def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str) -> str:
-    """A Markdown summary of the samples table (as a dict of columns)."""
+def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str, report: str | None = None) -> str:
+    """A Markdown summary of the samples table (as a dict of columns). It ends with
+    what a person should look at: the flagged counts (:func:`flagged_line`) and the
+    report's path (``report``, when given)."""
     status = samples["status"]
     n = len(status)
     labelled = [k for k, s in enumerate(status) if s == "labelled"]
@@ -55,10 +57,37 @@ def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str) -> 
             "exactly as this run was started (the same --configfile and --config): it retries them alone"
         )
     lines.append(f"- labels: {labels_dir}/samples/ and {labels_dir}/contacts/ (Parquet datasets)")
+    lines.append(flagged_line(samples))
+    if report is not None:
+        lines.append(f"- report: {report} (open it in a browser)")
     return "\n".join(lines) + "\n"
 
 
-def run_summary(samples_files, contacts_files, out, results=None) -> str:
+def flagged_line(samples: dict[str, list]) -> str:
+    """One line of what was flagged: labelled samples with no contacts, with the damping
+    ratio at the top or bottom of the searched range, with label-sanity flags, and the
+    failures by stage (samples table as a dict of columns)."""
+    status = samples["status"]
+    n = len(status)
+    labelled = [k for k, s in enumerate(status) if s == "labelled"]
+    failed = [k for k, s in enumerate(status) if s != "labelled"]
+    none = [None] * n
+    no_contacts = sum(int(samples.get("n_contacts", none)[k] or 0) == 0 for k in labelled)
+    edge = [k for k in labelled if samples.get("dampratio_at_edge", none)[k]]
+    top = sum(samples["dampratio"][k] >= max(samples["fine_dampratios"][k]) for k in edge)
+    sanity = sum(bool(samples.get("flagged", none)[k]) for k in labelled)
+    by_stage = Counter(samples["failed_stage"][k] for k in failed)
+    parts = [
+        f"{no_contacts} labelled with no contacts",
+        f"{top} with r at the top of the range, {len(edge) - top} at the bottom",
+        f"{sanity} with label-sanity flags",
+        f"{len(failed)} failed" + (" (" + ", ".join(f"{stage} {c}" for stage, c in sorted(by_stage.items())) + ")"
+                                   if failed else ""),
+    ]
+    return "- flagged: " + "; ".join(parts)
+
+
+def run_summary(samples_files, contacts_files, out, results=None, report=None) -> str:
     """Edge: summarise this run's shards into ``out``; return the text.
 
     Only the given shard files are read. A Parquet file in the labels folders that
@@ -66,6 +95,7 @@ def run_summary(samples_files, contacts_files, out, results=None) -> str:
     shard``) would be read by anyone reading the folder as a dataset: the summary
     names it, to be removed. ``results``: the run's results folder, swept for the
     temporaries of writers that were killed (:func:`forcelabel.io.remove_stale_temporaries`).
+    ``report``: the label report's page, named at the end.
     """
     if results is not None:
         remove_stale_temporaries(results)
@@ -74,7 +104,7 @@ def run_summary(samples_files, contacts_files, out, results=None) -> str:
     labels_dir = samples_files[0].parent.parent
     samples = ds.dataset(samples_files, format="parquet").to_table().to_pydict()
     contacts = ds.dataset(contacts_files, format="parquet").count_rows()
-    text = summarise(samples, contacts, str(labels_dir))
+    text = summarise(samples, contacts, str(labels_dir), report=None if report is None else str(report))
     ours = {p.resolve() for p in samples_files + contacts_files}
     strays = sorted(
         str(p)
@@ -82,7 +112,11 @@ def run_summary(samples_files, contacts_files, out, results=None) -> str:
         for p in folder.glob("*.parquet")
         if p.resolve() not in ours
     )
-    if strays:
-        text += "- WARNING: files in the labels folders that this run did not write (remove them): " + ", ".join(strays) + "\n"
+    if strays:  # before the closing lines (flagged counts, the report)
+        lines = text.splitlines()
+        tail = 2 if report is not None else 1
+        lines.insert(len(lines) - tail, "- WARNING: files in the labels folders that this run did not write "
+                     "(remove them): " + ", ".join(strays))
+        text = "\n".join(lines) + "\n"
     write_text_atomic(out, text)
     return text
