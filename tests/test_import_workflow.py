@@ -6,6 +6,7 @@ tests/dataset_fixtures.py as hand.mano_path."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -127,7 +128,8 @@ def test_an_ho3d_root_is_imported_by_the_workflow(ho3d_fixture, fake_mano, tmp_p
     target = str(root / "results" / "manifest.parquet")  # the prepared manifest: import, then prepare
     proc = _snakemake(root, "-n", "-p", target, "--config", f"dataset={ho3d_fixture[0]}")
     assert proc.returncode == 0, proc.stdout[-4000:]
-    assert "rule import_dataset:" in proc.stdout and "checkpoint prepare_manifest:" in proc.stdout
+    assert re.search(r"^Job \d+: import_dataset: ", proc.stdout, re.M), proc.stdout
+    assert re.search(r"^Job \d+: prepare_manifest: ", proc.stdout, re.M), proc.stdout
     assert f"forcelabel import ho3d --root {ho3d_fixture[0]} --mano {fake_mano} --ycb {ho3d_fixture[1]}" in proc.stdout
     del config["import"]
     (root / "config.yaml").write_text(yaml.safe_dump(config))

@@ -175,8 +175,11 @@ def dry_run(tmp_path: Path, *args: str, configfiles: tuple[Path, ...] = ()) -> s
 
 
 def job_requests(output: str) -> list[tuple[str, str, dict[str, str]]]:
-    """(rule, wildcards, resources and threads) of every job a Snakemake output lists."""
-    jobs = []
+    """(rule, wildcards, resources and threads) of every job a Snakemake output lists:
+    its message line (common.smk job_message), or the rule block of one without."""
+    from test_workflow import job_messages
+
+    jobs = job_messages(output)
     blocks = re.finditer(r"^(?:local)?(?:rule|checkpoint) (\w+):\n((?:    .*\n?)*)", output, re.M)
     for m in blocks:
         body = m[2]

@@ -146,14 +146,25 @@ def job_stats(output: str) -> dict[str, int]:
     return counts
 
 
+#: A job's message line (common.smk job_message): rule, wildcards, what, its request.
+JOB_MESSAGE = re.compile(r"^Job \d+: (\w+)((?: \w+=[^,:\s]+(?:,)?)*): .* \[([^\]]*)\]$", re.M)
+
+
+def job_messages(output: str) -> list[tuple[str, str, dict[str, str]]]:
+    """(rule, wildcards, request) of every job message of a Snakemake output, in order."""
+    return [(m[1], m[2].strip(), dict(item.split("=", 1) for item in m[3].split(", ")))
+            for m in JOB_MESSAGE.finditer(output)]
+
+
 def executed_jobs(output: str) -> list[tuple[str, str]]:
-    """The (rule, wildcards) of every job a Snakemake output shows being run."""
-    jobs = []
+    """The (rule, wildcards) of every job a Snakemake output shows being run: its
+    message line, or (a target rule, which has none) its rule block."""
+    jobs = [(m.start(), rule, w) for m, (rule, w, _) in zip(JOB_MESSAGE.finditer(output), job_messages(output))]
     blocks = re.finditer(r"^(?:local)?(?:rule|checkpoint) (\w+):\n((?:    .*\n?)*)", output, re.M)
     for m in blocks:
         w = re.search(r"^    wildcards: (.*)$", m[2], re.M)
-        jobs.append((m[1], w[1].strip() if w else ""))
-    return jobs
+        jobs.append((m.start(), m[1], w[1].strip() if w else ""))
+    return [(rule, w) for _, rule, w in sorted(jobs)]
 
 
 def table_bytes(results: Path) -> dict[str, bytes]:
@@ -274,6 +285,34 @@ def test_dry_run_lists_every_job(tmp_path):
     assert job_stats(proc.stdout) == expected
     # a dry-run writes nothing
     assert not project.results.exists() or not any(p.is_file() for p in project.results.rglob("*"))
+
+
+def test_lint_is_clean_but_for_conda_and_every_job_says_one_line(tmp_path):
+    """`snakemake --lint`: nothing but the conda/container lint (README "Running the
+    workflow" says why); every rule that runs a command has a log, a benchmark and a
+    one-line message, and no param hard-codes a path prefix."""
+    project = make_project(tmp_path)
+    proc = project.snakemake("--lint")
+    titles = set(re.findall(r"^\s+\* (.*):$", proc.stdout, re.M))
+    assert titles == {"Specify a conda environment or container for each rule."}, proc.stdout
+    # the 20 rules that run a command (shard or label_shard, by execution.jobs), each with only that lint
+    assert proc.stdout.count("Lints for rule ") == 20
+    text = "\n".join(p.read_text() for p in sorted((REPO / "workflow" / "rules").glob("*.smk")))
+    rules = re.split(r"^\s*(?:rule|checkpoint) ", text, flags=re.M)[1:]
+    with_shell = [r for r in rules if re.search(r"^\s+shell:", r, re.M)]
+    assert len(with_shell) == 21
+    for rule in with_shell:
+        name = rule.split(":")[0]
+        for directive in ("log:", "benchmark:", "message:"):
+            assert re.search(rf"^\s+{directive}", rule, re.M), (name, directive)
+    # the dry-run shows each job as one line, not its input list
+    dry = project.snakemake("-n")
+    assert dry.returncode == 0, dry.stdout
+    jobs = JOB_MESSAGE.findall(dry.stdout)
+    assert len(jobs) == sum(n for rule, n in job_stats(dry.stdout).items() if rule not in ("all", "total"))
+    assert all(len(line) < 200 for line in re.findall(r"^Job \d+: .*$", dry.stdout, re.M))
+    assert not re.search(r"^    input: ", dry.stdout.split("rule all:")[0], re.M)  # no input list but the target's
+    assert ("prepare_manifest", "") in executed_jobs(dry.stdout)
 
 
 def test_run_labels_every_sample_with_units(reference):
@@ -555,9 +594,11 @@ def test_kill_9_halfway_then_rerun_gives_the_reference_bytes(reference, tmp_path
 
 
 BAD_CONFIGS = {
-    "negative timestep": ("scene:\n  timestep_s: -1\n", ["timestep_s", "-1 is less than or equal to the minimum of 0"]),
-    "misspelled key": ("scene:\n  timestep: 0.002\n", ["'timestep' was unexpected"]),
-    "misspelled section": ("senes:\n  timestep_s: 0.002\n", ["'senes' was unexpected"]),
+    "negative timestep": ("scene:\n  timestep_s: -1\n",
+                          ["invalid config: scene.timestep_s: -1 is less than or equal to the minimum of 0"]),
+    "misspelled key": ("scene:\n  timestep: 0.002\n",
+                       ["invalid config: unknown key scene.timestep (did you mean scene.timestep_s?)"]),
+    "misspelled section": ("senes:\n  timestep_s: 0.002\n", ["invalid config: unknown key senes (did you mean scene?)"]),
 }
 
 
@@ -580,7 +621,8 @@ def test_bad_config_on_the_command_line_stops_before_any_job(tmp_path):
 
 def _assert_stopped_before_any_job(project: Project, proc, messages) -> None:
     assert proc.returncode != 0, proc.stdout
-    assert "Error validating config" in proc.stdout, proc.stdout
+    assert "invalid config: " in proc.stdout, proc.stdout
+    assert len(proc.stdout.splitlines()) < 10, proc.stdout  # a few lines, not the whole config (959 lines)
     for message in messages:
         assert message in proc.stdout, proc.stdout
     assert "Job stats" not in proc.stdout and not executed_jobs(proc.stdout)

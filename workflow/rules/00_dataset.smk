@@ -13,7 +13,7 @@ rule demo:
         config=stage_config("demo", "hand"),
         out=folder("output", "manifest"),
     message:
-        "demo dataset: {output.manifest}"
+        job_message("the demo dataset, {output.manifest}")
     threads: rule_threads("demo")
     resources:
         mem_mb=mem_mb("demo"),
@@ -47,7 +47,7 @@ rule import_dataset:
              if DATASET_KIND == "ho3d" else ""),
         config=stage_config("import"),
     message:
-        "import {params.kind}: {output.manifest}"
+        job_message("import {params.kind}, {output.manifest}")
     threads: rule_threads("import_dataset")
     resources:
         mem_mb=mem_mb("import_dataset"),
@@ -69,7 +69,7 @@ checkpoint prepare_manifest:
     params:
         objects=manifest_keys(),
     message:
-        "prepare the manifest: {output.manifest}"
+        job_message("the prepared manifest, {output.manifest}")
     threads: rule_threads("prepare_manifest")
     resources:
         mem_mb=mem_mb("prepare_manifest"),

@@ -13,7 +13,7 @@ rule decompose_object:
         cache=COACD_CACHE,
         mesh=object_mesh_path,
     message:
-        "decompose object {wildcards.key} (CoACD)"
+        job_message("CoACD hulls of an object", wildcards=("key",))
     threads: rule_threads("decompose_object")
     # the limits are resources, not params: a change redoes no object that succeeded
     resources:
@@ -43,7 +43,7 @@ rule decompose_hand:
         config=stage_config("hand", "decompose"),
         row=sample_row,
     message:
-        "decompose hand {wildcards.sample}"
+        job_message("the hand's part hulls", wildcards=("sample",))
     threads: rule_threads("decompose_hand")
     resources:
         mem_mb=mem_mb("decompose_hand"),

@@ -14,7 +14,7 @@ rule mjcf:
         config=stage_config("world", "scene", "decompose"),
         row=sample_row,
     message:
-        "scene {wildcards.sample}"
+        job_message("the sweep's scene", wildcards=("sample",))
     threads: rule_threads("mjcf")
     resources:
         mem_mb=mem_mb("mjcf"),

@@ -10,7 +10,7 @@ rule simulate:
     params:
         config=stage_config("scene", "sweep"),
     message:
-        "simulate {wildcards.sample}"
+        job_message("the damping-ratio sweep", wildcards=("sample",))
     threads: rule_threads("simulate")
     resources:
         mem_mb=mem_mb("simulate"),

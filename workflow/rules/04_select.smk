@@ -16,7 +16,7 @@ rule select:
         config=json.dumps(label_settings(config), sort_keys=True),
         row=sample_row,
     message:
-        "label frame {wildcards.sample}"
+        job_message("the label frame and contacts", wildcards=("sample",))
     threads: rule_threads("select")
     resources:
         mem_mb=mem_mb("select"),

@@ -14,7 +14,7 @@ if config["execution"]["jobs"] == "sample":
             config=stage_config("scene", "sweep", "label", "sanity"),
             rows=shard_rows,
         message:
-            "shard {wildcards.shard}"
+            job_message("a label shard", wildcards=("shard",))
         threads: rule_threads("shard")
         resources:
             mem_mb=mem_mb("shard"),
@@ -48,7 +48,7 @@ else:
             rows=shard_rows,
             results=folder("output", "samples", up=3),
         message:
-            "label shard {wildcards.shard} (log: {log})"
+            job_message("every stage of a shard's samples (log: {log})", wildcards=("shard",))
         threads: rule_threads("label_shard")
         resources:
             mem_mb=mem_mb("label_shard"),
@@ -74,7 +74,7 @@ rule summary:
         results=folder("output", "summary"),
         report=f"{REPORT}/index.html",
     message:
-        "summary: {output.summary}"
+        job_message("the run summary, {output.summary}")
     threads: rule_threads("summary")
     resources:
         mem_mb=mem_mb("summary"),

@@ -72,7 +72,7 @@ rule report:
         out=folder("output", "page"),
         config=report_config(),
     message:
-        "label report: {output.page}"
+        job_message("the label report, {output.page}")
     threads: rule_threads("report")
     resources:
         mem_mb=mem_mb("report"),

@@ -13,7 +13,7 @@ rule points:
     params:
         config=stage_config("points", "world", "hand"),
     message:
-        "points shard {wildcards.shard}"
+        job_message("per-point training maps", wildcards=("shard",))
     threads: rule_threads("points")
     resources:
         mem_mb=mem_mb("points"),

@@ -22,7 +22,7 @@ checkpoint train_model:
         out=folder("output", "model"),
         state=f"{WORK}/train/state.pt",
     message:
-        "train the cVAE: {output.model} (log: {log})"
+        job_message("train the cVAE, {output.model} (log: {log})", gpu=True)
     threads: rule_threads("train_model")
     resources:
         mem_mb=mem_mb("train_model"),
@@ -47,7 +47,7 @@ rule evaluate_model:
     params:
         model=folder("input", "model"),
     message:
-        "evaluate the model: {output.eval}"
+        job_message("evaluate the model, {output.eval}")
     threads: rule_threads("evaluate_model")
     resources:
         mem_mb=mem_mb("evaluate_model"),

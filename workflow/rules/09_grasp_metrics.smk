@@ -15,7 +15,7 @@ rule grasp_metrics:
         config=metrics_config(),
         hulls=f"{WORK}/object_hulls",
     message:
-        "grasp metrics, shard {wildcards.shard}"
+        job_message("grasp metrics of a shard", wildcards=("shard",))
     threads: rule_threads("grasp_metrics")
     resources:
         mem_mb=mem_mb("grasp_metrics"),
@@ -38,7 +38,7 @@ rule grasp_metrics_summary:
     params:
         config=metrics_config(),
     message:
-        "grasp metrics summary: {output.summary}"
+        job_message("grasp metrics summary, {output.summary}")
     threads: rule_threads("grasp_metrics_summary")
     resources:
         mem_mb=mem_mb("grasp_metrics_summary"),

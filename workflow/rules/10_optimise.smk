@@ -21,7 +21,7 @@ rule optimise_object:
         model=folder("input", "model"),
         out=folder("output", "grasps", up=2),
     message:
-        "optimise grasps for {wildcards.object} (log: {log})"
+        job_message("optimise grasps (log: {log})", wildcards=("object",))
     threads: rule_threads("optimise_object")
     resources:
         mem_mb=mem_mb("optimise_object"),
@@ -47,7 +47,7 @@ rule optimise_metrics:
         config=metrics_config(),
         hulls=f"{WORK}/object_hulls",
     message:
-        "grasp metrics, {wildcards.method} {wildcards.object}"
+        job_message("grasp metrics of generated grasps", wildcards=("method", "object"))
     threads: rule_threads("optimise_metrics")
     resources:
         mem_mb=mem_mb("optimise_metrics"),
@@ -69,7 +69,7 @@ rule optimise_summary:
     params:
         config=metrics_config(),
     message:
-        "grasp metrics summary, {wildcards.method}"
+        job_message("grasp metrics summary of generated grasps", wildcards=("method",))
     threads: rule_threads("optimise_summary")
     resources:
         mem_mb=mem_mb("optimise_summary"),
@@ -97,7 +97,7 @@ rule optimise_report:
         out=folder("output", "page"),
         config=report_config(),
     message:
-        "optimise report: {output.page}"
+        job_message("the optimisation report, {output.page}")
     threads: rule_threads("optimise_report")
     resources:
         mem_mb=mem_mb("optimise_report"),

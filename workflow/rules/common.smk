@@ -34,6 +34,18 @@ def folder(of, name, up=1):
     return param
 
 
+def job_message(what, wildcards=(), gpu=False):
+    """A job's message, one line that Snakemake prints instead of the rule's input and
+    output lists (thousands of characters for a shard): the rule, its wildcards, what
+    it makes and what it asks for, as ``label_shard shard=00001: every stage ...
+    [threads=2, mem_mb=900, runtime=12]``."""
+    where = ", ".join(f"{w}={{wildcards.{w}}}" for w in wildcards)
+    asks = "threads={threads}, mem_mb={resources.mem_mb}, runtime={resources.runtime}"
+    if gpu:
+        asks += ", gpu={resources.gpu}"
+    return "{rule}" + (f" {where}" if where else "") + f": {what} [{asks}]"
+
+
 def stage_config(*sections):
     """The config sections a stage reads, as JSON: its params, so that changing a
     section reruns exactly the stages that read it."""
