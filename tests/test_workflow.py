@@ -421,6 +421,17 @@ def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(referenc
     }
     assert table_bytes(project.results) == table_bytes(reference.results)
     assert (project.results / "scenes" / SAMPLE_IDS[0] / "scene.xml").exists()
+    # each sample's progress line on the console (and in the shard's log), in shard order
+    shards = [SAMPLE_IDS[k : k + PER_SHARD] for k in range(0, len(SAMPLE_IDS), PER_SHARD)]
+    for ids in shards:
+        for n, sample_id in enumerate(ids, start=1):
+            eta = r", ETA \d+ s" if n < len(ids) else ""
+            line = rf"^label_shard {n}/{len(ids)} {re.escape(sample_id)}: labelled, \d+\.\d s{eta}$"
+            assert re.search(line, proc.stdout, re.M), (line, proc.stdout[-4000:])
+            assert re.search(line, project.logs("label_shard"), re.M)
+    # the run ends with the summary: the flagged counts, then the report's path
+    assert re.search(r"^- flagged: \d+ labelled with no contacts; .*\n- report: .*index\.html \(open it in a browser\)$",
+                     proc.stdout, re.M), proc.stdout[-2000:]
     # shard jobs forced to run again (as after a kill): they relabel nothing
     labels = project.results / "work" / "labels"
     before = mtimes(sorted(labels.glob("*.npz")))
