@@ -4,6 +4,7 @@ the model directory, inference and evaluation, on a small synthetic points datas
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -240,3 +241,24 @@ def test_predict_and_evaluate(dataset, tmp_path):
 
 def maps_bytes(folder):
     return (folder / "maps.parquet").read_bytes()
+
+
+def test_the_progress_bar_advances_over_batches_on_one_short_line(dataset, tmp_path, capsys, caplog):
+    """One bar over the run, a step a batch (3 epochs x 3 batches of 4 of the 9
+    training samples), never wider than 100 characters; an epoch's log line is short."""
+    import logging
+
+    from forcelabel.learning.train import train
+
+    folder, _, cfg = dataset
+    with caplog.at_level(logging.INFO, logger="forcelabel.learning.train"):
+        train(folder, tmp_path / "m", cfg, state_path=tmp_path / "s.state", device="cpu", progress=True)
+    err = capsys.readouterr().err
+    frames = [f for f in re.split(r"[\r\n]", err) if f.strip()]
+    steps = [int(m[1]) for f in frames if (m := re.search(r"\| (\d+)/9 ", f))]
+    assert steps[0] == 0 and steps[-1] == 9 and steps == sorted(steps)
+    assert "epoch 3/3, loss " in frames[-1]
+    assert max(len(f) for f in frames) <= 100
+    epochs = [r.getMessage() for r in caplog.records if r.getMessage().startswith("epoch ")]
+    assert [e.split(":")[0] for e in epochs] == ["epoch 1/3", "epoch 2/3", "epoch 3/3"]
+    assert all(re.fullmatch(r"epoch \d/3: train loss \S+, test loss \S+, \d+\.\d s", e) for e in epochs), epochs
