@@ -8,6 +8,7 @@
 # so an interrupted job does not lose it): the same command resumes after the last
 # completed epoch. The progress bar and the log go to the terminal and to the log.
 
+
 checkpoint train_model:
     input:
         points=points_shards,

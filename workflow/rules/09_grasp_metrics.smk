@@ -3,6 +3,7 @@
 # the labelling's own displacement. results/metrics/dataset/: grasps/part-*.parquet (a
 # row per grasp) and summary.json (the set's means, shares, diversity), in the report.
 
+
 rule grasp_metrics:
     input:
         manifest=prepared_manifest(),  # ancient: a changed row rescores through its samples shard

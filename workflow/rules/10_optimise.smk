@@ -6,6 +6,7 @@
 # own grasps: results/optimise/ (report/index.html). A job per object: an interrupted
 # run resumes at the objects not done.
 
+
 rule optimise_object:
     input:
         model=f"{MODEL}/model.pt",

@@ -262,7 +262,7 @@ def runtime_min(rule):
     return lambda wildcards: _job_request(rule, wildcards).runtime_min
 
 
-# ---------------------------------------------------------------- 06_report
+# ---------------------------------------------------------------- for 06_report.smk
 
 
 REPORT = f"{RESULTS}/report"
@@ -284,7 +284,7 @@ def report_config():
     return json.dumps({s: config[s] for s in sections if s in config}, sort_keys=True)
 
 
-# ---------------------------------------------------------------- 07_points
+# ---------------------------------------------------------------- for 07_points.smk
 
 
 def points_shards(wildcards=None):
@@ -293,7 +293,7 @@ def points_shards(wildcards=None):
     return [f"{RESULTS}/labels/points/part-{k:05d}.parquet" for k in range(n)]
 
 
-# ---------------------------------------------------------------- 08_train
+# ---------------------------------------------------------------- for 08_train.smk
 
 
 MODEL = f"{RESULTS}/model"
@@ -312,7 +312,7 @@ def train_config():
     )
 
 
-# ---------------------------------------------------------------- 09_grasp_metrics
+# ---------------------------------------------------------------- for 09_grasp_metrics.smk
 
 
 METRICS = f"{RESULTS}/metrics"
@@ -339,7 +339,7 @@ def dataset_metrics_parts(wildcards=None):
     return [f"{METRICS}/dataset/grasps/part-{k:05d}.parquet" for k in range(n)]
 
 
-# ---------------------------------------------------------------- 10_optimise
+# ---------------------------------------------------------------- for 10_optimise.smk
 
 
 OPTIMISE = f"{RESULTS}/optimise"
