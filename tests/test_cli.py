@@ -98,6 +98,11 @@ def test_missing_mesh_and_model_files_are_one_line_and_exit_2(tmp_path):
     # (a stage's missing input is its sample's failed row instead: the run goes on)
     _one_line_exit_2(forcelabel("hand", "export", "--out", str(tmp_path / "h.ply"), "--pose", str(tmp_path / "p.json")),
                      str(tmp_path / "p.json"))
+    (tmp_path / "pose.txt").write_text("0 0 0\n")
+    _one_line_exit_2(forcelabel("hand", "export", "--out", str(tmp_path / "h.ply"), "--pose", str(tmp_path / "pose.txt")),
+                     str(tmp_path / "pose.txt"), "pose file must be .npy or .json")
+    _one_line_exit_2(forcelabel("train", "--points", str(tmp_path / "none.parquet"), "--out", str(tmp_path / "m")),
+                     "forcelabel train:", "none.parquet")
 
 
 def test_predict_warns_on_a_1_m_box(tmp_path):

@@ -129,8 +129,9 @@ def user_error(err: BaseException) -> str | None:
         return f"invalid manifest: {err}"
     if isinstance(err, MeshError):
         return f"{err.path}: {err.cause}"
-    if isinstance(err, (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)) and err.filename:
-        return f"{err.filename}: {err.strerror or type(err).__name__}"
+    if isinstance(err, (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)):
+        # pyarrow's names the file in its message, not in .filename
+        return f"{err.filename}: {err.strerror or type(err).__name__}" if err.filename else str(err).splitlines()[0]
     return None
 
 
