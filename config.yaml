@@ -107,6 +107,13 @@ sanity:
   object_size_m: [0.005, 1.5]    # the object's largest extent (a mesh in mm is 1000x too big)
   hand_size_m: [0.05, 0.5]       # the hand's largest extent
 
+# `forcelabel validate`'s warnings (they fail nothing).
+validate:
+  object_size_m: [0.01, 0.5]     # warn outside: the object's largest extent (a mesh in mm is 1000x too big)
+  hand_size_m: [0.01, 0.5]       # warn outside: the hand's largest extent
+  touch_margins: 3.0             # warn when the hand's least distance to the object exceeds this many scene.margin_m
+  touch_points: 2000             # hand vertices whose distance is measured
+
 # Parquet label shards.
 shard:
   samples_per_shard: 64
@@ -257,7 +264,6 @@ plan:
   squeeze_m: [0.001, 0.002]  # fingers pressed in by a squeeze drawn from this range
   standoff_m: 0.01           # palm placed this far from the surface along the approach
   offset_m: 0.05             # the object's centre moved up to this far from the origin in x and y
-  extent_m: [0.01, 0.5]      # a mesh whose largest extent is outside this is warned about (mm?)
   sdf:
     spacing_m: 0.001         # grid step of the signed distance
     padding_m: 0.02          # the grid reaches this far beyond the mesh's bounds

@@ -114,7 +114,7 @@ def load_object(path: Path, config: dict, mirrored: bool = False,
     vertices, faces = read_object(path) if mesh is None else mesh
     warnings = []
     extent = float(np.ptp(vertices, axis=0).max())
-    lo, hi = plan["extent_m"]
+    lo, hi = config["validate"]["object_size_m"]  # the warning `forcelabel validate` gives
     if not lo <= extent <= hi:
         hint = " (millimetres? meshes are read in metres)" if extent > hi else ""
         warnings.append(f"{path}: largest extent {extent:.4g} m, outside {lo}-{hi} m{hint}")

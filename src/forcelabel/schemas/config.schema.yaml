@@ -263,6 +263,37 @@ properties:
         default: [0.05, 0.5]
         description: the hand's largest extent (m) lies in this range
 
+  validate:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      `forcelabel validate`'s warnings (they fail nothing): an implausible scale, a hand
+      that touches nothing
+    properties:
+      object_size_m:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {$ref: "#/definitions/positive"}
+        default: [0.01, 0.5]
+        description: warn when the object's largest extent (m) lies outside this range (the millimetre mistake)
+      hand_size_m:
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {$ref: "#/definitions/positive"}
+        default: [0.01, 0.5]
+        description: warn when the hand's largest extent (m) lies outside this range
+      touch_margins:
+        $ref: "#/definitions/positive"
+        default: 3.0
+        description: warn when the hand's least distance to the object is more than this many scene.margin_m
+      touch_points:
+        $ref: "#/definitions/count"
+        default: 2000
+        description: hand vertices (evenly strided) whose distance to the object is measured
+
   shard:
     type: object
     additionalProperties: false
@@ -716,13 +747,6 @@ properties:
         description: range of the press-in depth of palm and fingers (m)
       standoff_m: {$ref: "#/definitions/nonneg", default: 0.01, description: the open hand's gap to the surface before the fingers close (m)}
       offset_m: {$ref: "#/definitions/nonneg", default: 0.05, description: the object's centre moved up to this far from the origin in x and y (m)}
-      extent_m:
-        type: array
-        minItems: 2
-        maxItems: 2
-        items: {$ref: "#/definitions/positive"}
-        default: [0.01, 0.5]
-        description: a mesh whose largest extent (m) is outside this range is warned about (millimetres?)
       sdf:
         type: object
         additionalProperties: false
