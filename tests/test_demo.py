@@ -121,3 +121,50 @@ def test_hand_labels_match_hand_meshes(demo):
         hand = trimesh.load(s.hand_mesh, force="mesh", process=False)
         assert len(labels) == len(hand.vertices)
         assert set(np.unique(labels)) == set(range(16))
+
+
+def test_demo_table_counts_fingers_tips_and_shares_per_kind():
+    """measure.demo_table on hand-made tables: every number is the one worked out here."""
+    from forcelabel.datasets.demo.measure import demo_table, format_table
+
+    samples = {
+        "sample_id": ["d_000_mug_power", "d_001_can_power", "d_002_ball_precision", "d_003_box_weak", "d_004_bowl_weak"],
+        "status": ["labelled", "labelled", "labelled", "labelled", "failed"],
+        "stable": [True, False, True, False, None],
+        "displacement_norm": [0.01, 3.0, 0.12, 2.5, None],  # m
+    }
+    # parts: 0 palm, 3 Index3, 6 Middle3, 15 Thumb3, 14 Thumb2; a zero force is no touch
+    contacts = {
+        "sample_id": ["d_000_mug_power"] * 5 + ["d_001_can_power"] * 2 + ["d_002_ball_precision"] * 3
+        + ["d_004_bowl_weak"],
+        "part_id": [0, 3, 6, 15, 14, 0, 3, 3, 15, 6, 9],
+        "normal_force": [4.0, 1.0, 1.0, 2.0, 2.0, 1.0, 0.0, 1.5, 1.5, 0.0, 50.0],
+    }
+    tip_m = {"d_000_mug_power": 0.040, "d_001_can_power": 0.060, "d_002_ball_precision": 0.010}
+    table = demo_table(samples, contacts, tip_m, bin_width_m=0.10)
+    power, precision, weak = (table["kinds"][k] for k in ("power", "precision", "weak"))
+    assert power["n"] == 2 and power["fingers_in_contact"] == pytest.approx((3 + 0) / 2)
+    assert power["tip_mm_mean"] == pytest.approx(50.0) and power["tip_mm_median"] == pytest.approx(50.0)
+    assert power["stable_share"] == 0.5
+    assert precision["fingers_in_contact"] == 2 and precision["tip_mm_mean"] == pytest.approx(10.0)
+    assert precision["stable_share"] == 1.0
+    assert weak["n"] == 1 and weak["fingers_in_contact"] == 0 and weak["tip_mm_mean"] is None  # the failed one left out
+    whole = table["all"]
+    assert whole["n"] == 4 and whole["stable_share"] == 0.5
+    assert whole["first_bin_share"] == 0.25  # 0.12 m is past the first 10 cm bin
+    # mean normal force by part over the labelled samples: Palm 2.5, Thumb2 2.0, Thumb3 1.75
+    assert whole["largest_mean_part"] == "Palm" and whole["largest_mean_force_n"] == pytest.approx(2.5)
+    text = format_table(table)
+    assert "| power | 2 | 1.50 | 50.0 / 50.0 | 50.0 % |" in text and "Palm, 2.5 N" in text
+
+
+def test_tip_distance_is_between_the_thumb_and_index_tips():
+    """measure.tip_distance_m on the built-in hand at rest: the distance of its tip points
+    (the ends of the distal capsules, ProceduralHand.tips), to the mesh's resolution."""
+    from forcelabel.datasets.demo.measure import tip_distance_m
+    from forcelabel.hand import ProceduralHand
+
+    hand = ProceduralHand(default_config())
+    rest = hand.pose()
+    want = np.linalg.norm(hand.tips[4] - hand.tips[0])
+    assert tip_distance_m(rest.vertices, rest.part_labels) == pytest.approx(want, abs=1e-4)

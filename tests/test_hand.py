@@ -168,6 +168,56 @@ def test_frame_convention(hand, rest):
     assert tip[:, 0].min() > 0.05
 
 
+def _tip_points(hand, flexion, abduction):
+    """The five tip points (5, 3) m (FINGERS order) of the hand posed by joint angles."""
+    pose = hand.pose_from_angles(flexion, abduction)
+    _, a = forward_kinematics_np(np.zeros(3), pose, np.zeros(3), hand.rest_joints)
+    return np.array([a[p, :3, :3] @ hand.tips[i] + a[p, :3, 3] for i, p in enumerate((3, 6, 9, 12, 15))])
+
+
+@pytest.mark.parametrize("finger", ["index", "middle"])
+def test_thumb_tip_meets_the_index_and_middle_tips(hand, finger):
+    """Opposition (docs/method.md 10): within the joint limits, the thumb's tip point
+    reaches the index's (and the middle's) tip point in a pinch, the finger flexed no
+    more than 60 degrees at any joint, and the thumb's outer segments stay out of the
+    palm. The thumb's base (CMC) sits on the palm's radial, palmar side near the wrist."""
+    from scipy.optimize import minimize
+
+    base = hand.rest_joints[13]
+    length, width, thickness = (hand.palm_shape[3:6] * 2)
+    assert 0 < base[0] < 0.5 * length and 0.25 * width < base[1] < 0.5 * width and base[2] < 0
+    chain = {"index": (1, 2, 3), "middle": (4, 5, 6)}[finger]
+    tip = {"index": 0, "middle": 1}[finger]
+    finger_bounds = [(hand.flexion_limits[j - 1, 0], np.radians(60.0)) for j in chain]
+    bounds = [tuple(hand.flexion_limits[j - 1]) for j in (13, 14, 15)] + [tuple(hand.abduction_limits[12])]
+
+    def angles(x):
+        f, a = np.zeros(15), np.zeros(15)
+        f[[j - 1 for j in chain]] = x[:3]
+        f[12:15] = x[3:6]
+        a[12] = x[6]
+        return f, a
+
+    def gap(x):
+        t = _tip_points(hand, *angles(x))
+        return float(np.linalg.norm(t[tip] - t[4]))
+
+    best = min((minimize(gap, np.array([0.6, 0.7, 0.3, s, 0.3, 0.1, 0.0]), bounds=finger_bounds + bounds,
+                         method="L-BFGS-B") for s in (0.0, 0.4, 0.8)), key=lambda r: r.fun)
+    assert best.fun < 0.003  # m: the tips meet
+    flex, abd = angles(best.x)
+    assert np.array_equal((flex, abd), hand.clamp_angles(flex, abd))  # within the limits
+    posed = hand.pose(hand_pose=hand.pose_from_angles(flex, abd))
+    centre, half, r = hand.palm_shape[:3], hand.palm_shape[3:6], hand.palm_shape[6]
+    outer = posed.vertices[np.isin(posed.part_labels, (14, 15))]
+    q = np.abs(outer - centre) - (half - r)
+    palm_sdf = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0) - r
+    assert palm_sdf.min() > 0.0
+    # at rest, the thumb is far from both: it is flexion that brings it across the palm
+    rest = _tip_points(hand, np.zeros(15), np.zeros(15))
+    assert np.linalg.norm(rest[tip] - rest[4]) > 0.05
+
+
 def test_joint_axes_and_limits(config, hand):
     p = config["hand"]["procedural"]
     flex_lim = np.radians(p["flexion_deg"])

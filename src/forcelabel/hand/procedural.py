@@ -51,10 +51,10 @@ from forcelabel.hand.parts import FINGERS, N_PARTS
 _PHALANX_SPACING_M = 0.005
 _PALM_SPACING_M = 0.010
 _ROUND_SEGMENTS = 2
-_THUMB_BASE_FRACTION = (0.2, 0.3, -0.25)
+_THUMB_BASE_FRACTION = (0.35, 0.4, -0.5)
 _THUMB_YAW_DEG = 40.0
-_THUMB_PITCH_DEG = 15.0
-_THUMB_ROLL_DEG = 45.0
+_THUMB_PITCH_DEG = 30.0
+_THUMB_ROLL_DEG = 70.0
 
 # Finger base positions across the palm width, as fractions of the width.
 _FINGER_Y_FRACTION = {"index": 3 / 8, "middle": 1 / 8, "ring": -1 / 8, "pinky": -3 / 8}

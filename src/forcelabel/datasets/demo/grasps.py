@@ -39,16 +39,30 @@ _ELEVATION_DEG = {"power": (-70.0, 20.0), "precision": (-30.0, 30.0), "weak": (-
 #: Where the approach line meets the palm, as fractions of its length (from the wrist)
 #: and of its half width (towards the thumb): power grasps wrap the fingers round the
 #: object, precision grasps bring it between thumb and index.
-_AIM_FRACTION = {"power": (0.75, 0.0), "weak": (0.6, 0.0)}
+_AIM_FRACTION = {"power": (0.75, 0.0)}
 #: Precision grasps: the fingertips' gap to the surface before closing (m), and the
 #: preshape (rad, base to tip) of the fingers that take part and of those tucked away.
 _PRECISION_GAP_M = (0.003, 0.012)
-_WEAK_GAP_M = (0.005, 0.03)
-_PRESHAPE_RAD = {"active": (0.3, 0.2, 0.1), "tucked": (1.2, 1.2, 0.8)}
-#: The thumb's precision preshape: flexion of its three joints and its base's second
-#: degree of freedom (rad), which together bring its tip under the index finger.
-_THUMB_PRESHAPE_RAD = ((0.5, 0.0, 0.0), -0.5)
+_WEAK_GAP_M = (0.002, 0.01)
+_PRESHAPE_RAD = {"active": (0.3, 0.3, 0.15), "tucked": (1.2, 1.2, 0.8)}
+#: The pinch (rad) in which the built-in thumb's tip meets the index's: index flexion
+#: (base to tip), thumb flexion and its base's second degree of freedom. A precision
+#: grasp aims the point where the two tips meet at the object, so that closing from the
+#: open preshape brings both tips onto it from opposite sides.
+_PINCH_RAD = {"index": (0.785, 0.873, 0.349), "thumb": ((0.341, 0.492, 0.008), -0.090)}
+#: The thumb's preshape: flexion of its three joints and its base's second degree of
+#: freedom (rad). Precision: opposing the index finger's tip across the object; power
+#: and weak: the base swung back (dorsally), so that the open hand's palm meets the
+#: object before the thumb does and the thumb then wraps it from the other side.
+_THUMB_PRESHAPE_RAD = {"precision": ((0.0, 0.1, 0.0), 0.0), "power": ((-0.5, 0.0, 0.0), 0.0),
+                       "weak": ((-0.52, 0.0, 0.0), 0.0)}
 _ROLL_SPREAD_RAD = 0.25
+#: A weak grasp's fingers close at most this far (deg): they touch, they do not hold.
+_WEAK_MAX_DEG = 35.0
+#: A part counts as touching the object within this distance of its surface (m) ...
+_TOUCH_M = 0.001
+#: ... and a grasp is drawn at most this many times until it looks like its kind.
+_ATTEMPTS = 6
 #: The mix of grasp kinds.
 _KIND_SHARES = {"power": 0.6, "precision": 0.22, "weak": 0.18}
 
@@ -183,37 +197,88 @@ def _preshape(kind: str, fingers: list[str]) -> np.ndarray:
     """Joint flexion (15,) rad before placing: a precision grasp pre-curls the fingers
     that take part (their tips lead) and tucks the others away."""
     flexion = np.zeros(15)
+    flexion[[j - 1 for j in CHAINS["thumb"]]] = _THUMB_PRESHAPE_RAD[kind][0]
     if kind != "precision":
         return flexion
     for name, joints in CHAINS.items():
         if name == "thumb":
-            angles = _THUMB_PRESHAPE_RAD[0]
+            continue
         else:
             angles = _PRESHAPE_RAD["active" if name in fingers else "tucked"]
         flexion[[j - 1 for j in joints]] = angles
     return flexion
 
 
-def _aim_point(hand: HandModel, kind: str, flexion: np.ndarray, abduction: np.ndarray) -> np.ndarray:
+def _aim_point(hand: HandModel, kind: str, flexion: np.ndarray, abduction: np.ndarray,
+               fingers: list[str]) -> np.ndarray:
     """The point (3,) m of the hand (its own frame, preshaped) the approach line meets.
 
-    Power and weak grasps: a point of the palm's surface (fractions of its length and
-    half width, :data:`_AIM_FRACTION`). Precision grasps: midway between the thumb's
-    and the index finger's tips.
+    Power grasps: a point of the palm's surface (fractions of its length and half
+    width, :data:`_AIM_FRACTION`). Precision grasps: where the thumb's and the index
+    finger's tips meet in the pinch :data:`_PINCH_RAD`. Weak grasps: the centroid of
+    the tips of the ``fingers`` that take part, so that they, not the palm, meet it.
     """
-    posed = hand.pose(hand_pose=hand.pose_from_angles(flexion, abduction))
     if kind == "precision":
+        pinch, pinch_abd = np.zeros(15), np.zeros(15)
+        pinch[[j - 1 for j in CHAINS["index"]]] = _PINCH_RAD["index"]
+        pinch[[j - 1 for j in CHAINS["thumb"]]] = _PINCH_RAD["thumb"][0]
+        pinch_abd[CHAINS["thumb"][0] - 1] = _PINCH_RAD["thumb"][1]
+        posed = hand.pose(hand_pose=hand.pose_from_angles(pinch, pinch_abd))
         tips = [posed.vertices[posed.part_labels == part].mean(axis=0) for part in (3, 15)]
         return 0.5 * (tips[0] + tips[1])
+    posed = hand.pose(hand_pose=hand.pose_from_angles(flexion, abduction))
+    if kind == "weak":
+        return np.mean([posed.vertices[posed.part_labels == CHAINS[f][-1]].mean(axis=0) for f in fingers], axis=0)
     palm = posed.vertices[posed.part_labels == 0]
     x0, x1 = palm[:, 0].min(), palm[:, 0].max()
     fx, fy = _AIM_FRACTION[kind]
     return np.array([x0 + fx * (x1 - x0), fy * palm[:, 1].max(), palm[:, 2].min()])
 
 
+def touching(planner: GraspPlanner, vertices: np.ndarray) -> tuple[bool, set[str]]:
+    """Whether the palm and which fingers of a posed hand (vertices (V, 3) m, world)
+    reach within :data:`_TOUCH_M` of the object's surface."""
+    d = planner.sdf(vertices)
+    labels = planner.labels
+    fingers = {name for name, chain in CHAINS.items() if d[np.isin(labels, chain)].min() < _TOUCH_M}
+    return bool(d[labels == 0].min() < _TOUCH_M), fingers
+
+
+def _looks_like(kind: str, palm: bool, fingers: set[str]) -> bool:
+    """Whether a planned grasp is what its kind should look like: a power grasp has its
+    palm and at least four fingers on the object, a precision grasp its thumb and index
+    tips, a weak grasp some finger but neither thumb nor palm."""
+    if kind == "power":
+        return palm and len(fingers) >= 4 and "thumb" in fingers
+    if kind == "precision":
+        return {"thumb", "index"} <= fingers
+    return not palm and "thumb" not in fingers and len(fingers) >= 1
+
+
 def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squeeze: float,
                standoff: float, object_pos: np.ndarray, object_quat: np.ndarray) -> Grasp:
-    """Plan one grasp of ``kind`` with random approach, roll and fingers from ``rng``."""
+    """Plan one grasp of ``kind`` with random approach, roll and fingers from ``rng``.
+
+    As a planner keeps a grasp that does what it should, up to :data:`_ATTEMPTS`
+    draws are planned and the first that looks like its kind (:func:`_looks_like`) is
+    kept; if none does, the one with the most fingers on the object (for a weak
+    grasp: the last).
+    """
+    best, best_score = None, -1
+    for _ in range(_ATTEMPTS):
+        grasp = _plan_once(planner, rng, kind, squeeze, standoff, object_pos, object_quat)
+        palm, fingers = touching(planner, grasp.vertices)
+        if _looks_like(kind, palm, fingers):
+            return grasp
+        score = len(fingers) + palm if kind != "weak" else 0
+        if score >= best_score:
+            best, best_score = grasp, score
+    return best
+
+
+def _plan_once(planner: GraspPlanner, rng: np.random.Generator, kind: str, squeeze: float,
+               standoff: float, object_pos: np.ndarray, object_quat: np.ndarray) -> Grasp:
+    """One draw of :func:`plan_grasp`."""
     hand = planner.hand
     azimuth = rng.uniform(0.0, 2.0 * math.pi)
     elevation = rng.uniform(*_ELEVATION_DEG[kind])
@@ -234,13 +299,14 @@ def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squee
         fingers = list(rng.choice(["index", "middle", "ring"], size=int(rng.integers(1, 3)), replace=False))
         gap = rng.uniform(*_WEAK_GAP_M)
     flexion = _preshape(kind, fingers)
-    if kind == "precision":
-        abduction[CHAINS["thumb"][0] - 1] = _THUMB_PRESHAPE_RAD[1]
-    orient, transl = planner.place(rot, gap, _aim_point(hand, kind, flexion, abduction), flexion, abduction)
-    max_angle = math.radians(25.0) if kind == "weak" else None
+    abduction[CHAINS["thumb"][0] - 1] = _THUMB_PRESHAPE_RAD[kind][1]
+    orient, transl = planner.place(rot, gap, _aim_point(hand, kind, flexion, abduction, fingers), flexion, abduction)
+    max_angle = math.radians(_WEAK_MAX_DEG) if kind == "weak" else None
     for name in ("index", "middle", "ring", "pinky", "thumb"):
         if name in fingers:
             flexion = planner.close(orient, transl, flexion, abduction, CHAINS[name], squeeze, max_angle)
+        elif kind == "weak" and name == "thumb":
+            continue  # swung back, out of the way
         else:
             # a finger that takes no part rests slightly curled, never in the object
             flexion = planner.close(orient, transl, flexion, abduction, CHAINS[name], squeeze, math.radians(15.0))
