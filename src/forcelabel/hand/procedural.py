@@ -8,9 +8,12 @@ Frame convention (the hand's model frame, metres, at the zero pose):
   across its width (index at +3/8 of the width, middle +1/8, ring -1/8, pinky -3/8);
 - the palm faces -z (the back of the hand is +z) and fingers flex towards -z;
 - the thumb is on the +y side (a right hand). Its base joint (CMC, joint 13) sits
-  inside the palm's radial (+y) side near the wrist, and the thumb points out between
-  +x and +y, tilted a little palmar (-z) and rolled about its own axis so that its
-  flexion brings the tip under the palm towards the fingers (opposition).
+  as a human's does, in the thenar eminence: on the palm's radial (+y) side, 35 % of
+  the palm's length from the wrist, at its palmar (-z) face; the thumb points out
+  between +x and +y (40 degrees from the fingers), tilted 30 degrees palmar, and is
+  rolled 70 degrees about its own axis so that its flexion sweeps the tip across the
+  palm towards the fingertips (opposition): within the joint limits its tip meets the
+  index's and the middle's tips (tests/test_hand.py).
 
 Joint axes are given in the model frame at the rest pose, which in MANO's convention is
 the joint's local (parent) frame: ``hand_pose[j - 1] = axis * angle`` rotates joint

@@ -10,9 +10,17 @@ the hand is ever deeper in the object than the squeeze.
 
 Grasp kinds, so that the labels show holds and drops:
 
-- ``power``: palm on the object, all five fingers wrapping it;
-- ``precision``: palm away, thumb and one or two fingers meeting it at their tips;
-- ``weak``: palm away, one or two fingers barely curled: these cannot hold.
+- ``power``: palm on the object, all five fingers wrapping it (the thumb swung back
+  while the palm comes in, then closed round from the other side);
+- ``precision``: palm away, the thumb's tip opposing the index's (and the middle's):
+  the point where the two tips meet in a pinch is aimed at the object, so that both
+  close onto it from opposite sides;
+- ``weak``: palm and thumb away, one or two fingertips curled onto it (at most 35
+  degrees a joint): these cannot hold.
+
+A planner keeps the grasps that do what they should: each grasp is drawn up to
+``_ATTEMPTS`` times until it looks like its kind (palm and four fingers with the
+thumb on the object; thumb and index tips on it; a finger but neither palm nor thumb).
 """
 
 from __future__ import annotations
