@@ -132,6 +132,7 @@ def test_demo_table_counts_fingers_tips_and_shares_per_kind():
         "status": ["labelled", "labelled", "labelled", "labelled", "failed"],
         "stable": [True, False, True, False, None],
         "displacement_norm": [0.01, 3.0, 0.12, 2.5, None],  # m
+        "flagged": [True, False, False, False, False],
     }
     # parts: 0 palm, 3 Index3, 6 Middle3, 15 Thumb3, 14 Thumb2; a zero force is no touch
     contacts = {
@@ -154,8 +155,13 @@ def test_demo_table_counts_fingers_tips_and_shares_per_kind():
     assert whole["first_bin_share"] == 0.25  # 0.12 m is past the first 10 cm bin
     # mean normal force by part over the labelled samples: Palm 2.5, Thumb2 2.0, Thumb3 1.75
     assert whole["largest_mean_part"] == "Palm" and whole["largest_mean_force_n"] == pytest.approx(2.5)
+    # without the flagged d_000: Thumb3 1.5 (d_002), Index3 0.75, Palm 1.0, Middle3 0
+    assert whole["n_flagged"] == 1
+    assert whole["largest_mean_part_unflagged"] == "Thumb3"
+    assert whole["largest_mean_force_n_unflagged"] == pytest.approx(1.5)
     text = format_table(table)
     assert "| power | 2 | 1.50 | 50.0 / 50.0 | 50.0 % |" in text and "Palm, 2.5 N" in text
+    assert "without the 1 flagged: Thumb3, 1.5 N" in text
 
 
 def test_tip_distance_is_between_the_thumb_and_index_tips():

@@ -129,3 +129,23 @@ def test_every_demo_scene_replays_its_label(demo):
         if row["mirrored"]:
             moved = moved * np.array([-1.0, 1.0, 1.0])
         np.testing.assert_allclose(moved, row["displacement"], rtol=0, atol=1e-7, err_msg=row["sample_id"])
+
+
+def test_demo_grasps_do_what_their_kinds_say(demo):
+    """The labelled demo by grasp kind (forcelabel.datasets.demo.measure, the README's
+    table): power grasps wrap the object with four or more of the five fingers at the
+    label frame; precision grasps bring the thumb's tip near the index's (on main
+    before issue 16: 145 mm apart, median, the thumb nowhere near; now 44 mm, the
+    object between them) with two or more fingers on it; weak grasps touch it with a
+    finger and never hold it; and more of the demo holds than the 25 % of before."""
+    from forcelabel.datasets.demo.measure import measure_results
+
+    results = demo[0]
+    table = measure_results(results, CONFIG)
+    power, precision, weak = (table["kinds"][k] for k in ("power", "precision", "weak"))
+    assert power["fingers_in_contact"] >= 4.0
+    assert precision["fingers_in_contact"] >= 2.0
+    assert precision["tip_mm_median"] < 60.0
+    assert weak["fingers_in_contact"] >= 1.0 and weak["stable_share"] == 0.0
+    assert power["stable_share"] > precision["stable_share"] >= weak["stable_share"]
+    assert table["all"]["stable_share"] >= 0.30

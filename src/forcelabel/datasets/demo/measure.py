@@ -13,7 +13,9 @@ defined once, in :func:`demo_table` (pure: columns in, numbers out):
 - *first-bin share* (whole demo): labelled samples whose displacement is under one
   histogram bin (``report.bin_width_cm``) over labelled samples;
 - *part with the largest mean force*: the hand part whose contacts have the largest
-  mean normal force (N), over every contact of the labelled samples.
+  mean normal force (N), over every contact of the labelled samples, and again over
+  those the label-sanity checks do not flag (``flagged``: one hand jammed into an
+  object's hulls can give kilonewtons and outweigh all the others).
 
 A sample's kind is the last ``_``-field of its id (``demo_007_bottle_power``).
 """
@@ -59,7 +61,7 @@ def demo_table(samples: dict[str, list], contacts: dict[str, list], tip_m: dict[
 
     Args:
         samples: the samples table as columns (``sample_id``, ``status``, ``stable``,
-            ``displacement_norm`` m).
+            ``displacement_norm`` m, optionally ``flagged``).
         contacts: the contacts table as columns (``sample_id``, ``part_id``,
             ``normal_force`` N).
         tip_m: thumb-index tip distance (m) by sample id (:func:`tip_distance_m`).
@@ -68,18 +70,23 @@ def demo_table(samples: dict[str, list], contacts: dict[str, list], tip_m: dict[
     Returns:
         ``{"kinds": {kind: {"n", "fingers_in_contact", "tip_mm_mean", "tip_mm_median",
         "stable_share"}}, "all": {"n", "stable_share", "first_bin_share",
-        "largest_mean_part", "largest_mean_force_n"}}``; shares in [0, 1], None where
-        there is nothing to average.
+        "largest_mean_part", "largest_mean_force_n", "n_flagged",
+        "largest_mean_part_unflagged", "largest_mean_force_n_unflagged"}}``; shares in
+        [0, 1], None where there is nothing to average.
     """
     labelled = [k for k, s in enumerate(samples["status"]) if s == "labelled"]
     ids = [samples["sample_id"][k] for k in labelled]
     fingers: dict[str, set[str]] = {sid: set() for sid in ids}
     force_by_part: dict[int, list[float]] = {}
+    unflagged_by_part: dict[int, list[float]] = {}
+    flagged = {samples["sample_id"][k] for k in labelled if samples.get("flagged", [False] * len(samples["status"]))[k]}
     wanted = set(ids)
     for sid, part, force in zip(contacts["sample_id"], contacts["part_id"], contacts["normal_force"]):
         if sid not in wanted:
             continue
         force_by_part.setdefault(int(part), []).append(float(force))
+        if sid not in flagged:
+            unflagged_by_part.setdefault(int(part), []).append(float(force))
         if force > 0 and int(part) in _FINGER_OF_PART:
             fingers[sid].add(_FINGER_OF_PART[int(part)])
     stable = {samples["sample_id"][k]: bool(samples["stable"][k]) for k in labelled}
@@ -100,15 +107,17 @@ def demo_table(samples: dict[str, list], contacts: dict[str, list], tip_m: dict[
             "tip_mm_median": float(np.median(tips)) if tips.size else None,
             "stable_share": share(stable[sid] for sid in mine),
         }
-    means = {part: float(np.mean(f)) for part, f in force_by_part.items()}
-    top = max(means, key=lambda p: (means[p], -p)) if means else None
     whole = {
         "n": len(ids),
         "stable_share": share(stable.values()),
         "first_bin_share": float((disp < bin_width_m).mean()) if disp.size else None,
-        "largest_mean_part": PART_NAMES[top] if top is not None else None,
-        "largest_mean_force_n": means[top] if top is not None else None,
+        "n_flagged": len(flagged),
     }
+    for suffix, by_part in (("", force_by_part), ("_unflagged", unflagged_by_part)):
+        means = {part: float(np.mean(f)) for part, f in by_part.items()}
+        top = max(means, key=lambda p: (means[p], -p)) if means else None
+        whole["largest_mean_part" + suffix] = PART_NAMES[top] if top is not None else None
+        whole["largest_mean_force_n" + suffix] = means[top] if top is not None else None
     return {"kinds": kinds, "all": whole}
 
 
@@ -130,7 +139,9 @@ def format_table(table: dict) -> str:
     lines.append(
         f"| all | {a['n']} | | | {num(None if a['stable_share'] is None else 100 * a['stable_share'], '.1f')} % "
         f"(first bin {num(None if a['first_bin_share'] is None else 100 * a['first_bin_share'], '.1f')} %); "
-        f"largest mean force: {a['largest_mean_part']}, {num(a['largest_mean_force_n'], '.3g')} N |"
+        f"largest mean force: {a['largest_mean_part']}, {num(a['largest_mean_force_n'], '.3g')} N; "
+        f"without the {a['n_flagged']} flagged: {a['largest_mean_part_unflagged']}, "
+        f"{num(a['largest_mean_force_n_unflagged'], '.3g')} N |"
     )
     return "\n".join(lines) + "\n"
 
@@ -144,7 +155,7 @@ def measure_results(results: str | Path, config: dict) -> dict:
 
     results = Path(results)
     samples = ds.dataset(results / "labels" / "samples").to_table(
-        columns=["sample_id", "status", "stable", "displacement_norm"]).to_pydict()
+        columns=["sample_id", "status", "stable", "displacement_norm", "flagged"]).to_pydict()
     contacts = ds.dataset(results / "labels" / "contacts").to_table(
         columns=["sample_id", "part_id", "normal_force"]).to_pydict()
     hands = results / "demo" / "hands"
