@@ -202,8 +202,9 @@ class GraspPlanner:
 
 
 def _preshape(kind: str, fingers: list[str]) -> np.ndarray:
-    """Joint flexion (15,) rad before placing: a precision grasp pre-curls the fingers
-    that take part (their tips lead) and tucks the others away."""
+    """Joint flexion (15,) rad before placing: the thumb as :data:`_THUMB_PRESHAPE_RAD`
+    says for the kind; a precision grasp also pre-curls the fingers that take part
+    (their tips lead) and tucks the others away."""
     flexion = np.zeros(15)
     flexion[[j - 1 for j in CHAINS["thumb"]]] = _THUMB_PRESHAPE_RAD[kind][0]
     if kind != "precision":
@@ -332,4 +333,4 @@ def kinds(n: int, rng: np.random.Generator) -> list[str]:
     return [out[i] for i in rng.permutation(n)]
 
 
-__all__ = ["CHAINS", "Grasp", "GraspPlanner", "kinds", "plan_grasp", "_yaw_quat"]
+__all__ = ["CHAINS", "Grasp", "GraspPlanner", "kinds", "plan_grasp", "touching", "_yaw_quat"]
