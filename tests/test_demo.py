@@ -193,3 +193,12 @@ def test_the_planners_pinch_brings_the_thumb_tip_to_the_index_tip():
     index_tip = a[3, :3, :3] @ hand.tips[0] + a[3, :3, 3]
     thumb_tip = a[15, :3, :3] @ hand.tips[4] + a[15, :3, 3]
     assert np.linalg.norm(index_tip - thumb_tip) < 0.003
+
+
+def test_measure_command_names_a_folder_without_labels(tmp_path):
+    """``python -m forcelabel.datasets.demo.measure DIR`` on a folder with no labels: one
+    line naming it, exit code 2."""
+    proc = subprocess.run([sys.executable, "-m", "forcelabel.datasets.demo.measure", str(tmp_path)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.count("\n") == 1 and str(tmp_path) in proc.stderr
