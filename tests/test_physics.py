@@ -57,7 +57,9 @@ def test_free_fall_with_damping_falls_3_61_m(config):
 
 
 def test_object_resting_in_palm_up_hand_is_stable_and_balances_gravity(config):
-    """Palm up, a box lies on it: stable, and the contact forces carry m g."""
+    """Palm up, a box lies on it: stable, and the contact forces carry m g. The built-in
+    thumb's base (Thumb1) bulges out of the palm as a thenar eminence does, and may touch
+    the box's side: its normal points into the box, sideways."""
     hulls, parts, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
     palm = posed.vertices[posed.part_labels == 0]
     top = palm[:, 2].max()
@@ -82,10 +84,11 @@ def test_object_resting_in_palm_up_hand_is_stable_and_balances_gravity(config):
     np.testing.assert_allclose(
         labels.force_world, np.einsum("jki,jk->ji", labels.frame, labels.force_local)
     )
-    # frames are rotations, normals point up into the box from the palm
+    # frames are rotations, normals point up into the box from the palm, into it elsewhere
     np.testing.assert_allclose(np.linalg.det(labels.frame), 1.0, atol=1e-9)
     assert (labels.frame[labels.part == 0, 0, 2] > 0.9).all()
-    assert (labels.frame[:, 0, 2] > 0).all()
+    assert set(labels.part.tolist()) <= {0, 13}
+    assert (np.einsum("ji,ji->j", labels.frame[:, 0], pos - labels.point_world) > 0).all()
 
 
 def test_coarse_candidates_are_eq_3():
@@ -389,8 +392,10 @@ def test_mirrored_labels_are_in_the_frames_given(config):
     assert d_world.max() < margin
     np.testing.assert_allclose(np.linalg.det(labels.frame), 1.0, atol=1e-9)
     np.testing.assert_allclose(np.einsum("jki,jk->ji", labels.frame, labels.force_local), labels.force_world, atol=1e-12)
-    # the normal still points from the hand into the object: up, into the box on the palm
-    assert (labels.frame[:, 0, 2] > 0).all()
+    # the normal still points from the hand into the object: up from the palm, and into
+    # the box from the thumb's base (Thumb1, the thenar bulge beside the box)
+    assert (labels.frame[labels.part == 0, 0, 2] > 0.9).all() and set(labels.part.tolist()) <= {0, 13}
+    assert (np.einsum("ji,ji->j", labels.frame[:, 0], placed.centroid - labels.point_world) > 0).all()
     assert labels.force_world[:, 2].sum() == pytest.approx(9.81, rel=0.02)
 
 
