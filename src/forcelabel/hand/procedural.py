@@ -8,9 +8,12 @@ Frame convention (the hand's model frame, metres, at the zero pose):
   across its width (index at +3/8 of the width, middle +1/8, ring -1/8, pinky -3/8);
 - the palm faces -z (the back of the hand is +z) and fingers flex towards -z;
 - the thumb is on the +y side (a right hand). Its base joint (CMC, joint 13) sits
-  inside the palm's radial (+y) side near the wrist, and the thumb points out between
-  +x and +y, tilted a little palmar (-z) and rolled about its own axis so that its
-  flexion brings the tip under the palm towards the fingers (opposition).
+  as a human's does, in the thenar eminence: on the palm's radial (+y) side, 35 % of
+  the palm's length from the wrist, at its palmar (-z) face; the thumb points out
+  between +x and +y (40 degrees from the fingers), tilted 30 degrees palmar, and is
+  rolled 70 degrees about its own axis so that its flexion sweeps the tip across the
+  palm towards the fingertips (opposition): within the joint limits its tip meets the
+  index's and the middle's tips (tests/test_hand.py).
 
 Joint axes are given in the model frame at the rest pose, which in MANO's convention is
 the joint's local (parent) frame: ``hand_pose[j - 1] = axis * angle`` rotates joint
@@ -51,10 +54,10 @@ from forcelabel.hand.parts import FINGERS, N_PARTS
 _PHALANX_SPACING_M = 0.005
 _PALM_SPACING_M = 0.010
 _ROUND_SEGMENTS = 2
-_THUMB_BASE_FRACTION = (0.2, 0.3, -0.25)
+_THUMB_BASE_FRACTION = (0.35, 0.4, -0.5)
 _THUMB_YAW_DEG = 40.0
-_THUMB_PITCH_DEG = 15.0
-_THUMB_ROLL_DEG = 45.0
+_THUMB_PITCH_DEG = 30.0
+_THUMB_ROLL_DEG = 70.0
 
 # Finger base positions across the palm width, as fractions of the width.
 _FINGER_Y_FRACTION = {"index": 3 / 8, "middle": 1 / 8, "ring": -1 / 8, "pinky": -3 / 8}
