@@ -71,6 +71,15 @@ _WEAK_MAX_DEG = 35.0
 _TOUCH_M = 0.001
 #: ... and a grasp is drawn at most this many times until it looks like its kind.
 _ATTEMPTS = 6
+#: The deepest a hand vertex may lie inside the object's convex hull (m). The
+#: simulation sees the object as CoACD's hulls, each the hull of a piece of the mesh,
+#: so inside them all; a finger in a cavity that the hulls fill (a bowl's rim, a mug's
+#: handle) would press into solid hulls (demo_023: 11.6 mm, forces of 17 000 m g).
+#: Under the label-sanity flag's 1 cm (``sanity.max_hull_penetration_m``).
+_HULL_DEPTH_M = 0.008
+#: A draw in a cavity does not count among the attempts; at most this many times
+#: ``_ATTEMPTS`` draws are made in all.
+_CAVITY_DRAWS = 3
 #: The mix of grasp kinds.
 _KIND_SHARES = {"power": 0.6, "precision": 0.22, "weak": 0.18}
 
@@ -136,6 +145,17 @@ class GraspPlanner:
     def sdf(self, points: np.ndarray) -> np.ndarray:
         """The object's signed distance (n,) m at world points (n, 3); < 0 inside."""
         return self.obj.sdf((points - self.pos) @ self.rot)
+
+    def hull_depth(self, points: np.ndarray) -> np.ndarray:
+        """How deep (n,) m world points (n, 3) lie inside the object's convex hull
+        (0 outside): the least distance to its face planes."""
+        if not hasattr(self, "_hull_planes"):
+            from scipy.spatial import ConvexHull
+
+            self._hull_planes = ConvexHull(np.asarray(self.obj.mesh.vertices, dtype=np.float64)).equations
+        local = (points - self.pos) @ self.rot
+        signed = local @ self._hull_planes[:, :3].T + self._hull_planes[:, 3]  # (n, faces), < 0 inside
+        return np.maximum(-signed.max(axis=1), 0.0)
 
     def _verts(self, orient: np.ndarray, transl: np.ndarray, flexion: np.ndarray, abduction: np.ndarray) -> np.ndarray:
         pose = self.hand.pose_from_angles(flexion, abduction)
@@ -269,19 +289,29 @@ def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squee
     """Plan one grasp of ``kind`` with random approach, roll and fingers from ``rng``.
 
     As a planner keeps a grasp that does what it should, up to :data:`_ATTEMPTS`
-    draws are planned and the first that looks like its kind (:func:`_looks_like`) is
-    kept; if none does, the one with the most fingers on the object (for a weak
+    draws with no vertex deeper than :data:`_HULL_DEPTH_M` in the object's convex hull
+    are judged (draws in a cavity are dropped, up to :data:`_CAVITY_DRAWS` times as
+    many draws in all) and the first that looks like its kind (:func:`_looks_like`) is
+    kept; if none does, the judged one with the most fingers on the object (for a weak
     grasp: the last).
     """
-    best, best_score = None, -1
-    for _ in range(_ATTEMPTS):
+    best, best_score = None, -np.inf
+    judged = 0
+    for _ in range(_CAVITY_DRAWS * _ATTEMPTS):
         grasp = _plan_once(planner, rng, kind, squeeze, standoff, object_pos, object_quat)
+        if planner.hull_depth(grasp.vertices).max() > _HULL_DEPTH_M:
+            if best is None:
+                best = grasp  # kept only if no draw keeps out of the cavities
+            continue
         palm, fingers = touching(planner, grasp.vertices)
         if _looks_like(kind, palm, fingers):
             return grasp
         score = len(fingers) + palm if kind != "weak" else 0
         if score >= best_score:
             best, best_score = grasp, score
+        judged += 1
+        if judged == _ATTEMPTS:
+            break
     return best
 
 
