@@ -103,6 +103,8 @@ def test_missing_mesh_and_model_files_are_one_line_and_exit_2(tmp_path):
                      str(tmp_path / "pose.txt"), "pose file must be .npy or .json")
     _one_line_exit_2(forcelabel("train", "--points", str(tmp_path / "none.parquet"), "--out", str(tmp_path / "m")),
                      "forcelabel train:", "none.parquet")
+    _one_line_exit_2(forcelabel("report", "--labels", str(tmp_path / "no_labels"), "--out", str(tmp_path / "r")),
+                     "forcelabel report:", "no_labels")
 
 
 def test_predict_warns_on_a_1_m_box(tmp_path):

@@ -21,9 +21,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
             metrics[name or Path(path).parent.name] = path
         page = run_report(args.labels, args.out, scenes_dir=args.scenes, config=stage_config(args), metrics=metrics,
                           title=args.title)
-    except ReportError as err:
+    except ReportError as err:  # the user's mistake (no shard folder there): one line, exit 2
         print(f"forcelabel report: {err}", file=sys.stderr)
-        return 1
+        return 2
     print(page)
     return 0
 
