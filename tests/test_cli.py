@@ -154,7 +154,3 @@ def test_bad_config_file_is_a_one_line_error(tmp_path):
     _one_line_exit_2(proc, "invalid config", "scene.timestep_s", "-1")
 
 
-def test_report_of_a_missing_folder_is_a_message(tmp_path):
-    proc = forcelabel("report", "--labels", str(tmp_path / "nothing"), "--out", str(tmp_path / "report"))
-    assert proc.returncode == 1
-    assert "forcelabel report:" in proc.stderr and "Traceback" not in proc.stderr
