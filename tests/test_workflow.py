@@ -548,7 +548,9 @@ def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(refere
     assert [w for rule, w in executed_jobs(proc.stdout) if rule == "label_shard"] == [f"shard={BROKEN_SHARD}"]
     assert mtimes(others) == before  # no other sample was relabelled
     log = (results / "logs" / "label_shard" / f"{BROKEN_SHARD}.log").read_text()
-    assert f"{BROKEN}: labelled\n" in log
+    # the shard job's progress: its other samples kept, the broken one labelled now
+    assert re.search(rf"^label_shard \d+/\d+ {BROKEN}: labelled, [\d.]+ s", log, re.M), log
+    assert re.search(r"^label_shard \d+/\d+ \w+: labelled already$", log, re.M), log
     assert table_bytes(results) == table_bytes(reference.results)
     assert stray_files(results) == []
 
