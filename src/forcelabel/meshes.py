@@ -210,6 +210,13 @@ def mirror_pose(position: np.ndarray, quaternion: np.ndarray) -> tuple[np.ndarra
     return position, np.array([w, x, -y, -z])
 
 
+def largest_extent(vertices: np.ndarray) -> float:
+    """The largest side (m) of the axis-aligned bounding box of ``vertices`` (n, 3); nan
+    for none."""
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    return float(np.ptp(vertices, axis=0).max()) if len(vertices) else float("nan")
+
+
 def quat_to_matrix(quaternion: np.ndarray) -> np.ndarray:
     """The rotation matrix of a unit quaternion (w, x, y, z); normalised first."""
     q = np.asarray(quaternion, dtype=np.float64)

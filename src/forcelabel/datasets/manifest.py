@@ -46,6 +46,7 @@ from forcelabel.hand.parts import part_name
 from forcelabel.meshes import (
     MeshError,
     label_problems,
+    largest_extent,
     mesh_problems,
     object_key,
     read_labels,
@@ -662,10 +663,6 @@ def validate_manifest(
     return _sort(problems)
 
 
-def largest_extent_m(vertices: np.ndarray) -> float:
-    """The largest side of the axis-aligned bounding box of vertices (V, 3), m."""
-    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    return float(np.max(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
 
 
 def scale_warnings(object_vertices: np.ndarray | None, hand_vertices: np.ndarray | None,
@@ -678,10 +675,10 @@ def scale_warnings(object_vertices: np.ndarray | None, hand_vertices: np.ndarray
     settings = section_settings(config, "validate")
     out = []
     for what, vertices, key in (("object", object_vertices, "object_size_m"), ("hand", hand_vertices, "hand_size_m")):
-        if vertices is None:
+        if vertices is None or not len(vertices):  # no mesh: its own problem, not a scale
             continue
         lo, hi = settings[key]
-        extent = largest_extent_m(vertices)
+        extent = largest_extent(vertices)
         if not lo <= extent <= hi:
             out.append(
                 f"implausible {what} scale: its largest extent is {100 * extent:.3g} cm, outside "

@@ -38,7 +38,7 @@ import numpy as np
 
 from forcelabel.datasets.sdf import GridSDF, grid_sdf, repair
 from forcelabel.io import write_bytes_atomic, write_text_atomic
-from forcelabel.meshes import MeshError, mirror_left, mirror_pose, read_checked_mesh
+from forcelabel.meshes import MeshError, largest_extent, mirror_left, mirror_pose, read_checked_mesh
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")
 KINDS = ("power", "precision", "weak")
@@ -113,7 +113,7 @@ def load_object(path: Path, config: dict, mirrored: bool = False,
     plan = config["plan"]
     vertices, faces = read_object(path) if mesh is None else mesh
     warnings = []
-    extent = float(np.ptp(vertices, axis=0).max())
+    extent = largest_extent(vertices)
     lo, hi = config["validate"]["object_size_m"]  # the warning `forcelabel validate` gives
     if not lo <= extent <= hi:
         hint = " (millimetres? meshes are read in metres)" if extent > hi else ""

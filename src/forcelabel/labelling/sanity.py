@@ -33,16 +33,12 @@ from pathlib import Path
 
 import numpy as np
 
+from forcelabel.meshes import largest_extent  # the measure object_size and hand_size
+
 log = logging.getLogger(__name__)
 
 #: The label-file arrays of the measures (floats; NaN where one could not be made).
 MEASURES = ("penetration", "hull_penetration", "normal_force_ratio", "object_size", "hand_size")
-
-
-def largest_extent(vertices: np.ndarray) -> float:
-    """The largest side (m) of the axis-aligned bounding box of ``vertices`` (n, 3)."""
-    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    return float(np.ptp(vertices, axis=0).max()) if len(vertices) else float("nan")
 
 
 def normal_force_ratio(normal_forces: np.ndarray, mass_kg: float, gravity_m_s2) -> float:

@@ -46,6 +46,7 @@ row group per row, so that :mod:`forcelabel.learning.dataset` reads one sample a
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from dataclasses import dataclass
@@ -57,6 +58,7 @@ import pyarrow.parquet as pq
 
 from forcelabel.version import __version__
 from forcelabel.config import section_settings as settings
+from forcelabel.labelling.shard import schema_field
 from forcelabel.meshes import REFLECT
 
 #: Object points whose nearest hand point is resolved by brute force at a time.
@@ -340,8 +342,8 @@ def sample_seed(seed: int, sample_id: str) -> int:
 # ---------------------------------------------------------------------------- table
 
 
-def _field(name: str, type_: pa.DataType, unit: str, description: str, nullable: bool = False) -> pa.Field:
-    return pa.field(name, type_, nullable=nullable, metadata={"unit": unit, "description": description})
+#: A points-table column: :func:`forcelabel.labelling.shard.schema_field`, not nullable.
+_field = functools.partial(schema_field, nullable=False)
 
 
 _VEC3 = pa.list_(pa.float32(), 3)
