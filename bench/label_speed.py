@@ -61,7 +61,7 @@ from mujoco import batch  # noqa: E402
 from forcelabel.config import default_config  # noqa: E402
 from forcelabel.datasets.demo.dataset import write_demo  # noqa: E402
 from forcelabel.datasets.prepare import prepare_manifest, read_prepared  # noqa: E402
-from forcelabel.io import load_npz  # noqa: E402
+from forcelabel.files import load_npz  # noqa: E402
 from forcelabel.labelling.decompose import run_decompose_object  # noqa: E402
 from forcelabel.labelling.scene import index_scene, load_model, n_steps  # noqa: E402
 from forcelabel.labelling.sweep import run_sweep, set_dampratio  # noqa: E402

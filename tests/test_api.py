@@ -21,7 +21,7 @@ import yaml
 
 import forcelabel
 from forcelabel.config import _merge
-from forcelabel.labelling.shard import parquet_bytes
+from forcelabel.tables import parquet_bytes
 
 pytestmark = pytest.mark.slow
 

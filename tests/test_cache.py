@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 import trimesh
 
-from forcelabel.config import default_config
 from forcelabel.labelling.decompose import read_cache_entry, run_decompose_object, save_hulls
 
 #: The writer and reader processes of the stress test, and how often each acts.
@@ -29,7 +28,7 @@ STRESS = textwrap.dedent(
     """
     import json, sys, time
     from pathlib import Path
-    from forcelabel.io import write_bytes_atomic
+    from forcelabel.files import write_bytes_atomic
     from forcelabel.labelling.decompose import read_cache_entry
 
     role, entry, go, n = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3]), int(sys.argv[4])
@@ -163,7 +162,7 @@ def test_a_damaged_cache_entry_is_recomputed_not_used(tmp_path, caplog):
     entry = cache / f"{first.key}.npz"
     good = entry.read_bytes()
     # one vertex coordinate changed: the zip and the array still read, the sha256 does not match
-    from forcelabel.io import load_npz, save_npz
+    from forcelabel.files import load_npz, save_npz
 
     arrays = load_npz(entry)
     arrays["vertices"] = arrays["vertices"].copy()
@@ -185,7 +184,7 @@ def test_a_damaged_cache_entry_is_recomputed_not_used(tmp_path, caplog):
 @pytest.mark.parametrize("damage", ["zip", "digest"])
 def test_work_hull_files_are_verified_too(tmp_path, damage):
     """A hull file is checked against the sha256 it holds wherever it is read."""
-    from forcelabel.io import load_npz, save_npz
+    from forcelabel.files import load_npz, save_npz
     from forcelabel.labelling.decompose import load_hulls
 
     path = _payload(tmp_path / "h.npz", 0)
@@ -209,12 +208,12 @@ def test_a_killed_writers_temporary_is_swept_a_live_ones_kept(tmp_path):
     import signal
     import socket
 
-    from forcelabel.io import atomic_dir, atomic_path, remove_stale_temporaries, write_bytes_atomic
+    from forcelabel.files import atomic_dir, atomic_path, remove_stale_temporaries, write_bytes_atomic
 
     target = tmp_path / "sub" / "x.npz"
     killed = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import time
-        from forcelabel.io import atomic_path
+        from forcelabel.files import atomic_path
         with atomic_path({str(target)!r}) as tmp:
             tmp.write_bytes(b"half")
             print(tmp, flush=True)

@@ -15,7 +15,7 @@ import trimesh
 
 from forcelabel.config import default_config
 from forcelabel.hand.parts import PART_NAMES
-from forcelabel.io import Failure, StageFailure
+from forcelabel.failures import Failure, StageFailure
 from forcelabel.labelling.decompose import (
     ObjectResult,
     cache_key,
@@ -338,7 +338,7 @@ def test_bad_object_meshes_give_failure_records(tmp_path: Path):
 CHILD = """
 import sys, time
 from pathlib import Path
-from forcelabel.io import write_bytes_atomic
+from forcelabel.files import write_bytes_atomic
 write_bytes_atomic(Path(sys.argv[1]), repr(time.process_time()).encode())  # "CoACD starts"
 end = time.monotonic() + float(sys.argv[3])
 if sys.argv[2] == "busy":

@@ -4,7 +4,6 @@ recovered from its own ground-truth maps."""
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest

@@ -19,7 +19,9 @@ PACKAGE = SRC / "forcelabel"
 PHASES = {
     "forcelabel.version": 0,
     "forcelabel.config": 0,
-    "forcelabel.io": 0,
+    "forcelabel.files": 0,
+    "forcelabel.failures": 0,
+    "forcelabel.tables": 0,
     "forcelabel.meshes": 0,
     "forcelabel.cliargs": 0,
     "forcelabel.resources": 0,

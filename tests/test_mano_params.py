@@ -21,7 +21,7 @@ from forcelabel.datasets.manifest import ManifestError, read_manifest, validate_
 from forcelabel.datasets.prepare import prepare_manifest, read_prepared
 from forcelabel.hand.mano import load_mano
 from forcelabel.hand.params import ManoParams, mano_model, pose_params, rotation_onto, turn_params
-from forcelabel.io import load_npz
+from forcelabel.files import load_npz
 from forcelabel.learning.points import points_table, sample_maps
 from forcelabel.labelling.decompose import run_decompose_object
 from forcelabel.labelling.label_shard import label_samples, sample_paths
@@ -340,7 +340,7 @@ def test_a_hand_from_parameters_labels_as_the_same_hand_given_as_a_mesh(twin_man
 
 
 def test_a_missing_mano_model_fails_the_hand_alone(tmp_path, config):
-    from forcelabel.io import read_failure
+    from forcelabel.failures import read_failure
     from forcelabel.labelling.decompose import run_decompose_hand
 
     params = ManoParams("right", (0.0,) * 3, (0.0,) * 45, (0.0,) * 3, model=tmp_path / "nowhere")

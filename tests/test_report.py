@@ -24,9 +24,10 @@ from helpers import label_arrays
 from PIL import Image
 
 from forcelabel.hand.parts import PART_NAMES
-from forcelabel.io import Failure
+from forcelabel.failures import Failure
 from forcelabel.labelling.scene import write_scene
-from forcelabel.labelling.shard import SampleRecord, tables, write_table
+from forcelabel.labelling.shard import SampleRecord, tables
+from forcelabel.tables import write_table
 from forcelabel.report import FIGURES, ReportError, run_report
 from forcelabel.report.data import bin_edges_cm, histogram_counts, pick_spread
 from forcelabel.report.gallery import wrap_path

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from forcelabel.datasets.manifest import Sample
-from forcelabel.io import save_npz
+from forcelabel.files import save_npz
 from forcelabel.labelling.label_shard import is_labelled
 from forcelabel.labelling.sanity import (
     depth_in_convex,

@@ -5,8 +5,9 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 from helpers import label_arrays
 
-from forcelabel.io import Failure
-from forcelabel.labelling.shard import CONTACTS_SCHEMA, SampleRecord, tables, write_table
+from forcelabel.failures import Failure
+from forcelabel.labelling.shard import CONTACTS_SCHEMA, SampleRecord, tables
+from forcelabel.tables import write_table
 from forcelabel.labelling.summary import run_summary
 
 

@@ -166,7 +166,7 @@ def _one_line_exit_2(run: subprocess.CompletedProcess) -> str:
 
 
 def test_view_errors_are_one_line_and_exit_2(labelled, tmp_path):
-    from forcelabel.io import Failure
+    from forcelabel.failures import Failure
     from forcelabel.labelling.scene import write_scene_failure
 
     results, _ = labelled

@@ -4,8 +4,10 @@ The code is laid out by the data's way through the project, a package per phase;
 no module imports one of a later phase (tested):
 
 - shared plumbing: :mod:`forcelabel.config` (the validated configuration),
-  :mod:`forcelabel.io` (atomic writes, failure records), :mod:`forcelabel.meshes`
-  (mesh reading, checks, mirroring), :mod:`forcelabel.cliargs`;
+  :mod:`forcelabel.files` (atomic writes, ``.npz``, locks),
+  :mod:`forcelabel.failures` (per-sample failure records), :mod:`forcelabel.tables`
+  (Parquet tables), :mod:`forcelabel.meshes` (mesh reading, checks, mirroring),
+  :mod:`forcelabel.cliargs`;
 - :mod:`forcelabel.hand`: the hand models (procedural, MANO) and their kinematics;
 - :mod:`forcelabel.datasets`: the manifest, its preparation, the demo dataset;
 - :mod:`forcelabel.labelling`: decomposition, scene, sweep, label, shards;

@@ -103,7 +103,8 @@ def label_sample(
     same for any number).
     """
     from forcelabel.datasets.prepare import prepare
-    from forcelabel.io import load_npz, read_failure
+    from forcelabel.failures import read_failure
+    from forcelabel.files import load_npz
     from forcelabel.labelling.decompose import run_decompose_object
     from forcelabel.labelling.label_shard import label_samples, sample_paths
     from forcelabel.labelling.shard import SampleRecord, tables

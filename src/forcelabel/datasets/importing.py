@@ -19,7 +19,6 @@ settings give the same bytes.
 
 from __future__ import annotations
 
-import io
 import pickle
 import zipfile
 from dataclasses import dataclass, field
@@ -29,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from forcelabel.hand.params import rotation_onto, turn_params
-from forcelabel.io import write_bytes_atomic, write_text_atomic
+from forcelabel.files import write_text_atomic
 
 #: The manifest columns an importer writes, in order (README "Input format").
 IMPORT_COLUMNS = (
@@ -197,12 +196,11 @@ def sidecar(out: str | Path, kind: str) -> Path:
 
 def write_import(out: str | Path, imported: Imported) -> list[Path]:
     """Write the manifest (Parquet), its skipped list (TSV) and its split (YAML)."""
-    import pyarrow.parquet as pq
     import yaml
 
-    buf = io.BytesIO()
-    pq.write_table(manifest_table(imported.rows), buf)
-    write_bytes_atomic(out, buf.getvalue())
+    from forcelabel.tables import write_table
+
+    write_table(out, manifest_table(imported.rows), compression="snappy")
     lines = ["source\tframe\treason"] + [f"{s.source}\t{s.frame}\t{s.reason}" for s in imported.skipped]
     skipped = sidecar(out, "skipped.tsv")
     write_text_atomic(skipped, "\n".join(lines) + "\n")

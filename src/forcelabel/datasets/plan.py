@@ -37,7 +37,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from forcelabel.datasets.sdf import GridSDF, grid_sdf, repair
-from forcelabel.io import write_bytes_atomic, write_text_atomic
+from forcelabel.files import write_bytes_atomic, write_text_atomic
 from forcelabel.meshes import MeshError, largest_extent, mirror_left, mirror_pose, read_checked_mesh
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")

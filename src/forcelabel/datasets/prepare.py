@@ -47,8 +47,8 @@ from forcelabel.datasets.manifest import (
     read_rows,
     sample_of,
 )
-from forcelabel.io import write_bytes_atomic
 from forcelabel.meshes import object_key
+from forcelabel.tables import write_table
 
 KEY_COLUMN = "object_key"
 PROBLEM_COLUMN = "problem"
@@ -115,7 +115,6 @@ def stored_path(path: str | Path, folder: str | Path, workdir: str | Path | None
 def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
     """Write the prepared manifest (Parquet) of ``manifest`` to ``out``; its paths as
     :func:`stored_path` stores them."""
-    import io
 
     prep = prepare(manifest)
     folder = Path(out).parent
@@ -134,9 +133,7 @@ def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
     types.update({name: pa.string() for name in COLUMNS + MANO_COLUMNS + (PROBLEM_COLUMN,) if name not in types})
     types.update({name: pa.float64() for name in COLUMNS if name.startswith("obj_")})
     table = pa.table({name: pa.array(values, types.get(name)) for name, values in columns.items()})
-    buf = io.BytesIO()
-    pq.write_table(table, buf)
-    write_bytes_atomic(out, buf.getvalue())
+    write_table(out, table, compression="snappy")
 
 
 @dataclass

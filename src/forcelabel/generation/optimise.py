@@ -44,7 +44,7 @@ import trimesh
 
 from forcelabel.version import __version__
 from forcelabel.config import section_settings
-from forcelabel.labelling.shard import schema_field
+from forcelabel.tables import schema_field
 
 log = logging.getLogger(__name__)
 
@@ -108,7 +108,8 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
     from forcelabel.generation.hand_sdf import part_sdf
     from forcelabel.generation.keypoints import contact_targets, force_keypoints
     from forcelabel.hand import make_hand
-    from forcelabel.io import Failure, write_bytes_atomic, write_text_atomic
+    from forcelabel.failures import Failure
+    from forcelabel.files import write_bytes_atomic, write_text_atomic
     from forcelabel.labelling.decompose import load_hulls
     from forcelabel.labelling.scene import object_com
     from forcelabel.learning.predict import load_model, predict_maps
@@ -229,7 +230,7 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
         write_text_atomic(manifest, "\n".join(lines) + "\n")
         manifests[method] = manifest
 
-    from forcelabel.labelling.shard import write_table
+    from forcelabel.tables import write_table
 
     meta_table = {"forcelabel.table": "generated_grasps", "forcelabel.version": __version__}
     write_table(out_dir / "grasps" / f"{object_id}.parquet",

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from forcelabel.hand.parts import FINGERS, N_PARTS, PosedHand
-from forcelabel.io import write_bytes_atomic
+from forcelabel.files import write_bytes_atomic
 
 MESH_FORMATS = (".ply", ".obj", ".stl", ".off")
 POSE_SIZE = 51

@@ -9,7 +9,7 @@
   parameters that change the result, each key made under a lock of its own and each
   entry checked against the sha256 it holds (:func:`run_decompose_object`).
 
-Hull files (``.npz`` through :func:`forcelabel.io.save_npz`, byte-reproducible):
+Hull files (``.npz`` through :func:`forcelabel.files.save_npz`, byte-reproducible):
 
     vertices        (N, 3) float64   all hulls' vertices, concatenated
     faces           (M, 3) int64     indices local to each hull
@@ -18,7 +18,7 @@ Hull files (``.npz`` through :func:`forcelabel.io.save_npz`, byte-reproducible):
     part_ids        (H,)   int64     hands only: the part of each hull
     sha256          ()     str       of the arrays above (:func:`hulls_digest`)
 
-or a failure record (:func:`forcelabel.io.write_failure`). Hulls are in the frame of
+or a failure record (:func:`forcelabel.failures.write_failure`). Hulls are in the frame of
 their mesh: the world frame for a (mirrored-to-right) hand, the object's own frame for
 an object. The object of a left-hand sample is decomposed unmirrored (one cache entry
 per content); the scene builder mirrors its hulls with :func:`mirror_hulls` and its
@@ -48,17 +48,8 @@ from typing import Any
 import numpy as np
 
 from forcelabel.hand.parts import part_name
-from forcelabel.io import (
-    Failure,
-    StageFailure,
-    file_lock,
-    load_npz,
-    read_failure,
-    remove_stale_temporaries,
-    save_npz,
-    write_bytes_atomic,
-    write_failure,
-)
+from forcelabel.failures import Failure, StageFailure, read_failure, write_failure
+from forcelabel.files import file_lock, load_npz, remove_stale_temporaries, save_npz, write_bytes_atomic
 from forcelabel.meshes import (
     MeshError,
     label_problems,

@@ -22,7 +22,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from forcelabel.io import load_npz, read_failure
+from forcelabel.failures import read_failure
+from forcelabel.files import load_npz
 from forcelabel.labelling.settings import label_inputs
 
 log = logging.getLogger(__name__)

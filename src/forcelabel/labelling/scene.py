@@ -55,7 +55,8 @@ import mujoco
 import numpy as np
 
 from forcelabel.hand.parts import PART_NAMES
-from forcelabel.io import Failure, StageFailure, atomic_dir, write_json_atomic
+from forcelabel.failures import Failure, StageFailure
+from forcelabel.files import atomic_dir, write_json_atomic
 from forcelabel.meshes import quat_to_matrix
 
 #: A convex hull: vertices (k, 3) in metres and triangle faces (m, 3).

@@ -297,7 +297,8 @@ def run_select(
     ``inputs``: what the label was made from
     (:func:`forcelabel.labelling.settings.label_inputs`), recorded in the label file.
     """
-    from forcelabel.io import Failure, load_npz, read_failure, save_npz, write_failure
+    from forcelabel.failures import Failure, read_failure, write_failure
+    from forcelabel.files import load_npz, save_npz
     from forcelabel.labelling.sanity import sample_measures
     from forcelabel.labelling.scene import index_scene, load_model, write_scene_failure, write_viewer_scene
 

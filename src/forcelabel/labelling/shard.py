@@ -14,27 +14,19 @@ give the same bytes.
 
 from __future__ import annotations
 
-import io
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
-from forcelabel.version import __version__
+from forcelabel.failures import Failure
 from forcelabel.hand.parts import PART_NAMES
-from forcelabel.io import Failure, write_bytes_atomic
+from forcelabel.tables import schema_field, with_metadata, write_table
 
 STATUS_LABELLED = "labelled"
 STATUS_FAILED = "failed"
-
-
-def schema_field(name: str, type_: pa.DataType, unit: str, description: str, nullable: bool = True) -> pa.Field:
-    """A table column (pyarrow field) with its unit and description in the field metadata."""
-    return pa.field(name, type_, nullable=nullable, metadata={"unit": unit, "description": description})
 
 
 def _vec(n: int) -> pa.DataType:
@@ -110,15 +102,6 @@ class SampleRecord:
     def mirrored(self) -> bool:
         """Left hands are simulated as their mirror image (docs/method.md 1)."""
         return self.side == "left"
-
-
-def _with_metadata(schema: pa.Schema, table: str, extra: dict) -> pa.Schema:
-    meta = {
-        "forcelabel.table": table,
-        "forcelabel.version": __version__,
-        **{f"forcelabel.{k}": json.dumps(v, sort_keys=True) for k, v in extra.items()},
-    }
-    return schema.with_metadata(meta)
 
 
 def empty_label_row() -> dict:
@@ -222,21 +205,9 @@ def tables(
         contact_cols["torque_world"] += lab["torque_world"].tolist()
         contact_cols["distance"] += lab["dist"].tolist()
     label_cfg = {"scene": config["scene"], "sweep": config["sweep"], "label": config["label"]}
-    samples_table = pa.Table.from_pylist(sample_rows, schema=_with_metadata(SAMPLES_SCHEMA, "samples", label_cfg))
-    contacts_table = pa.Table.from_pydict(contact_cols, schema=_with_metadata(CONTACTS_SCHEMA, "contacts", label_cfg))
+    samples_table = pa.Table.from_pylist(sample_rows, schema=with_metadata(SAMPLES_SCHEMA, "samples", label_cfg))
+    contacts_table = pa.Table.from_pydict(contact_cols, schema=with_metadata(CONTACTS_SCHEMA, "contacts", label_cfg))
     return samples_table, contacts_table
-
-
-def parquet_bytes(table: pa.Table) -> bytes:
-    """The table as Parquet bytes (zstd, no statistics that vary): reproducible."""
-    buf = io.BytesIO()
-    pq.write_table(table, buf, compression="zstd", write_statistics=True)
-    return buf.getvalue()
-
-
-def write_table(path: str | Path, table: pa.Table) -> None:
-    """Write ``table`` to ``path`` as Parquet, atomically."""
-    write_bytes_atomic(path, parquet_bytes(table))
 
 
 def run_shard(manifest, label_paths, samples_out, contacts_out, config: dict) -> None:
@@ -246,7 +217,8 @@ def run_shard(manifest, label_paths, samples_out, contacts_out, config: dict) ->
     manifest order of the shard's samples.
     """
     from forcelabel.datasets.prepare import read_prepared
-    from forcelabel.io import load_npz, read_failure
+    from forcelabel.failures import read_failure
+    from forcelabel.files import load_npz
 
     prepared = read_prepared(manifest)
     records, labels, failures = [], [], []

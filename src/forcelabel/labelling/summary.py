@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.dataset as ds
 
-from forcelabel.io import remove_stale_temporaries, write_text_atomic
+from forcelabel.files import remove_stale_temporaries, write_text_atomic
 
 
 def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str, report: str | None = None) -> str:
@@ -94,7 +94,7 @@ def run_summary(samples_files, contacts_files, out, results=None, report=None) -
     the run did not write (a leftover of a run with another ``shard.samples_per_
     shard``) would be read by anyone reading the folder as a dataset: the summary
     names it, to be removed. ``results``: the run's results folder, swept for the
-    temporaries of writers that were killed (:func:`forcelabel.io.remove_stale_temporaries`).
+    temporaries of writers that were killed (:func:`forcelabel.files.remove_stale_temporaries`).
     ``report``: the label report's page, named at the end.
     """
     if results is not None:

@@ -285,7 +285,8 @@ def run_simulate(scene_dir, out_path, config: dict, nthread: int = 1, model: muj
     """
     import logging
 
-    from forcelabel.io import Failure, save_npz, write_failure
+    from forcelabel.failures import Failure, write_failure
+    from forcelabel.files import save_npz
     from forcelabel.labelling.scene import index_scene, load_model, read_scene_failure
 
     log = logging.getLogger(__name__)

@@ -35,7 +35,6 @@ average predictor of the weighted training means as well. The result goes to
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -269,7 +268,7 @@ def run_evaluate(model_dir, points, out_path, draws=None, seed: int = 0, threads
                  device=None) -> str:
     """Edge of the stage: evaluate on ``device`` (a torch device name; None: the GPU
     when torch sees one), write ``out_path`` (JSON), return the printout."""
-    from forcelabel.io import write_json_atomic
+    from forcelabel.files import write_json_atomic
 
     if threads:
         torch.set_num_threads(int(threads))

@@ -50,7 +50,6 @@ import functools
 import hashlib
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -58,7 +57,7 @@ import pyarrow.parquet as pq
 
 from forcelabel.version import __version__
 from forcelabel.config import section_settings as settings
-from forcelabel.labelling.shard import schema_field
+from forcelabel.tables import schema_field, write_table
 from forcelabel.meshes import REFLECT
 
 #: Object points whose nearest hand point is resolved by brute force at a time.
@@ -342,7 +341,7 @@ def sample_seed(seed: int, sample_id: str) -> int:
 # ---------------------------------------------------------------------------- table
 
 
-#: A points-table column: :func:`forcelabel.labelling.shard.schema_field`, not nullable.
+#: A points-table column: :func:`forcelabel.tables.schema_field`, not nullable.
 _field = functools.partial(schema_field, nullable=False)
 
 
@@ -500,13 +499,7 @@ def points_table(manifest, samples_table: pa.Table, contacts_table: pa.Table, co
 
 def write_points_table(path, table: pa.Table) -> None:
     """Write a points table atomically, one sample per row group (zstd)."""
-    import io
-
-    from forcelabel.io import write_bytes_atomic
-
-    buf = io.BytesIO()
-    pq.write_table(table, buf, compression="zstd", row_group_size=1)
-    write_bytes_atomic(path, buf.getvalue())
+    write_table(path, table, row_group_size=1)
 
 
 def run_points(manifest, samples_path, contacts_path, out_path, config: dict) -> None:

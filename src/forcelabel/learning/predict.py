@@ -22,16 +22,15 @@ object and its points are written mirrored back onto the original.
 
 from __future__ import annotations
 
-import io
 import json
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 
 from forcelabel.learning.model.cvae import ForceCVAE, ModelSpec
+from forcelabel.tables import write_table
 
 N_PARTS = 16
 
@@ -119,7 +118,7 @@ def _colours_force(f: np.ndarray, edges: np.ndarray) -> np.ndarray:
 
 def write_ply(path, points, normals, colours, props: dict[str, np.ndarray]) -> None:
     """A binary little-endian PLY point cloud: xyz, normals, RGB and float/int props."""
-    from forcelabel.io import write_bytes_atomic
+    from forcelabel.files import write_bytes_atomic
 
     n = len(points)
     fields = [("x", "f4"), ("y", "f4"), ("z", "f4"), ("nx", "f4"), ("ny", "f4"), ("nz", "f4"),
@@ -178,7 +177,6 @@ def run_predict(model_dir, mesh, out_dir, draws: int = 5, seed: int = 0, quatern
                 device=None) -> list[Path]:
     """Edge: sample the maps of mesh ``mesh`` and write them to ``out_dir``; the files.
     ``device``: a torch device name (None: the GPU when torch sees one)."""
-    from forcelabel.io import write_bytes_atomic
     from forcelabel.learning.points import sample_surface
     from forcelabel.meshes import centre_of_mass, mirror_left, quat_to_matrix, read_checked_mesh
 
@@ -195,9 +193,7 @@ def run_predict(model_dir, mesh, out_dir, draws: int = 5, seed: int = 0, quatern
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    buf = io.BytesIO()
-    pq.write_table(maps_table(points, normals, maps, meta), buf, compression="zstd")
-    write_bytes_atomic(out_dir / "maps.parquet", buf.getvalue())
+    write_table(out_dir / "maps.parquet", maps_table(points, normals, maps, meta))
     written.append(out_dir / "maps.parquet")
     edges = np.asarray(meta["force_bin_edges"])
     for k in range(draws):

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from forcelabel.config import section_settings as settings
-from forcelabel.io import atomic_path, write_json_atomic
+from forcelabel.files import atomic_path, write_json_atomic
 from forcelabel.learning.dataset import (
     PointsDataset,
     batches,

@@ -282,7 +282,7 @@ def run_report(
     removed.
     """
     from forcelabel.config import default_config
-    from forcelabel.io import write_bytes_atomic
+    from forcelabel.files import write_bytes_atomic
 
     labels_dir, out_dir = Path(labels_dir), Path(out_dir)
     scenes_dir = Path(scenes_dir) if scenes_dir is not None else labels_dir.parent / "scenes"

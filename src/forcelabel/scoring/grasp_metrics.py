@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 
 from forcelabel.version import __version__
 from forcelabel.config import section_settings
-from forcelabel.labelling.shard import schema_field
+from forcelabel.tables import schema_field
 from forcelabel.meshes import REFLECT, MeshError, quat_to_matrix, read_checked_mesh, read_labels, transform
 
 log = logging.getLogger(__name__)
@@ -96,7 +96,7 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
     each metric took."""
     import trimesh
 
-    from forcelabel.io import Failure
+    from forcelabel.failures import Failure
     from forcelabel.labelling.decompose import hand_part_hulls, load_hulls
     from forcelabel.labelling.scene import object_com
     from forcelabel.scoring.contact import hand_proximity
@@ -308,7 +308,7 @@ def summarise(rows: list[dict], config: dict) -> dict:
 
 
 def write_summary(path, summary: dict) -> None:
-    from forcelabel.io import write_json_atomic
+    from forcelabel.files import write_json_atomic
 
     write_json_atomic(path, json.loads(json.dumps(summary, allow_nan=True)))
 
@@ -333,7 +333,7 @@ def run_grasp_metrics(manifest, out, config: dict, hulls_dir=None, samples=None,
     import pyarrow.dataset as ds
 
     from forcelabel.datasets.prepare import prepare, read_prepared
-    from forcelabel.labelling.shard import write_table
+    from forcelabel.tables import write_table
 
     manifest = Path(manifest)
     prepared = read_prepared(manifest) if manifest.suffix == ".parquet" and _is_prepared(manifest) else prepare(manifest)

@@ -28,7 +28,7 @@ import trimesh
 from forcelabel.datasets.demo.grasps import GraspPlanner, kinds, plan_grasp
 from forcelabel.datasets.demo.objects import demo_objects
 from forcelabel.hand import make_hand
-from forcelabel.io import write_bytes_atomic, write_text_atomic
+from forcelabel.files import write_bytes_atomic, write_text_atomic
 
 _LEFT_EVERY = 8
 _HEADER = ("sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",

@@ -1,13 +1,9 @@
-"""File I/O shared by the stages: atomic writes and per-sample failure records.
+"""Files shared by the stages: atomic writes, byte-reproducible ``.npz``, locks.
 
-Every per-sample stage writes exactly one output file. When a sample cannot be
-labelled for a reason a rerun cannot fix (a bad mesh, CoACD failing, an unstable
-simulation) the stage writes a *failure record* in place of its output, and the
-stages after it pass the record on, so that the sample still gets its row in the
-samples table. Nothing is ever half-written: files are written next to their
-destination, under a name of their own writer's, and renamed into place, so that
-two processes writing one path (two runs sharing a CoACD cache) never mix their
-bytes, and a reader sees the old file or the new one, whole.
+Nothing is ever half-written: files are written next to their destination, under a
+name of their own writer's, and renamed into place, so that two processes writing
+one path (two runs sharing a CoACD cache) never mix their bytes, and a reader sees
+the old file or the new one, whole.
 """
 
 from __future__ import annotations
@@ -19,28 +15,10 @@ import os
 import secrets
 import shutil
 import socket
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
-
-
-class StageFailure(Exception):
-    """A sample cannot pass ``stage`` for ``reason``; rerunning will not help."""
-
-    def __init__(self, stage: str, reason: str):
-        super().__init__(f"{stage}: {reason}")
-        self.stage = stage
-        self.reason = reason
-
-
-@dataclass(frozen=True)
-class Failure:
-    """The failure record of one sample: the stage that failed and why."""
-
-    stage: str
-    reason: str
 
 
 #: Temporary names: ``.<name>.<host>.<pid>.<random>.tmp`` beside the destination.
@@ -214,18 +192,6 @@ def load_npz(path: str | Path) -> dict[str, np.ndarray]:
     """Read an ``.npz`` written by :func:`save_npz` into a plain dict."""
     with np.load(path, allow_pickle=False) as data:
         return {k: data[k] for k in data.files}
-
-
-def write_failure(path: str | Path, failure: Failure) -> None:
-    """Write ``failure`` as the stage output at ``path`` (an ``.npz``)."""
-    save_npz(path, failed_stage=np.array(failure.stage), failed_reason=np.array(failure.reason))
-
-
-def read_failure(arrays: dict[str, np.ndarray]) -> Failure | None:
-    """The failure record held in a stage output's arrays, or None."""
-    if "failed_stage" not in arrays:
-        return None
-    return Failure(str(arrays["failed_stage"]), str(arrays["failed_reason"]))
 
 
 def write_json_atomic(path: str | Path, obj: object) -> None:
