@@ -35,15 +35,15 @@ wildcard_constraints:
     sample=r"[A-Za-z0-9_.][A-Za-z0-9_.-]*",
     key=r"[A-Za-z0-9-]+",
     shard=r"\d{5}",
-    method="force_aware|baseline",
+    method="|".join(OPTIMISE_METHODS),
 
 
 
 include: "workflow/rules/00_dataset.smk"
 include: "workflow/rules/01_decompose.smk"
-include: "workflow/rules/02_mjcf.smk"
-include: "workflow/rules/03_simulate.smk"
-include: "workflow/rules/04_select.smk"
+include: "workflow/rules/02_scene.smk"
+include: "workflow/rules/03_sweep.smk"
+include: "workflow/rules/04_label.smk"
 include: "workflow/rules/05_shard.smk"
 include: "workflow/rules/06_report.smk"
 include: "workflow/rules/07_points.smk"
@@ -52,13 +52,10 @@ include: "workflow/rules/09_grasp_metrics.smk"
 include: "workflow/rules/10_optimise.smk"
 
 
-# On a cluster these run where Snakemake runs, not as jobs: each takes a second or two
-# (10^5 samples: seconds), less than a SLURM job's own start (README "On a cluster")
-localrules:
-    prepare_manifest,
-    summary,
-    grasp_metrics_summary,
-    optimise_summary,
+# On a cluster the rules of forcelabel.resources.LOCAL run where Snakemake runs, not as
+# jobs: each takes a second or two (10^5 samples: seconds), less than a SLURM job's own
+# start (docs/scaling.md). This is the call the `localrules:` directive makes.
+workflow.localrules(*job_requests.LOCAL)
 
 
 rule all:

@@ -279,7 +279,7 @@ plan:
 resources:
   margin: 2.0                # measured memory and time are multiplied by this
   min_runtime_min: 5         # the least time a job asks for, minutes
-  threads: 2                 # threads of simulate, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object, optimise_metrics
+  threads: 2                 # threads of sweep, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object, optimise_metrics
   train_gpus: 0              # GPUs the train_model job asks for (0: none)
   # a GRAB or HO-3D import reads every sequence once: about 0.1 CPU s a kept frame (bench/import_speed.py),
   # so an hour bounds GRAB's full release at its stride of 10; its frames are unknown before it runs
@@ -288,10 +288,10 @@ resources:
   prepare_manifest: {mem_mb: 150, s: 2.0, s_per_sample: 0.0005}
   decompose_object: {mem_mb: 300, s: 20.0}   # CoACD; the job adds decompose.object.timeout_s
   decompose_hand: {mem_mb: 250, s: 3.0}
-  mjcf: {mem_mb: 250, s: 3.0}
+  scene: {mem_mb: 250, s: 3.0}
   # CPU seconds per 1000 simulated steps: a sweep runs (coarse.n + fine.n) duration_s / timestep_s
-  simulate: {mem_mb: 250, s: 2.5, cpu_s_per_kstep: 0.036}
-  select: {mem_mb: 200, s: 2.0}
+  sweep: {mem_mb: 250, s: 2.5, cpu_s_per_kstep: 0.036}
+  label: {mem_mb: 200, s: 2.0}
   shard: {mem_mb: 150, s: 2.0, s_per_sample: 0.02}   # per sample of the shard
   label_shard: {mem_mb: 350, s: 3.0, s_per_sample: 0.55, cpu_s_per_kstep: 0.036}
   summary: {mem_mb: 150, mb_per_sample: 0.012, s: 3.0, s_per_sample: 0.0002}   # per sample of the dataset

@@ -19,7 +19,7 @@ import numpy as np
 
 from forcelabel.config import default_config
 from forcelabel.datasets.prepare import read_prepared
-from forcelabel.labelling.decompose import load_hulls
+from forcelabel.labelling.hull_file import load_hulls
 from forcelabel.labelling.scene import object_com
 from forcelabel.meshes import read_checked_mesh
 from forcelabel.scoring.displacement import simulation_displacement

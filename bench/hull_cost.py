@@ -9,12 +9,12 @@ hull count and hull vertex count, which the CoACD settings of
 - max_convex_hull 8: at most 8 hulls (CoACD merges down to it);
 - max_ch_vertex 32 with decimate true: fewer vertices per hull;
 
-this runs CoACD in this process (:func:`forcelabel.labelling.decompose.coacd_hulls`, the
+this runs CoACD in this process (:func:`forcelabel.labelling.coacd_run.coacd_hulls`, the
 config's other parameters unchanged, timed), builds the scene of the same seeded
 demo power grasps for every setting, times a contact-rich simulation on one thread
 (dampratio 1, ``--steps`` steps after a warm-up, best of ``--repeats``) in microseconds per step,
-and runs the damping-ratio sweep (``run_sweep``) and the label
-(``select.label_frame``, ``select.contact_labels``) to report the chosen
+and runs the damping-ratio sweep (``sweep_dampratio``) and the label
+(``label.label_frame``, ``label.contact_labels``) to report the chosen
 dampratio, the final displacement and the sum of the normal forces N_j at the
 label frame, each against the default setting's value for the same grasp.
 
@@ -42,10 +42,11 @@ from forcelabel.config import default_config
 from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
 from forcelabel.datasets.demo.objects import demo_objects
 from forcelabel.hand import make_hand
-from forcelabel.labelling.decompose import coacd_hulls, coacd_params, hand_part_hulls
+from forcelabel.labelling.coacd_run import coacd_hulls, coacd_params
+from forcelabel.labelling.decompose_hand import hand_part_hulls
 from forcelabel.labelling.scene import build_spec, index_scene
-from forcelabel.labelling.select import contact_labels, label_frame
-from forcelabel.labelling.sweep import run_sweep, simulate
+from forcelabel.labelling.label import contact_labels, label_frame
+from forcelabel.labelling.sweep import sweep_dampratio, simulate
 
 #: name -> overrides of config["decompose"]["object"]; the first is the reference.
 SETTINGS: list[tuple[str, dict]] = [
@@ -170,7 +171,7 @@ def main() -> int:
                 index = index_scene(model)
                 cost = us_per_step(model, index, args.steps, args.repeats)
                 ncon = contacts_at_start(model, index)
-                result = run_sweep(model, index, config, nthread=args.threads)
+                result = sweep_dampratio(model, index, config, nthread=args.threads)
                 if result.unstable_reason:
                     r = disp = force = math.nan
                     nlab = 0

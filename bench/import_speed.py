@@ -42,7 +42,7 @@ from forcelabel.datasets.importing import write_import  # noqa: E402
 from forcelabel.datasets.manifest import read_manifest  # noqa: E402
 from forcelabel.datasets.prepare import prepare_manifest, read_prepared  # noqa: E402
 from forcelabel.hand.params import pose_params  # noqa: E402
-from forcelabel.labelling.decompose import run_decompose_object  # noqa: E402
+from forcelabel.labelling.decompose_object import run_decompose_object  # noqa: E402
 from forcelabel.labelling.label_shard import label_samples  # noqa: E402
 
 

@@ -8,7 +8,7 @@ On the same demo samples, the same machine and in one run it times
 - ours: forcelabel's stages as the Snakemake rules run them, both ways:
   ``execution.jobs: shard`` (one ``forcelabel label-shard`` process for all the
   samples) and ``execution.jobs: sample`` (one ``forcelabel`` command per stage and
-  sample: decompose-hand, mjcf, simulate, select; the shard command's time shared);
+  sample: decompose-hand, scene, sweep, label; the shard command's time shared);
 - limit: raw stepping of the same models and candidate counts in one
   ``mujoco.batch.Batch`` on the same threads, recording nothing but qpos;
 
@@ -62,9 +62,10 @@ from forcelabel.config import default_config  # noqa: E402
 from forcelabel.datasets.demo.dataset import write_demo  # noqa: E402
 from forcelabel.datasets.prepare import prepare_manifest, read_prepared  # noqa: E402
 from forcelabel.files import load_npz  # noqa: E402
-from forcelabel.labelling.decompose import run_decompose_object  # noqa: E402
+from forcelabel.labelling.decompose_object import run_decompose_object  # noqa: E402
+from forcelabel.labelling.paths import SAMPLE_FILES, sample_paths  # noqa: E402
 from forcelabel.labelling.scene import index_scene, load_model, n_steps  # noqa: E402
-from forcelabel.labelling.sweep import run_sweep, set_dampratio  # noqa: E402
+from forcelabel.labelling.sweep import sweep_dampratio, set_dampratio  # noqa: E402
 
 
 def run_job(cmd: list[str]) -> tuple[float, float]:
@@ -80,25 +81,17 @@ def run_job(cmd: list[str]) -> tuple[float, float]:
 def ours(prepared, sample_id: str, work: Path, config_json: str, threads: int) -> tuple[float, float, dict]:
     """The rules' commands for one sample: seconds, peak MB, and seconds per stage."""
     fl = [sys.executable, "-m", "forcelabel.cli"]
-    key = prepared.key(sample_id)
-    paths = {
-        "hand": work / "work" / "hand_hulls" / f"{sample_id}.npz",
-        "object": work / "work" / "object_hulls" / f"{key}.npz",
-        "scene": work / "work" / "scenes" / sample_id,
-        "viewer": work / "scenes" / sample_id,
-        "sweep": work / "work" / "sweep" / f"{sample_id}.npz",
-        "labels": work / "work" / "labels" / f"{sample_id}.npz",
-    }
+    paths = sample_paths(work, sample_id, prepared.key(sample_id))
     manifest = str(work / "manifest.parquet")
     cfg = ["--config-json", config_json]
     jobs = {
-        "decompose_hand": fl + ["decompose-hand", "--manifest", manifest, "--sample", sample_id, "--out", str(paths["hand"])] + cfg,
-        "mjcf": fl + ["mjcf", "--manifest", manifest, "--sample", sample_id, "--hand-hulls", str(paths["hand"]),
-                      "--object-hulls", str(paths["object"]), "--out", str(paths["scene"])] + cfg,
-        "simulate": fl + ["simulate", "--scene", str(paths["scene"]), "--out", str(paths["sweep"]), "--threads", str(threads)] + cfg,
-        "select": fl + ["select", "--manifest", manifest, "--sample", sample_id, "--scene", str(paths["scene"]),
+        "decompose_hand": fl + ["decompose-hand", "--manifest", manifest, "--sample", sample_id, "--out", str(paths["hand_hulls"])] + cfg,
+        "scene": fl + ["scene", "--manifest", manifest, "--sample", sample_id, "--hand-hulls", str(paths["hand_hulls"]),
+                      "--object-hulls", str(paths["object_hulls"]), "--out", str(paths["work_scene"])] + cfg,
+        "sweep": fl + ["sweep", "--scene", str(paths["work_scene"]), "--out", str(paths["sweep"]), "--threads", str(threads)] + cfg,
+        "label": fl + ["label", "--manifest", manifest, "--sample", sample_id, "--scene", str(paths["work_scene"]),
                         "--sweep", str(paths["sweep"]), "--out", str(paths["labels"]),
-                        "--viewer-scene", str(paths["viewer"])] + cfg,
+                        "--viewer-scene", str(paths["scene"])] + cfg,
     }
     stages, peak = {}, 0.0
     for stage, cmd in jobs.items():
@@ -112,7 +105,7 @@ def baseline(model, index, config) -> tuple[float, float]:
     """The plain way for one sample: seconds, and the chosen damping ratio."""
     nstep = n_steps(config)
     start = time.perf_counter()
-    chosen = run_sweep(model, index, config, plain=True).dampratio
+    chosen = sweep_dampratio(model, index, config, plain=True).dampratio
     # the rerun of the chosen candidate, reading every step's contacts in Python
     set_dampratio(model, index, chosen)
     data = mujoco.MjData(model)
@@ -185,7 +178,7 @@ def main() -> None:
             cfg = json.loads(config_json)
             cfg = default_config() | cfg
             cfg["decompose"]["object"]["cache"] = str(work / "cache")
-            result = run_decompose_object(mesh, work / "work" / "object_hulls" / f"{key}.npz", cfg)
+            result = run_decompose_object(mesh, work / SAMPLE_FILES["object_hulls"].format(key=key), cfg)
             coacd_calls += not result.cache_hit
         # a second pass over every sample's object: the cache must answer all of them
         for sample in prepared.samples:

@@ -6,7 +6,7 @@ import numpy as np
 
 
 def label_arrays(**arrays) -> dict[str, np.ndarray]:
-    """Label arrays (``forcelabel.labelling.select.label_arrays``' keys) of a hand-made sample:
+    """Label arrays (``forcelabel.labelling.label.label_arrays``' keys) of a hand-made sample:
     ``arrays`` over defaults for what a test leaves out (the object unturned at the
     origin with its centre of mass there, no contact torques, r inside its range)."""
     n = len(arrays["part"])

@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from forcelabel.labelling.decompose import read_cache_entry, run_decompose_object, save_hulls
+from forcelabel.labelling.decompose_object import run_decompose_object
+from forcelabel.labelling.hull_file import read_cache_entry, save_hulls
 
 #: The writer and reader processes of the stress test, and how often each acts.
 WRITERS, READERS, WRITES, READS = 4, 3, 250, 400
@@ -29,7 +30,7 @@ STRESS = textwrap.dedent(
     import json, sys, time
     from pathlib import Path
     from forcelabel.files import write_bytes_atomic
-    from forcelabel.labelling.decompose import read_cache_entry
+    from forcelabel.labelling.hull_file import read_cache_entry
 
     role, entry, go, n = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3]), int(sys.argv[4])
     payloads = [Path(p).read_bytes() for p in sys.argv[5:]]
@@ -106,7 +107,7 @@ DECOMPOSE = textwrap.dedent(
     """
     import json, logging, sys, time
     from pathlib import Path
-    from forcelabel.labelling.decompose import run_decompose_object
+    from forcelabel.labelling.decompose_object import run_decompose_object
 
     mesh, out, cache, go, config = sys.argv[1:6]
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
@@ -169,7 +170,7 @@ def test_a_damaged_cache_entry_is_recomputed_not_used(tmp_path, caplog):
     arrays["vertices"][0, 0] += 1e-3
     save_npz(entry, **arrays)
     assert read_cache_entry(entry) is None
-    caplog.set_level(logging.INFO, logger="forcelabel.labelling.decompose")
+    caplog.set_level(logging.INFO, logger="forcelabel.labelling.decompose_object")
     again = run_decompose_object(tmp_path / "u.ply", tmp_path / "b.npz", config, cache_dir=cache)
     assert not again.cache_hit and again.failure is None
     assert "ignoring damaged cache entry" in caplog.text and "sha256" in caplog.text
@@ -185,7 +186,7 @@ def test_a_damaged_cache_entry_is_recomputed_not_used(tmp_path, caplog):
 def test_work_hull_files_are_verified_too(tmp_path, damage):
     """A hull file is checked against the sha256 it holds wherever it is read."""
     from forcelabel.files import load_npz, save_npz
-    from forcelabel.labelling.decompose import load_hulls
+    from forcelabel.labelling.hull_file import load_hulls
 
     path = _payload(tmp_path / "h.npz", 0)
     if damage == "zip":

@@ -16,18 +16,11 @@ import trimesh
 from forcelabel.config import default_config
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.failures import Failure, StageFailure
-from forcelabel.labelling.decompose import (
-    ObjectResult,
-    cache_key,
-    coacd_hulls,
-    decompose_object_isolated,
-    hand_part_hulls,
-    load_hulls,
-    mirror_hulls,
-    run_decompose_hand,
-    run_decompose_object,
-    save_hulls,
-)
+from forcelabel.labelling.coacd_run import coacd_hulls, decompose_object_isolated
+from forcelabel.labelling.decompose_hand import hand_part_hulls, run_decompose_hand
+from forcelabel.labelling.decompose_object import ObjectResult, cache_key, object_mesh_for_coacd, run_decompose_object
+from forcelabel.labelling.hull_file import load_hulls, save_hulls
+from forcelabel.labelling.hulls import mirror_hulls
 
 CONFIG = default_config()
 N_PARTS = CONFIG["hand"]["n_parts"]
@@ -239,7 +232,7 @@ def test_isolated_coacd_is_bit_identical_and_cached_by_content(tmp_path: Path, c
     config = fast_config()
     cache = tmp_path / "cache"
     a, b = tmp_path / "a.npz", tmp_path / "b.npz"
-    caplog.set_level(logging.INFO, logger="forcelabel.labelling.decompose")
+    caplog.set_level(logging.INFO, logger="forcelabel.labelling.decompose_object")
 
     first = run_decompose_object(tmp_path / "u.ply", a, config, cache_dir=cache)
     assert isinstance(first, ObjectResult)
@@ -298,11 +291,11 @@ def test_timeout_gives_a_failure_record_and_no_orphan(tmp_path: Path):
     assert not list((tmp_path / "cache").glob("*.npz"))
     assert _children(os.getpid()) == before
     with pytest.raises(StageFailure, match="time limit"):
-        decompose_object_isolated(tmp_path / "u.ply", config["decompose"]["object"], 0.01)
+        decompose_object_isolated(object_mesh_for_coacd(tmp_path / "u.ply"), config["decompose"]["object"], 0.01)
     # a child that fails (here: CoACD given a bad argument) is reported with its error
     bad = dict(config["decompose"]["object"], resolution="coarse")
     with pytest.raises(StageFailure, match="CoACD exited with status 1 on .*u.ply: .*Error"):
-        decompose_object_isolated(tmp_path / "u.ply", bad, 60)
+        decompose_object_isolated(object_mesh_for_coacd(tmp_path / "u.ply"), bad, 60, mesh_path=tmp_path / "u.ply")
     assert _children(os.getpid()) == before
 
 
@@ -353,7 +346,7 @@ def _watched(tmp_path: Path, kind: str, seconds: float, cpu_limit: float, wall_l
     import subprocess
     import sys
 
-    from forcelabel.labelling.decompose import _kill, _watch
+    from forcelabel.labelling.coacd_run import _kill, _watch
 
     started = tmp_path / f"started-{kind}"
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(started), kind, str(seconds)], start_new_session=True)
@@ -387,7 +380,7 @@ def test_object_meshes_are_read_merged_hands_in_file_order(tmp_path: Path):
     """An STL stores every triangle's own vertices: the object is given to CoACD as the
     closed surface it is (8 vertices for a box), a hand keeps its file's vertex order
     (its part labels are per vertex)."""
-    from forcelabel.labelling.decompose import object_mesh_for_coacd
+    from forcelabel.labelling.decompose_object import object_mesh_for_coacd
     from forcelabel.meshes import open_edges, read_mesh
 
     box = trimesh.creation.box(extents=(0.05, 0.06, 0.07))
@@ -417,7 +410,7 @@ def test_too_large_and_open_object_meshes(tmp_path: Path, caplog):
 
     box = trimesh.creation.box(extents=(0.05, 0.06, 0.07))
     trimesh.Trimesh(box.vertices, box.faces[1:], process=False).export(tmp_path / "open.ply")
-    caplog.set_level(logging.WARNING, logger="forcelabel.labelling.decompose")
+    caplog.set_level(logging.WARNING, logger="forcelabel.labelling.decompose_object")
     # (an open box costs CoACD minutes: its time limit cuts it short, the warning is logged first)
     result = run_decompose_object(tmp_path / "open.ply", tmp_path / "open.npz", fast_config(timeout_s=0.05), None)
     assert "is not a closed surface (3 open edges after merging its vertices)" in caplog.text
@@ -430,7 +423,7 @@ def test_a_hull_too_large_for_mujoco_is_reduced_before_it_sees_it(tmp_path: Path
     every hull to scene.max_hull_vertices first; the reduced hull lies inside the
     original and within a fraction of a millimetre of it."""
     from forcelabel.datasets.manifest import Sample
-    from forcelabel.labelling.decompose import convex_hull, reduce_hull
+    from forcelabel.labelling.hulls import convex_hull, reduce_hull
     from forcelabel.labelling.sanity import depth_in_convex
     from forcelabel.labelling.scene import run_scene, write_scene
 

@@ -396,7 +396,7 @@ def test_repaired_object_and_moved_hand_are_relabelled_alone(reference, faulty, 
         log = (results / "logs" / "label_shard" / "00000.log").read_text()  # the second run's
         assert f"{MOVED}: labelled," in log and log.count("labelled already") == 3, log
     else:
-        relabelled = {w for rule, w in executed_jobs(again) if rule == "select"}
+        relabelled = {w for rule, w in executed_jobs(again) if rule == "label"}
         assert f"sample={MOVED}" in relabelled and f"sample={MOVED_TWIN}" not in relabelled
         assert not {f"sample={s}" for s in untouched} & relabelled
     assert stray_files(results) == []

@@ -178,16 +178,17 @@ def test_a_demo_grasp_is_recovered_from_its_own_maps(hand):
 
 def _label(hand, grasp, obj, cfg):
     """The grasp's contact labels by the labelling's physics (the ball's own convex hull)."""
-    from forcelabel.labelling.decompose import convex_hull, hand_part_hulls
+    from forcelabel.labelling.decompose_hand import hand_part_hulls
+    from forcelabel.labelling.hulls import convex_hull
     from forcelabel.labelling.scene import build_spec, index_scene
-    from forcelabel.labelling.select import contact_labels, label_frame
-    from forcelabel.labelling.sweep import run_sweep
+    from forcelabel.labelling.label import contact_labels, label_frame
+    from forcelabel.labelling.sweep import sweep_dampratio
 
     hulls, _ = hand_part_hulls(grasp.vertices, hand.part_labels, 16, 4)
     model = build_spec(hulls, list(range(16)), [convex_hull(obj.mesh.vertices)], grasp.object_pos,
                        grasp.object_quat, cfg).compile()
     index = index_scene(model)
-    result = run_sweep(model, index, cfg, nthread=1)
+    result = sweep_dampratio(model, index, cfg, nthread=1)
     frame = label_frame(result.com, cfg["label"]["d_th_m"])
     labels = contact_labels(model, index, result.dampratio, result.state[frame])
     assert len(labels) > 3 and np.linalg.norm(result.com[-1] - result.com[0]) < 0.05  # it holds the ball

@@ -24,7 +24,6 @@ PHASES = {
     "forcelabel.tables": 0,
     "forcelabel.meshes": 0,
     "forcelabel.cliargs": 0,
-    "forcelabel.resources": 0,
     "forcelabel.hand": 1,
     "forcelabel.datasets": 2,
     "forcelabel.labelling": 3,
@@ -33,6 +32,7 @@ PHASES = {
     "forcelabel.scoring": 6,
     "forcelabel.report": 7,
     "forcelabel.cli": 8,
+    "forcelabel.resources": 8,  # the workflow's job requests (read by the workflow and bench/)
     "forcelabel.api": 8,
     "forcelabel": 8,  # the package root: the version and the Python API (forcelabel.api), lazily
 }

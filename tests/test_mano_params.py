@@ -23,8 +23,9 @@ from forcelabel.hand.mano import load_mano
 from forcelabel.hand.params import ManoParams, mano_model, pose_params, rotation_onto, turn_params
 from forcelabel.files import load_npz
 from forcelabel.learning.points import points_table, sample_maps
-from forcelabel.labelling.decompose import run_decompose_object
-from forcelabel.labelling.label_shard import label_samples, sample_paths
+from forcelabel.labelling.decompose_object import run_decompose_object
+from forcelabel.labelling.label_shard import label_samples
+from forcelabel.labelling.paths import sample_paths
 from forcelabel.labelling.shard import run_shard
 
 HEADER_MESH = ["sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
@@ -162,7 +163,7 @@ def test_a_run_fails_a_bad_mano_row_alone_and_keeps_the_parameters(fake_mano, tm
 
     from forcelabel.datasets.manifest import read_rows
     from forcelabel.datasets.prepare import prepare
-    from forcelabel.labelling.decompose import run_decompose_hand
+    from forcelabel.labelling.decompose_hand import run_decompose_hand
 
     trimesh.creation.box((0.05, 0.05, 0.05)).export(tmp_path / "box.ply")
     pose = ["0", "0", "0", "1", "0", "0", "0"]
@@ -341,7 +342,7 @@ def test_a_hand_from_parameters_labels_as_the_same_hand_given_as_a_mesh(twin_man
 
 def test_a_missing_mano_model_fails_the_hand_alone(tmp_path, config):
     from forcelabel.failures import read_failure
-    from forcelabel.labelling.decompose import run_decompose_hand
+    from forcelabel.labelling.decompose_hand import run_decompose_hand
 
     params = ManoParams("right", (0.0,) * 3, (0.0,) * 45, (0.0,) * 3, model=tmp_path / "nowhere")
     out = tmp_path / "hand.npz"

@@ -8,14 +8,14 @@ import pytest
 import trimesh
 
 from forcelabel.hand import make_hand
-from forcelabel.labelling.decompose import hand_part_hulls
+from forcelabel.labelling.decompose_hand import hand_part_hulls
 from forcelabel.labelling.scene import build_spec, index_scene, n_steps
-from forcelabel.labelling.select import accelerations, contact_labels, label_frame, sample_weight
+from forcelabel.labelling.label import accelerations, contact_labels, label_frame, sample_weight
 from forcelabel.labelling.sweep import (
     coarse_candidates,
     fine_candidates,
     fine_range,
-    run_sweep,
+    sweep_dampratio,
     set_dampratio,
     simulate,
 )
@@ -69,7 +69,7 @@ def test_object_resting_in_palm_up_hand_is_stable_and_balances_gravity(config):
     spec = build_spec(hulls, parts, _box([0.05, 0.05, height]), pos, IDENTITY, config)
     model = spec.compile()
     index = index_scene(model)
-    result = run_sweep(model, index, config, nthread=2)
+    result = sweep_dampratio(model, index, config, nthread=2)
     assert not result.unstable_reason
     displacement = np.linalg.norm(result.com[-1] - result.com[0])
     assert displacement < config["label"]["d_th_m"]
@@ -178,11 +178,11 @@ def test_fast_path_labels_equal_the_plain_way(config):
     pos = np.array([palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005])
     model = build_spec(hulls, parts, _box([0.05, 0.05, 0.03]), pos, IDENTITY, cfg).compile()
     index = index_scene(model)
-    fast = run_sweep(model, index, cfg, nthread=2)
+    fast = sweep_dampratio(model, index, cfg, nthread=2)
     frame = label_frame(fast.com, cfg["label"]["d_th_m"])
     labels = contact_labels(model, index, fast.dampratio, fast.state[frame])
 
-    plain = run_sweep(model, index, cfg, plain=True)
+    plain = sweep_dampratio(model, index, cfg, plain=True)
     assert plain.dampratio == fast.dampratio
     np.testing.assert_array_equal(plain.com, fast.com)
 
@@ -222,7 +222,7 @@ def test_unstable_candidates_are_excluded_by_name(config):
 def test_a_sweep_that_only_blows_up_says_why(config):
     config["sweep"]["coarse"].update(log_r_min=-21.0, log_r_max=-20.0, n=3)
     model, index = _sunk_box_scene(config)
-    result = run_sweep(model, index, config)
+    result = sweep_dampratio(model, index, config)
     assert math.isnan(result.dampratio)
     assert result.unstable_reason.startswith("every coarse candidate went unstable")
     assert "mjWARN_BADQACC" in result.unstable_reason
@@ -299,11 +299,11 @@ def test_resting_box_labels_balance_gravity_in_force_and_moment(config, condim):
     """The labelled forces (and with condim 6 the labelled torques) of a box resting
     on the palm hold its weight and have no moment about its centre of mass: the
     label stores the whole wrench that holds the object."""
-    from forcelabel.labelling.select import object_pose
+    from forcelabel.labelling.label import object_pose
 
     config["scene"]["condim"] = condim
     model, index, box, _ = _palm_up_box_scene(config)
-    result = run_sweep(model, index, config, nthread=2)
+    result = sweep_dampratio(model, index, config, nthread=2)
     frame = label_frame(result.com, config["label"]["d_th_m"])
     labels = contact_labels(model, index, result.dampratio, result.state[frame])
     mg = config["decompose"]["object_mass_kg"] * 9.81
@@ -332,7 +332,7 @@ def test_viewer_scene_replays_the_label(config, tmp_path):
     pos = np.array([palm[:, 0].max() - 0.01, palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005])
     model = write_scene(tmp_path / "work", hulls, parts, _box([0.05, 0.05, 0.03]), pos, IDENTITY, cfg, "s")
     index = index_scene(model)
-    result = run_sweep(model, index, cfg, nthread=2)
+    result = sweep_dampratio(model, index, cfg, nthread=2)
     assert result.dampratio != 1.0 and repr(result.dampratio) != f"{result.dampratio:.6g}"
     frame = label_frame(result.com, cfg["label"]["d_th_m"])
     write_viewer_scene(tmp_path / "work", tmp_path / "view", model, result.dampratio, result.state[frame], STATE_SPEC)
@@ -359,8 +359,8 @@ def test_viewer_scene_replays_the_label(config, tmp_path):
 def test_mirrored_labels_are_in_the_frames_given(config):
     """A left sample is simulated as its mirror image; its labels, mirrored back, lie
     on the object as given, and its frames stay rotations with O^T f the force."""
-    from forcelabel.labelling.decompose import mirror_hulls
-    from forcelabel.labelling.select import mirror_labels, mirror_object_pose, object_pose
+    from forcelabel.labelling.hulls import mirror_hulls
+    from forcelabel.labelling.label import mirror_labels, mirror_object_pose, object_pose
     from forcelabel.meshes import mirror_left, mirror_pose
 
     # a sheared box, so that its mirror image differs: the object as the user gives it
@@ -378,7 +378,7 @@ def test_mirrored_labels_are_in_the_frames_given(config):
     sim_pos, sim_quat = mirror_pose(user_pos, user_quat)
     model = build_spec(hulls, parts, mirror_hulls(user_object), sim_pos, sim_quat, config).compile()
     index = index_scene(model)
-    result = run_sweep(model, index, config, nthread=2)
+    result = sweep_dampratio(model, index, config, nthread=2)
     frame = label_frame(result.com, config["label"]["d_th_m"])
     labels = mirror_labels(contact_labels(model, index, result.dampratio, result.state[frame]))
     pose = mirror_object_pose(object_pose(model, index, result.state[frame]))
@@ -407,8 +407,9 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(config, tmp_pat
     import pyarrow.parquet as pq
 
     from forcelabel.datasets.prepare import prepare_manifest, read_prepared
-    from forcelabel.labelling.decompose import run_decompose_object
-    from forcelabel.labelling.label_shard import label_samples, sample_paths
+    from forcelabel.labelling.decompose_object import run_decompose_object
+    from forcelabel.labelling.label_shard import label_samples
+    from forcelabel.labelling.paths import sample_paths
     from forcelabel.labelling.shard import run_shard
 
     _, _, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))

@@ -44,7 +44,7 @@ def _box(extents, centre=(0.0, 0.0, 0.0)):
 
 def _label(displacement_m: float, points: np.ndarray, forces_n: np.ndarray, parts: list[int],
            position: np.ndarray, d_th: float = 0.05) -> dict:
-    """Label arrays as forcelabel.labelling.select.label_arrays writes them (object not turned)."""
+    """Label arrays as forcelabel.labelling.label.label_arrays writes them (object not turned)."""
     n = len(parts)
     frames = np.repeat(np.eye(3)[None], n, axis=0)
     force_local = np.zeros((n, 3))
@@ -102,7 +102,7 @@ SAMPLES = {
     "s_fall_a": (3.55, [3, 15], [0.4, 0.8]),
     "s_fall_b": (3.61, [], []),
     "s_bad_mesh": (None, "decompose_object", "CoACD ran out of time (600 s)"),
-    "s_blew_up": (None, "simulate", "the simulation went unstable"),
+    "s_blew_up": (None, "sweep", "the simulation went unstable"),
 }
 SAMPLE_IDS = list(SAMPLES)
 
@@ -238,7 +238,7 @@ def test_page_numbers_equal_those_of_the_shards(report, dataset):
     assert "CoACD ran out of time (600 s)" in text and "the simulation went unstable" in text
     tsv = pd.read_csv(report.parent / "failures.tsv", sep="\t")
     assert tsv.sample_id.tolist() == ["s_bad_mesh", "s_blew_up"]
-    assert tsv.failed_stage.tolist() == ["decompose_object", "simulate"]
+    assert tsv.failed_stage.tolist() == ["decompose_object", "sweep"]
 
 
 def test_page_is_self_contained(report):

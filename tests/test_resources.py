@@ -145,18 +145,11 @@ def test_an_objects_optimisation_grows_with_both_methods_grasps_steps_and_sweep(
 
 def test_every_rule_has_its_figures_in_the_config(config):
     assert set(RULES) == set(SCOPE)
+    assert set(LOCAL) <= set(RULES)
     figures = {k for k, v in config["resources"].items() if isinstance(v, dict)}
     assert figures == set(RULES)
     with pytest.raises(KeyError, match="no resources for rule 'nope'"):
         job_resources(config, "nope")
-
-
-def test_the_local_rules_are_the_snakefiles():
-    text = (REPO / "Snakefile").read_text()
-    block = re.search(r"^localrules:\n((?:    \w+,?\n)+)", text, re.M)
-    assert block, "the Snakefile has no localrules"
-    assert tuple(re.findall(r"\w+", block[1])) == LOCAL
-    assert set(LOCAL) <= set(RULES)
 
 
 # ------------------------------------------------------------ what the rules ask

@@ -102,7 +102,7 @@ def test_a_label_records_the_content_of_what_made_it(tmp_path, config):
     for other in changed:
         assert other != inputs and not is_labelled(label, other)
     # a failure record is never "labelled", nor a missing or damaged file
-    save_npz(tmp_path / "failed.npz", failed_stage=np.array("simulate"), failed_reason=np.array("x"),
+    save_npz(tmp_path / "failed.npz", failed_stage=np.array("sweep"), failed_reason=np.array("x"),
              inputs=np.array(inputs))
     assert not is_labelled(tmp_path / "failed.npz", inputs)
     assert not is_labelled(tmp_path / "none.npz", inputs)

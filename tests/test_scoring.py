@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from forcelabel.scoring.contact import hand_proximity
-from forcelabel.scoring.displacement import reduce_hull, simulation_displacement
+from forcelabel.scoring.displacement import reduce_vertices, simulation_displacement
 from forcelabel.scoring.diversity import diversity, hand_joints
 from forcelabel.scoring.intersection import exact_volume, voxel_volume
 
@@ -46,9 +46,9 @@ def test_sd_of_a_box_resting_on_a_static_plate_is_small(config):
 
 def test_hulls_are_reduced_to_their_farthest_points():
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.03)  # 2 562 vertices
-    v = reduce_hull(sphere.vertices, 256)
+    v = reduce_vertices(sphere.vertices, 256)
     assert len(v) == 256 and np.allclose(np.linalg.norm(v, axis=1), 0.03)
-    assert np.array_equal(reduce_hull(v, 256), v)  # already small enough: unchanged
+    assert np.array_equal(reduce_vertices(v, 256), v)  # already small enough: unchanged
     # spread over the sphere, not clumped: every sphere vertex within 5 mm of one kept
     # (256 points cover 11 300 mm^2 at a spacing of about 6.6 mm)
     d = np.linalg.norm(sphere.vertices[:, None] - v[None], axis=-1).min(axis=1)
@@ -118,7 +118,7 @@ def test_stage_scores_good_grasps_and_gives_bad_ones_a_reason(tmp_path, config):
     """Three grasps: a hand resting under a box, a box without hulls (never decomposed),
     and an open (not watertight) hand mesh: one scored row, one failed row with the
     reason, one scored row without the voxel IV and a note why."""
-    from forcelabel.labelling.decompose import run_decompose_object
+    from forcelabel.labelling.decompose_object import run_decompose_object
     from forcelabel.scoring.grasp_metrics import STATUS_FAILED, STATUS_SCORED, run_grasp_metrics
 
     # a "hand" of one part, the palm: a plate with vertices every 5 mm or less (the

@@ -106,9 +106,9 @@ def test_the_flagged_line_counts_each_kind():
         "dampratio": [10.0, 0.001, 1.0, 0.0, 0.0, 0.0],
         "fine_dampratios": [[1.0, 10.0], [0.001, 0.01], [0.5, 2.0], [], [], []],
         "flagged": [False, True, True, None, None, None],
-        "failed_stage": [None, None, None, "simulate", "manifest", "simulate"],
+        "failed_stage": [None, None, None, "sweep", "manifest", "sweep"],
     }
     assert flagged_line(samples) == (
         "- flagged: 2 labelled with no contacts; 1 with r at the top of the range, 1 at the bottom; "
-        "2 with label-sanity flags; 3 failed (manifest 1, simulate 2)"
+        "2 with label-sanity flags; 3 failed (manifest 1, sweep 2)"
     )

@@ -211,7 +211,7 @@ def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_refere
             assert minutes(job["time"]) == req.runtime_min, job
             assert int(job["cpus"]) == req.threads, job
             seen.add(name_)
-        assert seen == {"decompose_object", "decompose_hand", "mjcf", "simulate", "select", "shard", "grasp_metrics",
+        assert seen == {"decompose_object", "decompose_hand", "scene", "sweep", "label", "shard", "grasp_metrics",
                         "report"}
     finally:
         cancel_run(name)

@@ -39,8 +39,9 @@ def labelled(tmp_path_factory):
     """A results folder with SAMPLES labelled (scenes/, labels/samples/, labels/contacts/)."""
     from forcelabel.config import load_config
     from forcelabel.datasets.prepare import prepare_manifest, read_prepared
-    from forcelabel.labelling.decompose import run_decompose_object
-    from forcelabel.labelling.label_shard import label_samples, sample_paths
+    from forcelabel.labelling.decompose_object import run_decompose_object
+    from forcelabel.labelling.label_shard import label_samples
+    from forcelabel.labelling.paths import sample_paths
     from forcelabel.labelling.shard import run_shard
 
     root = tmp_path_factory.mktemp("view")
@@ -177,9 +178,9 @@ def test_view_errors_are_one_line_and_exit_2(labelled, tmp_path):
 
     # a failed sample: its scene folder holds only the failure record
     shutil.copytree(results / "scenes", tmp_path / "results" / "scenes")
-    write_scene_failure(tmp_path / "results" / "scenes" / "broken", Failure("simulate", "the simulation went unstable"))
+    write_scene_failure(tmp_path / "results" / "scenes" / "broken", Failure("sweep", "the simulation went unstable"))
     line = _one_line_exit_2(_view("broken", "--results", str(tmp_path / "results")))
-    assert "failed at stage simulate (the simulation went unstable)" in line
+    assert "failed at stage sweep (the simulation went unstable)" in line
     assert "failure.json" in line and "failed_reason" in line
 
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}

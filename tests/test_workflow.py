@@ -277,8 +277,8 @@ def test_dry_run_lists_every_job(tmp_path):
     n_objects = len({row["object_mesh"] for row in MANIFEST})
     assert (n, n_objects, N_SHARDS) == (6, 2, 2)
     expected = {
-        "prepare_manifest": 1, "decompose_object": n_objects, "decompose_hand": n, "mjcf": n,
-        "simulate": n, "select": n, "shard": N_SHARDS, "summary": 1, "grasp_metrics": N_SHARDS,
+        "prepare_manifest": 1, "decompose_object": n_objects, "decompose_hand": n, "scene": n,
+        "sweep": n, "label": n, "shard": N_SHARDS, "summary": 1, "grasp_metrics": N_SHARDS,
         "grasp_metrics_summary": 1, "report": 1, "all": 1,
     }
     expected["total"] = sum(expected.values())
@@ -504,7 +504,7 @@ def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, co
     # exactly the broken sample's chain, its shard and the summary ran
     assert job_stats(proc.stdout) == RETRY_JOBS
     for rule, wildcards in executed_jobs(proc.stdout):
-        if rule in ("decompose_hand", "mjcf", "simulate", "select"):
+        if rule in ("decompose_hand", "scene", "sweep", "label"):
             assert wildcards == f"sample={BROKEN}", (rule, wildcards)
         elif rule in ("shard", "grasp_metrics"):
             assert wildcards == f"shard={BROKEN_SHARD}"
@@ -557,7 +557,7 @@ def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(refere
 
 #: What retrying one sample runs: its chain, its shard, the summary.
 RETRY_JOBS = {
-    "decompose_hand": 1, "mjcf": 1, "simulate": 1, "select": 1, "shard": 1,
+    "decompose_hand": 1, "scene": 1, "sweep": 1, "label": 1, "shard": 1,
     "summary": 1, "grasp_metrics": 1, "grasp_metrics_summary": 1, "report": 1, "all": 1, "total": 10,
 }
 

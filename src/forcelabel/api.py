@@ -105,8 +105,9 @@ def label_sample(
     from forcelabel.datasets.prepare import prepare
     from forcelabel.failures import read_failure
     from forcelabel.files import load_npz
-    from forcelabel.labelling.decompose import run_decompose_object
-    from forcelabel.labelling.label_shard import label_samples, sample_paths
+    from forcelabel.labelling.decompose_object import run_decompose_object
+    from forcelabel.labelling.label_shard import label_samples
+    from forcelabel.labelling.paths import sample_paths
     from forcelabel.labelling.shard import SampleRecord, tables
 
     cfg = _config(config)

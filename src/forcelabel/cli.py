@@ -34,7 +34,7 @@ USER = (
 )
 #: The pipeline's stages, as the Snakemake rules call them (listed apart, in the epilog).
 STAGES = (
-    "prepare", "decompose-object", "decompose-hand", "mjcf", "simulate", "select", "shard",
+    "prepare", "decompose-object", "decompose-hand", "scene", "sweep", "label", "shard",
     "label-shard", "summary", "points", "grasp-metrics-summary",
 )
 ORDER = USER + STAGES

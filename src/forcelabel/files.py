@@ -188,6 +188,13 @@ def save_npz(path: str | Path, **arrays: np.ndarray) -> None:
     write_bytes_atomic(path, buf.getvalue())
 
 
+def npy_bytes(array: np.ndarray) -> bytes:
+    """An array as ``.npy`` bytes (no pickle)."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
+    return buf.getvalue()
+
+
 def load_npz(path: str | Path) -> dict[str, np.ndarray]:
     """Read an ``.npz`` written by :func:`save_npz` into a plain dict."""
     with np.load(path, allow_pickle=False) as data:

@@ -247,3 +247,11 @@ def centre_of_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     if mesh.is_volume:
         return np.asarray(mesh.center_mass, dtype=np.float64)
     return np.asarray(mesh.triangles_center.T @ mesh.area_faces / mesh.area, dtype=np.float64)
+
+
+def ply_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    """A mesh (vertices (V, 3) m, faces (F, 3)) as binary PLY, exactly as given (no
+    vertex merging or reordering)."""
+    import trimesh
+
+    return trimesh.exchange.ply.export_ply(trimesh.Trimesh(vertices, faces, process=False), encoding="binary")

@@ -12,9 +12,9 @@ import_dataset            nothing known before it runs (a GRAB or HO-3D root's
 demo                      its grasps (``demo.n_grasps``)
 prepare_manifest          the dataset's samples
 decompose_object          nothing (one object); its time limit is added
-decompose_hand, mjcf,     nothing (one sample)
-select
-simulate                  the sweep's simulated steps (:func:`sweep_ksteps`)
+decompose_hand, scene,    nothing (one sample)
+label
+sweep                     the sweep's simulated steps (:func:`sweep_ksteps`)
 shard                     the shard's samples
 label_shard               the shard's samples and each sample's sweep steps
 summary, report           the dataset's samples
@@ -48,6 +48,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from forcelabel.generation import METHODS
+
 #: Every rule that runs a command, in pipeline order, and the samples its job's work
 #: is counted in: "demo" (the demo's grasps), "dataset" (all samples), "shard" (the
 #: shard's samples), "object" (the grasps generated for one test object by one
@@ -60,9 +62,9 @@ SCOPE = {
     "prepare_manifest": "dataset",
     "decompose_object": "one",
     "decompose_hand": "one",
-    "mjcf": "one",
-    "simulate": "one",
-    "select": "one",
+    "scene": "one",
+    "sweep": "one",
+    "label": "one",
     "shard": "shard",
     "label_shard": "shard",
     "summary": "dataset",
@@ -79,17 +81,15 @@ SCOPE = {
 }
 RULES = tuple(SCOPE)
 
-#: The Snakefile's ``localrules``: a second or two each, they run where Snakemake
-#: runs, never as a cluster job (their requests still bound them there).
+#: The workflow's local rules (the Snakefile passes them to ``workflow.localrules``):
+#: a second or two each, they run where Snakemake runs, never as a cluster job
+#: (their requests still bound them there).
 LOCAL = ("prepare_manifest", "summary", "grasp_metrics_summary", "optimise_summary")
 
 #: The rules that run on ``resources.threads`` threads (the others on one).
-THREADED = ("simulate", "label_shard", "train_model", "evaluate_model", "grasp_metrics", "optimise_object",
+THREADED = ("sweep", "label_shard", "train_model", "evaluate_model", "grasp_metrics", "optimise_object",
             "optimise_metrics")
 
-#: The methods rule optimise_object runs on each object's grasps (force-aware and
-#: the paper's baseline, forcelabel.generation): its work is twice one method's.
-OPTIMISE_METHODS = 2
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,7 @@ def measured(config: dict[str, Any], rule: str, samples: int = 1) -> tuple[float
     kpoints = config["points"]["n_points"] / 1000.0
     mem = float(c["mem_mb"]) + c.get("mb_per_sample", 0.0) * n
     s = float(c["s"]) + c.get("s_per_sample", 0.0) * n
-    if rule == "simulate":
+    if rule == "sweep":
         s += c["cpu_s_per_kstep"] * sweep_ksteps(config) / cores
     elif rule == "label_shard":
         s += n * c["cpu_s_per_kstep"] * sweep_ksteps(config) / cores
@@ -149,7 +149,7 @@ def measured(config: dict[str, Any], rule: str, samples: int = 1) -> tuple[float
         kiterations = (opt["init_iterations"] + opt["iterations"]) / 1000.0
         mem += c["mb_per_batch_grasp"] * min(n, opt["batch_size"])
         step = batches * c["cpu_s_per_batch_kiteration"] + n * c["cpu_s_per_grasp_kiteration"]
-        s += OPTIMISE_METHODS * (kiterations * step + n * c["cpu_s_per_kstep"] * sweep_ksteps(config)) / cores
+        s += len(METHODS) * (kiterations * step + n * c["cpu_s_per_kstep"] * sweep_ksteps(config)) / cores
     elif rule in ("train_model", "evaluate_model"):
         batch = min(n, config["train"]["batch_size"])
         mem += c["mb_per_batch_kpoint"] * batch * kpoints

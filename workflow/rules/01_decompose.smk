@@ -7,7 +7,7 @@ rule decompose_object:
     input:
         mesh=object_mesh,  # none when missing: the failure is its samples'
     output:
-        hulls=f"{WORK}/object_hulls/{{key}}.npz",
+        hulls=sample_file("object_hulls"),
     params:
         config=object_config(),
         cache=COACD_CACHE,
@@ -38,7 +38,7 @@ rule decompose_hand:
         manifest=prepared_manifest(),
         hand=hand_files,
     output:
-        hulls=keep(f"{WORK}/hand_hulls/{{sample}}.npz", "keep_intermediate"),
+        hulls=keep(sample_file("hand_hulls"), "keep_intermediate"),
     params:
         config=stage_config("hand", "decompose"),
         row=sample_row,

@@ -14,7 +14,7 @@ rule grasp_metrics:
         metrics=f"{METRICS}/dataset/grasps/part-{{shard}}.parquet",
     params:
         config=metrics_config(),
-        hulls=f"{WORK}/object_hulls",
+        hulls=OBJECT_HULLS_DIR,
     message:
         job_message("grasp metrics of a shard", wildcards=("shard",))
     threads: rule_threads("grasp_metrics")

@@ -46,7 +46,7 @@ rule optimise_metrics:
         metrics=f"{OPTIMISE}/{{method}}/metrics/grasps/{{object}}.parquet",
     params:
         config=metrics_config(),
-        hulls=f"{WORK}/object_hulls",
+        hulls=OBJECT_HULLS_DIR,
     message:
         job_message("grasp metrics of generated grasps", wildcards=("method", "object"))
     threads: rule_threads("optimise_metrics")

@@ -6,14 +6,17 @@ from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
 
+from forcelabel.labelling import paths
+from forcelabel.labelling.coacd_run import OPERATIONAL_KEYS
 from forcelabel.labelling.settings import label_settings
 from forcelabel.datasets.manifest import ManifestError
 from forcelabel.datasets.prepare import content_key, prepare, read_prepared
 from forcelabel.datasets.kind import dataset_kind
 from forcelabel import resources as job_requests
+from forcelabel.generation import METHODS as OPTIMISE_METHODS
 
 RESULTS = config["results"]
-WORK = f"{RESULTS}/work"
+WORK = f"{RESULTS}/{paths.WORK}"
 # the CoACD hull cache: decompose.object.cache, or under the results folder
 COACD_CACHE = config["decompose"]["object"]["cache"] or f"{RESULTS}/cache/coacd"
 try:  # demo, manifest, or a GRAB or HO-3D root (imported by rule import_dataset)
@@ -55,8 +58,7 @@ def stage_config(*sections):
 def object_config():
     """CoACD's settings that change its hulls (not its time limits, size limit or cache
     folder: they decide whether it may run, not what it makes)."""
-    operational = ("timeout_s", "wall_timeout_s", "max_faces", "cache")
-    obj = {k: v for k, v in config["decompose"]["object"].items() if k not in operational}
+    obj = {k: v for k, v in config["decompose"]["object"].items() if k not in OPERATIONAL_KEYS}
     return json.dumps({"decompose": {"object": obj}}, sort_keys=True)
 
 
@@ -160,12 +162,22 @@ def hand_files(wildcards):
     return [str(p) for p in sample.hand_inputs(config["hand"]["mano_path"]) if p.exists()]
 
 
+def sample_file(name, sample="{sample}", key="{key}"):
+    """The per-sample file ``name`` (forcelabel.labelling.paths.SAMPLE_FILES) under the
+    results folder, for ``sample`` and object ``key`` (default: the rule's wildcards)."""
+    return f"{RESULTS}/" + paths.SAMPLE_FILES[name].format(sample=sample, key=key)
+
+
+#: the object hull files' folder (grasp metrics look an object's hulls up by its key there)
+OBJECT_HULLS_DIR = str(Path(sample_file("object_hulls")).parent)
+
+
 def object_hulls(wildcards):
-    return f"{WORK}/object_hulls/{prepared().key(wildcards.sample)}.npz"
+    return sample_file("object_hulls", key=prepared().key(wildcards.sample))
 
 
 def shard_labels(wildcards):
-    return [f"{WORK}/labels/{s}.npz" for s in shard_ids(wildcards)]
+    return [sample_file("labels", sample=s) for s in shard_ids(wildcards)]
 
 
 def shard_ids(wildcards):
@@ -174,7 +186,7 @@ def shard_ids(wildcards):
 
 def shard_object_hulls(wildcards):
     p = prepared()
-    return sorted({f"{WORK}/object_hulls/{p.key(s)}.npz" for s in shard_ids(wildcards)})
+    return sorted({sample_file("object_hulls", key=p.key(s)) for s in shard_ids(wildcards)})
 
 
 def shard_hand_files(wildcards):
@@ -275,7 +287,7 @@ def report_scenes(wildcards):
     if config["execution"]["jobs"] != "sample":
         return []  # a shard job writes its scenes itself
     shards = prepared().shards(config["shard"]["samples_per_shard"])
-    return [f"{RESULTS}/scenes/{s}" for ids in shards for s in ids]
+    return [sample_file("scene", sample=s) for ids in shards for s in ids]
 
 
 def report_config():
@@ -345,7 +357,6 @@ def dataset_metrics_parts(wildcards=None):
 OPTIMISE = f"{RESULTS}/optimise"
 
 
-OPTIMISE_METHODS = ("force_aware", "baseline")
 
 
 def optimise_config():
@@ -379,7 +390,7 @@ def optimise_mesh(wildcards):
 
 
 def optimise_hulls(wildcards):
-    return f"{WORK}/object_hulls/{optimise_objects()[wildcards.object][1]}.npz"
+    return sample_file("object_hulls", key=optimise_objects()[wildcards.object][1])
 
 
 def optimise_parts(method):

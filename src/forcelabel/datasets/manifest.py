@@ -36,7 +36,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -90,6 +90,27 @@ MANO_COLUMNS = MANO_LIST_COLUMNS + MANO_PATH_COLUMNS
 # How far from 1 a quaternion's norm may be: a numerical tolerance (float32 sources
 # give ~1e-7), not a parameter of the method.
 QUATERNION_NORM_TOLERANCE = 1e-3
+
+
+def manifest_row(sample_id: str, hand_mesh: str, hand_labels: str, side: str, object_id: str, object_mesh: str,
+                 position, quaternion) -> dict[str, Any]:
+    """One manifest row of a hand given by its mesh: :data:`COLUMNS` by name, the
+    object's position (3,) m and quaternion (4,) w first as floats."""
+    numbers = [float(v) for v in position] + [float(v) for v in quaternion]
+    return {"sample_id": sample_id, "hand_mesh": hand_mesh, "hand_labels": hand_labels, "side": side,
+            "object_id": object_id, "object_mesh": object_mesh, **dict(zip(NUMERIC_COLUMNS, numbers))}
+
+
+def write_manifest_tsv(path: str | Path, rows: Iterable[dict[str, Any]]) -> Path:
+    """Write a manifest TSV (header :data:`COLUMNS`) of rows of :func:`manifest_row`,
+    atomically; numbers exactly (``repr``), so that reading it back gives the same pose."""
+    from forcelabel.files import write_text_atomic
+
+    lines = ["\t".join(COLUMNS)]
+    for row in rows:
+        lines.append("\t".join(repr(row[c]) if c in NUMERIC_COLUMNS else str(row[c]) for c in COLUMNS))
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return Path(path)
 
 
 class ManifestError(ValueError):

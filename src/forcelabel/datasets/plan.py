@@ -24,7 +24,6 @@ and adding a mesh does not change the others' grasps.
 
 from __future__ import annotations
 
-import io
 import math
 import re
 import sys
@@ -36,14 +35,13 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from forcelabel.datasets.manifest import manifest_row, write_manifest_tsv
 from forcelabel.datasets.sdf import GridSDF, grid_sdf, repair
-from forcelabel.files import write_bytes_atomic, write_text_atomic
-from forcelabel.meshes import MeshError, largest_extent, mirror_left, mirror_pose, read_checked_mesh
+from forcelabel.files import npy_bytes, write_bytes_atomic
+from forcelabel.meshes import MeshError, largest_extent, mirror_left, mirror_pose, ply_bytes, read_checked_mesh
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")
 KINDS = ("power", "precision", "weak")
-_HEADER = ("sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
-           "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz")
 
 
 class PlanError(ValueError):
@@ -157,18 +155,6 @@ def grasp_kinds(n: int, kinds_wanted: tuple[str, ...] | None, rng: np.random.Gen
     return [kinds_wanted[k % len(kinds_wanted)] for k in range(n)]
 
 
-def _ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    import trimesh
-
-    return trimesh.exchange.ply.export_ply(trimesh.Trimesh(vertices, faces, process=False), encoding="binary")
-
-
-def _npy(array: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, array)
-    return buf.getvalue()
-
-
 def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_object: int,
                kinds_wanted: tuple[str, ...] | None = None, side: str = "right", seed: int = 0,
                progress: Callable[[str], None] | None = None) -> Path:
@@ -195,8 +181,8 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_
     paths = mesh_files(meshes)
     read = [read_object(p) for p in paths]  # every mesh read before anything is written
     hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
-    labels = _npy(hand.part_labels.astype(np.int64))
-    rows = ["\t".join(_HEADER)]
+    labels = npy_bytes(hand.part_labels.astype(np.int64))
+    rows = []
     for n_obj, (path, mesh_arrays) in enumerate(zip(paths, read), start=1):
         start = time.monotonic()
         obj, warnings = load_object(path, config, mirrored=side == "left", mesh=mesh_arrays)
@@ -208,7 +194,7 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_
         # the object's mesh as the user gave it (mended), unmirrored
         own_v, own_f = mirror_left(mesh.vertices, mesh.faces) if side == "left" else (mesh.vertices, mesh.faces)
         object_rel = f"objects/{obj.object_id}.ply"
-        write_bytes_atomic(out / object_rel, _ply(own_v, own_f))
+        write_bytes_atomic(out / object_rel, ply_bytes(own_v, own_f))
         for k in range(per_object):
             pos, quat = placement(mesh, rng, plan["offset_m"])
             planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
@@ -219,15 +205,11 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_
                 verts, faces = mirror_left(verts, faces)
                 pos, quat = mirror_pose(pos, quat)
             sample_id = f"{obj.object_id}_{k:03d}_{grasp.kind}"
-            write_bytes_atomic(out / "hands" / f"{sample_id}.ply", _ply(verts, faces))
+            write_bytes_atomic(out / "hands" / f"{sample_id}.ply", ply_bytes(verts, faces))
             write_bytes_atomic(out / "hands" / f"{sample_id}.labels.npy", labels)
-            rows.append("\t".join([
-                sample_id, f"hands/{sample_id}.ply", f"hands/{sample_id}.labels.npy", side,
-                obj.object_id, object_rel, *(repr(float(v)) for v in pos), *(repr(float(v)) for v in quat),
-            ]))
+            rows.append(manifest_row(sample_id, f"hands/{sample_id}.ply", f"hands/{sample_id}.labels.npy", side,
+                                     obj.object_id, object_rel, pos, quat))
         progress(f"plan: object {n_obj}/{len(paths)} {obj.object_id}: {per_object} {side} grasps "
                  f"({', '.join(f'{kind_of.count(k)} {k}' for k in KINDS if k in kind_of)}) "
                  f"in {time.monotonic() - start:.1f} s (signed distance grid and planning)")
-    manifest = out / "manifest.tsv"
-    write_text_atomic(manifest, "\n".join(rows) + "\n")
-    return manifest
+    return write_manifest_tsv(out / "manifest.tsv", rows)

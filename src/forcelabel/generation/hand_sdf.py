@@ -128,7 +128,7 @@ class HullSDF:
     """Part distances of any hand from the convex hull of each part at rest."""
 
     def __init__(self, hand, n_parts: int = N_PARTS):
-        from forcelabel.labelling.decompose import convex_hull
+        from forcelabel.labelling.hulls import convex_hull
 
         rest = np.asarray(hand.rest_vertices, dtype=np.float64)
         labels = np.asarray(hand.part_labels)

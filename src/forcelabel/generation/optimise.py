@@ -40,16 +40,13 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import torch
-import trimesh
 
 from forcelabel.version import __version__
 from forcelabel.config import section_settings
+from forcelabel.generation import METHODS
 from forcelabel.tables import schema_field
 
 log = logging.getLogger(__name__)
-
-METHODS = ("force_aware", "baseline")
-
 
 
 GRASPS_SCHEMA = pa.schema([
@@ -109,8 +106,10 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
     from forcelabel.generation.keypoints import contact_targets, force_keypoints
     from forcelabel.hand import make_hand
     from forcelabel.failures import Failure
-    from forcelabel.files import write_bytes_atomic, write_text_atomic
-    from forcelabel.labelling.decompose import load_hulls
+    from forcelabel.datasets.manifest import manifest_row, write_manifest_tsv
+    from forcelabel.files import npy_bytes, write_bytes_atomic
+    from forcelabel.meshes import ply_bytes
+    from forcelabel.labelling.hull_file import load_hulls
     from forcelabel.labelling.scene import object_com
     from forcelabel.learning.predict import load_model, predict_maps
     from forcelabel.meshes import centre_of_mass, read_checked_mesh
@@ -195,25 +194,18 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
         folder = out_dir / method
         labels_file = folder / "hands" / "hand.labels.npy"
         if not labels_file.exists():
-            import io
-
-            buf = io.BytesIO()
-            np.save(buf, np.asarray(hand.part_labels, dtype=np.int64))
-            write_bytes_atomic(labels_file, buf.getvalue())
-        lines = ["\t".join(("sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
-                            "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz"))]
+            write_bytes_atomic(labels_file, npy_bytes(np.asarray(hand.part_labels, dtype=np.int64)))
+        lines = []
         for (r, d, rot, *_), kp, (go, hp, tr), term in zip(grasps, keypoints, poses, terms):
             sample_id = f"{method}_{object_id}_r{r}_d{d}"
             posed = hand.pose(go, hp, tr)
-            ply = trimesh.exchange.ply.export_ply(trimesh.Trimesh(posed.vertices, posed.faces, process=False),
-                                                  encoding="binary")
-            write_bytes_atomic(folder / "hands" / f"{sample_id}.ply", ply)
+            write_bytes_atomic(folder / "hands" / f"{sample_id}.ply", ply_bytes(posed.vertices, posed.faces))
             position = -rot @ com
             quat = _quaternion(rot)
             here = folder / "manifest"  # paths relative to the manifest's folder
-            lines.append("\t".join([sample_id, _rel(folder / "hands" / f"{sample_id}.ply", here),
-                                    _rel(labels_file, here), "right", object_id, _rel(Path(object_mesh), here),
-                                    *(repr(float(v)) for v in position), *(repr(float(v)) for v in quat)]))
+            lines.append(manifest_row(sample_id, _rel(folder / "hands" / f"{sample_id}.ply", here),
+                                      _rel(labels_file, here), "right", object_id, _rel(Path(object_mesh), here),
+                                      position, quat))
             rows.append({
                 "sample_id": sample_id, "object_id": object_id, "method": method, "rotation": r, "draw": d,
                 "object_position": position.tolist(), "object_quaternion": quat.tolist(),
@@ -226,9 +218,7 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
                 "loss_hand_penetration": term.get("hand_penetration", 0.0),
                 "loss_total": term["total"], "seconds": seconds[method],
             })
-        manifest = folder / "manifest" / f"{object_id}.tsv"
-        write_text_atomic(manifest, "\n".join(lines) + "\n")
-        manifests[method] = manifest
+        manifests[method] = write_manifest_tsv(folder / "manifest" / f"{object_id}.tsv", lines)
 
     from forcelabel.tables import write_table
 
@@ -245,7 +235,8 @@ def label_generated(manifest, results, object_id: str, hulls_path, config: dict)
     """Label the generated grasps of ``manifest`` by the dataset's own physics, in
     ``results`` (its labels/{samples,contacts}/<object>.parquet and scenes/)."""
     from forcelabel.datasets.prepare import prepare
-    from forcelabel.labelling.label_shard import label_samples, sample_paths
+    from forcelabel.labelling.label_shard import label_samples
+    from forcelabel.labelling.paths import sample_paths
     from forcelabel.labelling.shard import run_shard
 
     prepared = prepare(manifest)

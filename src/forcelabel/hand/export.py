@@ -10,14 +10,13 @@ of 51 numbers (nesting allowed) or an object with ``global_orient`` (3),
 from __future__ import annotations
 
 import colorsys
-import io
 import json
 from pathlib import Path
 
 import numpy as np
 
 from forcelabel.hand.parts import FINGERS, N_PARTS, PosedHand
-from forcelabel.files import write_bytes_atomic
+from forcelabel.files import npy_bytes, write_bytes_atomic
 
 MESH_FORMATS = (".ply", ".obj", ".stl", ".off")
 POSE_SIZE = 51
@@ -113,8 +112,6 @@ def export_hand(
     hand = make_hand(config)
     posed = hand.pose(*read_pose(pose_path)) if pose_path is not None else hand.pose()
     write_bytes_atomic(out_path, mesh_bytes(posed, suffix[1:]))
-    buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(posed.part_labels, dtype=np.int64), allow_pickle=False)
     lab = labels_path(out_path)
-    write_bytes_atomic(lab, buf.getvalue())
+    write_bytes_atomic(lab, npy_bytes(np.asarray(posed.part_labels, dtype=np.int64)))
     return [out_path, lab]

@@ -7,7 +7,7 @@ file I/O at the edge; ``forcelabel <stage>`` runs each, the rules call those):
    CoACD hulls (once per distinct object, cached);
 2. :mod:`~forcelabel.labelling.scene`: one MuJoCo scene (MJCF) per sample;
 3. :mod:`~forcelabel.labelling.sweep`: the coarse/fine damping-ratio sweep;
-4. :mod:`~forcelabel.labelling.select`: the label frame, its contact labels, and the
+4. :mod:`~forcelabel.labelling.label`: the label frame, its contact labels, and the
    scene for the viewer that replays them;
 5. :mod:`~forcelabel.labelling.shard`: the Parquet label shards;
    :mod:`~forcelabel.labelling.summary`: the run's summary.

@@ -22,7 +22,7 @@ def _prepared(args: argparse.Namespace):
 
 
 def _cmd_decompose_object(args: argparse.Namespace) -> int:
-    from forcelabel.labelling.decompose import run_decompose_object
+    from forcelabel.labelling.decompose_object import run_decompose_object
 
     config = stage_config(args)
     obj = config["decompose"]["object"]
@@ -39,7 +39,7 @@ def _cmd_decompose_object(args: argparse.Namespace) -> int:
 
 
 def _cmd_decompose_hand(args: argparse.Namespace) -> int:
-    from forcelabel.labelling.decompose import run_decompose_hand
+    from forcelabel.labelling.decompose_hand import run_decompose_hand
 
     prepared = _prepared(args)
     sample = prepared.sample(args.sample)
@@ -48,28 +48,28 @@ def _cmd_decompose_hand(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_mjcf(args: argparse.Namespace) -> int:
+def _cmd_scene(args: argparse.Namespace) -> int:
     from forcelabel.labelling.scene import run_scene
 
     run_scene(_sample(args), args.hand_hulls, args.object_hulls, args.out, stage_config(args))
     return 0
 
 
-def _cmd_simulate(args: argparse.Namespace) -> int:
-    from forcelabel.labelling.sweep import run_simulate
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.sweep import run_sweep
 
-    run_simulate(args.scene, args.out, stage_config(args), nthread=args.threads)
+    run_sweep(args.scene, args.out, stage_config(args), nthread=args.threads)
     return 0
 
 
-def _cmd_select(args: argparse.Namespace) -> int:
-    from forcelabel.labelling.select import run_select
+def _cmd_label(args: argparse.Namespace) -> int:
+    from forcelabel.labelling.label import run_label
     from forcelabel.labelling.settings import label_inputs
 
     prepared = _prepared(args)
     sample = prepared.sample(args.sample)
     config = stage_config(args)
-    run_select(args.scene, args.sweep, args.out, args.viewer_scene, config, mirrored=sample.side == "left",
+    run_label(args.scene, args.sweep, args.out, args.viewer_scene, config, mirrored=sample.side == "left",
                sample=sample, inputs=label_inputs(sample, prepared.key(args.sample), config))
     return 0
 
@@ -159,36 +159,36 @@ def add_decompose_hand(sub) -> None:
     p.set_defaults(func=_cmd_decompose_hand)
 
 
-def add_mjcf(sub) -> None:
-    p = sub.add_parser("mjcf", help="stage 2: the sample's MJCF scene")
+def add_scene(sub) -> None:
+    p = sub.add_parser("scene", help="stage 2: the sample's MuJoCo scene (MJCF)")
     p.add_argument("--manifest", required=True, help="prepared manifest")
     p.add_argument("--sample", required=True, help="the sample's id")
     p.add_argument("--hand-hulls", required=True, help="the hand's hull file (decompose-hand)")
     p.add_argument("--object-hulls", required=True, help="the object's hull file (decompose-object)")
     p.add_argument("--out", required=True, help="scene folder")
     add_stage_config(p)
-    p.set_defaults(func=_cmd_mjcf)
+    p.set_defaults(func=_cmd_scene)
 
 
-def add_simulate(sub) -> None:
-    p = sub.add_parser("simulate", help="stage 3: the coarse/fine damping-ratio sweep")
+def add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="stage 3: the coarse/fine damping-ratio sweep")
     p.add_argument("--scene", required=True, help="scene folder")
     p.add_argument("--out", required=True, help="the sweep file to write (.npz)")
     p.add_argument("--threads", type=int, default=1, help="threads of the candidates' simulations")
     add_stage_config(p)
-    p.set_defaults(func=_cmd_simulate)
+    p.set_defaults(func=_cmd_sweep)
 
 
-def add_select(sub) -> None:
-    p = sub.add_parser("select", help="stage 4: the label frame and contact labels")
+def add_label(sub) -> None:
+    p = sub.add_parser("label", help="stage 4: the label frame and contact labels")
     p.add_argument("--manifest", required=True, help="prepared manifest")
     p.add_argument("--sample", required=True, help="the sample's id")
     p.add_argument("--scene", required=True, help="the sweep's scene folder")
-    p.add_argument("--sweep", required=True, help="the sweep file (simulate)")
+    p.add_argument("--sweep", required=True, help="the sweep file (sweep)")
     p.add_argument("--out", required=True, help="label file (.npz)")
     p.add_argument("--viewer-scene", required=True, help="the scene folder to open in MuJoCo's viewer (written)")
     add_stage_config(p)
-    p.set_defaults(func=_cmd_select)
+    p.set_defaults(func=_cmd_label)
 
 
 def add_shard(sub) -> None:
@@ -214,7 +214,7 @@ def add_label_shard(sub) -> None:
 
 
 def add_summary(sub) -> None:
-    p = sub.add_parser("summary", help="stage 6: summarise the labels of a run")
+    p = sub.add_parser("summary", help="stage 5: summarise the labels of a run")
     p.add_argument("--samples", nargs="+", required=True, help="the samples shards")
     p.add_argument("--contacts", nargs="+", required=True, help="the contacts shards")
     p.add_argument("--out", required=True, help="summary file (.md)")
@@ -229,9 +229,9 @@ COMMANDS = {
     "retry": add_retry,
     "decompose-object": add_decompose_object,
     "decompose-hand": add_decompose_hand,
-    "mjcf": add_mjcf,
-    "simulate": add_simulate,
-    "select": add_select,
+    "scene": add_scene,
+    "sweep": add_sweep,
+    "label": add_label,
     "shard": add_shard,
     "label-shard": add_label_shard,
     "summary": add_summary,

@@ -24,22 +24,10 @@ import numpy as np
 
 from forcelabel.failures import read_failure
 from forcelabel.files import load_npz
+from forcelabel.labelling.paths import sample_paths
 from forcelabel.labelling.settings import label_inputs
 
 log = logging.getLogger(__name__)
-
-def sample_paths(results: str | Path, sample_id: str, object_key: str) -> dict[str, Path]:
-    """The per-sample files of the pipeline, as the per-sample rules name them."""
-    results = Path(results)
-    return {
-        "object_hulls": results / "work" / "object_hulls" / f"{object_key}.npz",
-        "hand_hulls": results / "work" / "hand_hulls" / f"{sample_id}.npz",
-        "work_scene": results / "work" / "scenes" / sample_id,
-        "scene": results / "scenes" / sample_id,
-        "sweep": results / "work" / "sweep" / f"{sample_id}.npz",
-        "labels": results / "work" / "labels" / f"{sample_id}.npz",
-    }
-
 
 def is_labelled(path: Path, inputs: str) -> bool:
     """Whether ``path`` holds a label (not a failure record) made from ``inputs``
@@ -87,10 +75,10 @@ def label_samples(
     import shutil
     import time
 
-    from forcelabel.labelling.decompose import run_decompose_hand
+    from forcelabel.labelling.decompose_hand import run_decompose_hand
     from forcelabel.labelling.scene import run_scene
-    from forcelabel.labelling.select import run_select
-    from forcelabel.labelling.sweep import run_simulate
+    from forcelabel.labelling.label import run_label
+    from forcelabel.labelling.sweep import run_sweep
 
     report = progress if progress is not None else log.info
     sample_ids = list(sample_ids)
@@ -109,8 +97,8 @@ def label_samples(
                            problem=prepared.problem(sample_id), mano=sample.mano)
         # the scene is compiled once, and its model handed on
         model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], config)
-        run_simulate(paths["work_scene"], paths["sweep"], config, nthread=nthread, model=model)
-        run_select(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], config,
+        run_sweep(paths["work_scene"], paths["sweep"], config, nthread=nthread, model=model)
+        run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], config,
                    mirrored=sample.side == "left", model=model, sample=sample, inputs=inputs)
         if not keep_intermediate:
             paths["hand_hulls"].unlink(missing_ok=True)

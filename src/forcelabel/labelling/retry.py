@@ -20,16 +20,10 @@ from pathlib import Path
 import pyarrow.dataset as ds
 
 from forcelabel.datasets.prepare import read_prepared
+from forcelabel.labelling.paths import SAMPLE_FILES, STAGE_OF
 
 #: A sample's per-stage outputs, in pipeline order, relative to the results folder.
-STAGE_OUTPUTS = (
-    ("decompose_object", "work/object_hulls/{key}.npz"),
-    ("decompose_hand", "work/hand_hulls/{sample}.npz"),
-    ("mjcf", "work/scenes/{sample}"),
-    ("simulate", "work/sweep/{sample}.npz"),
-    ("select", "work/labels/{sample}.npz"),
-    ("select", "scenes/{sample}"),
-)
+STAGE_OUTPUTS = tuple((STAGE_OF[name], template) for name, template in SAMPLE_FILES.items())
 
 #: The run's outputs built from every shard, relative to the results folder.
 RUN_OUTPUTS = ("summary.md",)

@@ -1,4 +1,4 @@
-"""Stage 2 (rule ``mjcf``): one MuJoCo scene (MJCF + mesh files) per sample, built with ``MjSpec``.
+"""Stage 2 (rule ``scene``): one MuJoCo scene (MJCF + mesh files) per sample, built with ``MjSpec``.
 
 The scene follows docs/method.md 3: the hand's part hulls are 16 static geoms of
 the world body (no joints); the object is one body with a free joint (damping 1 on
@@ -57,10 +57,8 @@ import numpy as np
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.failures import Failure, StageFailure
 from forcelabel.files import atomic_dir, write_json_atomic
+from forcelabel.labelling.hulls import Hull
 from forcelabel.meshes import quat_to_matrix
-
-#: A convex hull: vertices (k, 3) in metres and triangle faces (m, 3).
-Hull = tuple[np.ndarray, np.ndarray]
 
 OBJECT_BODY = "object"
 OBJECT_COM_NUMERIC = "forcelabel_object_com"
@@ -82,7 +80,7 @@ def object_com(hulls: Sequence[Hull]) -> np.ndarray:
         centres.append(mesh.center_mass if mesh.volume != 0 else verts.mean(axis=0))
     volumes = np.asarray(volumes)
     if volumes.sum() <= 0:
-        raise StageFailure("mjcf", "the object's hulls have no volume")
+        raise StageFailure("scene", "the object's hulls have no volume")
     return (np.asarray(centres) * volumes[:, None]).sum(axis=0) / volumes.sum()
 
 
@@ -251,7 +249,7 @@ def write_scene(
         except Exception as err:  # MuJoCo's compiler raises ValueError
             # name the scene's own folder, not the temporary one it was built in
             message = str(err).replace(str(tmp), str(scene_dir)).strip()
-            raise StageFailure("mjcf", f"MuJoCo will not compile the scene: {message}") from None
+            raise StageFailure("scene", f"MuJoCo will not compile the scene: {message}") from None
     return model
 
 
@@ -393,7 +391,6 @@ def n_steps(config: dict) -> int:
 
 
 __all__ = [
-    "Hull",
     "SceneIndex",
     "build_spec",
     "index_scene",
@@ -410,10 +407,10 @@ __all__ = [
 
 def _bounded(hulls: Sequence[Hull], names: Sequence[str], config: dict, sample_id: str) -> list[Hull]:
     """``hulls`` with each one of more than ``scene.max_hull_vertices`` vertices reduced
-    to that many (:func:`forcelabel.labelling.decompose.reduce_hull`), logged."""
+    to that many (:func:`forcelabel.labelling.hulls.reduce_hull`), logged."""
     import logging
 
-    from forcelabel.labelling.decompose import reduce_hull
+    from forcelabel.labelling.hulls import reduce_hull
 
     limit = int(config["scene"]["max_hull_vertices"])
     out = []
@@ -442,7 +439,7 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
     """
     import logging
 
-    from forcelabel.labelling.decompose import load_hulls
+    from forcelabel.labelling.hull_file import load_hulls
     from forcelabel.meshes import mirror_pose
 
     log = logging.getLogger(__name__)
@@ -458,7 +455,7 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
     object_hulls = _bounded(object_hulls, object_geom_names(len(object_hulls)), config, sample.sample_id)
     position, quaternion = sample.position, sample.quaternion
     if sample.side == "left":
-        from forcelabel.labelling.decompose import mirror_hulls
+        from forcelabel.labelling.hulls import mirror_hulls
 
         object_hulls = mirror_hulls(object_hulls)
         position, quaternion = mirror_pose(position, quaternion)

@@ -17,15 +17,13 @@ import hashlib
 import json
 import os
 
+from forcelabel.labelling.coacd_run import OPERATIONAL_KEYS
+
 #: The config sections a label depends on (through any stage).
 LABEL_SECTIONS = ("world", "hand", "decompose", "scene", "sweep", "label")
-#: Settings that change how a stage runs, not what it writes.
-OPERATIONAL = {
-    ("decompose", "object", "timeout_s"),
-    ("decompose", "object", "wall_timeout_s"),
-    ("decompose", "object", "max_faces"),
-    ("decompose", "object", "cache"),
-}
+#: Settings that change how a stage runs, not what it writes: CoACD's time limits,
+#: size limit and cache folder (:data:`forcelabel.labelling.coacd_run.OPERATIONAL_KEYS`).
+OPERATIONAL = tuple(("decompose", "object", key) for key in OPERATIONAL_KEYS)
 
 
 def label_settings(config: dict) -> dict:

@@ -29,6 +29,12 @@ STATUS_LABELLED = "labelled"
 STATUS_FAILED = "failed"
 
 
+def dampratio_at_top(at_edge: bool, dampratio: float, fine_dampratios) -> bool:
+    """Whether a samples-table row's damping ratio is at the top of the searched range:
+    at its edge (``dampratio_at_edge``) and the greatest fine candidate (not the least)."""
+    return bool(at_edge) and dampratio >= max(fine_dampratios)
+
+
 def _vec(n: int) -> pa.DataType:
     return pa.list_(pa.float64(), n)
 
@@ -143,7 +149,7 @@ def tables(
 ) -> tuple[pa.Table, pa.Table]:
     """The samples and contacts tables of one shard (pure: arrays in, tables out).
 
-    ``labels[k]`` holds the arrays of :func:`forcelabel.labelling.select.label_arrays` for
+    ``labels[k]`` holds the arrays of :func:`forcelabel.labelling.label.label_arrays` for
     sample k (and its sanity measures, :mod:`forcelabel.labelling.sanity`, flagged here
     against config ``sanity``), or is ignored when ``failures[k]`` is set.
     """

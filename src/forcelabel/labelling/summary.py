@@ -9,6 +9,7 @@ import numpy as np
 import pyarrow.dataset as ds
 
 from forcelabel.files import remove_stale_temporaries, write_text_atomic
+from forcelabel.labelling.shard import dampratio_at_top
 
 
 def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str, report: str | None = None) -> str:
@@ -40,7 +41,7 @@ def summarise(samples: dict[str, list], contacts_rows: int, labels_dir: str, rep
             lines.append(f"- label-sanity flags: none of {len(labelled)} labelled")
         edge = [k for k in labelled if samples.get("dampratio_at_edge", [None] * n)[k]]
         if edge:
-            top = sum(samples["dampratio"][k] >= max(samples["fine_dampratios"][k]) for k in edge)
+            top = sum(dampratio_at_top(True, samples["dampratio"][k], samples["fine_dampratios"][k]) for k in edge)
             lines.append(
                 f"- damping ratio at the edge of the searched range: {len(edge)} of {len(labelled)} "
                 f"({top} at the top, {len(edge) - top} at the bottom; their optimum may lie outside it)"
@@ -74,7 +75,7 @@ def flagged_line(samples: dict[str, list]) -> str:
     none = [None] * n
     no_contacts = sum(int(samples.get("n_contacts", none)[k] or 0) == 0 for k in labelled)
     edge = [k for k in labelled if samples.get("dampratio_at_edge", none)[k]]
-    top = sum(samples["dampratio"][k] >= max(samples["fine_dampratios"][k]) for k in edge)
+    top = sum(dampratio_at_top(True, samples["dampratio"][k], samples["fine_dampratios"][k]) for k in edge)
     sanity = sum(bool(samples.get("flagged", none)[k]) for k in labelled)
     by_stage = Counter(samples["failed_stage"][k] for k in failed)
     parts = [

@@ -213,7 +213,7 @@ class SweepResult:
     unstable_reason: str
 
 
-def run_sweep(
+def sweep_dampratio(
     model: mujoco.MjModel, index: SceneIndex, config: dict, nthread: int = 1, plain: bool = False
 ) -> SweepResult:
     """The coarse then fine sweep of docs/method.md 4 on one scene.
@@ -275,7 +275,7 @@ def sweep_arrays(result: SweepResult) -> dict[str, np.ndarray]:
     }
 
 
-def run_simulate(scene_dir, out_path, config: dict, nthread: int = 1, model: mujoco.MjModel | None = None) -> None:
+def run_sweep(scene_dir, out_path, config: dict, nthread: int = 1, model: mujoco.MjModel | None = None) -> None:
     """Edge of the stage: sweep the scene in ``scene_dir``, write ``out_path`` (.npz).
 
     A scene folder holding a failure record passes it on; a sweep whose every
@@ -297,10 +297,10 @@ def run_simulate(scene_dir, out_path, config: dict, nthread: int = 1, model: muj
     if model is None:
         model = load_model(scene_dir)
     index = index_scene(model)
-    result = run_sweep(model, index, config, nthread=nthread)
+    result = sweep_dampratio(model, index, config, nthread=nthread)
     if result.unstable_reason:
         log.error("%s: simulation unstable: %s", scene_dir, result.unstable_reason)
-        write_failure(out_path, Failure("simulate", result.unstable_reason))
+        write_failure(out_path, Failure("sweep", result.unstable_reason))
         return
     log.info(
         "%s: r = %.4g, displacement %.4g m (coarse best %d, fine best %d)",

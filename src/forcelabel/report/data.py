@@ -34,7 +34,7 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from forcelabel.hand.parts import PART_NAMES
-from forcelabel.labelling.shard import CONTACTS_SCHEMA, SAMPLES_SCHEMA, STATUS_LABELLED
+from forcelabel.labelling.shard import CONTACTS_SCHEMA, SAMPLES_SCHEMA, STATUS_LABELLED, dampratio_at_top
 
 
 #: The results folder a run writes by default (config.yaml ``results``).
@@ -294,7 +294,7 @@ def statistics(labels: Labels, settings: dict, phys: dict) -> dict:
         "n_contacts": int(labels.normal_force.size),
         "n_dampratio_at_edge": int((labels.dampratio_at_edge & labelled).sum()),
         "n_dampratio_at_top": int(sum(
-            bool(labels.dampratio_at_edge[k]) and labels.dampratio[k] >= labels.fine_dampratios[k].max()
+            dampratio_at_top(labels.dampratio_at_edge[k], labels.dampratio[k], labels.fine_dampratios[k])
             for k in np.flatnonzero(labelled)
         )),
     }

@@ -769,7 +769,7 @@ properties:
     properties:
       margin: {type: number, minimum: 1, default: 2.0, description: measured memory and time are multiplied by this}
       min_runtime_min: {$ref: "#/definitions/count", default: 5, description: the least time a job asks for (minutes)}
-      threads: {$ref: "#/definitions/count", default: 2, description: threads of simulate, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object and optimise_metrics}
+      threads: {$ref: "#/definitions/count", default: 2, description: threads of sweep, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object and optimise_metrics}
       train_gpus: {type: integer, minimum: 0, default: 0, description: GPUs the train_model job asks for (0 none)}
       import_dataset:
         type: object
@@ -810,14 +810,14 @@ properties:
         properties:
           mem_mb: {$ref: "#/definitions/positive", default: 250}
           s: {$ref: "#/definitions/nonneg", default: 3.0}
-      mjcf:
+      scene:
         type: object
         additionalProperties: false
         default: {}
         properties:
           mem_mb: {$ref: "#/definitions/positive", default: 250}
           s: {$ref: "#/definitions/nonneg", default: 3.0}
-      simulate:
+      sweep:
         type: object
         additionalProperties: false
         default: {}
@@ -828,7 +828,7 @@ properties:
             $ref: "#/definitions/nonneg"
             default: 0.036
             description: CPU seconds per 1000 simulated steps of one candidate (the sweep runs (coarse.n + fine.n) duration_s / timestep_s), shared by the threads
-      select:
+      label:
         type: object
         additionalProperties: false
         default: {}
@@ -851,7 +851,7 @@ properties:
           mem_mb: {$ref: "#/definitions/positive", default: 350}
           s: {$ref: "#/definitions/nonneg", default: 3.0}
           s_per_sample: {$ref: "#/definitions/nonneg", default: 0.55, description: per sample of the shard, besides its sweep}
-          cpu_s_per_kstep: {$ref: "#/definitions/nonneg", default: 0.036, description: per 1000 simulated steps of each sample's sweep (as simulate's)}
+          cpu_s_per_kstep: {$ref: "#/definitions/nonneg", default: 0.036, description: per 1000 simulated steps of each sample's sweep (as sweep's)}
       summary:
         type: object
         additionalProperties: false
@@ -924,7 +924,7 @@ properties:
           s: {$ref: "#/definitions/nonneg", default: 10.0}
           cpu_s_per_batch_kiteration: {$ref: "#/definitions/nonneg", default: 112.0, description: CPU seconds per batch (of optimise.batch_size grasps) and 1000 optimisation steps (optimise.init_iterations + iterations), whatever its grasps}
           cpu_s_per_grasp_kiteration: {$ref: "#/definitions/nonneg", default: 6.25, description: CPU seconds per grasp of a batch and 1000 optimisation steps}
-          cpu_s_per_kstep: {$ref: "#/definitions/nonneg", default: 0.036, description: per 1000 simulated steps of each grasp's labelling sweep (as simulate's)}
+          cpu_s_per_kstep: {$ref: "#/definitions/nonneg", default: 0.036, description: per 1000 simulated steps of each grasp's labelling sweep (as sweep's)}
       optimise_metrics:
         type: object
         additionalProperties: false

@@ -21,25 +21,17 @@ from typing import Sequence
 
 import numpy as np
 
-#: A convex hull: vertices (k, 3) m, faces (m, 3).
-Hull = tuple[np.ndarray, np.ndarray]
+from forcelabel.labelling.hulls import Hull, convex_hull, farthest_points
 
-
-def reduce_hull(vertices: np.ndarray, max_vertices: int) -> np.ndarray:
+def reduce_vertices(vertices: np.ndarray, max_vertices: int) -> np.ndarray:
     """At most ``max_vertices`` of a hull's vertices (k, 3), by farthest-point sampling
-    from its first vertex (deterministic): CoACD keeps its hulls' full resolution
-    unless told to decimate (a sphere's hull: 2 562 vertices), and PyBullet's cost
-    against a triangle-mesh hand grows with them (12 s a grasp against 1 s at 256)."""
+    from its first vertex (:func:`forcelabel.labelling.hulls.farthest_points`): CoACD
+    keeps its hulls' full resolution unless told to decimate (a sphere's hull: 2 562
+    vertices), and PyBullet's cost against a triangle-mesh hand grows with them."""
     v = np.asarray(vertices, dtype=np.float64)
     if len(v) <= max_vertices:
         return v
-    chosen = [0]
-    dist = np.linalg.norm(v - v[0], axis=1)
-    for _ in range(max_vertices - 1):
-        j = int(np.argmax(dist))
-        chosen.append(j)
-        dist = np.minimum(dist, np.linalg.norm(v - v[j], axis=1))
-    return v[np.sort(chosen)]
+    return v[farthest_points(v, max_vertices, start=0)]
 
 
 def _xyzw(quaternion: np.ndarray) -> list[float]:
@@ -61,7 +53,7 @@ def simulation_displacement(
     hand); the object's hulls in its own frame, its pose (position (3,) m, quaternion
     (4,) w first: world = R u + position) and its centre of mass ``com`` (3,) m in its
     own frame; ``sd`` the ``metrics.sd`` settings; each hull reduced to at most
-    ``max_hull_vertices`` vertices (:func:`reduce_hull`; None: as they are)."""
+    ``max_hull_vertices`` vertices (:func:`reduce_vertices`; None: as they are)."""
     import pybullet as pb
 
     rot = _rotation(quaternion)
@@ -89,7 +81,7 @@ def simulation_displacement(
                 files.append(str(Path(tmp) / f"hull_{k:03d}.obj"))
                 v = np.asarray(v, dtype=np.float64)
                 if max_hull_vertices is not None and len(v) > max_hull_vertices:
-                    v, f = _hull(reduce_hull(v, max_hull_vertices))
+                    v, f = convex_hull(reduce_vertices(v, max_hull_vertices))
                 _write_obj(files[-1], v - com, f)
             shapes = pb.createCollisionShapeArray(
                 shapeTypes=[pb.GEOM_MESH] * len(hulls), fileNames=files, physicsClientId=client,
@@ -107,12 +99,6 @@ def simulation_displacement(
     finally:
         pb.disconnect(client)
     return float(np.linalg.norm(end - first))
-
-
-def _hull(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    from forcelabel.labelling.decompose import convex_hull
-
-    return convex_hull(points)
 
 
 def _write_obj(path: str, vertices: np.ndarray, faces: np.ndarray) -> None:

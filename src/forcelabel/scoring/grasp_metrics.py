@@ -76,7 +76,7 @@ METRICS_SCHEMA = pa.schema([
 def object_hull_path(key: str, object_mesh: Path, hulls_dir: Path | None, config: dict) -> Path | None:
     """The object's CoACD hull file: the run's ``work/object_hulls/<key>.npz``, else the
     CoACD cache's entry for its content and settings; None if neither exists."""
-    from forcelabel.labelling.decompose import cache_key
+    from forcelabel.labelling.decompose_object import cache_key
 
     if hulls_dir is not None and (Path(hulls_dir) / f"{key}.npz").is_file():
         return Path(hulls_dir) / f"{key}.npz"
@@ -97,7 +97,8 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
     import trimesh
 
     from forcelabel.failures import Failure
-    from forcelabel.labelling.decompose import hand_part_hulls, load_hulls
+    from forcelabel.labelling.decompose_hand import hand_part_hulls
+    from forcelabel.labelling.hull_file import load_hulls
     from forcelabel.labelling.scene import object_com
     from forcelabel.scoring.contact import hand_proximity
     from forcelabel.scoring.displacement import simulation_displacement

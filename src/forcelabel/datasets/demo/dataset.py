@@ -23,20 +23,15 @@ import math
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from forcelabel.datasets.demo.grasps import GraspPlanner, kinds, plan_grasp
 from forcelabel.datasets.demo.objects import demo_objects
+from forcelabel.datasets.manifest import manifest_row, write_manifest_tsv
+from forcelabel.files import npy_bytes, write_bytes_atomic
 from forcelabel.hand import make_hand
-from forcelabel.files import write_bytes_atomic, write_text_atomic
+from forcelabel.meshes import ply_bytes
 
 _LEFT_EVERY = 8
-_HEADER = ("sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
-           "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz")
-
-
-def _ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    return trimesh.exchange.ply.export_ply(trimesh.Trimesh(vertices, faces, process=False), encoding="binary")
 
 
 def _mirror_left_sample(verts: np.ndarray, faces: np.ndarray, pos: np.ndarray, quat: np.ndarray):
@@ -69,11 +64,11 @@ def write_demo(out: str | Path, config: dict) -> Path:
     hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
     objects = demo_objects(demo["object_variants"], demo["seed"], tuple(demo["variant_scale"]))
     for obj in objects:
-        write_bytes_atomic(out / "objects" / f"{obj.object_id}.ply", _ply(obj.mesh.vertices, obj.mesh.faces))
+        write_bytes_atomic(out / "objects" / f"{obj.object_id}.ply", ply_bytes(obj.mesh.vertices, obj.mesh.faces))
 
     n = demo["n_grasps"]
     kind_of = kinds(n, rng)
-    rows = ["\t".join(_HEADER)]
+    rows = []
     for k in range(n):
         obj = objects[k % len(objects)]
         yaw = rng.uniform(0.0, 2.0 * math.pi)
@@ -88,18 +83,8 @@ def write_demo(out: str | Path, config: dict) -> Path:
             verts, faces, pos, quat = _mirror_left_sample(verts, faces, pos, quat)
             side = "left"
         sample_id = f"demo_{k:03d}_{obj.object_id}_{grasp.kind}"
-        write_bytes_atomic(out / "hands" / f"{sample_id}.ply", _ply(verts, faces))
-        with_labels = out / "hands" / f"{sample_id}.labels.npy"
-        import io
-
-        buf = io.BytesIO()
-        np.save(buf, hand.part_labels.astype(np.int64))
-        write_bytes_atomic(with_labels, buf.getvalue())
-        rows.append("\t".join([
-            sample_id, f"hands/{sample_id}.ply", f"hands/{sample_id}.labels.npy", side,
-            obj.object_id, f"objects/{obj.object_id}.ply",
-            *(repr(float(v)) for v in pos), *(repr(float(v)) for v in quat),
-        ]))
-    manifest = out / "manifest.tsv"
-    write_text_atomic(manifest, "\n".join(rows) + "\n")
-    return manifest
+        write_bytes_atomic(out / "hands" / f"{sample_id}.ply", ply_bytes(verts, faces))
+        write_bytes_atomic(out / "hands" / f"{sample_id}.labels.npy", npy_bytes(hand.part_labels.astype(np.int64)))
+        rows.append(manifest_row(sample_id, f"hands/{sample_id}.ply", f"hands/{sample_id}.labels.npy", side,
+                                 obj.object_id, f"objects/{obj.object_id}.ply", pos, quat))
+    return write_manifest_tsv(out / "manifest.tsv", rows)

@@ -281,7 +281,7 @@ def label_arrays(
     }
 
 
-def run_select(
+def run_label(
     scene_dir, sweep_path, out_path, viewer_dir, config: dict, mirrored: bool,
     model: mujoco.MjModel | None = None, sample=None, inputs: str = "",
 ) -> None:

@@ -4,28 +4,28 @@
 # one of its samples is retried.
 
 
-rule select:
+rule label:
     input:
         manifest=prepared_manifest(),
-        scene=f"{WORK}/scenes/{{sample}}",
-        sweep=f"{WORK}/sweep/{{sample}}.npz",
+        scene=sample_file("work_scene"),
+        sweep=sample_file("sweep"),
     output:
-        labels=f"{WORK}/labels/{{sample}}.npz",
-        scene=keep(directory(f"{RESULTS}/scenes/{{sample}}"), "keep_scenes"),
+        labels=sample_file("labels"),
+        scene=keep(directory(sample_file("scene")), "keep_scenes"),
     params:
         config=json.dumps(label_settings(config), sort_keys=True),
         row=sample_row,
     message:
         job_message("the label frame and contacts", wildcards=("sample",))
-    threads: rule_threads("select")
+    threads: rule_threads("label")
     resources:
-        mem_mb=mem_mb("select"),
-        runtime=runtime_min("select"),
+        mem_mb=mem_mb("label"),
+        runtime=runtime_min("label"),
     log:
-        f"{RESULTS}/logs/select/{{sample}}.log",
+        f"{RESULTS}/logs/label/{{sample}}.log",
     benchmark:
-        f"{RESULTS}/benchmarks/select/{{sample}}.tsv"
+        f"{RESULTS}/benchmarks/label/{{sample}}.tsv"
     shell:
-        "forcelabel select --manifest {input.manifest} --sample {wildcards.sample}"
+        "forcelabel label --manifest {input.manifest} --sample {wildcards.sample}"
         " --scene {input.scene} --sweep {input.sweep} --out {output.labels} --viewer-scene {output.scene}"
         " --config-json {params.config:q} > {log} 2>&1"

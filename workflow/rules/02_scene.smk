@@ -3,27 +3,27 @@
 #   python -m mujoco.viewer --mjcf=results/scenes/<sample>/scene.xml
 
 
-rule mjcf:
+rule scene:
     input:
         manifest=prepared_manifest(),
-        hand=f"{WORK}/hand_hulls/{{sample}}.npz",
+        hand=sample_file("hand_hulls"),
         object=object_hulls,
     output:
-        scene=keep(directory(f"{WORK}/scenes/{{sample}}"), "keep_intermediate"),
+        scene=keep(directory(sample_file("work_scene")), "keep_intermediate"),
     params:
         config=stage_config("world", "scene", "decompose"),
         row=sample_row,
     message:
         job_message("the sweep's scene", wildcards=("sample",))
-    threads: rule_threads("mjcf")
+    threads: rule_threads("scene")
     resources:
-        mem_mb=mem_mb("mjcf"),
-        runtime=runtime_min("mjcf"),
+        mem_mb=mem_mb("scene"),
+        runtime=runtime_min("scene"),
     log:
-        f"{RESULTS}/logs/mjcf/{{sample}}.log",
+        f"{RESULTS}/logs/scene/{{sample}}.log",
     benchmark:
-        f"{RESULTS}/benchmarks/mjcf/{{sample}}.tsv"
+        f"{RESULTS}/benchmarks/scene/{{sample}}.tsv"
     shell:
-        "forcelabel mjcf --manifest {input.manifest} --sample {wildcards.sample}"
+        "forcelabel scene --manifest {input.manifest} --sample {wildcards.sample}"
         " --hand-hulls {input.hand} --object-hulls {input.object} --out {output.scene}"
         " --config-json {params.config:q} > {log} 2>&1"

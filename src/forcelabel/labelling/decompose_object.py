@@ -1,0 +1,163 @@
+"""Stage 1, the object (rule ``decompose_object``, ``forcelabel decompose-object``):
+CoACD's convex hulls of an object mesh (docs/method.md 2), through a cache.
+
+CoACD runs once per distinct object mesh *content*, in a child process with a time
+limit in CPU seconds (:mod:`forcelabel.labelling.coacd_run`). The mesh is read with
+its coinciding vertices merged, and refused above ``decompose.object.max_faces``
+(:func:`object_mesh_for_coacd`). Results are cached by content and by the CoACD
+parameters that change the result, each key made under a lock of its own and each
+entry checked against the sha256 it holds (:func:`run_decompose_object`). The
+object of a left-hand sample is decomposed unmirrored (one cache entry per
+content); the scene builder mirrors its hulls and its pose.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forcelabel.failures import Failure, StageFailure, write_failure
+from forcelabel.files import file_lock, remove_stale_temporaries, write_bytes_atomic
+from forcelabel.labelling.coacd_run import coacd_params, decompose_object_isolated
+from forcelabel.labelling.hull_file import read_cache_entry, save_hulls
+from forcelabel.meshes import MeshError, object_key, open_edges, read_checked_mesh
+
+log = logging.getLogger(__name__)
+
+
+#: How an object mesh is read before CoACD (part of the cache key: a change of it
+#: redoes the hulls): vertices merged (:func:`forcelabel.meshes.read_mesh`).
+OBJECT_READER = "merged-vertices"
+
+
+def object_mesh_for_coacd(mesh_path: str | Path, max_faces: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The object mesh as CoACD gets it: read with its coinciding vertices merged
+    (:data:`OBJECT_READER`), checked (:func:`forcelabel.meshes.read_checked_mesh`),
+    and refused when it has more than ``max_faces`` faces; a mesh that is not closed
+    is logged as a warning (CoACD then rebuilds its surface first, which costs
+    minutes and gives more, coarser hulls).
+
+    Raises :class:`StageFailure` (stage ``decompose_object``).
+    """
+    mesh_path = Path(mesh_path)
+    try:
+        vertices, faces = read_checked_mesh(mesh_path, merge=True)
+    except MeshError as err:
+        raise StageFailure("decompose_object", str(err)) from None
+    if max_faces is not None and len(faces) > max_faces:
+        raise StageFailure(
+            "decompose_object",
+            f"the mesh has {len(faces)} faces, more than decompose.object.max_faces = {max_faces}: "
+            f"simplify it first (for example trimesh's simplify_quadric_decimation, or MeshLab) "
+            f"or raise the limit: {mesh_path}",
+        )
+    n_open = open_edges(faces)
+    if n_open:
+        log.warning(
+            "object %s is not a closed surface (%d open edges after merging its vertices): CoACD "
+            "rebuilds its surface first, which can take minutes and gives more, coarser hulls; "
+            "close its holes for faster, truer hulls", mesh_path, n_open,
+        )
+    return vertices, faces
+
+
+def cache_key(mesh_path: str | Path, params: dict[str, Any]) -> str:
+    """``<content key>-<params key>``: the mesh content, and the CoACD arguments and
+    version and how the mesh is read (:data:`OBJECT_READER`).
+
+    ``timeout_s``, ``wall_timeout_s``, ``max_faces`` and ``cache`` do not change the
+    result and are not part of it.
+    """
+    from importlib.metadata import version
+
+    blob = json.dumps(
+        {"coacd": version("coacd"), "params": coacd_params(params), "reader": OBJECT_READER}, sort_keys=True
+    )
+    return f"{object_key(mesh_path)}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
+
+
+@dataclass(frozen=True)
+class ObjectResult:
+    """What :func:`run_decompose_object` did: key, hull count, cache hit, failure, time."""
+
+    key: str | None
+    n_hulls: int
+    cache_hit: bool
+    seconds: float
+    failure: Failure | None = None
+
+
+def run_decompose_object(
+    mesh_path: str | Path,
+    out_path: str | Path,
+    config: dict[str, Any],
+    cache_dir: str | Path | None = None,
+) -> ObjectResult:
+    """Object stage: CoACD hulls of a mesh, written to ``out_path``, through the cache.
+
+    ``cache_dir`` (default: config["decompose"]["object"]["cache"]; none if that is
+    empty) holds ``<content key>-<params key>.npz``. The entry of a key is looked up
+    and made under a lock of that key (``locks/<key>.lock`` in the cache folder), so
+    that runs sharing the cache decompose each object once: the others wait, then
+    find it. An entry is used only if its arrays match the sha256 it holds; a hit is
+    copied to ``out_path`` without running CoACD. Otherwise CoACD runs in a child
+    process (:func:`decompose_object_isolated`) and its hulls go to ``out_path`` and
+    the cache. A failure (bad or too large mesh, CoACD timing out or crashing)
+    writes a failure record to ``out_path`` only.
+    """
+    params = config["decompose"]["object"]
+    if cache_dir is None:
+        cache_dir = params.get("cache") or None
+    mesh_path = Path(mesh_path)
+    start = time.monotonic()
+    try:
+        try:
+            key = cache_key(mesh_path, params)
+        except OSError as err:
+            cause = "file not found" if not mesh_path.exists() else f"unreadable file ({err})"
+            raise StageFailure("decompose_object", f"{cause}: {mesh_path}") from None
+        if cache_dir is None:
+            return _decompose(mesh_path, out_path, params, key, None, start)
+        cache_dir = Path(cache_dir)
+        cached = cache_dir / f"{key}.npz"
+        entry = read_cache_entry(cached)  # the common case: a hit, no lock needed
+        if entry is None:
+            with file_lock(cache_dir / "locks" / f"{key}.lock"):
+                entry = read_cache_entry(cached)  # made while this job waited?
+                if entry is None:
+                    remove_stale_temporaries(cache_dir)
+                    return _decompose(mesh_path, out_path, params, key, cached, start)
+        data, n_hulls = entry
+        write_bytes_atomic(out_path, data)
+        log.info("cache hit for object key %s (%s, %d hulls)", key, mesh_path, n_hulls)
+        return ObjectResult(key, n_hulls, True, time.monotonic() - start)
+    except StageFailure as err:
+        failure = Failure(err.stage, err.reason)
+        log.error("object %s: %s", mesh_path, err.reason)
+        write_failure(out_path, failure)
+        return ObjectResult(None, 0, False, time.monotonic() - start, failure)
+
+
+def _decompose(mesh_path: Path, out_path, params: dict, key: str, cached: Path | None, start: float) -> ObjectResult:
+    """CoACD on the mesh; its hulls to ``out_path`` and (``cached``) the cache."""
+    max_faces = params.get("max_faces")
+    mesh = object_mesh_for_coacd(mesh_path, None if max_faces is None else int(max_faces))
+    wall = params.get("wall_timeout_s")
+    hulls = decompose_object_isolated(
+        mesh, params, float(params["timeout_s"]), None if wall is None else float(wall), mesh_path=mesh_path
+    )
+    save_hulls(out_path, hulls)
+    if cached is not None:
+        write_bytes_atomic(cached, Path(out_path).read_bytes())
+    seconds = time.monotonic() - start
+    log.info(
+        "CoACD run for object key %s (%d hulls, %.1f s): %s", key, len(hulls), seconds, mesh_path
+    )
+    return ObjectResult(key, len(hulls), False, seconds)
