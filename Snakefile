@@ -9,9 +9,9 @@
 # The stages, one include each, in pipeline order; input functions in common.smk.
 
 from snakemake.exceptions import WorkflowError
-from snakemake.utils import min_version, validate
+from snakemake.utils import min_version
 
-from forcelabel.config import config_problem
+from forcelabel.config import ConfigError, load_settings
 
 min_version("9.0")
 
@@ -20,12 +20,13 @@ min_version("9.0")
 configfile: f"{workflow.basedir}/config.yaml"
 
 
-# a bad key or value stops here in one line naming it (and the nearest valid key),
-# before snakemake's own validation fills in the schema's defaults
-_config_problem = config_problem(config)
-if _config_problem:
-    raise WorkflowError(f"invalid config: {_config_problem}")
-validate(config, "workflow/schemas/config.schema.yaml")
+# validated once, here, against workflow/schemas/config.schema.yaml, every default
+# filled in: the rules and common.smk read SETTINGS (read-only); a bad key or value
+# stops here in one line naming it (and the nearest valid key)
+try:
+    SETTINGS = load_settings(config)
+except ConfigError as err:
+    raise WorkflowError(f"invalid config: {err}") from None
 
 
 include: "workflow/rules/common.smk"

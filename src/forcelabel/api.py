@@ -22,7 +22,6 @@ that does not compile, ...) gives its failed row (``status`` "failed",
 
 from __future__ import annotations
 
-import csv
 import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
@@ -49,24 +48,17 @@ class Label(NamedTuple):
 def _one_row_manifest(folder: Path, sample_id: str, object_id: str, hand_mesh, hand_labels, object_mesh,
                       position: Sequence[float], quaternion: Sequence[float], side: str) -> Path:
     """A manifest (TSV) of one mesh hand, with absolute paths, in ``folder``."""
-    from forcelabel.datasets.manifest import COLUMNS
+    from forcelabel.datasets.manifest import manifest_row, write_manifest_tsv
 
-    values = [sample_id, Path(hand_mesh).resolve(), Path(hand_labels).resolve(), side, object_id,
-              Path(object_mesh).resolve(), *(repr(float(v)) for v in position), *(repr(float(v)) for v in quaternion)]
-    path = folder / "manifest.tsv"
-    with open(path, "w", newline="") as fh:
-        writer = csv.writer(fh, delimiter="\t", lineterminator="\n")
-        writer.writerow(COLUMNS)
-        writer.writerow([str(v) for v in values])
-    return path
+    row = manifest_row(sample_id, str(Path(hand_mesh).resolve()), str(Path(hand_labels).resolve()), side, object_id,
+                       str(Path(object_mesh).resolve()), position, quaternion)
+    return write_manifest_tsv(folder / "manifest.tsv", [row])
 
 
-def _config(config: str | Path | dict | None) -> dict:
-    from forcelabel.config import load_config, validate_config
+def _config(config: str | Path | dict | None):
+    from forcelabel.config import load_settings
 
-    if config is None or isinstance(config, (str, Path)):
-        return load_config(config)
-    return validate_config(config)
+    return load_settings(config)
 
 
 def label_sample(

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from forcelabel.config import load_config
+from forcelabel.config import Settings, load_settings
 
 
 def add_config(p: argparse.ArgumentParser) -> None:
@@ -31,15 +31,14 @@ def add_stage_config(p: argparse.ArgumentParser) -> None:
     )
 
 
-def stage_config(args: argparse.Namespace) -> dict:
-    """The config of a stage command: --config-json (a rule's sections) or --config."""
+def stage_config(args: argparse.Namespace) -> Settings:
+    """The settings of a stage command, validated: --config-json (a rule's sections,
+    the rest the schema's defaults) or --config."""
     import json
 
-    from forcelabel.config import validate_config
-
     if getattr(args, "config_json", None):
-        return validate_config(json.loads(args.config_json))
-    return load_config(args.config)
+        return load_settings(json.loads(args.config_json))
+    return load_settings(args.config)
 
 
 def add_device(p: argparse.ArgumentParser) -> None:

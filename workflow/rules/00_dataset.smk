@@ -27,13 +27,13 @@ rule demo:
 
 
 if DATASET_KIND in ("grab", "ho3d"):
-    if not config["hand"]["mano_path"]:
+    if not SETTINGS.hand.mano_path:
         raise WorkflowError(
-            f"dataset {config['dataset']} is a {DATASET_KIND} root: set hand.mano_path to your MANO "
+            f"dataset {SETTINGS.dataset} is a {DATASET_KIND} root: set hand.mano_path to your MANO "
             "folder (MANO_RIGHT.pkl, MANO_LEFT.pkl) in a --configfile"
         )
-    if DATASET_KIND == "ho3d" and not config["import"]["ho3d"]["ycb_path"]:
-        raise WorkflowError(f"dataset {config['dataset']} is an HO-3D root: set import.ho3d.ycb_path")
+    if DATASET_KIND == "ho3d" and not SETTINGS.import_.ho3d.ycb_path:
+        raise WorkflowError(f"dataset {SETTINGS.dataset} is an HO-3D root: set import.ho3d.ycb_path")
 
 
 rule import_dataset:
@@ -41,9 +41,9 @@ rule import_dataset:
         manifest=IMPORTED,
     params:
         kind=DATASET_KIND,
-        root=config["dataset"],
-        mano=config["hand"]["mano_path"],
-        ycb=(f" --ycb {shlex.quote(str(config['import']['ho3d']['ycb_path']))}"
+        root=SETTINGS.dataset,
+        mano=SETTINGS.hand.mano_path,
+        ycb=(f" --ycb {shlex.quote(str(SETTINGS.import_.ho3d.ycb_path))}"
              if DATASET_KIND == "ho3d" else ""),
         config=stage_config("import"),
     message:

@@ -21,7 +21,7 @@ rule decompose_object:
         runtime=runtime_min("decompose_object"),
         coacd_cpu_limit_ms=coacd_limit_ms("timeout_s"),
         coacd_wall_limit_ms=coacd_limit_ms("wall_timeout_s"),
-        coacd_max_faces=config["decompose"]["object"]["max_faces"],
+        coacd_max_faces=SETTINGS.decompose.object.max_faces,
     log:
         f"{RESULTS}/logs/decompose_object/{{key}}.log",
     benchmark:

@@ -13,7 +13,7 @@ rule label:
         labels=sample_file("labels"),
         scene=keep(directory(sample_file("scene")), "keep_scenes"),
     params:
-        config=json.dumps(label_settings(config), sort_keys=True),
+        config=json.dumps(label_settings(SETTINGS), sort_keys=True),
         row=sample_row,
     message:
         job_message("the label frame and contacts", wildcards=("sample",))

@@ -1,7 +1,7 @@
 # Stage 5: Parquet shards of samples_per_shard samples each, and the run summary.
 
 
-if config["execution"]["jobs"] == "sample":
+if SETTINGS.execution.jobs == "sample":
 
     rule shard:
         input:
@@ -43,7 +43,7 @@ else:
             contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
         params:
             config=json.dumps(
-                {**label_settings(config), "shard": config["shard"], "sanity": config["sanity"]}, sort_keys=True
+                {**label_settings(SETTINGS), **SETTINGS.as_dict("shard", "sanity")}, sort_keys=True
             ),
             rows=shard_rows,
             results=folder("output", "samples", up=3),

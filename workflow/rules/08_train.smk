@@ -19,7 +19,7 @@ checkpoint train_model:
         curve=f"{MODEL}/loss.png",
     params:
         config=train_config(),
-        epochs=job_requests.train_epochs(config),
+        epochs=job_requests.train_epochs(SETTINGS),
         out=folder("output", "model"),
         state=f"{WORK}/train/state.pt",
     message:
@@ -28,7 +28,7 @@ checkpoint train_model:
     resources:
         mem_mb=mem_mb("train_model"),
         runtime=runtime_min("train_model"),
-        gpu=config["resources"]["train_gpus"],
+        gpu=SETTINGS.resources.train_gpus,
     log:
         f"{RESULTS}/logs/train.log",
     benchmark:

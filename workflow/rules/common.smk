@@ -15,12 +15,12 @@ from forcelabel.datasets.kind import dataset_kind
 from forcelabel import resources as job_requests
 from forcelabel.generation import METHODS as OPTIMISE_METHODS
 
-RESULTS = config["results"]
+RESULTS = SETTINGS.results
 WORK = f"{RESULTS}/{paths.WORK}"
 # the CoACD hull cache: decompose.object.cache, or under the results folder
-COACD_CACHE = config["decompose"]["object"]["cache"] or f"{RESULTS}/cache/coacd"
+COACD_CACHE = SETTINGS.decompose.object.cache or f"{RESULTS}/cache/coacd"
 try:  # demo, manifest, or a GRAB or HO-3D root (imported by rule import_dataset)
-    DATASET_KIND = dataset_kind(config["dataset"])
+    DATASET_KIND = dataset_kind(SETTINGS.dataset)
 except ValueError as err:
     raise WorkflowError(str(err)) from None
 IMPORTED = f"{RESULTS}/import/manifest.parquet"
@@ -52,13 +52,13 @@ def job_message(what, wildcards=(), gpu=False):
 def stage_config(*sections):
     """The config sections a stage reads, as JSON: its params, so that changing a
     section reruns exactly the stages that read it."""
-    return json.dumps({s: config[s] for s in sections}, sort_keys=True)
+    return SETTINGS.as_json(*sections)
 
 
 def object_config():
     """CoACD's settings that change its hulls (not its time limits, size limit or cache
     folder: they decide whether it may run, not what it makes)."""
-    obj = {k: v for k, v in config["decompose"]["object"].items() if k not in OPERATIONAL_KEYS}
+    obj = {k: v for k, v in SETTINGS.decompose.object.as_dict().items() if k not in OPERATIONAL_KEYS}
     return json.dumps({"decompose": {"object": obj}}, sort_keys=True)
 
 
@@ -66,17 +66,17 @@ def coacd_limit_ms(key):
     """decompose.object.<key> (s, or null: 0) in integer milliseconds, a Snakemake
     resource (not a param: a longer limit does not redo objects that succeeded;
     resources are integers, so seconds would lose their fractions)."""
-    value = config["decompose"]["object"][key]
+    value = getattr(SETTINGS.decompose.object, key)
     return 0 if value is None else max(1, int(round(float(value) * 1000)))
 
 
 def manifest_source():
     """The user's manifest, or the demo's (built by rule demo)."""
-    if config["dataset"] == "demo":
+    if SETTINGS.dataset == "demo":
         return f"{RESULTS}/demo/manifest.tsv"
     if DATASET_KIND in ("grab", "ho3d"):
         return IMPORTED
-    return config["dataset"]
+    return SETTINGS.dataset
 
 
 def _read_user_manifest():
@@ -85,15 +85,15 @@ def _read_user_manifest():
     if DATASET_KIND != "manifest":
         return None
     try:
-        prep = prepare(config["dataset"])
+        prep = prepare(SETTINGS.dataset)
     except ManifestError as err:
-        raise WorkflowError(f"dataset {config['dataset']}: {err}") from None
+        raise WorkflowError(f"dataset {SETTINGS.dataset}: {err}") from None
     if prep.problems:
         ids = list(prep.problems)
         shown = ", ".join(ids[:10]) + (f", ... ({len(ids)} in all)" if len(ids) > 10 else "")
         print(
             f"forcelabel: {len(ids)} manifest row(s) cannot be labelled and will be failed rows "
-            f"(stage manifest; `forcelabel validate {config['dataset']}` says why): {shown}",
+            f"(stage manifest; `forcelabel validate {SETTINGS.dataset}` says why): {shown}",
             file=sys.stderr,
         )
     return prep
@@ -137,7 +137,7 @@ def shard_rows(wildcards):
 
 
 #: optimise.meshes, objects given by path: mesh -> content key (decomposed like the dataset's)
-OPTIMISE_MESHES = {str(Path(m)): content_key(Path(m)) for m in config["optimise"]["meshes"]}
+OPTIMISE_MESHES = {str(Path(m)): content_key(Path(m)) for m in SETTINGS.optimise.meshes}
 
 
 def object_mesh_path(wildcards):
@@ -159,7 +159,7 @@ def hand_files(wildcards):
     """The sample's hand mesh and labels, those that exist: a changed file reruns the
     sample; a missing one is recorded as the sample's failure, not the run's."""
     sample = prepared().sample(wildcards.sample)
-    return [str(p) for p in sample.hand_inputs(config["hand"]["mano_path"]) if p.exists()]
+    return [str(p) for p in sample.hand_inputs(SETTINGS.hand.mano_path) if p.exists()]
 
 
 def sample_file(name, sample="{sample}", key="{key}"):
@@ -181,7 +181,7 @@ def shard_labels(wildcards):
 
 
 def shard_ids(wildcards):
-    return prepared().shards(config["shard"]["samples_per_shard"])[int(wildcards.shard)]
+    return prepared().shards(SETTINGS.shard.samples_per_shard)[int(wildcards.shard)]
 
 
 def shard_object_hulls(wildcards):
@@ -194,12 +194,12 @@ def shard_hand_files(wildcards):
     files = []
     for s in shard_ids(wildcards):
         sample = p.sample(s)
-        files += [str(f) for f in sample.hand_inputs(config["hand"]["mano_path"]) if f.exists()]
+        files += [str(f) for f in sample.hand_inputs(SETTINGS.hand.mano_path) if f.exists()]
     return sorted(set(files))
 
 
 def all_shards(wildcards):
-    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
+    n = len(prepared().shards(SETTINGS.shard.samples_per_shard))
     return {
         "samples": [f"{RESULTS}/labels/samples/part-{k:05d}.parquet" for k in range(n)],
         "contacts": [f"{RESULTS}/labels/contacts/part-{k:05d}.parquet" for k in range(n)],
@@ -215,7 +215,7 @@ def all_shard_files(table):
 
 def keep(path, flag):
     """``path`` as a temp() output unless config shard.<flag> keeps it."""
-    return path if config["shard"][flag] else temp(path)
+    return path if getattr(SETTINGS.shard, flag) else temp(path)
 
 
 # ---------------------------------------------------------------- job resources
@@ -227,8 +227,8 @@ def keep(path, flag):
 def n_samples():
     """The dataset's samples: the demo's grasps, or the manifest's rows (known when the
     workflow is parsed, before the demo exists), or an imported dataset's."""
-    if config["dataset"] == "demo":
-        return int(config["demo"]["n_grasps"])
+    if SETTINGS.dataset == "demo":
+        return int(SETTINGS.demo.n_grasps)
     if USER_MANIFEST is None:  # an imported dataset: its rows once imported, else unknown
         # (only the local prepare_manifest is planned before the import has run)
         if Path(IMPORTED).is_file():
@@ -248,20 +248,20 @@ def _job_request(rule, wildcards):
     elif scope == "dataset":
         samples = n_samples()
     elif scope == "demo":
-        samples = int(config["demo"]["n_grasps"])
+        samples = int(SETTINGS.demo.n_grasps)
     elif scope in ("object", "generated"):
         # an object's grasps by one method; "generated": every test object's (known
         # when the job is made: after the training, or from optimise.objects)
-        samples = int(config["optimise"]["rotations"]) * int(config["optimise"]["draws"])
+        samples = int(SETTINGS.optimise.rotations) * int(SETTINGS.optimise.draws)
         if scope == "generated":
             samples *= len(optimise_objects())
     else:
         samples = 1
-    return job_requests.job_resources(config, rule, samples)
+    return job_requests.job_resources(SETTINGS, rule, samples)
 
 
 def rule_threads(rule):
-    return job_requests.threads(config, rule)
+    return job_requests.threads(SETTINGS, rule)
 
 
 def mem_mb(rule):
@@ -284,16 +284,16 @@ REPORT_CATEGORY = "Label report"
 def report_scenes(wildcards):
     """Every sample's scene folder: the gallery draws some of them, and naming them
     all keeps temp() scenes (shard.keep_scenes: false) until the report is drawn."""
-    if config["execution"]["jobs"] != "sample":
+    if SETTINGS.execution.jobs != "sample":
         return []  # a shard job writes its scenes itself
-    shards = prepared().shards(config["shard"]["samples_per_shard"])
+    shards = prepared().shards(SETTINGS.shard.samples_per_shard)
     return [sample_file("scene", sample=s) for ids in shards for s in ids]
 
 
 def report_config():
     """The config sections the report reads, as JSON (its params: a change redraws it)."""
     sections = ("world", "scene", "decompose", "label", "report")
-    return json.dumps({s: config[s] for s in sections if s in config}, sort_keys=True)
+    return SETTINGS.as_json(*sections)
 
 
 # ---------------------------------------------------------------- for 07_points.smk
@@ -301,7 +301,7 @@ def report_config():
 
 def points_shards(wildcards=None):
     """Every points shard of the dataset, in shard order."""
-    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
+    n = len(prepared().shards(SETTINGS.shard.samples_per_shard))
     return [f"{RESULTS}/labels/points/part-{k:05d}.parquet" for k in range(n)]
 
 
@@ -315,10 +315,10 @@ def train_config():
     """The config the training reads, as JSON (its params: a change retrains)."""
     return json.dumps(
         {
-            "train": config["train"],
-            "points": config["points"],
-            "world": config["world"],
-            "decompose": {"object_mass_kg": config["decompose"]["object_mass_kg"]},
+            "train": SETTINGS.train.as_dict(),
+            "points": SETTINGS.points.as_dict(),
+            "world": SETTINGS.world.as_dict(),
+            "decompose": {"object_mass_kg": SETTINGS.decompose.object_mass_kg},
         },
         sort_keys=True,
     )
@@ -334,12 +334,12 @@ def metrics_config():
     """The settings the metrics read, as JSON (their params: a change rescores)."""
     return json.dumps(
         {
-            "metrics": config["metrics"],
-            "hand": config["hand"],
-            "shard": {"samples_per_shard": config["shard"]["samples_per_shard"]},
+            "metrics": SETTINGS.metrics.as_dict(),
+            "hand": SETTINGS.hand.as_dict(),
+            "shard": {"samples_per_shard": SETTINGS.shard.samples_per_shard},
             "decompose": {
-                "hand": config["decompose"]["hand"],
-                "object": {"max_ch_vertex": config["decompose"]["object"]["max_ch_vertex"]},
+                "hand": SETTINGS.decompose.hand.as_dict(),
+                "object": {"max_ch_vertex": SETTINGS.decompose.object.max_ch_vertex},
             },
         },
         sort_keys=True,
@@ -347,7 +347,7 @@ def metrics_config():
 
 
 def dataset_metrics_parts(wildcards=None):
-    n = len(prepared().shards(config["shard"]["samples_per_shard"]))
+    n = len(prepared().shards(SETTINGS.shard.samples_per_shard))
     return [f"{METRICS}/dataset/grasps/part-{k:05d}.parquet" for k in range(n)]
 
 
@@ -362,7 +362,7 @@ OPTIMISE = f"{RESULTS}/optimise"
 def optimise_config():
     """The settings the optimisation and its labelling read, as JSON (a change reruns)."""
     sections = ("optimise", "hand", "world", "decompose", "scene", "sweep", "label", "sanity", "shard", "points")
-    return json.dumps({s: config[s] for s in sections}, sort_keys=True)
+    return SETTINGS.as_json(*sections)
 
 
 def optimise_objects():
@@ -372,7 +372,7 @@ def optimise_objects():
     by_id = {}
     for s in p.samples:
         by_id.setdefault(s.object_id, (str(s.object_mesh), p.key(s.sample_id)))
-    ids = config["optimise"]["objects"]
+    ids = SETTINGS.optimise.objects
     if ids is None:
         split = json.loads(Path(checkpoints.train_model.get().output.config).read_text())["split"]
         ids = split["test_objects"]

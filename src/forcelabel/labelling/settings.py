@@ -17,6 +17,7 @@ import hashlib
 import json
 import os
 
+from forcelabel.config import Settings
 from forcelabel.labelling.coacd_run import OPERATIONAL_KEYS
 
 #: The config sections a label depends on (through any stage).
@@ -26,11 +27,11 @@ LABEL_SECTIONS = ("world", "hand", "decompose", "scene", "sweep", "label")
 OPERATIONAL = tuple(("decompose", "object", key) for key in OPERATIONAL_KEYS)
 
 
-def label_settings(config: dict) -> dict:
-    """The settings a label depends on: :data:`LABEL_SECTIONS` less time limits, size
-    limits and caches (:data:`OPERATIONAL`: they decide whether CoACD may run, not
-    what it makes)."""
-    sections = json.loads(json.dumps({s: config[s] for s in LABEL_SECTIONS}))
+def label_settings(settings: Settings) -> dict:
+    """The settings a label depends on, as plain data: :data:`LABEL_SECTIONS` less
+    time limits, size limits and caches (:data:`OPERATIONAL`: they decide whether
+    CoACD may run, not what it makes)."""
+    sections = settings.as_dict(*LABEL_SECTIONS)
     for path in OPERATIONAL:
         node = sections
         for key in path[:-1]:
@@ -39,9 +40,9 @@ def label_settings(config: dict) -> dict:
     return sections
 
 
-def settings_key(config: dict) -> str:
+def settings_key(settings: Settings) -> str:
     """A short hash of :func:`label_settings`."""
-    blob = json.dumps(label_settings(config), sort_keys=True)
+    blob = json.dumps(label_settings(settings), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
