@@ -377,3 +377,23 @@ def section_settings(config, section: str) -> dict[str, Any]:
     if isinstance(config, Settings):
         return config.as_dict(section)[section]
     return _merge(default_settings().as_dict(section).get(section, {}), (config or {}).get(section, {}) or {})
+
+
+def _section_classes() -> dict[str, type]:
+    """Every settings class by name (``SceneSettings``, ``DecomposeObjectSettings``, ...),
+    made from the schema: the types stages annotate their sections with."""
+    out: dict[str, type] = {}
+
+    def walk(cls: type) -> None:
+        out[cls.__name__] = cls
+        for _, _, node in cls._keys:
+            node = _resolve(node)
+            if "properties" in node:
+                walk(_section_class(json.dumps(node, sort_keys=True)))
+
+    walk(_root_class())
+    out.pop("RootSettings")
+    return out
+
+
+globals().update(_section_classes())
