@@ -4,7 +4,7 @@ import json
 import sys
 from pathlib import Path
 
-from snakemake.exceptions import WorkflowError
+from snakemake.exceptions import IncompleteCheckpointException, WorkflowError
 
 from forcelabel.labelling.settings import label_settings
 from forcelabel.datasets.manifest import ManifestError
@@ -242,7 +242,7 @@ def _job_request(rule, wildcards):
         # when the job is made: after the training, or from optimise.objects)
         samples = int(config["optimise"]["rotations"]) * int(config["optimise"]["draws"])
         if scope == "generated":
-            samples *= len(optimise_objects())
+            samples *= n_optimise_objects()
     else:
         samples = 1
     return job_requests.job_resources(config, rule, samples)
@@ -372,6 +372,19 @@ def optimise_objects():
     for path, key in OPTIMISE_MESHES.items():
         out[Path(path).stem] = (path, key)
     return out
+
+
+def n_optimise_objects():
+    """The test objects' count, for a job request: before checkpoint train_model (or
+    the demo's prepare_manifest) has run, those known without it (optimise.objects,
+    optimise.meshes). A resource function must not raise the checkpoint's exception
+    (Snakemake 9 turns it into an int that its resource code then fails on, "'int'
+    object has no attribute 'constrain'"); the job is made again, with its real
+    request, once the checkpoint has run."""
+    try:
+        return len(optimise_objects())
+    except IncompleteCheckpointException:
+        return len(config["optimise"]["objects"] or ()) + len(OPTIMISE_MESHES)
 
 
 def optimise_mesh(wildcards):
