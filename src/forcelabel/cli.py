@@ -5,8 +5,8 @@ call the stage commands, so everything runs without Snakemake too. ``forcelabel
 --help`` lists the user's commands (:data:`USER`) and, apart, the stages (:data:`STAGES`).
 
 A user's mistake (a bad config key, an unreadable manifest, a missing mesh or model
-file) is one line on stderr naming the file or key, exit code 2; a bug prints its
-traceback, exit code 1.
+file, a model file holding more than weights) is one line on stderr naming the file
+or key, exit code 2; a bug prints its traceback, exit code 1.
 """
 
 from __future__ import annotations
@@ -128,6 +128,9 @@ def user_error(err: BaseException) -> str | None:
     if isinstance(err, ManifestError):
         return f"invalid manifest: {err}"
     if isinstance(err, MeshError):
+        return f"{err.path}: {err.cause}"
+    train = sys.modules.get("forcelabel.learning.train")  # a model file's error (not imported here: torch)
+    if train is not None and isinstance(err, train.ModelFileError):
         return f"{err.path}: {err.cause}"
     if isinstance(err, (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)):
         # pyarrow's names the file in its message, not in .filename

@@ -38,10 +38,13 @@ N_PARTS = 16
 
 def load_model(model_dir, device=None) -> tuple[ForceCVAE, dict]:
     """The trained model of ``model_dir`` (eval mode) and its checkpoint's metadata."""
-    from forcelabel.learning.train import MODEL_FILE, default_device
+    from forcelabel.learning.train import MODEL_FILE, MODEL_FORMAT, ModelFileError, default_device, load_weights
 
     device = torch.device(device) if device is not None else default_device()
-    ckpt = torch.load(Path(model_dir) / MODEL_FILE, map_location=device, weights_only=False)
+    path = Path(model_dir) / MODEL_FILE
+    ckpt = load_weights(path, map_location=device)  # weights only: a model from elsewhere runs no code
+    if ckpt.get("format") != MODEL_FORMAT:
+        raise ModelFileError(path, f"not a forcelabel model file (format {ckpt.get('format')!r}, not {MODEL_FORMAT!r})")
     spec = ModelSpec(**ckpt["spec"])
     model = ForceCVAE(spec, torch.tensor(ckpt["class_values"]))
     model.load_state_dict(ckpt["state_dict"])

@@ -63,6 +63,44 @@ CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.json"
 CURVE_FILE = "loss.png"
 OUTPUTS = (MODEL_FILE, CONFIG_FILE, METRICS_FILE, CURVE_FILE)
+#: What a model.pt says it is (:func:`checkpoint`); :func:`forcelabel.learning.predict.load_model` checks it.
+MODEL_FORMAT = "forcelabel.model/1"
+
+
+class ModelFileError(ValueError):
+    """A model or training-state file that cannot be loaded: torn, not a forcelabel
+    model, or holding pickled objects (code) beside its weights. ``path`` names it,
+    ``cause`` says why; the command line prints ``PATH: CAUSE`` (exit 2)."""
+
+    def __init__(self, path, cause: str):
+        super().__init__(f"{path}: {cause}")
+        self.path = str(path)
+        self.cause = cause
+
+
+def load_weights(path, map_location=None) -> dict:
+    """``torch.load`` of a file saved by :func:`save_state` or :func:`write_outputs`,
+    weights only (``weights_only=True``: tensors, dicts, lists, tuples, numbers,
+    strings), so that a file from someone else cannot run code as it loads.
+    Raises :class:`ModelFileError` for a file that holds anything else, is torn or
+    is not a dict; FileNotFoundError for a missing one."""
+    import pickle
+    import re
+
+    try:
+        obj = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        found = re.search(r"GLOBAL ([\w.]+)", str(err))
+        what = f" ({found[1]})" if found else ""
+        raise ModelFileError(path, f"refused: it holds a pickled Python object{what}, not only weights, and "
+                             "could run code as it loads; forcelabel loads weights only") from None
+    except (RuntimeError, EOFError, OSError) as err:
+        if isinstance(err, FileNotFoundError):
+            raise
+        raise ModelFileError(path, f"unreadable model file ({type(err).__name__}: {str(err).splitlines()[0]})") from None
+    if not isinstance(obj, dict):
+        raise ModelFileError(path, f"not a forcelabel model file (it holds a {type(obj).__name__}, not a dict)")
+    return obj
 
 
 def epoch_seed(seed: int, epoch: int) -> int:
@@ -77,15 +115,20 @@ def seed_everything(seed: int) -> None:
 
 
 def rng_states() -> dict:
-    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    """The RNG states as plain values (numpy's key as a list), loadable weights only."""
+    name, key, pos, has_gauss, cached = np.random.get_state()
+    numpy_state = [name, key.tolist(), int(pos), int(has_gauss), float(cached)]
+    state = {"python": random.getstate(), "numpy": numpy_state, "torch": torch.get_rng_state()}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
 
 
 def set_rng_states(state: dict) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    name, key, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((name, np.asarray(key, dtype=np.uint32), pos, has_gauss, cached))
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -291,9 +334,9 @@ def load_state(path: Path, setup: Setup, model, opt) -> tuple[int, list]:
     try:
         # on the CPU: the RNG states must stay CPU tensors; the weights and the
         # optimiser's moments move to the model's device as they are loaded
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # a torn or foreign file: start again
-        log.warning("ignoring unreadable training state %s: %s", path, err)
+        state = load_weights(path, map_location="cpu")
+    except ModelFileError as err:  # a torn or foreign file: start again
+        log.warning("ignoring the training state %s", err)
         return 0, []
     if state.get("fingerprint") != setup.fingerprint:
         log.info("training state %s is of other data or settings: starting afresh", path)
@@ -375,7 +418,7 @@ def epoch_line(record: dict, epochs: int) -> str:
 
 def checkpoint(setup: Setup, model) -> dict:
     return {
-        "format": "forcelabel.model/1",
+        "format": MODEL_FORMAT,
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "spec": setup.spec.to_dict(),
         "class_values": setup.class_values.tolist(),
