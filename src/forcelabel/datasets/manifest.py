@@ -520,7 +520,8 @@ def validate_manifest(
     Table: missing columns, schema (types, side, sample id characters, list lengths),
     finite position and parameters, unit quaternion, duplicate sample ids, a row with
     no hand or two. Files: missing, unreadable,
-    empty (no vertices or no faces), non-finite vertices; part labels that do not
+    empty (no vertices or no faces), non-finite vertices, an object mesh of zero volume
+    (flat: :func:`forcelabel.meshes.flat_problem`); part labels that do not
     match the hand's vertex count or lie outside 0..hand.n_parts-1, parts with fewer
     than decompose.hand.min_part_vertices vertices; an object id naming two meshes of
     different content. Each distinct object mesh (by content) is read once, with its
@@ -548,6 +549,7 @@ def validate_manifest(
             raise
         return [Problem(0, None, None, str(err))]
     problems += _table_problems(header, rows)
+    table_rows = {p.row for p in problems}  # rows whose pose may be unusable (a zero quaternion): no touch check
     if not rows:
         problems.append(_no_rows(path))
     n_parts = int(config["hand"]["n_parts"])
@@ -632,7 +634,7 @@ def validate_manifest(
                 except MeshError as err:
                     object_cache[key] = [err.cause]
                 else:
-                    object_cache[key] = mesh_problems(vertices, faces)
+                    object_cache[key] = mesh_problems(vertices, faces, config["decompose"]["object"]["min_thickness_m"])
                     if not object_cache[key]:
                         notes = _object_notes(faces, config) + scale_warnings(vertices, None, config)
                         object_meshes[key] = (vertices, faces)
@@ -644,7 +646,7 @@ def validate_manifest(
                 if hp in hand_vertices and hp not in hand_scale_warned:
                     hand_scale_warned.add(hp)
                     warnings += [Problem(i, sid, "hand_mesh", f"{c}: {hp}") for c in scale_warnings(None, hand_vertices[hp], config)]
-                if hp in hand_vertices and key in object_meshes:
+                if hp in hand_vertices and key in object_meshes and i not in table_rows:
                     try:
                         sample = sample_of(record, base)
                     except Exception:  # a row with table problems: they are reported already
