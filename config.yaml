@@ -65,6 +65,7 @@ decompose:
     timeout_s: 600           # CoACD's time limit, CPU seconds of its process (load-independent)
     wall_timeout_s: 7200     # and a wall-clock backstop (null: none)
     max_faces: 200000        # larger object meshes are refused (simplify them first)
+    min_thickness_m: 1.0e-5  # a flatter object mesh (along its thinnest axis) has no volume: refused
     cache: null              # hulls by mesh content; null: <results>/cache/coacd. Share one between datasets
   object_mass_kg: 1.0        # uniform density over the hulls
 

@@ -1,9 +1,10 @@
 """Mesh and part-label reading, checking and mirroring, shared by the stages.
 
-There is one implementation of "is this mesh readable, non-empty and finite" and of
-"do these part labels fit this hand": :func:`read_checked_mesh` and
-:func:`label_problems`. The manifest validator reports their causes as problems; the
-decomposition stage turns them into failure records.
+There is one implementation of "is this mesh readable, non-empty and finite" (and,
+for an object, "has it a volume") and of "do these part labels fit this hand":
+:func:`read_checked_mesh` (:func:`mesh_problems`) and :func:`label_problems`. The
+manifest validator reports their causes as problems; the decomposition stage turns
+them into failure records.
 
 Left hands (docs/method.md 1) are mirrored to right hands by x -> -x with the faces
 re-wound (:func:`mirror_left`). The object of a left-hand sample is mirrored with it:
@@ -101,8 +102,37 @@ def open_edges(faces: np.ndarray) -> int:
     return int((counts == 1).sum())
 
 
-def mesh_problems(vertices: np.ndarray, faces: np.ndarray) -> list[str]:
-    """What makes a mesh unusable: empty, non-finite vertices, bad face indices."""
+def thinnest_extent(vertices: np.ndarray) -> float:
+    """The extent (m) of ``vertices`` (n, 3) along their thinnest principal axis (the
+    least-variance direction of the centred vertices): 0 for a flat mesh, whatever
+    its tilt; nan for none."""
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    if not len(vertices):
+        return float("nan")
+    centred = vertices - vertices.mean(axis=0)
+    _, _, axes = np.linalg.svd(centred, full_matrices=False)
+    return float(np.ptp(centred @ axes[-1]))
+
+
+def flat_problem(vertices: np.ndarray, min_thickness_m: float) -> str | None:
+    """The cause of an object mesh of zero volume (a flat sheet, closed or not): its
+    extent along its thinnest principal axis is under ``min_thickness_m``
+    (decompose.object.min_thickness_m; a tilted sheet stored in float32 or in a few
+    decimals is 1e-9 to 1e-6 m thick, not 0). CoACD would give it hulls of a volume
+    it does not have, and the scene a mass. None for a mesh with volume."""
+    thickness = thinnest_extent(vertices)
+    if not thickness < min_thickness_m:
+        return None
+    return (
+        f"zero volume: the mesh is flat (its extent along its thinnest axis is {thickness:.3g} m, under "
+        f"decompose.object.min_thickness_m = {min_thickness_m:g} m), so it has no volume to give a mass "
+        "or to collide with; give the object its thickness"
+    )
+
+
+def mesh_problems(vertices: np.ndarray, faces: np.ndarray, min_thickness_m: float | None = None) -> list[str]:
+    """What makes a mesh unusable: empty, non-finite vertices, bad face indices; with
+    ``min_thickness_m`` (an object's), zero volume (:func:`flat_problem`)."""
     problems = []
     if len(vertices) == 0:
         problems.append("empty mesh: no vertices")
@@ -118,13 +148,19 @@ def mesh_problems(vertices: np.ndarray, faces: np.ndarray) -> list[str]:
         )
     if len(faces) and len(vertices) and (faces.min() < 0 or faces.max() >= len(vertices)):
         problems.append(f"face indices outside 0..{len(vertices) - 1}")
+    if min_thickness_m is not None and not problems:
+        flat = flat_problem(vertices, min_thickness_m)
+        problems += [flat] if flat else []
     return problems
 
 
-def read_checked_mesh(path: str | Path, merge: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`read_mesh`, then raise :class:`MeshError` if :func:`mesh_problems`."""
+def read_checked_mesh(
+    path: str | Path, merge: bool = False, min_thickness_m: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`read_mesh`, then raise :class:`MeshError` if :func:`mesh_problems`
+    (``min_thickness_m``: an object's, refused flat)."""
     vertices, faces = read_mesh(path, merge=merge)
-    problems = mesh_problems(vertices, faces)
+    problems = mesh_problems(vertices, faces, min_thickness_m)
     if problems:
         raise MeshError(path, "; ".join(problems))
     return vertices, faces

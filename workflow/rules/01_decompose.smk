@@ -22,6 +22,7 @@ rule decompose_object:
         coacd_cpu_limit_ms=coacd_limit_ms("timeout_s"),
         coacd_wall_limit_ms=coacd_limit_ms("wall_timeout_s"),
         coacd_max_faces=config["decompose"]["object"]["max_faces"],
+        coacd_min_thickness_m=str(config["decompose"]["object"]["min_thickness_m"]),  # a float: as a string
     log:
         f"{RESULTS}/logs/decompose_object/{{key}}.log",
     benchmark:
@@ -30,6 +31,7 @@ rule decompose_object:
         "forcelabel decompose-object --mesh {params.mesh:q} --out {output.hulls}"
         " --cache {params.cache:q} --cpu-limit-ms {resources.coacd_cpu_limit_ms}"
         " --wall-limit-ms {resources.coacd_wall_limit_ms} --max-faces {resources.coacd_max_faces}"
+        " --min-thickness-m {resources.coacd_min_thickness_m}"
         " --config-json {params.config:q} > {log} 2>&1"
 
 

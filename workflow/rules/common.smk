@@ -55,7 +55,7 @@ def stage_config(*sections):
 def object_config():
     """CoACD's settings that change its hulls (not its time limits, size limit or cache
     folder: they decide whether it may run, not what it makes)."""
-    operational = ("timeout_s", "wall_timeout_s", "max_faces", "cache")
+    operational = ("timeout_s", "wall_timeout_s", "max_faces", "min_thickness_m", "cache")
     obj = {k: v for k, v in config["decompose"]["object"].items() if k not in operational}
     return json.dumps({"decompose": {"object": obj}}, sort_keys=True)
 

@@ -34,6 +34,8 @@ def _cmd_decompose_object(args: argparse.Namespace) -> int:
         obj["wall_timeout_s"] = args.wall_limit_ms / 1000.0 if args.wall_limit_ms > 0 else None
     if args.max_faces is not None:
         obj["max_faces"] = args.max_faces
+    if args.min_thickness_m is not None:
+        obj["min_thickness_m"] = args.min_thickness_m
     run_decompose_object(args.mesh, args.out, config, cache_dir=args.cache or None)
     return 0
 
@@ -146,6 +148,8 @@ def add_decompose_object(sub) -> None:
                    help="CoACD's wall-clock limit, ms; 0: none (default: decompose.object.wall_timeout_s)")
     p.add_argument("--max-faces", type=int, default=None,
                    help="refuse meshes of more faces (default: decompose.object.max_faces)")
+    p.add_argument("--min-thickness-m", type=float, default=None,
+                   help="refuse flatter meshes: zero volume (default: decompose.object.min_thickness_m)")
     add_stage_config(p)
     p.set_defaults(func=_cmd_decompose_object)
 

@@ -74,7 +74,7 @@ log = logging.getLogger(__name__)
 Hull = tuple[np.ndarray, np.ndarray]
 
 # Keys of config["decompose"]["object"] that are not CoACD arguments.
-_NOT_COACD = ("timeout_s", "wall_timeout_s", "cache", "max_faces")
+_NOT_COACD = ("timeout_s", "wall_timeout_s", "cache", "max_faces", "min_thickness_m")
 #: The hull file array holding the sha256 of the others.
 DIGEST = "sha256"
 #: How an object mesh is read before CoACD (part of the cache key: a change of it
@@ -350,10 +350,13 @@ def _signal_name(returncode: int) -> str:
         return f"signal {-returncode}"
 
 
-def object_mesh_for_coacd(mesh_path: str | Path, max_faces: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def object_mesh_for_coacd(
+    mesh_path: str | Path, max_faces: int | None = None, min_thickness_m: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The object mesh as CoACD gets it: read with its coinciding vertices merged
     (:data:`OBJECT_READER`), checked (:func:`forcelabel.meshes.read_checked_mesh`),
-    and refused when it has more than ``max_faces`` faces; a mesh that is not closed
+    and refused when it has more than ``max_faces`` faces or is flat (thinner than
+    ``min_thickness_m``: :func:`forcelabel.meshes.flat_problem`); a mesh that is not closed
     is logged as a warning (CoACD then rebuilds its surface first, which costs
     minutes and gives more, coarser hulls).
 
@@ -361,7 +364,7 @@ def object_mesh_for_coacd(mesh_path: str | Path, max_faces: int | None = None) -
     """
     mesh_path = Path(mesh_path)
     try:
-        vertices, faces = read_checked_mesh(mesh_path, merge=True)
+        vertices, faces = read_checked_mesh(mesh_path, merge=True, min_thickness_m=min_thickness_m)
     except MeshError as err:
         raise StageFailure("decompose_object", str(err)) from None
     if max_faces is not None and len(faces) > max_faces:
@@ -622,7 +625,9 @@ def run_decompose_object(
 def _decompose(mesh_path: Path, out_path, params: dict, key: str, cached: Path | None, start: float) -> ObjectResult:
     """CoACD on the mesh; its hulls to ``out_path`` and (``cached``) the cache."""
     max_faces = params.get("max_faces")
-    mesh = object_mesh_for_coacd(mesh_path, None if max_faces is None else int(max_faces))
+    mesh = object_mesh_for_coacd(
+        mesh_path, None if max_faces is None else int(max_faces), params.get("min_thickness_m")
+    )
     wall = params.get("wall_timeout_s")
     hulls = decompose_object_isolated(
         mesh_path, params, float(params["timeout_s"]), None if wall is None else float(wall), mesh=mesh

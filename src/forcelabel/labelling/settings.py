@@ -24,6 +24,7 @@ OPERATIONAL = {
     ("decompose", "object", "timeout_s"),
     ("decompose", "object", "wall_timeout_s"),
     ("decompose", "object", "max_faces"),
+    ("decompose", "object", "min_thickness_m"),
     ("decompose", "object", "cache"),
 }
 

@@ -137,6 +137,17 @@ properties:
             description: >
               an object mesh of more faces is refused (its samples fail with the
               reason) before CoACD spends hours on it: simplify it first
+          min_thickness_m:
+            $ref: "#/definitions/positive"
+            default: 1.0e-5
+            description: >
+              an object mesh whose extent along its thinnest principal axis is less
+              is flat, of zero volume (a sheet, closed or not), and is refused (its
+              samples fail with the reason, validate reports it): CoACD would give it
+              a volume, and the scene a mass, it does not have. 10 um: above the
+              rounding of a tilted sheet's vertices (float32 or 6 decimals: at most
+              about 1 um), below any real object (paper: 100 um). A change does not
+              redo objects that succeeded.
           cache:
             type: ["string", "null"]
             default: null
