@@ -83,21 +83,26 @@ def load_weights(path, map_location=None) -> dict:
     weights only (``weights_only=True``: tensors, dicts, lists, tuples, numbers,
     strings), so that a file from someone else cannot run code as it loads.
     Raises :class:`ModelFileError` for a file that holds anything else, is torn or
-    is not a dict; FileNotFoundError for a missing one."""
+    is not a dict; FileNotFoundError (and the like) for a missing one."""
     import pickle
     import re
 
+    only = "forcelabel loads a model file as weights only (tensors, dicts, lists, numbers, strings)"
     try:
         obj = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:
-        found = re.search(r"GLOBAL ([\w.]+)", str(err))
-        what = f" ({found[1]})" if found else ""
-        raise ModelFileError(path, f"refused: it holds a pickled Python object{what}, not only weights, and "
-                             "could run code as it loads; forcelabel loads weights only") from None
-    except (RuntimeError, EOFError, OSError) as err:
-        if isinstance(err, FileNotFoundError):
-            raise
-        raise ModelFileError(path, f"unreadable model file ({type(err).__name__}: {str(err).splitlines()[0]})") from None
+        text = str(err)
+        found = re.search(r"GLOBAL ([\w.]+)", text)
+        if found:
+            cause = f"refused: it holds a pickled Python object ({found[1]}), which could run code as it loads; " + only
+        else:
+            detail = re.search(r"WeightsUnpickler error:\s*(.+)", text)
+            what = detail[1].strip() if detail else "unpickling error"
+            cause = f"refused: not loadable as weights only ({what}); {only}"
+        raise ModelFileError(path, cause) from None
+    except (RuntimeError, EOFError) as err:
+        first = str(err).splitlines()[0].split(". ")[0] if str(err) else "the file ends early"
+        raise ModelFileError(path, f"unreadable model file ({type(err).__name__}: {first})") from None
     if not isinstance(obj, dict):
         raise ModelFileError(path, f"not a forcelabel model file (it holds a {type(obj).__name__}, not a dict)")
     return obj
