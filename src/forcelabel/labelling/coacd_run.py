@@ -33,9 +33,9 @@ from forcelabel.labelling.hulls import Hull
 
 
 #: The keys of ``decompose.object`` that are not CoACD's arguments: they decide
-#: whether CoACD may run (time limits, size limit) and where its hulls are kept, not
+#: whether CoACD may run (time limits, size limits) and where its hulls are kept, not
 #: what it makes; a change of them redoes no hulls.
-OPERATIONAL_KEYS = ("timeout_s", "wall_timeout_s", "max_faces", "cache")
+OPERATIONAL_KEYS = ("timeout_s", "wall_timeout_s", "max_faces", "min_thickness_m", "cache")
 
 
 def coacd_params(params: dict[str, Any]) -> dict[str, Any]:

@@ -37,10 +37,13 @@ log = logging.getLogger(__name__)
 OBJECT_READER = "merged-vertices"
 
 
-def object_mesh_for_coacd(mesh_path: str | Path, max_faces: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def object_mesh_for_coacd(
+    mesh_path: str | Path, max_faces: int | None = None, min_thickness_m: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The object mesh as CoACD gets it: read with its coinciding vertices merged
     (:data:`OBJECT_READER`), checked (:func:`forcelabel.meshes.read_checked_mesh`),
-    and refused when it has more than ``max_faces`` faces; a mesh that is not closed
+    and refused when it has more than ``max_faces`` faces or is flat (thinner than
+    ``min_thickness_m``: :func:`forcelabel.meshes.flat_problem`); a mesh that is not closed
     is logged as a warning (CoACD then rebuilds its surface first, which costs
     minutes and gives more, coarser hulls).
 
@@ -48,7 +51,7 @@ def object_mesh_for_coacd(mesh_path: str | Path, max_faces: int | None = None) -
     """
     mesh_path = Path(mesh_path)
     try:
-        vertices, faces = read_checked_mesh(mesh_path, merge=True)
+        vertices, faces = read_checked_mesh(mesh_path, merge=True, min_thickness_m=min_thickness_m)
     except MeshError as err:
         raise StageFailure("decompose_object", str(err)) from None
     if max_faces is not None and len(faces) > max_faces:
@@ -148,7 +151,9 @@ def run_decompose_object(
 def _decompose(mesh_path: Path, out_path, params: dict, key: str, cached: Path | None, start: float) -> ObjectResult:
     """CoACD on the mesh; its hulls to ``out_path`` and (``cached``) the cache."""
     max_faces = params.get("max_faces")
-    mesh = object_mesh_for_coacd(mesh_path, None if max_faces is None else int(max_faces))
+    mesh = object_mesh_for_coacd(
+        mesh_path, None if max_faces is None else int(max_faces), params.get("min_thickness_m")
+    )
     wall = params.get("wall_timeout_s")
     hulls = decompose_object_isolated(
         mesh, params, float(params["timeout_s"]), None if wall is None else float(wall), mesh_path=mesh_path

@@ -23,7 +23,7 @@ from forcelabel.labelling.coacd_run import OPERATIONAL_KEYS
 #: The config sections a label depends on (through any stage).
 LABEL_SECTIONS = ("world", "hand", "decompose", "scene", "sweep", "label")
 #: Settings that change how a stage runs, not what it writes: CoACD's time limits,
-#: size limit and cache folder (:data:`forcelabel.labelling.coacd_run.OPERATIONAL_KEYS`).
+#: size limits and cache folder (:data:`forcelabel.labelling.coacd_run.OPERATIONAL_KEYS`).
 OPERATIONAL = tuple(("decompose", "object", key) for key in OPERATIONAL_KEYS)
 
 
