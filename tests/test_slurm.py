@@ -124,6 +124,9 @@ def test_the_workflow_profile_holds_no_site_setting():
     assert not {k for k in workflow if k in site_keys or k.startswith("slurm-")}
 
 
+@pytest.mark.skipif(shutil.which("sacct") is None,
+                    reason="the SLURM executor plugin runs sacct before it submits: no SLURM client on this machine "
+                           "(.ci/run installs one: .ci/slurm install)")
 def test_a_shard_job_asks_sbatch_for_its_memory_time_and_cores(tmp_path):
     """The sbatch command of a label_shard job, as the executor plugin builds it from
     the rule's resources and a site's copy of the profile (its partition filled in),
