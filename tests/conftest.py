@@ -1,12 +1,12 @@
 import pytest
 
-from forcelabel.config import default_config
+from forcelabel.config import default_settings
 
 
 @pytest.fixture
 def config():
-    """The complete default configuration (docs/method.md's values)."""
-    return default_config()
+    """The complete default settings (docs/method.md's values), read-only."""
+    return default_settings()
 
 
 @pytest.fixture(scope="session")

@@ -24,7 +24,6 @@ import json
 import keyword
 from importlib.resources import files
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any, Mapping
 
 import yaml
@@ -127,6 +126,21 @@ def attribute(key: str) -> str:
     return key + "_" if keyword.iskeyword(key) else key
 
 
+class FrozenMap(dict):
+    """A read-only mapping (a free-keyed setting such as ``metrics.published_sd_cm``)."""
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError("settings are read-only: use settings.updated({...})")
+
+    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = __ior__ = _refuse
+
+    def __reduce__(self):
+        return (FrozenMap, (dict(self),))
+
+    def __hash__(self) -> int:
+        return hash(tuple(sorted(self.items())))
+
+
 def _freeze(value: Any, node: dict[str, Any]) -> Any:
     """A validated value as the settings hold it: sections as their classes, lists as
     tuples, free-keyed mappings read-only."""
@@ -136,7 +150,7 @@ def _freeze(value: Any, node: dict[str, Any]) -> Any:
     if isinstance(value, dict):
         items = node.get("additionalProperties", {})
         items = items if isinstance(items, dict) else {}
-        return MappingProxyType({k: _freeze(v, items) for k, v in value.items()})
+        return FrozenMap({k: _freeze(v, items) for k, v in value.items()})
     if isinstance(value, list):
         items = node.get("items", {})
         return tuple(_freeze(v, items if isinstance(items, dict) else {}) for v in value)
@@ -263,6 +277,9 @@ class Settings:
     def __repr__(self) -> str:
         return f"Settings({self.as_dict()!r})"
 
+    def __reduce__(self):  # pickled as its plain data (a worker process gets a copy)
+        return (Settings, (self.as_dict(),))
+
     def as_dict(self, *sections: str) -> dict[str, Any]:
         """The settings (or only ``sections``) as plain data, keyed as in the config file."""
         full = self._root.as_dict()
@@ -380,8 +397,9 @@ def section_settings(config, section: str) -> dict[str, Any]:
 
 
 def _section_classes() -> dict[str, type]:
-    """Every settings class by name (``SceneSettings``, ``DecomposeObjectSettings``, ...),
-    made from the schema: the types stages annotate their sections with."""
+    """Every settings class by name (``SceneSettings``, ``DecomposeObjectSettings``, ...,
+    and ``RootSettings``, what :class:`Settings` holds), made from the schema: the types
+    stages annotate their sections with, and what pickle finds them by."""
     out: dict[str, type] = {}
 
     def walk(cls: type) -> None:
@@ -392,7 +410,6 @@ def _section_classes() -> dict[str, type]:
                 walk(_section_class(json.dumps(node, sort_keys=True)))
 
     walk(_root_class())
-    out.pop("RootSettings")
     return out
 
 
