@@ -24,15 +24,17 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import pyarrow as pa
+
+from forcelabel.config import Settings, load_settings
 
 
 class Label(NamedTuple):
     """One sample's label: its samples-table row and its contacts table.
 
-    ``sample`` is a dict with the columns of the samples table (README "Output";
+    ``sample`` is a dict with the columns of the samples table (docs/outputs.md;
     lengths in metres, forces in newtons); ``contacts`` is a :class:`pyarrow.Table`
     with the contacts table's columns, one row per contact (empty for a failed
     sample); ``scene`` is the scene folder to open in MuJoCo's viewer
@@ -55,12 +57,6 @@ def _one_row_manifest(folder: Path, sample_id: str, object_id: str, hand_mesh, h
     return write_manifest_tsv(folder / "manifest.tsv", [row])
 
 
-def _config(config: str | Path | dict | None):
-    from forcelabel.config import load_settings
-
-    return load_settings(config)
-
-
 def label_sample(
     manifest: str | Path | None = None,
     sample_id: str | None = None,
@@ -72,7 +68,7 @@ def label_sample(
     object_quaternion: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
     side: str = "right",
     object_id: str | None = None,
-    config: str | Path | dict | None = None,
+    config: str | Path | Mapping[str, Any] | Settings | None = None,
     results: str | Path | None = None,
     threads: int = 1,
 ) -> Label:
@@ -86,8 +82,9 @@ def label_sample(
     then named ``sample_id`` (default "sample") and its object ``object_id`` (default:
     the mesh file's stem).
 
-    ``config`` is a config file, a (partial) config dict, or None for the method's
-    values (the schema's defaults, docs/method.md); object hulls go through the
+    ``config`` is a config file, a (partial) config dict, :class:`~forcelabel.config.Settings`,
+    or None for the method's values (the schema's defaults, docs/method.md), validated
+    once into the settings every stage gets; object hulls go through the
     config's CoACD cache (``decompose.object.cache``) as in a run. ``results`` keeps
     the sample's files there, laid out as a run's (``scenes/<sample>/scene.xml`` for
     ``forcelabel view``); by default they go to a temporary folder, removed after.
@@ -102,7 +99,7 @@ def label_sample(
     from forcelabel.labelling.paths import sample_paths
     from forcelabel.labelling.shard import SampleRecord, tables
 
-    cfg = _config(config)
+    settings = load_settings(config)
     with tempfile.TemporaryDirectory(prefix="forcelabel-") as tmp:
         if manifest is None:
             if hand_mesh is None or hand_labels is None or object_mesh is None:
@@ -118,14 +115,13 @@ def label_sample(
         sample = prepared.sample(sample_id)
         out = Path(results) if results is not None else Path(tmp) / "results"
         paths = sample_paths(out, sample_id, prepared.key(sample_id))
-        run_decompose_object(prepared.mesh_of_key()[prepared.key(sample_id)], paths["object_hulls"], cfg)
-        shard = cfg["shard"]
-        (label_path,) = label_samples(prepared, [sample_id], out, cfg, nthread=threads,
-                                      keep_intermediate=results is not None and shard["keep_intermediate"],
+        run_decompose_object(prepared.mesh_of_key()[prepared.key(sample_id)], paths["object_hulls"], settings)
+        (label_path,) = label_samples(prepared, [sample_id], out, settings, nthread=threads,
+                                      keep_intermediate=results is not None and settings.shard.keep_intermediate,
                                       keep_scenes=results is not None)
         arrays = load_npz(label_path)
         samples_table, contacts = tables([SampleRecord(sample.sample_id, sample.object_id, sample.side)],
-                                         [arrays], [read_failure(arrays)], cfg)
+                                         [arrays], [read_failure(arrays)], settings)
         scene = paths["scene"] if results is not None and paths["scene"].is_dir() else None
         return Label(samples_table.to_pylist()[0], contacts, scene)
 

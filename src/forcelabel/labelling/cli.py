@@ -21,20 +21,30 @@ def _prepared(args: argparse.Namespace):
     return read_prepared(args.manifest)
 
 
+def _limits(args: argparse.Namespace) -> dict:
+    """The ``decompose.object`` keys that ``decompose-object``'s options set: its time
+    limits (``--cpu-limit-ms`` over ``--timeout-s``; ``--wall-limit-ms 0``: none) and
+    its size limit."""
+    changes: dict = {}
+    if args.timeout_s is not None:
+        changes["timeout_s"] = args.timeout_s
+    if args.cpu_limit_ms is not None:
+        changes["timeout_s"] = args.cpu_limit_ms / 1000.0
+    if args.wall_limit_ms is not None:
+        changes["wall_timeout_s"] = args.wall_limit_ms / 1000.0 if args.wall_limit_ms > 0 else None
+    if args.max_faces is not None:
+        changes["max_faces"] = args.max_faces
+    return changes
+
+
 def _cmd_decompose_object(args: argparse.Namespace) -> int:
     from forcelabel.labelling.decompose_object import run_decompose_object
 
-    config = stage_config(args)
-    obj = config["decompose"]["object"]
-    if args.timeout_s is not None:
-        obj["timeout_s"] = args.timeout_s
-    if args.cpu_limit_ms is not None:
-        obj["timeout_s"] = args.cpu_limit_ms / 1000.0
-    if args.wall_limit_ms is not None:
-        obj["wall_timeout_s"] = args.wall_limit_ms / 1000.0 if args.wall_limit_ms > 0 else None
-    if args.max_faces is not None:
-        obj["max_faces"] = args.max_faces
-    run_decompose_object(args.mesh, args.out, config, cache_dir=args.cache or None)
+    settings = stage_config(args)
+    changes = _limits(args)
+    if changes:
+        settings = settings.updated({"decompose": {"object": changes}})
+    run_decompose_object(args.mesh, args.out, settings, cache_dir=args.cache or None)
     return 0
 
 
@@ -68,9 +78,9 @@ def _cmd_label(args: argparse.Namespace) -> int:
 
     prepared = _prepared(args)
     sample = prepared.sample(args.sample)
-    config = stage_config(args)
-    run_label(args.scene, args.sweep, args.out, args.viewer_scene, config, mirrored=sample.side == "left",
-               sample=sample, inputs=label_inputs(sample, prepared.key(args.sample), config))
+    settings = stage_config(args)
+    run_label(args.scene, args.sweep, args.out, args.viewer_scene, settings, mirrored=sample.side == "left",
+              sample=sample, inputs=label_inputs(sample, prepared.key(args.sample), settings))
     return 0
 
 
@@ -86,15 +96,15 @@ def _cmd_label_shard(args: argparse.Namespace) -> int:
     from forcelabel.labelling.label_shard import label_samples
     from forcelabel.labelling.shard import run_shard
 
-    config = stage_config(args)
+    settings = stage_config(args)
     prepared = read_prepared(args.manifest)
-    sample_ids = prepared.shards(config["shard"]["samples_per_shard"])[args.shard]
+    sample_ids = prepared.shards(settings.shard.samples_per_shard)[args.shard]
     labels = label_samples(
-        prepared, sample_ids, args.results, config, nthread=args.threads,
-        keep_intermediate=config["shard"]["keep_intermediate"], keep_scenes=config["shard"]["keep_scenes"],
+        prepared, sample_ids, args.results, settings, nthread=args.threads,
+        keep_intermediate=settings.shard.keep_intermediate, keep_scenes=settings.shard.keep_scenes,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
     )
-    run_shard(args.manifest, labels, args.samples_out, args.contacts_out, config)
+    run_shard(args.manifest, labels, args.samples_out, args.contacts_out, settings)
     return 0
 
 

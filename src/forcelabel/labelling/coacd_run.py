@@ -1,5 +1,6 @@
-"""Running CoACD: its arguments from the config, in this process, and in a child
-process stopped at a time limit in CPU seconds.
+"""Stage 1, the object's CoACD run (rule ``decompose_object``, ``forcelabel
+decompose-object``): CoACD's arguments from the ``decompose.object`` settings, CoACD
+in this process, and in a child process stopped at a time limit in CPU seconds.
 
 CoACD can abort its host process on bad input, and a mesh can keep it busy for
 hours, so the object stage runs it in a child (:func:`decompose_object_isolated`),
@@ -8,7 +9,7 @@ of CPU time (or ``wall_timeout_s`` of wall-clock time), and when the job that
 started it dies.
 
 ``python -m forcelabel.labelling.coacd_run _child IN.npz OUT.npz PARAMS.json`` is the
-child process's entry point.
+child process's entry point (``PARAMS.json``: CoACD's keyword arguments).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,6 +32,9 @@ from forcelabel.files import load_npz, save_npz, write_bytes_atomic
 from forcelabel.labelling.hull_file import unpack_hulls, save_hulls
 from forcelabel.labelling.hulls import Hull
 
+if TYPE_CHECKING:  # the CoACD child process does without the config's import
+    from forcelabel.config import DecomposeObjectSettings
+
 
 #: The keys of ``decompose.object`` that are not CoACD's arguments: they decide
 #: whether CoACD may run (time limits, size limit) and where its hulls are kept, not
@@ -38,14 +42,16 @@ from forcelabel.labelling.hulls import Hull
 OPERATIONAL_KEYS = ("timeout_s", "wall_timeout_s", "max_faces", "cache")
 
 
-def coacd_params(params: dict[str, Any]) -> dict[str, Any]:
-    """The CoACD arguments in ``params`` (config["decompose"]["object"]), sorted by name.
+def coacd_params(obj: DecomposeObjectSettings) -> dict[str, Any]:
+    """CoACD's keyword arguments from the ``decompose.object`` settings, sorted by name.
 
-    Every key that :func:`coacd.run_coacd` takes is passed on; ``timeout_s`` and
-    ``cache`` are not CoACD's; any other key is an error.
+    Every key that :func:`coacd.run_coacd` takes is passed on, with the value and type
+    it has in the config; :data:`OPERATIONAL_KEYS` are not CoACD's; any other key is
+    an error (a CoACD that no longer takes it).
     """
     import coacd
 
+    params = obj.as_dict()
     accepted = set(inspect.signature(coacd.run_coacd).parameters) - {"mesh"}
     unknown = set(params) - accepted - set(OPERATIONAL_KEYS)
     if unknown:
@@ -54,10 +60,11 @@ def coacd_params(params: dict[str, Any]) -> dict[str, Any]:
 
 
 def coacd_hulls(vertices: np.ndarray, faces: np.ndarray, params: dict[str, Any]) -> list[Hull]:
-    """CoACD in this process: hulls (float64 vertices, int64 faces), deterministic order.
+    """CoACD in this process on a mesh (vertices (n, 3) m, faces (m, 3)): hulls
+    (float64 vertices (k, 3) m, int64 faces), deterministic order.
 
-    ``params`` is config["decompose"]["object"] (see :func:`coacd_params`). The hulls
-    are sorted by their vertex centroid (x, then y, then z).
+    ``params`` are CoACD's keyword arguments (:func:`coacd_params`). The hulls are
+    sorted by their vertex centroid (x, then y, then z).
     """
     import coacd
 
@@ -66,7 +73,7 @@ def coacd_hulls(vertices: np.ndarray, faces: np.ndarray, params: dict[str, Any])
         np.ascontiguousarray(vertices, dtype=np.float64),
         np.ascontiguousarray(faces, dtype=np.int32),
     )
-    parts = coacd.run_coacd(mesh, **coacd_params(params))
+    parts = coacd.run_coacd(mesh, **params)
     hulls = [
         (
             np.asarray(v, dtype=np.float64).reshape(-1, 3),
@@ -112,7 +119,8 @@ def decompose_object_isolated(
     threads, counted from CoACD's start: a loaded machine does not shorten it), or
     after ``wall_timeout_s`` seconds of wall-clock time (None: no such limit; a
     backstop for a child that stalls). Where the CPU time cannot be read (no /proc),
-    ``timeout_s`` is a wall-clock limit. ``mesh_path`` names the mesh in messages.
+    ``timeout_s`` is a wall-clock limit. ``params`` are CoACD's keyword arguments
+    (:func:`coacd_params`); ``mesh_path`` names the mesh in messages.
 
     Raises :class:`StageFailure` (stage ``decompose_object``) for a child that runs
     past a time limit (it is killed), exits non-zero or by a signal, or returns no
@@ -122,7 +130,7 @@ def decompose_object_isolated(
     with tempfile.TemporaryDirectory(prefix="forcelabel-coacd-") as tmp:
         tmp = Path(tmp)
         save_npz(tmp / "in.npz", vertices=vertices, faces=faces)
-        (tmp / "params.json").write_text(json.dumps(coacd_params(params)))
+        (tmp / "params.json").write_text(json.dumps(params))
         cmd = [
             sys.executable,
             "-m",

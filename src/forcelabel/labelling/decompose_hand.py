@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from forcelabel.config import Settings
 from forcelabel.failures import Failure, StageFailure, write_failure
 from forcelabel.hand.parts import part_name
 from forcelabel.labelling.hull_file import save_hulls
@@ -59,11 +59,14 @@ def run_decompose_hand(
     hand_labels: str | Path,
     side: str,
     out_path: str | Path,
-    config: dict[str, Any],
+    settings: Settings,
     problem: str | None = None,
     mano=None,
 ) -> Failure | None:
     """Hand stage: part hulls of the (left: mirrored) hand mesh, written to ``out_path``.
+
+    The hand has ``settings.hand.n_parts`` parts, each of at least
+    ``settings.decompose.hand.min_part_vertices`` vertices.
 
     ``mano`` (:class:`forcelabel.hand.params.ManoParams`), for a hand given by its
     MANO parameters, is posed with the user's MANO (``hand.mano_path`` unless the row
@@ -73,8 +76,8 @@ def run_decompose_hand(
     (:meth:`forcelabel.datasets.prepare.Prepared.problem`); the sample's first stage,
     this one records it as its failure, stage ``manifest``, reading nothing.
     """
-    n_parts = int(config["hand"]["n_parts"])
-    min_vertices = int(config["decompose"]["hand"]["min_part_vertices"])
+    n_parts = int(settings.hand.n_parts)
+    min_vertices = int(settings.decompose.hand.min_part_vertices)
     if problem:
         failure = Failure("manifest", problem)
         log.error("hand %s: %s", "MANO parameters" if mano is not None else hand_mesh, problem)
@@ -85,7 +88,7 @@ def run_decompose_hand(
             raise StageFailure("decompose_hand", f"side {side!r} is neither 'right' nor 'left'")
         try:
             if mano is not None:
-                vertices, faces, labels = _posed_mano(mano, config)
+                vertices, faces, labels = _posed_mano(mano, settings.hand.mano_path)
                 hand_mesh = hand_labels = "MANO parameters"
             else:
                 vertices, faces = read_checked_mesh(hand_mesh)
@@ -109,12 +112,13 @@ def run_decompose_hand(
     return None
 
 
-def _posed_mano(mano, config: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A hand given by MANO parameters, posed: vertices (V, 3) m, faces, part labels."""
+def _posed_mano(mano, mano_path: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A hand given by MANO parameters, posed with the MANO model of the row or else
+    ``mano_path`` (``hand.mano_path``): vertices (V, 3) m, faces, part labels."""
     from forcelabel.hand.params import pose_params
 
     try:
-        posed = pose_params(mano, config["hand"].get("mano_path"))
+        posed = pose_params(mano, mano_path)
     except MeshError:
         raise
     except Exception as err:  # a missing, foreign or mismatched model or template

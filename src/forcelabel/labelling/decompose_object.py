@@ -19,10 +19,9 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
 import numpy as np
 
+from forcelabel.config import DecomposeObjectSettings, Settings
 from forcelabel.failures import Failure, StageFailure, write_failure
 from forcelabel.files import file_lock, remove_stale_temporaries, write_bytes_atomic
 from forcelabel.labelling.coacd_run import coacd_params, decompose_object_isolated
@@ -68,9 +67,10 @@ def object_mesh_for_coacd(mesh_path: str | Path, max_faces: int | None = None) -
     return vertices, faces
 
 
-def cache_key(mesh_path: str | Path, params: dict[str, Any]) -> str:
-    """``<content key>-<params key>``: the mesh content, and the CoACD arguments and
-    version and how the mesh is read (:data:`OBJECT_READER`).
+def cache_key(mesh_path: str | Path, obj: DecomposeObjectSettings) -> str:
+    """``<content key>-<params key>`` of a mesh's hulls under the ``decompose.object``
+    settings ``obj``: the mesh content, and the CoACD arguments and version and how
+    the mesh is read (:data:`OBJECT_READER`).
 
     ``timeout_s``, ``wall_timeout_s``, ``max_faces`` and ``cache`` do not change the
     result and are not part of it.
@@ -78,7 +78,7 @@ def cache_key(mesh_path: str | Path, params: dict[str, Any]) -> str:
     from importlib.metadata import version
 
     blob = json.dumps(
-        {"coacd": version("coacd"), "params": coacd_params(params), "reader": OBJECT_READER}, sort_keys=True
+        {"coacd": version("coacd"), "params": coacd_params(obj), "reader": OBJECT_READER}, sort_keys=True
     )
     return f"{object_key(mesh_path)}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
 
@@ -97,34 +97,34 @@ class ObjectResult:
 def run_decompose_object(
     mesh_path: str | Path,
     out_path: str | Path,
-    config: dict[str, Any],
+    settings: Settings,
     cache_dir: str | Path | None = None,
 ) -> ObjectResult:
     """Object stage: CoACD hulls of a mesh, written to ``out_path``, through the cache.
 
-    ``cache_dir`` (default: config["decompose"]["object"]["cache"]; none if that is
-    empty) holds ``<content key>-<params key>.npz``. The entry of a key is looked up
-    and made under a lock of that key (``locks/<key>.lock`` in the cache folder), so
-    that runs sharing the cache decompose each object once: the others wait, then
-    find it. An entry is used only if its arrays match the sha256 it holds; a hit is
+    CoACD's arguments, limits and cache are ``settings.decompose.object``.
+    ``cache_dir`` (default: ``decompose.object.cache``; none if that is empty) holds
+    ``<content key>-<params key>.npz``. The entry of a key is looked up and made under
+    a lock of that key (``locks/<key>.lock`` in the cache folder), so that runs
+    sharing the cache decompose each object once: the others wait, then find it. An entry is used only if its arrays match the sha256 it holds; a hit is
     copied to ``out_path`` without running CoACD. Otherwise CoACD runs in a child
     process (:func:`decompose_object_isolated`) and its hulls go to ``out_path`` and
     the cache. A failure (bad or too large mesh, CoACD timing out or crashing)
     writes a failure record to ``out_path`` only.
     """
-    params = config["decompose"]["object"]
+    obj = settings.decompose.object
     if cache_dir is None:
-        cache_dir = params.get("cache") or None
+        cache_dir = obj.cache or None
     mesh_path = Path(mesh_path)
     start = time.monotonic()
     try:
         try:
-            key = cache_key(mesh_path, params)
+            key = cache_key(mesh_path, obj)
         except OSError as err:
             cause = "file not found" if not mesh_path.exists() else f"unreadable file ({err})"
             raise StageFailure("decompose_object", f"{cause}: {mesh_path}") from None
         if cache_dir is None:
-            return _decompose(mesh_path, out_path, params, key, None, start)
+            return _decompose(mesh_path, out_path, obj, key, None, start)
         cache_dir = Path(cache_dir)
         cached = cache_dir / f"{key}.npz"
         entry = read_cache_entry(cached)  # the common case: a hit, no lock needed
@@ -133,7 +133,7 @@ def run_decompose_object(
                 entry = read_cache_entry(cached)  # made while this job waited?
                 if entry is None:
                     remove_stale_temporaries(cache_dir)
-                    return _decompose(mesh_path, out_path, params, key, cached, start)
+                    return _decompose(mesh_path, out_path, obj, key, cached, start)
         data, n_hulls = entry
         write_bytes_atomic(out_path, data)
         log.info("cache hit for object key %s (%s, %d hulls)", key, mesh_path, n_hulls)
@@ -145,13 +145,14 @@ def run_decompose_object(
         return ObjectResult(None, 0, False, time.monotonic() - start, failure)
 
 
-def _decompose(mesh_path: Path, out_path, params: dict, key: str, cached: Path | None, start: float) -> ObjectResult:
-    """CoACD on the mesh; its hulls to ``out_path`` and (``cached``) the cache."""
-    max_faces = params.get("max_faces")
-    mesh = object_mesh_for_coacd(mesh_path, None if max_faces is None else int(max_faces))
-    wall = params.get("wall_timeout_s")
+def _decompose(mesh_path: Path, out_path, obj: DecomposeObjectSettings, key: str, cached: Path | None,
+               start: float) -> ObjectResult:
+    """CoACD on the mesh under the ``decompose.object`` settings ``obj``; its hulls to
+    ``out_path`` and (``cached``) the cache."""
+    mesh = object_mesh_for_coacd(mesh_path, int(obj.max_faces))
+    wall = obj.wall_timeout_s
     hulls = decompose_object_isolated(
-        mesh, params, float(params["timeout_s"]), None if wall is None else float(wall), mesh_path=mesh_path
+        mesh, coacd_params(obj), float(obj.timeout_s), None if wall is None else float(wall), mesh_path=mesh_path
     )
     save_hulls(out_path, hulls)
     if cached is not None:

@@ -1,4 +1,5 @@
-"""The hull file: a list of convex hulls as one byte-reproducible ``.npz``.
+"""Stage 1's hull file (rules ``decompose_object``, ``decompose_hand``; read by stage
+2, ``scene``): a list of convex hulls as one byte-reproducible ``.npz``.
 
 Arrays (written through :func:`forcelabel.files.save_npz`)::
 

@@ -1,4 +1,5 @@
-"""Convex hulls: the type the stages pass between them, and their geometry.
+"""Stage 1's convex hulls (rules ``decompose_object``, ``decompose_hand``): the type
+the stages pass between them, and their geometry.
 
 A hull is ``(vertices (k, 3) float64, faces (m, 3) int64)``, its faces wound
 counter-clockwise seen from outside, in the frame of the mesh it was made from

@@ -1,4 +1,5 @@
-"""Stage 5: the label frame and the contact labels (docs/method.md 5).
+"""Stage 4 (rule ``label``, ``forcelabel label``): the label frame and the contact
+labels (docs/method.md 5), and the scene for the viewer that replays them.
 
 On the chosen trajectory p_0..p_T, a_i = |p_i + p_{i+2} - 2 p_{i+1}| is the
 acceleration of frame i + 1 (times dt^2): MuJoCo's step from state k computes the
@@ -30,6 +31,7 @@ from dataclasses import dataclass, replace
 import mujoco
 import numpy as np
 
+from forcelabel.config import LabelSettings, SceneSettings, Settings
 from forcelabel.labelling.scene import SceneIndex
 from forcelabel.labelling.sweep import STATE_SPEC, set_dampratio
 from forcelabel.meshes import REFLECT, mirror_pose
@@ -242,10 +244,13 @@ def label_arrays(
     pose: ObjectPose,
     frame: int,
     mirrored: bool,
-    config: dict,
+    scene: SceneSettings,
+    label: LabelSettings,
 ) -> dict[str, np.ndarray]:
     """The sample-level label and its contacts, as written to the stage's ``.npz``;
-    ``labels`` and ``pose`` in the frames the user gave."""
+    ``labels`` and ``pose`` in the frames the user gave. The label time is ``frame``
+    steps of ``scene.timestep_s``; stability and weight are ``label``'s
+    (``d_th_m``, ``weight_scale_m``)."""
     com = sweep["com"]
     displacement = (com[-1] - com[0]) * (REFLECT if mirrored else 1.0)
     norm = float(np.linalg.norm(displacement))
@@ -258,9 +263,9 @@ def label_arrays(
         "displacement": displacement,
         "displacement_norm": np.array(norm),
         "label_frame": np.array(frame),
-        "label_time": np.array(frame * config["scene"]["timestep_s"]),
-        "stable": np.array(norm < config["label"]["d_th_m"]),
-        "weight": np.array(sample_weight(norm, config["label"]["weight_scale_m"])),
+        "label_time": np.array(frame * scene.timestep_s),
+        "stable": np.array(norm < label.d_th_m),
+        "weight": np.array(sample_weight(norm, label.weight_scale_m)),
         "mirrored": np.array(mirrored),
         "object_position": pose.position,
         "object_quaternion": pose.quaternion,
@@ -282,13 +287,14 @@ def label_arrays(
 
 
 def run_label(
-    scene_dir, sweep_path, out_path, viewer_dir, config: dict, mirrored: bool,
+    scene_dir, sweep_path, out_path, viewer_dir, settings: Settings, mirrored: bool,
     model: mujoco.MjModel | None = None, sample=None, inputs: str = "",
 ) -> None:
     """Edge of the stage: label the chosen trajectory of ``sweep_path``; write the label
     file ``out_path`` and the scene users open, ``viewer_dir`` (the scene of
     ``scene_dir`` with the chosen r and a keyframe at the label frame).
 
+    The label frame and the label's stability and weight follow ``settings.label``.
     A failure record in the sweep's output is passed on to both. ``mirrored``: the
     sample is a left hand, simulated mirrored; its labels are mirrored back. ``model``:
     the scene's compiled model when the caller holds it (its damping ratio is set
@@ -311,7 +317,7 @@ def run_label(
     if model is None:
         model = load_model(scene_dir)
     index = index_scene(model)
-    frame = label_frame(sweep["com"], config["label"]["d_th_m"])
+    frame = label_frame(sweep["com"], settings.label.d_th_m)
     dampratio = float(sweep["dampratio"])
     state = sweep["state"][frame]
     labels = contact_labels(model, index, dampratio, state)
@@ -319,11 +325,11 @@ def run_label(
     first = _forward(model, index, dampratio, sweep["state"][0])
     start = contact_labels(model, index, dampratio, sweep["state"][0])
     hull_penetration = max(0.0, -float(start.dist.min())) if len(start) else 0.0
-    measures = sample_measures(sample, hull_penetration, labels.force_local[:, 0], model, first, index, config)
+    measures = sample_measures(sample, hull_penetration, labels.force_local[:, 0], model, first, index, settings)
     pose = object_pose(model, index, state)
     if mirrored:
         labels, pose = mirror_labels(labels), mirror_object_pose(pose)
     write_viewer_scene(scene_dir, viewer_dir, model, dampratio, state, STATE_SPEC)
     # what made this label: a shard job skips the samples labelled from the same inputs
-    save_npz(out_path, **label_arrays(sweep, labels, pose, frame, mirrored, config), **measures,
-             inputs=np.array(inputs))
+    save_npz(out_path, **label_arrays(sweep, labels, pose, frame, mirrored, settings.scene, settings.label),
+             **measures, inputs=np.array(inputs))

@@ -1,11 +1,13 @@
-"""Every per-sample stage of a shard's samples, in one process (``forcelabel label-shard``).
+"""Stage 5 (rule ``label_shard``, ``forcelabel label-shard``): every per-sample stage
+of a shard's samples (1, the hand, to 4), in one process, then its shard.
 
 The per-sample rules (``execution.jobs: sample``) start one ``forcelabel`` process
 per stage and sample, which costs more than the physics of a small object. By
-default (``execution.jobs: shard``, README "Execution modes") one job per shard runs
-the same stage functions, in the same order, for each of its samples and writes the
-same per-sample files, so that its shards are byte-identical to the per-sample
-rules'.
+default (``execution.jobs: shard``, docs/scaling.md) one job per shard runs the same
+stage functions, in the same order, for each of its samples and writes the same
+per-sample files, so that its shards are byte-identical to the per-sample rules'.
+The object hulls come from rule ``decompose_object`` (once per object, not per
+shard).
 
 A sample whose label file is already there, made from the same inputs (the content
 of its hand mesh and labels, its object, its pose, the label settings:
@@ -22,6 +24,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from forcelabel.config import Settings
 from forcelabel.failures import read_failure
 from forcelabel.files import load_npz
 from forcelabel.labelling.paths import sample_paths
@@ -46,8 +49,8 @@ def release_memory() -> None:
 
     MuJoCo keeps each mesh file it decodes in a process-wide cache (500 MB by default)
     so that loading the same file again is quick. A shard job loads each scene's
-    meshes once and never again, so the cache only grew, by about 3 MB a sample
-    (460 MB resident after 64 samples); emptied after each sample the job stays flat.
+    meshes once and never again, so without this the cache would grow by a scene's
+    meshes a sample; emptied after each sample the job's memory stays flat.
     """
     import mujoco
 
@@ -58,7 +61,7 @@ def label_samples(
     prepared,
     sample_ids: Iterable[str],
     results: str | Path,
-    config: dict,
+    settings: Settings,
     nthread: int = 1,
     keep_intermediate: bool = False,
     keep_scenes: bool = True,
@@ -67,7 +70,7 @@ def label_samples(
     """Run every per-sample stage for ``sample_ids``; return their label files.
 
     ``prepared`` is the prepared manifest; the object hulls (rule decompose_object)
-    must exist. Hand hulls, the sweep's scenes and sweeps are removed after use unless
+    must exist. Every stage runs with ``settings``. Hand hulls, the sweep's scenes and sweeps are removed after use unless
     ``keep_intermediate``; the scenes users open unless ``keep_scenes``.
     ``progress`` gets one line per sample (:func:`progress_line`: n of N, its outcome,
     seconds, the shard's ETA); default: the log.
@@ -89,16 +92,16 @@ def label_samples(
         sample = prepared.sample(sample_id)
         paths = sample_paths(results, sample_id, prepared.key(sample_id))
         out.append(paths["labels"])
-        inputs = label_inputs(sample, prepared.key(sample_id), config)
+        inputs = label_inputs(sample, prepared.key(sample_id), settings)
         if is_labelled(paths["labels"], inputs) and (paths["scene"].is_dir() or not keep_scenes):
             report(progress_line(n, len(sample_ids), sample_id, "labelled already", None, spent))
             continue
-        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], config,
+        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], settings,
                            problem=prepared.problem(sample_id), mano=sample.mano)
         # the scene is compiled once, and its model handed on
-        model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], config)
-        run_sweep(paths["work_scene"], paths["sweep"], config, nthread=nthread, model=model)
-        run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], config,
+        model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], settings)
+        run_sweep(paths["work_scene"], paths["sweep"], settings, nthread=nthread, model=model)
+        run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], settings,
                    mirrored=sample.side == "left", model=model, sample=sample, inputs=inputs)
         if not keep_intermediate:
             paths["hand_hulls"].unlink(missing_ok=True)

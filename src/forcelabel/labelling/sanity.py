@@ -1,4 +1,5 @@
-"""Label-sanity measures and flags: is a sample's label likely wrong?
+"""Label-sanity measures (made by stage 4, ``label``) and flags (drawn by stage 5,
+``shard``): is a sample's label likely wrong?
 
 A simulation labels whatever it is given. A hand 9 cm deep inside its object is
 pushed out by contact forces of hundreds of newtons and may still come to rest
@@ -33,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from forcelabel.config import SanitySettings, Settings
 from forcelabel.meshes import largest_extent  # the measure object_size and hand_size
 
 log = logging.getLogger(__name__)
@@ -160,9 +162,9 @@ def model_object_hulls(model, data, object_body: int) -> list[tuple[np.ndarray, 
     return hulls
 
 
-def flags(values: dict, settings: dict) -> list[str]:
+def flags(values: dict, sanity: SanitySettings) -> list[str]:
     """The sanity flags of one labelled sample: its measures (:data:`MEASURES`; None or
-    NaN: not checked) against the thresholds of config ``sanity``."""
+    NaN: not checked) against the thresholds of the ``sanity`` settings."""
 
     def over(name: str, limit: float) -> bool:
         v = values.get(name)
@@ -173,32 +175,35 @@ def flags(values: dict, settings: dict) -> list[str]:
         return v is not None and np.isfinite(v) and not (bounds[0] <= v <= bounds[1])
 
     out = []
-    if over("penetration", settings["max_penetration_m"]):
+    if over("penetration", sanity.max_penetration_m):
         out.append("penetration")
-    if over("hull_penetration", settings["max_hull_penetration_m"]):
+    if over("hull_penetration", sanity.max_hull_penetration_m):
         out.append("hull_penetration")
-    if over("normal_force_ratio", settings["max_normal_force_ratio"]):
+    if over("normal_force_ratio", sanity.max_normal_force_ratio):
         out.append("normal_force")
-    if outside("object_size", settings["object_size_m"]):
+    if outside("object_size", sanity.object_size_m):
         out.append("object_scale")
-    if outside("hand_size", settings["hand_size_m"]):
+    if outside("hand_size", sanity.hand_size_m):
         out.append("hand_scale")
     return out
 
 
-def sample_measures(sample, hull_penetration: float, normal_forces: np.ndarray, model, data, index, config: dict) -> dict[str, np.ndarray]:
+def sample_measures(sample, hull_penetration: float, normal_forces: np.ndarray, model, data, index,
+                    settings: Settings) -> dict[str, np.ndarray]:
     """The measures of one sample (:data:`MEASURES`, as label-file arrays), from its
     manifest files (``sample``: a manifest Sample, its hand a mesh or posed from its
-    MANO parameters; None: the mesh measures are NaN) and
-    its simulation (``model`` at the first frame's state in ``data``, the hand-object
-    overlap found there, the label's normal forces). A mesh that cannot be read here
-    leaves its measures NaN (the stages before read it already)."""
+    MANO parameters with ``settings.hand.mano_path``; None: the mesh measures are NaN)
+    and its simulation (``model`` at the first frame's state in ``data``, the
+    hand-object overlap found there, the label's normal forces, over the weight of
+    ``settings.decompose.object_mass_kg`` under ``settings.world.gravity_m_s2``). A
+    mesh that cannot be read here leaves its measures NaN (the stages before read it
+    already)."""
     from forcelabel.meshes import REFLECT, MeshError, quat_to_matrix, read_checked_mesh
 
     out = {
         "hull_penetration": float(hull_penetration),
         "normal_force_ratio": normal_force_ratio(
-            normal_forces, config["decompose"]["object_mass_kg"], config["world"]["gravity_m_s2"]
+            normal_forces, settings.decompose.object_mass_kg, settings.world.gravity_m_s2
         ),
         "penetration": float("nan"),
         "object_size": float("nan"),
@@ -209,7 +214,7 @@ def sample_measures(sample, hull_penetration: float, normal_forces: np.ndarray, 
             if getattr(sample, "mano", None) is not None:  # posed as the hand stage posed it
                 from forcelabel.hand.params import pose_params
 
-                hand_v = pose_params(sample.mano, config["hand"].get("mano_path")).vertices
+                hand_v = pose_params(sample.mano, settings.hand.mano_path).vertices
             else:
                 hand_v, _ = read_checked_mesh(Path(sample.hand_mesh))
             obj = object_trimesh(sample.object_mesh)

@@ -1,9 +1,10 @@
-"""Stage 2 (rule ``scene``): one MuJoCo scene (MJCF + mesh files) per sample, built with ``MjSpec``.
+"""Stage 2 (rule ``scene``, ``forcelabel scene``): one MuJoCo scene (MJCF + mesh
+files) per sample, built with ``MjSpec``.
 
 The scene follows docs/method.md 3: the hand's part hulls are 16 static geoms of
 the world body (no joints); the object is one body with a free joint (damping 1 on
 its translation, see below), carrying its CoACD hulls, 1 kg spread uniformly over
-them. Every number comes from the config's ``scene`` and ``decompose`` sections.
+them. Every number comes from the ``scene``, ``world`` and ``decompose`` settings.
 
 Decisions the source leaves open, settled here:
 
@@ -30,10 +31,10 @@ Decisions the source leaves open, settled here:
   ``damping`` acts on all six DOFs alike, and 1 N m s/rad on an object of inertia
   ~1e-3 kg m^2 is a rotational time constant of ~1 ms: it holds objects balanced on
   one fingertip against gravity's torque, and the labelled contact forces of such
-  "stable" samples leave an unbalanced moment (measured on the demo: median 11 %,
-  up to 63 % of m g l, all of it the damping torque). The joint's ``damping`` is
-  the angular value; three velocity actuators (``object_damper_x/y/z``, gear along
-  one world axis each, force -(linear - angular) v) add the rest along the axes.
+  "stable" samples would leave an unbalanced moment (the damping torque). The
+  joint's ``damping`` is the angular value; three velocity actuators
+  (``object_damper_x/y/z``, gear along one world axis each, force
+  -(linear - angular) v) add the rest along the axes.
 
 The scene folder is self-contained: ``scene.xml`` plus ``meshes/*.stl``. This stage
 writes it with the hand's damping ratio at 1, the sweep's starting point
@@ -54,6 +55,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
+from forcelabel.config import SceneSettings, Settings, WorldSettings
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.failures import Failure, StageFailure
 from forcelabel.files import atomic_dir, write_json_atomic
@@ -106,11 +108,11 @@ def object_geom_names(n_hulls: int) -> list[str]:
     return [f"{OBJECT_GEOM_PREFIX}{k:03d}" for k in range(n_hulls)]
 
 
-def _set_contact(geom: mujoco.MjsGeom, scene_cfg: dict, margin: float) -> None:
-    geom.solimp = list(scene_cfg["solimp"])
+def _set_contact(geom: mujoco.MjsGeom, scene: SceneSettings, margin: float) -> None:
+    geom.solimp = list(scene.solimp)
     geom.margin = margin
-    geom.friction = list(scene_cfg["friction"])
-    geom.condim = scene_cfg["condim"]
+    geom.friction = list(scene.friction)
+    geom.condim = scene.condim
 
 
 def build_spec(
@@ -119,7 +121,9 @@ def build_spec(
     object_hulls: Sequence[Hull],
     position: np.ndarray,
     quaternion: np.ndarray,
-    config: dict,
+    scene: SceneSettings,
+    world: WorldSettings,
+    object_mass_kg: float,
     name: str = "forcelabel",
     mesh_files: dict[str, str] | None = None,
     dampratio: float = 1.0,
@@ -131,18 +135,20 @@ def build_spec(
       hand_part_ids: the part (0..15, docs/method.md 1) of each hand hull.
       object_hulls: the object's hulls in the object's own frame (m).
       position, quaternion: the object's pose in the world, (3,) m and (4,) w-first.
-      config: the validated configuration.
+      scene: the ``scene`` settings (time step, contact parameters, damping).
+      world: the ``world`` settings (gravity).
+      object_mass_kg: the object's mass (``decompose.object_mass_kg``), spread over
+        its hulls by volume.
       name: the model's name (the sample id).
       mesh_files: mesh name -> file name relative to ``meshes/``; None puts the
         vertices into the spec itself (for tests and in-memory use).
       dampratio: the hand geoms' solref damping ratio r (the sweep sets it per
         simulation; this is the value written to the file).
     """
-    scene_cfg = config["scene"]
     spec = mujoco.MjSpec()
     spec.modelname = name
-    spec.option.timestep = scene_cfg["timestep_s"]
-    spec.option.gravity = list(config["world"]["gravity_m_s2"])
+    spec.option.timestep = scene.timestep_s
+    spec.option.gravity = list(world.gravity_m_s2)
     if mesh_files is not None:
         spec.meshdir = "meshes"
 
@@ -159,8 +165,8 @@ def build_spec(
         geom = spec.worldbody.add_geom(
             name=geom_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=geom_name
         )
-        _set_contact(geom, scene_cfg, scene_cfg["margin_m"])
-        geom.solref = [scene_cfg["solref_timeconst_s"], dampratio]
+        _set_contact(geom, scene, scene.margin_m)
+        geom.solref = [scene.solref_timeconst_s, dampratio]
         geom.priority = 1
         geom.rgba = [0.85, 0.65, 0.55, 1.0]
 
@@ -173,7 +179,7 @@ def build_spec(
         quat=quaternion.tolist(),
     )
     joint = body.add_freejoint(name=OBJECT_BODY)
-    linear, angular = scene_cfg["free_joint_damping"], scene_cfg["free_joint_angular_damping"]
+    linear, angular = scene.free_joint_damping, scene.free_joint_angular_damping
     # a free joint's damping acts on all six of its DOFs: the angular part here, the
     # rest of the linear part as three velocity dampers along the world axes
     joint.damping = [angular, 0.0, 0.0]
@@ -188,13 +194,13 @@ def build_spec(
             damper.biastype = mujoco.mjtBias.mjBIAS_AFFINE
             damper.biasprm = [0.0, 0.0, -(linear - angular)] + [0.0] * 7
     volumes = hull_volumes(object_hulls)
-    mass = config["decompose"]["object_mass_kg"]
+    mass = object_mass_kg
     for k, ((verts, faces), geom_name) in enumerate(zip(object_hulls, object_geom_names(len(object_hulls)))):
         add_mesh(geom_name, np.asarray(verts) - com, faces)
         geom = body.add_geom(
             name=geom_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=geom_name
         )
-        _set_contact(geom, scene_cfg, 0.0)
+        _set_contact(geom, scene, 0.0)
         geom.mass = mass * volumes[k] / volumes.sum()
         geom.rgba = [0.35, 0.55, 0.85, 1.0]
 
@@ -216,10 +222,13 @@ def write_scene(
     object_hulls: Sequence[Hull],
     position: np.ndarray,
     quaternion: np.ndarray,
-    config: dict,
+    settings: Settings,
     name: str,
 ) -> mujoco.MjModel:
     """Write ``scene.xml`` and ``meshes/*.stl`` into ``scene_dir``; return the model.
+
+    The scene is :func:`build_spec`'s of the hulls and the object's pose under
+    ``settings`` (``scene``, ``world``, ``decompose.object_mass_kg``), named ``name``.
 
     The folder is written beside its destination and renamed into place, so a
     scene is either complete or absent. Raises :class:`StageFailure` if MuJoCo
@@ -237,7 +246,8 @@ def write_scene(
             mesh_files[geom_name] = f"{geom_name}.stl"
             (tmp / "meshes" / mesh_files[geom_name]).write_bytes(_mesh_bytes(verts, faces))
         spec = build_spec(
-            hand_hulls, hand_part_ids, object_hulls, position, quaternion, config, name, mesh_files
+            hand_hulls, hand_part_ids, object_hulls, position, quaternion, settings.scene, settings.world,
+            settings.decompose.object_mass_kg, name, mesh_files,
         )
         # mesh files are given relative to meshdir, read from the folder; the model
         # returned is the one compiled from the files written, as the later stages
@@ -290,7 +300,7 @@ def viewer_scene_xml(
     label frame (pure); ``warmstart`` (nv,), the state's solver warm start
     (qacc_warmstart), goes into the numeric ``forcelabel_label_warmstart``: a
     keyframe has no place for it, and without it MuJoCo's solver starts elsewhere and
-    ends up to 3e-6 N off the labelled forces (one demo sample in 40).
+    can end slightly off the labelled forces.
 
     Every other attribute keeps its text, so the model compiled from the result is the
     one the sweep simulated with r set: MuJoCo's viewer replays the labelled run.
@@ -385,9 +395,10 @@ def index_scene(model: mujoco.MjModel) -> SceneIndex:
     )
 
 
-def n_steps(config: dict) -> int:
-    """Steps of one simulation: duration / timestep (1000 for docs/method.md's values)."""
-    return int(round(config["scene"]["duration_s"] / config["scene"]["timestep_s"]))
+def n_steps(scene: SceneSettings) -> int:
+    """Steps of one simulation: ``scene.duration_s`` / ``scene.timestep_s`` (1000 for
+    docs/method.md's values)."""
+    return int(round(scene.duration_s / scene.timestep_s))
 
 
 __all__ = [
@@ -405,14 +416,14 @@ __all__ = [
 ]
 
 
-def _bounded(hulls: Sequence[Hull], names: Sequence[str], config: dict, sample_id: str) -> list[Hull]:
-    """``hulls`` with each one of more than ``scene.max_hull_vertices`` vertices reduced
-    to that many (:func:`forcelabel.labelling.hulls.reduce_hull`), logged."""
+def _bounded(hulls: Sequence[Hull], names: Sequence[str], limit: int, sample_id: str) -> list[Hull]:
+    """``hulls`` with each one of more than ``limit`` (``scene.max_hull_vertices``)
+    vertices reduced to that many (:func:`forcelabel.labelling.hulls.reduce_hull`), logged."""
     import logging
 
     from forcelabel.labelling.hulls import reduce_hull
 
-    limit = int(config["scene"]["max_hull_vertices"])
+    limit = int(limit)
     out = []
     for hull, name in zip(hulls, names, strict=True):
         if len(hull[0]) > limit:
@@ -425,7 +436,7 @@ def _bounded(hulls: Sequence[Hull], names: Sequence[str], config: dict, sample_i
     return out
 
 
-def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict) -> mujoco.MjModel | None:
+def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, settings: Settings) -> mujoco.MjModel | None:
     """Edge of the stage: write the scene folder of ``sample`` (a manifest Sample);
     return its compiled model (None when the folder holds a failure record).
 
@@ -451,8 +462,9 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
             return None
     hand_hulls, part_ids = hand
     object_hulls, _ = obj
-    hand_hulls = _bounded(hand_hulls, hand_geom_names(part_ids), config, sample.sample_id)
-    object_hulls = _bounded(object_hulls, object_geom_names(len(object_hulls)), config, sample.sample_id)
+    limit = settings.scene.max_hull_vertices
+    hand_hulls = _bounded(hand_hulls, hand_geom_names(part_ids), limit, sample.sample_id)
+    object_hulls = _bounded(object_hulls, object_geom_names(len(object_hulls)), limit, sample.sample_id)
     position, quaternion = sample.position, sample.quaternion
     if sample.side == "left":
         from forcelabel.labelling.hulls import mirror_hulls
@@ -460,7 +472,8 @@ def run_scene(sample, hand_hulls_path, object_hulls_path, out_dir, config: dict)
         object_hulls = mirror_hulls(object_hulls)
         position, quaternion = mirror_pose(position, quaternion)
     try:
-        return write_scene(out_dir, hand_hulls, part_ids, object_hulls, position, quaternion, config, sample.sample_id)
+        return write_scene(out_dir, hand_hulls, part_ids, object_hulls, position, quaternion, settings,
+                           sample.sample_id)
     except StageFailure as err:
         log.error("sample %s: %s", sample.sample_id, err.reason)
         write_scene_failure(out_dir, Failure(err.stage, err.reason))

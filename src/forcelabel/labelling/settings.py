@@ -1,4 +1,5 @@
-"""What a label depends on: its settings, and the content of its inputs.
+"""What a label depends on (stages 1-4, checked by the shard job of stage 5): its
+settings, and the content of its inputs.
 
 A label file records :func:`label_inputs`: the content keys of the hand mesh and its
 part labels (or of a MANO hand: its parameters, and the keys of its template and
@@ -28,9 +29,10 @@ OPERATIONAL = tuple(("decompose", "object", key) for key in OPERATIONAL_KEYS)
 
 
 def label_settings(settings: Settings) -> dict:
-    """The settings a label depends on, as plain data: :data:`LABEL_SECTIONS` less
-    time limits, size limits and caches (:data:`OPERATIONAL`: they decide whether
-    CoACD may run, not what it makes)."""
+    """The settings a label depends on, as plain data (``settings.as_dict``, the values
+    and types of the config file): :data:`LABEL_SECTIONS` less time limits, size
+    limits and caches (:data:`OPERATIONAL`: they decide whether CoACD may run, not
+    what it makes)."""
     sections = settings.as_dict(*LABEL_SECTIONS)
     for path in OPERATIONAL:
         node = sections
@@ -41,7 +43,7 @@ def label_settings(settings: Settings) -> dict:
 
 
 def settings_key(settings: Settings) -> str:
-    """A short hash of :func:`label_settings`."""
+    """A short hash (16 hex digits) of :func:`label_settings` as sorted JSON."""
     blob = json.dumps(label_settings(settings), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -66,18 +68,19 @@ def _file_key(path: str, mtime_ns: int, size: int) -> str:
     return object_key(path)
 
 
-def label_inputs(sample, object_key: str, config: dict) -> str:
+def label_inputs(sample, object_key: str, settings: Settings) -> str:
     """What the label of ``sample`` (a manifest Sample) is made from, as sorted JSON:
     the content keys of its hand mesh and labels, or for a hand given by MANO
     parameters (``sample.mano``) those parameters (exact) and the content keys of its
-    template and MANO model files; its object's key, side and pose (exact), and the
-    label settings' key."""
+    template and MANO model files (the row's, or ``settings.hand.mano_path``); its
+    object's key, side and pose (exact), and the label settings' key
+    (:func:`settings_key` of ``settings``)."""
     inputs = {
         "object": object_key,
         "side": sample.side,
         "position": [float(v) for v in sample.position],
         "quaternion": [float(v) for v in sample.quaternion],
-        "settings": settings_key(config),
+        "settings": settings_key(settings),
     }
     mano = getattr(sample, "mano", None)
     if mano is None:
@@ -89,7 +92,7 @@ def label_inputs(sample, object_key: str, config: dict) -> str:
             "transl": _numbers(mano.transl),
             "betas": _numbers(mano.betas),
             "v_template": None if mano.v_template is None else file_key(mano.v_template),
-            "model": [file_key(f) for f in sample.hand_inputs(config["hand"].get("mano_path"))
+            "model": [file_key(f) for f in sample.hand_inputs(settings.hand.mano_path)
                       if f != mano.v_template],
         }
     return json.dumps(inputs, sort_keys=True)

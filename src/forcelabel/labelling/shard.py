@@ -1,4 +1,4 @@
-"""Stage 6: Parquet label shards, and the run summary.
+"""Stage 5 (rule ``shard``, ``forcelabel shard``): Parquet label shards.
 
 Two tables, each a folder of shards that reads as one dataset with
 ``pyarrow.dataset``, pandas, polars or duckdb:
@@ -7,9 +7,10 @@ Two tables, each a folder of shards that reads as one dataset with
 - ``labels/contacts/``: a row per contact label of the labelled samples.
 
 Units and meanings are embedded in the Parquet schema as field metadata (``unit``,
-``description``); the table-level metadata names the table and forcelabel's version.
-Shards hold no timings and no paths of this machine, so the same input and config
-give the same bytes.
+``description``); the table-level metadata names the table and forcelabel's version
+and holds the ``scene``, ``sweep`` and ``label`` settings (sorted JSON). Shards hold
+no timings and no paths of this machine, so the same input and config give the same
+bytes. The run summary is :mod:`forcelabel.labelling.summary`'s.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Sequence
 import numpy as np
 import pyarrow as pa
 
+from forcelabel.config import Settings
 from forcelabel.failures import Failure
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.tables import schema_field, with_metadata, write_table
@@ -145,18 +147,19 @@ def tables(
     samples: Sequence[SampleRecord],
     labels: Sequence[dict[str, np.ndarray]],
     failures: Sequence[Failure | None],
-    config: dict,
+    settings: Settings,
 ) -> tuple[pa.Table, pa.Table]:
     """The samples and contacts tables of one shard (pure: arrays in, tables out).
 
     ``labels[k]`` holds the arrays of :func:`forcelabel.labelling.label.label_arrays` for
     sample k (and its sanity measures, :mod:`forcelabel.labelling.sanity`, flagged here
-    against config ``sanity``), or is ignored when ``failures[k]`` is set.
+    against ``settings.sanity``), or is ignored when ``failures[k]`` is set. The
+    tables' metadata holds ``settings``' ``scene``, ``sweep`` and ``label`` sections
+    as plain data.
     """
-    from forcelabel.config import section_settings
     from forcelabel.labelling.sanity import MEASURES, flags
 
-    sanity = section_settings(config, "sanity")
+    sanity = settings.sanity
     sample_rows: list[dict] = []
     contact_cols: dict[str, list] = {f.name: [] for f in CONTACTS_SCHEMA}
     for rec, lab, fail in zip(samples, labels, failures, strict=True):
@@ -210,13 +213,13 @@ def tables(
         contact_cols["torque_local"] += lab["torque_local"].tolist()
         contact_cols["torque_world"] += lab["torque_world"].tolist()
         contact_cols["distance"] += lab["dist"].tolist()
-    label_cfg = {"scene": config["scene"], "sweep": config["sweep"], "label": config["label"]}
+    label_cfg = settings.as_dict("scene", "sweep", "label")
     samples_table = pa.Table.from_pylist(sample_rows, schema=with_metadata(SAMPLES_SCHEMA, "samples", label_cfg))
     contacts_table = pa.Table.from_pydict(contact_cols, schema=with_metadata(CONTACTS_SCHEMA, "contacts", label_cfg))
     return samples_table, contacts_table
 
 
-def run_shard(manifest, label_paths, samples_out, contacts_out, config: dict) -> None:
+def run_shard(manifest, label_paths, samples_out, contacts_out, settings: Settings) -> None:
     """Edge of the stage: gather the label files of one shard's samples into Parquet.
 
     ``label_paths`` are the per-sample label files (``labels/<sample>.npz``), in the
@@ -235,6 +238,6 @@ def run_shard(manifest, label_paths, samples_out, contacts_out, config: dict) ->
         records.append(SampleRecord(sample.sample_id, sample.object_id, sample.side))
         labels.append(arrays)
         failures.append(read_failure(arrays))
-    samples_table, contacts_table = tables(records, labels, failures, config)
+    samples_table, contacts_table = tables(records, labels, failures, settings)
     write_table(samples_out, samples_table)
     write_table(contacts_out, contacts_table)

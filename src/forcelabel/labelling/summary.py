@@ -1,4 +1,5 @@
-"""The end of a run: what was labelled, what failed and why, and where it all is."""
+"""Stage 5 (rule ``summary``, ``forcelabel summary``): the end of a run, what was
+labelled, what failed and why, and where it all is (``summary.md``)."""
 
 from __future__ import annotations
 

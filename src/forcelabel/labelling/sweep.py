@@ -1,10 +1,11 @@
-"""Stage 4: the coarse-to-fine damping-ratio sweep (docs/method.md 4).
+"""Stage 3 (rule ``sweep``, ``forcelabel sweep``): the coarse-to-fine damping-ratio
+sweep (docs/method.md 4).
 
 For each candidate damping ratio r the scene is reset, the hand held fixed and the
-object set free for ``duration_s`` (1 s, 1000 steps); its score is the distance its
-centre of mass moved, |p_T - p_0|. The 25 coarse candidates are spread uniformly in
-log space, eq. (3); the 20 fine ones linearly between the best coarse candidate's
-neighbours, eqs. (4)-(6). The result is the fine candidate of least score with its
+object set free for ``scene.duration_s`` (1 s, 1000 steps); its score is the
+distance its centre of mass moved, |p_T - p_0|. The ``sweep.coarse.n`` (25) coarse
+candidates are spread uniformly in log space, eq. (3); the ``sweep.fine.n`` (20)
+fine ones linearly between the best coarse candidate's neighbours, eqs. (4)-(6). The result is the fine candidate of least score with its
 whole trajectory.
 
 The candidates of one stage run together in one ``mujoco.batch.Batch`` on one model
@@ -21,6 +22,7 @@ import mujoco
 import numpy as np
 from mujoco import batch
 
+from forcelabel.config import SceneSettings, Settings, SweepSettings
 from forcelabel.labelling.scene import SceneIndex, n_steps
 
 #: The state recorded after every step: everything ``mj_forward`` needs to
@@ -214,9 +216,12 @@ class SweepResult:
 
 
 def sweep_dampratio(
-    model: mujoco.MjModel, index: SceneIndex, config: dict, nthread: int = 1, plain: bool = False
+    model: mujoco.MjModel, index: SceneIndex, sweep: SweepSettings, scene: SceneSettings, nthread: int = 1,
+    plain: bool = False,
 ) -> SweepResult:
-    """The coarse then fine sweep of docs/method.md 4 on one scene.
+    """The coarse then fine sweep of docs/method.md 4 on one scene: the candidates of
+    ``sweep``, each simulated for :func:`~forcelabel.labelling.scene.n_steps` of
+    ``scene``.
 
     If every coarse candidate is unstable the result's ``unstable_reason`` says why
     and ``dampratio`` is NaN; the caller records the sample as failed. ``plain``: the
@@ -228,9 +233,8 @@ def sweep_dampratio(
             return simulate_plain(model, index, dampratios, nstep)
         return simulate(model, index, dampratios, nstep, nthread)
 
-    sweep = config["sweep"]
-    nstep = n_steps(config)
-    coarse_r = coarse_candidates(sweep["coarse"]["n"], sweep["coarse"]["log_r_min"], sweep["coarse"]["log_r_max"])
+    nstep = n_steps(scene)
+    coarse_r = coarse_candidates(sweep.coarse.n, sweep.coarse.log_r_min, sweep.coarse.log_r_max)
     coarse = rollouts(coarse_r)
     coarse_score = coarse.scores
     if not np.isfinite(coarse_score).any():
@@ -241,8 +245,8 @@ def sweep_dampratio(
             "every coarse candidate went unstable: " + "; ".join(reasons),
         )
     i0 = int(np.argmin(coarse_score))
-    r_min, r_max = fine_range(coarse_r, i0, sweep["fine"]["low_end_factor"], sweep["fine"]["high_end_factor"])
-    fine_r = fine_candidates(sweep["fine"]["n"], r_min, r_max)
+    r_min, r_max = fine_range(coarse_r, i0, sweep.fine.low_end_factor, sweep.fine.high_end_factor)
+    fine_r = fine_candidates(sweep.fine.n, r_min, r_max)
     fine = rollouts(fine_r)
     fine_score = fine.scores
     if not np.isfinite(fine_score).any():
@@ -275,8 +279,9 @@ def sweep_arrays(result: SweepResult) -> dict[str, np.ndarray]:
     }
 
 
-def run_sweep(scene_dir, out_path, config: dict, nthread: int = 1, model: mujoco.MjModel | None = None) -> None:
-    """Edge of the stage: sweep the scene in ``scene_dir``, write ``out_path`` (.npz).
+def run_sweep(scene_dir, out_path, settings: Settings, nthread: int = 1, model: mujoco.MjModel | None = None) -> None:
+    """Edge of the stage: sweep the scene in ``scene_dir`` (``settings.sweep``,
+    ``settings.scene``), write ``out_path`` (.npz).
 
     A scene folder holding a failure record passes it on; a sweep whose every
     candidate went unstable is recorded as a failure of this stage. ``model``: the
@@ -297,7 +302,7 @@ def run_sweep(scene_dir, out_path, config: dict, nthread: int = 1, model: mujoco
     if model is None:
         model = load_model(scene_dir)
     index = index_scene(model)
-    result = sweep_dampratio(model, index, config, nthread=nthread)
+    result = sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=nthread)
     if result.unstable_reason:
         log.error("%s: simulation unstable: %s", scene_dir, result.unstable_reason)
         write_failure(out_path, Failure("sweep", result.unstable_reason))
