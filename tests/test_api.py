@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 import forcelabel
-from forcelabel.config import _merge
+from forcelabel.config import load_settings
 from forcelabel.tables import parquet_bytes
 
 pytestmark = pytest.mark.slow
@@ -40,7 +40,7 @@ def _rows() -> list[dict]:
 
 @pytest.fixture(scope="module")
 def project(tmp_path_factory):
-    """(data folder, the run's config, its samples table, its contacts shard's path)."""
+    """(data folder, the run's settings, its samples table, its contacts shard's path)."""
     root = tmp_path_factory.mktemp("api")
     data = root / "data"
     shutil.copytree(DATA, data)
@@ -62,9 +62,9 @@ def project(tmp_path_factory):
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=900,
     )
     assert proc.returncode == 0, proc.stdout[-6000:]
-    # the config the run used: the repository's config.yaml under the test's
-    config = _merge(yaml.safe_load((REPO / "config.yaml").read_text()) or {}, test)
-    return data, config, pq.read_table(targets[0]), Path(targets[1])
+    # the settings the run used: the repository's config.yaml under the test's
+    settings = load_settings(REPO / "config.yaml").updated(test)
+    return data, settings, pq.read_table(targets[0]), Path(targets[1])
 
 
 def _pipeline(samples, contacts_shard: Path, sample_id):
@@ -76,10 +76,10 @@ def _pipeline(samples, contacts_shard: Path, sample_id):
 
 
 def test_label_sample_of_a_manifest_row_is_the_pipelines(project, tmp_path):
-    data, config, samples, contacts = project
+    data, settings, samples, contacts = project
     row, table = _pipeline(samples, contacts, SAMPLE)
     assert row["status"] == "labelled" and row["n_contacts"] > 0  # a real label, not two empty ones
-    label = forcelabel.label_sample(manifest=data / "manifest.tsv", sample_id=SAMPLE, config=config,
+    label = forcelabel.label_sample(manifest=data / "manifest.tsv", sample_id=SAMPLE, config=settings,
                                     results=tmp_path / "results")
     assert label.sample == row
     assert parquet_bytes(label.contacts) == table  # the shard's very bytes
@@ -88,12 +88,12 @@ def test_label_sample_of_a_manifest_row_is_the_pipelines(project, tmp_path):
 
 
 def test_label_sample_of_mesh_files_is_the_pipelines(project):
-    data, config, samples, contacts = project
+    data, settings, samples, contacts = project
     row, table = _pipeline(samples, contacts, SAMPLE)
     label = forcelabel.label_sample(
         hand_mesh=data / "hands" / f"{SAMPLE}.ply", hand_labels=data / "hands" / "hand.labels.txt",
         object_mesh=data / "objects" / "can.ply", object_position=(0, 0, 0), object_quaternion=(1, 0, 0, 0),
-        sample_id=SAMPLE, object_id="can", config=config,
+        sample_id=SAMPLE, object_id="can", config=settings,
     )
     assert label.sample == row
     assert parquet_bytes(label.contacts) == table
@@ -101,10 +101,10 @@ def test_label_sample_of_mesh_files_is_the_pipelines(project):
 
 
 def test_a_sample_that_cannot_be_labelled_gives_the_pipelines_failed_row(project):
-    data, config, samples, contacts = project
+    data, settings, samples, contacts = project
     row, _ = _pipeline(samples, contacts, MISSING)
     assert row["status"] == "failed" and "no_such_hand.ply" in row["failed_reason"]
-    label = forcelabel.label_sample(manifest=data / "manifest.tsv", sample_id=MISSING, config=config)
+    label = forcelabel.label_sample(manifest=data / "manifest.tsv", sample_id=MISSING, config=settings)
     assert label.sample == row
     assert label.contacts.num_rows == 0
     written = pq.read_schema(contacts)
@@ -112,8 +112,8 @@ def test_a_sample_that_cannot_be_labelled_gives_the_pipelines_failed_row(project
 
 
 def test_label_sample_names_what_is_missing(project):
-    data, config, _, _ = project
+    data, settings, _, _ = project
     with pytest.raises(ValueError, match="no sample 'nope'"):
-        forcelabel.label_sample(manifest=data / "manifest.tsv", sample_id="nope", config=config)
+        forcelabel.label_sample(manifest=data / "manifest.tsv", sample_id="nope", config=settings)
     with pytest.raises(ValueError, match="hand_mesh"):
         forcelabel.label_sample(object_mesh=data / "objects" / "can.ply")

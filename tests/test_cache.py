@@ -107,13 +107,15 @@ DECOMPOSE = textwrap.dedent(
     """
     import json, logging, sys, time
     from pathlib import Path
+    from forcelabel.config import load_settings
     from forcelabel.labelling.decompose_object import run_decompose_object
 
     mesh, out, cache, go, config = sys.argv[1:6]
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
+    settings = load_settings(json.loads(Path(config).read_text()))
     while not Path(go).exists():
         time.sleep(0.001)
-    result = run_decompose_object(mesh, out, json.loads(Path(config).read_text()), cache_dir=cache)
+    result = run_decompose_object(mesh, out, settings, cache_dir=cache)
     print(json.dumps({"hit": result.cache_hit, "failure": result.failure is not None, "key": result.key}))
     """
 )
@@ -122,11 +124,11 @@ DECOMPOSE = textwrap.dedent(
 def test_processes_sharing_a_cache_run_coacd_once_per_object(tmp_path):
     """Three jobs start on one object at once through one cache: one runs CoACD under
     the key's lock, the two others wait for it and take its entry."""
-    from test_decompose import fast_config, u_shape
+    from test_decompose import fast_settings, u_shape
 
     u_shape().export(tmp_path / "u.ply")
     config = tmp_path / "config.json"
-    config.write_text(json.dumps(fast_config()))
+    config.write_text(fast_settings().as_json())
     cache, go = tmp_path / "cache", tmp_path / "go"
     outs = [tmp_path / f"out{k}.npz" for k in range(3)]
     procs = [
@@ -154,12 +156,12 @@ def test_processes_sharing_a_cache_run_coacd_once_per_object(tmp_path):
 
 
 def test_a_damaged_cache_entry_is_recomputed_not_used(tmp_path, caplog):
-    from test_decompose import fast_config, u_shape
+    from test_decompose import fast_settings, u_shape
 
     u_shape().export(tmp_path / "u.ply")
-    config = fast_config()
+    settings = fast_settings()
     cache = tmp_path / "cache"
-    first = run_decompose_object(tmp_path / "u.ply", tmp_path / "a.npz", config, cache_dir=cache)
+    first = run_decompose_object(tmp_path / "u.ply", tmp_path / "a.npz", settings, cache_dir=cache)
     entry = cache / f"{first.key}.npz"
     good = entry.read_bytes()
     # one vertex coordinate changed: the zip and the array still read, the sha256 does not match
@@ -171,14 +173,14 @@ def test_a_damaged_cache_entry_is_recomputed_not_used(tmp_path, caplog):
     save_npz(entry, **arrays)
     assert read_cache_entry(entry) is None
     caplog.set_level(logging.INFO, logger="forcelabel.labelling.decompose_object")
-    again = run_decompose_object(tmp_path / "u.ply", tmp_path / "b.npz", config, cache_dir=cache)
+    again = run_decompose_object(tmp_path / "u.ply", tmp_path / "b.npz", settings, cache_dir=cache)
     assert not again.cache_hit and again.failure is None
     assert "ignoring damaged cache entry" in caplog.text and "sha256" in caplog.text
     assert entry.read_bytes() == good == (tmp_path / "b.npz").read_bytes()
     # a torn (truncated) entry: the same
     entry.write_bytes(good[: len(good) // 2])
     assert read_cache_entry(entry) is None
-    third = run_decompose_object(tmp_path / "u.ply", tmp_path / "c.npz", config, cache_dir=cache)
+    third = run_decompose_object(tmp_path / "u.ply", tmp_path / "c.npz", settings, cache_dir=cache)
     assert not third.cache_hit and (tmp_path / "c.npz").read_bytes() == good
 
 

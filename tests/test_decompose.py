@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import logging
 import os
 import shutil
@@ -13,28 +12,35 @@ import numpy as np
 import pytest
 import trimesh
 
-from forcelabel.config import default_config
+from forcelabel.config import DecomposeObjectSettings, Settings, default_settings
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.failures import Failure, StageFailure
-from forcelabel.labelling.coacd_run import coacd_hulls, decompose_object_isolated
+from forcelabel.labelling.coacd_run import coacd_hulls, coacd_params, decompose_object_isolated
 from forcelabel.labelling.decompose_hand import hand_part_hulls, run_decompose_hand
 from forcelabel.labelling.decompose_object import ObjectResult, cache_key, object_mesh_for_coacd, run_decompose_object
 from forcelabel.labelling.hull_file import load_hulls, save_hulls
 from forcelabel.labelling.hulls import mirror_hulls
 
-CONFIG = default_config()
-N_PARTS = CONFIG["hand"]["n_parts"]
-MIN_VERTICES = CONFIG["decompose"]["hand"]["min_part_vertices"]
+SETTINGS = default_settings()
+N_PARTS = SETTINGS.hand.n_parts
+MIN_VERTICES = SETTINGS.decompose.hand.min_part_vertices
 
 
-def fast_config(**object_params) -> dict:
-    """The default config with CoACD made coarse, so a test runs in well under 1 s."""
-    config = copy.deepcopy(CONFIG)
-    config["decompose"]["object"].update(
-        preprocess_resolution=30, resolution=500, mcts_iterations=20, cache=None
-    )
-    config["decompose"]["object"].update(object_params)
-    return config
+@pytest.fixture
+def settings() -> Settings:
+    """The complete default settings (docs/method.md's values)."""
+    return default_settings()
+
+
+def fast_settings(**object_params) -> Settings:
+    """The default settings with CoACD made coarse, so a test runs in well under 1 s."""
+    coarse = dict(preprocess_resolution=30, resolution=500, mcts_iterations=20, cache=None)
+    return SETTINGS.updated({"decompose": {"object": {**coarse, **object_params}}})
+
+
+def object_settings(settings: Settings, **changes) -> DecomposeObjectSettings:
+    """The ``decompose.object`` section of ``settings`` with ``changes``."""
+    return settings.updated({"decompose": {"object": changes}}).decompose.object
 
 
 def u_shape(s: float = 0.03, h: float = 0.04) -> trimesh.Trimesh:
@@ -123,11 +129,11 @@ def test_run_decompose_hand_left_is_mirrored(tmp_path: Path):
     np.save(tmp_path / "labels.npy", labels)
     right, left = tmp_path / "right.npz", tmp_path / "left.npz"
     assert (
-        run_decompose_hand(tmp_path / "hand.ply", tmp_path / "labels.npy", "right", right, CONFIG)
+        run_decompose_hand(tmp_path / "hand.ply", tmp_path / "labels.npy", "right", right, SETTINGS)
         is None
     )
     assert (
-        run_decompose_hand(tmp_path / "hand.ply", tmp_path / "labels.npy", "left", left, CONFIG)
+        run_decompose_hand(tmp_path / "hand.ply", tmp_path / "labels.npy", "left", left, SETTINGS)
         is None
     )
     r_hulls, r_parts = load_hulls(right)
@@ -142,7 +148,7 @@ def test_run_decompose_hand_left_is_mirrored(tmp_path: Path):
         np.testing.assert_array_equal(a, b)
     # byte-reproducible
     again = tmp_path / "again.npz"
-    run_decompose_hand(tmp_path / "hand.ply", tmp_path / "labels.npy", "left", again, CONFIG)
+    run_decompose_hand(tmp_path / "hand.ply", tmp_path / "labels.npy", "left", again, SETTINGS)
     assert again.read_bytes() == left.read_bytes()
 
 
@@ -172,7 +178,7 @@ def test_run_decompose_hand_bad_inputs_write_failures(tmp_path: Path):
     for name, (mesh, cause, named) in cases.items():
         lab = name if name.endswith(".npy") else "labels.npy"
         out = tmp_path / f"out_{name}.npz"
-        failure = run_decompose_hand(tmp_path / mesh, tmp_path / lab, "right", out, CONFIG)
+        failure = run_decompose_hand(tmp_path / mesh, tmp_path / lab, "right", out, SETTINGS)
         assert isinstance(failure, Failure), name
         assert load_hulls(out) == failure
         assert failure.stage == "decompose_hand"
@@ -204,7 +210,7 @@ def test_hull_file_round_trip(tmp_path: Path):
 
 def test_coacd_splits_a_u_shape_and_keeps_its_volume():
     mesh = u_shape()
-    params = fast_config()["decompose"]["object"]
+    params = coacd_params(fast_settings().decompose.object)
     hulls = coacd_hulls(mesh.vertices, mesh.faces, params)
     assert len(hulls) >= 3  # the U has three convex pieces
     for v, f in hulls:
@@ -229,12 +235,12 @@ def test_coacd_splits_a_u_shape_and_keeps_its_volume():
 
 def test_isolated_coacd_is_bit_identical_and_cached_by_content(tmp_path: Path, caplog):
     u_shape().export(tmp_path / "u.ply")
-    config = fast_config()
+    settings = fast_settings()
     cache = tmp_path / "cache"
     a, b = tmp_path / "a.npz", tmp_path / "b.npz"
     caplog.set_level(logging.INFO, logger="forcelabel.labelling.decompose_object")
 
-    first = run_decompose_object(tmp_path / "u.ply", a, config, cache_dir=cache)
+    first = run_decompose_object(tmp_path / "u.ply", a, settings, cache_dir=cache)
     assert isinstance(first, ObjectResult)
     assert first.failure is None and not first.cache_hit and first.n_hulls >= 3
     assert caplog.text.count("CoACD run for object key") == 1
@@ -243,7 +249,7 @@ def test_isolated_coacd_is_bit_identical_and_cached_by_content(tmp_path: Path, c
     assert (cache / f"{first.key}.npz").read_bytes() == a.read_bytes()
 
     # same input, no cache: CoACD runs again and gives the same bytes
-    run_decompose_object(tmp_path / "u.ply", b, config, cache_dir=None)
+    run_decompose_object(tmp_path / "u.ply", b, settings, cache_dir=None)
     assert caplog.text.count("CoACD run for object key") == 2
     assert b.read_bytes() == a.read_bytes()
 
@@ -251,7 +257,7 @@ def test_isolated_coacd_is_bit_identical_and_cached_by_content(tmp_path: Path, c
     shutil.copy(tmp_path / "u.ply", tmp_path / "renamed_copy.ply")
     c = tmp_path / "c.npz"
     start = time.monotonic()
-    hit = run_decompose_object(tmp_path / "renamed_copy.ply", c, config, cache_dir=cache)
+    hit = run_decompose_object(tmp_path / "renamed_copy.ply", c, settings, cache_dir=cache)
     assert hit.cache_hit and hit.key == first.key and hit.n_hulls == first.n_hulls
     assert time.monotonic() - start < 0.5
     assert caplog.text.count("CoACD run for object key") == 2
@@ -259,10 +265,9 @@ def test_isolated_coacd_is_bit_identical_and_cached_by_content(tmp_path: Path, c
     assert c.read_bytes() == a.read_bytes()
 
     # the key covers CoACD's parameters, not the time limit
-    p = config["decompose"]["object"]
-    assert cache_key(tmp_path / "u.ply", dict(p, timeout_s=1)) == first.key
-    assert cache_key(tmp_path / "u.ply", dict(p, threshold=0.1)) != first.key
-    assert cache_key(tmp_path / "u.ply", dict(p, seed=1)) != first.key
+    assert cache_key(tmp_path / "u.ply", object_settings(settings, timeout_s=1)) == first.key
+    assert cache_key(tmp_path / "u.ply", object_settings(settings, threshold=0.1)) != first.key
+    assert cache_key(tmp_path / "u.ply", object_settings(settings, seed=1)) != first.key
 
     hulls, parts = load_hulls(a)
     assert parts is None and len(hulls) == first.n_hulls
@@ -278,10 +283,10 @@ def _children(pid: int) -> set[int]:
 
 def test_timeout_gives_a_failure_record_and_no_orphan(tmp_path: Path):
     u_shape().export(tmp_path / "u.ply")
-    config = fast_config(timeout_s=0.01)
+    settings = fast_settings(timeout_s=0.01)
     out = tmp_path / "out.npz"
     before = _children(os.getpid())
-    result = run_decompose_object(tmp_path / "u.ply", out, config, cache_dir=tmp_path / "cache")
+    result = run_decompose_object(tmp_path / "u.ply", out, settings, cache_dir=tmp_path / "cache")
     assert result.failure is not None
     failure = load_hulls(out)
     assert failure == result.failure
@@ -291,16 +296,17 @@ def test_timeout_gives_a_failure_record_and_no_orphan(tmp_path: Path):
     assert not list((tmp_path / "cache").glob("*.npz"))
     assert _children(os.getpid()) == before
     with pytest.raises(StageFailure, match="time limit"):
-        decompose_object_isolated(object_mesh_for_coacd(tmp_path / "u.ply"), config["decompose"]["object"], 0.01)
+        decompose_object_isolated(object_mesh_for_coacd(tmp_path / "u.ply"), coacd_params(settings.decompose.object),
+                                  0.01)
     # a child that fails (here: CoACD given a bad argument) is reported with its error
-    bad = dict(config["decompose"]["object"], resolution="coarse")
+    bad = dict(coacd_params(settings.decompose.object), resolution="coarse")
     with pytest.raises(StageFailure, match="CoACD exited with status 1 on .*u.ply: .*Error"):
         decompose_object_isolated(object_mesh_for_coacd(tmp_path / "u.ply"), bad, 60, mesh_path=tmp_path / "u.ply")
     assert _children(os.getpid()) == before
 
 
 def test_bad_object_meshes_give_failure_records(tmp_path: Path):
-    config = fast_config()
+    settings = fast_settings()
     (tmp_path / "corrupt.ply").write_bytes(
         b"ply\nformat binary_little_endian 1.0\nelement vertex 9\n"
     )
@@ -317,7 +323,7 @@ def test_bad_object_meshes_give_failure_records(tmp_path: Path):
     }
     for name, cause in cases.items():
         out = tmp_path / f"{name}.npz"
-        result = run_decompose_object(tmp_path / name, out, config, cache_dir=tmp_path / "cache")
+        result = run_decompose_object(tmp_path / name, out, settings, cache_dir=tmp_path / "cache")
         failure = load_hulls(out)
         assert isinstance(failure, Failure) and failure == result.failure
         assert failure.stage == "decompose_object"
@@ -398,10 +404,10 @@ def test_too_large_and_open_object_meshes(tmp_path: Path, caplog):
     with the fix in the reason; an open one is decomposed with a warning in the log."""
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)  # 5120 faces
     sphere.export(tmp_path / "big.ply")
-    config = fast_config(max_faces=5000)
+    settings = fast_settings(max_faces=5000)
     out = tmp_path / "big.npz"
     start = time.monotonic()
-    result = run_decompose_object(tmp_path / "big.ply", out, config, cache_dir=tmp_path / "cache")
+    result = run_decompose_object(tmp_path / "big.ply", out, settings, cache_dir=tmp_path / "cache")
     assert time.monotonic() - start < 5.0
     assert result.failure == load_hulls(out)
     assert result.failure.stage == "decompose_object"
@@ -412,12 +418,12 @@ def test_too_large_and_open_object_meshes(tmp_path: Path, caplog):
     trimesh.Trimesh(box.vertices, box.faces[1:], process=False).export(tmp_path / "open.ply")
     caplog.set_level(logging.WARNING, logger="forcelabel.labelling.decompose_object")
     # (an open box costs CoACD minutes: its time limit cuts it short, the warning is logged first)
-    result = run_decompose_object(tmp_path / "open.ply", tmp_path / "open.npz", fast_config(timeout_s=0.05), None)
+    result = run_decompose_object(tmp_path / "open.ply", tmp_path / "open.npz", fast_settings(timeout_s=0.05), None)
     assert "is not a closed surface (3 open edges after merging its vertices)" in caplog.text
     assert "time limit" in result.failure.reason
 
 
-def test_a_hull_too_large_for_mujoco_is_reduced_before_it_sees_it(tmp_path: Path, config):
+def test_a_hull_too_large_for_mujoco_is_reduced_before_it_sees_it(tmp_path: Path, settings):
     """MuJoCo reads at most 200 000 faces from an STL: a hand part of 101 000 hull
     vertices made the scene fail (naming a temporary folder). The scene stage reduces
     every hull to scene.max_hull_vertices first; the reduced hull lies inside the
@@ -437,7 +443,7 @@ def test_a_hull_too_large_for_mujoco_is_reduced_before_it_sees_it(tmp_path: Path
     box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
     with pytest.raises(StageFailure) as err:  # what MuJoCo says without the reduction
         write_scene(tmp_path / "raw", hand, list(range(N_PARTS)), [(box.vertices, box.faces)],
-                    np.zeros(3), np.array([1.0, 0, 0, 0]), config, "raw")
+                    np.zeros(3), np.array([1.0, 0, 0, 0]), settings, "raw")
     assert "200000" in err.value.reason and str(tmp_path / "raw" / "meshes") in err.value.reason
     assert ".tmp" not in err.value.reason  # the scene's own folder, not the temporary one
 
@@ -451,8 +457,7 @@ def test_a_hull_too_large_for_mujoco_is_reduced_before_it_sees_it(tmp_path: Path
     save_hulls(tmp_path / "object.npz", [(box.vertices, box.faces)])
     sample = Sample("s", tmp_path / "h.ply", tmp_path / "h.txt", "right", "box", tmp_path / "b.ply",
                     0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-    cfg = copy.deepcopy(config)
-    cfg["scene"]["max_hull_vertices"] = 256
+    cfg = settings.updated({"scene": {"max_hull_vertices": 256}})
     model = run_scene(sample, tmp_path / "hand.npz", tmp_path / "object.npz", tmp_path / "scene", cfg)
     assert model is not None and model.nmesh == N_PARTS + 1
     assert model.mesh_vertnum.max() <= 256

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from forcelabel.config import Settings, default_settings
 from forcelabel.hand import make_hand
 from forcelabel.labelling.decompose_hand import hand_part_hulls
 from forcelabel.labelling.scene import build_spec, index_scene, n_steps
@@ -24,11 +25,23 @@ from forcelabel.meshes import quat_to_matrix
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 
-def _hand_hulls(config, global_orient=np.zeros(3)):
-    hand = make_hand(config)
+@pytest.fixture
+def settings() -> Settings:
+    """The complete default settings (docs/method.md's values)."""
+    return default_settings()
+
+
+def _scene_of(settings: Settings) -> tuple:
+    """What :func:`build_spec` takes of the settings: the scene and world sections, the
+    object's mass."""
+    return settings.scene, settings.world, settings.decompose.object_mass_kg
+
+
+def _hand_hulls(settings, global_orient=np.zeros(3)):
+    hand = make_hand(settings)
     posed = hand.pose(global_orient=global_orient)
     hulls, problems = hand_part_hulls(
-        posed.vertices, posed.part_labels, 16, config["decompose"]["hand"]["min_part_vertices"]
+        posed.vertices, posed.part_labels, 16, settings.decompose.hand.min_part_vertices
     )
     assert not problems
     return hulls, list(range(16)), posed
@@ -39,16 +52,17 @@ def _box(extents):
     return [(np.asarray(box.vertices), np.asarray(box.faces))]
 
 
-def test_free_fall_with_damping_falls_3_61_m(config):
+def test_free_fall_with_damping_falls_3_61_m(settings):
     """A 1 kg object, free-joint damping 1, untouched by the hand: x(1 s) = 9.81/e m."""
-    hulls, parts, _ = _hand_hulls(config)
-    spec = build_spec(hulls, parts, _box([0.05, 0.05, 0.05]), np.array([0.0, 0.5, 0.3]), IDENTITY, config)
+    hulls, parts, _ = _hand_hulls(settings)
+    spec = build_spec(hulls, parts, _box([0.05, 0.05, 0.05]), np.array([0.0, 0.5, 0.3]), IDENTITY,
+                      *_scene_of(settings))
     model = spec.compile()
     index = index_scene(model)
-    assert model.body_mass[index.object_body] == pytest.approx(config["decompose"]["object_mass_kg"], rel=1e-9)
-    rollout = simulate(model, index, np.array([1.0]), n_steps(config))
+    assert model.body_mass[index.object_body] == pytest.approx(settings.decompose.object_mass_kg, rel=1e-9)
+    rollout = simulate(model, index, np.array([1.0]), n_steps(settings.scene))
     fall = np.linalg.norm(rollout.com[0, -1] - rollout.com[0, 0])
-    g, m, b, t = 9.81, 1.0, config["scene"]["free_joint_damping"], config["scene"]["duration_s"]
+    g, m, b, t = 9.81, 1.0, settings.scene.free_joint_damping, settings.scene.duration_s
     expected = g * (m / b) * (t - (m / b) * (1 - math.exp(-b * t / m)))
     assert expected == pytest.approx(3.61, abs=0.005)
     assert fall == pytest.approx(expected, rel=0.02)
@@ -56,27 +70,27 @@ def test_free_fall_with_damping_falls_3_61_m(config):
     assert np.abs(rollout.com[0, -1, :2] - rollout.com[0, 0, :2]).max() < 1e-9
 
 
-def test_object_resting_in_palm_up_hand_is_stable_and_balances_gravity(config):
+def test_object_resting_in_palm_up_hand_is_stable_and_balances_gravity(settings):
     """Palm up, a box lies on it: stable, and the contact forces carry m g. The built-in
     thumb's base (Thumb1) bulges out of the palm as a thenar eminence does, and may touch
     the box's side: its normal points into the box, sideways."""
-    hulls, parts, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    hulls, parts, posed = _hand_hulls(settings, global_orient=np.array([math.pi, 0.0, 0.0]))
     palm = posed.vertices[posed.part_labels == 0]
     top = palm[:, 2].max()
     centre = np.array([palm[:, 0].mean(), palm[:, 1].mean()])
     height = 0.03
     pos = np.array([centre[0], centre[1], top + height / 2 - 0.0005])
-    spec = build_spec(hulls, parts, _box([0.05, 0.05, height]), pos, IDENTITY, config)
+    spec = build_spec(hulls, parts, _box([0.05, 0.05, height]), pos, IDENTITY, *_scene_of(settings))
     model = spec.compile()
     index = index_scene(model)
-    result = sweep_dampratio(model, index, config, nthread=2)
+    result = sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=2)
     assert not result.unstable_reason
     displacement = np.linalg.norm(result.com[-1] - result.com[0])
-    assert displacement < config["label"]["d_th_m"]
-    frame = label_frame(result.com, config["label"]["d_th_m"])
+    assert displacement < settings.label.d_th_m
+    frame = label_frame(result.com, settings.label.d_th_m)
     labels = contact_labels(model, index, result.dampratio, result.state[frame])
     assert len(labels) > 0
-    mg = config["decompose"]["object_mass_kg"] * -config["world"]["gravity_m_s2"][2]
+    mg = settings.decompose.object_mass_kg * -settings.world.gravity_m_s2[2]
     assert labels.force_world[:, 2].sum() == pytest.approx(mg, rel=0.05)
     # normal forces push into the object; the palm carries it
     assert (labels.force_local[:, 0] >= 0).all()
@@ -141,12 +155,12 @@ def test_sample_weight():
     assert sample_weight(3.61, 0.05) == pytest.approx(0.05 / 3.61)
 
 
-def test_batch_equals_plain_mj_step_loop(config):
+def test_batch_equals_plain_mj_step_loop(settings):
     """The parallel sweep gives the same trajectory, bit for bit, as a mj_step loop."""
-    hulls, parts, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    hulls, parts, posed = _hand_hulls(settings, global_orient=np.array([math.pi, 0.0, 0.0]))
     palm = posed.vertices[posed.part_labels == 0]
     pos = np.array([palm[:, 0].mean(), 0.0, palm[:, 2].max() + 0.015 - 0.0005])
-    model = build_spec(hulls, parts, _box([0.04, 0.05, 0.03]), pos, IDENTITY, config).compile()
+    model = build_spec(hulls, parts, _box([0.04, 0.05, 0.03]), pos, IDENTITY, *_scene_of(settings)).compile()
     index = index_scene(model)
     r = np.array([0.3, 1.0, 4.0])
     nstep = 200
@@ -162,27 +176,23 @@ def test_batch_equals_plain_mj_step_loop(config):
         np.testing.assert_array_equal(np.array(qpos)[:, :3], rollouts.com[k] - model.body_ipos[index.object_body])
 
 
-def test_fast_path_labels_equal_the_plain_way(config):
+def test_fast_path_labels_equal_the_plain_way(settings):
     """The sweep and selection as forcelabel runs them (mujoco.batch, forces from the
     recorded state) against the authors' plain way (an mj_step loop per candidate,
     then a rerun of the chosen one reading each step's contacts): the same chosen
     damping ratio, the same trajectory and the same forces at the label frame, bit
     for bit."""
-    import copy
-
-    cfg = copy.deepcopy(config)
-    cfg["scene"]["duration_s"] = 0.3
-    cfg["sweep"]["coarse"]["n"], cfg["sweep"]["fine"]["n"] = 5, 4
+    cfg = settings.updated({"scene": {"duration_s": 0.3}, "sweep": {"coarse": {"n": 5}, "fine": {"n": 4}}})
     hulls, parts, posed = _hand_hulls(cfg, global_orient=np.array([math.pi, 0.0, 0.0]))
     palm = posed.vertices[posed.part_labels == 0]
     pos = np.array([palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005])
-    model = build_spec(hulls, parts, _box([0.05, 0.05, 0.03]), pos, IDENTITY, cfg).compile()
+    model = build_spec(hulls, parts, _box([0.05, 0.05, 0.03]), pos, IDENTITY, *_scene_of(cfg)).compile()
     index = index_scene(model)
-    fast = sweep_dampratio(model, index, cfg, nthread=2)
-    frame = label_frame(fast.com, cfg["label"]["d_th_m"])
+    fast = sweep_dampratio(model, index, cfg.sweep, cfg.scene, nthread=2)
+    frame = label_frame(fast.com, cfg.label.d_th_m)
     labels = contact_labels(model, index, fast.dampratio, fast.state[frame])
 
-    plain = sweep_dampratio(model, index, cfg, plain=True)
+    plain = sweep_dampratio(model, index, cfg.sweep, cfg.scene, plain=True)
     assert plain.dampratio == fast.dampratio
     np.testing.assert_array_equal(plain.com, fast.com)
 
@@ -203,70 +213,71 @@ def test_fast_path_labels_equal_the_plain_way(config):
     np.testing.assert_array_equal(labels.force_local[:, 0], np.array(normal))
 
 
-def _sunk_box_scene(config):
+def _sunk_box_scene(settings):
     """A box sunk 2.5 cm into a slab: with a near-zero damping ratio MuJoCo blows up."""
     slab = trimesh.creation.box([0.1, 0.1, 0.02])
-    spec = build_spec([(slab.vertices, slab.faces)], [0], _box([0.05, 0.05, 0.05]), np.zeros(3), IDENTITY, config)
+    spec = build_spec([(slab.vertices, slab.faces)], [0], _box([0.05, 0.05, 0.05]), np.zeros(3), IDENTITY,
+                      *_scene_of(settings))
     model = spec.compile()
     return model, index_scene(model)
 
 
-def test_unstable_candidates_are_excluded_by_name(config):
-    model, index = _sunk_box_scene(config)
+def test_unstable_candidates_are_excluded_by_name(settings):
+    model, index = _sunk_box_scene(settings)
     rollouts = simulate(model, index, np.array([1e-9, 1.0]), 200)
     assert rollouts.unstable.tolist() == [True, False]
     assert "mjWARN_BADQACC" in rollouts.reason[0] and rollouts.reason[1] == ""
     assert rollouts.scores[0] == np.inf and np.isfinite(rollouts.scores[1])
 
 
-def test_a_sweep_that_only_blows_up_says_why(config):
-    config["sweep"]["coarse"].update(log_r_min=-21.0, log_r_max=-20.0, n=3)
-    model, index = _sunk_box_scene(config)
-    result = sweep_dampratio(model, index, config)
+def test_a_sweep_that_only_blows_up_says_why(settings):
+    settings = settings.updated({"sweep": {"coarse": {"log_r_min": -21.0, "log_r_max": -20.0, "n": 3}}})
+    model, index = _sunk_box_scene(settings)
+    result = sweep_dampratio(model, index, settings.sweep, settings.scene)
     assert math.isnan(result.dampratio)
     assert result.unstable_reason.startswith("every coarse candidate went unstable")
     assert "mjWARN_BADQACC" in result.unstable_reason
 
 
-def _palm_up_box_scene(config, height=0.03, drop=-0.0005, extents=(0.05, 0.05)):
+def _palm_up_box_scene(settings, height=0.03, drop=-0.0005, extents=(0.05, 0.05)):
     """A box on the palm of the palm-up built-in hand; ``drop``: its bottom above the palm (m)."""
-    hulls, parts, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    hulls, parts, posed = _hand_hulls(settings, global_orient=np.array([math.pi, 0.0, 0.0]))
     palm = posed.vertices[posed.part_labels == 0]
     pos = np.array([palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + height / 2 + drop])
     box = _box([*extents, height])
-    model = build_spec(hulls, parts, box, pos, IDENTITY, config).compile()
+    model = build_spec(hulls, parts, box, pos, IDENTITY, *_scene_of(settings)).compile()
     return model, index_scene(model), box, pos
 
 
-def test_effective_contact_margin_is_scene_margin(config):
+def test_effective_contact_margin_is_scene_margin(settings):
     """MuJoCo combines the margins of a pair's two geoms: the scene's contacts count
     from scene.margin_m (3 mm), not twice it. A box above a flat hand slab."""
     slab = trimesh.creation.box([0.1, 0.1, 0.02])  # top face at z = 0.01
 
     def contacts(gap):
         spec = build_spec([(slab.vertices, slab.faces)], [0], _box([0.04, 0.04, 0.02]),
-                          np.array([0.0, 0.0, 0.01 + 0.01 + gap]), IDENTITY, config)
+                          np.array([0.0, 0.0, 0.01 + 0.01 + gap]), IDENTITY, *_scene_of(settings))
         model = spec.compile()
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
         return [data.contact[c] for c in range(data.ncon)]
 
     near = contacts(0.002)  # 2 mm apart: within the margin
-    assert near and {c.includemargin for c in near} == {config["scene"]["margin_m"]} == {0.003}
+    assert near and {c.includemargin for c in near} == {settings.scene.margin_m} == {0.003}
     np.testing.assert_allclose([c.dist for c in near], 0.002, atol=1e-9)
     assert contacts(0.0045) == []  # 4.5 mm: beyond 3 mm (within a doubled 6 mm)
 
 
-def test_forces_at_the_label_frame_make_its_acceleration(config):
+def test_forces_at_the_label_frame_make_its_acceleration(settings):
     """Newton's second law at a frame k: the contact forces read at state k, with
     gravity and the object's linear damping (-b v_k), equal
     m (p_k-1 + p_k+1 - 2 p_k) / dt^2. A box dropped onto the palm, mid-impact."""
-    model, index, _, _ = _palm_up_box_scene(config, drop=0.001)
+    model, index, _, _ = _palm_up_box_scene(settings, drop=0.001)
     rollout = simulate(model, index, np.array([1.0]), 120)
     com, state = rollout.com[0], rollout.state[0]
-    dt, m = config["scene"]["timestep_s"], config["decompose"]["object_mass_kg"]
-    b = config["scene"]["free_joint_damping"]
-    g = np.asarray(config["world"]["gravity_m_s2"])
+    dt, m = settings.scene.timestep_s, settings.decompose.object_mass_kg
+    b = settings.scene.free_joint_damping
+    g = np.asarray(settings.world.gravity_m_s2)
     nq = model.nq
     qvel_adr = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME) + nq
 
@@ -295,18 +306,18 @@ def _moment_about_com(labels, com_world):
 
 
 @pytest.mark.parametrize("condim", [3, 6])
-def test_resting_box_labels_balance_gravity_in_force_and_moment(config, condim):
+def test_resting_box_labels_balance_gravity_in_force_and_moment(settings, condim):
     """The labelled forces (and with condim 6 the labelled torques) of a box resting
     on the palm hold its weight and have no moment about its centre of mass: the
     label stores the whole wrench that holds the object."""
     from forcelabel.labelling.label import object_pose
 
-    config["scene"]["condim"] = condim
-    model, index, box, _ = _palm_up_box_scene(config)
-    result = sweep_dampratio(model, index, config, nthread=2)
-    frame = label_frame(result.com, config["label"]["d_th_m"])
+    settings = settings.updated({"scene": {"condim": condim}})
+    model, index, box, _ = _palm_up_box_scene(settings)
+    result = sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=2)
+    frame = label_frame(result.com, settings.label.d_th_m)
     labels = contact_labels(model, index, result.dampratio, result.state[frame])
-    mg = config["decompose"]["object_mass_kg"] * 9.81
+    mg = settings.decompose.object_mass_kg * 9.81
     np.testing.assert_allclose(labels.force_world.sum(axis=0), [0.0, 0.0, mg], atol=0.01 * mg)
     pose = object_pose(model, index, result.state[frame])
     com_world = quat_to_matrix(pose.quaternion) @ pose.com + pose.position
@@ -317,24 +328,23 @@ def test_resting_box_labels_balance_gravity_in_force_and_moment(config, condim):
         assert not labels.torque_world.any()
 
 
-def test_viewer_scene_replays_the_label(config, tmp_path):
+def test_viewer_scene_replays_the_label(settings, tmp_path):
     """The scene written for the viewer holds the chosen r: simulated from its reset
     state as MuJoCo's viewer does, it moves the object exactly as the labelled run,
     and its keyframe is the label frame's state."""
     from forcelabel.labelling.scene import VIEWER_KEY, load_model, write_scene, write_viewer_scene
     from forcelabel.labelling.sweep import STATE_SPEC
 
-    cfg = config
-    cfg["sweep"]["coarse"]["n"], cfg["sweep"]["fine"]["n"] = 5, 4
+    cfg = settings.updated({"sweep": {"coarse": {"n": 5}, "fine": {"n": 4}}})
     hulls, parts, posed = _hand_hulls(cfg, global_orient=np.array([math.pi, 0.0, 0.0]))
     palm = posed.vertices[posed.part_labels == 0]
     # off the palm's centre: it tips over the edge, so the result depends on r
     pos = np.array([palm[:, 0].max() - 0.01, palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005])
     model = write_scene(tmp_path / "work", hulls, parts, _box([0.05, 0.05, 0.03]), pos, IDENTITY, cfg, "s")
     index = index_scene(model)
-    result = sweep_dampratio(model, index, cfg, nthread=2)
+    result = sweep_dampratio(model, index, cfg.sweep, cfg.scene, nthread=2)
     assert result.dampratio != 1.0 and repr(result.dampratio) != f"{result.dampratio:.6g}"
-    frame = label_frame(result.com, cfg["label"]["d_th_m"])
+    frame = label_frame(result.com, cfg.label.d_th_m)
     write_viewer_scene(tmp_path / "work", tmp_path / "view", model, result.dampratio, result.state[frame], STATE_SPEC)
 
     viewer = load_model(tmp_path / "view")
@@ -342,7 +352,7 @@ def test_viewer_scene_replays_the_label(config, tmp_path):
     data = mujoco.MjData(viewer)
     mujoco.mj_forward(viewer, data)
     com = [data.xipos[index.object_body].copy()]
-    for _ in range(n_steps(cfg)):
+    for _ in range(n_steps(cfg.scene)):
         mujoco.mj_step(viewer, data)
         mujoco.mj_kinematics(viewer, data)  # mj_step leaves the positions of the state before it
         com.append(data.xipos[index.object_body].copy())
@@ -353,10 +363,10 @@ def test_viewer_scene_replays_the_label(config, tmp_path):
     recorded = mujoco.MjData(model)
     mujoco.mj_setState(model, recorded, result.state[frame], STATE_SPEC)
     np.testing.assert_array_equal(data.qpos, recorded.qpos)
-    assert data.time == pytest.approx(frame * cfg["scene"]["timestep_s"])
+    assert data.time == pytest.approx(frame * cfg.scene.timestep_s)
 
 
-def test_mirrored_labels_are_in_the_frames_given(config):
+def test_mirrored_labels_are_in_the_frames_given(settings):
     """A left sample is simulated as its mirror image; its labels, mirrored back, lie
     on the object as given, and its frames stay rotations with O^T f the force."""
     from forcelabel.labelling.hulls import mirror_hulls
@@ -368,7 +378,7 @@ def test_mirrored_labels_are_in_the_frames_given(config):
     v = np.asarray(box.vertices).copy()
     v[:, 0] += 0.4 * v[:, 2]  # sheared in x along z: not mirror-symmetric in x
     given = [(v, np.asarray(box.faces))]
-    hulls, parts, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    hulls, parts, posed = _hand_hulls(settings, global_orient=np.array([math.pi, 0.0, 0.0]))
     palm = posed.vertices[posed.part_labels == 0]
     pos = np.array([palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005])
     # the user's left sample: the mirror image of this right-hand scene
@@ -376,15 +386,15 @@ def test_mirrored_labels_are_in_the_frames_given(config):
     user_object = [mirror_left(*given[0])]
     # the pipeline simulates it mirrored back: hand hulls mirrored, object hulls mirrored
     sim_pos, sim_quat = mirror_pose(user_pos, user_quat)
-    model = build_spec(hulls, parts, mirror_hulls(user_object), sim_pos, sim_quat, config).compile()
+    model = build_spec(hulls, parts, mirror_hulls(user_object), sim_pos, sim_quat, *_scene_of(settings)).compile()
     index = index_scene(model)
-    result = sweep_dampratio(model, index, config, nthread=2)
-    frame = label_frame(result.com, config["label"]["d_th_m"])
+    result = sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=2)
+    frame = label_frame(result.com, settings.label.d_th_m)
     labels = mirror_labels(contact_labels(model, index, result.dampratio, result.state[frame]))
     pose = mirror_object_pose(object_pose(model, index, result.state[frame]))
     assert len(labels) > 0
     mesh = trimesh.Trimesh(*user_object[0])
-    margin = config["scene"]["margin_m"]
+    margin = settings.scene.margin_m
     _, d_obj, _ = trimesh.proximity.closest_point(mesh, labels.point_object)
     assert d_obj.max() < margin
     placed = trimesh.Trimesh(mesh.vertices @ quat_to_matrix(pose.quaternion).T + pose.position, mesh.faces)
@@ -399,7 +409,7 @@ def test_mirrored_labels_are_in_the_frames_given(config):
     assert labels.force_world[:, 2].sum() == pytest.approx(9.81, rel=0.02)
 
 
-def test_free_fall_and_resting_support_hold_through_the_pipeline(config, tmp_path):
+def test_free_fall_and_resting_support_hold_through_the_pipeline(settings, tmp_path):
     """The stages as a shard job runs them (real CoACD, the scene files, the sweep, the
     label, the Parquet tables), on a manifest of two samples: a box that nothing
     holds falls the damped 3.61 m, and a box resting on the palm-up hand is stable,
@@ -412,7 +422,7 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(config, tmp_pat
     from forcelabel.labelling.paths import sample_paths
     from forcelabel.labelling.shard import run_shard
 
-    _, _, posed = _hand_hulls(config, global_orient=np.array([math.pi, 0.0, 0.0]))
+    _, _, posed = _hand_hulls(settings, global_orient=np.array([math.pi, 0.0, 0.0]))
     trimesh.Trimesh(posed.vertices, posed.faces, process=False).export(str(tmp_path / "hand.ply"))
     np.save(tmp_path / "hand.labels.npy", posed.part_labels)
     trimesh.creation.box(extents=[0.05, 0.05, 0.03]).export(str(tmp_path / "box.ply"))
@@ -429,13 +439,13 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(config, tmp_pat
     prepared = read_prepared(tmp_path / "manifest.parquet")
     results = tmp_path / "results"
     hulls = sample_paths(results, "rest", prepared.key("rest"))["object_hulls"]
-    run_decompose_object(tmp_path / "box.ply", hulls, config, cache_dir=tmp_path / "cache")
-    labels = label_samples(prepared, ["rest", "fall"], results, config, nthread=2)
-    run_shard(tmp_path / "manifest.parquet", labels, tmp_path / "s.parquet", tmp_path / "c.parquet", config)
+    run_decompose_object(tmp_path / "box.ply", hulls, settings, cache_dir=tmp_path / "cache")
+    labels = label_samples(prepared, ["rest", "fall"], results, settings, nthread=2)
+    run_shard(tmp_path / "manifest.parquet", labels, tmp_path / "s.parquet", tmp_path / "c.parquet", settings)
     samples = {r["sample_id"]: r for r in pq.read_table(tmp_path / "s.parquet").to_pylist()}
     contacts = pq.read_table(tmp_path / "c.parquet").to_pylist()
 
-    b, t = config["scene"]["free_joint_damping"], config["scene"]["duration_s"]
+    b, t = settings.scene.free_joint_damping, settings.scene.duration_s
     fall = samples["fall"]
     assert fall["status"] == "labelled" and not fall["stable"] and fall["n_contacts"] == 0
     assert fall["displacement_norm"] == pytest.approx(9.81 / b * (t - (1 - math.exp(-b * t)) / b), rel=0.01)
@@ -450,7 +460,7 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(config, tmp_pat
     # the same two grasps by the field's metrics (PyBullet) beside the labelling's own
     from forcelabel.scoring.grasp_metrics import run_grasp_metrics
 
-    run_grasp_metrics(tmp_path / "manifest.parquet", tmp_path / "metrics.parquet", config,
+    run_grasp_metrics(tmp_path / "manifest.parquet", tmp_path / "metrics.parquet", settings,
                       hulls_dir=results / "work" / "object_hulls", samples=[tmp_path / "s.parquet"])
     metrics = {r["sample_id"]: r for r in pq.read_table(tmp_path / "metrics.parquet").to_pylist()}
     assert metrics["rest"]["sd_cm"] < 0.5 and metrics["rest"]["label_displacement_cm"] < 0.5

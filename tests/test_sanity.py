@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import json
 import shutil
 from pathlib import Path
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from forcelabel.config import Settings, default_settings
 from forcelabel.datasets.manifest import Sample
 from forcelabel.files import save_npz
 from forcelabel.labelling.label_shard import is_labelled
@@ -23,6 +23,12 @@ from forcelabel.labelling.sanity import (
     normal_force_ratio,
 )
 from forcelabel.labelling.settings import label_inputs
+
+
+@pytest.fixture
+def settings() -> Settings:
+    """The complete default settings (docs/method.md's values)."""
+    return default_settings()
 
 
 def test_depth_inside_a_convex_hull_is_the_distance_to_its_nearest_face():
@@ -42,11 +48,11 @@ def test_mesh_penetration_is_the_deepest_vertex_inside_a_closed_mesh():
     assert mesh_penetration(inside, sphere.vertices, sphere.faces[1:]) is None  # open: inside is undefined
 
 
-def test_force_ratio_extent_and_flags(config):
+def test_force_ratio_extent_and_flags(settings):
     assert normal_force_ratio(np.array([4.0, 5.81]), 1.0, [0.0, 0.0, -9.81]) == pytest.approx(1.0)
     assert normal_force_ratio(np.zeros(0), 1.0, [0.0, 0.0, -9.81]) == 0.0
     assert largest_extent(np.array([[0, 0, 0], [0.1, 0.3, -0.2]])) == pytest.approx(0.3)
-    s = config["sanity"]
+    s = settings.sanity
     fine = dict(penetration=0.002, hull_penetration=0.004, normal_force_ratio=2.0, object_size=0.12, hand_size=0.18)
     assert flags(fine, s) == []
     assert flags({**fine, "penetration": 0.089, "hull_penetration": 0.09}, s) == ["penetration", "hull_penetration"]
@@ -54,7 +60,7 @@ def test_force_ratio_extent_and_flags(config):
     assert flags({**fine, "object_size": 120.0}, s) == ["object_scale"]  # a mesh in millimetres
     assert flags({**fine, "hand_size": 180.0}, s) == ["hand_scale"]
     assert flags({**fine, "penetration": float("nan"), "object_size": None}, s) == []  # not measured
-    assert s == {"max_penetration_m": 0.01, "max_hull_penetration_m": 0.01, "max_normal_force_ratio": 10.0,
+    assert s.as_dict() == {"max_penetration_m": 0.01, "max_hull_penetration_m": 0.01, "max_normal_force_ratio": 10.0,
                  "object_size_m": [0.005, 1.5], "hand_size_m": [0.05, 0.5]}
 
 
@@ -66,14 +72,14 @@ def _sample(tmp: Path, **kw) -> Sample:
     return Sample(**values)
 
 
-def test_a_label_records_the_content_of_what_made_it(tmp_path, config):
+def test_a_label_records_the_content_of_what_made_it(tmp_path, settings):
     """A shard job's 'labelled already' holds only for the same hand mesh and labels
     (by content, not name), object, side, pose and label settings."""
     sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
     sphere.export(tmp_path / "hand.ply")
     (tmp_path / "labels.txt").write_text("\n".join(str(k % 16) for k in range(len(sphere.vertices))) + "\n")
     sample = _sample(tmp_path)
-    inputs = label_inputs(sample, "k1", config)
+    inputs = label_inputs(sample, "k1", settings)
     label = tmp_path / "label.npz"
     save_npz(label, dampratio=np.array(1.0), inputs=np.array(inputs))
     assert is_labelled(label, inputs)
@@ -81,23 +87,21 @@ def test_a_label_records_the_content_of_what_made_it(tmp_path, config):
 
     # the same content under another name: the same inputs
     shutil.copy(tmp_path / "hand.ply", tmp_path / "renamed.ply")
-    assert label_inputs(_sample(tmp_path, hand_mesh=tmp_path / "renamed.ply"), "k1", config) == inputs
+    assert label_inputs(_sample(tmp_path, hand_mesh=tmp_path / "renamed.ply"), "k1", settings) == inputs
     # a time limit does not change a label
-    slow = copy.deepcopy(config)
-    slow["decompose"]["object"]["timeout_s"] = 6000
+    slow = settings.updated({"decompose": {"object": {"timeout_s": 6000}}})
     assert label_inputs(sample, "k1", slow) == inputs
 
     moved = sphere.copy()
     moved.vertices = moved.vertices + [0.01, 0.0, 0.0]
     moved.export(tmp_path / "hand.ply")  # moved 1 cm, in place
-    changed = [label_inputs(sample, "k1", config)]
+    changed = [label_inputs(sample, "k1", settings)]
     sphere.export(tmp_path / "hand.ply")
-    assert label_inputs(sample, "k1", config) == inputs
-    changed.append(label_inputs(sample, "k2", config))  # another object
-    changed.append(label_inputs(_sample(tmp_path, obj_z=0.1000001), "k1", config))
-    changed.append(label_inputs(_sample(tmp_path, side="left"), "k1", config))
-    finer = copy.deepcopy(config)
-    finer["sweep"]["fine"]["n"] = 21
+    assert label_inputs(sample, "k1", settings) == inputs
+    changed.append(label_inputs(sample, "k2", settings))  # another object
+    changed.append(label_inputs(_sample(tmp_path, obj_z=0.1000001), "k1", settings))
+    changed.append(label_inputs(_sample(tmp_path, side="left"), "k1", settings))
+    finer = settings.updated({"sweep": {"fine": {"n": 21}}})
     changed.append(label_inputs(sample, "k1", finer))
     for other in changed:
         assert other != inputs and not is_labelled(label, other)

@@ -3,15 +3,23 @@
 import numpy as np
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
+import pytest
 from helpers import label_arrays
 
+from forcelabel.config import Settings, default_settings
 from forcelabel.failures import Failure
 from forcelabel.labelling.shard import CONTACTS_SCHEMA, SampleRecord, tables
 from forcelabel.tables import write_table
 from forcelabel.labelling.summary import run_summary
 
 
-def _label(n_contacts, displacement, config):
+@pytest.fixture
+def settings() -> Settings:
+    """The complete default settings (docs/method.md's values)."""
+    return default_settings()
+
+
+def _label(n_contacts, displacement, settings):
     rng = np.random.default_rng(n_contacts)
     frame = np.stack([np.eye(3)] * n_contacts)
     force = np.abs(rng.normal(size=(n_contacts, 3)))
@@ -20,8 +28,8 @@ def _label(n_contacts, displacement, config):
         "displacement": np.array([0.0, 0.0, -displacement]),
         "displacement_norm": np.array(displacement),
         "label_frame": np.array(7),
-        "label_time": np.array(7 * config["scene"]["timestep_s"]),
-        "stable": np.array(displacement < config["label"]["d_th_m"]),
+        "label_time": np.array(7 * settings.scene.timestep_s),
+        "stable": np.array(displacement < settings.label.d_th_m),
         "weight": np.array(min(1.0, 0.05 / displacement)),
         "coarse_dampratios": np.array([0.5, 1.0, 2.0]),
         "coarse_displacements": np.array([0.3, 0.1, np.inf]),
@@ -37,17 +45,17 @@ def _label(n_contacts, displacement, config):
     })
 
 
-def _shard(config):
+def _shard(settings):
     records = [SampleRecord("a", "mug", "right"), SampleRecord("b", "mug", "left"), SampleRecord("c", "box", "right")]
-    fell = _label(2, 3.6, config)
+    fell = _label(2, 3.6, settings)
     fell.update(dampratio=np.array(0.8), dampratio_at_edge=np.array(True))  # the greatest candidate
-    labels = [_label(3, 0.01, config), {}, fell]
+    labels = [_label(3, 0.01, settings), {}, fell]
     failures = [None, Failure("decompose_hand", "file not found: b.ply"), None]
-    return tables(records, labels, failures, config)
+    return tables(records, labels, failures, settings)
 
 
-def test_tables_rows_and_columns(config):
-    samples, contacts = _shard(config)
+def test_tables_rows_and_columns(settings):
+    samples, contacts = _shard(settings)
     rows = samples.to_pydict()
     assert rows["sample_id"] == ["a", "b", "c"]
     assert rows["status"] == ["labelled", "failed", "labelled"]
@@ -64,9 +72,9 @@ def test_tables_rows_and_columns(config):
     assert contacts.schema.remove_metadata().equals(CONTACTS_SCHEMA.remove_metadata())
 
 
-def test_written_shards_are_reproducible_and_summarised(tmp_path, config):
+def test_written_shards_are_reproducible_and_summarised(tmp_path, settings):
     for run in ("one", "two"):
-        samples, contacts = _shard(config)
+        samples, contacts = _shard(settings)
         write_table(tmp_path / run / "samples" / "part-00000.parquet", samples)
         write_table(tmp_path / run / "contacts" / "part-00000.parquet", contacts)
     for table in ("samples", "contacts"):
