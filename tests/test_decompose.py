@@ -424,10 +424,10 @@ def test_too_large_and_open_object_meshes(tmp_path: Path, caplog):
 
 
 def test_a_hull_too_large_for_mujoco_is_reduced_before_it_sees_it(tmp_path: Path, settings):
-    """MuJoCo reads at most 200 000 faces from an STL: a hand part of 101 000 hull
-    vertices made the scene fail (naming a temporary folder). The scene stage reduces
-    every hull to scene.max_hull_vertices first; the reduced hull lies inside the
-    original and within a fraction of a millimetre of it."""
+    """MuJoCo reads at most 200 000 faces from an STL: unreduced, a hand part of 101 000
+    hull vertices fails the scene (the failure naming the scene's own folder). The
+    scene stage reduces every hull to scene.max_hull_vertices first; the reduced hull
+    lies inside the original and within a fraction of a millimetre of it."""
     from forcelabel.datasets.manifest import Sample
     from forcelabel.labelling.hulls import convex_hull, reduce_hull
     from forcelabel.labelling.sanity import depth_in_convex

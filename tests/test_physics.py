@@ -177,7 +177,7 @@ def test_batch_equals_plain_mj_step_loop(settings):
 
 
 def test_fast_path_labels_equal_the_plain_way(settings):
-    """The sweep and selection as forcelabel runs them (mujoco.batch, forces from the
+    """The sweep and label as forcelabel runs them (mujoco.batch, forces from the
     recorded state) against the authors' plain way (an mj_step loop per candidate,
     then a rerun of the chosen one reading each step's contacts): the same chosen
     damping ratio, the same trajectory and the same forces at the label frame, bit
