@@ -15,7 +15,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import subprocess
@@ -27,14 +26,14 @@ import pytest
 import torch
 import trimesh
 
-from forcelabel.config import default_config
+from forcelabel.config import default_settings
 from forcelabel.datasets.manifest import COLUMNS, validate_manifest
 from forcelabel.datasets.prepare import prepare
 from forcelabel.meshes import flat_problem, open_edges, read_mesh, thinnest_extent
 
 REPO = Path(__file__).resolve().parents[1]
-CONFIG = default_config()
-MIN_THICKNESS = CONFIG["decompose"]["object"]["min_thickness_m"]
+CONFIG = default_settings()
+MIN_THICKNESS = CONFIG.decompose.object.min_thickness_m
 FORCELABEL = str(Path(sys.executable).parent / "forcelabel")
 UNIT_QUATERNION_CAUSE = "quaternion (obj_qw, obj_qx, obj_qy, obj_qz) is not a unit quaternion: norm 0"
 
@@ -78,7 +77,7 @@ def data(tmp_path: Path) -> Path:
     tilted double-sided square (closed-looking, planar)."""
     hand = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
     hand.export(tmp_path / "hand.ply")
-    np.save(tmp_path / "hand_labels.npy", np.arange(len(hand.vertices), dtype=np.int64) % CONFIG["hand"]["n_parts"])
+    np.save(tmp_path / "hand_labels.npy", np.arange(len(hand.vertices), dtype=np.int64) % CONFIG.hand.n_parts)
     trimesh.creation.box(extents=(0.08, 0.06, 0.1)).export(tmp_path / "box.obj")
     trimesh.creation.box(extents=(0.08, 0.08, 0.0005)).export(tmp_path / "plate.obj")  # 0.5 mm: solid
     trimesh.Trimesh(SQUARE, ONE_SIDE, process=False).export(tmp_path / "square.obj")
@@ -159,8 +158,7 @@ def test_a_flat_object_is_refused_by_validate_and_by_its_stage_before_coacd(data
     assert f"LINE 4 (sample s_square) object_mesh: {causes['square.obj']}: {data / 'square.obj'}" in proc.stderr
     assert "(sample box)" not in proc.stderr and "(sample plate)" not in proc.stderr
     # the threshold is the config's: at 1 mm the 0.5 mm plate is refused too
-    thick = json.loads(json.dumps(CONFIG))
-    thick["decompose"]["object"]["min_thickness_m"] = 0.001
+    thick = CONFIG.updated({"decompose": {"object": {"min_thickness_m": 0.001}}})
     assert "plate" in {p.sample_id for p in validate_manifest(path, thick)}
 
     cache = tmp_path / "cache"
@@ -298,7 +296,7 @@ def test_a_trained_model_and_its_training_state_load_weights_only(tmp_path: Path
     from forcelabel.learning.train import MODEL_FILE, load_weights, train
 
     torch.set_num_threads(1)
-    cfg = tiny_config(default_config(), epochs=2)
+    cfg = tiny_config(default_settings(), epochs=2)
     rng = np.random.default_rng(0)
     points = tmp_path / "points"
     points.mkdir()
