@@ -12,6 +12,8 @@ import pytest
 import trimesh
 from helpers import label_arrays
 
+from forcelabel.config import default_settings
+
 from forcelabel.learning.points import (
     POINTS_SCHEMA,
     affinity_sets,
@@ -147,7 +149,13 @@ def _slab_scene(thickness=0.003, n_points=3000):
     return np.asarray(pts), np.asarray(slab.face_normals[face]), finger
 
 
-def test_a_fingertip_on_a_thin_wall_puts_no_force_on_its_far_face(config):
+@pytest.fixture
+def settings():
+    """The default settings (docs/method.md's values)."""
+    return default_settings()
+
+
+def test_a_fingertip_on_a_thin_wall_puts_no_force_on_its_far_face(settings):
     """The normal-fixed distance: the far face of a 3 mm slab is not in contact and
     gets no force, though the fingertip is 3 mm from it (Euclidean nearness would
     mark it as contact and put force there)."""
@@ -158,9 +166,9 @@ def test_a_fingertip_on_a_thin_wall_puts_no_force_on_its_far_face(config):
     labels = np.array([[0.0, 0.0, 0.0], [0.003, 0.002, 0.0]])
     normals = np.tile([0.0, 0.0, 1.0], (2, 1))
     maps = point_maps(pts, nrm, finger.vertices, finger.faces, np.full(len(finger.vertices), 15),
-                      labels, normals, np.array([2.0, 1.0]), config)
+                      labels, normals, np.array([2.0, 1.0]), settings.points)
     assert (maps.contact[top & under] > 0.99).all()
-    assert (maps.contact[far] <= config["points"]["contact_threshold"]).all()
+    assert (maps.contact[far] <= settings.points.contact_threshold).all()
     assert maps.force[far].sum() == 0.0
     assert maps.force[top].sum() == pytest.approx(3.0, rel=1e-12)
     # the far face's nearest hand point is the fingertip's far side, not through the wall
@@ -168,7 +176,7 @@ def test_a_fingertip_on_a_thin_wall_puts_no_force_on_its_far_face(config):
     # plain Euclidean nearness (w = 0) would mark the far face as contact
     euclid = point_maps(pts, nrm, finger.vertices, finger.faces, np.full(len(finger.vertices), 15),
                         labels, normals, np.array([2.0, 1.0]),
-                        {**config, "points": {**config["points"], "normal_weight": 0.0}})
+                        settings.updated({"points": {"normal_weight": 0.0}}).points)
     assert (euclid.contact[far & under] > 0.5).sum() > 10
 
 
@@ -239,7 +247,7 @@ def _write_mesh(path, mesh):
 
 
 @pytest.fixture
-def shard(tmp_path, config):
+def shard(tmp_path, settings):
     """Prepared manifest, samples and contacts tables of two samples of one box,
     right and left, each touched on its face x = 0.06 by a small cube 'hand' (every
     vertex Thumb3); the labels, as the label stage writes them, in the frames of the
@@ -281,20 +289,19 @@ def shard(tmp_path, config):
         )
 
     recs = [SampleRecord("r0", "box", "right"), SampleRecord("l0", "box", "left")]
-    samples, contacts = tables(recs, [labels("right"), labels("left")], [None, None], config)
+    samples, contacts = tables(recs, [labels("right"), labels("left")], [None, None], settings)
     pq.write_table(samples, tmp_path / "samples.parquet")
     pq.write_table(contacts, tmp_path / "contacts.parquet")
     return tmp_path
 
 
-def test_points_stage_on_right_and_mirrored_left(shard, config):
+def test_points_stage_on_right_and_mirrored_left(shard, settings):
     """The maps are made in the manifest's frames; the left sample's row is then the
     mirror image (its points on the mirrored box, x in [-0.06, 0]), the right hand's
     grasp the model learns."""
-    config = dict(config)
-    config["points"] = {**config["points"], "n_points": 512}
+    settings = settings.updated({"points": {"n_points": 512}})
     out = shard / "points.parquet"
-    run_points(shard / "manifest.parquet", shard / "samples.parquet", shard / "contacts.parquet", out, config)
+    run_points(shard / "manifest.parquet", shard / "samples.parquet", shard / "contacts.parquet", out, settings)
     pf = pq.ParquetFile(out)
     assert pf.num_row_groups == 2  # one sample per row group: read one at a time
     table = pf.read()
@@ -329,21 +336,19 @@ def test_points_stage_on_right_and_mirrored_left(shard, config):
         np.testing.assert_allclose(np.linalg.det(np.array(r["rotation"]).reshape(3, 3)), 1.0)
 
 
-def test_points_stage_is_reproducible(shard, config):
-    config = dict(config)
-    config["points"] = {**config["points"], "n_points": 256}
+def test_points_stage_is_reproducible(shard, settings):
+    settings = settings.updated({"points": {"n_points": 256}})
     a, b = shard / "a.parquet", shard / "b.parquet"
     for out in (a, b):
-        run_points(shard / "manifest.parquet", shard / "samples.parquet", shard / "contacts.parquet", out, config)
+        run_points(shard / "manifest.parquet", shard / "samples.parquet", shard / "contacts.parquet", out, settings)
     assert a.read_bytes() == b.read_bytes()
 
 
-def test_failed_samples_get_no_maps(shard, config):
+def test_failed_samples_get_no_maps(shard, settings):
     samples = pq.read_table(shard / "samples.parquet")
     status = pa.array(["failed", "labelled"])
     samples = samples.set_column(samples.schema.get_field_index("status"), samples.schema.field("status"), status)
     pq.write_table(samples, shard / "samples2.parquet")
-    config = dict(config)
-    config["points"] = {**config["points"], "n_points": 128}
-    run_points(shard / "manifest.parquet", shard / "samples2.parquet", shard / "contacts.parquet", shard / "p.parquet", config)
+    settings = settings.updated({"points": {"n_points": 128}})
+    run_points(shard / "manifest.parquet", shard / "samples2.parquet", shard / "contacts.parquet", shard / "p.parquet", settings)
     assert pq.read_table(shard / "p.parquet").column("sample_id").to_pylist() == ["l0"]

@@ -1,4 +1,5 @@
-"""Stage 7: per-point training maps (docs/method.md 7), one Parquet shard per label shard.
+"""Stage 7 (rule ``points``, ``forcelabel points``): per-point training maps (docs/method.md 7),
+one Parquet shard per label shard.
 
 For every labelled sample, n points p_i with outward normals n_i are sampled on the
 object's surface (its own frame) and given
@@ -55,10 +56,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from forcelabel.version import __version__
-from forcelabel.config import section_settings as settings
-from forcelabel.tables import schema_field, write_table
+from forcelabel.config import PointsSettings, Settings
 from forcelabel.meshes import REFLECT
+from forcelabel.tables import schema_field, write_table
+from forcelabel.version import __version__
 
 #: Object points whose nearest hand point is resolved by brute force at a time.
 _CHUNK = 256
@@ -302,23 +303,26 @@ def point_maps(
     label_points: np.ndarray,
     label_normals: np.ndarray,
     normal_force: np.ndarray,
-    config: dict,
+    points_settings: PointsSettings,
     seed: int = 0,
 ) -> PointMaps:
     """The maps of one sample (pure: arrays in, arrays out; everything in one frame).
 
-    ``label_normals`` are the object's outward normals at the labels (-O_local[0]).
+    ``points``, ``normals`` (n, 3) m and outward unit normals; the hand's vertices
+    (V, 3) m, faces (F, 3) and part labels (V,); the labels' contact points (J, 3) m,
+    ``label_normals`` (J, 3) the object's outward normals there (-O_local[0]) and
+    ``normal_force`` (J,) N; ``points_settings`` the points section; ``seed`` the hand
+    surface sampling's.
     """
-    pts = settings(config, "points")
-    cap = pts["contact"]
+    cap = points_settings.contact
     closest, dist, part = nearest_hand_points(
-        points, normals, hand_vertices, hand_faces, hand_labels, pts["normal_weight"], pts["hand_samples"],
-        pts["exact_within_m"], seed,
+        points, normals, hand_vertices, hand_faces, hand_labels, points_settings.normal_weight,
+        points_settings.hand_samples, points_settings.exact_within_m, seed,
     )
-    contact = capsule_contact(points, normals, closest, cap["capsule_top_m"], cap["capsule_bottom_m"], cap["capsule_radius_m"])
+    contact = capsule_contact(points, normals, closest, cap.capsule_top_m, cap.capsule_bottom_m, cap.capsule_radius_m)
     assign, shares, n_empty = affinity_sets(
-        points, normals, contact, label_points, label_normals, pts["normal_weight"], pts["contact_threshold"],
-        pts["patch_radius_m"],
+        points, normals, contact, label_points, label_normals, points_settings.normal_weight,
+        points_settings.contact_threshold, points_settings.patch_radius_m,
     )
     force = force_map(shares, normal_force, len(points))
     return PointMaps(np.asarray(points), np.asarray(normals), dist, contact, part, force, assign, n_empty)
@@ -375,12 +379,12 @@ POINTS_SCHEMA = pa.schema(
 )
 
 
-def table_metadata(config: dict) -> dict[bytes, bytes]:
-    """The table-level metadata: the points settings."""
+def table_metadata(points_settings: PointsSettings) -> dict[bytes, bytes]:
+    """The table-level metadata: the points settings (sorted JSON)."""
     meta = {
         "forcelabel.table": "points",
         "forcelabel.version": __version__,
-        "forcelabel.points": json.dumps(settings(config, "points"), sort_keys=True),
+        "forcelabel.points": json.dumps(points_settings.as_dict(), sort_keys=True),
     }
     return {k.encode(): v.encode() for k, v in meta.items()}
 
@@ -412,9 +416,10 @@ def _row(sample, key, srow, maps: PointMaps, n_labels, total_n, rot, t, com, gra
     }
 
 
-def to_table(rows: list[dict], config: dict) -> pa.Table:
-    """The points table of rows (dicts of the schema's fields, arrays for the maps)."""
-    schema = POINTS_SCHEMA.with_metadata(table_metadata(config))
+def to_table(rows: list[dict], points_settings: PointsSettings) -> pa.Table:
+    """The points table of rows (dicts of the schema's fields, arrays for the maps),
+    with the points settings ``points_settings`` in its metadata."""
+    schema = POINTS_SCHEMA.with_metadata(table_metadata(points_settings))
     cols = {}
     for f in POINTS_SCHEMA:
         values = [r.get(f.name, False) if f.name == "flagged" else r[f.name] for r in rows]
@@ -432,9 +437,11 @@ def to_table(rows: list[dict], config: dict) -> pa.Table:
     return pa.table(cols, schema=schema)
 
 
-def sample_maps(sample, srow: dict, contacts: dict, config: dict, meshes: dict | None = None):
+def sample_maps(sample, srow: dict, contacts: dict, settings: Settings, meshes: dict | None = None):
     """The points row of one labelled sample: manifest ``sample``, its samples-table row
-    and its contacts (columns as arrays). ``meshes`` caches meshes read by path."""
+    and its contacts (columns as arrays). Reads the points, hand and world sections;
+    ``meshes`` caches meshes read by path. Returns the maps (:class:`PointMaps`) and
+    the row's other values (:func:`_row`'s keywords)."""
     from forcelabel.meshes import quat_to_matrix, read_checked_mesh, read_labels
 
     meshes = {} if meshes is None else meshes
@@ -444,12 +451,12 @@ def sample_maps(sample, srow: dict, contacts: dict, config: dict, meshes: dict |
             meshes[path] = read_checked_mesh(path)
         return meshes[path]
 
-    pts = settings(config, "points")
+    points_settings = settings.points
     obj_v, obj_f = mesh(sample.object_mesh)
     if sample.mano is not None:  # a hand given by MANO parameters, posed as the hand stage posed it
         from forcelabel.hand.params import pose_params
 
-        posed = pose_params(sample.mano, (config.get("hand") or {}).get("mano_path"))
+        posed = pose_params(sample.mano, settings.hand.mano_path)
         hand_v, hand_f, hand_labels = posed.vertices, posed.faces, posed.part_labels
     else:
         hand_v, hand_f = read_checked_mesh(sample.hand_mesh)
@@ -464,17 +471,18 @@ def sample_maps(sample, srow: dict, contacts: dict, config: dict, meshes: dict |
     hand_obj = (hand_v - t) @ rot  # R^T (x - t), row-wise
     label_normals = -(frames[:, 0, :] @ rot)  # outward object normal, object frame
 
-    seed = sample_seed(pts["seed"], sample.sample_id)
-    points, normals = sample_surface(obj_v, obj_f, pts["n_points"], seed)
-    maps = point_maps(points, normals, hand_obj, hand_f, hand_labels, p_obj, label_normals, normal_force, config, seed)
-    gravity = rot.T @ np.asarray(config["world"]["gravity_m_s2"], dtype=np.float64)
+    seed = sample_seed(points_settings.seed, sample.sample_id)
+    points, normals = sample_surface(obj_v, obj_f, points_settings.n_points, seed)
+    maps = point_maps(points, normals, hand_obj, hand_f, hand_labels, p_obj, label_normals, normal_force,
+                      points_settings, seed)
+    gravity = rot.T @ np.asarray(settings.world.gravity_m_s2, dtype=np.float64)
     if sample.side == "left":
         m = np.diag(REFLECT)
         maps, rot, t, com, gravity = maps.mirrored(), m @ rot @ m, t * REFLECT, com * REFLECT, gravity * REFLECT
     return maps, dict(n_labels=len(p_obj), total_n=float(normal_force.sum()), rot=rot, t=t, com=com, gravity=gravity)
 
 
-def points_table(manifest, samples_table: pa.Table, contacts_table: pa.Table, config: dict) -> pa.Table:
+def points_table(manifest, samples_table: pa.Table, contacts_table: pa.Table, settings: Settings) -> pa.Table:
     """The points table of one shard (labelled samples, in the samples table's order)."""
     from forcelabel.datasets.prepare import read_prepared
     from forcelabel.labelling.shard import STATUS_LABELLED
@@ -492,9 +500,9 @@ def points_table(manifest, samples_table: pa.Table, contacts_table: pa.Table, co
         sample = prepared.sample(srow["sample_id"])
         ks = sorted(by_sample.get(sample.sample_id, []), key=lambda k: contacts["contact_index"][k])
         mine = {c: [contacts[c][k] for k in ks] for c in columns}
-        maps, extra = sample_maps(sample, srow, mine, config, meshes)
+        maps, extra = sample_maps(sample, srow, mine, settings, meshes)
         rows.append(_row(sample, prepared.key(sample.sample_id), srow, maps, **extra))
-    return to_table(rows, config)
+    return to_table(rows, settings.points)
 
 
 def write_points_table(path, table: pa.Table) -> None:
@@ -502,9 +510,9 @@ def write_points_table(path, table: pa.Table) -> None:
     write_table(path, table, row_group_size=1)
 
 
-def run_points(manifest, samples_path, contacts_path, out_path, config: dict) -> None:
+def run_points(manifest, samples_path, contacts_path, out_path, settings: Settings) -> None:
     """Edge of the stage: the points shard of one label shard, written atomically."""
-    table = points_table(manifest, pq.read_table(samples_path), pq.read_table(contacts_path), config)
+    table = points_table(manifest, pq.read_table(samples_path), pq.read_table(contacts_path), settings)
     write_points_table(out_path, table)
 
 
