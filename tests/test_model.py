@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from forcelabel.config import section_settings as settings
+from forcelabel.config import default_settings
 from forcelabel.learning.model.cvae import ForceCVAE, ModelSpec
 from forcelabel.learning.model.encoder import ball_group, farthest_point_sample, gather, three_nn
 from forcelabel.learning.model.losses import kl_weight, part_force_loss, stability_loss, tangent_basis, total_loss
@@ -200,17 +200,22 @@ def synthetic_batch(b=4, n=128, seed=0):
     }, class_values(edges)
 
 
-def _loss(model, batch, config, w_kl):
-    s = settings(config, "train")
+@pytest.fixture
+def settings():
+    """The default settings (docs/method.md's values)."""
+    return default_settings()
+
+
+def _loss(model, batch, settings, w_kl):
     out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
-    return total_loss(out, batch, s, w_kl, 1.0, 0.5)
+    return total_loss(out, batch, settings.train, w_kl, 1.0, 0.5)
 
 
-def test_gradients_reach_every_parameter(config):
+def test_gradients_reach_every_parameter(settings):
     torch.manual_seed(0)
     batch, values = synthetic_batch()
     model = ForceCVAE(tiny_spec(), torch.tensor(values))
-    loss, _ = _loss(model, batch, config, 0.05)
+    loss, _ = _loss(model, batch, settings, 0.05)
     loss.backward()
     missing = [name for name, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
     assert not missing
@@ -218,14 +223,14 @@ def test_gradients_reach_every_parameter(config):
     assert not zero, f"no gradient reaches {zero}"
 
 
-def test_fifty_steps_halve_the_loss_on_a_fixed_batch(config):
+def test_fifty_steps_halve_the_loss_on_a_fixed_batch(settings):
     torch.manual_seed(0)
     batch, values = synthetic_batch(b=4, n=128)
     model = ForceCVAE(tiny_spec(), torch.tensor(values))
-    opt = torch.optim.Adam(model.parameters(), lr=config["train"]["learning_rate"])
+    opt = torch.optim.Adam(model.parameters(), lr=settings.train.learning_rate)
     losses = []
     for step in range(50):
-        loss, _ = _loss(model, batch, config, kl_weight(step, 50, 1e-7, 0.05))
+        loss, _ = _loss(model, batch, settings, kl_weight(step, 50, 1e-7, 0.05))
         opt.zero_grad()
         loss.backward()
         opt.step()

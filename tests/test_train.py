@@ -11,6 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+from forcelabel.config import default_settings
 from forcelabel.learning.dataset import PointsDataset, scan, split_objects
 from forcelabel.learning.points import to_table, write_points_table
 from forcelabel.learning.train import Setup
@@ -21,21 +22,27 @@ N = 128
 OBJECTS = ("ball", "box", "can", "mug")
 
 
-def tiny_config(config, epochs=3):
-    config = json.loads(json.dumps(config))
-    config["points"]["n_points"] = N
-    config["train"].update(
-        epochs=epochs,
-        batch_size=4,
-        test_objects=["mug"],
-        model={"hidden": 8, "latent": 4, "neurons": 16, "sa_points": [32, 8],
-               "sa_radius_m": [0.03, 0.06], "sa_neighbours": [8, 8]},
-        eval_draws=2,
-    )
-    return config
+@pytest.fixture
+def settings():
+    """The default settings (docs/method.md's values)."""
+    return default_settings()
 
 
-def _row(k, object_id, config, rng):
+def tiny_settings(settings, epochs=3):
+    return settings.updated({
+        "points": {"n_points": N},
+        "train": dict(
+            epochs=epochs,
+            batch_size=4,
+            test_objects=["mug"],
+            model={"hidden": 8, "latent": 4, "neurons": 16, "sa_points": [32, 8],
+                   "sa_radius_m": [0.03, 0.06], "sa_neighbours": [8, 8]},
+            eval_draws=2,
+        ),
+    })
+
+
+def _row(k, object_id, settings, rng):
     dirs = rng.normal(size=(N, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     radius = 0.03 + 0.01 * OBJECTS.index(object_id)
@@ -59,9 +66,9 @@ def _row(k, object_id, config, rng):
 
 
 @pytest.fixture
-def dataset(tmp_path, config):
+def dataset(tmp_path, settings):
     """Two shards of 4 objects x 3 samples."""
-    cfg = tiny_config(config)
+    cfg = tiny_settings(settings)
     rng = np.random.default_rng(0)
     rows = [_row(k, o, cfg, rng) for o in OBJECTS for k in range(3)]
     folder = tmp_path / "points"
@@ -69,7 +76,7 @@ def dataset(tmp_path, config):
     paths = []
     for s, chunk in enumerate((rows[:7], rows[7:])):
         path = folder / f"part-{s:05d}.parquet"
-        write_points_table(path, to_table(chunk, cfg))
+        write_points_table(path, to_table(chunk, cfg.points))
         paths.append(path)
     return folder, paths, cfg
 
@@ -96,11 +103,11 @@ def test_split_by_object_never_leaks():
         split_objects(ids, 0.3, 0, test_objects=["nope"])
 
 
-def test_flagged_samples_are_left_out_of_training_when_the_setting_says(tmp_path, config):
+def test_flagged_samples_are_left_out_of_training_when_the_setting_says(tmp_path, settings):
     """The samples table's `flagged` travels through the points shards; with
     train.drop_flagged (the default) those samples neither train nor evaluate, and the
     split of objects is the same either way."""
-    cfg = tiny_config(config)
+    cfg = tiny_settings(settings)
     rng = np.random.default_rng(0)
     rows = [_row(k, o, cfg, rng) for o in OBJECTS for k in range(3)]
     flagged = {rows[1]["sample_id"], rows[7]["sample_id"]}  # a training and a held-out sample
@@ -108,12 +115,11 @@ def test_flagged_samples_are_left_out_of_training_when_the_setting_says(tmp_path
         r["flagged"] = r["sample_id"] in flagged
     path = tmp_path / "points" / "part-00000.parquet"
     path.parent.mkdir()
-    write_points_table(path, to_table(rows, cfg))
+    write_points_table(path, to_table(rows, cfg.points))
     assert {e.sample_id for e in scan(path) if e.flagged} == flagged
-    assert cfg["train"]["drop_flagged"] is True
+    assert cfg.train.drop_flagged is True
     dropped = Setup(path, cfg)
-    kept_cfg = json.loads(json.dumps(cfg))
-    kept_cfg["train"]["drop_flagged"] = False
+    kept_cfg = cfg.updated({"train": {"drop_flagged": False}})
     kept = Setup(path, kept_cfg)
     assert (dropped.train_objects, dropped.test_objects) == (kept.train_objects, kept.test_objects)
     used = {e.sample_id for e in dropped.train_entries + dropped.test_entries}
@@ -173,8 +179,7 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(dataset, tmp_path
     assert all(torch.equal(a[k], b[k]) for k in a)
 
     # a state of other settings is not resumed from
-    other = json.loads(json.dumps(cfg))
-    other["train"]["learning_rate"] = 0.001
+    other = cfg.updated({"train": {"learning_rate": 0.001}})
     assert train(folder, tmp_path / "o", other, state_path=tmp_path / "o.state", device="cpu", stop_after=1) is None
     moved = tmp_path / "o.state"
     metrics = train(folder, tmp_path / "o2", cfg, state_path=moved, device="cpu")
@@ -187,11 +192,11 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(dataset, tmp_path
     from forcelabel.learning.points import fit_force_edges
 
     train_entries = [e for e in scan(folder) if e.object_id != "mug"]
-    fitted = fit_force_edges(force_values(train_entries), cfg["train"]["force_classes"], 3.0)
+    fitted = fit_force_edges(force_values(train_entries), cfg.train.force_classes, 3.0)
     np.testing.assert_array_equal(used["force_bin_edges"], fitted)
     ckpt = torch.load(tmp_path / "full" / MODEL_FILE, weights_only=False)
     np.testing.assert_array_equal(ckpt["force_bin_edges"], fitted)
-    assert len(ckpt["class_values"]) == cfg["train"]["force_classes"]
+    assert len(ckpt["class_values"]) == cfg.train.force_classes
     mug = [e for e in scan(folder) if e.object_id == "mug"]
     assert not np.array_equal(fit_force_edges(force_values(mug), 16), fitted)  # the held-out forces are not used
     assert all(not s.startswith("mug") for s in used["split"]["train_samples"])
@@ -208,7 +213,7 @@ def test_predict_and_evaluate(dataset, tmp_path):
     from forcelabel.learning.train import train
 
     folder, _, cfg = dataset
-    cfg["train"]["epochs"] = 1
+    cfg = cfg.updated({"train": {"epochs": 1}})
     train(folder, tmp_path / "model", cfg, device="cpu")
     mesh = tmp_path / "mug.ply"
     trimesh.creation.icosphere(subdivisions=2, radius=0.04).export(str(mesh))

@@ -1,4 +1,5 @@
-"""Stage 8: train the force-aware cVAE on the points shards (docs/method.md 8).
+"""Stage 8 (rule ``train_model``, ``forcelabel train``): train the force-aware cVAE on the
+points shards (docs/method.md 8).
 
 Adam from ``train.learning_rate`` (L2 penalty ``train.weight_decay``, ContactGen's
 reg_coef; the rate follows ``train.lr_schedule``, :func:`learning_rate`) for
@@ -41,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from forcelabel.config import section_settings as settings
+from forcelabel.config import Settings, TrainModelSettings, TrainSettings
 from forcelabel.files import atomic_path, write_json_atomic
 from forcelabel.learning.dataset import (
     PointsDataset,
@@ -96,25 +97,25 @@ def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def resolved_settings(config: dict, epochs: int | None = None) -> dict:
-    """The train settings (defaults filled in), with ``epochs`` if given."""
-    s = settings(config, "train")
-    if epochs is not None:
-        s["epochs"] = int(epochs)
-    return s
+def resolved_settings(settings: Settings, epochs: int | None = None) -> Settings:
+    """The settings of a run: ``settings`` with ``train.epochs`` set to ``epochs`` if given."""
+    if epochs is None:
+        return settings
+    return settings.updated({"train": {"epochs": int(epochs)}})
 
 
-def model_spec(s: dict, n_classes: int, n_parts: int = 16) -> ModelSpec:
-    m = s["model"]
+def model_spec(model: TrainModelSettings, n_classes: int, n_parts: int = 16) -> ModelSpec:
+    """The network's hyperparameters: ``train.model``, ``n_classes`` force classes and
+    ``n_parts`` hand parts."""
     return ModelSpec(
         n_parts=n_parts,
         n_force_classes=n_classes,
-        hidden=int(m["hidden"]),
-        latent=int(m["latent"]),
-        neurons=int(m["neurons"]),
-        sa_points=[int(v) for v in m["sa_points"]],
-        sa_radius_m=[float(v) for v in m["sa_radius_m"]],
-        sa_neighbours=[int(v) for v in m["sa_neighbours"]],
+        hidden=int(model.hidden),
+        latent=int(model.latent),
+        neurons=int(model.neurons),
+        sa_points=[int(v) for v in model.sa_points],
+        sa_radius_m=[float(v) for v in model.sa_radius_m],
+        sa_neighbours=[int(v) for v in model.sa_neighbours],
     )
 
 
@@ -127,54 +128,60 @@ def fingerprint(paths: list[str], payload: dict) -> str:
     return h.hexdigest()
 
 
-def force_edges(s: dict, train_entries) -> np.ndarray:
+def force_edges(train_settings: TrainSettings, train_entries) -> np.ndarray:
     """The force classes' bin edges (N) of a run (``train.force_edges``): fitted to the
     training split's point forces (:func:`forcelabel.learning.points.fit_force_edges`), or fixed."""
-    if s["force_edges"] == "fitted":
-        return fit_force_edges(force_values(train_entries), int(s["force_classes"]), float(s["force_edges_sigmas"]))
-    lo, hi = s["force_fixed_edges_n"]
-    return force_bin_edges(float(lo), float(hi), int(s["force_classes"]))
+    n_classes = int(train_settings.force_classes)
+    if train_settings.force_edges == "fitted":
+        return fit_force_edges(force_values(train_entries), n_classes, float(train_settings.force_edges_sigmas))
+    lo, hi = train_settings.force_fixed_edges_n
+    return force_bin_edges(float(lo), float(hi), n_classes)
 
 
 class Setup:
-    """Everything a run builds from its data and config, before any epoch."""
+    """Everything a run builds from its data and settings, before any epoch.
 
-    def __init__(self, points, config: dict, epochs: int | None = None, device=None):
-        self.config = config
-        self.s = resolved_settings(config, epochs)
-        self.points_settings = settings(config, "points")
-        self.contact_threshold = float(self.points_settings["contact_threshold"])
+    ``settings``: the run's (the train and points sections, gravity and the object
+    mass are read), with ``train.epochs`` replaced by ``epochs`` if given; ``device``
+    a torch device (None: the GPU when torch sees one).
+    """
+
+    def __init__(self, points, settings: Settings, epochs: int | None = None, device=None):
+        self.settings = resolved_settings(settings, epochs)
+        self.train = self.settings.train
+        self.points_settings = self.settings.points
+        self.contact_threshold = float(self.points_settings.contact_threshold)
         self.paths = shard_paths(points)
         if not self.paths:
             raise ValueError(f"no points shards in {points}")
         entries = scan(self.paths)
         self.train_objects, self.test_objects = split_objects(
-            [e.object_id for e in entries], self.s["test_fraction"], self.s["split_seed"], self.s["test_objects"]
+            [e.object_id for e in entries], self.train.test_fraction, self.train.split_seed, self.train.test_objects
         )
         # the split is of every object; flagged labels are then left out (train.drop_flagged)
         self.n_flagged = sum(e.flagged for e in entries)
-        if self.s["drop_flagged"]:
+        if self.train.drop_flagged:
             entries = [e for e in entries if not e.flagged]
         self.train_entries = [e for e in entries if e.object_id in self.train_objects]
         self.test_entries = [e for e in entries if e.object_id in self.test_objects]
         if not self.train_entries:
             raise ValueError("no training samples (every object is held out?)")
-        self.edges = force_edges(self.s, self.train_entries)
+        self.edges = force_edges(self.train, self.train_entries)
         self.class_values = class_values(self.edges)
-        self.spec = model_spec(self.s, len(self.class_values))
-        self.gravity = list(config["world"]["gravity_m_s2"])
-        self.mass = float(config["decompose"]["object_mass_kg"])
+        self.spec = model_spec(self.train.model, len(self.class_values))
+        self.gravity = list(self.settings.world.gravity_m_s2)
+        self.mass = float(self.settings.decompose.object_mass_kg)
         self.device = torch.device(device) if device is not None else default_device()
-        seed = int(self.s["seed"])
-        self.train_ds = PointsDataset(self.train_entries, self.s["rotation"], self.s["rotation_deg"], seed,
+        seed = int(self.train.seed)
+        self.train_ds = PointsDataset(self.train_entries, self.train.rotation, self.train.rotation_deg, seed,
                                       edges=self.edges)
         self.test_ds = PointsDataset(self.test_entries, "none", 0.0, seed, edges=self.edges)
-        self.n_batches = math.ceil(len(self.train_ds) / int(self.s["batch_size"]))
-        self.total_steps = self.n_batches * int(self.s["epochs"])
+        self.n_batches = math.ceil(len(self.train_ds) / int(self.train.batch_size))
+        self.total_steps = self.n_batches * int(self.train.epochs)
         self.fingerprint = fingerprint(
             self.paths,
-            {"train": self.s, "points": self.points_settings, "gravity": self.gravity, "mass": self.mass,
-             "device": self.device.type},
+            {"train": self.train.as_dict(), "points": self.points_settings.as_dict(), "gravity": self.gravity,
+             "mass": self.mass, "device": self.device.type},
         )
 
     def split(self) -> dict:
@@ -186,10 +193,10 @@ class Setup:
         }
 
     def build(self) -> tuple[ForceCVAE, torch.optim.Optimizer]:
-        seed_everything(int(self.s["seed"]))
+        seed_everything(int(self.train.seed))
         model = ForceCVAE(self.spec, torch.tensor(self.class_values)).to(self.device)
         opt = torch.optim.Adam(
-            model.parameters(), lr=float(self.s["learning_rate"]), weight_decay=float(self.s["weight_decay"])
+            model.parameters(), lr=float(self.train.learning_rate), weight_decay=float(self.train.weight_decay)
         )
         return model, opt
 
@@ -214,36 +221,36 @@ def run_epoch(setup: Setup, model, opt, epoch: int, bar=None) -> dict:
     """One training epoch, then the loss on the held-out objects; the epoch's record.
 
     ``bar``: the run's progress bar (tqdm, one step a batch over every epoch), or None."""
-    s = setup.s
+    s = setup.train
     t0 = time.perf_counter()
-    seed = int(s["seed"])
+    seed = int(s.seed)
     torch.manual_seed(epoch_seed(seed, epoch))
     setup.train_ds.set_epoch(epoch)
     model.train()
     sums: dict[str, float] = {}
     n_seen = 0
-    order = batches(len(setup.train_ds), int(s["batch_size"]), seed, epoch)
+    order = batches(len(setup.train_ds), int(s.batch_size), seed, epoch)
     for k, idx in enumerate(order):
         batch = load_batch(setup.train_ds, idx, setup.device)
         step = epoch * setup.n_batches + k
-        w_kl = kl_weight(step, setup.total_steps, float(s["kl_min"]), float(s["kl_max"]))
+        w_kl = kl_weight(step, setup.total_steps, float(s.kl_min), float(s.kl_max))
         out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
         loss, terms = total_loss(out, batch, s, w_kl, setup.mass, setup.contact_threshold)
-        lr = learning_rate(step, setup.total_steps, float(s["learning_rate"]), s["lr_schedule"],
-                           float(s["lr_final_fraction"]))
+        lr = learning_rate(step, setup.total_steps, float(s.learning_rate), s.lr_schedule,
+                           float(s.lr_final_fraction))
         for group in opt.param_groups:
             group["lr"] = lr
         terms["lr"] = lr
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        if s.get("grad_clip"):
-            torch.nn.utils.clip_grad_norm_(model.parameters(), float(s["grad_clip"]))
+        if s.grad_clip:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), float(s.grad_clip))
         opt.step()
         for name, v in terms.items():
             sums[name] = sums.get(name, 0.0) + v * len(idx)
         n_seen += len(idx)
         if bar is not None:
-            bar.set_postfix_str(f"epoch {epoch + 1}/{s['epochs']}, loss {terms['loss']:.4g}", refresh=False)
+            bar.set_postfix_str(f"epoch {epoch + 1}/{s.epochs}, loss {terms['loss']:.4g}", refresh=False)
             bar.update(1)
     record = {"epoch": epoch + 1}
     record.update({f"train_{k}": v / n_seen for k, v in sums.items()})
@@ -260,10 +267,10 @@ def test_losses(setup: Setup, model, w_kl: float) -> dict[str, float]:
     model.eval()
     sums: dict[str, float] = {}
     n = 0
-    for idx in batches(len(setup.test_ds), int(setup.s["batch_size"]), 0, 0, shuffle=False):
+    for idx in batches(len(setup.test_ds), int(setup.train.batch_size), 0, 0, shuffle=False):
         batch = load_batch(setup.test_ds, idx, setup.device)
         out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
-        _, terms = total_loss(out, batch, setup.s, w_kl, setup.mass, setup.contact_threshold)
+        _, terms = total_loss(out, batch, setup.train, w_kl, setup.mass, setup.contact_threshold)
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + v * len(idx)
         n += len(idx)
@@ -301,14 +308,14 @@ def load_state(path: Path, setup: Setup, model, opt) -> tuple[int, list]:
     model.load_state_dict(state["model"])
     opt.load_state_dict(state["optimizer"])
     set_rng_states(state["rng"])
-    log.info("resuming after epoch %d of %d", state["epoch"], setup.s["epochs"])
+    log.info("resuming after epoch %d of %d", state["epoch"], setup.train.epochs)
     return int(state["epoch"]), list(state["metrics"])
 
 
 def train(
     points,
     out_dir,
-    config: dict,
+    settings: Settings,
     state_path=None,
     epochs: int | None = None,
     device=None,
@@ -317,34 +324,37 @@ def train(
 ) -> list[dict] | None:
     """Train, resuming from ``state_path`` if it holds a matching state; write the outputs.
 
+    ``settings``: the run's (:class:`Setup`), with ``train.epochs`` replaced by
+    ``epochs`` if given.
+
     ``stop_after`` ends the run after that many epochs of this call without writing
     the outputs (as an interruption would; for tests). Returns the per-epoch metrics,
     or None when stopped early.
     """
     out_dir = Path(out_dir)
-    setup = Setup(points, config, epochs, device)
+    setup = Setup(points, settings, epochs, device)
     state_path = Path(state_path) if state_path is not None else out_dir / "train_state.pt"
     log.info(
         "training on %d samples of %s, holding out %d of %s; %d epochs of %d batches on %s",
         len(setup.train_entries), setup.train_objects, len(setup.test_entries), setup.test_objects,
-        setup.s["epochs"], setup.n_batches, setup.device,
+        setup.train.epochs, setup.n_batches, setup.device,
     )
     if setup.n_flagged:
         log.info("%d samples' labels are flagged by the sanity checks: %s (train.drop_flagged)",
-                 setup.n_flagged, "left out" if setup.s["drop_flagged"] else "kept")
+                 setup.n_flagged, "left out" if setup.train.drop_flagged else "kept")
     model, opt = setup.build()
     start, metrics = load_state(state_path, setup, model, opt)
     done = 0
     bar = progress_bar(setup, start) if progress else None
     try:
-        for epoch in range(start, int(setup.s["epochs"])):
+        for epoch in range(start, int(setup.train.epochs)):
             record = run_epoch(setup, model, opt, epoch, bar)
             metrics.append(record)
             save_state(state_path, setup, model, opt, epoch + 1, metrics)
-            log.info("%s", epoch_line(record, int(setup.s["epochs"])))
+            log.info("%s", epoch_line(record, int(setup.train.epochs)))
             log.debug("epoch %d: %s", epoch + 1, ", ".join(f"{k} {v:.4g}" for k, v in record.items() if k != "epoch"))
             done += 1
-            if stop_after is not None and done >= stop_after and epoch + 1 < int(setup.s["epochs"]):
+            if stop_after is not None and done >= stop_after and epoch + 1 < int(setup.train.epochs):
                 return None
     finally:
         if bar is not None:
@@ -361,7 +371,7 @@ def progress_bar(setup: Setup, start_epoch: int):
     from tqdm import tqdm
 
     per_epoch = int(setup.n_batches)
-    return tqdm(total=int(setup.s["epochs"]) * per_epoch, initial=start_epoch * per_epoch, desc="train",
+    return tqdm(total=int(setup.train.epochs) * per_epoch, initial=start_epoch * per_epoch, desc="train",
                 unit="batch", ncols=100, mininterval=1.0)
 
 
@@ -374,6 +384,9 @@ def epoch_line(record: dict, epochs: int) -> str:
 
 
 def checkpoint(setup: Setup, model) -> dict:
+    """What model.pt holds, plain data only (tensors, dicts, lists, numbers, strings):
+    the weights (on the CPU), the hyperparameters, the force classes, the split, the
+    train and points settings, gravity, the object mass and the run's fingerprint."""
     return {
         "format": "forcelabel.model/1",
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
@@ -381,8 +394,8 @@ def checkpoint(setup: Setup, model) -> dict:
         "class_values": setup.class_values.tolist(),
         "force_bin_edges": setup.edges.tolist(),
         "split": setup.split(),
-        "train": setup.s,
-        "points": setup.points_settings,
+        "train": setup.train.as_dict(),
+        "points": setup.points_settings.as_dict(),
         "gravity_m_s2": setup.gravity,
         "object_mass_kg": setup.mass,
         "fingerprint": setup.fingerprint,
@@ -396,8 +409,8 @@ def write_outputs(out_dir: Path, setup: Setup, model, metrics: list[dict]) -> No
     write_json_atomic(
         out_dir / CONFIG_FILE,
         {
-            "train": setup.s,
-            "points": setup.points_settings,
+            "train": setup.train.as_dict(),
+            "points": setup.points_settings.as_dict(),
             "world": {"gravity_m_s2": setup.gravity},
             "object_mass_kg": setup.mass,
             "force_bin_edges": setup.edges.tolist(),
@@ -439,10 +452,10 @@ def plot_losses(metrics: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def run_train(points, out_dir, config: dict, state_path=None, epochs=None, threads=None, progress=True,
+def run_train(points, out_dir, settings: Settings, state_path=None, epochs=None, threads=None, progress=True,
               device=None) -> list[dict] | None:
     """Edge of the stage: set the thread count and train on ``device`` (a torch device
     name; None: the GPU when torch sees one)."""
     if threads:
         torch.set_num_threads(int(threads))
-    return train(points, out_dir, config, state_path=state_path, epochs=epochs, progress=progress, device=device)
+    return train(points, out_dir, settings, state_path=state_path, epochs=epochs, progress=progress, device=device)

@@ -2,9 +2,8 @@
 
 - :mod:`.encoder`: a PointNet++-style point-cloud encoder in plain torch;
 - :mod:`.cvae`: :class:`~.cvae.ForceCVAE`, contact -> part -> force;
-- :mod:`.losses`: reconstruction, part, force, KL (annealed) and stability losses;
-- :mod:`.defaults`: the settings beyond ``config.yaml`` (no torch import).
+- :mod:`.losses`: reconstruction, part, force, KL (annealed) and stability losses.
 
 Import the submodules (``from forcelabel.learning.model.cvae import ForceCVAE``); this
-package itself imports nothing, so that :mod:`.defaults` stays light.
+package itself imports nothing.
 """

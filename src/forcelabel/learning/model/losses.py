@@ -35,6 +35,8 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
+from forcelabel.config import TrainSettings
+
 
 def kl_weight(step: int, total_steps: int, kl_min: float, kl_max: float) -> float:
     """ContactGen's KL weight: linear from kl_min at step 0 to kl_max at the last step."""
@@ -157,7 +159,7 @@ def stability_loss(
     |p_i|^2) the object's size, so that L is dimensionless: L = 1 for no force at
     all, 0 for any force set that can hold the object still with friction inside
     the cone (the friction is the best one for the forces, as in a static
-    equilibrium). Closed forms (tested): one support under the centre of mass
+    equilibrium). Closed forms: one support under the centre of mass
     carrying m g gives 0, carrying m g / 2 gives 1/4; one support carrying m g at a
     horizontal offset a, a depth h below the centre of mass gives a^2 / (l^2 + h^2)
     (friction trades torque for net force). The inner minimum is solved without
@@ -204,9 +206,10 @@ def part_force_loss(
 
 
 def total_loss(
-    out: dict, batch: dict, s: dict, w_kl: float, mass: float, contact_threshold: float = 0.5
+    out: dict, batch: dict, train: TrainSettings, w_kl: float, mass: float, contact_threshold: float = 0.5
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """The loss of a batch and its terms (floats), with the training settings ``s``.
+    """The loss of a batch and its terms (floats), with the training settings ``train``
+    (its weights, KL form and friction); ``mass`` the object's (kg).
 
     The stability loss sees the expected forces of the points in contact
     (C_i > contact_threshold, the map the force decoder was given): the forces the
@@ -214,25 +217,25 @@ def total_loss(
     thousands of points away from the hand would add up to a haze of force all
     around the object that holds it trivially.
     """
-    terms = map_losses(out, batch, s["contact_weight"])
+    terms = map_losses(out, batch, train.contact_weight)
     kls = {}
     for name in ("contact", "part", "force"):
         kl = kl_normal(out[f"mean_{name}"], out[f"logstd_{name}"]).mean()
-        kls[name] = robust(kl) if s["robust_kl"] else kl
+        kls[name] = robust(kl) if train.robust_kl else kl
     in_contact = batch["contact"] > contact_threshold
     force = out["force"] * in_contact.to(out["force"].dtype)
     stab = (batch["weight"] * stability_loss(
-        batch["xyz"], batch["normals"], force, batch["gravity"], mass, s["friction_mu"], s["stability_iterations"],
-        s["friction_cone"],
+        batch["xyz"], batch["normals"], force, batch["gravity"], mass, train.friction_mu, train.stability_iterations,
+        train.friction_cone,
     )).mean()
     weight_n = mass * batch["gravity"].norm(dim=-1).clamp_min(1e-12)
     part_force = (batch["weight"] * part_force_loss(
         force, batch["force"].to(force.dtype), batch["part"], in_contact, weight_n, out["part_logits"].shape[-1]
     )).mean()
-    rec = (terms["contact"] + s["w_part"] * terms["part"]
-           + s["w_force"] * (terms["force"] + s["w_part_force"] * part_force))
+    rec = (terms["contact"] + train.w_part * terms["part"]
+           + train.w_force * (terms["force"] + train.w_part_force * part_force))
     kl_sum = kls["contact"] + kls["part"] + kls["force"]
-    loss = s["w_rec"] * rec + w_kl * kl_sum + s["w_stability"] * stab
+    loss = train.w_rec * rec + w_kl * kl_sum + train.w_stability * stab
     log = {
         "loss": float(loss.detach()),
         "contact": float(terms["contact"].detach()),
