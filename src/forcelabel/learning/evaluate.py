@@ -1,4 +1,5 @@
-"""Stage 9: the trained model on the held-out objects, beside the average predictor.
+"""Stage 8 (rule ``evaluate_model``, ``forcelabel evaluate``): the trained model on the
+held-out objects, beside the average predictor.
 
 For each held-out sample (objects the model never saw; no augmentation), against
 its labels (:mod:`forcelabel.learning.points`), with the contact points those with
@@ -104,91 +105,96 @@ def _masked_mae(pred: np.ndarray, true: np.ndarray, mask: np.ndarray) -> float |
     return float(np.abs(pred[mask] - true[mask]).mean()) if mask.any() else None
 
 
-@torch.no_grad()
-def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=None) -> dict:
-    """The evaluation of the model in ``model_dir`` on the held-out samples of ``points``."""
-    from forcelabel.learning.predict import load_model
+class _Tally:
+    """The per-sample values of each metric (and each value's sample weight), in the
+    order the samples are read."""
 
-    model, meta = load_model(model_dir, device)
-    dev = meta["device"]
-    split = meta["split"]
-    c_th = float(meta["points"]["contact_threshold"])
-    draws = int(meta["train"].get("eval_draws", 5) if draws is None else draws)
-    entries = scan(shard_paths(points))
-    if meta["train"].get("drop_flagged", False):  # as the model trained: flagged labels left out
-        entries = [e for e in entries if not e.flagged]
-    train_ds = PointsDataset([e for e in entries if e.object_id in split["train_objects"]])
-    test_entries = [e for e in entries if e.object_id in split["test_objects"]]
-    test_ds = PointsDataset(test_entries, edges=np.asarray(meta["force_bin_edges"]))
-    average = average_predictor(train_ds, c_th)
+    def __init__(self):
+        self.per: dict[str, list] = {}
+        self.weights: dict[str, list] = {}
+
+    def add(self, name: str, value, weight: float = 1.0) -> None:
+        self.per.setdefault(name, []).append(value)
+        self.weights.setdefault(name, []).append(weight)
+
+    def means(self) -> dict[str, float | None]:
+        """Each metric's mean over its samples (``weighted_*``: weighted by theirs), by name."""
+        return {k: (_wmean(v, self.weights[k]) if k.startswith("weighted_") else _mean(v))
+                for k, v in sorted(self.per.items())}
+
+
+def _draws(model, b: dict, draws: int, gen: torch.Generator) -> dict:
+    """A batch's maps drawn from the model: each stage at z = 0 (``*0``) and ``draws``
+    times from ``gen``; the part stage given the true contact map, the force stage the
+    true contact and part maps. Each value a :meth:`ForceCVAE.sample` result ((B, N)
+    maps), or a list of ``draws`` of them."""
+    args = (b["xyz"], b["normals"], b["gravity"])
+    out = {"prior0": model.sample(*args, zero=True)}
+    out["priors"] = [model.sample(*args, generator=gen) for _ in range(draws)]
+    out["part0"] = model.sample(*args, contact=b["contact"], zero=True)
+    out["parts"] = [model.sample(*args, generator=gen, contact=b["contact"]) for _ in range(draws)]
+    out["force0"] = model.sample(*args, contact=b["contact"], part=b["part"], zero=True)
+    out["forces"] = [model.sample(*args, generator=gen, contact=b["contact"], part=b["part"]) for _ in range(draws)]
+    return out
+
+
+def _add_sample(tally: _Tally, b: dict, r: int, drawn: dict, entry, c_th: float, average: AveragePredictor) -> None:
+    """Sample ``r`` of batch ``b`` (its true maps, (N,) each) against its maps drawn
+    (:func:`_draws`) and the average predictor: its values of every metric (module
+    docstring) added to ``tally``; ``entry`` its :class:`~forcelabel.learning.dataset.Entry`
+    (stable, weight), ``c_th`` the contact threshold."""
     avg, avg_w, avg_part = average.point_forces, average.weighted_point_forces, average.part_totals
+    add = tally.add
+    c = b["contact"][r].cpu().numpy()
+    h = b["part"][r].cpu().numpy()
+    f = b["force"][r].cpu().numpy().astype(np.float64)
+    cls = b["force_class"][r].cpu().numpy()
+    mask = c > c_th
+    stable = entry.stable
+    weight = entry.weight
 
-    per: dict[str, list] = {}
-    weights: dict[str, list] = {}
+    def np_(res, key):
+        return res[key][r].cpu().numpy()
 
-    def add(name, value, weight=1.0):
-        per.setdefault(name, []).append(value)
-        weights.setdefault(name, []).append(weight)
+    add("contact_mae_z0", float(np.abs(np_(drawn["prior0"], "contact") - c).mean()))
+    add("contact_mae_draws", float(np.mean([np.abs(np_(p, "contact") - c).mean() for p in drawn["priors"]])))
+    add("contact_mae_zero_map", float(np.abs(c).mean()))
+    if mask.any():
+        add("part_accuracy_z0", float((np_(drawn["part0"], "part")[mask] == h[mask]).mean()))
+        add("part_accuracy_draws", float(np.mean([(np_(p, "part")[mask] == h[mask]).mean() for p in drawn["parts"]])))
+    f_avg = np.where(mask, avg[h], 0.0)
+    f_avg_w = np.where(mask, avg_w[h], 0.0)
+    f0 = np.where(mask, np_(drawn["force0"], "force"), 0.0)
+    fd = [np.where(mask, np_(p, "force"), 0.0) for p in drawn["forces"]]
+    add("weighted_force_mae_model_z0", _masked_mae(f0, f, mask), weight)
+    add("weighted_force_mae_model_draws", _mean([_masked_mae(x, f, mask) for x in fd]), weight)
+    add("weighted_force_mae_average", _masked_mae(f_avg, f, mask), weight)
+    add("weighted_force_mae_average_weighted", _masked_mae(f_avg_w, f, mask), weight)
+    present = np.unique(h[mask])
+    true_t = part_totals(f, h, mask)[present]
 
-    gen = torch.Generator(device=dev).manual_seed(int(seed))
-    for idx in batches(len(test_ds), 16, 0, 0, shuffle=False):
-        b = load_batch(test_ds, idx, dev)
-        args = (b["xyz"], b["normals"], b["gravity"])
-        prior0 = model.sample(*args, zero=True)
-        priors = [model.sample(*args, generator=gen) for _ in range(draws)]
-        part0 = model.sample(*args, contact=b["contact"], zero=True)
-        parts = [model.sample(*args, generator=gen, contact=b["contact"]) for _ in range(draws)]
-        force0 = model.sample(*args, contact=b["contact"], part=b["part"], zero=True)
-        forces = [model.sample(*args, generator=gen, contact=b["contact"], part=b["part"]) for _ in range(draws)]
-        for r, k in enumerate(idx):
-            c = b["contact"][r].cpu().numpy()
-            h = b["part"][r].cpu().numpy()
-            f = b["force"][r].cpu().numpy().astype(np.float64)
-            cls = b["force_class"][r].cpu().numpy()
-            mask = c > c_th
-            stable = test_entries[int(k)].stable
-            weight = test_entries[int(k)].weight
+    def part_mae(pred_force):
+        return float(np.abs(part_totals(pred_force, h, mask)[present] - true_t).mean())
 
-            def np_(res, key):
-                return res[key][r].cpu().numpy()
+    for subset in ("", "stable_") if stable else ("",):
+        add(f"{subset}force_mae_model_z0", _masked_mae(f0, f, mask))
+        add(f"{subset}force_mae_model_draws", _mean([_masked_mae(x, f, mask) for x in fd]))
+        add(f"{subset}force_mae_average", _masked_mae(f_avg, f, mask))
+        add(f"{subset}force_mae_all_model_z0", float(np.abs(f0 - f).mean()))
+        add(f"{subset}force_mae_all_average", float(np.abs(f_avg - f).mean()))
+        if mask.any():
+            add(f"{subset}part_force_mae_model_z0", part_mae(f0))
+            add(f"{subset}part_force_mae_model_draws", _mean([part_mae(x) for x in fd]))
+            add(f"{subset}part_force_mae_average", float(np.abs(avg_part[present] - true_t).mean()))
+            add(f"{subset}part_force_mae_zero", float(np.abs(true_t).mean()))
+    if mask.any():
+        add("force_class_accuracy_z0", float((np_(drawn["force0"], "force_class")[mask] == cls[mask]).mean()))
 
-            add("contact_mae_z0", float(np.abs(np_(prior0, "contact") - c).mean()))
-            add("contact_mae_draws", float(np.mean([np.abs(np_(p, "contact") - c).mean() for p in priors])))
-            add("contact_mae_zero_map", float(np.abs(c).mean()))
-            if mask.any():
-                add("part_accuracy_z0", float((np_(part0, "part")[mask] == h[mask]).mean()))
-                add("part_accuracy_draws", float(np.mean([(np_(p, "part")[mask] == h[mask]).mean() for p in parts])))
-            f_avg = np.where(mask, avg[h], 0.0)
-            f_avg_w = np.where(mask, avg_w[h], 0.0)
-            f0 = np.where(mask, np_(force0, "force"), 0.0)
-            fd = [np.where(mask, np_(p, "force"), 0.0) for p in forces]
-            add("weighted_force_mae_model_z0", _masked_mae(f0, f, mask), weight)
-            add("weighted_force_mae_model_draws", _mean([_masked_mae(x, f, mask) for x in fd]), weight)
-            add("weighted_force_mae_average", _masked_mae(f_avg, f, mask), weight)
-            add("weighted_force_mae_average_weighted", _masked_mae(f_avg_w, f, mask), weight)
-            present = np.unique(h[mask])
-            true_t = part_totals(f, h, mask)[present]
 
-            def part_mae(pred_force):
-                return float(np.abs(part_totals(pred_force, h, mask)[present] - true_t).mean())
-
-            for subset in ("", "stable_") if stable else ("",):
-                add(f"{subset}force_mae_model_z0", _masked_mae(f0, f, mask))
-                add(f"{subset}force_mae_model_draws", _mean([_masked_mae(x, f, mask) for x in fd]))
-                add(f"{subset}force_mae_average", _masked_mae(f_avg, f, mask))
-                add(f"{subset}force_mae_all_model_z0", float(np.abs(f0 - f).mean()))
-                add(f"{subset}force_mae_all_average", float(np.abs(f_avg - f).mean()))
-                if mask.any():
-                    add(f"{subset}part_force_mae_model_z0", part_mae(f0))
-                    add(f"{subset}part_force_mae_model_draws", _mean([part_mae(x) for x in fd]))
-                    add(f"{subset}part_force_mae_average", float(np.abs(avg_part[present] - true_t).mean()))
-                    add(f"{subset}part_force_mae_zero", float(np.abs(true_t).mean()))
-            if mask.any():
-                add("force_class_accuracy_z0", float((np_(force0, "force_class")[mask] == cls[mask]).mean()))
-
-    metrics = {
-        k: (_wmean(v, weights[k]) if k.startswith("weighted_") else _mean(v)) for k, v in sorted(per.items())
-    }
+def _ratios(metrics: dict) -> tuple[float | None, float | None, float | None]:
+    """(part-force, per-point force, weighted per-point force) error ratios of the model
+    to the average predictor (the weighted one to the better of its two); None where a
+    metric is missing or the predictor's error is 0."""
     ratio = None
     if metrics.get("force_mae_model_z0") is not None and metrics.get("force_mae_average"):
         ratio = metrics["force_mae_model_z0"] / metrics["force_mae_average"]
@@ -200,6 +206,43 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
         ratio_w = metrics["weighted_force_mae_model_z0"] / min(
             metrics["weighted_force_mae_average"], metrics["weighted_force_mae_average_weighted"]
         )
+    return part_ratio, ratio, ratio_w
+
+
+@torch.no_grad()
+def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=None) -> dict:
+    """The evaluation of the model in ``model_dir`` on the held-out samples of ``points``
+    (module docstring): ``draws`` latent draws a sample (None: the model's
+    ``train.eval_draws``) from a generator seeded by ``seed``, on ``device``. Returns
+    what eval.json holds."""
+    from forcelabel.learning.predict import load_model
+
+    model, meta = load_model(model_dir, device)
+    dev = meta["device"]
+    split = meta["split"]
+    c_th = float(meta["points"]["contact_threshold"])
+    # the checkpoint's train settings, as the version that trained it wrote them
+    draws = int(meta["train"].get("eval_draws", 5) if draws is None else draws)
+    entries = scan(shard_paths(points))
+    if meta["train"].get("drop_flagged", False):  # as the model trained: flagged labels left out
+        entries = [e for e in entries if not e.flagged]
+    train_ds = PointsDataset([e for e in entries if e.object_id in split["train_objects"]])
+    test_entries = [e for e in entries if e.object_id in split["test_objects"]]
+    test_ds = PointsDataset(test_entries, edges=np.asarray(meta["force_bin_edges"]))
+    average = average_predictor(train_ds, c_th)
+    avg, avg_w, avg_part = average.point_forces, average.weighted_point_forces, average.part_totals
+
+    tally = _Tally()
+    gen = torch.Generator(device=dev).manual_seed(int(seed))
+    for idx in batches(len(test_ds), 16, 0, 0, shuffle=False):
+        b = load_batch(test_ds, idx, dev)
+        drawn = _draws(model, b, draws, gen)
+        for r, k in enumerate(idx):
+            _add_sample(tally, b, r, drawn, test_entries[int(k)], c_th, average)
+
+    metrics = tally.means()
+    part_ratio, ratio, ratio_w = _ratios(metrics)
+    per = tally.per
     return {
         "train_objects": split["train_objects"],
         "test_objects": split["test_objects"],
