@@ -31,13 +31,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
-    from forcelabel.config import load_config
     from forcelabel.datasets.manifest import scale_warnings
     from forcelabel.learning.predict import run_predict
     from forcelabel.meshes import read_mesh
 
     vertices, _ = read_mesh(args.object)
-    for warning in scale_warnings(vertices, None, load_config(args.config)):
+    for warning in scale_warnings(vertices, None, stage_config(args)):
         print(f"forcelabel predict: WARNING {args.object}: {warning}", file=sys.stderr)
     for path in run_predict(args.model, args.object, args.out, draws=args.draws, seed=args.seed,
                             device=torch_device(args)):
