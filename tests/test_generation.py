@@ -10,10 +10,11 @@ import pytest
 import torch
 import trimesh
 
+from forcelabel.config import default_settings, load_settings
 from forcelabel.generation.anchors import Anchors
 from forcelabel.generation.fit import Pose, Posing, Problem, optimise, random_rotation, rigid_fit
 from forcelabel.generation.hand_sdf import HullSDF, ProceduralSDF
-from forcelabel.generation.keypoints import force_keypoints
+from forcelabel.generation.keypoints import Stability, force_keypoints
 from forcelabel.hand import make_hand
 from forcelabel.hand.kinematics import forward_kinematics
 
@@ -26,9 +27,7 @@ def _t(a, dtype=torch.float64):
 
 @pytest.fixture(scope="module")
 def hand():
-    from forcelabel.config import default_config
-
-    return make_hand(default_config())
+    return make_hand(default_settings())
 
 
 def _posed(hand, go, hp, tr):
@@ -74,8 +73,6 @@ def test_rigid_fit_and_stage_two_recover_a_known_pose(hand):
     """Targets made from the hand's own anchors by a known rotation and shift: the
     rigid fit recovers them to 1e-6 m; targets of a known posed hand (fingers bent):
     the initialisation stage (200 Adam steps on L_kp) recovers them to 2 mm."""
-    from forcelabel.config import default_config
-
     rest, posing, anchors = _rest_anchors(hand)
     rot, shift = random_rotation(0, "test", 0), np.array([0.1, -0.2, 0.05])
     parts = np.array([0, 3, 6, 12, 15])
@@ -93,7 +90,7 @@ def test_rigid_fit_and_stage_two_recover_a_known_pose(hand):
     problem = Problem(torch.zeros((1, 1, 3)), torch.zeros((1, 1)), torch.zeros((1, 1), dtype=torch.int64),
                       torch.as_tensor(parts)[None], _t(goal[parts], torch.float32)[None],
                       torch.full((1, len(parts)), 1 / len(parts)))
-    s = {**default_config()["optimise"], "iterations": 0}
+    s = load_settings({"optimise": {"iterations": 0}}).optimise
     fitted, terms = optimise(Pose(_t(go, torch.float32)[None], torch.zeros((1, 15, 3)), _t(tr, torch.float32)[None]),
                              problem, posing, ProceduralSDF(hand), anchors, s)
     v, j, t = posing(fitted)
@@ -111,9 +108,6 @@ def test_a_pinched_box_chooses_the_pinching_parts():
     """Thumb tip and index tip squeeze two side faces (6 N each: with mu = 1 they hold
     the 9.81 N weight), the palm pushes lightly down on top (0.5 N, against holding):
     the two keypoints chosen are the pinching parts."""
-    from forcelabel.config import default_config
-
-    cfg = default_config()
     pts, nrm = _box_maps()
     contact = np.zeros(len(pts))
     part = np.zeros(len(pts), dtype=np.int64)
@@ -122,17 +116,18 @@ def test_a_pinched_box_chooses_the_pinching_parts():
         axis, sign = axis_sign
         sel = (nrm[:, axis] * sign > 0.9) & (np.linalg.norm(np.delete(pts, axis, axis=1), axis=1) < 0.01)
         contact[sel], part[sel], force[sel] = 1.0, k, total / sel.sum()
-    settings = {**cfg["optimise"], "n_keypoints": 2, "contact_threshold": 0.5, "normal_weight": 0.1}
-    stability = {"gravity_m_s2": [0.0, 0.0, -9.81], "mass_kg": 1.0, "mu": 1.0, "iterations": 50, "cone": "box"}
-    kp = force_keypoints(pts, nrm, contact, part, force, settings, stability)
+    two = load_settings({"optimise": {"n_keypoints": 2}}).optimise
+    stability = Stability(gravity_m_s2=[0.0, 0.0, -9.81], mass_kg=1.0, mu=1.0, iterations=50, cone="box")
+    kp = force_keypoints(pts, nrm, contact, part, force, two, stability, contact_threshold=0.5, normal_weight=0.1)
     assert sorted(kp.parts.tolist()) == [3, 15]
     assert kp.residual < 1e-3
     np.testing.assert_allclose(kp.weights, 0.5, atol=1e-9)
     # the targets lie 5 mm outside the squeezed faces
     for target in kp.targets:
         assert abs(abs(target[0]) - 0.035) < 1e-9
-    settings["n_keypoints"] = 5
-    everything = force_keypoints(pts, nrm, contact, part, force, settings, stability)
+    five = load_settings({"optimise": {"n_keypoints": 5}}).optimise
+    everything = force_keypoints(pts, nrm, contact, part, force, five, stability, contact_threshold=0.5,
+                                 normal_weight=0.1)
     assert sorted(everything.parts.tolist()) == [0, 3, 6, 15]  # fewer touch than asked: all
 
 
@@ -140,34 +135,33 @@ def test_a_demo_grasp_is_recovered_from_its_own_maps(hand):
     """A planned power grasp of the demo ball, labelled by the pipeline's physics; its
     ground-truth maps, optimised from the rigid fit: within 1 cm mean vertex error of
     the grasp, and under 2 mm of penetration."""
-    from forcelabel.config import default_config
     from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
     from forcelabel.datasets.demo.objects import demo_objects
     from forcelabel.generation.hand_sdf import part_sdf
     from forcelabel.learning.points import point_maps, sample_surface
     from forcelabel.scoring.contact import hand_proximity
 
-    cfg = default_config()
+    settings = default_settings()
     ball = next(o for o in demo_objects() if o.object_id == "ball")
     pos, quat = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
     planner = GraspPlanner(hand, ball, pos, quat, hand.flexion_limits)
-    grasp = plan_grasp(planner, np.random.default_rng(3), "power", 0.0015, cfg["demo"]["standoff_m"], pos, quat)
-    labels = _label(hand, grasp, ball, cfg)
+    grasp = plan_grasp(planner, np.random.default_rng(3), "power", 0.0015, settings.demo.standoff_m, pos, quat)
+    labels = _label(hand, grasp, ball, settings)
     com = np.asarray(ball.mesh.center_mass)
     points, normals = sample_surface(ball.mesh.vertices, ball.mesh.faces, 2048, 0)
     maps = point_maps(points, normals, grasp.vertices, hand.faces, hand.part_labels, labels.point_object,
-                      -labels.frame[:, 0, :], labels.force_local[:, 0], cfg)
+                      -labels.frame[:, 0, :], labels.force_local[:, 0], settings.points)
     wp = points - com  # the world: the object unturned, its centre of mass at the origin
-    settings = {**cfg["optimise"], "contact_threshold": 0.5, "normal_weight": 0.1}
-    stability = {"gravity_m_s2": [0.0, 0.0, -9.81], "mass_kg": 1.0, "mu": 1.0, "iterations": 50, "cone": "box"}
-    kp = force_keypoints(wp, normals, maps.contact, maps.part, maps.force, settings, stability)
+    stability = Stability(gravity_m_s2=[0.0, 0.0, -9.81], mass_kg=1.0, mu=1.0, iterations=50, cone="box")
+    kp = force_keypoints(wp, normals, maps.contact, maps.part, maps.force, settings.optimise, stability,
+                         contact_threshold=0.5, normal_weight=0.1)
     rest, posing, anchors = _rest_anchors(hand)
     go, tr = rigid_fit(rest, hand.rest_joints[0], kp.parts, kp.targets, kp.weights, np.array([0.0, 0.0, -1.0]))
     f32 = lambda a, d=torch.float32: torch.as_tensor(np.array(a), dtype=d)[None]  # noqa: E731
     problem = Problem(f32(wp), f32(maps.contact), f32(maps.part, torch.int64), f32(kp.parts, torch.int64),
                       f32(kp.targets), f32(kp.weights), f32(normals))
     pose, _ = optimise(Pose(f32(go), torch.zeros((1, 15, 3)), f32(tr)), problem, posing, part_sdf(hand), anchors,
-                       cfg["optimise"])
+                       settings.optimise)
     result = hand.pose(pose.global_orient[0].double().numpy(), pose.hand_pose[0].double().numpy(),
                        pose.transl[0].double().numpy()).vertices + com
     error = np.linalg.norm(result - grasp.vertices, axis=1).mean()
@@ -176,7 +170,7 @@ def test_a_demo_grasp_is_recovered_from_its_own_maps(hand):
     assert hand_proximity(result, ball.mesh, 0.01).penetration_m < 0.002
 
 
-def _label(hand, grasp, obj, cfg):
+def _label(hand, grasp, obj, settings):
     """The grasp's contact labels by the labelling's physics (the ball's own convex hull)."""
     from forcelabel.labelling.decompose_hand import hand_part_hulls
     from forcelabel.labelling.hulls import convex_hull
@@ -186,10 +180,10 @@ def _label(hand, grasp, obj, cfg):
 
     hulls, _ = hand_part_hulls(grasp.vertices, hand.part_labels, 16, 4)
     model = build_spec(hulls, list(range(16)), [convex_hull(obj.mesh.vertices)], grasp.object_pos,
-                       grasp.object_quat, cfg).compile()
+                       grasp.object_quat, settings).compile()
     index = index_scene(model)
-    result = sweep_dampratio(model, index, cfg, nthread=1)
-    frame = label_frame(result.com, cfg["label"]["d_th_m"])
+    result = sweep_dampratio(model, index, settings, nthread=1)
+    frame = label_frame(result.com, settings.label.d_th_m)
     labels = contact_labels(model, index, result.dampratio, result.state[frame])
     assert len(labels) > 3 and np.linalg.norm(result.com[-1] - result.com[0]) < 0.05  # it holds the ball
     return labels
@@ -203,14 +197,12 @@ def test_a_mano_hand_is_fitted_by_its_hulls_and_vertex_anchors(tmp_path):
     exact (inside), and the optimisation runs on it and lowers its loss."""
     import dataset_fixtures as fx
 
-    from forcelabel.config import default_config
     from forcelabel.generation.fit import grasp_losses
     from forcelabel.generation.hand_sdf import part_sdf as make_sdf
 
-    cfg = default_config()
-    mano_dir = fx.write_fake_mano(tmp_path / "mano", cfg)
-    cfg["hand"] = {**cfg["hand"], "model": "mano", "mano_path": str(mano_dir / "MANO_RIGHT.pkl")}
-    mano = make_hand(cfg)
+    mano_dir = fx.write_fake_mano(tmp_path / "mano")  # of the default settings' hand
+    settings = default_settings().updated({"hand": {"model": "mano", "mano_path": str(mano_dir / "MANO_RIGHT.pkl")}})
+    mano = make_hand(settings)
     rest, posing, anchors = _rest_anchors(mano)
     part_sdf = make_sdf(mano)
     assert not anchors.rigid and isinstance(part_sdf, HullSDF)
@@ -230,7 +222,7 @@ def test_a_mano_hand_is_fitted_by_its_hulls_and_vertex_anchors(tmp_path):
     problem = Problem(pts, torch.full((1, n), 0.5), torch.as_tensor(np.arange(n) % 16)[None],
                       torch.as_tensor(parts)[None], _t(targets, torch.float32)[None], torch.full((1, 5), 0.2), nrm)
     start = Pose(_t(go, torch.float32)[None], torch.zeros((1, 15, 3)), _t(tr, torch.float32)[None])
-    s = {**cfg["optimise"], "init_iterations": 0, "iterations": 30}
+    s = settings.updated({"optimise": {"init_iterations": 0, "iterations": 30}}).optimise
     before = float(grasp_losses(start, problem, posing, part_sdf, anchors, s)["total"][0])
     _, terms = optimise(start, problem, posing, part_sdf, anchors, s)
     assert np.isfinite(terms["total"][0]) and terms["total"][0] < before

@@ -19,8 +19,8 @@ w_k; padded to one K with zero weights):
    vertices v, p_v the object point nearest v and n_v its outward normal. The method's
    penetration term sees only object points inside the hand: a finger wholly inside
    the object holds none of them (its skin passes under the surface between them) and
-   costs nothing; measured on a demo ball grasp, the method's terms alone end with a
-   finger 16 mm inside the ball, their optimum (lower than the true grasp's loss).
+   costs nothing, so the method's terms alone can settle with a finger deep inside
+   the object, at a loss lower than the true grasp's.
 
 Each grasp's loss depends on its own parameters alone, so summing them over the batch
 optimises every grasp as if alone (Adam is elementwise).
@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from forcelabel.config import OptimiseSettings
 from forcelabel.hand.kinematics import forward_kinematics, skin_rigid
 
 
@@ -182,9 +183,11 @@ def limit_penalty(hand_pose: torch.Tensor, hand) -> torch.Tensor:
     return total
 
 
-def grasp_losses(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, s: dict,
-                 nearest=None, deep=None) -> dict[str, torch.Tensor]:
-    """Every loss term (B,) of the optimisation (module docstring), and their total.
+def grasp_losses(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, optimise_settings: OptimiseSettings,
+                 nearest=None, deep=None, use_keypoints: bool = True) -> dict[str, torch.Tensor]:
+    """Every loss term (B,) of the optimisation (module docstring), and their total,
+    weighted by ``optimise_settings`` (``use_keypoints`` False: L_kp weighs 0, the
+    paper's baseline; it is still reported).
 
     The contact term reads each point's distance to its own part; the penetration term
     every point's depth in the hand, from the (point, part) pairs deeper than tol (or
@@ -192,10 +195,11 @@ def grasp_losses(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, s: 
     hand-vertex term each vertex's nearest object point, from ``nearest`` (a
     :class:`NearestPoints`) or found afresh.
     """
-    hand_term = problem.normals is not None and float(s.get("w_pene_hand", 0.0)) > 0
+    s = optimise_settings
+    hand_term = problem.normals is not None and float(s.w_pene_hand) > 0
     verts, joints, transforms = posing(pose)
     b_n = problem.points.shape[0]
-    tol = float(s["penetration_tolerance_m"])
+    tol = float(s.penetration_tolerance_m)
     cb, ci = torch.nonzero(problem.contact > 0, as_tuple=True)
     on_part = sdf.pairs(problem.points[cb, ci], cb, problem.part[cb, ci], transforms, verts)
     contact = torch.zeros(b_n, dtype=on_part.dtype, device=on_part.device).index_add(
@@ -212,13 +216,14 @@ def grasp_losses(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, s: 
     pene = torch.relu(-depth - tol).sum(-1)
     kp = keypoint_loss(anchors(joints, verts, transforms), problem)
     reg = (pose.hand_pose ** 2).sum((-1, -2)) + limit_penalty(pose.hand_pose, posing.hand)
-    total = s["w_c"] * contact + s["w_pene"] * pene + s["w_kp"] * kp + s["w_reg"] * reg
+    w_kp = s.w_kp if use_keypoints else 0.0
+    total = s.w_c * contact + s.w_pene * pene + w_kp * kp + s.w_reg * reg
     terms = {"contact": contact, "penetration": pene, "keypoints": kp, "regulariser": reg}
     if hand_term:
-        nearest = nearest or NearestPoints(problem.points, problem.normals, 1, float(s["nearest_margin_m"]))
+        nearest = nearest or NearestPoints(problem.points, problem.normals, 1, float(s.nearest_margin_m))
         b, v, i = nearest(lambda: posing.all_vertices(verts, transforms))
         terms["hand_penetration"] = hand_penetration(posing.some_vertices(verts, transforms, b, v), b, i, problem, b_n)
-        total = total + float(s["w_pene_hand"]) * terms["hand_penetration"]
+        total = total + float(s.w_pene_hand) * terms["hand_penetration"]
     return {**terms, "total": total}
 
 
@@ -315,26 +320,27 @@ def _adam(pose: Pose, lr: float, steps: int, loss_fn, progress: str | None):
     return pose
 
 
-def optimise(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, s: dict, use_keypoints: bool = True,
-             progress: bool = False) -> tuple[Pose, dict[str, np.ndarray]]:
-    """Stages 2 and 3 from an initial ``pose`` (stage 1's); ``use_keypoints`` False is
-    the paper's baseline (no L_kp in stage 3). Returns the final pose and its loss
-    terms (B,) as numpy."""
+def optimise(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, optimise_settings: OptimiseSettings,
+             use_keypoints: bool = True, progress: bool = False) -> tuple[Pose, dict[str, np.ndarray]]:
+    """Stages 2 and 3 from an initial ``pose`` (stage 1's), with the iterations, rates
+    and weights of ``optimise_settings``; ``use_keypoints`` False is the paper's
+    baseline (no L_kp in stage 3). Returns the final pose and its loss terms (B,) as
+    numpy."""
+    s = optimise_settings
     pose = Pose(*(p.detach().clone() for p in (pose.global_orient, pose.hand_pose, pose.transl)))
 
     def init_loss(p):
         verts, joints, transforms = posing(p)
         return keypoint_loss(anchors(joints, verts, transforms), problem)
 
-    _adam(pose, float(s["init_learning_rate"]), int(s["init_iterations"]), init_loss, "initialise" if progress else None)
-    weights = dict(s) if use_keypoints else {**s, "w_kp": 0.0}
-    nearest = NearestPoints(problem.points, problem.normals, int(s["nearest_every"]), float(s["nearest_margin_m"]))
-    deep = NearPairs(sdf, int(s["nearest_every"]), float(s["nearest_margin_m"]))
-    _adam(pose, float(s["learning_rate"]), int(s["iterations"]),
-          lambda p: grasp_losses(p, problem, posing, sdf, anchors, weights, nearest, deep)["total"],
+    _adam(pose, float(s.init_learning_rate), int(s.init_iterations), init_loss, "initialise" if progress else None)
+    nearest = NearestPoints(problem.points, problem.normals, int(s.nearest_every), float(s.nearest_margin_m))
+    deep = NearPairs(sdf, int(s.nearest_every), float(s.nearest_margin_m))
+    _adam(pose, float(s.learning_rate), int(s.iterations),
+          lambda p: grasp_losses(p, problem, posing, sdf, anchors, s, nearest, deep, use_keypoints)["total"],
           "optimise" if progress else None)
     with torch.no_grad():
-        terms = grasp_losses(pose, problem, posing, sdf, anchors, weights)
+        terms = grasp_losses(pose, problem, posing, sdf, anchors, s, use_keypoints=use_keypoints)
     return pose, {k: v.detach().cpu().numpy().astype(np.float64) for k, v in terms.items()}
 
 

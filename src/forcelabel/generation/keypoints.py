@@ -23,9 +23,12 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import torch
+
+from forcelabel.config import OptimiseSettings
 
 
 @dataclass
@@ -39,6 +42,19 @@ class Keypoints:
     forces: np.ndarray
     points: np.ndarray
     residual: float
+
+
+@dataclass(frozen=True)
+class Stability:
+    """What the stability residual needs, the trained model's own: gravity (3,) m/s^2,
+    the object's mass (kg), friction mu, the friction solve's iterations and its cone
+    ("box" or "disk"; :func:`forcelabel.learning.model.losses.stability_loss`)."""
+
+    gravity_m_s2: Sequence[float]
+    mass_kg: float
+    mu: float
+    iterations: int
+    cone: str
 
 
 def _clusters(points: np.ndarray, normals: np.ndarray, w: float, cut: float) -> np.ndarray:
@@ -61,7 +77,7 @@ def _part_force(p: np.ndarray, n: np.ndarray, f: np.ndarray) -> tuple[np.ndarray
     return total, x
 
 
-def residuals(x: np.ndarray, t: np.ndarray, stability: dict) -> np.ndarray:
+def residuals(x: np.ndarray, t: np.ndarray, stability: Stability) -> np.ndarray:
     """Stability residual (S,) of S sets of part forces: x (S, K, 3) m, t (S, K, 3) N."""
     from forcelabel.learning.model.losses import stability_loss
 
@@ -69,21 +85,25 @@ def residuals(x: np.ndarray, t: np.ndarray, stability: dict) -> np.ndarray:
     t = torch.as_tensor(t, dtype=torch.float64)
     mag = t.norm(dim=-1)
     normals = -t / mag.clamp_min(1e-12)[..., None]
-    gravity = torch.as_tensor(stability["gravity_m_s2"], dtype=torch.float64).expand(x.shape[0], 3)
-    return stability_loss(x, normals, mag, gravity, stability["mass_kg"], stability["mu"],
-                          stability["iterations"], stability["cone"]).numpy()
+    gravity = torch.as_tensor(stability.gravity_m_s2, dtype=torch.float64).expand(x.shape[0], 3)
+    return stability_loss(x, normals, mag, gravity, stability.mass_kg, stability.mu,
+                          stability.iterations, stability.cone).numpy()
 
 
-def force_keypoints(points, normals, contact, part, force, settings: dict, stability: dict) -> Keypoints:
-    """The keypoints of one sample's maps (see the module docstring); ``settings``
-    holds optimise.* and the points section's contact threshold and normal weight."""
+def force_keypoints(points, normals, contact, part, force, optimise_settings: OptimiseSettings,
+                    stability: Stability, *, contact_threshold: float, normal_weight: float) -> Keypoints:
+    """The keypoints of one sample's maps (see the module docstring): points (N, 3) m,
+    normals (N, 3), contact (N,), part (N,), force (N,) N. ``optimise_settings`` gives
+    the clustering cut, the number of keypoints and the target offset;
+    ``contact_threshold`` and ``normal_weight`` are the points settings the model
+    trained with."""
     points, normals = np.asarray(points, np.float64), np.asarray(normals, np.float64)
     contact, part, force = np.asarray(contact), np.asarray(part), np.asarray(force, np.float64)
-    in_contact = (contact > settings["contact_threshold"]) & (force > 0)
+    in_contact = (contact > contact_threshold) & (force > 0)
     candidates: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
     for k in np.unique(part[in_contact]):
         idx = np.flatnonzero(in_contact & (part == k))
-        labels = _clusters(points[idx], normals[idx], settings["normal_weight"], settings["cluster_distance_m"])
+        labels = _clusters(points[idx], normals[idx], normal_weight, optimise_settings.cluster_distance_m)
         candidates[int(k)] = [_part_force(points[idx[labels == c]], normals[idx[labels == c]],
                                           force[idx[labels == c]]) for c in np.unique(labels)]
     if not candidates:
@@ -98,7 +118,7 @@ def force_keypoints(points, normals, contact, part, force, settings: dict, stabi
             ts = np.array([[o[0] for o in others] + [t] for t, _ in options])
             chosen[k] = options[int(np.argmin(residuals(xs, ts, stability)))]
     parts = sorted(chosen)
-    k = min(int(settings["n_keypoints"]), len(parts))
+    k = min(int(optimise_settings.n_keypoints), len(parts))
     subsets = list(itertools.combinations(parts, k))
     xs = np.array([[chosen[j][1] for j in s] for s in subsets])
     ts = np.array([[chosen[j][0] for j in s] for s in subsets])
@@ -107,20 +127,23 @@ def force_keypoints(points, normals, contact, part, force, settings: dict, stabi
     sel = np.array(subsets[best], dtype=np.int64)
     t, x = ts[best], xs[best]
     mag = np.linalg.norm(t, axis=1)
-    targets = x - settings["target_offset_m"] * t / np.maximum(mag, 1e-12)[:, None]
+    targets = x - optimise_settings.target_offset_m * t / np.maximum(mag, 1e-12)[:, None]
     return Keypoints(sel, targets, mag / mag.sum(), t, x, float(res[best]))
 
 
-def contact_targets(points, normals, contact, part, settings: dict) -> Keypoints:
-    """The baseline's initial targets, from the contact and part maps alone: for the
-    ``optimise.n_keypoints`` parts of largest contact (sum of C_i over their points with
-    C_i > C_th), the C-weighted centroid of those points moved ``target_offset_m`` out
-    along their mean normal; weights by contact. No forces: ``forces`` are zero."""
+def contact_targets(points, normals, contact, part, optimise_settings: OptimiseSettings, *,
+                    contact_threshold: float) -> Keypoints:
+    """The baseline's initial targets, from the contact and part maps alone (points
+    (N, 3) m, normals (N, 3), contact (N,), part (N,)): for the ``optimise.n_keypoints``
+    parts of largest contact (sum of C_i over their points with C_i > C_th,
+    ``contact_threshold``), the C-weighted centroid of those points moved
+    ``optimise.target_offset_m`` out along their mean normal; weights by contact. No
+    forces: ``forces`` are zero."""
     points, normals = np.asarray(points, np.float64), np.asarray(normals, np.float64)
     contact, part = np.asarray(contact, np.float64), np.asarray(part)
-    in_contact = contact > settings["contact_threshold"]
+    in_contact = contact > contact_threshold
     mass = {int(k): float(contact[in_contact & (part == k)].sum()) for k in np.unique(part[in_contact])}
-    parts = sorted(sorted(mass, key=lambda k: -mass[k])[: int(settings["n_keypoints"])])
+    parts = sorted(sorted(mass, key=lambda k: -mass[k])[: int(optimise_settings.n_keypoints)])
     targets, weights, centres = [], [], []
     for k in parts:
         sel = in_contact & (part == k)
@@ -129,7 +152,7 @@ def contact_targets(points, normals, contact, part, settings: dict) -> Keypoints
         normal = (c[:, None] * normals[sel]).sum(0)
         normal /= max(np.linalg.norm(normal), 1e-12)
         centres.append(centre)
-        targets.append(centre + settings["target_offset_m"] * normal)
+        targets.append(centre + optimise_settings.target_offset_m * normal)
         weights.append(mass[k])
     w = np.array(weights, dtype=np.float64)
     n = len(parts)
