@@ -180,9 +180,10 @@ def _label(hand, grasp, obj, settings):
 
     hulls, _ = hand_part_hulls(grasp.vertices, hand.part_labels, 16, 4)
     model = build_spec(hulls, list(range(16)), [convex_hull(obj.mesh.vertices)], grasp.object_pos,
-                       grasp.object_quat, settings).compile()
+                       grasp.object_quat, settings.scene, settings.world,
+                       settings.decompose.object_mass_kg).compile()
     index = index_scene(model)
-    result = sweep_dampratio(model, index, settings, nthread=1)
+    result = sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=1)
     frame = label_frame(result.com, settings.label.d_th_m)
     labels = contact_labels(model, index, result.dampratio, result.state[frame])
     assert len(labels) > 3 and np.linalg.norm(result.com[-1] - result.com[0]) < 0.05  # it holds the ball
