@@ -8,7 +8,6 @@ rule that names none shows only ``tmpdir``).
 
 from __future__ import annotations
 
-import copy
 import math
 import re
 import subprocess
@@ -18,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from forcelabel.config import validate_config
+from forcelabel.config import default_settings, load_settings
 from forcelabel.resources import LOCAL, RULES, SCOPE, THREADED, job_resources, measured, sweep_ksteps, threads
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,128 +27,126 @@ TWO_MESHES = REPO / ".test" / "two-meshes"
 TARGETS = {"all", "train", "optimise"}
 
 
-def with_(config: dict, **sections) -> dict:
-    """``config`` with the given sections' keys replaced (a validated copy)."""
-    out = copy.deepcopy(config)
-    for section, values in sections.items():
-        out[section] = {**out.get(section, {}), **values} if isinstance(values, dict) else values
-    return validate_config(out)
+@pytest.fixture
+def settings():
+    """The complete default settings (docs/method.md's values)."""
+    return default_settings()
 
 
 # ------------------------------------------------------------------ the pure model
 
 
-def test_sweep_steps_are_the_candidates_times_the_duration(config):
+def test_sweep_steps_are_the_candidates_times_the_duration(settings):
     # docs/method.md: 25 coarse + 20 fine candidates, 1 s at 1 ms: 45 000 steps
-    assert sweep_ksteps(config) == 45.0
-    two = validate_config(yaml.safe_load((TWO_MESHES / "config.yaml").read_text()))
+    assert sweep_ksteps(settings) == 45.0
+    two = load_settings(TWO_MESHES / "config.yaml")
     assert sweep_ksteps(two) == pytest.approx((5 + 4) * 300 / 1000)
 
 
-def test_a_shard_job_grows_with_its_samples_and_their_sweep(config):
-    c = config["resources"]["label_shard"]
-    n, cores = 64, config["resources"]["threads"]
-    mem, s = measured(config, "label_shard", n)
-    assert mem == c["mem_mb"]  # the asset cache is emptied after each sample
-    assert s == pytest.approx(c["s"] + n * (c["s_per_sample"] + c["cpu_s_per_kstep"] * 45.0 / cores))
+def test_a_shard_job_grows_with_its_samples_and_their_sweep(settings):
+    c = settings.resources.label_shard
+    n, cores = 64, settings.resources.threads
+    mem, s = measured(settings, "label_shard", n)
+    assert mem == c.mem_mb  # the asset cache is emptied after each sample
+    assert s == pytest.approx(c.s + n * (c.s_per_sample + c.cpu_s_per_kstep * 45.0 / cores))
     # twice the samples: twice the per-sample time; half the steps: half the sweep's
-    _, s2 = measured(config, "label_shard", 2 * n)
-    assert s2 - c["s"] == pytest.approx(2 * (s - c["s"]))
-    short = with_(config, scene={"duration_s": 0.5})
+    _, s2 = measured(settings, "label_shard", 2 * n)
+    assert s2 - c.s == pytest.approx(2 * (s - c.s))
+    short = settings.updated({"scene": {"duration_s": 0.5}})
     _, s_half = measured(short, "label_shard", n)
-    assert s_half == pytest.approx(c["s"] + n * (c["s_per_sample"] + c["cpu_s_per_kstep"] * 22.5 / cores))
+    assert s_half == pytest.approx(c.s + n * (c.s_per_sample + c.cpu_s_per_kstep * 22.5 / cores))
     # more threads share the sweep's CPU time
-    eight = with_(config, resources={"threads": 8})
+    eight = settings.updated({"resources": {"threads": 8}})
     assert threads(eight, "label_shard") == 8
     _, s8 = measured(eight, "label_shard", n)
-    assert s8 == pytest.approx(c["s"] + n * (c["s_per_sample"] + c["cpu_s_per_kstep"] * 45.0 / 8))
+    assert s8 == pytest.approx(c.s + n * (c.s_per_sample + c.cpu_s_per_kstep * 45.0 / 8))
 
 
-def test_the_request_is_the_measure_times_the_margin_in_whole_units(config):
+def test_the_request_is_the_measure_times_the_margin_in_whole_units(settings):
     for rule in RULES:
         for n in (1, 64, 100_000):
-            mem, s = measured(config, rule, n)
-            req = job_resources(config, rule, n)
-            margin = config["resources"]["margin"]
+            mem, s = measured(settings, rule, n)
+            req = job_resources(settings, rule, n)
+            margin = settings.resources.margin
             assert req.mem_mb == math.ceil(margin * mem), rule
-            limit = config["decompose"]["object"]["timeout_s"] if rule == "decompose_object" else 0
-            assert req.runtime_min == max(config["resources"]["min_runtime_min"], math.ceil((margin * s + limit) / 60)), rule
-            assert req.threads == (config["resources"]["threads"] if rule in THREADED else 1), rule
-    wide = with_(config, resources={"margin": 3.0})
-    assert job_resources(wide, "report", 100_000).mem_mb == math.ceil(3.0 * measured(config, "report", 100_000)[0])
+            limit = settings.decompose.object.timeout_s if rule == "decompose_object" else 0
+            assert req.runtime_min == max(settings.resources.min_runtime_min, math.ceil((margin * s + limit) / 60)), rule
+            assert req.threads == (settings.resources.threads if rule in THREADED else 1), rule
+    wide = settings.updated({"resources": {"margin": 3.0}})
+    assert job_resources(wide, "report", 100_000).mem_mb == math.ceil(3.0 * measured(settings, "report", 100_000)[0])
 
 
-def test_coacd_jobs_ask_for_its_time_limit_once(config):
+def test_coacd_jobs_ask_for_its_time_limit_once(settings):
     """CoACD is stopped at decompose.object.timeout_s: the job asks for that limit
     once, beyond its measured time times the margin."""
-    c, margin = config["resources"]["decompose_object"], config["resources"]["margin"]
-    req = job_resources(config, "decompose_object")
-    assert req.runtime_min == math.ceil((margin * c["s"] + config["decompose"]["object"]["timeout_s"]) / 60)
-    longer = with_(config, decompose={"object": {**config["decompose"]["object"], "timeout_s": 3600}})
-    assert job_resources(longer, "decompose_object").runtime_min == math.ceil((margin * c["s"] + 3600) / 60)
+    c, margin = settings.resources.decompose_object, settings.resources.margin
+    req = job_resources(settings, "decompose_object")
+    assert req.runtime_min == math.ceil((margin * c.s + settings.decompose.object.timeout_s) / 60)
+    longer = settings.updated({"decompose": {"object": {"timeout_s": 3600}}})
+    assert job_resources(longer, "decompose_object").runtime_min == math.ceil((margin * c.s + 3600) / 60)
 
 
-def test_training_scales_with_samples_points_and_epochs_and_asks_for_gpus(config):
-    c = config["resources"]["train_model"]
-    cores = config["resources"]["threads"]
-    full = with_(config, dataset="data.tsv")  # not the demo: train.epochs (100)
+def test_training_scales_with_samples_points_and_epochs_and_asks_for_gpus(settings):
+    c = settings.resources.train_model
+    cores = settings.resources.threads
+    full = settings.updated({"dataset": "data.tsv"})  # not the demo: train.epochs (100)
     _, s = measured(full, "train_model", 1000)
-    assert s == pytest.approx(c["s"] + c["cpu_s_per_kpoint_epoch"] * 1000 * 2.048 * 100 / cores)
-    fewer = with_(full, train={"epochs": 10}, points={"n_points": 1024})
+    assert s == pytest.approx(c.s + c.cpu_s_per_kpoint_epoch * 1000 * 2.048 * 100 / cores)
+    fewer = full.updated({"train": {"epochs": 10}, "points": {"n_points": 1024}})
     _, s_small = measured(fewer, "train_model", 1000)
-    assert s_small - c["s"] == pytest.approx((s - c["s"]) / 20)
+    assert s_small - c.s == pytest.approx((s - c.s) / 20)
     # memory follows a batch's points: more samples than a batch add nothing
     assert measured(full, "train_model", 64)[0] == measured(full, "train_model", 10_000)[0]
     assert measured(full, "train_model", 64)[0] > measured(full, "train_model", 8)[0]
     assert job_resources(full, "train_model").gpus == 0 and "gpu" not in job_resources(full, "train_model").resources()
-    gpu = with_(full, resources={"train_gpus": 1})
+    gpu = full.updated({"resources": {"train_gpus": 1}})
     assert job_resources(gpu, "train_model").resources()["gpu"] == 1
     assert job_resources(gpu, "evaluate_model").gpus == 0
 
 
-def test_grasp_metrics_share_a_grasps_cpu_time_over_the_threads(config):
+def test_grasp_metrics_share_a_grasps_cpu_time_over_the_threads(settings):
     for rule in ("grasp_metrics", "optimise_metrics"):
-        c, cores = config["resources"][rule], config["resources"]["threads"]
-        assert threads(config, rule) == cores
-        _, s = measured(config, rule, 64)
-        assert s == pytest.approx(c["s"] + 64 * c["cpu_s_per_sample"] / cores), rule
-        _, s8 = measured(with_(config, resources={"threads": 8}), rule, 64)
-        assert s8 - c["s"] == pytest.approx((s - c["s"]) * cores / 8), rule
+        c, cores = getattr(settings.resources, rule), settings.resources.threads
+        assert threads(settings, rule) == cores
+        _, s = measured(settings, rule, 64)
+        assert s == pytest.approx(c.s + 64 * c.cpu_s_per_sample / cores), rule
+        _, s8 = measured(settings.updated({"resources": {"threads": 8}}), rule, 64)
+        assert s8 - c.s == pytest.approx((s - c.s) * cores / 8), rule
 
 
-def test_an_objects_optimisation_grows_with_both_methods_grasps_steps_and_sweep(config):
+def test_an_objects_optimisation_grows_with_both_methods_grasps_steps_and_sweep(settings):
     """optimise_object runs both methods on rotations x draws grasps: each batch's and
     each grasp's optimisation steps, each grasp's labelling sweep; memory with a
     batch's grasps."""
-    c, cores, opt = config["resources"]["optimise_object"], config["resources"]["threads"], config["optimise"]
-    n = opt["rotations"] * opt["draws"]
-    assert n == opt["batch_size"] == 20  # one batch
-    mem, s = measured(config, "optimise_object", n)
-    kiter = (opt["init_iterations"] + opt["iterations"]) / 1000  # 1.2
-    steps = kiter * (c["cpu_s_per_batch_kiteration"] + n * c["cpu_s_per_grasp_kiteration"])
-    sweeps = n * c["cpu_s_per_kstep"] * 45.0
-    assert s == pytest.approx(c["s"] + 2 * (steps + sweeps) / cores)
-    assert mem == pytest.approx(c["mem_mb"] + c["mb_per_batch_grasp"] * n)
+    c, cores, opt = settings.resources.optimise_object, settings.resources.threads, settings.optimise
+    n = opt.rotations * opt.draws
+    assert n == opt.batch_size == 20  # one batch
+    mem, s = measured(settings, "optimise_object", n)
+    kiter = (opt.init_iterations + opt.iterations) / 1000  # 1.2
+    steps = kiter * (c.cpu_s_per_batch_kiteration + n * c.cpu_s_per_grasp_kiteration)
+    sweeps = n * c.cpu_s_per_kstep * 45.0
+    assert s == pytest.approx(c.s + 2 * (steps + sweeps) / cores)
+    assert mem == pytest.approx(c.mem_mb + c.mb_per_batch_grasp * n)
     # a tenth of the steps: the optimisation's share a tenth
-    few = with_(config, optimise={"init_iterations": 20, "iterations": 100})
+    few = settings.updated({"optimise": {"init_iterations": 20, "iterations": 100}})
     _, s_few = measured(few, "optimise_object", n)
-    assert s_few == pytest.approx(c["s"] + 2 * (steps / 10 + sweeps) / cores)
+    assert s_few == pytest.approx(c.s + 2 * (steps / 10 + sweeps) / cores)
     # two batches: twice the time, memory as one batch's
-    mem2, s2 = measured(config, "optimise_object", 2 * n)
-    assert (mem2, s2 - c["s"]) == (pytest.approx(mem), pytest.approx(2 * (s - c["s"])))
+    mem2, s2 = measured(settings, "optimise_object", 2 * n)
+    assert (mem2, s2 - c.s) == (pytest.approx(mem), pytest.approx(2 * (s - c.s)))
     # 21 grasps: a second batch of one
-    _, s21 = measured(config, "optimise_object", n + 1)
-    assert s21 - s == pytest.approx(2 * (kiter * (c["cpu_s_per_batch_kiteration"] + c["cpu_s_per_grasp_kiteration"])
-                                         + c["cpu_s_per_kstep"] * 45.0) / cores)
+    _, s21 = measured(settings, "optimise_object", n + 1)
+    assert s21 - s == pytest.approx(2 * (kiter * (c.cpu_s_per_batch_kiteration + c.cpu_s_per_grasp_kiteration)
+                                         + c.cpu_s_per_kstep * 45.0) / cores)
 
 
-def test_every_rule_has_its_figures_in_the_config(config):
+def test_every_rule_has_its_figures_in_the_config(settings):
     assert set(RULES) == set(SCOPE)
     assert set(LOCAL) <= set(RULES)
-    figures = {k for k, v in config["resources"].items() if isinstance(v, dict)}
+    figures = {k for k, v in settings.resources.as_dict().items() if isinstance(v, dict)}
     assert figures == set(RULES)
     with pytest.raises(KeyError, match="no resources for rule 'nope'"):
-        job_resources(config, "nope")
+        job_resources(settings, "nope")
 
 
 # ------------------------------------------------------------ what the rules ask
@@ -235,22 +232,22 @@ def test_every_rule_asks_for_what_the_model_says(tmp_path, grab_fixture, fake_ma
         folder = tmp_path / mode
         folder.mkdir()
         configfile = two_meshes_config(folder, execution={"jobs": mode})
-        config = validate_config(yaml.safe_load(configfile.read_text()))
+        settings = load_settings(configfile)
         out = dry_run(folder, "all", "train", configfiles=(configfile,))
         assert lacking(out) == []
-        per_shard = config["shard"]["samples_per_shard"]
+        per_shard = settings.shard.samples_per_shard
         n = 6  # the dataset's samples: two shards, of 4 and 2
         if mode == "shard":
             # the optimisation of two named objects (optimise.objects: no training to
             # wait for, so a dry-run lists its jobs), 2 rotations x 3 draws each
             out += dry_run(folder, "optimise", configfiles=(configfile, optimise))
-            config = validate_config({**config, "optimise": {**config["optimise"], **OPTIMISE}})
+            settings = settings.updated({"optimise": OPTIMISE})
         for rule, wildcards, asked in job_requests(out):
             if rule in TARGETS:
                 continue
             samples = {"shard": per_shard if wildcards == "shard=00000" else n - per_shard,
                        "dataset": n, "object": 2 * 3, "generated": 2 * 2 * 3}.get(SCOPE[rule], 1)
-            req = job_resources(config, rule, samples)
+            req = job_resources(settings, rule, samples)
             assert int(asked["mem_mb"]) == req.mem_mb, (rule, wildcards, asked)
             assert int(asked["runtime"]) == req.runtime_min, (rule, wildcards, asked)
             assert int(asked["threads"]) == req.threads, (rule, wildcards, asked)
@@ -270,11 +267,11 @@ def test_every_rule_asks_for_what_the_model_says(tmp_path, grab_fixture, fake_ma
     override.write_text(f"results: {demo / 'results'}\ndemo: {{n_grasps: 2000}}\n")
     out = dry_run(demo, configfiles=(override,))
     assert lacking(out) == []
-    config = validate_config({"demo": {"n_grasps": 2000}})
-    assert job_resources(config, "demo", 2000).runtime_min > config["resources"]["min_runtime_min"]
+    settings = load_settings({"demo": {"n_grasps": 2000}})
+    assert job_resources(settings, "demo", 2000).runtime_min > settings.resources.min_runtime_min
     for rule, _, asked in job_requests(out):
         if rule in ("demo", "prepare_manifest"):
-            req = job_resources(config, rule, config["demo"]["n_grasps"])
+            req = job_resources(settings, rule, settings.demo.n_grasps)
             assert (int(asked["mem_mb"]), int(asked["runtime"])) == (req.mem_mb, req.runtime_min), rule
             seen[rule] = seen.get(rule, 0) + 1
     # an imported dataset (a GRAB root): its import rule, before the import exists
@@ -287,7 +284,7 @@ def test_every_rule_asks_for_what_the_model_says(tmp_path, grab_fixture, fake_ma
     assert lacking(out) == []
     for rule, _, asked in job_requests(out):
         if rule == "import_dataset":
-            req = job_resources(validate_config({}), rule, 1)
+            req = job_resources(default_settings(), rule, 1)
             assert (int(asked["mem_mb"]), int(asked["runtime"])) == (req.mem_mb, req.runtime_min), rule
             seen[rule] = seen.get(rule, 0) + 1
     # every rule of the workflow was seen, and the model knows every rule that runs

@@ -1,6 +1,6 @@
 """What each rule's job asks a scheduler for: threads, memory (MB), time (minutes).
 
-The figures come from config ``resources:`` (README "On a cluster"): per rule, the
+The figures come from config ``resources:`` (docs/scaling.md): per rule, the
 peak memory and the seconds of one job as its ``benchmark:`` file measured them, and
 how they grow with what drives the rule:
 
@@ -38,7 +38,7 @@ optimise_report           rotations x draws)
 CPU-bound terms are CPU seconds (``cpu_s_*``: the benchmark's ``cpu_time``) divided
 by the job's threads. Memory and time are then multiplied by ``resources.margin``
 (nodes differ, and a job over its request is killed), and no job asks for less than
-``resources.min_runtime_min``. Pure functions of the config: the rules call
+``resources.min_runtime_min``. Pure functions of the settings: the rules call
 :func:`job_resources`, ``bench/cluster_plan.py`` sums them over a dataset.
 """
 
@@ -46,8 +46,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
+from forcelabel.config import Settings
 from forcelabel.generation import METHODS
 
 #: Every rule that runs a command, in pipeline order, and the samples its job's work
@@ -90,6 +90,13 @@ LOCAL = ("prepare_manifest", "summary", "grasp_metrics_summary", "optimise_summa
 THREADED = ("sweep", "label_shard", "train_model", "evaluate_model", "grasp_metrics", "optimise_object",
             "optimise_metrics")
 
+#: The rules whose figures (config ``resources.<rule>``) hold ``mb_per_sample``: memory
+#: that grows with the job's samples.
+MB_PER_SAMPLE = ("summary", "report", "grasp_metrics_summary", "optimise_report")
+
+#: The rules whose figures hold ``s_per_sample``: time that grows with the job's samples.
+S_PER_SAMPLE = ("demo", "prepare_manifest", "shard", "label_shard", "summary", "report", "grasp_metrics_summary",
+                "optimise_summary", "optimise_report")
 
 
 @dataclass(frozen=True)
@@ -110,78 +117,82 @@ class JobResources:
         return out
 
 
-def sweep_ksteps(config: dict[str, Any]) -> float:
+def sweep_ksteps(settings: Settings) -> float:
     """Thousands of simulation steps in one sample's sweep: every coarse and fine
     candidate runs ``scene.duration_s / scene.timestep_s`` steps."""
-    sweep, scene = config["sweep"], config["scene"]
-    candidates = sweep["coarse"]["n"] + sweep["fine"]["n"]
-    return candidates * round(scene["duration_s"] / scene["timestep_s"]) / 1000.0
+    sweep, scene = settings.sweep, settings.scene
+    candidates = sweep.coarse.n + sweep.fine.n
+    return candidates * round(scene.duration_s / scene.timestep_s) / 1000.0
 
 
-def threads(config: dict[str, Any], rule: str) -> int:
+def threads(settings: Settings, rule: str) -> int:
     """The threads ``rule`` runs on."""
     _check(rule)
-    return int(config["resources"]["threads"]) if rule in THREADED else 1
+    return int(settings.resources.threads) if rule in THREADED else 1
 
 
-def measured(config: dict[str, Any], rule: str, samples: int = 1) -> tuple[float, float]:
+def measured(settings: Settings, rule: str, samples: int = 1) -> tuple[float, float]:
     """(peak MB, wall seconds) that one job of ``rule`` on ``samples`` samples (a
     shard's, the dataset's or the demo's grasps, as the module docstring says; ignored
     by the per-sample rules) is expected to take, before the margin."""
     _check(rule)
-    c = config["resources"][rule]
+    c = getattr(settings.resources, rule)
     n = max(int(samples), 0)
-    cores = threads(config, rule)
-    kpoints = config["points"]["n_points"] / 1000.0
-    mem = float(c["mem_mb"]) + c.get("mb_per_sample", 0.0) * n
-    s = float(c["s"]) + c.get("s_per_sample", 0.0) * n
+    cores = threads(settings, rule)
+    kpoints = settings.points.n_points / 1000.0
+    mem = float(c.mem_mb)
+    if rule in MB_PER_SAMPLE:
+        mem += c.mb_per_sample * n
+    s = float(c.s)
+    if rule in S_PER_SAMPLE:
+        s += c.s_per_sample * n
     if rule == "sweep":
-        s += c["cpu_s_per_kstep"] * sweep_ksteps(config) / cores
+        s += c.cpu_s_per_kstep * sweep_ksteps(settings) / cores
     elif rule == "label_shard":
-        s += n * c["cpu_s_per_kstep"] * sweep_ksteps(config) / cores
+        s += n * c.cpu_s_per_kstep * sweep_ksteps(settings) / cores
     elif rule == "points":
-        s += n * kpoints * c["s_per_kpoint"]
+        s += n * kpoints * c.s_per_kpoint
     elif rule in ("grasp_metrics", "optimise_metrics"):
-        s += n * c["cpu_s_per_sample"] / cores
+        s += n * c.cpu_s_per_sample / cores
     elif rule == "optimise_object":
-        opt = config["optimise"]
-        batches = math.ceil(n / opt["batch_size"])
-        kiterations = (opt["init_iterations"] + opt["iterations"]) / 1000.0
-        mem += c["mb_per_batch_grasp"] * min(n, opt["batch_size"])
-        step = batches * c["cpu_s_per_batch_kiteration"] + n * c["cpu_s_per_grasp_kiteration"]
-        s += len(METHODS) * (kiterations * step + n * c["cpu_s_per_kstep"] * sweep_ksteps(config)) / cores
+        opt = settings.optimise
+        batches = math.ceil(n / opt.batch_size)
+        kiterations = (opt.init_iterations + opt.iterations) / 1000.0
+        mem += c.mb_per_batch_grasp * min(n, opt.batch_size)
+        step = batches * c.cpu_s_per_batch_kiteration + n * c.cpu_s_per_grasp_kiteration
+        s += len(METHODS) * (kiterations * step + n * c.cpu_s_per_kstep * sweep_ksteps(settings)) / cores
     elif rule in ("train_model", "evaluate_model"):
-        batch = min(n, config["train"]["batch_size"])
-        mem += c["mb_per_batch_kpoint"] * batch * kpoints
+        batch = min(n, settings.train.batch_size)
+        mem += c.mb_per_batch_kpoint * batch * kpoints
         if rule == "train_model":
-            s += c["cpu_s_per_kpoint_epoch"] * n * kpoints * train_epochs(config) / cores
+            s += c.cpu_s_per_kpoint_epoch * n * kpoints * train_epochs(settings) / cores
         else:
-            s += c["cpu_s_per_kpoint_draw"] * n * kpoints * config["train"]["eval_draws"] / cores
+            s += c.cpu_s_per_kpoint_draw * n * kpoints * settings.train.eval_draws / cores
     return mem, s
 
 
-def job_resources(config: dict[str, Any], rule: str, samples: int = 1) -> JobResources:
+def job_resources(settings: Settings, rule: str, samples: int = 1) -> JobResources:
     """What one job of ``rule`` on ``samples`` samples asks for: the measured memory and
     time of :func:`measured` times ``resources.margin`` (memory in whole MB, time in
     whole minutes, at least ``resources.min_runtime_min``), its threads, and for
     ``train_model`` the ``resources.train_gpus``. A ``decompose_object`` job adds
     CoACD's time limit, ``decompose.object.timeout_s``, once: a bound, not a measure."""
-    res = config["resources"]
-    mem, s = measured(config, rule, samples)
-    seconds = res["margin"] * s
+    res = settings.resources
+    mem, s = measured(settings, rule, samples)
+    seconds = res.margin * s
     if rule == "decompose_object":
-        seconds += config["decompose"]["object"]["timeout_s"]
-    runtime = max(int(res["min_runtime_min"]), math.ceil(seconds / 60.0))
-    gpus = int(res["train_gpus"]) if rule == "train_model" else 0
-    return JobResources(threads(config, rule), math.ceil(res["margin"] * mem), runtime, gpus)
+        seconds += settings.decompose.object.timeout_s
+    runtime = max(int(res.min_runtime_min), math.ceil(seconds / 60.0))
+    gpus = int(res.train_gpus) if rule == "train_model" else 0
+    return JobResources(threads(settings, rule), math.ceil(res.margin * mem), runtime, gpus)
 
 
-def train_epochs(config: dict[str, Any]) -> int:
+def train_epochs(settings: Settings) -> int:
     """The epochs ``train_model`` runs: ``train.epochs``; the built-in demo (dataset
     "demo") trains ``demo.train_epochs`` (unless null)."""
-    if config["dataset"] == "demo" and config["demo"]["train_epochs"]:
-        return int(config["demo"]["train_epochs"])
-    return int(config["train"]["epochs"])
+    if settings.dataset == "demo" and settings.demo.train_epochs:
+        return int(settings.demo.train_epochs)
+    return int(settings.train.epochs)
 
 
 def _check(rule: str) -> None:
