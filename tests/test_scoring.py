@@ -11,6 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 import trimesh
 
+from forcelabel.config import default_settings
 from forcelabel.scoring.contact import hand_proximity
 from forcelabel.scoring.displacement import reduce_vertices, simulation_displacement
 from forcelabel.scoring.diversity import diversity, hand_joints
@@ -19,28 +20,34 @@ from forcelabel.scoring.intersection import exact_volume, voxel_volume
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 
+@pytest.fixture
+def settings():
+    """The complete default settings (docs/method.md's values)."""
+    return default_settings()
+
+
 def _box(extents, centre=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:
     box = trimesh.creation.box(extents=extents)
     box.apply_translation(centre)
     return box
 
 
-def test_sd_with_no_hand_is_pybullets_damped_fall(config):
+def test_sd_with_no_hand_is_pybullets_damped_fall(settings):
     """Nothing holds the object: 35 steps of 1/240 s under -9.8 m/s^2 with PyBullet's
     default damping: 10.68 cm (0.5 g t^2 = 10.42 cm)."""
     box = _box([0.05, 0.05, 0.05])
     sd = simulation_displacement(None, None, [(box.vertices, box.faces)], np.array([0.0, 0.0, 1.0]), IDENTITY,
-                                 np.zeros(3), config["metrics"]["sd"])
+                                 np.zeros(3), settings.metrics.sd)
     assert 100 * sd == pytest.approx(10.68, rel=0.01)
     t = 35 / 240
     assert 0.5 * 9.8 * t**2 * 100 == pytest.approx(10.42, abs=0.01)
 
 
-def test_sd_of_a_box_resting_on_a_static_plate_is_small(config):
+def test_sd_of_a_box_resting_on_a_static_plate_is_small(settings):
     plate = _box([0.3, 0.3, 0.02])  # top at z = 0.01
     box = _box([0.05, 0.05, 0.05])
     sd = simulation_displacement(plate.vertices, plate.faces, [(box.vertices, box.faces)],
-                                 np.array([0.0, 0.0, 0.01 + 0.025]), IDENTITY, np.zeros(3), config["metrics"]["sd"])
+                                 np.array([0.0, 0.0, 0.01 + 0.025]), IDENTITY, np.zeros(3), settings.metrics.sd)
     assert 100 * sd < 0.2
 
 
@@ -56,7 +63,7 @@ def test_hulls_are_reduced_to_their_farthest_points():
 
 
 @pytest.mark.parametrize("depth_cm", [0.5, 1.0, 1.5])
-def test_pd_and_iv_of_a_cube_pushed_into_a_box(depth_cm, config):
+def test_pd_and_iv_of_a_cube_pushed_into_a_box(depth_cm, settings):
     """A 2 cm cube pushed d into a 10 cm box: PD = d, exact IV = 2 x 2 x d cm^3; the
     voxel protocol (the box's surface voxels inside the cube) gives 2 cm^3 whatever d."""
     d = depth_cm / 100
@@ -67,14 +74,14 @@ def test_pd_and_iv_of_a_cube_pushed_into_a_box(depth_cm, config):
     assert prox.distance_m == 0.0
     iv = exact_volume([(cube.vertices, cube.faces)], box) * 1e6
     assert iv == pytest.approx(4 * depth_cm, rel=0.01)
-    voxel = voxel_volume(cube, box, config["metrics"]["iv_voxel_m"]) * 1e6
+    voxel = voxel_volume(cube, box, settings.metrics.iv_voxel_m) * 1e6
     print(f"d = {depth_cm} cm: exact IV {iv:.3f} cm^3, voxel protocol {voxel:.3f} cm^3")
     assert voxel == pytest.approx(2.0, rel=0.2)  # the protocol's bias: one shell of voxels
 
 
-def test_cr_counts_a_hand_4_mm_away_and_not_6_mm(config):
+def test_cr_counts_a_hand_4_mm_away_and_not_6_mm(settings):
     box = _box([0.1, 0.1, 0.1])
-    limit = config["metrics"]["contact_distance_m"]
+    limit = settings.metrics.contact_distance_m
     assert limit == 0.005
     for gap, touches in ((0.004, True), (0.006, False)):
         cube = _box([0.02, 0.02, 0.02], (0.0, 0.0, 0.05 + 0.01 + gap))
@@ -96,10 +103,10 @@ def test_diversity_of_20_equal_separated_clusters_is_ln_20():
     assert one.entropy < math.log(20)  # no variety: a lower entropy
 
 
-def test_hand_joints_are_part_centroids_and_tips(config):
+def test_hand_joints_are_part_centroids_and_tips(settings):
     from forcelabel.hand import make_hand
 
-    posed = make_hand(config).pose()
+    posed = make_hand(settings).pose()
     joints = hand_joints(posed.vertices, posed.part_labels)
     assert joints.shape == (21, 3)
     np.testing.assert_allclose(joints[0], posed.vertices[posed.part_labels == 0].mean(axis=0))
@@ -114,7 +121,7 @@ def _write(tmp_path, name, mesh):
     return name
 
 
-def test_stage_scores_good_grasps_and_gives_bad_ones_a_reason(tmp_path, config):
+def test_stage_scores_good_grasps_and_gives_bad_ones_a_reason(tmp_path, settings):
     """Three grasps: a hand resting under a box, a box without hulls (never decomposed),
     and an open (not watertight) hand mesh: one scored row, one failed row with the
     reason, one scored row without the voxel IV and a note why."""
@@ -146,9 +153,9 @@ def test_stage_scores_good_grasps_and_gives_bad_ones_a_reason(tmp_path, config):
     from forcelabel.datasets.prepare import prepare
 
     key = prepare(tmp_path / "m.tsv").key("rest")
-    config["decompose"]["object"]["cache"] = str(tmp_path / "cache")
-    run_decompose_object(tmp_path / "box.ply", tmp_path / "hulls" / f"{key}.npz", config)
-    run_grasp_metrics(tmp_path / "m.tsv", tmp_path / "m.parquet", config, hulls_dir=tmp_path / "hulls",
+    settings = settings.updated({"decompose": {"object": {"cache": str(tmp_path / "cache")}}})
+    run_decompose_object(tmp_path / "box.ply", tmp_path / "hulls" / f"{key}.npz", settings)
+    run_grasp_metrics(tmp_path / "m.tsv", tmp_path / "m.parquet", settings, hulls_dir=tmp_path / "hulls",
                       summary_out=tmp_path / "s.json")
     got = {r["sample_id"]: r for r in pq.read_table(tmp_path / "m.parquet").to_pylist()}
     rest = got["rest"]
@@ -165,5 +172,5 @@ def test_stage_scores_good_grasps_and_gives_bad_ones_a_reason(tmp_path, config):
     assert summary["n_grasps"] == 3 and summary["n_scored"] == 2 and summary["n_failed"] == 1
     assert summary["contact_ratio"] == 1.0 and summary["sd_share_stable"] == 1.0
     # the same grasps, the same bytes
-    run_grasp_metrics(tmp_path / "m.tsv", tmp_path / "again.parquet", config, hulls_dir=tmp_path / "hulls")
+    run_grasp_metrics(tmp_path / "m.tsv", tmp_path / "again.parquet", settings, hulls_dir=tmp_path / "hulls")
     assert (tmp_path / "again.parquet").read_bytes() == (tmp_path / "m.parquet").read_bytes()

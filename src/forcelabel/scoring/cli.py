@@ -1,4 +1,5 @@
-"""``forcelabel grasp-metrics``: the field's metrics of every grasp of a manifest."""
+"""``forcelabel grasp-metrics`` and ``forcelabel grasp-metrics-summary``, stage 9 (grasp
+metrics): the field's metrics of every grasp of a manifest, and a set's summary."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""PD and CR: how deep the hand goes into the object, and whether it touches it.
+"""Stage 9, grasp metrics: PD and CR, how deep the hand goes into the object, and
+whether it touches it.
 
 - PD, penetration depth (docs/method.md 9): the largest distance to the object's surface
   among the hand's vertices inside the object (m; 0 when none is inside);

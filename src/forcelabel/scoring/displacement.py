@@ -1,4 +1,5 @@
-"""SD, the simulation displacement of a grasp, by the field's protocol (docs/method.md 9).
+"""Stage 9, grasp metrics: SD, the simulation displacement of a grasp, by the field's
+protocol (docs/method.md 9).
 
 The protocol of ObMan / GraspTTA's ``simulate.py``, in the variant of the method's
 authors: PyBullet (DIRECT), the hand a static triangle mesh (mass 0, concave), the
@@ -21,7 +22,9 @@ from typing import Sequence
 
 import numpy as np
 
+from forcelabel.config import MetricsSdSettings
 from forcelabel.labelling.hulls import Hull, convex_hull, farthest_points
+
 
 def reduce_vertices(vertices: np.ndarray, max_vertices: int) -> np.ndarray:
     """At most ``max_vertices`` of a hull's vertices (k, 3), by farthest-point sampling
@@ -46,13 +49,13 @@ def simulation_displacement(
     position: np.ndarray,
     quaternion: np.ndarray,
     com: np.ndarray,
-    sd: dict,
+    sd: MetricsSdSettings,
     max_hull_vertices: int | None = None,
 ) -> float:
     """SD (m) of one grasp: the hand (V, 3) m and faces (F, 3), world frame (None: no
     hand); the object's hulls in its own frame, its pose (position (3,) m, quaternion
     (4,) w first: world = R u + position) and its centre of mass ``com`` (3,) m in its
-    own frame; ``sd`` the ``metrics.sd`` settings; each hull reduced to at most
+    own frame; ``sd`` the ``metrics.sd`` section; each hull reduced to at most
     ``max_hull_vertices`` vertices (:func:`reduce_vertices`; None: as they are)."""
     import pybullet as pb
 
@@ -61,9 +64,9 @@ def simulation_displacement(
     client = pb.connect(pb.DIRECT)
     try:
         pb.setPhysicsEngineParameter(enableFileCaching=0, physicsClientId=client)
-        pb.setGravity(*[float(g) for g in sd["gravity_m_s2"]], physicsClientId=client)
-        pb.setTimeStep(float(sd["timestep_s"]), physicsClientId=client)
-        friction = float(sd["lateral_friction"])
+        pb.setGravity(*[float(g) for g in sd.gravity_m_s2], physicsClientId=client)
+        pb.setTimeStep(float(sd.timestep_s), physicsClientId=client)
+        friction = float(sd.lateral_friction)
         if hand_vertices is not None and len(hand_vertices):
             shape = pb.createCollisionShape(
                 pb.GEOM_MESH, vertices=np.asarray(hand_vertices, dtype=np.float64).tolist(),
@@ -71,7 +74,7 @@ def simulation_displacement(
                 flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=client,
             )
             hand = pb.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, physicsClientId=client)
-            pb.changeDynamics(hand, -1, lateralFriction=friction, restitution=float(sd["hand_restitution"]),
+            pb.changeDynamics(hand, -1, lateralFriction=friction, restitution=float(sd.hand_restitution),
                               physicsClientId=client)
         # the body frame at the centre of mass, oriented as the object: hulls moved by
         # -com, each a convex mesh file (PyBullet's compound shapes take files only)
@@ -87,13 +90,13 @@ def simulation_displacement(
                 shapeTypes=[pb.GEOM_MESH] * len(hulls), fileNames=files, physicsClientId=client,
             )
             body = pb.createMultiBody(
-                baseMass=float(sd["object_mass_kg"]), baseCollisionShapeIndex=shapes,
+                baseMass=float(sd.object_mass_kg), baseCollisionShapeIndex=shapes,
                 basePosition=start.tolist(), baseOrientation=_xyzw(quaternion), physicsClientId=client,
             )
-        pb.changeDynamics(body, -1, lateralFriction=friction, restitution=float(sd["object_restitution"]),
+        pb.changeDynamics(body, -1, lateralFriction=friction, restitution=float(sd.object_restitution),
                           physicsClientId=client)
         first = np.array(pb.getBasePositionAndOrientation(body, physicsClientId=client)[0])
-        for _ in range(int(sd["steps"])):
+        for _ in range(int(sd.steps)):
             pb.stepSimulation(physicsClientId=client)
         end = np.array(pb.getBasePositionAndOrientation(body, physicsClientId=client)[0])
     finally:

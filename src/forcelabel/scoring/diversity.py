@@ -1,4 +1,5 @@
-"""Diversity of a set of grasps (docs/method.md 9): k-means of their hand joints.
+"""Stage 9, grasp metrics: the diversity of a set of grasps (docs/method.md 9), k-means
+of their hand joints.
 
 Each grasp gives 21 joints (16 + 5 finger tips), (G, 63), in the object's own frame
 (a left hand's mirrored to a right hand's, x -> -x, as the labels are learnt);

@@ -1,4 +1,6 @@
-"""The grasp-metrics stage: every grasp of a manifest scored by the field's metrics.
+"""Stage 9, grasp metrics (rules ``grasp_metrics`` and ``grasp_metrics_summary``,
+``forcelabel grasp-metrics`` and ``forcelabel grasp-metrics-summary``): every grasp of
+a manifest scored by the field's metrics.
 
 A grasp is a manifest row, the labeller's own input (hand mesh and part labels, or
 MANO parameters posed with ``hand.mano_path`` as the labeller poses them; object
@@ -38,8 +40,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from forcelabel.config import DecomposeObjectSettings, MetricsSettings, Settings, load_settings
 from forcelabel.version import __version__
-from forcelabel.config import section_settings
 from forcelabel.tables import schema_field
 from forcelabel.meshes import REFLECT, MeshError, quat_to_matrix, read_checked_mesh, read_labels, transform
 
@@ -73,17 +75,19 @@ METRICS_SCHEMA = pa.schema([
 # ---------------------------------------------------------------------------- one grasp
 
 
-def object_hull_path(key: str, object_mesh: Path, hulls_dir: Path | None, config: dict) -> Path | None:
+def object_hull_path(key: str, object_mesh: Path, hulls_dir: Path | None,
+                     decompose_object: DecomposeObjectSettings) -> Path | None:
     """The object's CoACD hull file: the run's ``work/object_hulls/<key>.npz``, else the
-    CoACD cache's entry for its content and settings; None if neither exists."""
+    CoACD cache's (``decompose.object.cache``) entry for its content and the CoACD
+    settings of ``decompose_object``; None if neither exists."""
     from forcelabel.labelling.decompose_object import cache_key
 
     if hulls_dir is not None and (Path(hulls_dir) / f"{key}.npz").is_file():
         return Path(hulls_dir) / f"{key}.npz"
-    cache = config["decompose"]["object"].get("cache")
+    cache = decompose_object.cache
     if cache:
         try:
-            path = Path(cache) / f"{cache_key(object_mesh, config['decompose']['object'])}.npz"
+            path = Path(cache) / f"{cache_key(object_mesh, decompose_object)}.npz"
         except OSError:
             return None
         if path.is_file():
@@ -91,9 +95,10 @@ def object_hull_path(key: str, object_mesh: Path, hulls_dir: Path | None, config
     return None
 
 
-def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, dict[str, float]]:
-    """The metrics row of one grasp (without the labelling's columns) and the seconds
-    each metric took."""
+def score_grasp(sample, hulls_path: Path | None, settings: Settings) -> tuple[dict, dict[str, float]]:
+    """The metrics row of one grasp (a manifest Sample, its object's hull file; without
+    the labelling's columns) and the seconds each metric took. Reads ``metrics``, ``hand``
+    and ``decompose``."""
     import trimesh
 
     from forcelabel.failures import Failure
@@ -105,7 +110,8 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
     from forcelabel.scoring.diversity import hand_joints
     from forcelabel.scoring.intersection import exact_volume, voxel_volume
 
-    m = section_settings(config, "metrics")
+    m = settings.metrics
+    n_parts = int(settings.hand.n_parts)
     row = {"sample_id": sample.sample_id, "object_id": sample.object_id, "side": sample.side}
     row.update({f.name: None for f in METRICS_SCHEMA if f.name not in row})
     seconds: dict[str, float] = {}
@@ -119,7 +125,7 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
             from forcelabel.hand.params import pose_params
 
             try:
-                posed = pose_params(sample.mano, (config.get("hand") or {}).get("mano_path"))
+                posed = pose_params(sample.mano, settings.hand.mano_path)
             except MeshError:
                 raise
             except Exception as err:  # a missing, foreign or mismatched model or template
@@ -144,8 +150,8 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
 
     t0 = time.perf_counter()
     com = object_com(hulls)
-    sd = simulation_displacement(hand_v, hand_f, hulls, position, quaternion, com, m["sd"],
-                                 int(config["decompose"]["object"]["max_ch_vertex"]))
+    sd = simulation_displacement(hand_v, hand_f, hulls, position, quaternion, com, m.sd,
+                                 int(settings.decompose.object.max_ch_vertex))
     seconds["sd"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -155,12 +161,11 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
                                           engine="manifold") if len(hulls) > 1 else \
             trimesh.Trimesh(transform(hulls[0][0], position, quaternion), hulls[0][1])
         notes.append("object mesh not watertight: its hulls' union stands in for PD, CR and IV")
-    prox = hand_proximity(hand_v, obj_world, 2.0 * float(m["contact_distance_m"]))
+    prox = hand_proximity(hand_v, obj_world, 2.0 * float(m.contact_distance_m))
     seconds["proximity"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    part_hulls, problems = hand_part_hulls(hand_v, labels, int(config["hand"]["n_parts"]),
-                                           int(config["decompose"]["hand"]["min_part_vertices"]))
+    part_hulls, problems = hand_part_hulls(hand_v, labels, n_parts, int(settings.decompose.hand.min_part_vertices))
     present = [h for h in part_hulls if h is not None]
     if problems:
         notes.append("exact IV without hand parts that have no hull: " + "; ".join(problems))
@@ -172,7 +177,7 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
     iv_voxel = None
     if hand_mesh.is_watertight:
         try:
-            iv_voxel = voxel_volume(hand_mesh, obj_world, float(m["iv_voxel_m"])) * 1e6
+            iv_voxel = voxel_volume(hand_mesh, obj_world, float(m.iv_voxel_m)) * 1e6
         except ValueError as err:  # trimesh cannot subdivide it (an object in mm: 1000x too big)
             notes.append(f"no voxel IV: the object cannot be voxelised at metrics.iv_voxel_m ({err}); is it in metres?")
     else:
@@ -181,7 +186,7 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
 
     t0 = time.perf_counter()
     rot = quat_to_matrix(quaternion)
-    joints = (hand_joints(hand_v, labels, int(config["hand"]["n_parts"])) - position) @ rot
+    joints = (hand_joints(hand_v, labels, n_parts) - position) @ rot
     if sample.side == "left":
         joints = joints * REFLECT
     seconds["joints"] = time.perf_counter() - t0
@@ -190,7 +195,7 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
         status=STATUS_SCORED,
         sd_cm=100.0 * sd,
         pd_cm=100.0 * prox.penetration_m,
-        touches=bool(prox.penetration_m > 0 or prox.distance_m <= float(m["contact_distance_m"])),
+        touches=bool(prox.penetration_m > 0 or prox.distance_m <= float(m.contact_distance_m)),
         distance_mm=1000.0 * prox.distance_m,
         iv_cm3=iv * 1e6,
         iv_voxel_cm3=iv_voxel,
@@ -203,15 +208,31 @@ def score_grasp(sample, hulls_path: Path | None, config: dict) -> tuple[dict, di
 # ---------------------------------------------------------------------------- a set
 
 
-def _score(args):
+def _score(sample, hulls_path: Path | None, settings: Settings):
     """One grasp's row; an error of its own is its failed row, so that it costs this
     grasp alone (the others of the shard are scored)."""
-    sample, hulls_path, config = args
     try:
-        return score_grasp(sample, hulls_path, config)
+        return score_grasp(sample, hulls_path, settings)
     except Exception as err:  # noqa: BLE001 - any error of one grasp's input
         log.exception("grasp %s: scoring failed", sample.sample_id)
         return failed_row(sample, f"scoring failed: {type(err).__name__}: {err}"), {}
+
+
+#: A scoring process's settings (:func:`_start_worker`).
+_WORKER_SETTINGS: Settings | None = None
+
+
+def _start_worker(plain: dict) -> None:
+    """Start a scoring process: its settings, from their plain form (``as_dict()``:
+    what a process is handed; the settings themselves do not pickle)."""
+    global _WORKER_SETTINGS
+    _WORKER_SETTINGS = load_settings(plain)
+
+
+def _score_in_worker(task):
+    """:func:`_score` of one (sample, hull file) in a scoring process."""
+    sample, hulls_path = task
+    return _score(sample, hulls_path, _WORKER_SETTINGS)
 
 
 def failed_row(sample, reason: str) -> dict:
@@ -222,23 +243,24 @@ def failed_row(sample, reason: str) -> dict:
     return row
 
 
-def score_grasps(samples, hull_paths, config: dict, threads: int = 1, progress: bool = True):
+def score_grasps(samples, hull_paths, settings: Settings, threads: int = 1, progress: bool = True):
     """The rows of ``samples`` (manifest Samples) with their hull files, in order, over
     ``threads`` processes; and the mean seconds per grasp of each metric."""
-    tasks = [(s, h, config) for s, h in zip(samples, hull_paths, strict=True)]
+    tasks = list(zip(samples, hull_paths, strict=True))
     results = []
     if threads > 1 and len(tasks) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(max_workers=threads, mp_context=mp.get_context("fork")) as pool:
-            for k, res in enumerate(pool.map(_score, tasks)):
+        with ProcessPoolExecutor(max_workers=threads, mp_context=mp.get_context("fork"),
+                                 initializer=_start_worker, initargs=(settings.as_dict(),)) as pool:
+            for k, res in enumerate(pool.map(_score_in_worker, tasks)):
                 results.append(res)
                 if progress:
                     log.info("grasp %d of %d: %s", k + 1, len(tasks), res[0]["sample_id"])
     else:
-        for k, task in enumerate(tasks):
-            results.append(_score(task))
+        for k, (sample, hulls_path) in enumerate(tasks):
+            results.append(_score(sample, hulls_path, settings))
             if progress:
                 log.info("grasp %d of %d: %s", k + 1, len(tasks), results[-1][0]["sample_id"])
     rows = [r for r, _ in results]
@@ -262,39 +284,42 @@ def join_labels(rows: list[dict], samples_table: pa.Table | None) -> list[dict]:
 
 
 def metrics_table(rows: list[dict]) -> pa.Table:
+    """The metrics rows as a table of :data:`METRICS_SCHEMA`."""
     meta = {"forcelabel.table": "grasp_metrics", "forcelabel.version": __version__}
     return pa.Table.from_pylist(rows, schema=METRICS_SCHEMA.with_metadata(meta))
 
 
 def _stats(values) -> dict:
+    """n, mean and std of the values that are not None (mean and std None where none is)."""
     v = np.array([x for x in values if x is not None], dtype=np.float64)
     if not v.size:
         return {"n": 0, "mean": None, "std": None}
     return {"n": int(v.size), "mean": float(v.mean()), "std": float(v.std())}
 
 
-def summarise(rows: list[dict], config: dict) -> dict:
-    """The set's metrics (pure): mean and std of each, SD's share under
-    ``metrics.sd.stable_cm``, the labelling's stable share, CR, diversity."""
+def summarise(rows: list[dict], metrics: MetricsSettings) -> dict:
+    """The set's metrics (pure; plain data, as summary.json holds them): mean and std of
+    each, SD's share under ``metrics.sd.stable_cm``, the labelling's stable share, CR,
+    diversity (``metrics.diversity``), and the published SD beside."""
     from collections import Counter
 
     from forcelabel.scoring.diversity import diversity
 
-    m = section_settings(config, "metrics")
+    m = metrics
     scored = [r for r in rows if r["status"] == STATUS_SCORED]
     failed = [r for r in rows if r["status"] != STATUS_SCORED]
     sd = [r["sd_cm"] for r in scored]
     labelled = [r for r in scored if r["label_stable"] is not None]
     joints = np.array([r["joints"] for r in scored if r["joints"] is not None], dtype=np.float64).reshape(-1, 63)
-    div = diversity(joints, int(m["diversity"]["clusters"]), int(m["diversity"]["seed"]))
+    div = diversity(joints, int(m.diversity.clusters), int(m.diversity.seed))
     return {
         "n_grasps": len(rows),
         "n_scored": len(scored),
         "n_failed": len(failed),
         "failures": [{"reason": k, "count": v} for k, v in sorted(Counter(r["failed_reason"] for r in failed).items())],
         "sd_cm": _stats(sd),
-        "sd_stable_cm": float(m["sd"]["stable_cm"]),
-        "sd_share_stable": float(np.mean([x < m["sd"]["stable_cm"] for x in sd])) if sd else None,
+        "sd_stable_cm": float(m.sd.stable_cm),
+        "sd_share_stable": float(np.mean([x < m.sd.stable_cm for x in sd])) if sd else None,
         "label_displacement_cm": _stats(r["label_displacement_cm"] for r in labelled),
         "label_stable_share": float(np.mean([r["label_stable"] for r in labelled])) if labelled else None,
         "pd_cm": _stats(r["pd_cm"] for r in scored),
@@ -304,17 +329,19 @@ def summarise(rows: list[dict], config: dict) -> dict:
         "diversity_entropy": div.entropy,
         "diversity_cluster_size": div.cluster_size,
         "diversity_k": div.k,
-        "published_sd_cm": m["published_sd_cm"],
+        "published_sd_cm": m.as_dict()["published_sd_cm"],
     }
 
 
 def write_summary(path, summary: dict) -> None:
+    """Write a set's summary (:func:`summarise`) as sorted JSON (NaN as JSON's NaN)."""
     from forcelabel.files import write_json_atomic
 
     write_json_atomic(path, json.loads(json.dumps(summary, allow_nan=True)))
 
 
 def read_rows(paths: Sequence[str | Path]) -> list[dict]:
+    """The rows of metrics shards (Parquet), in order."""
     rows = []
     for p in paths:
         rows += pq.read_table(p).to_pylist()
@@ -324,7 +351,7 @@ def read_rows(paths: Sequence[str | Path]) -> list[dict]:
 # ---------------------------------------------------------------------------- edge
 
 
-def run_grasp_metrics(manifest, out, config: dict, hulls_dir=None, samples=None, shard: int | None = None,
+def run_grasp_metrics(manifest, out, settings: Settings, hulls_dir=None, samples=None, shard: int | None = None,
                       summary_out=None, threads: int = 1) -> dict[str, float]:
     """Edge of the stage: score the grasps of ``manifest`` (a manifest or a prepared
     one; ``shard`` k: only the k-th shard of ``shard.samples_per_shard``) into ``out``
@@ -340,13 +367,14 @@ def run_grasp_metrics(manifest, out, config: dict, hulls_dir=None, samples=None,
     prepared = read_prepared(manifest) if manifest.suffix == ".parquet" and _is_prepared(manifest) else prepare(manifest)
     ids = [s.sample_id for s in prepared.samples]
     if shard is not None:
-        ids = prepared.shards(config["shard"]["samples_per_shard"])[shard]
+        ids = prepared.shards(settings.shard.samples_per_shard)[shard]
     # a row the manifest fails (a bad quaternion, an object id naming a second mesh) is
     # a failed metrics row with the manifest's reason, as it is a failed label row
     problems = {i: prepared.problem(i) for i in ids if prepared.problem(i)}
     chosen = [prepared.sample(i) for i in ids if i not in problems]
-    hulls = [object_hull_path(prepared.key(s.sample_id), s.object_mesh, hulls_dir, config) for s in chosen]
-    scored, seconds = score_grasps(chosen, hulls, config, threads=threads)
+    hulls = [object_hull_path(prepared.key(s.sample_id), s.object_mesh, hulls_dir, settings.decompose.object)
+             for s in chosen]
+    scored, seconds = score_grasps(chosen, hulls, settings, threads=threads)
     by_id = {r["sample_id"]: r for r in scored}
     rows = [by_id[i] if i not in problems else failed_row(prepared.sample(i), problems[i]) for i in ids]
     samples_table = None
@@ -357,19 +385,20 @@ def run_grasp_metrics(manifest, out, config: dict, hulls_dir=None, samples=None,
     rows = join_labels(rows, samples_table)
     write_table(out, metrics_table(rows))
     if summary_out is not None:
-        write_summary(summary_out, summarise(rows, config))
+        write_summary(summary_out, summarise(rows, settings.metrics))
     log.info("seconds per grasp: " + ", ".join(f"{k} {v:.3f}" for k, v in seconds.items()))
     return seconds
 
 
-def run_grasp_metrics_summary(metrics_paths, out, config: dict) -> dict:
-    """Edge: the summary of the grasps of several metrics shards."""
-    summary = summarise(read_rows(metrics_paths), config)
+def run_grasp_metrics_summary(metrics_paths, out, settings: Settings) -> dict:
+    """Edge: the summary of the grasps of several metrics shards into ``out`` (JSON)."""
+    summary = summarise(read_rows(metrics_paths), settings.metrics)
     write_summary(out, summary)
     return summary
 
 
 def _is_prepared(path: Path) -> bool:
+    """Whether a Parquet manifest is a prepared one (it holds the content keys)."""
     from forcelabel.datasets.prepare import KEY_COLUMN
 
     return KEY_COLUMN in pq.read_schema(path).names

@@ -1,4 +1,5 @@
-"""IV, the intersection volume of hand and object, two ways (docs/method.md 9).
+"""Stage 9, grasp metrics: IV, the intersection volume of hand and object, two ways
+(docs/method.md 9).
 
 - exact: the volume of the boolean intersection of the hand, the union of its part
   hulls (watertight by construction: what the simulation sees), with the object mesh
