@@ -23,6 +23,7 @@ import trimesh
 from helpers import label_arrays
 from PIL import Image
 
+from forcelabel.config import Settings, load_settings
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.failures import Failure
 from forcelabel.labelling.scene import write_scene
@@ -107,7 +108,7 @@ SAMPLES = {
 SAMPLE_IDS = list(SAMPLES)
 
 
-def _write_shards(labels_dir: Path, config: dict, ids: list[str], per_shard: int = 3) -> None:
+def _write_shards(labels_dir: Path, settings: Settings, ids: list[str], per_shard: int = 3) -> None:
     records, arrays, failures = [], [], []
     for sid in ids:
         disp, parts, forces = SAMPLES[sid]
@@ -121,16 +122,16 @@ def _write_shards(labels_dir: Path, config: dict, ids: list[str], per_shard: int
         arrays.append(_label(disp, points, force_world, parts, pos))
         failures.append(None)
     for k in range(0, max(1, len(ids)), per_shard):
-        samples, contacts = tables(records[k:k + per_shard], arrays[k:k + per_shard], failures[k:k + per_shard], config)
+        samples, contacts = tables(records[k:k + per_shard], arrays[k:k + per_shard], failures[k:k + per_shard], settings)
         write_table(labels_dir / "samples" / f"part-{k // per_shard:05d}.parquet", samples)
         write_table(labels_dir / "contacts" / f"part-{k // per_shard:05d}.parquet", contacts)
 
 
-def _write_scenes(scenes_dir: Path, config: dict) -> None:
+def _write_scenes(scenes_dir: Path, settings: Settings) -> None:
     hand = [_box([0.03, 0.08, 0.02], (-0.05, 0.0, 0.10)), _box([0.015, 0.015, 0.04], (0.0, -0.045, 0.10)),
             _box([0.015, 0.015, 0.04], (0.0, 0.045, 0.10))]
     for sid, pos in OBJECT_POS.items():
-        write_scene(scenes_dir / sid, hand, [0, 3, 15], [_box([BOX] * 3)], pos, IDENTITY, config, sid)
+        write_scene(scenes_dir / sid, hand, [0, 3, 15], [_box([BOX] * 3)], pos, IDENTITY, settings, sid)
 
 
 class _Values(HTMLParser):
@@ -169,26 +170,23 @@ def assert_image(path: Path) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def report_config():
-    from forcelabel.config import default_config
-
-    config = default_config()
-    config["report"] = {"gallery_size": 4, "sweep_samples": 2}
-    return config
+def settings():
+    """The default settings with a gallery of 4 samples and the sweeps of 2."""
+    return load_settings({"report": {"gallery_size": 4, "sweep_samples": 2}})
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory, report_config):
+def dataset(tmp_path_factory, settings):
     root = tmp_path_factory.mktemp("labelled")
-    _write_shards(root / "labels", report_config, SAMPLE_IDS)
-    _write_scenes(root / "scenes", report_config)
+    _write_shards(root / "labels", settings, SAMPLE_IDS)
+    _write_scenes(root / "scenes", settings)
     return root
 
 
 @pytest.fixture(scope="module")
-def report(dataset, report_config, tmp_path_factory):
+def report(dataset, settings, tmp_path_factory):
     out = tmp_path_factory.mktemp("report") / "report"
-    page = run_report(dataset / "labels", out, config=report_config)
+    page = run_report(dataset / "labels", out, settings=settings)
     return page
 
 
@@ -316,9 +314,9 @@ def test_panels_are_800_px_opaque_with_visible_arrows_and_the_scale_printed(repo
     assert "No contact forces; gravity (9.81 N) drawn" in caption("s_fall_b")
 
 
-def test_same_shards_give_the_same_bytes_whatever_the_rc(report, dataset, report_config, tmp_path):
+def test_same_shards_give_the_same_bytes_whatever_the_rc(report, dataset, settings, tmp_path):
     with matplotlib.rc_context({"lines.linewidth": 7.0, "font.size": 20, "figure.dpi": 33}):
-        again = run_report(dataset / "labels", tmp_path / "again", config=report_config)
+        again = run_report(dataset / "labels", tmp_path / "again", settings=settings)
     first = {p.relative_to(report.parent): p.read_bytes() for p in sorted(report.parent.rglob("*")) if p.is_file()}
     second = {p.relative_to(again.parent): p.read_bytes() for p in sorted(again.parent.rglob("*")) if p.is_file()}
     assert first.keys() == second.keys()
@@ -327,14 +325,14 @@ def test_same_shards_give_the_same_bytes_whatever_the_rc(report, dataset, report
 
 
 @pytest.mark.parametrize("ids", [["s_bad_mesh", "s_blew_up"], []], ids=["all-failed", "empty"])
-def test_no_labelled_samples_gives_a_report_that_says_so(tmp_path, report_config, ids):
+def test_no_labelled_samples_gives_a_report_that_says_so(tmp_path, settings, ids):
     labels = tmp_path / "labels"
     if ids:
-        _write_shards(labels, report_config, ids)
+        _write_shards(labels, settings, ids)
     else:
         (labels / "samples").mkdir(parents=True)
         (labels / "contacts").mkdir()
-    page = run_report(labels, tmp_path / "report", config=report_config)
+    page = run_report(labels, tmp_path / "report", settings=settings)
     v = page_values(page).values
     assert v["no-labels"] is True
     assert v["n-samples"] == len(ids) and v["n-labelled"] == 0 and v["n-failed"] == len(ids)
@@ -345,22 +343,22 @@ def test_no_labelled_samples_gives_a_report_that_says_so(tmp_path, report_config
     assert list((page.parent / "gallery").glob("*.png")) == []
 
 
-def test_a_folder_without_shards_is_a_report_error(tmp_path, report_config):
+def test_a_folder_without_shards_is_a_report_error(tmp_path, settings):
     with pytest.raises(ReportError, match="no samples/ folder"):
-        run_report(tmp_path / "nothing", tmp_path / "report", config=report_config)
+        run_report(tmp_path / "nothing", tmp_path / "report", settings=settings)
 
 
-def test_a_rerun_with_fewer_gallery_samples_removes_stale_panels(dataset, report_config, tmp_path):
+def test_a_rerun_with_fewer_gallery_samples_removes_stale_panels(dataset, settings, tmp_path):
     out = tmp_path / "report"
-    run_report(dataset / "labels", out, config=report_config)
+    run_report(dataset / "labels", out, settings=settings)
     assert len(list((out / "gallery").glob("*.png"))) == 4
-    fewer = {**report_config, "report": {"gallery_size": 1, "sweep_samples": 1}}
-    run_report(dataset / "labels", out, config=fewer)
+    fewer = settings.updated({"report": {"gallery_size": 1, "sweep_samples": 1}})
+    run_report(dataset / "labels", out, settings=fewer)
     assert [p.name for p in (out / "gallery").glob("*.png")] == ["s_stable_a.png"]
 
 
 def test_histogram_bins_count_the_tail_in_the_last_bin():
-    edges = bin_edges_cm({"bin_width_cm": 10.0, "max_displacement_cm": 400.0})
+    edges = bin_edges_cm(load_settings({"report": {"bin_width_cm": 10.0, "max_displacement_cm": 400.0}}).report)
     assert len(edges) == 41 and edges[0] == 0 and edges[-1] == 400
     counts = histogram_counts(np.array([0.0, 9.999, 10.0, 361.0, 399.0, 450.0]), edges)
     assert counts.sum() == 6
@@ -370,19 +368,19 @@ def test_histogram_bins_count_the_tail_in_the_last_bin():
 def test_arrow_scale_makes_the_largest_force_a_fixed_part_of_the_object():
     from forcelabel.report.gallery import arrow_scale
 
-    settings = {"arrow_size_fraction": 0.5, "gravity_max_fraction": 1.0}
+    report = load_settings({"report": {"arrow_size_fraction": 0.5, "gravity_max_fraction": 1.0}}).report
     weight = np.array([0.0, 0.0, -9.81])
     forces = np.array([[0.17, 0.0, 0.0], [0.0, 0.3, 0.4]])  # 0.17 N and 0.5 N
-    s = arrow_scale(forces, weight, 0.1, settings)
+    s = arrow_scale(forces, weight, 0.1, report)
     assert s.largest_n == pytest.approx(0.5) and s.m_per_n == pytest.approx(0.1)  # 0.5 N -> 5 cm
     assert 0.17 * s.m_per_n == pytest.approx(0.017)  # the median demo force: 1.7 cm, not 1.7 mm
     assert s.gravity_shortened and np.linalg.norm(s.gravity_m) == pytest.approx(0.1)
     np.testing.assert_allclose(s.gravity_m / np.linalg.norm(s.gravity_m), [0, 0, -1])
     # strong forces: gravity to scale
-    s = arrow_scale(np.array([[0.0, 0.0, 20.0]]), weight, 0.1, settings)
+    s = arrow_scale(np.array([[0.0, 0.0, 20.0]]), weight, 0.1, report)
     assert not s.gravity_shortened and s.gravity_m[2] == pytest.approx(-9.81 * 0.05 / 20)
     # no contact: the scale is gravity's
-    s = arrow_scale(np.zeros((0, 3)), weight, 0.1, settings)
+    s = arrow_scale(np.zeros((0, 3)), weight, 0.1, report)
     assert s.largest_n == 0 and np.linalg.norm(s.gravity_m) == pytest.approx(0.05)
 
 

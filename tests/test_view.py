@@ -37,7 +37,7 @@ SAMPLES = ["box_power", "can_precision"]
 @pytest.fixture(scope="module")
 def labelled(tmp_path_factory):
     """A results folder with SAMPLES labelled (scenes/, labels/samples/, labels/contacts/)."""
-    from forcelabel.config import load_config
+    from forcelabel.config import load_settings
     from forcelabel.datasets.prepare import prepare_manifest, read_prepared
     from forcelabel.labelling.decompose_object import run_decompose_object
     from forcelabel.labelling.label_shard import label_samples
@@ -45,17 +45,17 @@ def labelled(tmp_path_factory):
     from forcelabel.labelling.shard import run_shard
 
     root = tmp_path_factory.mktemp("view")
-    config = load_config(TWO_MESHES / "config.yaml")
+    settings = load_settings(TWO_MESHES / "config.yaml")
     prepare_manifest(TWO_MESHES / "data" / "manifest.tsv", root / "manifest.parquet")
     prepared = read_prepared(root / "manifest.parquet")
     results = root / "results"
     for sid in SAMPLES:
         hulls = sample_paths(results, sid, prepared.key(sid))["object_hulls"]
-        run_decompose_object(prepared.sample(sid).object_mesh, hulls, config, cache_dir=root / "cache")
-    labels = label_samples(prepared, SAMPLES, results, config, nthread=1)
+        run_decompose_object(prepared.sample(sid).object_mesh, hulls, settings, cache_dir=root / "cache")
+    labels = label_samples(prepared, SAMPLES, results, settings, nthread=1)
     run_shard(root / "manifest.parquet", labels, results / "labels" / "samples" / "part-00000.parquet",
-              results / "labels" / "contacts" / "part-00000.parquet", config)
-    return results, config
+              results / "labels" / "contacts" / "part-00000.parquet", settings)
+    return results, settings
 
 
 def _contacts(model: mujoco.MjModel, data: mujoco.MjData):
@@ -87,7 +87,7 @@ def test_the_keyframe_reproduces_the_label_frames_contacts(labelled, sample_id):
     from forcelabel.meshes import REFLECT
     from forcelabel.report.view import labelled_state
 
-    results, config = labelled
+    results, settings = labelled
     state = labelled_state(sample_id, results)
     samples = pq.read_table(results / "labels" / "samples").to_pandas().set_index("sample_id")
     table = pq.read_table(results / "labels" / "contacts").to_pandas()
@@ -96,7 +96,7 @@ def test_the_keyframe_reproduces_the_label_frames_contacts(labelled, sample_id):
     assert row.status == "labelled" and row.n_contacts == len(table) > 0
 
     # the keyframe is the label frame (its time) with the chosen r on the hand
-    dt = config["scene"]["timestep_s"]
+    dt = settings.scene.timestep_s
     assert state.data.time == pytest.approx(int(row.label_frame) * dt, abs=1e-12)
     index = index_scene(state.model)
     assert set(state.model.geom_solref[index.hand_geoms, 1]) == {row.dampratio}
@@ -120,18 +120,17 @@ def test_the_keyframe_reproduces_the_label_frames_contacts(labelled, sample_id):
 
 
 def test_the_viewer_looks_at_the_object_with_the_gallerys_arrow_scale(labelled):
-    from forcelabel.report.data import report_settings
     from forcelabel.report.view import labelled_state, view_settings
 
-    results, config = labelled
-    settings = report_settings(config)
+    results, settings = labelled
+    report = settings.report
     for sid in SAMPLES:
         state = labelled_state(sid, results)
-        view = view_settings(state, settings)
+        view = view_settings(state, report)
         table = pq.read_table(results / "labels" / "contacts").to_pandas()
         largest = float(np.linalg.norm(np.stack(table[table.sample_id == sid].force_world), axis=1).max())
         # the largest labelled force's arrow is arrow_size_fraction of the object's size
-        assert largest * view.force_m_per_n == pytest.approx(settings["arrow_size_fraction"] * view.size_m)
+        assert largest * view.force_m_per_n == pytest.approx(report.arrow_size_fraction * view.size_m)
         # the object's size: its hulls' bounding boxes' extent, at least that of the hulls themselves
         m, d = state.model, state.data
         world = []
@@ -143,7 +142,7 @@ def test_the_viewer_looks_at_the_object_with_the_gallerys_arrow_scale(labelled):
         extent = float((world.max(axis=0) - world.min(axis=0)).max())
         assert extent - 1e-9 <= view.size_m < 2 * extent and 0.03 < extent < 0.3
         np.testing.assert_allclose(view.lookat, state.data.xipos[state.model.geom_bodyid[view.object_geoms[0]]])
-        assert view.distance == pytest.approx(settings["view_distance_sizes"] * view.size_m)
+        assert view.distance == pytest.approx(report.view_distance_sizes * view.size_m)
 
 
 def _view(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -220,8 +219,8 @@ def dump_dom(page: Path) -> str:
 def test_3d_pages_draw_every_contact_and_gravity_in_headless_chromium(labelled, tmp_path):
     from forcelabel.report import run_report
 
-    results, config = labelled
-    page = run_report(results / "labels", tmp_path / "report", scenes_dir=results / "scenes", config=config)
+    results, settings = labelled
+    page = run_report(results / "labels", tmp_path / "report", scenes_dir=results / "scenes", settings=settings)
     text = page.read_text()
     table = pq.read_table(results / "labels" / "contacts").to_pandas()
     for sid in SAMPLES:

@@ -1,5 +1,5 @@
-"""``forcelabel report``: the label report of a shard folder; ``forcelabel view``: a
-labelled sample in MuJoCo's viewer at its label frame."""
+"""``forcelabel report``, stage 6 (the label report): the report of a shard folder;
+``forcelabel view``: a labelled sample in MuJoCo's viewer at its label frame."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from forcelabel.cliargs import add_config, add_stage_config, stage_config
-from forcelabel.config import load_config
+from forcelabel.config import load_settings
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -19,7 +19,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         for item in args.metrics or []:
             name, _, path = item.rpartition("=")
             metrics[name or Path(path).parent.name] = path
-        page = run_report(args.labels, args.out, scenes_dir=args.scenes, config=stage_config(args), metrics=metrics,
+        page = run_report(args.labels, args.out, scenes_dir=args.scenes, settings=stage_config(args), metrics=metrics,
                           title=args.title)
     except ReportError as err:  # the user's mistake (no shard folder there): one line, exit 2
         print(f"forcelabel report: {err}", file=sys.stderr)
@@ -42,7 +42,7 @@ def add_report(sub) -> None:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from forcelabel.report.data import DEFAULT_RESULTS, report_settings
+    from forcelabel.report.data import DEFAULT_RESULTS
     from forcelabel.report.view import ViewError, describe, labelled_state, launch, view_settings
 
     try:
@@ -54,7 +54,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     if args.print:
         return 0
     try:
-        launch(state, view_settings(state, report_settings(load_config(args.config))))
+        launch(state, view_settings(state, load_settings(args.config).report))
     except ViewError as err:
         print(f"forcelabel view: {err}", file=sys.stderr)
         return 2

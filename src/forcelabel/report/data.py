@@ -1,4 +1,5 @@
-"""The report's data: the label shards read into arrays, and the numbers the page prints.
+"""Stage 6, the label report: the label shards read into arrays, and the numbers the
+page prints.
 
 Everything here is pure but :func:`read_labels` (which reads a shard folder). The
 numbers are defined once, in :func:`statistics`, and both the HTML page and the
@@ -33,6 +34,7 @@ import pyarrow as pa
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
+from forcelabel.config import LabelSettings, ReportSettings, SceneSettings, WorldSettings
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.labelling.shard import CONTACTS_SCHEMA, SAMPLES_SCHEMA, STATUS_LABELLED, dampratio_at_top
 
@@ -43,13 +45,6 @@ DEFAULT_RESULTS = "results"
 
 class ReportError(Exception):
     """The report cannot be made (no shard folder where one was named)."""
-
-
-def report_settings(config: dict | None) -> dict:
-    """The ``report`` section of ``config`` over the schema's defaults."""
-    from forcelabel.config import section_settings
-
-    return section_settings(config, "report")
 
 
 @dataclass
@@ -211,18 +206,24 @@ def free_fall_m(gravity: float, mass: float, damping: float, duration: float) ->
     return gravity * tau * (duration - tau * (1.0 - math.exp(-duration / tau)))
 
 
-def physics(config: dict, labels: Labels | None = None) -> dict:
-    """The numbers the figures mark: d_th (m), free fall (m), |g| (m/s^2), m g (N).
+def physics(
+    world: WorldSettings, scene: SceneSettings, label: LabelSettings, object_mass_kg: float,
+    labels: Labels | None = None,
+) -> dict:
+    """The numbers the figures mark: d_th (m), free fall (m), the simulated time (s),
+    g (3,) m/s^2, m g (3,) N.
 
-    The scene and label sections come from the shards' own metadata where they hold
-    them (the values the labels were made with), else from ``config``.
+    The scene and label values come from the shards' own metadata where they hold them
+    (the values the labels were made with, ``labels.shard_config``), else from the
+    ``scene`` and ``label`` sections; gravity from ``world``, the mass
+    ``decompose.object_mass_kg`` (kg).
     """
-    shard = labels.shard_config if labels is not None else {}
-    scene = {**config["scene"], **shard.get("scene", {})}
-    label = {**config["label"], **shard.get("label", {})}
-    g_vec = np.asarray(config["world"]["gravity_m_s2"], dtype=np.float64)
+    recorded = labels.shard_config if labels is not None else {}
+    scene = {**scene.as_dict(), **recorded.get("scene", {})}
+    label = {**label.as_dict(), **recorded.get("label", {})}
+    g_vec = np.asarray(world.gravity_m_s2, dtype=np.float64)
     g = float(np.linalg.norm(g_vec))
-    mass = float(config["decompose"]["object_mass_kg"])
+    mass = float(object_mass_kg)
     return {
         "d_th_m": float(label["d_th_m"]),
         "free_fall_m": free_fall_m(g, mass, float(scene["free_joint_damping"]), float(scene["duration_s"])),
@@ -233,10 +234,11 @@ def physics(config: dict, labels: Labels | None = None) -> dict:
     }
 
 
-def bin_edges_cm(settings: dict) -> np.ndarray:
-    """Edges of the displacement histogram, cm: 0, w, 2w, ... up to the maximum."""
-    width = float(settings["bin_width_cm"])
-    n = max(1, int(math.ceil(float(settings["max_displacement_cm"]) / width - 1e-9)))
+def bin_edges_cm(report: ReportSettings) -> np.ndarray:
+    """Edges of the displacement histogram, cm: 0, w, 2w, ... (w ``report.bin_width_cm``)
+    up to ``report.max_displacement_cm``."""
+    width = float(report.bin_width_cm)
+    n = max(1, int(math.ceil(float(report.max_displacement_cm) / width - 1e-9)))
     return width * np.arange(n + 1, dtype=np.float64)
 
 
@@ -265,12 +267,13 @@ def part_stats(labels: Labels) -> list[dict]:
     return out
 
 
-def statistics(labels: Labels, settings: dict, phys: dict) -> dict:
-    """Every number the report prints (see the module docstring for definitions)."""
+def statistics(labels: Labels, report: ReportSettings, phys: dict) -> dict:
+    """Every number the report prints (see the module docstring for definitions); the
+    bins of ``report``, the marks of ``phys`` (:func:`physics`)."""
     labelled = labels.labelled
     n_labelled = int(labelled.sum())
     disp_cm = 100.0 * labels.displacement_norm[labelled]
-    edges = bin_edges_cm(settings)
+    edges = bin_edges_cm(report)
     counts = histogram_counts(disp_cm, edges)
     width = float(edges[1] - edges[0])
     n_stable = int((labels.stable & labelled).sum())

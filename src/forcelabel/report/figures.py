@@ -1,4 +1,5 @@
-"""The report's figures: arrays in, matplotlib figures out (pure), and their PNG bytes.
+"""Stage 6, the label report: its figures, arrays in, matplotlib figures out (pure),
+and their PNG bytes.
 
 Drawn with matplotlib's Agg renderer (software, headless, no display, no GPU): figures
 are built as ``matplotlib.figure.Figure`` objects on an Agg canvas, never through

@@ -1,4 +1,5 @@
-"""The gallery (the appendix's Fig. 6): labelled samples drawn with their contact forces.
+"""Stage 6, the label report: the gallery (the appendix's Fig. 6), labelled samples
+drawn with their contact forces.
 
 Each panel draws, with matplotlib's 3D axes (software, headless):
 
@@ -38,6 +39,7 @@ from matplotlib.colors import LightSource, to_rgba
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from forcelabel.config import ReportSettings
 from forcelabel.report.figures import (
     FINGER_COLOURS,
     GRAVITY_COLOUR,
@@ -235,18 +237,18 @@ class ArrowScale:
         return out
 
 
-def arrow_scale(force_world: np.ndarray, weight_n: np.ndarray, size_m: float, settings: dict) -> ArrowScale:
+def arrow_scale(force_world: np.ndarray, weight_n: np.ndarray, size_m: float, report: ReportSettings) -> ArrowScale:
     """The arrows' scale of one sample (see :class:`ArrowScale`): ``force_world``
     (n, 3) N the contact forces, ``weight_n`` (3,) N gravity m g, ``size_m`` the
-    object's size (m); ``settings`` the report section (``arrow_size_fraction``,
-    ``gravity_max_fraction``). With no contact force the scale is gravity's."""
+    object's size (m); ``report.arrow_size_fraction`` and ``report.gravity_max_fraction``
+    the arrows' lengths. With no contact force the scale is gravity's."""
     force_world = np.asarray(force_world, dtype=np.float64).reshape(-1, 3)
     weight = np.asarray(weight_n, dtype=np.float64)
     largest = float(np.linalg.norm(force_world, axis=1).max(initial=0.0))
     reference = largest if largest > 0 else float(np.linalg.norm(weight))
-    m_per_n = float(settings["arrow_size_fraction"]) * size_m / reference if reference > 0 else 0.0
+    m_per_n = float(report.arrow_size_fraction) * size_m / reference if reference > 0 else 0.0
     gravity = weight * m_per_n
-    cap = float(settings["gravity_max_fraction"]) * size_m
+    cap = float(report.gravity_max_fraction) * size_m
     length = float(np.linalg.norm(gravity))
     shortened = length > cap
     if shortened:
@@ -290,11 +292,11 @@ def panel_scene(
     force_world: np.ndarray,
     part_id: np.ndarray,
     weight_n: np.ndarray,
-    settings: dict,
+    report: ReportSettings,
 ) -> PanelScene:
     """What a sample's panel and 3-D page draw (pure). ``pose``: the object's
     orientation (3, 3) and centre of mass (3,) m at the label frame; forces in N,
-    points in m. Without a scene the object's size is the contacts' extent (10 cm
+    points in m; the arrows scaled by ``report`` (:func:`arrow_scale`). Without a scene the object's size is the contacts' extent (10 cm
     where they are fewer than two) and gravity sits at their centroid."""
     point_world = np.asarray(point_world, dtype=np.float64).reshape(-1, 3)
     force_world = np.asarray(force_world, dtype=np.float64).reshape(-1, 3)
@@ -311,7 +313,7 @@ def panel_scene(
     sized = obj_tris.reshape(-1, 3) if obj_tris.size else point_world
     size = float((sized.max(axis=0) - sized.min(axis=0)).max()) if len(sized) > 1 else 0.0
     size = size if size > 0 else 0.1
-    scale = arrow_scale(force_world, weight_n, size, settings)
+    scale = arrow_scale(force_world, weight_n, size, report)
     cloud = [a.reshape(-1, 3) for a in (hand_tris, obj_tris, point_world) if a.size]
     cloud = np.concatenate(cloud + [com[None], (com + scale.gravity_m)[None]])
     span = float((cloud.max(axis=0) - cloud.min(axis=0))[:2].max())

@@ -1,6 +1,7 @@
-"""The report's HTML page: one self-contained file (PNGs embedded as base64, inline
-CSS, no script, no network), opened from disk by any browser; its gallery links
-each sample's 3-D page (``gallery/<sample>.html``, :mod:`forcelabel.report.interactive`).
+"""Stage 6, the label report: its HTML page, one self-contained file (PNGs embedded
+as base64, inline CSS, no script, no network), opened from disk by any browser; its
+gallery links each sample's 3-D page (``gallery/<sample>.html``,
+:mod:`forcelabel.report.interactive`).
 
 Every number the page prints sits in an element with an ``id`` and the exact value
 in ``data-value`` (JSON: a number, a string or null), e.g.
@@ -35,6 +36,7 @@ code.command { word-break: normal; white-space: nowrap; }
 
 
 def esc(text) -> str:
+    """``text`` escaped for HTML (quotes too)."""
     return html.escape(str(text), quote=True)
 
 
@@ -44,25 +46,30 @@ def value(id_: str, data, shown: str) -> str:
 
 
 def percent(x: float | None) -> str:
+    """A share as a percentage with one decimal ("n/a" for None)."""
     return "n/a" if x is None else f"{100.0 * x:.1f} %"
 
 
 def img(png: bytes, alt: str) -> str:
+    """An image element holding the PNG (base64)."""
     data = base64.b64encode(png).decode("ascii")
     return f'<img src="data:image/png;base64,{data}" alt="{esc(alt)}">'
 
 
 def figure(png: bytes, alt: str, caption_html: str, id_: str) -> str:
+    """A figure element: the PNG and its caption."""
     return f'<figure id="{esc(id_)}">{img(png, alt)}<figcaption>{caption_html}</figcaption></figure>'
 
 
 def _pm(stats: dict | None, digits: int = 3) -> str:
+    """A metric's "mean &plusmn; std" ("n/a" where it has none)."""
     if not stats or stats.get("mean") is None:
         return "n/a"
     return f"{stats['mean']:.{digits}g} &plusmn; {stats['std']:.{digits}g}"
 
 
 def _share(x) -> str:
+    """A share as a percentage ("n/a" for None)."""
     return "n/a" if x is None else f"{100 * x:.1f} %"
 
 
@@ -103,24 +110,9 @@ def metrics_section(sets: dict[str, dict]) -> list[str]:
     return out
 
 
-def page(
-    stats: dict,
-    labels_dir: str,
-    scenes_dir: str,
-    figures: dict[str, bytes],
-    captions: dict[str, str],
-    gallery: Sequence[dict],
-    version: str,
-    settings: dict,
-    grasp_metrics: dict[str, dict] | None = None,
-    title: str | None = None,
-) -> str:
-    """The page. ``figures``: name -> PNG bytes; ``gallery``: per sample, ``sample_id``,
-    ``stable``, ``png``, ``displacement_cm``, ``n_contacts``, ``dampratio``, ``command``,
-    ``scene_found``, ``scale`` (the arrows' scale in words), ``page`` and ``png_path`` (the
-    3-D page and the full-size panel, relative to the page)."""
-    s = stats
-    out: list[str] = [
+def _head(title: str | None, labels_dir: str, scenes_dir: str, version: str) -> list[str]:
+    """The page's head (title, style) and its heading, with the folders it was made from."""
+    return [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         f"<title>{esc(title or 'forcelabel label report')}: {esc(labels_dir)}</title>",
@@ -130,14 +122,24 @@ def page(
         f"forcelabel {esc(version)}. The figures follow the technical appendix of <i>Force-Aware 3D Contact "
         "Modeling for Stable Grasp Generation</i> (docs/method.md 6).</p>",
     ]
-    if s["n_labelled"] == 0:
-        why = "the shard folder holds no samples" if s["n_samples"] == 0 else f"all {s['n_samples']} samples failed"
-        out.append(
-            f'<p class="warn" id="no-labels" data-value="true"><b>No labelled samples</b>: {esc(why)}. '
-            "There are no displacements or forces to draw; the failures are listed below.</p>"
-        )
 
-    rows = [
+
+def _no_labels(s: dict) -> list[str]:
+    """The warning of a shard folder with no labelled sample (none where there is one)."""
+    if s["n_labelled"]:
+        return []
+    why = "the shard folder holds no samples" if s["n_samples"] == 0 else f"all {s['n_samples']} samples failed"
+    return [
+        f'<p class="warn" id="no-labels" data-value="true"><b>No labelled samples</b>: {esc(why)}. '
+        "There are no displacements or forces to draw; the failures are listed below.</p>"
+    ]
+
+
+def _summary_rows(s: dict) -> list[tuple[str, str]]:
+    """The summary table's rows, (heading, cell HTML): counts, shares, displacements,
+    the free fall, contacts, damping ratios at the range's edge, flagged labels and the
+    part with the largest mean force."""
+    return [
         ("samples", value("n-samples", s["n_samples"], str(s["n_samples"]))),
         ("labelled", value("n-labelled", s["n_labelled"], str(s["n_labelled"]))),
         ("failed", value("n-failed", s["n_failed"], str(s["n_failed"]))),
@@ -202,35 +204,69 @@ def page(
             ),
         ),
     ]
-    out.append("<h2>Summary</h2><table>")
-    out += [f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows]
-    out.append("</table>")
-    if grasp_metrics:
-        out += metrics_section(grasp_metrics)
 
-    out.append("<h2>Final displacements (Fig. 5)</h2>")
-    out.append(figure(figures["displacement_histogram"], "histogram of final displacements",
-                      captions["displacement_histogram"], "fig-displacement"))
-    out.append("<h2>Normal forces (Fig. 3)</h2>")
-    out.append(figure(figures["normal_force_density"], "density of normal forces",
-                      captions["normal_force_density"], "fig-force-density"))
-    out.append("<h2>Normal force per hand part (Fig. 2)</h2>")
-    out.append(figure(figures["part_forces"], "violins of normal force per hand part",
-                      captions["part_forces"], "fig-part-forces"))
-    out.append('<table id="part-table"><tr><th>part</th><th>contacts</th><th>mean (N)</th>'
-               "<th>median (N)</th><th>max (N)</th></tr>")
-    for p in s["parts"]:
-        def num(x):
-            return "" if x is None else f"{x:.3g}"
+
+def _summary(s: dict) -> list[str]:
+    """The summary section: a table of :func:`_summary_rows`."""
+    return ["<h2>Summary</h2><table>", *(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in _summary_rows(s)), "</table>"]
+
+
+def _part_table(parts: Sequence[dict]) -> list[str]:
+    """The table of contacts and normal forces (N) per hand part."""
+    def num(x):
+        return "" if x is None else f"{x:.3g}"
+
+    out = ['<table id="part-table"><tr><th>part</th><th>contacts</th><th>mean (N)</th>'
+           "<th>median (N)</th><th>max (N)</th></tr>"]
+    for p in parts:
         out.append(
             f'<tr data-part="{esc(p["part_name"])}"><td>{esc(p["part_name"])}</td><td class="num">{p["n"]}</td>'
             f'<td class="num">{num(p["mean_n"])}</td><td class="num">{num(p["median_n"])}</td>'
             f'<td class="num">{num(p["max_n"])}</td></tr>'
         )
     out.append("</table>")
+    return out
 
-    out.append("<h2>Labelled samples (Fig. 6)</h2>")
-    out.append(f"<p>{captions['gallery']}</p>")
+
+def _statistics_figures(s: dict, figures: dict[str, bytes], captions: dict[str, str]) -> list[str]:
+    """The sections of the final displacements (Fig. 5), the normal forces (Fig. 3) and
+    the normal force per hand part (Fig. 2, with its table)."""
+    return [
+        "<h2>Final displacements (Fig. 5)</h2>",
+        figure(figures["displacement_histogram"], "histogram of final displacements",
+               captions["displacement_histogram"], "fig-displacement"),
+        "<h2>Normal forces (Fig. 3)</h2>",
+        figure(figures["normal_force_density"], "density of normal forces",
+               captions["normal_force_density"], "fig-force-density"),
+        "<h2>Normal force per hand part (Fig. 2)</h2>",
+        figure(figures["part_forces"], "violins of normal force per hand part",
+               captions["part_forces"], "fig-part-forces"),
+        *_part_table(s["parts"]),
+    ]
+
+
+def _gallery_sample(g: dict) -> str:
+    """One gallery sample: its panel, linked to the full-size one, and its caption (its
+    numbers, the arrows' scale, its 3-D page and the viewer's command)."""
+    cap = (
+        f"<b>{esc(g['sample_id'])}</b>: displacement {g['displacement_cm']:.3g} cm, "
+        f"{g['n_contacts']} contacts, r = {g['dampratio']:.3g}"
+        + ("" if g["scene_found"] else " <i>(scene not found: meshes not drawn)</i>")
+        + f". {esc(g['scale'])}"
+        + f'<br><a href="{esc(g["page"])}">interactive 3-D view</a>; in MuJoCo\'s viewer: '
+        + f'<code class="command">{esc(g["command"])}</code>'
+    )
+    return (
+        f'<figure class="sample" data-sample="{esc(g["sample_id"])}">'
+        f'<a href="{esc(g["png_path"])}">{img(g["png"], g["sample_id"])}</a>'
+        f"<figcaption>{cap}</figcaption></figure>"
+    )
+
+
+def _gallery(gallery: Sequence[dict], caption: str) -> list[str]:
+    """The gallery section (Fig. 6): its caption, then the stable and the unstable
+    samples, each kind in a grid of its own."""
+    out = ["<h2>Labelled samples (Fig. 6)</h2>", f"<p>{caption}</p>"]
     for kind, stable in (("Stable", True), ("Unstable", False)):
         group = [g for g in gallery if g["stable"] == stable]
         out.append(f"<h3>{kind} ({len(group)} shown)</h3>")
@@ -238,38 +274,65 @@ def page(
             out.append('<p class="muted">none</p>')
             continue
         out.append(f'<div class="grid" id="gallery-{kind.lower()}">')
-        for g in group:
-            cap = (
-                f"<b>{esc(g['sample_id'])}</b>: displacement {g['displacement_cm']:.3g} cm, "
-                f"{g['n_contacts']} contacts, r = {g['dampratio']:.3g}"
-                + ("" if g["scene_found"] else " <i>(scene not found: meshes not drawn)</i>")
-                + f". {esc(g['scale'])}"
-                + f'<br><a href="{esc(g["page"])}">interactive 3-D view</a>; in MuJoCo\'s viewer: '
-                + f'<code class="command">{esc(g["command"])}</code>'
-            )
-            out.append(
-                f'<figure class="sample" data-sample="{esc(g["sample_id"])}">'
-                f'<a href="{esc(g["png_path"])}">{img(g["png"], g["sample_id"])}</a>'
-                f"<figcaption>{cap}</figcaption></figure>"
-            )
+        out += [_gallery_sample(g) for g in group]
         out.append("</div>")
+    return out
 
-    out.append("<h2>The damping-ratio sweep</h2>")
-    out.append(figure(figures["sweeps"], "displacement against damping ratio", captions["sweeps"], "fig-sweeps"))
 
-    out.append("<h2>Failures</h2>")
-    out.append(figure(figures["failures"], "failures by stage and reason", captions["failures"], "fig-failures"))
-    if s["failures"]:
-        out.append('<table id="failure-table"><tr><th>stage</th><th>reason</th><th>samples</th></tr>')
-        for f in s["failures"]:
-            out.append(f'<tr><td>{esc(f["stage"])}</td><td>{esc(f["reason"])}</td><td class="num">{f["count"]}</td></tr>')
-        out.append("</table>")
-        out.append('<p>Failed samples: <span id="failed-samples" data-value="'
-                   + esc(json.dumps([f["sample_id"] for f in s["failed_samples"]])) + '">'
-                   + ", ".join(f"<code>{esc(f['sample_id'])}</code>" for f in s["failed_samples"]) + "</span></p>")
-        out.append("<p>After fixing a cause: <code>forcelabel retry --results RESULTS &amp;&amp; snakemake -j2</code> "
-                   "retries them alone.</p>")
-    else:
+def _sweeps(figures: dict[str, bytes], captions: dict[str, str]) -> list[str]:
+    """The damping-ratio sweep's section."""
+    return [
+        "<h2>The damping-ratio sweep</h2>",
+        figure(figures["sweeps"], "displacement against damping ratio", captions["sweeps"], "fig-sweeps"),
+    ]
+
+
+def _failures(s: dict, figures: dict[str, bytes], captions: dict[str, str]) -> list[str]:
+    """The failures' section: the chart, the failures by stage and reason, the failed
+    samples and the command that retries them (or that none failed)."""
+    out = [
+        "<h2>Failures</h2>",
+        figure(figures["failures"], "failures by stage and reason", captions["failures"], "fig-failures"),
+    ]
+    if not s["failures"]:
         out.append('<p id="failed-samples" data-value="[]">No failed samples.</p>')
+        return out
+    out.append('<table id="failure-table"><tr><th>stage</th><th>reason</th><th>samples</th></tr>')
+    for f in s["failures"]:
+        out.append(f'<tr><td>{esc(f["stage"])}</td><td>{esc(f["reason"])}</td><td class="num">{f["count"]}</td></tr>')
+    out.append("</table>")
+    out.append('<p>Failed samples: <span id="failed-samples" data-value="'
+               + esc(json.dumps([f["sample_id"] for f in s["failed_samples"]])) + '">'
+               + ", ".join(f"<code>{esc(f['sample_id'])}</code>" for f in s["failed_samples"]) + "</span></p>")
+    out.append("<p>After fixing a cause: <code>forcelabel retry --results RESULTS &amp;&amp; snakemake -j2</code> "
+               "retries them alone.</p>")
+    return out
+
+
+def page(
+    stats: dict,
+    labels_dir: str,
+    scenes_dir: str,
+    figures: dict[str, bytes],
+    captions: dict[str, str],
+    gallery: Sequence[dict],
+    version: str,
+    grasp_metrics: dict[str, dict] | None = None,
+    title: str | None = None,
+) -> str:
+    """The page: its head, the summary, the grasp metrics (where given), the figures'
+    sections, the gallery, the sweeps and the failures. ``stats``:
+    :func:`forcelabel.report.data.statistics`; ``figures``: name -> PNG bytes;
+    ``captions``: name -> caption HTML; ``gallery``: per sample, ``sample_id``,
+    ``stable``, ``png``, ``displacement_cm``, ``n_contacts``, ``dampratio``, ``command``,
+    ``scene_found``, ``scale`` (the arrows' scale in words), ``page`` and ``png_path`` (the
+    3-D page and the full-size panel, relative to the page)."""
+    out = [*_head(title, labels_dir, scenes_dir, version), *_no_labels(stats), *_summary(stats)]
+    if grasp_metrics:
+        out += metrics_section(grasp_metrics)
+    out += _statistics_figures(stats, figures, captions)
+    out += _gallery(gallery, captions["gallery"])
+    out += _sweeps(figures, captions)
+    out += _failures(stats, figures, captions)
     out.append("</body></html>")
     return "\n".join(out) + "\n"

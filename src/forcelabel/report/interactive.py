@@ -1,4 +1,5 @@
-"""The gallery's interactive 3-D views: one small self-contained HTML page per sample.
+"""Stage 6, the label report: the gallery's interactive 3-D views, one small
+self-contained HTML page per sample.
 
 ``gallery/<sample>.html`` draws the sample at its label frame, as the static panel
 does (:mod:`forcelabel.report.gallery`): the hand's and the object's hulls (opaque,

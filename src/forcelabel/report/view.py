@@ -1,4 +1,5 @@
-"""``forcelabel view``: a labelled sample's scene in MuJoCo's viewer, at its label frame.
+"""``forcelabel view`` (beside stage 6, the label report): a labelled sample's scene in
+MuJoCo's viewer, at its label frame.
 
 The label stage writes, per sample, ``<results>/scenes/<sample>/scene.xml`` (see
 :func:`forcelabel.labelling.scene.write_viewer_scene`): the simulated scene with the
@@ -8,12 +9,12 @@ start (the numeric ``forcelabel_label_warmstart``, (nv,); a keyframe has no plac
 for it). The pure part here (:func:`labelled_state`) finds that scene, compiles it
 and resets its data to the keyframe with the warm start restored, so that
 ``mj_forward`` computes exactly the contacts and forces that were labelled (without
-the warm start MuJoCo's solver ends up to 3e-6 N off on one demo sample in 40;
-tests/test_view.py); :func:`view_settings` aims the camera at the object and
-scales MuJoCo's contact-force arrows by the gallery's rule. :func:`launch` opens MuJoCo's viewer on it (the only part that needs a display),
-paused at the label frame with the contact forces shown: Space plays
-the rest of the labelled run in real time and pauses it, Backspace returns to
-the label frame.
+the warm start MuJoCo's solver may converge elsewhere within its tolerance,
+micronewtons off); :func:`view_settings` aims the camera at the object and scales
+MuJoCo's contact-force arrows by the gallery's rule. :func:`launch` opens MuJoCo's
+viewer on it (the only part that needs a display), paused at the label frame with
+the contact forces shown: Space plays the rest of the labelled run in real time and
+pauses it, Backspace returns to the label frame.
 
 A sample that failed has a scene folder holding only its failure record
 (``failure.json``); it has nothing to show, and :class:`ViewError` says why and
@@ -29,8 +30,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from forcelabel.config import ReportSettings
 from forcelabel.report.data import DEFAULT_RESULTS
-
 
 
 class ViewError(Exception):
@@ -138,9 +139,9 @@ class ViewSettings:
     arrow_rgba: tuple[float, float, float, float]
 
 
-def view_settings(state: LabelledState, settings: dict) -> ViewSettings:
-    """The camera and force-arrow scale of ``state`` (pure; ``settings``: the config's
-    ``report`` section). The object's size is the largest extent of its geoms'
+def view_settings(state: LabelledState, report: ReportSettings) -> ViewSettings:
+    """The camera and force-arrow scale of ``state`` (pure; ``report``: the camera's
+    distance, the arrows' scale, width and colour, the object's opacity). The object's size is the largest extent of its geoms'
     bounding boxes, as the gallery's is of its hulls."""
     from forcelabel.labelling.scene import index_scene
     from forcelabel.report.gallery import arrow_scale
@@ -163,14 +164,14 @@ def view_settings(state: LabelledState, settings: dict) -> ViewSettings:
             mujoco.mj_contactForce(model, data, c, wrench)
             forces.append(wrench[:3].copy())
     weight = model.body_subtreemass[index.object_body] * model.opt.gravity
-    scale = arrow_scale(np.array(forces).reshape(-1, 3), weight, size, settings)
+    scale = arrow_scale(np.array(forces).reshape(-1, 3), weight, size, report)
     # look across the line from the hand to the object, as the gallery's panels do
     towards = com - data.geom_xpos[index.hand_geoms].mean(axis=0) if len(index.hand_geoms) else np.zeros(3)
     azimuth = math.degrees(math.atan2(towards[1], towards[0])) + 90.0 if np.hypot(*towards[:2]) > 0 else 90.0
-    return ViewSettings(lookat=com, distance=float(settings["view_distance_sizes"]) * size, azimuth_deg=azimuth,
-                        force_m_per_n=scale.m_per_n, size_m=size, arrow_width_m=float(settings["view_arrow_width_m"]),
-                        object_geoms=geoms, object_alpha=float(settings["view_object_alpha"]),
-                        arrow_rgba=tuple(float(x) for x in settings["view_arrow_rgba"]))
+    return ViewSettings(lookat=com, distance=float(report.view_distance_sizes) * size, azimuth_deg=azimuth,
+                        force_m_per_n=scale.m_per_n, size_m=size, arrow_width_m=float(report.view_arrow_width_m),
+                        object_geoms=geoms, object_alpha=float(report.view_object_alpha),
+                        arrow_rgba=tuple(float(x) for x in report.view_arrow_rgba))
 
 
 def describe(state: LabelledState) -> str:
