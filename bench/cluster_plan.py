@@ -8,7 +8,7 @@ to hold (their measured time, no margin, times their threads) and the core-hours
 they ask the scheduler for (the local rules run where Snakemake runs, not as
 jobs); the labelling's jobs include the grasp metrics of every shard. ``--train`` adds the maps, the training and its
 evaluation. ``--dag`` also times the dry-run of that DAG (bench/dag_scale.py's
-synthetic manifest). README "On a cluster" quotes its output.
+synthetic manifest). docs/scaling.md quotes its output.
 
     python bench/cluster_plan.py [--samples 100000] [--objects 50] [--train] [--dag] [--config my.yaml]
 """
@@ -24,14 +24,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from forcelabel.config import load_config  # noqa: E402
+from forcelabel.config import Settings, load_settings  # noqa: E402
 from forcelabel.resources import LOCAL, SCOPE, job_resources, measured  # noqa: E402
 
 
-def plan(config: dict, n_samples: int, n_objects: int, train: bool) -> list[tuple[str, int, int]]:
+def plan(settings: Settings, n_samples: int, n_objects: int, train: bool) -> list[tuple[str, int, int]]:
     """(rule, jobs, samples of each job) of a dataset's shard-job DAG; the last shard's
     fewer samples are counted as a full one's (an upper bound)."""
-    per_shard = config["shard"]["samples_per_shard"]
+    per_shard = settings.shard.samples_per_shard
     shards = math.ceil(n_samples / per_shard)
     rules = [("prepare_manifest", 1, n_samples), ("decompose_object", n_objects, 1),
              ("label_shard", shards, min(per_shard, n_samples)), ("summary", 1, n_samples),
@@ -51,17 +51,16 @@ def main() -> None:
     parser.add_argument("--train", action="store_true", help="add points, train_model, evaluate_model")
     parser.add_argument("--dag", action="store_true", help="time the dry-run of the DAG (bench/dag_scale.py)")
     args = parser.parse_args()
-    config = load_config(args.config)
-    config["dataset"] = "manifest.tsv"  # a user's dataset: train.epochs, not the demo's
-    print(f"{args.samples} samples, {args.objects} objects, {config['shard']['samples_per_shard']} samples a shard, "
-          f"margin {config['resources']['margin']}")
+    settings = load_settings(args.config).updated({"dataset": "manifest.tsv"})  # a user's: train.epochs, not the demo's
+    print(f"{args.samples} samples, {args.objects} objects, {settings.shard.samples_per_shard} samples a shard, "
+          f"margin {settings.resources.margin}")
     print("| rule | jobs | threads | mem_mb | runtime (min) | expected core-h | requested core-h |")
     print("|---|---|---|---|---|---|---|")
     total_jobs = total_expected = total_requested = 0.0
-    for rule, jobs, samples in plan(config, args.samples, args.objects, args.train):
+    for rule, jobs, samples in plan(settings, args.samples, args.objects, args.train):
         assert rule in SCOPE
-        req = job_resources(config, rule, samples)
-        _, seconds = measured(config, rule, samples)
+        req = job_resources(settings, rule, samples)
+        _, seconds = measured(settings, rule, samples)
         expected = jobs * seconds * req.threads / 3600.0
         requested = jobs * req.runtime_min * req.threads / 60.0
         total_jobs += jobs

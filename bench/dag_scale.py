@@ -3,8 +3,8 @@
 The manifest names a few small object meshes (files with real content, since objects
 are keyed by content) and one stand-in hand file per sample; nothing is simulated.
 It times the dry-run of the whole DAG and of one `--batch` slice of it, with a job
-per sample and stage or a job per shard (``execution.jobs``; README "Large
-datasets"), and their peak resident memory.
+per sample and stage or a job per shard (``execution.jobs``; docs/scaling.md),
+and their peak resident memory.
 
     python bench/dag_scale.py [--samples 100000] [--objects 50] [--jobs shard] [--batches 20]
 """

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from forcelabel.config import default_config
+from forcelabel.config import default_settings
 from forcelabel.datasets.prepare import read_prepared
 from forcelabel.labelling.hull_file import load_hulls
 from forcelabel.labelling.scene import object_com
@@ -31,15 +31,16 @@ def main() -> None:
     ap.add_argument("--results", default="results", help="a labelled run's results folder")
     ap.add_argument("--n", type=int, default=24, help="grasps to time")
     args = ap.parse_args()
-    config = default_config()
+    settings = default_settings()
     results = Path(args.results)
     prepared = read_prepared(results / "manifest.parquet")
     samples = prepared.samples[: args.n]
-    sd = config["metrics"]["sd"]
-    limit = int(config["decompose"]["object"]["max_ch_vertex"])
+    sd = settings.metrics.sd
+    limit = int(settings.decompose.object.max_ch_vertex)
     full_s, ours_s, diff, per_metric = [], [], [], {}
     for s in samples:
-        path = object_hull_path(prepared.key(s.sample_id), s.object_mesh, results / "work" / "object_hulls", config)
+        path = object_hull_path(prepared.key(s.sample_id), s.object_mesh, results / "work" / "object_hulls",
+                                settings.decompose.object)
         if path is None:
             print(f"{s.sample_id}: no hulls, skipped")
             continue
@@ -53,7 +54,7 @@ def main() -> None:
         ours = simulation_displacement(hand_v, hand_f, hulls, s.position, s.quaternion, com, sd, limit)
         ours_s.append(time.perf_counter() - t0)
         diff.append(abs(full - ours) * 100)
-        _, seconds = score_grasp(s, path, config)
+        _, seconds = score_grasp(s, path, settings)
         for k, v in seconds.items():
             per_metric.setdefault(k, []).append(v)
         print(f"{s.sample_id:32s} SD {100 * ours:6.2f} cm ({100 * full:6.2f} on full hulls); "

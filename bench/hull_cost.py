@@ -1,8 +1,8 @@
 """How the object's CoACD decomposition sets the cost of a step, and what it changes.
 
 Contact-rich steps dominate the labelling time, and their cost follows the object's
-hull count and hull vertex count, which the CoACD settings of
-``config["decompose"]["object"]`` decide. For a few demo objects and a few settings
+hull count and hull vertex count, which the CoACD settings of ``decompose.object``
+decide. For a few demo objects and a few settings
 
 - default: docs/method.md's values (threshold 0.05, no hull limit, max_ch_vertex 256);
 - threshold 0.1 and 0.2: a coarser concavity threshold, fewer hulls;
@@ -28,7 +28,6 @@ factors) to keep the run cheap; ``--full-sweep`` runs docs/method.md's 25 + 20.
 from __future__ import annotations
 
 import argparse
-import copy
 import math
 import os
 import platform
@@ -38,7 +37,7 @@ import time
 import mujoco
 import numpy as np
 
-from forcelabel.config import default_config
+from forcelabel.config import Settings, default_settings
 from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
 from forcelabel.datasets.demo.objects import demo_objects
 from forcelabel.hand import make_hand
@@ -48,8 +47,8 @@ from forcelabel.labelling.scene import build_spec, index_scene
 from forcelabel.labelling.label import contact_labels, label_frame
 from forcelabel.labelling.sweep import sweep_dampratio, simulate
 
-#: name -> overrides of config["decompose"]["object"]; the first is the reference.
-SETTINGS: list[tuple[str, dict]] = [
+#: name -> overrides of decompose.object; the first is the reference.
+CASES: list[tuple[str, dict]] = [
     ("default", {}),
     ("threshold 0.1", {"threshold": 0.1}),
     ("threshold 0.2", {"threshold": 0.2}),
@@ -58,20 +57,20 @@ SETTINGS: list[tuple[str, dict]] = [
 ]
 
 
-def plan_power_grasps(config: dict, obj, n: int, seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], object]:
+def plan_power_grasps(settings: Settings, obj, n: int, seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], object]:
     """n seeded power grasps of ``obj`` placed at the origin with a seeded yaw:
     (object position, object quaternion, posed hand vertices) for each, and the hand."""
     rng = np.random.default_rng([seed, sum(map(ord, obj.object_id))])
-    hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
-    demo = config["demo"]
+    hand = make_hand(settings.updated({"hand": {"model": "procedural"}}))
+    demo = settings.demo
     grasps = []
     for _ in range(n):
         yaw = rng.uniform(0.0, 2.0 * math.pi)
         pos = np.zeros(3)
         quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
         planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
-        squeeze = rng.uniform(*demo["squeeze_m"])
-        grasp = plan_grasp(planner, rng, "power", squeeze, demo["standoff_m"], pos, quat)
+        squeeze = rng.uniform(*demo.squeeze_m)
+        grasp = plan_grasp(planner, rng, "power", squeeze, demo.standoff_m, pos, quat)
         grasps.append((pos, quat, grasp.vertices))
     return grasps, hand
 
@@ -120,11 +119,10 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
-    base = default_config()
+    base = default_settings()
     if not args.full_sweep:
-        base["sweep"]["coarse"]["n"] = 9
-        base["sweep"]["fine"]["n"] = 5
-    d_th = base["label"]["d_th_m"]
+        base = base.updated({"sweep": {"coarse": {"n": 9}, "fine": {"n": 5}}})
+    d_th = base.label.d_th_m
     objects = {o.object_id: o for o in demo_objects()}
     wanted = [s.strip() for s in args.objects.split(",") if s.strip()]
     unknown = [w for w in wanted if w not in objects]
@@ -135,21 +133,21 @@ def main() -> int:
     print("# CoACD hull count and vertices against step cost and labels\n")
     print(f"- machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
           f"MuJoCo {mujoco.__version__}")
-    print(f"- sweep: coarse n {base['sweep']['coarse']['n']}, fine n {base['sweep']['fine']['n']}"
+    print(f"- sweep: coarse n {base.sweep.coarse.n}, fine n {base.sweep.fine.n}"
           + ("" if args.full_sweep else " (reduced; docs/method.md: 25 + 20, --full-sweep)")
           + f", {args.threads} thread(s); us/step: {args.steps} steps at dampratio 1 on one thread, "
           f"best of {args.repeats}")
     print(f"- grasps: {args.grasps} seeded power grasp(s) per object (seed {args.seed}), "
           "the same for every setting")
-    print(f"- default CoACD arguments: {coacd_params(base['decompose']['object'])}\n")
+    print(f"- default CoACD arguments: {coacd_params(base.decompose.object)}\n")
 
     rows = []
     coacd_rows = []
     for oid in wanted:
         obj = objects[oid]
         grasps, hand = plan_power_grasps(base, obj, args.grasps, args.seed)
-        n_parts = int(base["hand"]["n_parts"])
-        min_v = int(base["decompose"]["hand"]["min_part_vertices"])
+        n_parts = int(base.hand.n_parts)
+        min_v = int(base.decompose.hand.min_part_vertices)
         hand_hulls = []
         for _, _, verts in grasps:
             hulls, problems = hand_part_hulls(verts, hand.part_labels, n_parts, min_v)
@@ -157,21 +155,21 @@ def main() -> int:
                 raise RuntimeError(f"{oid}: hand hulls: {problems}")
             hand_hulls.append(hulls)
         ref: dict[int, dict] = {}
-        for name, overrides in SETTINGS:
-            config = copy.deepcopy(base)
-            config["decompose"]["object"].update(overrides)
-            params = config["decompose"]["object"]
+        for name, overrides in CASES:
+            settings = base.updated({"decompose": {"object": overrides}})
             start = time.perf_counter()
-            hulls = coacd_hulls(np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces), params)
+            hulls = coacd_hulls(np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces),
+                                coacd_params(settings.decompose.object))
             seconds = time.perf_counter() - start
             n_verts = sum(len(v) for v, _ in hulls)
             coacd_rows.append((oid, name, len(hulls), n_verts, seconds))
             for g, (pos, quat, _) in enumerate(grasps):
-                model = build_spec(hand_hulls[g], list(range(n_parts)), hulls, pos, quat, config).compile()
+                model = build_spec(hand_hulls[g], list(range(n_parts)), hulls, pos, quat, settings.scene, settings.world,
+                                   settings.decompose.object_mass_kg).compile()
                 index = index_scene(model)
                 cost = us_per_step(model, index, args.steps, args.repeats)
                 ncon = contacts_at_start(model, index)
-                result = sweep_dampratio(model, index, config, nthread=args.threads)
+                result = sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=args.threads)
                 if result.unstable_reason:
                     r = disp = force = math.nan
                     nlab = 0
@@ -184,7 +182,7 @@ def main() -> int:
                     nlab = len(labels)
                 row = dict(obj=oid, grasp=g, setting=name, hulls=len(hulls), verts=n_verts, us=cost,
                            ncon=ncon, r=r, disp=disp, force=force, nlab=nlab)
-                if name == SETTINGS[0][0]:
+                if name == CASES[0][0]:
                     ref[g] = row
                 rows.append((row, ref[g]))
                 print(f"  .. {oid} grasp {g} {name}: {len(hulls)} hulls, {cost:.0f} us/step, "

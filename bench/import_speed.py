@@ -21,7 +21,6 @@ runs once per object before the timing (it is per object, not per frame).
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 import platform
 import sys
@@ -35,7 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
 import dataset_fixtures as fixtures  # noqa: E402
-from forcelabel.config import default_config  # noqa: E402
+from forcelabel.config import Settings, default_settings  # noqa: E402
 from forcelabel.datasets.grab import import_grab  # noqa: E402
 from forcelabel.datasets.ho3d import import_ho3d  # noqa: E402
 from forcelabel.datasets.importing import write_import  # noqa: E402
@@ -67,16 +66,16 @@ def _mesh_twins(manifest: Path, folder: Path) -> Path:
     return out
 
 
-def _label(manifest: Path, results: Path, config: dict, threads: int) -> tuple[float, float, int]:
+def _label(manifest: Path, results: Path, settings: Settings, threads: int) -> tuple[float, float, int]:
     prepared_path = results / "manifest.parquet"
     results.mkdir(parents=True, exist_ok=True)
     prepare_manifest(manifest, prepared_path)
     prepared = read_prepared(prepared_path)
     for key, mesh in prepared.mesh_of_key().items():
-        run_decompose_object(mesh, results / "work" / "object_hulls" / f"{key}.npz", config)
+        run_decompose_object(mesh, results / "work" / "object_hulls" / f"{key}.npz", settings)
     ids = [s.sample_id for s in prepared.samples]
     wall, cpu = _clock()
-    label_samples(prepared, ids, results, config, nthread=threads, keep_scenes=False)
+    label_samples(prepared, ids, results, settings, nthread=threads, keep_scenes=False)
     wall2, cpu2 = _clock()
     return wall2 - wall, cpu2 - cpu, len(ids)
 
@@ -86,7 +85,6 @@ def main() -> int:
     parser.add_argument("--dataset", choices=("grab", "ho3d"), default="grab")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
-    config = default_config()
     with tempfile.TemporaryDirectory(prefix="forcelabel-import-speed-") as tmp:
         tmp = Path(tmp)
         mano = fixtures.write_fake_mano(tmp / "mano")
@@ -94,20 +92,19 @@ def main() -> int:
             fixtures.write_grab(tmp / "GRAB", mano)
         else:
             fixtures.write_ho3d(tmp / "HO3D", tmp / "YCB", mano)
-        config = copy.deepcopy(config)
-        config["decompose"]["object"]["cache"] = str(tmp / "cache")
+        settings = default_settings().updated({"decompose": {"object": {"cache": str(tmp / "cache")}}})
         wall, cpu = _clock()
         if args.dataset == "grab":
-            imported = import_grab(tmp / "GRAB", mano, config)
+            imported = import_grab(tmp / "GRAB", mano, settings)
         else:
-            imported = import_ho3d(tmp / "HO3D", tmp / "YCB", mano, config)
+            imported = import_ho3d(tmp / "HO3D", tmp / "YCB", mano, settings)
         write_import(tmp / "import" / "manifest.parquet", imported)
         wall_i, cpu_i = _clock()
         n = len(imported.rows)
         (tmp / "meshes").mkdir()
         twins = _mesh_twins(tmp / "import" / "manifest.parquet", tmp / "meshes")
-        p_wall, p_cpu, _ = _label(tmp / "import" / "manifest.parquet", tmp / "params", config, args.threads)
-        m_wall, m_cpu, _ = _label(twins, tmp / "mesh", config, args.threads)
+        p_wall, p_cpu, _ = _label(tmp / "import" / "manifest.parquet", tmp / "params", settings, args.threads)
+        m_wall, m_cpu, _ = _label(twins, tmp / "mesh", settings, args.threads)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; "
           f"threads {args.threads}; {n} frames of the {args.dataset} fixture, default settings")
     print(f"import (read, filter, write), per kept frame: {(wall_i - wall) / n:.3f} s wall, "

@@ -58,7 +58,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import batch  # noqa: E402
 
-from forcelabel.config import default_config  # noqa: E402
+from forcelabel.config import Settings, default_settings  # noqa: E402
 from forcelabel.datasets.demo.dataset import write_demo  # noqa: E402
 from forcelabel.datasets.prepare import prepare_manifest, read_prepared  # noqa: E402
 from forcelabel.files import load_npz  # noqa: E402
@@ -101,11 +101,11 @@ def ours(prepared, sample_id: str, work: Path, config_json: str, threads: int) -
     return sum(stages.values()), peak, stages
 
 
-def baseline(model, index, config) -> tuple[float, float]:
+def baseline(model, index, settings: Settings) -> tuple[float, float]:
     """The plain way for one sample: seconds, and the chosen damping ratio."""
-    nstep = n_steps(config)
+    nstep = n_steps(settings.scene)
     start = time.perf_counter()
-    chosen = sweep_dampratio(model, index, config, plain=True).dampratio
+    chosen = sweep_dampratio(model, index, settings.sweep, settings.scene, plain=True).dampratio
     # the rerun of the chosen candidate, reading every step's contacts in Python
     set_dampratio(model, index, chosen)
     data = mujoco.MjData(model)
@@ -164,27 +164,22 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = parser.parse_args()
 
-    config = default_config()
-    config["demo"].update(seed=args.seed, n_grasps=args.samples)
-    config_json = json.dumps({s: config[s] for s in ("world", "hand", "decompose", "scene", "sweep", "label")})
+    settings = default_settings().updated({"demo": {"seed": args.seed, "n_grasps": args.samples}})
+    config_json = json.dumps(settings.as_dict("world", "hand", "decompose", "scene", "sweep", "label"))
     with tempfile.TemporaryDirectory(prefix="forcelabel-bench-") as tmp:
         work = Path(tmp)
-        manifest = write_demo(work / "demo", config)
+        manifest = write_demo(work / "demo", settings)
         prepare_manifest(manifest, work / "manifest.parquet")
         prepared = read_prepared(work / "manifest.parquet")
         meshes = prepared.mesh_of_key()
         coacd_calls = 0
+        cached = settings.updated({"decompose": {"object": {"cache": str(work / "cache")}}})
         for key, mesh in meshes.items():
-            cfg = json.loads(config_json)
-            cfg = default_config() | cfg
-            cfg["decompose"]["object"]["cache"] = str(work / "cache")
-            result = run_decompose_object(mesh, work / SAMPLE_FILES["object_hulls"].format(key=key), cfg)
+            result = run_decompose_object(mesh, work / SAMPLE_FILES["object_hulls"].format(key=key), cached)
             coacd_calls += not result.cache_hit
         # a second pass over every sample's object: the cache must answer all of them
         for sample in prepared.samples:
-            cfg = default_config() | json.loads(config_json)
-            cfg["decompose"]["object"]["cache"] = str(work / "cache")
-            result = run_decompose_object(sample.object_mesh, work / "cache-check.npz", cfg)
+            result = run_decompose_object(sample.object_mesh, work / "cache-check.npz", cached)
             coacd_calls += not result.cache_hit
         object_hulls = work / "work" / "object_hulls"
         samples = prepared.samples
@@ -203,8 +198,8 @@ def main() -> None:
             index = index_scene(model)
             sweep = load_npz(shard_dir / "work" / "sweep" / f"{sample.sample_id}.npz")
             t_limit = limit(model, index, [sweep["coarse_dampratios"], sweep["fine_dampratios"]],
-                            n_steps(config), args.threads)
-            t_base, chosen = baseline(load_model(scene), index, config)
+                            n_steps(settings.scene), args.threads)
+            t_base, chosen = baseline(load_model(scene), index, settings)
             same = chosen == float(sweep["dampratio"])
             rows.append((sample.sample_id, t_base, t_limit, same))
             print(f"{sample.sample_id:34s} baseline {t_base:7.2f} s  limit {t_limit:6.2f} s  same r: {same}", flush=True)

@@ -27,17 +27,17 @@ def _one(results: Path, object_id: str, threads: int, extra: dict) -> dict:
     import torch
 
     torch.set_num_threads(threads)
-    from forcelabel.config import validate_config
+    from forcelabel.config import load_settings
     from forcelabel.datasets.prepare import read_prepared
     from forcelabel.generation.optimise import optimise_object
 
     prepared = read_prepared(results / "manifest.parquet")
     mesh = next(s.object_mesh for s in prepared.samples if s.object_id == object_id)
-    config = validate_config({"optimise": {"rotations": 5, "draws": 4, "batch_size": 20, **extra}})
+    settings = load_settings({"optimise": {"rotations": 5, "draws": 4, "batch_size": 20, **extra}})
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
-        seconds = optimise_object(results / "model", object_id, mesh, None, out, config, device="cpu",
+        seconds = optimise_object(results / "model", object_id, mesh, None, out, settings, device="cpu",
                                   progress=False, label=False)
         wall = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from forcelabel.config import load_config
+from forcelabel.config import default_settings
 from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
 from forcelabel.datasets.demo.objects import demo_objects
 from forcelabel.datasets.plan import PlanObject
@@ -51,13 +51,13 @@ def main() -> None:
     ap.add_argument("--spacing", type=float, default=None, help="grid step, m (default: plan.sdf.spacing_m)")
     ap.add_argument("--grasps", type=int, default=3, help="grasps per kind planned on each demo object")
     args = ap.parse_args()
-    config = load_config(None)
-    s = config["plan"]["sdf"]
-    spacing = args.spacing or s["spacing_m"]
-    hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
+    settings = default_settings()
+    s = settings.plan.sdf
+    spacing = args.spacing or s.spacing_m
+    hand = make_hand(settings.updated({"hand": {"model": "procedural"}}))
     n_hand = len(hand.part_labels)
     print(f"machine: {platform.machine()}, {platform.processor() or '?'}; grid step {spacing * 1000:.2f} mm, "
-          f"padding {s['padding_m'] * 1000:.0f} mm, band {s['band_m'] * 1000:.0f} mm; calls of {n_hand} points")
+          f"padding {s.padding_m * 1000:.0f} mm, band {s.band_m * 1000:.0f} mm; calls of {n_hand} points")
     demo = {o.object_id: o for o in demo_objects()}
     meshes = {}
     for name in ("box", "can"):
@@ -68,7 +68,7 @@ def main() -> None:
     for name, (v, f) in meshes.items():
         mesh = repair(v, f).mesh
         start = time.perf_counter()
-        grid = grid_sdf(mesh, spacing, s["padding_m"], s["band_m"], s["max_nodes"])
+        grid = grid_sdf(mesh, spacing, s.padding_m, s.band_m, s.max_nodes)
         build = time.perf_counter() - start
         pts, face = trimesh.sample.sample_surface(mesh, 4000, seed=1)
         pts = pts + rng.uniform(-0.005, 0.005, (len(pts), 1)) * mesh.face_normals[face]
@@ -85,7 +85,7 @@ def main() -> None:
     for name in ("box", "mug", "bowl"):
         obj = demo[name]
         mesh = repair(obj.mesh.vertices, obj.mesh.faces).mesh
-        gridded = PlanObject(name, mesh, grid_sdf(mesh, spacing, s["padding_m"], s["band_m"], s["max_nodes"]))
+        gridded = PlanObject(name, mesh, grid_sdf(mesh, spacing, s.padding_m, s.band_m, s.max_nodes))
         times = {"analytic": 0.0, "grid": 0.0}
         diffs, depth = [], []
         for kind in ("power", "precision", "weak"):
@@ -94,7 +94,7 @@ def main() -> None:
                 for label, o in (("analytic", obj), ("grid", gridded)):
                     planner = GraspPlanner(hand, o, np.zeros(3), np.array([1.0, 0, 0, 0]), hand.flexion_limits)
                     start = time.perf_counter()
-                    grasp = plan_grasp(planner, np.random.default_rng(g), kind, 0.0015, config["plan"]["standoff_m"],
+                    grasp = plan_grasp(planner, np.random.default_rng(g), kind, 0.0015, settings.plan.standoff_m,
                                        np.zeros(3), np.array([1.0, 0, 0, 0]))
                     times[label] += time.perf_counter() - start
                     verts[label] = grasp.vertices
