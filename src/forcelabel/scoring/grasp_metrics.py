@@ -40,7 +40,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from forcelabel.config import DecomposeObjectSettings, MetricsSettings, Settings, load_settings
+from forcelabel.config import DecomposeObjectSettings, MetricsSettings, Settings
 from forcelabel.version import __version__
 from forcelabel.tables import schema_field
 from forcelabel.meshes import REFLECT, MeshError, quat_to_matrix, read_checked_mesh, read_labels, transform
@@ -222,11 +222,10 @@ def _score(sample, hulls_path: Path | None, settings: Settings):
 _WORKER_SETTINGS: Settings | None = None
 
 
-def _start_worker(plain: dict) -> None:
-    """Start a scoring process: its settings, from their plain form (``as_dict()``:
-    what a process is handed; the settings themselves do not pickle)."""
+def _start_worker(settings: Settings) -> None:
+    """Start a scoring process: its settings (a copy, pickled)."""
     global _WORKER_SETTINGS
-    _WORKER_SETTINGS = load_settings(plain)
+    _WORKER_SETTINGS = settings
 
 
 def _score_in_worker(task):
@@ -253,7 +252,7 @@ def score_grasps(samples, hull_paths, settings: Settings, threads: int = 1, prog
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=threads, mp_context=mp.get_context("fork"),
-                                 initializer=_start_worker, initargs=(settings.as_dict(),)) as pool:
+                                 initializer=_start_worker, initargs=(settings,)) as pool:
             for k, res in enumerate(pool.map(_score_in_worker, tasks)):
                 results.append(res)
                 if progress:
