@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from forcelabel.config import validate_config
+from forcelabel.config import default_settings, load_settings
 from forcelabel.resources import LOCAL, job_resources
 from test_workflow import (
     REPO, SAMPLE_IDS, TEST_CONFIG, Project, _env, executed_jobs, make_project, mtimes, read_table,
@@ -72,7 +72,7 @@ def project_config(project: Project, *extra: Path) -> dict:
     for path in extra:
         for key, value in yaml.safe_load(path.read_text()).items():
             merged[key] = {**merged.get(key, {}), **value} if isinstance(value, dict) else value
-    return validate_config(merged)
+    return load_settings(merged)
 
 
 def run_id(output: str) -> str:
@@ -236,9 +236,9 @@ def full_sweep(tmp_path_factory) -> Project:
 
 def full_sweep_config(project: Project) -> dict:
     config = yaml.safe_load(project.config.read_text())
-    default = validate_config({})
-    config["scene"] = {**config.get("scene", {}), "duration_s": default["scene"]["duration_s"]}
-    config["sweep"] = default["sweep"]
+    default = default_settings()
+    config["scene"] = {**config.get("scene", {}), "duration_s": default.scene.duration_s}
+    config["sweep"] = default.sweep.as_dict()
     return config
 
 

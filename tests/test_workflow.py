@@ -692,7 +692,7 @@ def test_train_target_maps_trains_and_evaluates(tmp_path):
 def _check_optimised(results: Path, test_objects: list[str]) -> None:
     import json
 
-    from forcelabel.config import default_config
+    from forcelabel.config import default_settings
     from forcelabel.datasets.prepare import prepare
     from forcelabel.hand import make_hand
 
@@ -701,7 +701,7 @@ def _check_optimised(results: Path, test_objects: list[str]) -> None:
     assert sorted({r["object_id"] for r in rows}) == sorted(test_objects)
     assert sorted((r["object_id"], r["method"], r["rotation"], r["draw"]) for r in rows) == sorted(
         (o, m, 0, d) for o in test_objects for m in ("force_aware", "baseline") for d in (0, 1))
-    hand = make_hand(default_config())
+    hand = make_hand(default_settings())
     for r in rows:
         assert np.isfinite(r["loss_total"]) and r["loss_total"] >= 0
         w = np.array(r["keypoint_weights"])
@@ -738,7 +738,7 @@ def test_demo_families_config_plans_the_demo_of_36_objects(tmp_path):
     stats = job_stats(proc.stdout)
     assert stats["demo"] == 1 and stats["train_model"] == 1 and stats["evaluate_model"] == 1, stats
     assert not results.exists()
-    from forcelabel.config import load_config
+    from forcelabel.config import load_settings
 
-    demo = load_config(REPO / ".test/demo-families/config.yaml")["demo"]
-    assert demo["n_grasps"] == 360 and demo["object_variants"] == 6
+    demo = load_settings(REPO / ".test/demo-families/config.yaml").demo
+    assert demo.n_grasps == 360 and demo.object_variants == 6
