@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import copy
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 import trimesh
-import yaml
 from scipy.spatial.transform import Rotation
 
+from forcelabel.config import Settings, default_settings
 from forcelabel.hand import (
     N_PARTS,
     PARENTS,
@@ -29,22 +27,15 @@ from forcelabel.hand.kinematics import (
     forward_kinematics_np,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+
+@pytest.fixture(scope="module")
+def settings() -> Settings:
+    return default_settings()
 
 
 @pytest.fixture(scope="module")
-def config() -> dict:
-    try:
-        from forcelabel.config import default_config
-
-        return default_config()
-    except Exception:  # the schema may not exist yet: the repository's config.yaml
-        return yaml.safe_load((REPO / "config.yaml").read_text())
-
-
-@pytest.fixture(scope="module")
-def hand(config) -> ProceduralHand:
-    return ProceduralHand(config)
+def hand(settings) -> ProceduralHand:
+    return ProceduralHand(settings.hand.procedural)
 
 
 @pytest.fixture(scope="module")
@@ -118,31 +109,31 @@ def test_sixteen_watertight_parts(hand, rest):
     assert sum(len(m.faces) for m in meshes) == len(rest.faces)
 
 
-def test_zero_pose_dimensions(config, hand, rest):
-    p = config["hand"]["procedural"]
+def test_zero_pose_dimensions(settings, hand, rest):
+    p = settings.hand.procedural
     v, lab = rest.vertices, rest.part_labels
     assert np.array_equal(rest.joints[0], np.zeros(3))  # the wrist at the origin
     length = v[lab == 6, 0].max() - rest.joints[0, 0]  # wrist to middle fingertip
     assert 0.18 <= length <= 0.19
-    assert length == pytest.approx(p["palm_length_m"] + sum(p["middle_m"]), abs=1e-9)
+    assert length == pytest.approx(p.palm_length_m + sum(p.middle_m), abs=1e-9)
     palm = v[lab == 0]
     width, thickness = np.ptp(palm[:, 1]), np.ptp(palm[:, 2])
     assert width == pytest.approx(0.085, abs=0.005)
     assert 0.025 <= thickness <= 0.030
-    assert np.ptp(palm[:, 0]) == pytest.approx(p["palm_length_m"], abs=1e-9)
+    assert np.ptp(palm[:, 0]) == pytest.approx(p.palm_length_m, abs=1e-9)
     # finger thickness: ~19 mm at the base, ~15 mm at the tip
     for base, tip in ((1, 3), (4, 6), (7, 9), (10, 12), (13, 15)):
         across = v[lab == base] @ hand.part_frames[base][:, 2]  # perpendicular to flexion axis
-        assert np.ptp(across) == pytest.approx(p["finger_thickness_base_m"], abs=0.001)
+        assert np.ptp(across) == pytest.approx(p.finger_thickness_base_m, abs=0.001)
         across = v[lab == tip] @ hand.part_frames[tip][:, 2]
-        tip_t = p["finger_thickness_tip_m"]
+        tip_t = p.finger_thickness_tip_m
         assert tip_t - 0.001 <= np.ptp(across) <= tip_t + 0.0015
     # phalanx lengths: joint to joint along the finger
     for name, chain in (("index_m", (1, 2, 3)), ("middle_m", (4, 5, 6)), ("pinky_m", (7, 8, 9)),
                         ("ring_m", (10, 11, 12)), ("thumb_m", (13, 14, 15))):  # fmt: skip
         j = rest.joints
-        assert np.linalg.norm(j[chain[1]] - j[chain[0]]) == pytest.approx(p[name][0], abs=1e-12)
-        assert np.linalg.norm(j[chain[2]] - j[chain[1]]) == pytest.approx(p[name][1], abs=1e-12)
+        assert np.linalg.norm(j[chain[1]] - j[chain[0]]) == pytest.approx(getattr(p, name)[0], abs=1e-12)
+        assert np.linalg.norm(j[chain[2]] - j[chain[1]]) == pytest.approx(getattr(p, name)[1], abs=1e-12)
 
 
 def test_frame_convention(hand, rest):
@@ -218,9 +209,9 @@ def test_thumb_tip_meets_the_index_and_middle_tips(hand, finger):
     assert np.linalg.norm(rest[tip] - rest[4]) > 0.05
 
 
-def test_joint_axes_and_limits(config, hand):
-    p = config["hand"]["procedural"]
-    flex_lim = np.radians(p["flexion_deg"])
+def test_joint_axes_and_limits(settings, hand):
+    p = settings.hand.procedural
+    flex_lim = np.radians(p.flexion_deg)
     for j in range(1, 16):
         axis = hand.flexion_axis(j)
         assert np.linalg.norm(axis) == pytest.approx(1.0)
@@ -234,16 +225,16 @@ def test_joint_axes_and_limits(config, hand):
     with pytest.raises(ValueError):
         hand.flexion_axis(0)
     assert np.allclose(hand.flexion_limits[0], flex_lim)
-    assert np.allclose(hand.abduction_limits[0], np.radians(p["abduction_deg"]))
-    assert np.allclose(hand.flexion_limits[12], np.radians(p["thumb_base_deg"]))
-    assert np.allclose(hand.abduction_limits[12], np.radians(p["thumb_base_deg"]))
+    assert np.allclose(hand.abduction_limits[0], np.radians(p.abduction_deg))
+    assert np.allclose(hand.flexion_limits[12], np.radians(p.thumb_base_deg))
+    assert np.allclose(hand.abduction_limits[12], np.radians(p.thumb_base_deg))
     assert np.allclose(hand.flexion_limits[13], flex_lim)
     assert np.array_equal(hand.abduction_limits[1], [0.0, 0.0])
 
     f, a = hand.clamp_angles(np.full(15, 3.0), np.full(15, 1.0))
     assert np.allclose(f[:12], flex_lim[1]) and np.allclose(f[13:], flex_lim[1])
-    assert f[12] == pytest.approx(np.radians(p["thumb_base_deg"][1]))
-    assert a[0] == pytest.approx(np.radians(p["abduction_deg"][1])) and a[1] == 0.0
+    assert f[12] == pytest.approx(np.radians(p.thumb_base_deg[1]))
+    assert a[0] == pytest.approx(np.radians(p.abduction_deg[1])) and a[1] == 0.0
     f, _ = hand.clamp_angles(np.full(15, -3.0))
     assert np.allclose(f[:12], flex_lim[0])
 
@@ -350,44 +341,40 @@ def test_gradients_flow(hand, seed):
     assert go_t.grad.norm() > 1e-6 and tr_t.grad.norm() > 1e-6
 
 
-def test_same_pose_same_bytes(config, hand):
+def test_same_pose_same_bytes(settings, hand):
     go, hp, tr = _random_pose(7)
     a = hand.pose(go, hp, tr)
-    b = ProceduralHand(config).pose(go.copy(), hp.copy(), tr.copy())
+    b = ProceduralHand(settings.hand.procedural).pose(go.copy(), hp.copy(), tr.copy())
     assert a.vertices.tobytes() == b.vertices.tobytes()
     assert a.faces.tobytes() == b.faces.tobytes()
     assert a.part_labels.tobytes() == b.part_labels.tobytes()
 
 
-def test_config_drives_dimensions(config):
-    cfg = copy.deepcopy(config)
-    cfg["hand"]["procedural"]["middle_m"] = [0.05, 0.03, 0.02]
-    v = ProceduralHand(cfg).pose()
+def test_config_drives_dimensions(settings):
+    cfg = settings.updated({"hand": {"procedural": {"middle_m": [0.05, 0.03, 0.02]}}})
+    v = ProceduralHand(cfg.hand.procedural).pose()
     assert v.vertices[v.part_labels == 6, 0].max() == pytest.approx(
-        cfg["hand"]["procedural"]["palm_length_m"] + 0.1, abs=1e-9
+        cfg.hand.procedural.palm_length_m + 0.1, abs=1e-9
     )
 
 
-def test_make_hand(config):
-    assert isinstance(make_hand(config), ProceduralHand)
-    cfg = copy.deepcopy(config)
-    cfg["hand"]["model"] = "mano"
-    cfg["hand"]["mano_path"] = None
+def test_make_hand(settings):
+    assert isinstance(make_hand(settings), ProceduralHand)
+    cfg = settings.updated({"hand": {"model": "mano", "mano_path": None}})
     with pytest.raises(ValueError):
         make_hand(cfg)
-    cfg["hand"]["model"] = "nope"
-    with pytest.raises(ValueError):
-        make_hand(cfg)
+    with pytest.raises(ValueError):  # the schema refuses an unknown model
+        make_hand(cfg.updated({"hand": {"model": "nope"}}))
 
 
 # --- export -------------------------------------------------------------------------------
 
 
-def test_export_ply_with_labels_and_colours(config, hand, tmp_path):
+def test_export_ply_with_labels_and_colours(settings, hand, tmp_path):
     go, hp, tr = _random_pose(5)
     pose_file = tmp_path / "pose.npy"
     np.save(pose_file, np.concatenate((go, hp.reshape(-1), tr)))
-    written = export_hand(tmp_path / "hand.ply", config, pose_path=pose_file)
+    written = export_hand(tmp_path / "hand.ply", settings, pose_path=pose_file)
     assert written == [tmp_path / "hand.ply", tmp_path / "hand.labels.npy"]
     mesh = trimesh.load(written[0], process=False, force="mesh")
     labels = np.load(written[1], allow_pickle=False)
@@ -401,7 +388,7 @@ def test_export_ply_with_labels_and_colours(config, hand, tmp_path):
     assert len({tuple(c) for c in PART_COLORS}) == 16
 
 
-def test_export_obj_json_pose_and_determinism(config, hand, tmp_path):
+def test_export_obj_json_pose_and_determinism(settings, hand, tmp_path):
     go, hp, tr = _random_pose(9)
     pose = {"global_orient": go.tolist(), "hand_pose": hp.tolist(), "transl": tr.tolist()}
     (tmp_path / "pose.json").write_text(json.dumps(pose))
@@ -409,27 +396,27 @@ def test_export_obj_json_pose_and_determinism(config, hand, tmp_path):
     for name in ("pose.json", "flat.json"):
         g2, h2, t2 = read_pose(tmp_path / name)
         assert np.array_equal(g2, go) and np.array_equal(h2, hp) and np.array_equal(t2, tr)
-    a = export_hand(tmp_path / "a" / "hand.obj", config, pose_path=tmp_path / "pose.json")
-    b = export_hand(tmp_path / "b" / "hand.obj", config, pose_path=tmp_path / "flat.json")
+    a = export_hand(tmp_path / "a" / "hand.obj", settings, pose_path=tmp_path / "pose.json")
+    b = export_hand(tmp_path / "b" / "hand.obj", settings, pose_path=tmp_path / "flat.json")
     for pa, pb in zip(a, b):
         assert pa.read_bytes() == pb.read_bytes()
     mesh = trimesh.load(a[0], process=False, force="mesh")
     assert len(mesh.vertices) == len(np.load(a[1])) == hand.n_vertices
     assert np.allclose(mesh.vertices, hand.pose(go, hp, tr).vertices, atol=1e-7)
     # zero pose by default; two writes give the same bytes
-    z1 = export_hand(tmp_path / "z1.ply", config)
-    z2 = export_hand(tmp_path / "z2.ply", config)
+    z1 = export_hand(tmp_path / "z1.ply", settings)
+    z2 = export_hand(tmp_path / "z2.ply", settings)
     assert z1[0].read_bytes() == z2[0].read_bytes()
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
 
 
-def test_bad_pose_files(config, tmp_path):
+def test_bad_pose_files(settings, tmp_path):
     np.save(tmp_path / "short.npy", np.zeros(50))
     (tmp_path / "nan.json").write_text(json.dumps([0.0] * 50 + [float("nan")]))
     (tmp_path / "pose.txt").write_text("0")
     for name in ("short.npy", "nan.json", "pose.txt"):
         with pytest.raises(ValueError):
-            export_hand(tmp_path / "x.ply", config, pose_path=tmp_path / name)
+            export_hand(tmp_path / "x.ply", settings, pose_path=tmp_path / name)
     with pytest.raises(ValueError):
-        export_hand(tmp_path / "x.xyz", config)
+        export_hand(tmp_path / "x.xyz", settings)
     assert not (tmp_path / "x.ply").exists()

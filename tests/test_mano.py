@@ -4,7 +4,6 @@ structure and shapes; no MANO data is used or shipped)."""
 from __future__ import annotations
 
 import collections
-import copy
 import pickle
 import sys
 import types
@@ -14,14 +13,13 @@ import numpy as np
 import pytest
 import scipy.sparse
 import torch
-import yaml
 from scipy.spatial.transform import Rotation
 
+from forcelabel.config import default_settings
 from forcelabel.hand import PARENTS, make_hand
 from forcelabel.hand.export import export_hand
 from forcelabel.hand.mano import ManoHand, load_mano
 
-REPO = Path(__file__).resolve().parents[1]
 N_V, N_F = 778, 1538
 
 
@@ -226,18 +224,10 @@ def test_left_file_loads_too(mano_dir, no_chumpy):
 
 
 def test_make_hand_and_export_with_mano(mano_dir, no_chumpy, tmp_path):
-    try:
-        from forcelabel.config import default_config
-
-        config = default_config()
-    except Exception:
-        config = yaml.safe_load((REPO / "config.yaml").read_text())
-    config = copy.deepcopy(config)
-    config["hand"]["model"] = "mano"
-    config["hand"]["mano_path"] = str(mano_dir)
-    hand = make_hand(config)
+    settings = default_settings().updated({"hand": {"model": "mano", "mano_path": str(mano_dir)}})
+    hand = make_hand(settings)
     assert isinstance(hand, ManoHand) and hand.is_right
-    out, labels = export_hand(tmp_path / "mano.ply", config)
+    out, labels = export_hand(tmp_path / "mano.ply", settings)
     lab = np.load(labels)
     assert len(lab) == 778 and np.array_equal(lab, hand.part_labels)
     meshes = hand.pose().part_meshes()

@@ -1,6 +1,6 @@
 """The hand models: the built-in procedural hand and the user's own MANO.
 
-:func:`make_hand` picks one from ``config["hand"]["model"]``. Both offer the same
+:func:`make_hand` picks one from ``hand.model`` of the settings. Both offer the same
 interface (:class:`~forcelabel.hand.kinematics.HandModel`): ``pose(global_orient,
 hand_pose, transl) -> PosedHand`` in numpy float64 and a differentiable
 ``forward_torch``. Poses use MANO's layout: 3 global axis-angle + 15 x 3 joint axis-angle
@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 from forcelabel.hand.parts import N_PARTS, PARENTS, PART_NAMES, PosedHand, children, descendants
 
 if TYPE_CHECKING:
+    from forcelabel.config import Settings
     from forcelabel.hand.kinematics import HandModel
     from forcelabel.hand.procedural import ProceduralHand
 
@@ -33,27 +34,25 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def make_hand(config: dict) -> "HandModel":
-    """The hand model the config asks for.
+def make_hand(settings: Settings) -> "HandModel":
+    """The hand model ``settings.hand`` asks for.
 
-    ``config["hand"]["model"]`` is ``"procedural"`` (the built-in hand, from
-    ``hand.procedural``) or ``"mano"`` (the user's own model files at
-    ``hand.mano_path``: a ``MANO_RIGHT.pkl`` or a folder holding it).
+    ``hand.model`` is ``"procedural"`` (the built-in hand, from ``hand.procedural``)
+    or ``"mano"`` (the user's own model files at ``hand.mano_path``: a
+    ``MANO_RIGHT.pkl`` or a folder holding it).
     """
-    hand_cfg = config["hand"]
-    model = hand_cfg.get("model", "procedural")
-    if model == "procedural":
+    hand = settings.hand
+    if hand.model == "procedural":
         from forcelabel.hand.procedural import ProceduralHand
 
-        return ProceduralHand(config)
-    if model == "mano":
+        return ProceduralHand(hand.procedural)
+    if hand.model == "mano":
         from forcelabel.hand.mano import load_mano
 
-        path = hand_cfg.get("mano_path")
-        if not path:
+        if not hand.mano_path:
             raise ValueError("hand.model is 'mano' but hand.mano_path is not set")
-        return load_mano(path)
-    raise ValueError(f"hand.model: unknown model {model!r} (procedural | mano)")
+        return load_mano(hand.mano_path)
+    raise ValueError(f"hand.model: unknown model {hand.model!r} (procedural | mano)")
 
 
 __all__ = [

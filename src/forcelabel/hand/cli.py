@@ -6,17 +6,17 @@ import argparse
 import sys
 
 from forcelabel.cliargs import add_config
-from forcelabel.config import load_config
+from forcelabel.config import load_settings
 
 
 def _cmd_hand_export(args: argparse.Namespace) -> int:
     from forcelabel.hand.export import export_hand, read_pose
 
-    config = load_config(args.config)
+    settings = load_settings(args.config)
     try:  # a pose file or an output name that cannot be used: the user's, one line
         if args.pose is not None:
             read_pose(args.pose)
-        written = export_hand(args.out, config, pose_path=args.pose)
+        written = export_hand(args.out, settings, pose_path=args.pose)
     except ValueError as err:
         if not str(err).startswith((str(args.pose), str(args.out))):
             raise  # not about the user's files: a bug

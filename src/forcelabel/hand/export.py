@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from forcelabel.hand.parts import FINGERS, N_PARTS, PosedHand
+from forcelabel.config import Settings
 from forcelabel.files import npy_bytes, write_bytes_atomic
+from forcelabel.hand.parts import FINGERS, N_PARTS, PosedHand
 
 MESH_FORMATS = (".ply", ".obj", ".stl", ".off")
 POSE_SIZE = 51
@@ -90,13 +91,13 @@ def labels_path(out_path: str | Path) -> Path:
 
 
 def export_hand(
-    out_path: str | Path, config: dict, pose_path: str | Path | None = None
+    out_path: str | Path, settings: Settings, pose_path: str | Path | None = None
 ) -> list[Path]:
     """Pose the configured hand and write its mesh and part labels.
 
     Args:
         out_path: mesh file; the format comes from the extension (.ply, .obj, .stl, .off).
-        config: the forcelabel config dict (``hand`` section used).
+        settings: the settings (``hand`` section used: :func:`~forcelabel.hand.make_hand`).
         pose_path: a pose file (see the module docstring), or None for the zero pose.
 
     Returns:
@@ -109,7 +110,7 @@ def export_hand(
     suffix = out_path.suffix.lower()
     if suffix not in MESH_FORMATS:
         raise ValueError(f"{out_path}: mesh format must be one of {', '.join(MESH_FORMATS)}")
-    hand = make_hand(config)
+    hand = make_hand(settings)
     posed = hand.pose(*read_pose(pose_path)) if pose_path is not None else hand.pose()
     write_bytes_atomic(out_path, mesh_bytes(posed, suffix[1:]))
     lab = labels_path(out_path)

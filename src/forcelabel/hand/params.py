@@ -1,7 +1,7 @@
 """Hands given by MANO parameters: posed with the user's own MANO when a stage needs them.
 
 A dataset of 3 * 10^4 frames should not need 3 * 10^4 hand mesh files: a manifest row
-may carry the MANO parameters of its hand instead (README "Input format"), and the
+may carry the MANO parameters of its hand instead (docs/input.md), and the
 hand stage and the maps pose the user's MANO (``MANO_RIGHT.pkl`` / ``MANO_LEFT.pkl``,
 :mod:`forcelabel.hand.mano`) when they run. :class:`ManoParams` holds one hand's
 parameters; :func:`pose_params` poses it, :func:`mano_model` loads (and caches) the

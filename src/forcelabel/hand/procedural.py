@@ -24,7 +24,7 @@ towards +y, about +z; ring and pinky towards -y, about -z); the thumb base's sec
 degree of freedom moves it perpendicular to its flexion plane (positive: away from the
 index finger, radially and slightly palmar).
 
-Every dimension comes from ``config["hand"]["procedural"]`` (docs/method.md 10). Each part
+Every dimension comes from the ``hand.procedural`` settings (docs/method.md 10). Each part
 is a closed, watertight surface: a phalanx is a tapered capsule (hemispherical ends
 centred on its joints, so neighbouring segments overlap at the joints and no gap opens
 when a joint flexes; the fingertip's cap ends exactly at the tip), the palm a slab with
@@ -34,6 +34,7 @@ fully rounded edges. Finger thickness tapers linearly from the base joint to the
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -45,6 +46,9 @@ from forcelabel.hand.kinematics import (
     skin_rigid,
 )
 from forcelabel.hand.parts import FINGERS, N_PARTS
+
+if TYPE_CHECKING:
+    from forcelabel.config import HandProceduralSettings
 
 # Shape constants of the procedural hand itself (its modelling choices, not numbers of
 # the method): target vertex spacing along a phalanx / across the palm, the number of
@@ -63,6 +67,7 @@ _THUMB_ROLL_DEG = 70.0
 _FINGER_Y_FRACTION = {"index": 3 / 8, "middle": 1 / 8, "ring": -1 / 8, "pinky": -3 / 8}
 # Sign of the abduction axis (+z or -z) so that positive abduction spreads the finger.
 _ABDUCTION_SIGN = {"index": 1.0, "middle": 1.0, "ring": -1.0, "pinky": -1.0}
+# Each finger's key of hand.procedural (its three phalanx lengths), for the messages.
 _CONFIG_KEYS = {
     "index": "index_m",
     "middle": "middle_m",
@@ -94,21 +99,24 @@ class ProceduralHand(HandModel):
         palm_shape: (7,) the palm's rounded box: its centre (3,) m and half extents
             (3,) m in the model frame at rest, and its rounding radius (m).
         palmar_direction: (3,) the palm's outward normal on its grasping side at rest.
+        settings: the ``hand.procedural`` settings it was made from.
     """
 
     palmar_direction = np.array([0.0, 0.0, -1.0])
 
-    def __init__(self, config: dict):
-        p = config["hand"]["procedural"]
-        self.config = p
-        palm_len = float(p["palm_length_m"])
-        palm_w = float(p["palm_width_m"])
-        palm_t = float(p["palm_thickness_m"])
-        t_base = float(p["finger_thickness_base_m"])
-        t_tip = float(p["finger_thickness_tip_m"])
-        flex = np.radians(np.asarray(p["flexion_deg"], dtype=np.float64))
-        abd = np.radians(np.asarray(p["abduction_deg"], dtype=np.float64))
-        thumb_base = np.radians(np.asarray(p["thumb_base_deg"], dtype=np.float64))
+    def __init__(self, procedural: HandProceduralSettings):
+        p = procedural
+        self.settings = procedural
+        palm_len = float(p.palm_length_m)
+        palm_w = float(p.palm_width_m)
+        palm_t = float(p.palm_thickness_m)
+        t_base = float(p.finger_thickness_base_m)
+        t_tip = float(p.finger_thickness_tip_m)
+        flex = np.radians(np.asarray(p.flexion_deg, dtype=np.float64))
+        abd = np.radians(np.asarray(p.abduction_deg, dtype=np.float64))
+        thumb_base = np.radians(np.asarray(p.thumb_base_deg, dtype=np.float64))
+        finger_lengths = {"index": p.index_m, "middle": p.middle_m, "ring": p.ring_m, "pinky": p.pinky_m,
+                          "thumb": p.thumb_m}
         if min(palm_len, palm_w, palm_t, t_base, t_tip) <= 0:
             raise ValueError("hand.procedural: dimensions must be positive")
 
@@ -131,7 +139,7 @@ class ProceduralHand(HandModel):
         palm_shape = np.array([palm_len / 2, 0.0, 0.0, palm_len / 2, palm_w / 2, palm_t / 2, palm_t / 2])
 
         for fi, (finger, chain) in enumerate(FINGERS.items()):
-            lengths = np.asarray(p[_CONFIG_KEYS[finger]], dtype=np.float64)
+            lengths = np.asarray(finger_lengths[finger], dtype=np.float64)
             if lengths.shape != (3,) or np.any(lengths <= 0):
                 raise ValueError(f"hand.procedural.{_CONFIG_KEYS[finger]}: three positive lengths")
             if finger == "thumb":
