@@ -21,7 +21,6 @@ own procedural hand and demo objects.
 
 from __future__ import annotations
 
-import copy
 import math
 import pickle
 import sys
@@ -35,7 +34,7 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from forcelabel.config import default_config
+from forcelabel.config import Settings, load_settings
 from forcelabel.hand.parts import PARENTS
 
 M = np.diag([-1.0, 1.0, 1.0])
@@ -59,12 +58,12 @@ class Ch:
 Ch.__module__ = "chumpy.ch"
 
 
-def procedural_hand(config: dict | None = None):
-    from forcelabel.hand import make_hand
+def procedural_hand(settings: Settings | None = None):
+    """The built-in procedural hand of ``settings`` (default: the defaults), whatever
+    its ``hand.model`` says."""
+    from forcelabel.hand.procedural import ProceduralHand
 
-    config = copy.deepcopy(config or default_config())
-    config["hand"]["model"] = "procedural"
-    return make_hand(config)
+    return ProceduralHand(load_settings(settings).hand.procedural)
 
 
 def _regressor(vertices: np.ndarray, labels: np.ndarray, joints: np.ndarray) -> np.ndarray:
@@ -115,11 +114,11 @@ def fake_mano_params(hand, side: str) -> dict:
     }
 
 
-def write_fake_mano(folder: Path, config: dict | None = None) -> Path:
+def write_fake_mano(folder: Path, settings: Settings | None = None) -> Path:
     """Write MANO_RIGHT.pkl and MANO_LEFT.pkl (see the module docstring) into ``folder``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    hand = procedural_hand(config)
+    hand = procedural_hand(settings)
     chumpy, chumpy_ch = types.ModuleType("chumpy"), types.ModuleType("chumpy.ch")
     chumpy_ch.Ch, chumpy.ch = Ch, chumpy_ch
     saved = {k: sys.modules.get(k) for k in ("chumpy", "chumpy.ch")}
@@ -171,12 +170,13 @@ class Scene:
         return np.asarray(self.mesh.vertices) @ self.rotation.T + self.position
 
 
-def plan_scene(object_name: str, seed: int, kind: str = "power", config: dict | None = None, yaw: float = 0.3) -> Scene:
+def plan_scene(object_name: str, seed: int, kind: str = "power", settings: Settings | None = None,
+               yaw: float = 0.3) -> Scene:
     """A grasp of a demo object planned by the demo's planner with the procedural hand."""
     from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
     from forcelabel.datasets.demo.objects import demo_objects
 
-    hand = procedural_hand(config)
+    hand = procedural_hand(settings)
     obj = {o.object_id: o for o in demo_objects(1, 0, (0.8, 1.25))}[object_name]
     pos = np.array([0.02, -0.01, 0.0])
     quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
@@ -238,10 +238,10 @@ def grab_frame_motion(k: int) -> tuple[np.ndarray, np.ndarray]:
     return Rotation.from_rotvec([0.0, 0.0, 0.01 * k]).as_matrix(), np.array([0.0, 0.0, 0.002 * k])
 
 
-def write_grab(root: Path, mano_dir: Path, config: dict | None = None) -> dict:
+def write_grab(root: Path, mano_dir: Path, settings: Settings | None = None) -> dict:
     """Write the GRAB fixture under ``root``; return {sequence stem: [Scene per frame]}."""
     root = Path(root)
-    hand = procedural_hand(config)
+    hand = procedural_hand(settings)
     labels = np.asarray(hand.part_labels)
     templates = {}
     for side, key in (("right", "rhand"), ("left", "lhand")):
@@ -251,7 +251,7 @@ def write_grab(root: Path, mano_dir: Path, config: dict | None = None) -> dict:
         templates[side] = rel
     scenes = {}
     for rel, name, demo_name, seed, side, none, single, both, body in GRAB_SEQUENCES:
-        base = plan_scene(demo_name, seed, config=config)
+        base = plan_scene(demo_name, seed, settings=settings)
         if side == "left":
             base = base.mirrored()
         mesh_rel = f"tools/object_meshes/contact_meshes/{name}.ply"
@@ -320,13 +320,13 @@ HO3D_CAMERA = (Rotation.from_rotvec([-math.pi / 2, 0.0, 0.0]).as_matrix(), np.ar
 HO3D_NONE_FRAME = "0001"
 
 
-def write_ho3d(root: Path, ycb: Path, mano_dir: Path, config: dict | None = None) -> dict:
+def write_ho3d(root: Path, ycb: Path, mano_dir: Path, settings: Settings | None = None) -> dict:
     """Write the HO-3D fixture (train/MC1/meta/0000..0002.pkl, frame 0001 with None
     fields) and its YCB model; return {frame: Scene in the world (z up)}."""
     from forcelabel.hand.params import mano_model, turn_params
 
     root, ycb = Path(root), Path(ycb)
-    base = plan_scene("can", 0, config=config)
+    base = plan_scene("can", 0, settings=settings)
     model = ycb / "models" / HO3D_OBJECT
     model.mkdir(parents=True, exist_ok=True)
     v, f = base.mesh.vertices, base.mesh.faces

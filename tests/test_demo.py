@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from forcelabel.config import default_config
+from forcelabel.config import default_settings
 from forcelabel.datasets.demo.dataset import write_demo
 from forcelabel.datasets.manifest import read_manifest, validate_manifest
 from forcelabel.meshes import transform
@@ -17,9 +17,9 @@ from forcelabel.meshes import transform
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    config = default_config()
+    settings = default_settings()
     out = tmp_path_factory.mktemp("demo")
-    return config, write_demo(out, config)
+    return settings, write_demo(out, settings)
 
 
 def _digest(folder: Path) -> dict[str, str]:
@@ -47,10 +47,10 @@ def test_demo_is_byte_identical_for_the_same_seed(tmp_path):
 
 
 def test_demo_manifest_is_valid_and_mixed(demo):
-    config, manifest = demo
-    assert validate_manifest(manifest, config) == []
+    settings, manifest = demo
+    assert validate_manifest(manifest, settings) == []
     samples = read_manifest(manifest)
-    assert len(samples) == config["demo"]["n_grasps"] >= 40
+    assert len(samples) == settings.demo.n_grasps >= 40
     objects = {s.object_id for s in samples}
     assert objects == {"mug", "bottle", "can", "box", "ball", "bowl"}
     kinds = {s.sample_id.rsplit("_", 1)[1] for s in samples}
@@ -94,8 +94,8 @@ def test_object_variants_are_new_shapes_of_each_family():
 
 
 def test_no_demo_grasp_penetrates_deeper_than_squeeze_plus_1_mm(demo):
-    config, manifest = demo
-    limit = config["demo"]["squeeze_m"][1] + 0.001
+    settings, manifest = demo
+    limit = settings.demo.squeeze_m[1] + 0.001
     meshes = {}
     deepest = 0.0
     touching = 0
@@ -170,7 +170,7 @@ def test_tip_distance_is_between_the_thumb_and_index_tips():
     from forcelabel.datasets.demo.measure import tip_distance_m
     from forcelabel.hand import ProceduralHand
 
-    hand = ProceduralHand(default_config())
+    hand = ProceduralHand(default_settings().hand.procedural)
     rest = hand.pose()
     want = np.linalg.norm(hand.tips[4] - hand.tips[0])
     assert tip_distance_m(rest.vertices, rest.part_labels) == pytest.approx(want, abs=1e-4)
@@ -183,7 +183,7 @@ def test_the_planners_pinch_brings_the_thumb_tip_to_the_index_tip():
     from forcelabel.hand import ProceduralHand
     from forcelabel.hand.kinematics import forward_kinematics_np
 
-    hand = ProceduralHand(default_config())
+    hand = ProceduralHand(default_settings().hand.procedural)
     flex, abd = np.zeros(15), np.zeros(15)
     flex[0:3] = grasps._PINCH_RAD["index"]
     flex[12:15] = grasps._PINCH_RAD["thumb"][0]

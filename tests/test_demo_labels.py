@@ -22,14 +22,14 @@ import trimesh
 import yaml
 from test_workflow import REPO, RUN_TIMEOUT_S, _env
 
-from forcelabel.config import default_config
+from forcelabel.config import default_settings
 from forcelabel.datasets.prepare import read_prepared
 from forcelabel.meshes import quat_to_matrix, read_mesh
 
 pytestmark = pytest.mark.slow
 
-CONFIG = default_config()
-G = 9.81 * CONFIG["decompose"]["object_mass_kg"]
+CONFIG = default_settings()
+G = 9.81 * CONFIG.decompose.object_mass_kg
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def test_every_stable_demo_sample_balances_gravity_in_force_and_moment(demo):
         points = np.array([x["point_world"] for x in c])
         forces = np.array([x["force_world"] for x in c])
         torques = np.array([x["torque_world"] for x in c])
-        net = forces.sum(axis=0) + np.array(CONFIG["world"]["gravity_m_s2"]) * CONFIG["decompose"]["object_mass_kg"]
+        net = forces.sum(axis=0) + np.array(CONFIG.world.gravity_m_s2) * CONFIG.decompose.object_mass_kg
         moment = np.cross(points - com, forces).sum(axis=0) + torques.sum(axis=0)
         size = _size(_object(manifest[row["sample_id"]]), np.array(row["com_object"]))
         assert np.linalg.norm(net) < 0.02 * G, row["sample_id"]
@@ -89,7 +89,7 @@ def test_every_stable_demo_sample_balances_gravity_in_force_and_moment(demo):
 
 def test_left_demo_samples_lie_on_the_object_as_given(demo):
     results, samples, contacts, manifest = demo
-    margin = CONFIG["scene"]["margin_m"]
+    margin = CONFIG.scene.margin_m
     left = [r for r in samples if r["side"] == "left" and r["status"] == "labelled" and contacts.get(r["sample_id"])]
     assert len(left) >= 3 and all(r["mirrored"] for r in left)
     assert not any(r["mirrored"] for r in samples if r["side"] == "right")
@@ -117,7 +117,7 @@ def test_every_demo_scene_replays_its_label(demo):
     body's inertial offset (MuJoCo's mesh inertia puts it ~1e-9 m from the hulls'),
     which MuJoCo's own ``xipos`` leaves out: 0.1 um of tolerance."""
     results, samples, _, _ = demo
-    steps = int(round(CONFIG["scene"]["duration_s"] / CONFIG["scene"]["timestep_s"]))
+    steps = int(round(CONFIG.scene.duration_s / CONFIG.scene.timestep_s))
     for row in samples:
         if row["status"] != "labelled":
             continue

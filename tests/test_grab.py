@@ -4,7 +4,6 @@ meshes, a fake MANO derived from the procedural hand). No GRAB or MANO data is u
 
 from __future__ import annotations
 
-import copy
 import shutil
 from pathlib import Path
 
@@ -17,11 +16,18 @@ from scipy.spatial.transform import Rotation
 
 from dataset_fixtures import GRAB_EXPECTED, GRAB_SEQUENCES, M, posed_fake_mano, procedural_hand
 from forcelabel.cli import main
+from forcelabel.config import default_settings
 from forcelabel.datasets.grab import grab_object_pose, grab_split, hand_contacts, import_grab, select_frames
 from forcelabel.datasets.importing import write_import
 from forcelabel.datasets.manifest import read_manifest, validate_manifest
 from forcelabel.hand.params import pose_params
 from forcelabel.meshes import mirror_left, read_mesh, transform
+
+
+@pytest.fixture
+def settings():
+    """The complete default settings (docs/method.md's values)."""
+    return default_settings()
 
 
 @pytest.fixture(scope="module")
@@ -61,10 +67,9 @@ def test_fixture_frames_kept_are_every_tenth_single_hand_frame(imported):
     assert all(r["sample_id"] == f"grab_s1_{Path(r['source']).stem}_{r['frame']:05d}" for r in rows)
 
 
-def test_stride_is_a_setting(grab_fixture, fake_mano, config):
-    config = copy.deepcopy(config)
-    config["import"]["grab"]["frame_stride"] = 7
-    rows = import_grab(grab_fixture[0], fake_mano, config).rows
+def test_stride_is_a_setting(grab_fixture, fake_mano, settings):
+    settings = settings.updated({"import": {"grab": {"frame_stride": 7}}})
+    rows = import_grab(grab_fixture[0], fake_mano, settings).rows
     # toothpaste: single-hand frames 4-9, 11-23 (10 has the forearm too); cylinder: 3-27
     assert [(Path(r["source"]).stem, r["frame"]) for r in rows] == [
         ("cylindermedium_lift", 3), ("cylindermedium_lift", 10), ("cylindermedium_lift", 17),
@@ -83,10 +88,9 @@ def test_sides_splits_and_the_split_file(imported):
     assert out.with_name("manifest.skipped.tsv").read_text() == "source\tframe\treason\n"
 
 
-def test_splits_setting_imports_only_those(grab_fixture, fake_mano, config):
-    config = copy.deepcopy(config)
-    config["import"]["grab"]["splits"] = ["train", "val"]
-    rows = import_grab(grab_fixture[0], fake_mano, config).rows
+def test_splits_setting_imports_only_those(grab_fixture, fake_mano, settings):
+    settings = settings.updated({"import": {"grab": {"splits": ["train", "val"]}}})
+    rows = import_grab(grab_fixture[0], fake_mano, settings).rows
     assert {r["object_id"] for r in rows} == {"cylindermedium"}
 
 
@@ -149,9 +153,9 @@ def test_left_rows_mirror_to_right_hands_with_positive_volumes(imported, fake_ma
         assert trimesh.Trimesh(ov * [-1.0, 1.0, 1.0], of, process=False).volume < 0
 
 
-def test_manifest_validates_and_bad_sequences_are_skipped_with_a_reason(grab_fixture, fake_mano, config, tmp_path):
+def test_manifest_validates_and_bad_sequences_are_skipped_with_a_reason(grab_fixture, fake_mano, settings, tmp_path):
     root, _ = grab_fixture
-    assert validate_manifest(_import(root, fake_mano, tmp_path / "ok"), config) == []
+    assert validate_manifest(_import(root, fake_mano, tmp_path / "ok"), settings) == []
     bad = tmp_path / "GRAB"
     shutil.copytree(root, bad)
     (bad / "grab" / "s1" / "airplane_fly_1.npz").write_bytes(b"not a zip file")
@@ -183,10 +187,10 @@ def test_import_fails_clearly_without_mano(grab_fixture, tmp_path, capsys):
     assert not (tmp_path / "m.parquet").exists()
 
 
-def test_same_input_same_bytes(grab_fixture, fake_mano, tmp_path, config):
+def test_same_input_same_bytes(grab_fixture, fake_mano, tmp_path, settings):
     a, b = tmp_path / "a" / "m.parquet", tmp_path / "b" / "m.parquet"
     for out in (a, b):
-        write_import(out, import_grab(grab_fixture[0], fake_mano, config))
+        write_import(out, import_grab(grab_fixture[0], fake_mano, settings))
     assert a.read_bytes() == b.read_bytes()
 
 

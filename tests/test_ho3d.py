@@ -4,7 +4,6 @@ textured_simple.obj, the fake MANO with betas). No HO-3D, YCB or MANO data is us
 
 from __future__ import annotations
 
-import copy
 import pickle
 import shutil
 
@@ -14,11 +13,18 @@ import pytest
 
 from dataset_fixtures import HO3D_BETAS, HO3D_CAMERA, HO3D_NONE_FRAME, HO3D_OBJECT, posed_fake_mano
 from forcelabel.cli import main
+from forcelabel.config import default_settings
 from forcelabel.datasets.ho3d import import_ho3d, meta_problem
 from forcelabel.datasets.kind import dataset_kind
 from forcelabel.datasets.manifest import read_manifest, validate_manifest
 from forcelabel.hand.params import pose_params
 from forcelabel.meshes import read_mesh, transform
+
+
+@pytest.fixture
+def settings():
+    """The complete default settings (docs/method.md's values)."""
+    return default_settings()
 
 
 @pytest.fixture(scope="module")
@@ -41,13 +47,13 @@ def test_a_frame_with_none_fields_is_skipped_with_its_reason(imported):
     assert not imported.with_name("manifest.split.yaml").exists()
 
 
-def test_gravity_of_the_camera_frame_becomes_minus_z(imported, ho3d_fixture, fake_mano, config):
+def test_gravity_of_the_camera_frame_becomes_minus_z(imported, ho3d_fixture, fake_mano, settings):
     """The fixture was seen by a camera whose down (-y) is the world's: imported, hand
     and object are the world's scene again (z up), moved only by a translation."""
     _, _, scenes = ho3d_fixture
     cam_rot, cam_t = HO3D_CAMERA
     shift = cam_rot.T @ cam_t  # Q = C^T: the imported scene is the world's + C^T t_c
-    assert validate_manifest(imported, config) == []
+    assert validate_manifest(imported, settings) == []
     for sample in read_manifest(imported):
         scene = scenes[sample.sample_id[-4:]]
         assert sample.object_id == HO3D_OBJECT and sample.side == "right" and sample.mano.v_template is None
@@ -62,25 +68,24 @@ def test_gravity_of_the_camera_frame_becomes_minus_z(imported, ho3d_fixture, fak
         assert abs(sample.quaternion[0]) > 0.5  # the can stands (a turn about z alone, 0.3 rad)
 
 
-def test_the_gravity_setting_and_the_stride(ho3d_fixture, fake_mano, config):
+def test_the_gravity_setting_and_the_stride(ho3d_fixture, fake_mano, settings):
     root, ycb, _ = ho3d_fixture
-    config = copy.deepcopy(config)
-    config["import"]["ho3d"]["gravity_camera"] = [0.0, 0.0, -1.0]  # as if -z forward were down
-    rows = import_ho3d(root, ycb, fake_mano, config).rows
+    settings = settings.updated({"import": {"ho3d": {"gravity_camera": [0.0, 0.0, -1.0]}}})  # as if -z forward were down
+    rows = import_ho3d(root, ycb, fake_mano, settings).rows
     turned = {r["sample_id"]: r for r in rows}
-    config["import"]["ho3d"]["gravity_camera"] = [0.0, -1.0, 0.0]
-    plain = {r["sample_id"]: r for r in import_ho3d(root, ycb, fake_mano, config).rows}
+    settings = settings.updated({"import": {"ho3d": {"gravity_camera": [0.0, -1.0, 0.0]}}})
+    plain = {r["sample_id"]: r for r in import_ho3d(root, ycb, fake_mano, settings).rows}
     for sid, r in turned.items():
         # a camera -z down differs from the default -y down by a quarter turn about x
         assert not np.allclose(r["mano_transl"], plain[sid]["mano_transl"])
         assert np.isclose(r["obj_z"], -plain[sid]["obj_y"]) and np.isclose(r["obj_y"], plain[sid]["obj_z"])
-    config["import"]["ho3d"]["frame_stride"] = 2
-    result = import_ho3d(root, ycb, fake_mano, config)
+    settings = settings.updated({"import": {"ho3d": {"frame_stride": 2}}})
+    result = import_ho3d(root, ycb, fake_mano, settings)
     assert [r["sample_id"] for r in result.rows] == ["ho3d_train_MC1_0000", "ho3d_train_MC1_0002"]
     assert result.counts["frames left out by the stride"] == 1
 
 
-def test_missing_ycb_model_and_foreign_pickles_are_skipped(ho3d_fixture, fake_mano, config, tmp_path):
+def test_missing_ycb_model_and_foreign_pickles_are_skipped(ho3d_fixture, fake_mano, settings, tmp_path):
     root, ycb, _ = ho3d_fixture
     bad = tmp_path / "HO3D"
     shutil.copytree(root, bad)
@@ -88,7 +93,7 @@ def test_missing_ycb_model_and_foreign_pickles_are_skipped(ho3d_fixture, fake_ma
     meta["objName"] = "019_pitcher_base"
     (bad / "train" / "MC1" / "meta" / "0000.pkl").write_bytes(pickle.dumps(meta, protocol=2))
     (bad / "train" / "MC1" / "meta" / "0002.pkl").write_bytes(pickle.dumps({"handPose": shutil.copy}))
-    result = import_ho3d(bad, ycb, fake_mano, config)
+    result = import_ho3d(bad, ycb, fake_mano, settings)
     assert result.rows == []
     reasons = {s.source: s.reason for s in result.skipped}
     assert reasons["train/MC1/meta/0000.pkl"] == (

@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 import trimesh
 
-from forcelabel.config import MANIFEST_SCHEMA, default_config
+from forcelabel.config import MANIFEST_SCHEMA, default_settings
 from forcelabel.datasets import manifest as manifest_mod
 from forcelabel.datasets.manifest import (
     COLUMNS,
@@ -33,8 +33,8 @@ from forcelabel.meshes import (
     transform,
 )
 
-CONFIG = default_config()
-N_PARTS = CONFIG["hand"]["n_parts"]
+CONFIG = default_settings()
+N_PARTS = CONFIG.hand.n_parts
 
 
 def write_tsv(path: Path, rows: list[dict], columns=COLUMNS) -> Path:
@@ -428,7 +428,7 @@ def test_validate_warns_on_an_implausible_scale_and_a_hand_that_touches_nothing(
     # a hand in mm: 1000 times too big (and so, engulfing its object, touching nothing)
     assert by_row[(6, "hand_mesh")][0].startswith("implausible hand scale: its largest extent is 1e+04 cm")
     # the touch limit is validate.touch_margins x scene.margin_m: at 40 margins (12 cm) s05 touches
-    config = {**CONFIG, "validate": {**CONFIG["validate"], "touch_margins": 40.0}}
+    config = CONFIG.updated({"validate": {"touch_margins": 40.0}})
     warnings = []
     validate_manifest(path, config, warnings)
     assert (5, "hand_mesh") not in {(w.row, w.column) for w in warnings}

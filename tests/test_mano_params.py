@@ -5,7 +5,6 @@ MuJoCo, CoACD and Parquet."""
 
 from __future__ import annotations
 
-import copy
 import json
 import shutil
 from dataclasses import replace
@@ -17,6 +16,7 @@ import pytest
 
 from dataset_fixtures import M, fake_mano_params, procedural_hand, write_fake_mano
 from forcelabel.cli import main
+from forcelabel.config import default_settings
 from forcelabel.datasets.manifest import ManifestError, read_manifest, validate_manifest
 from forcelabel.datasets.prepare import prepare_manifest, read_prepared
 from forcelabel.hand.mano import load_mano
@@ -31,6 +31,12 @@ from forcelabel.labelling.shard import run_shard
 HEADER_MESH = ["sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
                "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz"]  # fmt: skip
 HEADER_MANO = ["mano_global_orient", "mano_hand_pose", "mano_transl", "mano_model", "mano_v_template"]
+
+
+@pytest.fixture
+def settings():
+    """The complete default settings (docs/method.md's values)."""
+    return default_settings()
 
 
 def _flip(r):
@@ -118,7 +124,7 @@ def _cell(values) -> str:
     return " ".join(repr(float(v)) for v in np.ravel(values))
 
 
-def test_manifest_takes_mano_columns_and_names_their_problems(fake_mano, tmp_path, config):
+def test_manifest_takes_mano_columns_and_names_their_problems(fake_mano, tmp_path, settings):
     box = tmp_path / "box.ply"
     import trimesh
 
@@ -133,7 +139,7 @@ def test_manifest_takes_mano_columns_and_names_their_problems(fake_mano, tmp_pat
     a, b = read_manifest(good)
     assert a.hand_mesh is None and a.mano.global_orient == (0.1, 0.2, 0.3) and a.mano.betas == (0.5, 0.1)
     assert b.mano.betas is None and b.mano.side == "left" and b.mano.model == fake_mano
-    assert validate_manifest(good, config) == []
+    assert validate_manifest(good, settings) == []
     bad = _tsv(tmp_path / "bad.tsv", header + ["hand_mesh", "hand_labels"], [
         ["c", "right", "box", "box.ply", *pose, zero3, _cell(np.zeros(44)), zero3, str(fake_mano), "", "", ""],
         ["d", "right", "box", "box.ply", *pose, "0 nan 0", zero45, zero3, str(fake_mano), "", "", ""],
@@ -149,12 +155,12 @@ def test_manifest_takes_mano_columns_and_names_their_problems(fake_mano, tmp_pat
     assert "LINE 4 (sample e) hand_mesh: both a hand mesh and MANO parameters" in text
     assert "LINE 5 (sample f) hand_mesh: no hand: give hand_mesh and hand_labels, or mano_global_orient" in text
     assert "LINE 6 (sample g) mano_betas: 11 numbers" in text
-    problems = validate_manifest(bad, config)
+    problems = validate_manifest(bad, settings)
     assert any(p.sample_id == "g" and p.column == "mano_model" and "MANO model file not found" in p.cause
                for p in problems)
 
 
-def test_a_run_fails_a_bad_mano_row_alone_and_keeps_the_parameters(fake_mano, tmp_path, config):
+def test_a_run_fails_a_bad_mano_row_alone_and_keeps_the_parameters(fake_mano, tmp_path, settings):
     """What a run reads (read_rows, prepare): a MANO row's table problems are its own
     failed row, stage manifest, worded as validate words them; a model that does not
     load fails at the hand stage with validate's cause; the prepared manifest carries
@@ -187,7 +193,7 @@ def test_a_run_fails_a_bad_mano_row_alone_and_keeps_the_parameters(fake_mano, tm
     assert samples[1].mano.hand_pose == (0.0,) * 44 and samples[6].mano.hand_pose is None  # kept, or None
     assert samples[4].mano is None and samples[4].hand_mesh is None
     prepared = prepare(path)
-    validated = validate_manifest(path, config)
+    validated = validate_manifest(path, settings)
     for sid in "cdefh":
         mine = [f"manifest row {p.row}, {p.column}: {p.cause}" for p in validated if p.sample_id == sid]
         if sid == "e":  # validate names its missing hand files too: the hand stage's to find
@@ -197,10 +203,10 @@ def test_a_run_fails_a_bad_mano_row_alone_and_keeps_the_parameters(fake_mano, tm
     # g: a model folder without MANO files is the hand stage's failure, in validate's words
     (model_problem,) = [p for p in validated if p.sample_id == "g"]
     assert prepared.problem("g") is None and model_problem.column == "mano_model"
-    failure = run_decompose_hand(None, None, "left", tmp_path / "g.npz", config, mano=prepared.sample("g").mano)
+    failure = run_decompose_hand(None, None, "left", tmp_path / "g.npz", settings, mano=prepared.sample("g").mano)
     assert failure.stage == "decompose_hand" and model_problem.cause in failure.reason
     # the first stage records a row's problem as its failure, stage manifest, posing nothing
-    failure = run_decompose_hand(None, None, "right", tmp_path / "c.npz", config, problem=prepared.problem("c"),
+    failure = run_decompose_hand(None, None, "right", tmp_path / "c.npz", settings, problem=prepared.problem("c"),
                                  mano=prepared.sample("c").mano)  # fmt: skip
     assert (failure.stage, failure.reason) == ("manifest", prepared.problem("c"))
     # the prepared manifest: MANO columns, problems and row keys as prepared
@@ -218,7 +224,7 @@ def test_a_run_fails_a_bad_mano_row_alone_and_keeps_the_parameters(fake_mano, tm
     assert [s for s in "acdefgh" if moved.row_key(s) != prepared.row_key(s)] == ["a"]
 
 
-def test_a_mano_hands_label_inputs_are_its_parameters_and_model_contents(fake_mano, tmp_path, config):
+def test_a_mano_hands_label_inputs_are_its_parameters_and_model_contents(fake_mano, tmp_path, settings):
     """A label file records what its label was made from: for a MANO hand its parameters
     (a changed pose relabels) and its model files' content (not their folder)."""
     from forcelabel.datasets.manifest import Sample
@@ -226,19 +232,19 @@ def test_a_mano_hands_label_inputs_are_its_parameters_and_model_contents(fake_ma
 
     params = ManoParams("left", (0.1, 0.2, 0.3), (0.0,) * 45, (0.0, 0.0, 0.1), betas=(0.5,), model=fake_mano)
     sample = Sample("s", None, None, "left", "box", tmp_path / "box.ply", 0, 0, 0, 1, 0, 0, 0, mano=params)
-    inputs = label_inputs(sample, "k", config)
+    inputs = label_inputs(sample, "k", settings)
     recorded = json.loads(inputs)["mano"]
     assert recorded["global_orient"] == [0.1, 0.2, 0.3] and recorded["betas"] == [0.5]
     assert len(recorded["model"]) == 2 and "missing" not in recorded["model"]  # the left and the right model
     copied = tmp_path / "copied"
     shutil.copytree(fake_mano, copied)
-    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", config) == inputs
+    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", settings) == inputs
     changed = [replace(params, hand_pose=(0.0,) * 44 + (1e-9,)), replace(params, transl=(0.0, 0.0, 0.1000001)),
                replace(params, betas=None), replace(params, model=tmp_path / "nowhere")]  # fmt: skip
     for other in changed:
-        assert label_inputs(replace(sample, mano=other), "k", config) != inputs
+        assert label_inputs(replace(sample, mano=other), "k", settings) != inputs
     (copied / "MANO_RIGHT.pkl").write_bytes((copied / "MANO_RIGHT.pkl").read_bytes() + b"\0")
-    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", config) != inputs
+    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", settings) != inputs
 
 
 # ---------------------------------------------------------------------------- labels
@@ -281,19 +287,17 @@ def twin_manifest(grab_fixture, fake_mano, tmp_path_factory):
     return _tsv(folder / "manifest.tsv", HEADER_MESH + HEADER_MANO, out)
 
 
-def test_a_hand_from_parameters_labels_as_the_same_hand_given_as_a_mesh(twin_manifest, config, tmp_path):
-    config = copy.deepcopy(config)
-    config["scene"]["duration_s"] = 0.3
-    config["sweep"]["coarse"]["n"], config["sweep"]["fine"]["n"] = 5, 4
-    config["decompose"]["object"]["cache"] = str(tmp_path / "cache")
+def test_a_hand_from_parameters_labels_as_the_same_hand_given_as_a_mesh(twin_manifest, settings, tmp_path):
+    settings = settings.updated({"scene": {"duration_s": 0.3}, "sweep": {"coarse": {"n": 5}, "fine": {"n": 4}},
+                                 "decompose": {"object": {"cache": str(tmp_path / "cache")}}})
     prepared_path = tmp_path / "manifest.parquet"
     prepare_manifest(twin_manifest, prepared_path)
     prepared = read_prepared(prepared_path)
     assert [s.mano is None for s in prepared.samples] == [True, False, True, False]
     for key, mesh in prepared.mesh_of_key().items():
-        assert run_decompose_object(mesh, tmp_path / "work" / "object_hulls" / f"{key}.npz", config).failure is None
+        assert run_decompose_object(mesh, tmp_path / "work" / "object_hulls" / f"{key}.npz", settings).failure is None
     ids = [s.sample_id for s in prepared.samples]
-    labels = label_samples(prepared, ids, tmp_path, config, keep_scenes=False)
+    labels = label_samples(prepared, ids, tmp_path, settings, keep_scenes=False)
     hulls = []
     for mesh_id, mano_id in (ids[0:2], ids[2:4]):
         a, b = (load_npz(sample_paths(tmp_path, s, "x")["labels"]) for s in (mesh_id, mano_id))
@@ -310,18 +314,18 @@ def test_a_hand_from_parameters_labels_as_the_same_hand_given_as_a_mesh(twin_man
         hulls.append(a)
     assert bool(hulls[1]["mirrored"]) and not bool(hulls[0]["mirrored"])
     # and the maps, which pose the hand again (the mesh twin's id: the same surface points)
-    run_shard(prepared_path, labels, tmp_path / "s.parquet", tmp_path / "c.parquet", config)
+    run_shard(prepared_path, labels, tmp_path / "s.parquet", tmp_path / "c.parquet", settings)
     samples = {r["sample_id"]: r for r in pq.read_table(tmp_path / "s.parquet").to_pylist()}
     contacts = pq.read_table(tmp_path / "c.parquet").to_pylist()
     assert len(points_table(prepared, pq.read_table(tmp_path / "s.parquet"), pq.read_table(tmp_path / "c.parquet"),
-                            config)) == 4
+                            settings)) == 4
     for mesh_id, mano_id in (ids[0:2], ids[2:4]):
         maps = []
         for sid in (mesh_id, mano_id):
             mine = sorted((c for c in contacts if c["sample_id"] == sid), key=lambda c: c["contact_index"])
             cols = {k: [c[k] for c in mine] for k in ("point_object", "o_local", "normal_force")}
             sample = replace(prepared.sample(sid), sample_id=mesh_id)
-            maps.append(sample_maps(sample, samples[sid], cols, config)[0])
+            maps.append(sample_maps(sample, samples[sid], cols, settings)[0])
         for k in ("points", "hand_distance", "contact", "part", "force", "affinity"):
             assert np.array_equal(getattr(maps[0], k), getattr(maps[1], k)), k
         assert maps[0].contact.max() > 0.5
@@ -334,24 +338,24 @@ def test_a_hand_from_parameters_labels_as_the_same_hand_given_as_a_mesh(twin_man
         for sid in (mesh_id, mano_id):
             sample = prepared.sample(sid)
             hulls = tmp_path / "work" / "object_hulls" / f"{key_of[sample.object_mesh]}.npz"
-            rows.append(score_grasp(sample, hulls, config)[0])
+            rows.append(score_grasp(sample, hulls, settings)[0])
         assert rows[0]["status"] == "scored" and rows[0]["sd_cm"] >= 0, rows[0]["failed_reason"]
         assert {k: v for k, v in rows[0].items() if k != "sample_id"} == {
             k: v for k, v in rows[1].items() if k != "sample_id"}
 
 
-def test_a_missing_mano_model_fails_the_hand_alone(tmp_path, config):
+def test_a_missing_mano_model_fails_the_hand_alone(tmp_path, settings):
     from forcelabel.failures import read_failure
     from forcelabel.labelling.decompose_hand import run_decompose_hand
 
     params = ManoParams("right", (0.0,) * 3, (0.0,) * 45, (0.0,) * 3, model=tmp_path / "nowhere")
     out = tmp_path / "hand.npz"
-    failure = run_decompose_hand(None, None, "right", out, config, mano=params)
+    failure = run_decompose_hand(None, None, "right", out, settings, mano=params)
     assert failure is not None and failure.stage == "decompose_hand"
     assert failure.reason.startswith("cannot pose the MANO hand: MANO model file not found")
     assert read_failure(load_npz(out)) == failure
     no_model = ManoParams("right", (0.0,) * 3, (0.0,) * 45, (0.0,) * 3)
-    failure = run_decompose_hand(None, None, "right", out, config, mano=no_model)
+    failure = run_decompose_hand(None, None, "right", out, settings, mano=no_model)
     assert "set hand.mano_path" in failure.reason
 
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from forcelabel.config import load_config
+from forcelabel.config import Settings, load_settings
 from forcelabel.datasets.manifest import validate_manifest
 from forcelabel.datasets.plan import load_object, write_plan
 from forcelabel.datasets.sdf import grid_sdf, repair
@@ -42,19 +42,19 @@ def _near_surface(mesh: trimesh.Trimesh, n: int, band_m: float) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def config():
-    return load_config(None)
+def settings():
+    return load_settings(None)
 
 
-def _grid(mesh: trimesh.Trimesh, config: dict):
-    s = config["plan"]["sdf"]
-    return grid_sdf(repair(mesh.vertices, mesh.faces).mesh, s["spacing_m"], s["padding_m"], s["band_m"], s["max_nodes"])
+def _grid(mesh: trimesh.Trimesh, settings: Settings):
+    s = settings.plan.sdf
+    return grid_sdf(repair(mesh.vertices, mesh.faces).mesh, s.spacing_m, s.padding_m, s.band_m, s.max_nodes)
 
 
-def test_grid_sdf_of_a_box_is_the_closed_form(config):
+def test_grid_sdf_of_a_box_is_the_closed_form(settings):
     half = np.array([0.03, 0.045, 0.06])
     mesh = trimesh.creation.box(extents=2 * half)
-    sdf = _grid(mesh, config)
+    sdf = _grid(mesh, settings)
     pts = np.vstack([_near_surface(mesh, 4000, 0.004),
                      np.random.default_rng(3).uniform(-0.08, 0.08, (2000, 3))])  # inside, outside, off the grid
     d = np.abs(pts) - half
@@ -63,20 +63,20 @@ def test_grid_sdf_of_a_box_is_the_closed_form(config):
     band = np.abs(exact) <= 0.004
     # exact on the faces, within a grid step's interpolation at the edges and corners
     assert np.median(np.abs(got - exact)[band]) < 1e-5
-    assert np.abs(got - exact)[band].max() < 0.6 * config["plan"]["sdf"]["spacing_m"]
+    assert np.abs(got - exact)[band].max() < 0.6 * settings.plan.sdf.spacing_m
     # farther out an upper bound, within about a grid step on the grid
-    on_grid = (np.abs(pts) <= half + config["plan"]["sdf"]["padding_m"]).all(axis=1)
+    on_grid = (np.abs(pts) <= half + settings.plan.sdf.padding_m).all(axis=1)
     assert (got[~band] >= exact[~band] - 1e-6).all()
     far = ~band & on_grid
-    assert far.sum() > 100 and (got[far] - exact[far]).max() < 2 * config["plan"]["sdf"]["spacing_m"]
+    assert far.sum() > 100 and (got[far] - exact[far]).max() < 2 * settings.plan.sdf.spacing_m
     assert (np.sign(got) == np.sign(exact))[np.abs(exact) > 1e-4].all()
     assert sdf(np.zeros((1, 3)))[0] == pytest.approx(-0.03, abs=1e-4)
 
 
-def test_grid_sdf_of_a_sphere_is_the_closed_form(config):
+def test_grid_sdf_of_a_sphere_is_the_closed_form(settings):
     radius = 0.04
     mesh = trimesh.creation.icosphere(subdivisions=4, radius=radius)
-    sdf = _grid(mesh, config)
+    sdf = _grid(mesh, settings)
     pts = _near_surface(mesh, 4000, 0.004)
     exact = np.linalg.norm(pts, axis=1) - radius  # the ideal sphere; the facets lie within 0.1 mm of it
     got = sdf(pts)
@@ -85,7 +85,7 @@ def test_grid_sdf_of_a_sphere_is_the_closed_form(config):
     assert sdf(np.zeros((1, 3)))[0] == pytest.approx(-radius, abs=3e-4)
 
 
-def test_grid_sdf_of_a_mesh_with_a_hole_keeps_its_sign(config):
+def test_grid_sdf_of_a_mesh_with_a_hole_keeps_its_sign(settings):
     """A sphere with a missing patch, larger than trimesh fills: the majority vote
     of the three ray directions still tells inside from outside."""
     mesh = trimesh.creation.icosphere(subdivisions=4, radius=0.04)
@@ -93,8 +93,8 @@ def test_grid_sdf_of_a_mesh_with_a_hole_keeps_its_sign(config):
     holed = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
     mended = repair(holed.vertices, holed.faces)
     assert not mended.watertight and "majority vote" in mended.note
-    s = config["plan"]["sdf"]
-    sdf = grid_sdf(mended.mesh, s["spacing_m"], s["padding_m"], s["band_m"], s["max_nodes"])
+    s = settings.plan.sdf
+    sdf = grid_sdf(mended.mesh, s.spacing_m, s.padding_m, s.band_m, s.max_nodes)
     pts = _near_surface(mesh, 3000, 0.004)
     pts = pts[pts[:, 2] < 0.03]  # away from the hole
     exact = np.linalg.norm(pts, axis=1) - 0.04
@@ -102,16 +102,16 @@ def test_grid_sdf_of_a_mesh_with_a_hole_keeps_its_sign(config):
     assert (np.sign(got) == np.sign(exact))[np.abs(exact) > 3e-4].all()
 
 
-def _plan(out: Path, mesh: Path, config: dict, side: str = "right", seed: int = 0) -> Path:
+def _plan(out: Path, mesh: Path, settings: Settings, side: str = "right", seed: int = 0) -> Path:
     lines: list[str] = []
-    manifest = write_plan(out, [mesh], config, PER_OBJECT, KINDS, side, seed, progress=lines.append)
+    manifest = write_plan(out, [mesh], settings, PER_OBJECT, KINDS, side, seed, progress=lines.append)
     assert any(line.startswith(f"plan: object 1/1 {mesh.stem}: {PER_OBJECT} {side} grasps") for line in lines)
     return manifest
 
 
 @pytest.fixture(scope="module")
-def right_plan(tmp_path_factory, config):
-    return _plan(tmp_path_factory.mktemp("right"), BOX, config)
+def right_plan(tmp_path_factory, settings):
+    return _plan(tmp_path_factory.mktemp("right"), BOX, settings)
 
 
 def _rows(manifest: Path) -> list[dict]:
@@ -124,8 +124,8 @@ def _pose(row: dict) -> tuple[np.ndarray, np.ndarray]:
             np.array([float(row[k]) for k in ("obj_qw", "obj_qx", "obj_qy", "obj_qz")]))
 
 
-def test_plan_writes_a_manifest_validate_accepts(right_plan, config):
-    assert validate_manifest(right_plan, config) == []
+def test_plan_writes_a_manifest_validate_accepts(right_plan, settings):
+    assert validate_manifest(right_plan, settings) == []
     rows = _rows(right_plan)
     assert [r["sample_id"] for r in rows] == ["box_000_power", "box_001_precision", "box_002_weak"]
     assert {r["side"] for r in rows} == {"right"}
@@ -133,12 +133,12 @@ def test_plan_writes_a_manifest_validate_accepts(right_plan, config):
     assert result.returncode == 0, result.stderr
 
 
-def test_planned_hands_touch_the_object(right_plan, config):
+def test_planned_hands_touch_the_object(right_plan, settings):
     """Judged with trimesh's exact distance: no hand vertex deeper than the largest
     squeeze (plus the grid's error), and the power grasp's palm pressed in by a
     squeeze from the configured range."""
-    lo, hi = config["plan"]["squeeze_m"]
-    tol = 0.5 * config["plan"]["sdf"]["spacing_m"]
+    lo, hi = settings.plan.squeeze_m
+    tol = 0.5 * settings.plan.sdf.spacing_m
     base = right_plan.parent
     for row in _rows(right_plan):
         ov, of = read_mesh(base / row["object_mesh"])
@@ -149,11 +149,11 @@ def test_planned_hands_touch_the_object(right_plan, config):
         assert least >= -hi - tol, row["sample_id"]
         if row["sample_id"].endswith("power"):
             assert least <= -lo + tol, row["sample_id"]
-        assert least <= config["plan"]["standoff_m"] + 0.03, row["sample_id"]  # near it, at worst a weak grasp's gap
+        assert least <= settings.plan.standoff_m + 0.03, row["sample_id"]  # near it, at worst a weak grasp's gap
 
 
-def test_plan_same_seed_same_bytes(right_plan, tmp_path, config):
-    again = _plan(tmp_path / "again", BOX, config)
+def test_plan_same_seed_same_bytes(right_plan, tmp_path, settings):
+    again = _plan(tmp_path / "again", BOX, settings)
     first = sorted(p.relative_to(right_plan.parent) for p in right_plan.parent.rglob("*") if p.is_file())
     assert first == sorted(p.relative_to(again.parent) for p in again.parent.rglob("*") if p.is_file())
     for rel in first:
@@ -166,7 +166,7 @@ def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> Path:
     return path
 
 
-def test_left_plan_is_the_mirror_of_the_right(tmp_path, config):
+def test_left_plan_is_the_mirror_of_the_right(tmp_path, settings):
     """A left plan of a wedge (no mirror symmetry: its top leans towards +x and +y) is
     the mirror image of a right plan of the wedge's mirror image: the pipeline's
     mirroring (x -> -x of hand and object) of each left sample gives exactly the right
@@ -177,9 +177,9 @@ def test_left_plan_is_the_mirror_of_the_right(tmp_path, config):
     v, f = np.asarray(wedge.vertices), np.asarray(wedge.faces)
     own = _write_ply(tmp_path / "own" / "wedge.ply", v, f)
     mirrored = _write_ply(tmp_path / "mirrored" / "wedge.ply", *mirror_left(v, f))
-    right = _plan(tmp_path / "right", mirrored, config)
-    left = _plan(tmp_path / "left", own, config, side="left")
-    assert validate_manifest(left, config) == []
+    right = _plan(tmp_path / "right", mirrored, settings)
+    left = _plan(tmp_path / "left", own, settings, side="left")
+    assert validate_manifest(left, settings) == []
     for rrow, lrow in zip(_rows(right), _rows(left), strict=True):
         assert lrow["side"] == "left" and lrow["sample_id"] == rrow["sample_id"]
         rv, rf = read_mesh(right.parent / rrow["hand_mesh"])
@@ -191,17 +191,17 @@ def test_left_plan_is_the_mirror_of_the_right(tmp_path, config):
         np.testing.assert_allclose(quat, _pose(rrow)[1], atol=1e-12)
     np.testing.assert_allclose(read_mesh(left.parent / "objects" / "wedge.ply")[0], repair(v, f).mesh.vertices)
     # a right plan of the wedge itself is another grasp: the left one is no plain mirror of it
-    plain = _plan(tmp_path / "plain", own, config)
+    plain = _plan(tmp_path / "plain", own, settings)
     lv, _ = read_mesh(left.parent / _rows(left)[0]["hand_mesh"])
     pv, _ = read_mesh(plain.parent / _rows(plain)[0]["hand_mesh"])
     assert np.abs(lv * REFLECT - pv).max() > 0.005
 
 
-def test_plan_warns_on_a_millimetre_mesh(tmp_path, config):
+def test_plan_warns_on_a_millimetre_mesh(tmp_path, settings):
     mesh = trimesh.creation.box(extents=[55.0, 80.0, 130.0])  # a box in millimetres
     path = tmp_path / "box_mm.stl"
     mesh.export(path)
-    _, warnings = load_object(path, config)
+    _, warnings = load_object(path, settings)
     assert len(warnings) == 1 and "millimetres?" in warnings[0] and "box_mm.stl" in warnings[0]
 
 

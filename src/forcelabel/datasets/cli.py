@@ -1,5 +1,6 @@
-"""The dataset phase's subcommands: ``validate``, ``demo``, ``plan`` (grasps of the
-user's meshes), ``import`` (GRAB, HO-3D) and the ``prepare`` stage."""
+"""Stage 0's subcommands, the dataset: ``demo`` and ``import`` (GRAB, HO-3D), which rules
+``demo`` and ``import_dataset`` run, ``prepare`` (rule ``prepare_manifest``), and the
+user's ``validate`` and ``plan`` (grasps of the user's meshes)."""
 
 from __future__ import annotations
 
@@ -7,15 +8,15 @@ import argparse
 import sys
 
 from forcelabel.cliargs import add_config, add_stage_config, stage_config
-from forcelabel.config import load_config
+from forcelabel.config import load_settings
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from forcelabel.datasets.manifest import format_problems, validate_manifest
 
-    config = load_config(args.config)
+    settings = load_settings(args.config)
     warnings: list = []
-    problems = validate_manifest(args.manifest, config, warnings, unreadable="raise")
+    problems = validate_manifest(args.manifest, settings, warnings, unreadable="raise")
     if warnings:
         print(format_problems(warnings, args.manifest, label="WARNING"), file=sys.stderr)
     if problems:
@@ -28,14 +29,12 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from forcelabel.datasets.demo.dataset import write_demo
 
-    config = stage_config(args)
-    if args.seed is not None:
-        config["demo"]["seed"] = args.seed
-    if args.n_grasps is not None:
-        config["demo"]["n_grasps"] = args.n_grasps
-    if args.object_variants is not None:
-        config["demo"]["object_variants"] = args.object_variants
-    manifest = write_demo(args.out, config)
+    settings = stage_config(args)
+    given = {"seed": args.seed, "n_grasps": args.n_grasps, "object_variants": args.object_variants}
+    overrides = {key: value for key, value in given.items() if value is not None}
+    if overrides:
+        settings = settings.updated({"demo": overrides})
+    manifest = write_demo(args.out, settings)
     print(manifest)
     return 0
 
@@ -43,11 +42,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_plan(args: argparse.Namespace) -> int:
     from forcelabel.datasets.plan import PlanError, write_plan
 
-    config = load_config(args.config)
-    per_object = args.per_object if args.per_object is not None else config["plan"]["per_object"]
+    settings = load_settings(args.config)
+    per_object = args.per_object if args.per_object is not None else settings.plan.per_object
     kinds = None if args.kinds is None else tuple(k.strip() for k in args.kinds.split(",") if k.strip())
     try:
-        manifest = write_plan(args.out, args.objects, config, per_object, kinds, args.side, args.seed)
+        manifest = write_plan(args.out, args.objects, settings, per_object, kinds, args.side, args.seed)
     except PlanError as err:
         print(f"forcelabel plan: {err}", file=sys.stderr)
         return 2
@@ -87,20 +86,21 @@ def _cmd_prepare(args: argparse.Namespace) -> int:
 def _cmd_import(args: argparse.Namespace) -> int:
     from forcelabel.datasets.importing import write_import
 
-    config = stage_config(args)
-    if args.frame_stride is not None:
-        config["import"][args.dataset]["frame_stride"] = args.frame_stride
+    settings = stage_config(args)
+    overrides = {} if args.frame_stride is None else {"frame_stride": args.frame_stride}
+    if args.dataset == "ho3d" and args.gravity is not None:
+        overrides["gravity_camera"] = args.gravity
+    if overrides:
+        settings = settings.updated({"import": {args.dataset: overrides}})
     try:
         if args.dataset == "grab":
             from forcelabel.datasets.grab import import_grab
 
-            imported = import_grab(args.root, args.mano, config)
+            imported = import_grab(args.root, args.mano, settings)
         else:
             from forcelabel.datasets.ho3d import import_ho3d
 
-            if args.gravity is not None:
-                config["import"]["ho3d"]["gravity_camera"] = args.gravity
-            imported = import_ho3d(args.root, args.ycb, args.mano, config)
+            imported = import_ho3d(args.root, args.ycb, args.mano, settings)
     except (OSError, ValueError) as err:  # no dataset or no MANO there: nothing to import
         print(f"forcelabel import {args.dataset}: {err}", file=sys.stderr)
         return 1
@@ -163,7 +163,7 @@ def add_demo(sub) -> None:
 
 
 def add_prepare(sub) -> None:
-    p = sub.add_parser("prepare", help="stage 0: read a manifest, key objects by content")
+    p = sub.add_parser("prepare", help="stage 0 (rule prepare_manifest): read a manifest, key objects by content")
     p.add_argument("--manifest", required=True, help="the user's manifest (.tsv or .parquet)")
     p.add_argument("--out", required=True, help="prepared manifest (.parquet)")
     p.set_defaults(func=_cmd_prepare)

@@ -1,4 +1,5 @@
-"""``forcelabel import grab``: a GRAB download as a manifest of MANO hands.
+"""Stage 0 (rule ``import_dataset``, ``forcelabel import grab``): a GRAB download as a
+manifest of MANO hands (docs/datasets.md).
 
 GRAB (Taheri et al. 2020) unpacks into a root holding ``grab/s1 .. s10/<object>_<intent>
 [_<n>].npz`` (one file per sequence, 120 fps) and ``tools/`` (object and subject
@@ -22,7 +23,7 @@ keep_body_contact`` false, also no other body part), and of those every
 ``import.grab.frame_stride``-th (10) of each sequence, in frame order, from the first.
 A left-hand frame stays a left hand (``side: left``, posed with MANO_LEFT.pkl): the
 labeller simulates its mirror image and writes its labels back in GRAB's frames
-(README "Outputs"). Metres; GRAB's world has z up, gravity along ``import.grab.
+(docs/outputs.md). Metres; GRAB's world has z up, gravity along ``import.grab.
 gravity`` (-z), turned onto -z if a user says otherwise. ``split`` is GRAB's own:
 :data:`GRAB_SPLITS`, train for every other object.
 """
@@ -35,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from forcelabel.config import Settings
 from forcelabel.datasets.importing import (
     Imported,
     Skipped,
@@ -169,9 +171,9 @@ def _params(seq: dict, key: str, names: tuple[str, ...], n_frames: int) -> dict[
     return out
 
 
-def import_grab(root: str | Path, mano: str | Path, config: dict) -> Imported:
-    """Read every sequence of a GRAB root into manifest rows (``config["import"]
-    ["grab"]``: frame_stride, keep_body_contact, gravity, splits).
+def import_grab(root: str | Path, mano: str | Path, settings: Settings) -> Imported:
+    """Read every sequence of a GRAB root into manifest rows (``import.grab``:
+    frame_stride, keep_body_contact, gravity, splits).
 
     A sequence that cannot be read, lacks a key, has a mis-shaped or non-finite
     parameter, a missing object mesh or a template that is not MANO's is skipped with
@@ -179,14 +181,14 @@ def import_grab(root: str | Path, mano: str | Path, config: dict) -> Imported:
     """
     from forcelabel.hand.params import mano_model
 
-    settings = config["import"]["grab"]
+    grab = settings.import_.grab
     root = grab_root(root)
     mano = Path(mano).expanduser().resolve()
     for side in ("right", "left"):  # a MANO folder that does not load stops the import here
         mano_model(mano, side)
-    turn = gravity_turn(settings["gravity"])
-    stride = int(settings["frame_stride"])
-    splits = set(settings["splits"])
+    turn = gravity_turn(grab.gravity)
+    stride = int(grab.frame_stride)
+    splits = set(grab.splits)
     out = Imported(test_objects=GRAB_SPLITS["test"])
     files = sequence_files(root)
     if not files:
@@ -200,7 +202,8 @@ def import_grab(root: str | Path, mano: str | Path, config: dict) -> Imported:
     for path in files_iter:
         source = str(path.relative_to(root))
         try:
-            rows, counts = _sequence_rows(path, source, root, mano, turn, stride, settings, splits, out)
+            rows, counts = _sequence_rows(path, source, root, mano, turn, stride, bool(grab.keep_body_contact),
+                                          splits, out)
         except Exception as err:  # a bad sequence costs itself alone
             reason = f"{type(err).__name__}: {err}" if not isinstance(err, (ValueError, OSError)) else str(err)
             out.skipped.append(Skipped(source, -1, reason))
@@ -212,7 +215,7 @@ def import_grab(root: str | Path, mano: str | Path, config: dict) -> Imported:
     return out
 
 
-def _sequence_rows(path, source, root, mano, turn, stride, settings, splits, out):
+def _sequence_rows(path, source, root, mano, turn, stride, keep_body_contact, splits, out):
     from forcelabel.hand.params import mano_model
 
     seq = read_sequence(path)
@@ -241,7 +244,7 @@ def _sequence_rows(path, source, root, mano, turn, stride, settings, splits, out
         template = (root / str(vtemp)).resolve()
         hand = mano_model(mano, side, template)  # a template that is not MANO's raises here
         hands[side] = (params, template, hand.rest_root())
-    frames, counts = select_frames(right, left, other, stride, bool(settings["keep_body_contact"]))
+    frames, counts = select_frames(right, left, other, stride, keep_body_contact)
     sbj = str(seq.get("sbj_id") or path.parent.name)
     rows = []
     for frame, side in frames:

@@ -1,4 +1,5 @@
-"""``forcelabel import ho3d``: an HO-3D (v2 or v3) download as a manifest of MANO hands.
+"""Stage 0 (rule ``import_dataset``, ``forcelabel import ho3d``): an HO-3D (v2 or v3)
+download as a manifest of MANO hands (docs/datasets.md).
 
 HO-3D (Hampali et al. 2020) unpacks into a root holding ``train/<sequence>/meta/
 <frame>.pkl`` (and ``evaluation/...``), one pickled dict per frame; the YCB objects
@@ -30,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from forcelabel.config import Settings
 from forcelabel.datasets.importing import (
     Imported,
     SafeUnpickler,
@@ -96,20 +98,20 @@ def ho3d_object_pose(obj_rot: np.ndarray, obj_trans: np.ndarray, turn: np.ndarra
     return object_pose(r, np.asarray(obj_trans, dtype=np.float64).reshape(3), turn)
 
 
-def import_ho3d(root: str | Path, ycb: str | Path, mano: str | Path, config: dict) -> Imported:
-    """Read every frame of an HO-3D root into manifest rows (``config["import"]["ho3d"]``:
+def import_ho3d(root: str | Path, ycb: str | Path, mano: str | Path, settings: Settings) -> Imported:
+    """Read every frame of an HO-3D root into manifest rows (``import.ho3d``:
     frame_stride, gravity_camera, subsets); YCB models from ``ycb``."""
     from forcelabel.hand.params import mano_model
 
-    settings = config["import"]["ho3d"]
+    ho3d = settings.import_.ho3d
     root, ycb = Path(root).expanduser(), Path(ycb).expanduser().resolve()
     mano = Path(mano).expanduser().resolve()
     hand = mano_model(mano, "right")  # a MANO folder that does not load stops the import here
-    turn = gravity_turn(settings["gravity_camera"])
-    stride = int(settings["frame_stride"])
-    files = meta_files(root, list(settings["subsets"]))
+    turn = gravity_turn(ho3d.gravity_camera)
+    stride = int(ho3d.frame_stride)
+    files = meta_files(root, list(ho3d.subsets))
     if not files:
-        raise ValueError(f"{root}: no meta files {'|'.join(settings['subsets'])}/<sequence>/meta/*.pkl")
+        raise ValueError(f"{root}: no meta files {'|'.join(ho3d.subsets)}/<sequence>/meta/*.pkl")
     out = Imported()
     index: dict[str, int] = {}
     for subset, sequence, path in files:

@@ -1,9 +1,10 @@
-"""What the dataset importers share: reading a dataset's pickles safely, the manifest
-they write, the frames they skip, and the turn that brings a dataset's gravity onto -z.
+"""Stage 0 (rule ``import_dataset``, ``forcelabel import``): what the dataset importers
+share: reading a dataset's pickles safely, the manifest they write, the frames they
+skip, and the turn that brings a dataset's gravity onto -z.
 
 An importer (:mod:`forcelabel.datasets.grab`, :mod:`forcelabel.datasets.ho3d`) turns a
-dataset's own files into rows of a manifest (README "Input format") whose hands are
-MANO parameters, and writes
+dataset's own files into rows of a manifest (docs/input.md) whose hands are MANO
+parameters, and writes
 
 - ``manifest.parquet`` (the ``--out`` path): one row per frame kept, with the
   dataset's ``split``, the ``source`` file and its ``frame`` as extra columns;
@@ -30,7 +31,7 @@ import numpy as np
 from forcelabel.hand.params import rotation_onto, turn_params
 from forcelabel.files import write_text_atomic
 
-#: The manifest columns an importer writes, in order (README "Input format").
+#: The manifest columns an importer writes, in order (docs/input.md).
 IMPORT_COLUMNS = (
     "sample_id", "side", "object_id", "object_mesh", "obj_x", "obj_y", "obj_z",
     "obj_qw", "obj_qx", "obj_qy", "obj_qz", "mano_global_orient", "mano_hand_pose", "mano_transl",

@@ -1,4 +1,5 @@
-"""Which kind of dataset ``config["dataset"]`` names (the workflow's stage 0 asks)."""
+"""Stage 0 (the dataset): which kind of dataset the ``dataset`` setting names, so that the
+workflow picks rule ``demo``, ``import_dataset`` or none before ``prepare_manifest``."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ from pathlib import Path
 
 
 def dataset_kind(dataset: str) -> str:
-    """What ``config["dataset"]`` names: ``demo``, ``manifest`` (a TSV or Parquet
+    """What ``dataset`` (the setting) names: ``demo``, ``manifest`` (a TSV or Parquet
     file), ``grab`` (a GRAB root: a folder with ``grab/s*/*.npz``, or the ``grab``
     folder itself) or ``ho3d`` (an HO-3D root: ``train/<sequence>/meta/*.pkl``).
 

@@ -1,4 +1,4 @@
-"""The sample manifest: which hand meets which object, where (README "Input format").
+"""The sample manifest: which hand meets which object, where (docs/input.md).
 
 A manifest is a TSV file (tab-separated, with a header row) or a Parquet file, one
 row per sample, with the columns of ``schemas/manifest.schema.yaml``:
@@ -16,7 +16,7 @@ Relative paths are relative to the manifest's folder. :func:`read_manifest` read
 into :class:`Sample` rows (checking the table, not the files); :func:`validate_manifest`
 checks the table and every file it names and lists every problem it finds.
 
-What a run does with a problem (README "Failures, resuming, retrying"): a table that
+What a run does with a problem (docs/failures.md): a table that
 cannot be read as a whole (a missing column, no data rows, a sample id that is
 missing, duplicated or unsafe as a file name or argument) stops the run before any
 job, every problem listed (:func:`read_rows`); any other problem of a row (a bad
@@ -40,7 +40,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from forcelabel.config import MANIFEST_SCHEMA
+from forcelabel.config import MANIFEST_SCHEMA, Settings, ValidateSettings
 from forcelabel.hand.params import ManoParams, model_files, model_folder
 from forcelabel.hand.parts import part_name
 from forcelabel.meshes import (
@@ -82,7 +82,7 @@ COLUMNS = (
 #: The two ways of giving a hand: a mesh with part labels, or MANO parameters.
 MESH_HAND = ("hand_mesh", "hand_labels")
 MANO_HAND = ("mano_global_orient", "mano_hand_pose", "mano_transl")
-#: The MANO parameter columns (README "Input format"): lists of numbers, and paths.
+#: The MANO parameter columns (docs/input.md): lists of numbers, and paths.
 MANO_LIST_COLUMNS = MANO_HAND + ("mano_betas",)
 MANO_PATH_COLUMNS = ("mano_v_template", "mano_model")
 MANO_COLUMNS = MANO_LIST_COLUMNS + MANO_PATH_COLUMNS
@@ -534,7 +534,7 @@ def object_id_conflict(oid: str, first_row: int, first_path: Path, first_key: st
 
 
 def validate_manifest(
-    path: str | Path, config: dict[str, Any], warnings: list[Problem] | None = None, unreadable: str = "problem"
+    path: str | Path, settings: Settings, warnings: list[Problem] | None = None, unreadable: str = "problem"
 ) -> list[Problem]:
     """Check a manifest and every file it names; return every problem found (or []).
 
@@ -571,8 +571,8 @@ def validate_manifest(
     problems += _table_problems(header, rows)
     if not rows:
         problems.append(_no_rows(path))
-    n_parts = int(config["hand"]["n_parts"])
-    min_part_vertices = int(config["decompose"]["hand"]["min_part_vertices"])
+    n_parts = int(settings.hand.n_parts)
+    min_part_vertices = int(settings.decompose.hand.min_part_vertices)
     base = path.resolve().parent
 
     hand_cache: dict[Path, tuple[int | None, list[str]]] = {}
@@ -629,7 +629,7 @@ def validate_manifest(
                     problems += [Problem(i, sid, "hand_labels", f"{c}: {lp}") for c in causes]
 
         if record.get(MANO_HAND[0]) is not None and record.get("side") in ("right", "left"):
-            problems += _mano_problems(i, sid, record, base, config)
+            problems += _mano_problems(i, sid, record, base, settings.hand.mano_path)
 
         if "object_mesh" in paths:
             op = paths["object_mesh"]
@@ -655,7 +655,8 @@ def validate_manifest(
                 else:
                     object_cache[key] = mesh_problems(vertices, faces)
                     if not object_cache[key]:
-                        notes = _object_notes(faces, config) + scale_warnings(vertices, None, config)
+                        notes = (_object_notes(faces, settings.decompose.object.max_faces)
+                                 + scale_warnings(vertices, None, settings))
                         object_meshes[key] = (vertices, faces)
                 object_notes[key] = notes
             problems += [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in object_cache[key]]
@@ -664,14 +665,15 @@ def validate_manifest(
                 hp = paths.get("hand_mesh")
                 if hp in hand_vertices and hp not in hand_scale_warned:
                     hand_scale_warned.add(hp)
-                    warnings += [Problem(i, sid, "hand_mesh", f"{c}: {hp}") for c in scale_warnings(None, hand_vertices[hp], config)]
+                    warnings += [Problem(i, sid, "hand_mesh", f"{c}: {hp}") for c in scale_warnings(None, hand_vertices[hp], settings)]
                 if hp in hand_vertices and key in object_meshes:
                     try:
                         sample = sample_of(record, base)
                     except Exception:  # a row with table problems: they are reported already
                         sample = None
                     if sample is not None:
-                        note = touch_warning(hand_vertices[hp], *object_meshes[key], sample, config)
+                        note = touch_warning(hand_vertices[hp], *object_meshes[key], sample, settings.validate,
+                                             settings.scene.margin_m)
                         if note is not None:
                             warnings.append(Problem(i, sid, "hand_mesh", note))
             oid = record.get("object_id")
@@ -687,18 +689,16 @@ def validate_manifest(
 
 
 def scale_warnings(object_vertices: np.ndarray | None, hand_vertices: np.ndarray | None,
-                   config: dict[str, Any]) -> list[str]:
+                   settings: Settings) -> list[str]:
     """A warning for an object or hand (vertices (V, 3), m) whose largest extent lies
     outside validate.object_size_m or validate.hand_size_m: a mesh in millimetres
     (1000 times too big) or centimetres."""
-    from forcelabel.config import section_settings
-
-    settings = section_settings(config, "validate")
+    validate = settings.validate
     out = []
-    for what, vertices, key in (("object", object_vertices, "object_size_m"), ("hand", hand_vertices, "hand_size_m")):
+    for what, vertices, key, (lo, hi) in (("object", object_vertices, "object_size_m", validate.object_size_m),
+                                          ("hand", hand_vertices, "hand_size_m", validate.hand_size_m)):
         if vertices is None or not len(vertices):  # no mesh: its own problem, not a scale
             continue
-        lo, hi = settings[key]
         extent = largest_extent(vertices)
         if not lo <= extent <= hi:
             out.append(
@@ -709,22 +709,20 @@ def scale_warnings(object_vertices: np.ndarray | None, hand_vertices: np.ndarray
 
 
 def touch_warning(hand_vertices: np.ndarray, object_vertices: np.ndarray, object_faces: np.ndarray,
-                  sample: "Sample", config: dict[str, Any]) -> str | None:
+                  sample: "Sample", validate: ValidateSettings, margin_m: float) -> str | None:
     """A warning for a hand (vertices (V, 3), world frame, m) whose least distance to
     the object (its mesh (vertices in its own frame, m; faces), placed by the sample's
-    pose) is more than validate.touch_margins times scene.margin_m: it touches nothing
-    and will fall. The distance is of validate.touch_points hand vertices (evenly
-    strided) to the object's surface (trimesh proximity)."""
+    pose) is more than validate.touch_margins times the contact margin ``margin_m``
+    (scene.margin_m): it touches nothing and will fall. The distance is of
+    validate.touch_points hand vertices (evenly strided) to the object's surface
+    (trimesh proximity)."""
     import trimesh
 
-    from forcelabel.config import section_settings
     from forcelabel.meshes import quat_to_matrix
 
-    settings = section_settings(config, "validate")
-    margin = float(section_settings(config, "scene")["margin_m"])
-    limit = float(settings["touch_margins"]) * margin
+    limit = float(validate.touch_margins) * float(margin_m)
     hand = np.asarray(hand_vertices, dtype=np.float64)
-    stride = max(1, int(math.ceil(len(hand) / int(settings["touch_points"]))))
+    stride = max(1, int(math.ceil(len(hand) / int(validate.touch_points))))
     rotation = quat_to_matrix(sample.quaternion)
     local = (hand[::stride] - sample.position) @ rotation  # the hand in the object's frame
     mesh = trimesh.Trimesh(object_vertices, object_faces, process=False)
@@ -734,13 +732,14 @@ def touch_warning(hand_vertices: np.ndarray, object_vertices: np.ndarray, object
         return None
     return (
         f"the hand touches nothing: its least distance to the object is {100 * least:.3g} cm, more than "
-        f"validate.touch_margins = {settings['touch_margins']:g} contact margins ({100 * limit:.3g} cm); "
+        f"validate.touch_margins = {validate.touch_margins:g} contact margins ({100 * limit:.3g} cm); "
         "check the object's pose and the hand's frame"
     )
 
 
-def _object_notes(faces: np.ndarray, config: dict[str, Any]) -> list[str]:
-    """The warnings of a readable object mesh (faces (F, 3), vertices merged)."""
+def _object_notes(faces: np.ndarray, max_faces: int) -> list[str]:
+    """The warnings of a readable object mesh (faces (F, 3), vertices merged); CoACD
+    refuses one of more than ``max_faces`` faces (decompose.object.max_faces)."""
     from forcelabel.meshes import open_edges
 
     notes = []
@@ -750,7 +749,6 @@ def _object_notes(faces: np.ndarray, config: dict[str, Any]) -> list[str]:
             f"not a closed surface ({n_open} open edges): CoACD rebuilds its surface first, "
             "which can take minutes and gives more, coarser hulls; close its holes"
         )
-    max_faces = config["decompose"]["object"]["max_faces"]
     if len(faces) > max_faces:
         notes.append(
             f"{len(faces)} faces, more than decompose.object.max_faces = {max_faces}: its samples "
@@ -759,8 +757,10 @@ def _object_notes(faces: np.ndarray, config: dict[str, Any]) -> list[str]:
     return notes
 
 
-def _mano_problems(row: int, sid: str | None, record: dict[str, Any], base: Path, config: dict) -> list[Problem]:
-    """The problems of a hand given by MANO parameters: its model, template and betas."""
+def _mano_problems(row: int, sid: str | None, record: dict[str, Any], base: Path,
+                   mano_path: str | None) -> list[Problem]:
+    """The problems of a hand given by MANO parameters: its model (the row's, else
+    ``mano_path``, hand.mano_path), template and betas."""
     from forcelabel.hand.params import mano_model
 
     template, model = (
@@ -769,7 +769,7 @@ def _mano_problems(row: int, sid: str | None, record: dict[str, Any], base: Path
     )
     side = record["side"]
     try:
-        folder = model_folder(model, config["hand"].get("mano_path"))
+        folder = model_folder(model, mano_path)
         hand = mano_model(folder, side)
     except (OSError, ValueError) as err:
         return [Problem(row, sid, "mano_model", str(err))]

@@ -1,6 +1,7 @@
-"""``forcelabel plan``: grasps of the user's own object meshes, as a manifest ready to label.
+"""``forcelabel plan``: grasps of the user's own object meshes, as a manifest ready to label
+(a user command before the workflow: its manifest is stage 0's input; docs/datasets.md).
 
-``write_plan(out, meshes, config, ...)`` reads each mesh (metres, its own frame),
+``write_plan(out, meshes, settings, ...)`` reads each mesh (metres, its own frame),
 mends it (:func:`forcelabel.datasets.sdf.repair`), computes its signed distance grid
 (:func:`forcelabel.datasets.sdf.grid_sdf`, ``plan.sdf``) and plans ``per_object``
 grasps of it with the demo's planner and built-in procedural hand
@@ -11,7 +12,7 @@ demo`` does,
 - ``objects/<object>.ply``: each mended mesh in its own frame (m);
 - ``hands/<sample>.ply``, ``hands/<sample>.labels.npy``: each hand in the world frame
   and its part label per vertex;
-- ``manifest.tsv``: one row per grasp (README "Input format").
+- ``manifest.tsv``: one row per grasp (docs/input.md).
 
 Left hands (``side="left"``): the grasp is planned with the right hand on the
 object's mirror image, placed where the pipeline will see it, and the hand is
@@ -35,6 +36,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from forcelabel.config import Settings
 from forcelabel.datasets.manifest import manifest_row, write_manifest_tsv
 from forcelabel.datasets.sdf import GridSDF, grid_sdf, repair
 from forcelabel.files import npy_bytes, write_bytes_atomic
@@ -100,19 +102,18 @@ def read_object(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise PlanError(f"{err.path}: {err.cause}") from None
 
 
-def load_object(path: Path, config: dict, mirrored: bool = False,
+def load_object(path: Path, settings: Settings, mirrored: bool = False,
                 mesh: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[PlanObject, list[str]]:
-    """Read (unless ``mesh`` gives its vertices and faces), mend and grid one mesh (m);
-    ``mirrored``: its mirror image x -> -x. Returns the object and warnings (a likely
-    unit mistake, what was mended). Raises :class:`PlanError` for a missing or
-    unreadable mesh."""
+    """Read (unless ``mesh`` gives its vertices and faces), mend and grid one mesh (m)
+    on the ``plan.sdf`` grid; ``mirrored``: its mirror image x -> -x. Returns the
+    object and warnings (a likely unit mistake: outside validate.object_size_m; what
+    was mended). Raises :class:`PlanError` for a missing or unreadable mesh."""
     import trimesh
 
-    plan = config["plan"]
     vertices, faces = read_object(path) if mesh is None else mesh
     warnings = []
     extent = largest_extent(vertices)
-    lo, hi = config["validate"]["object_size_m"]  # the warning `forcelabel validate` gives
+    lo, hi = settings.validate.object_size_m  # the warning `forcelabel validate` gives
     if not lo <= extent <= hi:
         hint = " (millimetres? meshes are read in metres)" if extent > hi else ""
         warnings.append(f"{path}: largest extent {extent:.4g} m, outside {lo}-{hi} m{hint}")
@@ -123,8 +124,8 @@ def load_object(path: Path, config: dict, mirrored: bool = False,
     if mirrored:
         mv, mf = mirror_left(mesh.vertices, mesh.faces)
         mesh = trimesh.Trimesh(mv, mf, process=False)
-    s = plan["sdf"]
-    sdf = grid_sdf(mesh, s["spacing_m"], s["padding_m"], s["band_m"], s["max_nodes"])
+    s = settings.plan.sdf
+    sdf = grid_sdf(mesh, s.spacing_m, s.padding_m, s.band_m, s.max_nodes)
     return PlanObject(object_id(path), mesh, sdf, mended.note), warnings
 
 
@@ -155,16 +156,17 @@ def grasp_kinds(n: int, kinds_wanted: tuple[str, ...] | None, rng: np.random.Gen
     return [kinds_wanted[k % len(kinds_wanted)] for k in range(n)]
 
 
-def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_object: int,
+def write_plan(out: str | Path, meshes: Iterable[str | Path], settings: Settings, per_object: int,
                kinds_wanted: tuple[str, ...] | None = None, side: str = "right", seed: int = 0,
                progress: Callable[[str], None] | None = None) -> Path:
     """Plan ``per_object`` grasps of each mesh and write them into ``out`` (module
-    docstring); return the manifest's path. ``kinds_wanted``: see :func:`grasp_kinds`.
+    docstring; ``plan`` settings, the built-in procedural hand whatever ``hand.model``
+    says); return the manifest's path. ``kinds_wanted``: see :func:`grasp_kinds`.
     A progress line per object (and its warnings) goes to ``progress`` (default:
     stderr). Raises :class:`PlanError` before writing anything for a missing or
     unreadable mesh; the manifest is written last, so an interrupted plan leaves none."""
     from forcelabel.datasets.demo.grasps import GraspPlanner, plan_grasp
-    from forcelabel.hand import make_hand
+    from forcelabel.hand.procedural import ProceduralHand
 
     if progress is None:
         def progress(line: str) -> None:
@@ -176,16 +178,16 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_
         raise PlanError(f"--per-object: {per_object}, at least 1 grasp per mesh")
     if side not in ("right", "left"):
         raise PlanError(f"--side: {side!r} is neither right nor left")
-    plan = config["plan"]
+    plan = settings.plan
     out = Path(out)
     paths = mesh_files(meshes)
     read = [read_object(p) for p in paths]  # every mesh read before anything is written
-    hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
+    hand = ProceduralHand(settings.hand.procedural)  # the built-in hand, whatever hand.model says
     labels = npy_bytes(hand.part_labels.astype(np.int64))
     rows = []
     for n_obj, (path, mesh_arrays) in enumerate(zip(paths, read), start=1):
         start = time.monotonic()
-        obj, warnings = load_object(path, config, mirrored=side == "left", mesh=mesh_arrays)
+        obj, warnings = load_object(path, settings, mirrored=side == "left", mesh=mesh_arrays)
         for w in warnings:
             progress(f"WARNING {w}")
         rng = np.random.default_rng([seed, zlib.crc32(obj.object_id.encode())])
@@ -196,10 +198,10 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], config: dict, per_
         object_rel = f"objects/{obj.object_id}.ply"
         write_bytes_atomic(out / object_rel, ply_bytes(own_v, own_f))
         for k in range(per_object):
-            pos, quat = placement(mesh, rng, plan["offset_m"])
+            pos, quat = placement(mesh, rng, plan.offset_m)
             planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
-            squeeze = rng.uniform(*plan["squeeze_m"])
-            grasp = plan_grasp(planner, rng, kind_of[k], squeeze, plan["standoff_m"], pos, quat)
+            squeeze = rng.uniform(*plan.squeeze_m)
+            grasp = plan_grasp(planner, rng, kind_of[k], squeeze, plan.standoff_m, pos, quat)
             verts, faces = grasp.vertices, hand.faces
             if side == "left":
                 verts, faces = mirror_left(verts, faces)

@@ -1,4 +1,5 @@
-"""Stage 0: the prepared manifest, from which the workflow builds its jobs.
+"""Stage 0 (rule ``prepare_manifest``, ``forcelabel prepare``): the prepared manifest, from
+which the workflow builds its jobs.
 
 The user's manifest (or the demo's) is read and schema-checked, its paths resolved,
 and every object mesh keyed by its content (:func:`forcelabel.meshes.

@@ -1,16 +1,17 @@
-"""``forcelabel demo``: the built-in demo dataset, meshes plus manifest.
+"""Stage 0 (rule ``demo``, ``forcelabel demo``): the built-in demo dataset, meshes plus
+manifest (docs/datasets.md).
 
-``write_demo(out, config)`` writes
+``write_demo(out, settings)`` writes
 
 - ``objects/<object>.ply``: the objects in their own frames (m): the six canonical
   ones, and with ``demo.object_variants`` v > 1 the variants of each family
   (:func:`forcelabel.datasets.demo.objects.demo_objects`), the grasps spread evenly over them;
 - ``hands/<sample>.ply`` and ``hands/<sample>.labels.npy``: each grasp's hand in the
   world frame and its part label per vertex;
-- ``manifest.tsv``: one row per grasp (README "Input format").
+- ``manifest.tsv``: one row per grasp (docs/input.md).
 
-Everything follows from ``config["demo"]`` (seed, number of grasps, object variants,
-squeeze range, standoff) and the hand's config, so the same seed gives the same
+Everything follows from the ``demo`` settings (seed, number of grasps, object variants,
+squeeze range, standoff) and ``hand.procedural``, so the same seed gives the same
 bytes. One grasp in eight is stored as a left hand (the mirror image of a planned
 right grasp), so that the pipeline's mirroring is exercised: the objects are
 symmetric under y -> -y, so a left sample uses the same object file, turned by
@@ -24,11 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+from forcelabel.config import Settings
 from forcelabel.datasets.demo.grasps import GraspPlanner, kinds, plan_grasp
 from forcelabel.datasets.demo.objects import demo_objects
 from forcelabel.datasets.manifest import manifest_row, write_manifest_tsv
 from forcelabel.files import npy_bytes, write_bytes_atomic
-from forcelabel.hand import make_hand
+from forcelabel.hand.procedural import ProceduralHand
 from forcelabel.meshes import ply_bytes
 
 _LEFT_EVERY = 8
@@ -56,17 +58,18 @@ def _mirror_left_sample(verts: np.ndarray, faces: np.ndarray, pos: np.ndarray, q
     return mverts, mfaces, mpos, q
 
 
-def write_demo(out: str | Path, config: dict) -> Path:
-    """Write the demo dataset into ``out``; return the manifest's path."""
+def write_demo(out: str | Path, settings: Settings) -> Path:
+    """Write the demo dataset into ``out``; return the manifest's path. The hand is the
+    built-in procedural one, whatever ``hand.model`` says."""
     out = Path(out)
-    demo = config["demo"]
-    rng = np.random.default_rng(demo["seed"])
-    hand = make_hand({**config, "hand": {**config["hand"], "model": "procedural"}})
-    objects = demo_objects(demo["object_variants"], demo["seed"], tuple(demo["variant_scale"]))
+    demo = settings.demo
+    rng = np.random.default_rng(demo.seed)
+    hand = ProceduralHand(settings.hand.procedural)
+    objects = demo_objects(demo.object_variants, demo.seed, tuple(demo.variant_scale))
     for obj in objects:
         write_bytes_atomic(out / "objects" / f"{obj.object_id}.ply", ply_bytes(obj.mesh.vertices, obj.mesh.faces))
 
-    n = demo["n_grasps"]
+    n = demo.n_grasps
     kind_of = kinds(n, rng)
     rows = []
     for k in range(n):
@@ -75,8 +78,8 @@ def write_demo(out: str | Path, config: dict) -> Path:
         pos = np.round(rng.uniform(-0.05, 0.05, size=3) * np.array([1.0, 1.0, 0.0]), 6)
         quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
         planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
-        squeeze = rng.uniform(*demo["squeeze_m"])
-        grasp = plan_grasp(planner, rng, kind_of[k], squeeze, demo["standoff_m"], pos, quat)
+        squeeze = rng.uniform(*demo.squeeze_m)
+        grasp = plan_grasp(planner, rng, kind_of[k], squeeze, demo.standoff_m, pos, quat)
         verts, faces = grasp.vertices, hand.faces
         side = "right"
         if k % _LEFT_EVERY == _LEFT_EVERY - 1:

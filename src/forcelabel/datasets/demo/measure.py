@@ -1,4 +1,5 @@
-"""What the demo's grasps do, per grasp kind: the table of the README's demo section.
+"""What the demo's grasps do, per grasp kind: the table of docs/datasets.md ("The demo's
+grasps, by kind").
 
 ``python -m forcelabel.datasets.demo.measure RESULTS`` prints it for a labelled demo
 (``snakemake -j2`` writes ``RESULTS/demo/``, ``RESULTS/labels/``). The numbers are
@@ -28,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from forcelabel.config import Settings
 from forcelabel.hand.parts import FINGERS, PART_NAMES, PARENTS
 
 KINDS = ("power", "precision", "weak")
@@ -146,9 +148,9 @@ def format_table(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def measure_results(results: str | Path, config: dict) -> dict:
+def measure_results(results: str | Path, settings: Settings) -> dict:
     """:func:`demo_table` of a labelled demo in ``results`` (its ``demo/hands/`` and
-    ``labels/``), with the histogram bin of ``config["report"]``."""
+    ``labels/``), with the histogram bin ``report.bin_width_cm``."""
     import pyarrow.dataset as ds
 
     from forcelabel.meshes import read_labels, read_mesh
@@ -165,12 +167,12 @@ def measure_results(results: str | Path, config: dict) -> dict:
         if mesh.exists():
             vertices, _ = read_mesh(mesh)
             tip_m[sid] = tip_distance_m(vertices, read_labels(hands / f"{sid}.labels.npy"))
-    return demo_table(samples, contacts, tip_m, float(config["report"]["bin_width_cm"]) / 100.0)
+    return demo_table(samples, contacts, tip_m, float(settings.report.bin_width_cm) / 100.0)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Print the demo's table for a results folder."""
-    from forcelabel.config import load_config
+    from forcelabel.config import load_settings
 
     parser = argparse.ArgumentParser(
         prog="python -m forcelabel.datasets.demo.measure",
@@ -182,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     if not (Path(args.results) / "labels" / "samples").is_dir():
         print(f"error: {args.results}: no labels/samples/ here (label the demo first: snakemake -j2)", file=sys.stderr)
         return 2
-    sys.stdout.write(format_table(measure_results(args.results, load_config(args.configfile))))
+    sys.stdout.write(format_table(measure_results(args.results, load_settings(args.configfile))))
     return 0
 
 
