@@ -1,5 +1,5 @@
-"""Stage 0's subcommands, the dataset: ``demo`` and ``import`` (GRAB, HO-3D), which rules
-``demo`` and ``import_dataset`` run, ``prepare`` (rule ``prepare_manifest``), and the
+"""The subcommands of stage 0, the dataset: ``demo`` (rule ``demo``), ``import`` (GRAB,
+HO-3D: rule ``import_dataset``) and ``prepare`` (rule ``prepare_manifest``), and the
 user's ``validate`` and ``plan`` (grasps of the user's meshes)."""
 
 from __future__ import annotations
