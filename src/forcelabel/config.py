@@ -181,27 +181,6 @@ class _Section:
         """The section as plain data (dicts, lists), keyed as in the config file."""
         return {key: _thaw(getattr(self, attr)) for key, attr, _ in self._keys}
 
-    # transitional: read as the config dict was read, while the stages move to attributes
-    def __getitem__(self, key: str) -> Any:
-        if key not in self.keys():
-            raise KeyError(key)
-        return getattr(self, attribute(key))
-
-    def get(self, key: str, default: Any = None) -> Any:
-        return self[key] if key in self.keys() else default
-
-    def keys(self) -> list[str]:
-        return [key for key, _, _ in self._keys]
-
-    def items(self):
-        return [(key, self[key]) for key in self.keys()]
-
-    def __contains__(self, key: object) -> bool:
-        return key in self.keys()
-
-    def __iter__(self):
-        return iter(self.keys())
-
 
 def _class_name(node: dict[str, Any]) -> str:
     title = node.get("title") or "Root"
@@ -295,25 +274,6 @@ class Settings:
         config file) applied and validated."""
         return load_settings(_merge(self.as_dict(), changes))
 
-    # transitional: read as the config dict was read, while the stages move to attributes
-    def __getitem__(self, key: str) -> Any:
-        return self._root[key]
-
-    def get(self, key: str, default: Any = None) -> Any:
-        return self._root.get(key, default)
-
-    def keys(self) -> list[str]:
-        return self._root.keys()
-
-    def items(self):
-        return self._root.items()
-
-    def __contains__(self, key: object) -> bool:
-        return key in self._root
-
-    def __iter__(self):
-        return iter(self._root)
-
 
 def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(dict(base))
@@ -362,38 +322,6 @@ def load_settings(source: "str | Path | Mapping[str, Any] | Settings | None" = N
 def default_settings() -> Settings:
     """The complete default configuration: the method's values (docs/method.md)."""
     return Settings(_validated({}))
-
-
-# ------------------------------------------------------------------ transitional dict API
-
-
-def validate_config(config: dict[str, Any]) -> dict[str, Any]:
-    """``config`` validated, defaults filled in, as a plain dict (transitional)."""
-    return _validated(config)
-
-
-def load_config(path: str | Path | None = None) -> dict[str, Any]:
-    """A YAML config file (or nothing: all defaults) validated, as a dict (transitional)."""
-    if path is None:
-        return _validated({})
-    try:
-        return _validated(read_config_file(path))
-    except ConfigError as err:
-        if str(err).startswith(f"{path}:"):
-            raise
-        raise ConfigError(f"{path}: {err}") from None
-
-
-def default_config() -> dict[str, Any]:
-    """The complete default configuration as a dict (transitional)."""
-    return _validated({})
-
-
-def section_settings(config, section: str) -> dict[str, Any]:
-    """``config[section]`` over the schema's defaults for that section (transitional)."""
-    if isinstance(config, Settings):
-        return config.as_dict(section)[section]
-    return _merge(default_settings().as_dict(section).get(section, {}), (config or {}).get(section, {}) or {})
 
 
 def _section_classes() -> dict[str, type]:
