@@ -4,11 +4,12 @@ The schema (``forcelabel/schemas/config.schema.yaml``, also reachable as
 ``workflow/schemas/``) is the one list of keys, with their types, ranges, defaults
 and meanings. :func:`load_settings` checks a config against it (a bad key or value is
 one line naming it, :class:`ConfigError`), fills in every default, and returns
-:class:`Settings`: a frozen dataclass with one field per section, each section a
-frozen dataclass made from the schema, so that stages read ``settings.scene.timestep_s``
-and nothing can change it under them. Lists are tuples; the one free-keyed mapping
-(``metrics.published_sd_cm``) is read-only. A section whose name is a Python keyword is
-reached with a trailing underscore: ``settings.import_.grab``.
+:class:`Settings`: one read-only attribute per section, each section an instance of a
+class made from the schema (``SceneSettings``, ``DecomposeObjectSettings``, ...: one
+attribute per key, compared by value, picklable), so that stages read
+``settings.scene.timestep_s`` and nothing can change it under them. Lists are tuples;
+the one free-keyed mapping (``metrics.published_sd_cm``) is read-only. A section whose
+name is a Python keyword is reached with a trailing underscore: ``settings.import_``.
 
 A process validates once: the Snakefile when the workflow is parsed, each
 ``forcelabel`` command when it starts (a rule passes its sections as JSON,
@@ -37,9 +38,19 @@ class ConfigError(ValueError):
     """A configuration that does not satisfy the schema."""
 
 
+#: PyYAML's C loader where it was built with libyaml (the same documents, ten times
+#: faster: the schema is read by every command as it starts), else its Python one.
+YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def read_yaml(text: str) -> Any:
+    """A YAML document's data (safe: plain types only)."""
+    return yaml.load(text, Loader=YAML_LOADER)
+
+
 @functools.lru_cache(maxsize=1)
 def _schema() -> dict[str, Any]:
-    return yaml.safe_load(CONFIG_SCHEMA.read_text())
+    return read_yaml(CONFIG_SCHEMA.read_text())
 
 
 def unknown_keys(config: dict[str, Any], schema: dict[str, Any] | None = None, prefix: str = "") -> list[str]:
@@ -141,12 +152,12 @@ class FrozenMap(dict):
         return hash(tuple(sorted(self.items())))
 
 
-def _freeze(value: Any, node: dict[str, Any]) -> Any:
-    """A validated value as the settings hold it: sections as their classes, lists as
-    tuples, free-keyed mappings read-only."""
+def _freeze(value: Any, node: dict[str, Any], section: type | None = None) -> Any:
+    """A validated value as the settings hold it: a section as its class (``section``),
+    lists as tuples, free-keyed mappings read-only."""
+    if section is not None:
+        return section._from_dict(value)
     node = _resolve(node)
-    if "properties" in node:
-        return _section_class(json.dumps(node, sort_keys=True))._from_dict(value)
     if isinstance(value, dict):
         items = node.get("additionalProperties", {})
         items = items if isinstance(items, dict) else {}
@@ -159,7 +170,7 @@ def _freeze(value: Any, node: dict[str, Any]) -> Any:
 
 def _thaw(value: Any) -> Any:
     """The plain (JSON) form of a settings value: dicts and lists."""
-    if dataclasses.is_dataclass(value):
+    if isinstance(value, _Section):
         return value.as_dict()
     if isinstance(value, Mapping):
         return {k: _thaw(v) for k, v in value.items()}
@@ -169,64 +180,93 @@ def _thaw(value: Any) -> Any:
 
 
 class _Section:
-    """What every settings class has: its keys' plain values, and a read by key."""
+    """A section of the settings: one read-only attribute per config key (the schema's
+    ``properties``), compared and hashed by value."""
 
-    _keys: tuple[tuple[str, str, dict[str, Any]], ...] = ()  # (key, attribute, schema node)
+    __slots__ = ()
+    #: (config key, attribute, schema node, the class of a sub-section or None)
+    _keys: tuple[tuple[str, str, dict[str, Any], type | None], ...] = ()
+
+    def __init__(self, **values: Any):
+        for _, attr, _, _ in self._keys:
+            object.__setattr__(self, attr, values[attr])
 
     @classmethod
-    def _from_dict(cls, values: Mapping[str, Any]):
-        return cls(**{attr: _freeze(values[key], node) for key, attr, node in cls._keys})
+    def _from_dict(cls, values: Mapping[str, Any]) -> "_Section":
+        return cls(**{attr: _freeze(values[key], node, sub) for key, attr, node, sub in cls._keys})
 
     def as_dict(self) -> dict[str, Any]:
         """The section as plain data (dicts, lists), keyed as in the config file."""
-        return {key: _thaw(getattr(self, attr)) for key, attr, _ in self._keys}
+        return {key: _thaw(getattr(self, attr)) for key, attr, _, _ in self._keys}
+
+    def _values(self) -> tuple:
+        return tuple(getattr(self, attr) for _, attr, _, _ in self._keys)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise dataclasses.FrozenInstanceError(f"settings are read-only: use settings.updated({{...}}) for {name}")
+
+    __delattr__ = __setattr__
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is type(self) and other._values() == self._values()
+
+    def __hash__(self) -> int:
+        return hash(self._values())
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({', '.join(f'{a}={getattr(self, a)!r}' for _, a, _, _ in self._keys)})"
+
+    def __reduce__(self):
+        return (_section_of, (type(self), {attr: getattr(self, attr) for _, attr, _, _ in self._keys}))
 
 
-def _class_name(node: dict[str, Any]) -> str:
-    title = node.get("title") or "Root"
-    return "".join(part[:1].upper() + part[1:] for part in str(title).replace("-", "_").split("_")) + "Settings"
+def _section_of(cls: type, values: dict[str, Any]) -> _Section:
+    """A section of class ``cls`` from its attributes' values (what pickle calls)."""
+    return cls(**values)
 
 
-@functools.lru_cache(maxsize=None)
-def _section_class(node_json: str) -> type:
-    """The frozen dataclass of a schema object node (its JSON: a cache key)."""
-    node = json.loads(node_json)
-    keys, fields = [], []
+def _class_name(path: tuple[str, ...]) -> str:
+    """``("decompose", "object")`` -> ``DecomposeObjectSettings``; the root: ``RootSettings``."""
+    words = [w for key in path for w in key.split("_")] or ["root"]
+    return "".join(w[:1].upper() + w[1:] for w in words) + "Settings"
+
+
+def _make_classes(node: dict[str, Any], path: tuple[str, ...], out: dict[str, type]) -> type:
+    """The class of the schema object ``node`` at ``path`` (and, into ``out``, those of
+    every object below it), its docstring each key's description."""
+    node = _resolve(node)
+    keys, lines = [], []
     for key, sub in node["properties"].items():
-        attr = attribute(key)
-        keys.append((key, attr, sub))
-        fields.append((attr, Any, dataclasses.field(metadata={"key": key, "description": _resolve(sub).get("description", "")})))
-    doc = (node.get("description") or "").strip()
-    lines = [doc, "", "Fields (config keys):"] if doc else ["Fields (config keys):"]
-    for key, attr, sub in keys:
-        text = " ".join(str(_resolve(sub).get("description", "")).split())
-        lines.append(f"    {attr}: {text}" if text else f"    {attr}")
-    cls = dataclasses.make_dataclass(
-        _class_name(node), fields, bases=(_Section,), frozen=True, namespace={"_keys": tuple(keys)}
-    )
-    cls.__doc__ = "\n".join(lines)
-    cls.__module__ = __name__
+        sub = _resolve(sub)
+        section = _make_classes(sub, (*path, key), out) if "properties" in sub else None
+        keys.append((key, attribute(key), sub, section))
+        text = " ".join(str(sub.get("description", "")).split())
+        lines.append(f"    {attribute(key)}: {text}" if text else f"    {attribute(key)}")
+    doc = " ".join(str(node.get("description", "")).split())
+    name = _class_name(path)
+    cls = type(name, (_Section,), {
+        "__slots__": tuple(attr for _, attr, _, _ in keys),
+        "__module__": __name__,
+        "__qualname__": name,
+        "__doc__": "\n".join(([doc, ""] if doc else []) + ["Fields (config keys):"] + lines),
+        "_keys": tuple(keys),
+    })
+    out[name] = cls
     return cls
 
 
-def _titled(node: dict[str, Any], name: str) -> dict[str, Any]:
-    """The schema with a class name (``title``) on every object node: its path."""
-    node = _resolve(node)
-    if "properties" not in node:
-        return node
-    return {**node, "title": node.get("title", name),
-            "properties": {k: _titled(v, f"{name}_{k}" if name else k) for k, v in node["properties"].items()}}
-
-
 @functools.lru_cache(maxsize=1)
-def _root_node() -> dict[str, Any]:
-    root = _titled(_schema(), "")
-    root["title"] = ""
-    return root
+def _section_classes() -> dict[str, type]:
+    """Every settings class by name (``SceneSettings``, ``DecomposeObjectSettings``, ...,
+    and ``RootSettings``, what :class:`Settings` holds), made from the schema: the types
+    stages annotate their sections with, and what pickle finds them by."""
+    out: dict[str, type] = {}
+    _make_classes(_schema(), (), out)
+    return out
 
 
 def _root_class() -> type:
-    return _section_class(json.dumps(_root_node(), sort_keys=True))
+    return _section_classes()["RootSettings"]
 
 
 # ------------------------------------------------------------------ the settings
@@ -288,8 +328,7 @@ def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
 def read_config_file(path: str | Path) -> dict[str, Any]:
     """A YAML config file's mapping, as written (not validated); one-line errors."""
     try:
-        with open(path) as fh:
-            raw = yaml.safe_load(fh) or {}
+        raw = read_yaml(Path(path).read_text()) or {}
     except OSError as err:
         raise ConfigError(f"{path}: cannot read the config ({err.strerror})") from None
     except yaml.YAMLError as err:
@@ -324,21 +363,5 @@ def default_settings() -> Settings:
     return Settings(_validated({}))
 
 
-def _section_classes() -> dict[str, type]:
-    """Every settings class by name (``SceneSettings``, ``DecomposeObjectSettings``, ...,
-    and ``RootSettings``, what :class:`Settings` holds), made from the schema: the types
-    stages annotate their sections with, and what pickle finds them by."""
-    out: dict[str, type] = {}
-
-    def walk(cls: type) -> None:
-        out[cls.__name__] = cls
-        for _, _, node in cls._keys:
-            node = _resolve(node)
-            if "properties" in node:
-                walk(_section_class(json.dumps(node, sort_keys=True)))
-
-    walk(_root_class())
-    return out
-
-
+#: the settings classes, importable by name (``from forcelabel.config import SceneSettings``)
 globals().update(_section_classes())

@@ -40,7 +40,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from forcelabel.config import MANIFEST_SCHEMA, Settings, ValidateSettings
+from forcelabel.config import MANIFEST_SCHEMA, Settings, ValidateSettings, read_yaml
 from forcelabel.hand.params import ManoParams, model_files, model_folder
 from forcelabel.hand.parts import part_name
 from forcelabel.meshes import (
@@ -264,10 +264,9 @@ def _schema_validator():
     4.5 ms a row, 12 minutes for a 160 000-row manifest, against 0.07 ms a row here.
     """
     import jsonschema
-    import yaml
 
     with open(MANIFEST_SCHEMA) as fh:
-        schema = yaml.safe_load(fh)
+        schema = read_yaml(fh.read())
     return jsonschema.Draft202012Validator(schema)
 
 
@@ -308,10 +307,9 @@ def _fast_check():
     dependency): 5 us a row, so that 10^5 rows cost half a second. It only says
     whether a row is valid; jsonschema then words the problems of an invalid one."""
     import fastjsonschema
-    import yaml
 
     with open(MANIFEST_SCHEMA) as fh:
-        schema = yaml.safe_load(fh)
+        schema = read_yaml(fh.read())
     # the schema uses nothing beyond draft 7, the newest draft fastjsonschema knows
     schema["$schema"] = "http://json-schema.org/draft-07/schema#"
     return fastjsonschema.compile(schema)

@@ -27,8 +27,25 @@ from their scene folders), :mod:`~forcelabel.report.interactive` (the 3-D pages)
 label frame; the gallery's captions print that command.
 """
 
-from forcelabel.report.build import FIGURES, build_report, run_report
-from forcelabel.report.data import ReportError, labels_from_tables, read_labels
+import importlib
+
+#: What the package gives, and the module that defines it (imported on first use, so
+#: that ``forcelabel``'s commands start without pyarrow.dataset and matplotlib).
+_EXPORTS = {
+    "FIGURES": "build",
+    "build_report": "build",
+    "run_report": "build",
+    "ReportError": "data",
+    "labels_from_tables": "data",
+    "read_labels": "data",
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"forcelabel.report.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'forcelabel.report' has no attribute {name!r}")
+
 
 __all__ = [
     "FIGURES",
