@@ -38,7 +38,7 @@ FORCELABEL = str(Path(sys.executable).parent / "forcelabel")
 UNIT_QUATERNION_CAUSE = "quaternion (obj_qw, obj_qx, obj_qy, obj_qz) is not a unit quaternion: norm 0"
 
 
-def _env() -> dict[str, str]:
+def run_env() -> dict[str, str]:
     env = dict(os.environ)
     env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
     return env
@@ -97,7 +97,7 @@ def test_validate_names_a_zero_quaternion_row_and_a_run_fails_it_alone(data: Pat
     path = write_manifest(data / "manifest.tsv", [
         row("s01", "box.obj"), row("s02", "box.obj", quat=(0.0, 0.0, 0.0, 0.0)), row("s03", "box.obj"),
     ])
-    proc = subprocess.run([FORCELABEL, "validate", str(path)], env=_env(), capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([FORCELABEL, "validate", str(path)], env=run_env(), capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr and "nan" not in proc.stderr.lower()
     assert proc.stderr.strip().splitlines() == [
@@ -153,7 +153,7 @@ def test_a_flat_object_is_refused_by_validate_and_by_its_stage_before_coacd(data
     assert [(p.row, p.sample_id, p.column, p.cause) for p in problems] == [
         (3 + k, f"s_{Path(n).stem}", "object_mesh", f"{causes[n]}: {data / n}") for k, n in enumerate(flats)
     ]
-    proc = subprocess.run([FORCELABEL, "validate", str(path)], env=_env(), capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([FORCELABEL, "validate", str(path)], env=run_env(), capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert f"LINE 4 (sample s_square) object_mesh: {causes['square.obj']}: {data / 'square.obj'}" in proc.stderr
     assert "(sample box)" not in proc.stderr and "(sample plate)" not in proc.stderr
@@ -176,7 +176,7 @@ def test_a_run_fails_the_flat_object_and_the_zero_quaternion_rows_alone(tmp_path
     of an all-zero quaternion, run for real (default shard jobs): each is its
     sample's failed row (stage and reason, in validate's words), the six others are
     labelled, nothing is half-written, and a second run has nothing to do."""
-    from test_workflow import MANIFEST, MANIFEST_NAME, SAMPLE_IDS, TEST_DATA, make_project, read_table, stray_files
+    from projects import MANIFEST, MANIFEST_NAME, SAMPLE_IDS, TEST_DATA, make_project, read_table, stray_files
 
     data = tmp_path / "data"
     shutil.copytree(TEST_DATA, data)
@@ -216,7 +216,7 @@ def test_a_run_fails_the_flat_object_and_the_zero_quaternion_rows_alone(tmp_path
     assert stray_files(project.results) == []
     # validate says the same of both rows
     val = subprocess.run([FORCELABEL, "validate", str(data / MANIFEST_NAME), "--config", str(project.config)],
-                         env=_env(), capture_output=True, text=True, timeout=120)
+                         env=run_env(), capture_output=True, text=True, timeout=120)
     assert val.returncode == 1 and "Traceback" not in val.stderr
     assert f"(sample flat_sheet) object_mesh: {cause}: {sheet}" in val.stderr
     assert f"(sample zero_quat) obj_qw: {UNIT_QUATERNION_CAUSE}" in val.stderr
@@ -261,7 +261,7 @@ def test_a_model_file_holding_a_pickled_object_is_refused_and_runs_nothing(data:
     torch.save(_fake_checkpoint(Payload(marker)), model / MODEL_FILE)
     out = tmp_path / "maps"
     proc = subprocess.run([FORCELABEL, "predict", "--model", str(model), "--object", str(data / "box.obj"),
-                           "--out", str(out)], env=_env(), capture_output=True, text=True, timeout=120)
+                           "--out", str(out)], env=run_env(), capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip().splitlines() == [
         f"forcelabel predict: {model / MODEL_FILE}: refused: it holds a pickled Python object (posix.system), "
@@ -289,14 +289,14 @@ def test_a_trained_model_and_its_training_state_load_weights_only(tmp_path: Path
     starts afresh) and runs nothing."""
     import logging
 
-    from test_train import OBJECTS, _row, tiny_config
+    from test_train import OBJECTS, _row, tiny_settings
 
     from forcelabel.learning.points import to_table, write_points_table
     from forcelabel.learning.predict import load_model, run_predict
     from forcelabel.learning.train import MODEL_FILE, load_weights, train
 
     torch.set_num_threads(1)
-    cfg = tiny_config(default_settings(), epochs=2)
+    cfg = tiny_settings(default_settings(), epochs=2)
     rng = np.random.default_rng(0)
     points = tmp_path / "points"
     points.mkdir()
@@ -371,10 +371,10 @@ PLANS = {
 def test_every_target_dry_runs_on_a_fresh_copy(tmp_path: Path, target: str, configfile: str | None):
     """`snakemake -n -j2 TARGET [--configfile .test/two-meshes/config.yaml]` in a fresh
     copy of the repository: exit 0, the expected rules in the plan, nothing written."""
-    from test_workflow import job_stats
+    from projects import job_stats
 
     copy = fresh_copy(tmp_path / "clone")
-    env = _env()
+    env = run_env()
     env["PYTHONPATH"] = os.pathsep.join([str(copy / "src"), env.get("PYTHONPATH", "")])
     args = [sys.executable, "-m", "snakemake", "-n", "-j2"] + ([] if target == "all" else [target])
     args += ["--configfile", configfile] if configfile else []

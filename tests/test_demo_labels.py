@@ -20,7 +20,7 @@ import pyarrow.dataset as ds
 import pytest
 import trimesh
 import yaml
-from test_workflow import REPO, RUN_TIMEOUT_S, _env
+from projects import REPO, RUN_TIMEOUT_S, run_env
 
 from forcelabel.config import default_settings
 from forcelabel.datasets.prepare import read_prepared
@@ -42,7 +42,7 @@ def demo(tmp_path_factory):
     proc = subprocess.run(
         [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(root / "wd"), "-j2",
          "--configfile", str(REPO / "config.yaml"), str(config)],
-        cwd=root, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=2 * RUN_TIMEOUT_S,
+        cwd=root, env=run_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=2 * RUN_TIMEOUT_S,
     )
     assert proc.returncode == 0, proc.stdout[-6000:]
     results = root / "results"

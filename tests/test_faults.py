@@ -30,7 +30,7 @@ import pytest
 import trimesh
 import yaml
 
-from test_workflow import (
+from projects import (
     LABEL_COLUMNS,
     MANIFEST,
     MANIFEST_NAME,
@@ -38,7 +38,7 @@ from test_workflow import (
     SAMPLE_IDS,
     TEST_DATA,
     Project,
-    _env,
+    run_env,
     executed_jobs,
     forcelabel_retry,
     make_project,
@@ -181,11 +181,9 @@ def record(run: Run, output: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> Project:
-    """The clean run of the six two-meshes samples."""
-    project = make_project(tmp_path_factory.mktemp("reference"))
-    project.output = project.run().stdout
-    return project
+def reference(two_meshes_run) -> Project:
+    """The clean run of the six two-meshes samples (shared: fixtures.two_meshes_run)."""
+    return two_meshes_run
 
 
 @pytest.fixture(scope="module")
@@ -195,7 +193,7 @@ def faulty(tmp_path_factory, reference) -> dict[str, Run]:
     runs = {mode: faulty_run(tmp_path_factory.mktemp(f"faulty-{mode}"), mode, cache) for mode in ("sample", "shard")}
     procs = {
         mode: subprocess.Popen(
-            run.project.command("-j2", configfiles=(run.extra,)), cwd=run.project.root, env=_env(),
+            run.project.command("-j2", configfiles=(run.extra,)), cwd=run.project.root, env=run_env(),
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )
         for mode, run in runs.items()
@@ -280,7 +278,7 @@ def test_validate_reports_what_the_run_fails(faulty, mode):
     proc = subprocess.run(
         [str(Path(sys.executable).parent / "forcelabel"), "validate", str(run.data / MANIFEST_NAME),
          "--config", str(_merged_config(run))],
-        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=120,
+        env=run_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=120,
     )
     assert proc.returncode != 0
     text = proc.stderr
@@ -424,7 +422,7 @@ def test_a_table_that_cannot_be_read_stops_before_any_job(tmp_path, case, mode):
     (data / MANIFEST_NAME).write_text(header + "\n" + body)
     validate = subprocess.run(
         [str(Path(sys.executable).parent / "forcelabel"), "validate", str(data / MANIFEST_NAME)],
-        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=120,
+        env=run_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=120,
     )
     assert validate.returncode != 0
     for message in messages:

@@ -70,6 +70,7 @@ def test_free_fall_with_damping_falls_3_61_m(settings):
     assert np.abs(rollout.com[0, -1, :2] - rollout.com[0, 0, :2]).max() < 1e-9
 
 
+@pytest.mark.slow  # a full sweep (45 candidates of 1 s)
 def test_object_resting_in_palm_up_hand_is_stable_and_balances_gravity(settings):
     """Palm up, a box lies on it: stable, and the contact forces carry m g. The built-in
     thumb's base (Thumb1) bulges out of the palm as a thenar eminence does, and may touch
@@ -305,6 +306,7 @@ def _moment_about_com(labels, com_world):
     return np.cross(labels.point_world - com_world, labels.force_world).sum(axis=0) + labels.torque_world.sum(axis=0)
 
 
+@pytest.mark.slow  # a full sweep (45 candidates of 1 s)
 @pytest.mark.parametrize("condim", [3, 6])
 def test_resting_box_labels_balance_gravity_in_force_and_moment(settings, condim):
     """The labelled forces (and with condim 6 the labelled torques) of a box resting
@@ -366,6 +368,7 @@ def test_viewer_scene_replays_the_label(settings, tmp_path):
     assert data.time == pytest.approx(frame * cfg.scene.timestep_s)
 
 
+@pytest.mark.slow  # a full sweep (45 candidates of 1 s)
 def test_mirrored_labels_are_in_the_frames_given(settings):
     """A left sample is simulated as its mirror image; its labels, mirrored back, lie
     on the object as given, and its frames stay rotations with O^T f the force."""
@@ -409,6 +412,7 @@ def test_mirrored_labels_are_in_the_frames_given(settings):
     assert labels.force_world[:, 2].sum() == pytest.approx(9.81, rel=0.02)
 
 
+@pytest.mark.slow  # a full sweep (45 candidates of 1 s)
 def test_free_fall_and_resting_support_hold_through_the_pipeline(settings, tmp_path):
     """The stages as a shard job runs them (real CoACD, the scene files, the sweep, the
     label, the Parquet tables), on a manifest of two samples: a box that nothing

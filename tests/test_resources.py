@@ -167,7 +167,7 @@ def dry_run(tmp_path: Path, *args: str, configfiles: tuple[Path, ...] = ()) -> s
 def job_requests(output: str) -> list[tuple[str, str, dict[str, str]]]:
     """(rule, wildcards, resources and threads) of every job a Snakemake output lists:
     its message line (common.smk job_message), or the rule block of one without."""
-    from test_workflow import job_messages
+    from projects import job_messages
 
     jobs = job_messages(output)
     blocks = re.finditer(r"^(?:local)?(?:rule|checkpoint) (\w+):\n((?:    .*\n?)*)", output, re.M)

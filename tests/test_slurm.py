@@ -22,8 +22,8 @@ import yaml
 
 from forcelabel.config import default_settings, load_settings
 from forcelabel.resources import LOCAL, job_resources
-from test_workflow import (
-    REPO, SAMPLE_IDS, TEST_CONFIG, Project, _env, executed_jobs, make_project, mtimes, read_table,
+from projects import (
+    REPO, SAMPLE_IDS, TEST_CONFIG, Project, run_env, executed_jobs, make_project, mtimes, read_table,
     table_bytes,
 )
 
@@ -143,7 +143,7 @@ def test_a_shard_job_asks_sbatch_for_its_memory_time_and_cores(tmp_path):
     (site / "profile.yaml").write_text(yaml.safe_dump(profile))
     no_cluster = tmp_path / "no-cluster.conf"
     no_cluster.write_text("# no cluster here\n")
-    env = {**_env(), "SLURM_CONF": str(no_cluster)}
+    env = {**run_env(), "SLURM_CONF": str(no_cluster)}
     target = project.results / "labels" / "samples" / "part-00000.parquet"
     proc = subprocess.run(
         project.command("--profile", str(site), str(target), configfiles=(shard_jobs,)),
@@ -171,11 +171,10 @@ def test_a_shard_job_asks_sbatch_for_its_memory_time_and_cores(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def local_reference(tmp_path_factory) -> Project:
-    """The two-meshes dataset labelled locally, as configured (a job per stage)."""
-    project = make_project(tmp_path_factory.mktemp("local"))
-    project.output = project.run().stdout
-    return project
+def local_reference(two_meshes_run) -> Project:
+    """The two-meshes dataset labelled locally, as configured (a job per stage; shared:
+    fixtures.two_meshes_run)."""
+    return two_meshes_run
 
 
 @live
@@ -185,7 +184,7 @@ def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_refere
     tables are the local run's, byte for byte."""
     project = make_project(tmp_path)
     proc = subprocess.run(
-        project.command(*LIVE_ARGS), cwd=project.root, env=_env(), stdout=subprocess.PIPE,
+        project.command(*LIVE_ARGS), cwd=project.root, env=run_env(), stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, timeout=SLURM_TIMEOUT_S,
     )
     name = run_id(proc.stdout)
@@ -257,7 +256,7 @@ def test_a_shard_job_cancelled_on_slurm_resumes_by_rerunning_the_same_command(fu
     name = None
     try:
         with open(log, "w") as out:
-            run = subprocess.Popen(command, cwd=project.root, env=_env(), stdout=out, stderr=subprocess.STDOUT)
+            run = subprocess.Popen(command, cwd=project.root, env=run_env(), stdout=out, stderr=subprocess.STDOUT)
             deadline = time.monotonic() + SLURM_TIMEOUT_S
             job = None
             while job is None:
@@ -281,7 +280,7 @@ def test_a_shard_job_cancelled_on_slurm_resumes_by_rerunning_the_same_command(fu
         assert 1 <= len(kept) < len(first_shard), kept
         before = mtimes(kept)
 
-        again = subprocess.run(command, cwd=project.root, env=_env(), stdout=subprocess.PIPE,
+        again = subprocess.run(command, cwd=project.root, env=run_env(), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, timeout=SLURM_TIMEOUT_S)
         name = run_id(again.stdout)
         assert again.returncode == 0, again.stdout[-6000:]

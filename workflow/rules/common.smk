@@ -165,7 +165,7 @@ def hand_files(wildcards):
 def sample_file(name, sample="{sample}", key="{key}"):
     """The per-sample file ``name`` (forcelabel.labelling.paths.SAMPLE_FILES) under the
     results folder, for ``sample`` and object ``key`` (default: the rule's wildcards)."""
-    return f"{RESULTS}/" + paths.SAMPLE_FILES[name].format(sample=sample, key=key)
+    return f"{RESULTS}/{paths.SAMPLE_FILES[name].format(sample=sample, key=key)}"
 
 
 #: the object hull files' folder (grasp metrics look an object's hulls up by its key there)
