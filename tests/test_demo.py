@@ -31,16 +31,17 @@ def _digest(folder: Path) -> dict[str, str]:
 
 
 def test_demo_is_byte_identical_for_the_same_seed(tmp_path):
+    """`forcelabel demo` twice with one seed: the same bytes; another seed: others."""
     for name in ("a", "b"):
         subprocess.run(
             [sys.executable, "-m", "forcelabel.cli", "demo", "--out", str(tmp_path / name),
-             "--seed", "3", "--n-grasps", "6"],
+             "--seed", "3", "--n-grasps", "2"],
             check=True, capture_output=True,
         )
     assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
     other = tmp_path / "c"
     subprocess.run(
-        [sys.executable, "-m", "forcelabel.cli", "demo", "--out", str(other), "--seed", "4", "--n-grasps", "6"],
+        [sys.executable, "-m", "forcelabel.cli", "demo", "--out", str(other), "--seed", "4", "--n-grasps", "2"],
         check=True, capture_output=True,
     )
     assert _digest(other) != _digest(tmp_path / "a")

@@ -1,5 +1,7 @@
-"""The built-in demo labelled end to end (``snakemake -j2``, the default config): the
-labels are the appendix's, checked on every sample against what physics fixes.
+"""The built-in demo labelled end to end (``snakemake -j2``, the default config, up to
+the run's summary: the labels; the report and grasp metrics of a run are
+tests/test_workflow.py's): the labels are the appendix's, checked on every sample
+against what physics fixes.
 
 - every stable sample's labelled forces hold the object: they balance gravity in
   force and in moment about its centre of mass (the label carries the whole wrench);
@@ -34,14 +36,15 @@ G = 9.81 * CONFIG.decompose.object_mass_kg
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    """The demo, labelled by ``snakemake -j2`` with the default config, into a folder of its own."""
+    """The demo, labelled by ``snakemake -j2`` with the default config, into a folder of
+    its own: the demo's rule, CoACD, every sample's shard job and the summary."""
     root = tmp_path_factory.mktemp("demo")
     config = root / "here.yaml"
     config.write_text(yaml.safe_dump({"results": str(root / "results"),
                                       "decompose": {"object": {"cache": str(root / "cache")}}}))
     proc = subprocess.run(
         [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(root / "wd"), "-j2",
-         "--configfile", str(REPO / "config.yaml"), str(config)],
+         "--configfile", str(REPO / "config.yaml"), str(config), str(root / "results" / "summary.md")],
         cwd=root, env=run_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=2 * RUN_TIMEOUT_S,
     )
     assert proc.returncode == 0, proc.stdout[-6000:]

@@ -131,6 +131,7 @@ def test_a_pinched_box_chooses_the_pinching_parts():
     assert sorted(everything.parts.tolist()) == [0, 3, 6, 15]  # fewer touch than asked: all
 
 
+@pytest.mark.slow  # labels the grasp by a full sweep
 def test_a_demo_grasp_is_recovered_from_its_own_maps(hand):
     """A planned power grasp of the demo ball, labelled by the pipeline's physics; its
     ground-truth maps, optimised from the rigid fit: within 1 cm mean vertex error of

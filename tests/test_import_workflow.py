@@ -5,7 +5,6 @@ tests/dataset_fixtures.py as hand.mano_path."""
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import subprocess
@@ -19,6 +18,7 @@ import trimesh
 import yaml
 
 from dataset_fixtures import GRAB_EXPECTED
+from projects import run_env
 from forcelabel.meshes import read_mesh
 
 pytestmark = pytest.mark.slow
@@ -27,16 +27,10 @@ REPO = Path(__file__).resolve().parents[1]
 TWO_MESHES = yaml.safe_load((REPO / ".test" / "two-meshes" / "config.yaml").read_text())
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
-    return env
-
-
 def _snakemake(root: Path, *args: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(root / "wd"),
            "--configfile", str(root / "config.yaml"), *args]
-    return subprocess.run(cmd, cwd=root, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    return subprocess.run(cmd, cwd=root, env=run_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                           timeout=600)
 
 

@@ -203,6 +203,9 @@ def test_run_labels_every_sample_with_units(reference):
     results = reference.results
     samples = read_table(results, "samples")
     contacts = read_table(results, "contacts")
+    assert sorted(table_bytes(results)) == sorted(
+        f"{t}/part-{k:05d}.parquet" for t in ("samples", "contacts") for k in range(N_SHARDS)
+    )
 
     # a row per manifest row, in manifest order, with its manifest identity
     assert samples.column("sample_id").to_pylist() == SAMPLE_IDS
@@ -277,17 +280,6 @@ def test_finished_run_has_nothing_to_do(reference):
     proc = reference.snakemake("-n")
     assert proc.returncode == 0, proc.stdout
     assert "Nothing to be done" in proc.stdout
-
-
-def test_two_runs_give_identical_shards(reference, tmp_path):
-    other = make_project(tmp_path)  # its own results and a fresh cache
-    assert other.cache != reference.cache
-    other.run()
-    first, second = table_bytes(reference.results), table_bytes(other.results)
-    assert sorted(first) == sorted(
-        f"{t}/part-{k:05d}.parquet" for t in ("samples", "contacts") for k in range(N_SHARDS)
-    )
-    assert first == second
 
 
 def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(reference, tmp_path):
@@ -447,11 +439,18 @@ RETRY_JOBS = {
 
 
 def test_kill_9_halfway_then_rerun_gives_the_reference_bytes(reference, tmp_path):
+    """A second run, from scratch (its own results, a fresh CoACD cache) in the default
+    execution (shard jobs), killed with SIGKILL halfway: the README's recovery
+    (--unlock, rerun) finishes it, and its tables are the reference run's bytes (same
+    input and config, same bytes, whatever the execution mode, the cache or the kill)."""
     project = make_project(tmp_path)
+    assert project.cache != reference.cache
+    shard_jobs = tmp_path / "shard_jobs.yaml"
+    shard_jobs.write_text("execution:\n  jobs: shard\n")
     labels = project.results / "work" / "labels"
     with open(tmp_path / "killed.log", "w") as log:
         proc = subprocess.Popen(
-            project.command("-j2"), cwd=project.root, env=run_env(), stdout=log,
+            project.command("-j2", configfiles=(shard_jobs,)), cwd=project.root, env=run_env(), stdout=log,
             stderr=subprocess.STDOUT, start_new_session=True,
         )
         try:
@@ -472,7 +471,7 @@ def test_kill_9_halfway_then_rerun_gives_the_reference_bytes(reference, tmp_path
     assert processes_mentioning(str(tmp_path)) == []  # the whole job tree died with it
 
     # Snakemake cannot tell a kill from a second instance: the plain rerun stops
-    again = project.snakemake("-j2")
+    again = project.snakemake("-j2", configfiles=(shard_jobs,))
     assert again.returncode != 0
     assert "LockException" in again.stdout or "IncompleteFilesException" in again.stdout, again.stdout
     # the README's recovery: --unlock removes the dead run's lock; the jobs the kill
@@ -481,7 +480,8 @@ def test_kill_9_halfway_then_rerun_gives_the_reference_bytes(reference, tmp_path
     unlock = project.snakemake("--unlock")
     assert unlock.returncode == 0, unlock.stdout
     assert "Using workflow specific profile" in unlock.stdout
-    project.run()
+    rerun = project.snakemake("-j2", configfiles=(shard_jobs,))
+    assert rerun.returncode == 0, rerun.stdout[-6000:]
 
     assert table_bytes(project.results) == table_bytes(reference.results)
     assert stray_files(project.results) == []
@@ -526,15 +526,15 @@ def _assert_stopped_before_any_job(project: Project, proc, messages) -> None:
     assert not project.results.exists()
 
 
-def test_train_target_maps_trains_and_evaluates(tmp_path):
-    """`snakemake -j2 train`: labels, per-point maps whose forces are the labels'
-    normal forces, a trained model with every file, its evaluation on the held-out
-    object; run again, nothing to do."""
+def test_train_target_maps_trains_and_evaluates(reference, tmp_path):
+    """`snakemake -j2 train`: labels (shard jobs, the reference's CoACD cache), per-point
+    maps whose forces are the labels' normal forces, a trained model with every file,
+    its evaluation on the held-out object; run again, nothing to do."""
     import json
 
-    project = make_project(tmp_path)
+    project = make_project(tmp_path, cache=reference.cache)
     extra = tmp_path / "train.yaml"
-    extra.write_text("train: {epochs: 2, batch_size: 4}\npoints: {hand_samples: 5000}\n")
+    extra.write_text("execution: {jobs: shard}\ntrain: {epochs: 2, batch_size: 4}\npoints: {hand_samples: 5000}\n")
     proc = project.snakemake("-j2", "train", configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-6000:]
     model = project.results / "model"

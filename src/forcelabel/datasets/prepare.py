@@ -209,7 +209,7 @@ class Prepared:
 def read_prepared(path: str | Path) -> Prepared:
     """Read a prepared manifest written by :func:`prepare_manifest`: its relative
     paths resolved against its own folder (absolute again, as :func:`prepare` gives them)."""
-    table = pq.read_table(path).to_pydict()
+    table = pq.ParquetFile(path).read().to_pydict()  # one file: no pyarrow.dataset to import
     n = len(table[KEY_COLUMN])
     names = [name for name in table if name != KEY_COLUMN]
     base = Path(path).resolve().parent

@@ -512,7 +512,7 @@ def write_points_table(path, table: pa.Table) -> None:
 
 def run_points(manifest, samples_path, contacts_path, out_path, settings: Settings) -> None:
     """Edge of the stage: the points shard of one label shard, written atomically."""
-    table = points_table(manifest, pq.read_table(samples_path), pq.read_table(contacts_path), settings)
+    table = points_table(manifest, pq.ParquetFile(samples_path).read(), pq.ParquetFile(contacts_path).read(), settings)
     write_points_table(out_path, table)
 
 

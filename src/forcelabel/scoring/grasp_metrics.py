@@ -343,7 +343,7 @@ def read_rows(paths: Sequence[str | Path]) -> list[dict]:
     """The rows of metrics shards (Parquet), in order."""
     rows = []
     for p in paths:
-        rows += pq.read_table(p).to_pylist()
+        rows += pq.ParquetFile(p).read().to_pylist()
     return rows
 
 
