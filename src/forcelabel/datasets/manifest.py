@@ -260,8 +260,8 @@ def _schema_validator():
     """The row validator of ``manifest.schema.yaml``, compiled once.
 
     This is the validator ``snakemake.utils.validate`` builds (jsonschema, draft
-    2020-12), but that function re-reads and re-parses the YAML schema on every call:
-    4.5 ms a row, 12 minutes for a 160 000-row manifest, against 0.07 ms a row here.
+    2020-12), made once: that function re-reads and re-parses the YAML schema on
+    every call, which a manifest of 10^5 rows would pay for every row.
     """
     import jsonschema
 
@@ -571,119 +571,154 @@ def validate_manifest(
     table_rows = {p.row for p in problems}  # rows whose pose may be unusable (a zero quaternion): no touch check
     if not rows:
         problems.append(_no_rows(path))
-    n_parts = int(settings.hand.n_parts)
-    min_part_vertices = int(settings.decompose.hand.min_part_vertices)
-    base = path.resolve().parent
-
-    hand_cache: dict[Path, tuple[int | None, list[str]]] = {}
-    hand_vertices: dict[Path, np.ndarray] = {}
-    object_meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    hand_scale_warned: set[Path] = set()
-    key_cache: dict[Path, str | MeshError] = {}
-    object_cache: dict[str, list[str]] = {}
-    object_notes: dict[str, list[str]] = {}
-    object_first: dict[str, tuple[int, str, Path]] = {}
-
-    def hand_mesh(p: Path) -> tuple[int | None, list[str]]:
-        if p not in hand_cache:
-            try:
-                vertices, faces = read_mesh(p)
-            except MeshError as err:
-                hand_cache[p] = (None, [str(err)])
-            else:
-                causes = [f"{c}: {p}" for c in mesh_problems(vertices, faces)]
-                hand_cache[p] = (None if causes else len(vertices), causes)
-                if not causes:
-                    hand_vertices[p] = vertices
-        return hand_cache[p]
-
+    files = _FileChecks(settings, path.resolve().parent, warnings)
     for i, record in enumerate(rows, start=1):
+        problems += files.row(i, record, touch=i not in table_rows)
+    return _sort(problems)
+
+
+class _FileChecks:
+    """The checks of the files a manifest's rows name (:func:`validate_manifest`), each
+    distinct file read once: a hand mesh by path, an object mesh by content key."""
+
+    def __init__(self, settings: Settings, base: Path, warnings: list[Problem] | None):
+        self.settings, self.base, self.warnings = settings, base, warnings
+        self.n_parts = int(settings.hand.n_parts)
+        self.min_part_vertices = int(settings.decompose.hand.min_part_vertices)
+        self.hands: dict[Path, tuple[int | None, list[str]]] = {}  # path -> (vertex count, causes)
+        self.hand_vertices: dict[Path, np.ndarray] = {}
+        self.hand_scale_warned: set[Path] = set()
+        self.keys: dict[Path, str | MeshError] = {}  # object mesh path -> content key
+        self.objects: dict[str, list[str]] = {}  # content key -> causes
+        self.object_meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.object_notes: dict[str, list[str]] = {}
+        self.object_first: dict[str, tuple[int, str, Path]] = {}  # object id -> (row, key, path)
+
+    def row(self, i: int, record: dict[str, Any], touch: bool) -> list[Problem]:
+        """The problems of row ``i``'s files (and, into the warnings, its notes); ``touch``:
+        whether its pose is usable for the touch check."""
         sid = record.get("sample_id") if isinstance(record.get("sample_id"), str) else None
         paths = {
-            name: _resolve(base, record[name])
+            name: _resolve(self.base, record[name])
             for name in PATH_COLUMNS
             if isinstance(record.get(name), str) and record[name]
         }
-
+        problems: list[Problem] = []
         n_vertices = None
         if "hand_mesh" in paths:
-            n_vertices, causes = hand_mesh(paths["hand_mesh"])
+            n_vertices, causes = self.hand_mesh(paths["hand_mesh"])
             problems += [Problem(i, sid, "hand_mesh", c) for c in causes]
         if "hand_labels" in paths:
-            lp = paths["hand_labels"]
-            try:
-                labels = read_labels(lp)
-            except MeshError as err:
-                problems.append(Problem(i, sid, "hand_labels", str(err)))
-            else:
-                if n_vertices is not None:
-                    causes = label_problems(labels, n_vertices, n_parts)
-                    if not causes:
-                        counts = np.bincount(labels, minlength=n_parts)
-                        causes = [
-                            f"part {part} ({part_name(part)}) has {int(n)} vertices, fewer than "
-                            f"decompose.hand.min_part_vertices = {min_part_vertices}"
-                            for part, n in enumerate(counts)
-                            if n < min_part_vertices
-                        ]
-                    problems += [Problem(i, sid, "hand_labels", f"{c}: {lp}") for c in causes]
-
+            problems += self.hand_labels(i, sid, paths["hand_labels"], n_vertices)
         if record.get(MANO_HAND[0]) is not None and record.get("side") in ("right", "left"):
-            problems += _mano_problems(i, sid, record, base, settings.hand.mano_path)
-
+            problems += _mano_problems(i, sid, record, self.base, self.settings.hand.mano_path)
         if "object_mesh" in paths:
-            op = paths["object_mesh"]
-            if op not in key_cache:
-                try:
-                    if not op.is_file():
-                        raise MeshError(op, "file not found" if not op.exists() else "not a file")
-                    key_cache[op] = object_key(op)
-                except OSError as err:
-                    key_cache[op] = MeshError(op, f"unreadable file ({err})")
-                except MeshError as err:
-                    key_cache[op] = err
-            key = key_cache[op]
-            if isinstance(key, MeshError):
-                problems.append(Problem(i, sid, "object_mesh", str(key)))
-                continue
-            if key not in object_cache:
-                notes: list[str] = []
-                try:
-                    vertices, faces = read_mesh(op, merge=True)
-                except MeshError as err:
-                    object_cache[key] = [err.cause]
-                else:
-                    object_cache[key] = mesh_problems(vertices, faces, settings.decompose.object.min_thickness_m)
-                    if not object_cache[key]:
-                        notes = (_object_notes(faces, settings.decompose.object.max_faces)
-                                 + scale_warnings(vertices, None, settings))
-                        object_meshes[key] = (vertices, faces)
-                object_notes[key] = notes
-            problems += [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in object_cache[key]]
-            if warnings is not None:
-                warnings += [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in object_notes[key]]
-                hp = paths.get("hand_mesh")
-                if hp in hand_vertices and hp not in hand_scale_warned:
-                    hand_scale_warned.add(hp)
-                    warnings += [Problem(i, sid, "hand_mesh", f"{c}: {hp}") for c in scale_warnings(None, hand_vertices[hp], settings)]
-                if hp in hand_vertices and key in object_meshes and i not in table_rows:
-                    try:
-                        sample = sample_of(record, base)
-                    except Exception:  # a row with table problems: they are reported already
-                        sample = None
-                    if sample is not None:
-                        note = touch_warning(hand_vertices[hp], *object_meshes[key], sample, settings.validate,
-                                             settings.scene.margin_m)
-                        if note is not None:
-                            warnings.append(Problem(i, sid, "hand_mesh", note))
-            oid = record.get("object_id")
-            if isinstance(oid, str):
-                if oid not in object_first:
-                    object_first[oid] = (i, key, op)
-                elif object_first[oid][1] != key:
-                    r0, k0, p0 = object_first[oid]
-                    problems.append(Problem(i, sid, "object_mesh", object_id_conflict(oid, r0, p0, k0, key, op)))
-    return _sort(problems)
+            problems += self.object_mesh(i, sid, record, paths, touch)
+        return problems
+
+    def hand_mesh(self, p: Path) -> tuple[int | None, list[str]]:
+        """A hand mesh's vertex count (None if unusable) and its problems."""
+        if p not in self.hands:
+            try:
+                vertices, faces = read_mesh(p)
+            except MeshError as err:
+                self.hands[p] = (None, [str(err)])
+            else:
+                causes = [f"{c}: {p}" for c in mesh_problems(vertices, faces)]
+                self.hands[p] = (None if causes else len(vertices), causes)
+                if not causes:
+                    self.hand_vertices[p] = vertices
+        return self.hands[p]
+
+    def hand_labels(self, i: int, sid: str | None, lp: Path, n_vertices: int | None) -> list[Problem]:
+        """The problems of a part-label file for a hand of ``n_vertices`` vertices
+        (None: the mesh is unusable, only the file itself is checked)."""
+        try:
+            labels = read_labels(lp)
+        except MeshError as err:
+            return [Problem(i, sid, "hand_labels", str(err))]
+        if n_vertices is None:
+            return []
+        causes = label_problems(labels, n_vertices, self.n_parts)
+        if not causes:
+            counts = np.bincount(labels, minlength=self.n_parts)
+            causes = [
+                f"part {part} ({part_name(part)}) has {int(n)} vertices, fewer than "
+                f"decompose.hand.min_part_vertices = {self.min_part_vertices}"
+                for part, n in enumerate(counts)
+                if n < self.min_part_vertices
+            ]
+        return [Problem(i, sid, "hand_labels", f"{c}: {lp}") for c in causes]
+
+    def object_key(self, op: Path) -> str | MeshError:
+        """An object mesh's content key, or why it cannot be read."""
+        if op not in self.keys:
+            try:
+                if not op.is_file():
+                    raise MeshError(op, "file not found" if not op.exists() else "not a file")
+                self.keys[op] = object_key(op)
+            except OSError as err:
+                self.keys[op] = MeshError(op, f"unreadable file ({err})")
+            except MeshError as err:
+                self.keys[op] = err
+        return self.keys[op]
+
+    def object_content(self, key: str, op: Path) -> None:
+        """Read the object mesh of content ``key`` once (merged, as the decomposition
+        reads it): its problems, and its notes for the warnings."""
+        if key in self.objects:
+            return
+        obj = self.settings.decompose.object
+        notes: list[str] = []
+        try:
+            vertices, faces = read_mesh(op, merge=True)
+        except MeshError as err:
+            self.objects[key] = [err.cause]
+        else:
+            self.objects[key] = mesh_problems(vertices, faces, obj.min_thickness_m)
+            if not self.objects[key]:
+                notes = _object_notes(faces, obj.max_faces) + scale_warnings(vertices, None, self.settings)
+                self.object_meshes[key] = (vertices, faces)
+        self.object_notes[key] = notes
+
+    def object_mesh(self, i: int, sid: str | None, record: dict[str, Any], paths: dict[str, Path],
+                    touch: bool) -> list[Problem]:
+        """The problems of a row's object mesh (and its object id's), and its warnings."""
+        op = paths["object_mesh"]
+        key = self.object_key(op)
+        if isinstance(key, MeshError):
+            return [Problem(i, sid, "object_mesh", str(key))]
+        self.object_content(key, op)
+        problems = [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in self.objects[key]]
+        if self.warnings is not None:
+            self.warn(i, sid, record, key, op, paths.get("hand_mesh"), touch)
+        oid = record.get("object_id")
+        if isinstance(oid, str):
+            if oid not in self.object_first:
+                self.object_first[oid] = (i, key, op)
+            elif self.object_first[oid][1] != key:
+                r0, k0, p0 = self.object_first[oid]
+                problems.append(Problem(i, sid, "object_mesh", object_id_conflict(oid, r0, p0, k0, key, op)))
+        return problems
+
+    def warn(self, i: int, sid: str | None, record: dict[str, Any], key: str, op: Path, hp: Path | None,
+             touch: bool) -> None:
+        """A row's warnings: its object's notes, its hand's scale (once a hand), and
+        whether the hand touches the object."""
+        self.warnings += [Problem(i, sid, "object_mesh", f"{c}: {op}") for c in self.object_notes[key]]
+        if hp in self.hand_vertices and hp not in self.hand_scale_warned:
+            self.hand_scale_warned.add(hp)
+            self.warnings += [Problem(i, sid, "hand_mesh", f"{c}: {hp}")
+                              for c in scale_warnings(None, self.hand_vertices[hp], self.settings)]
+        if hp in self.hand_vertices and key in self.object_meshes and touch:
+            try:
+                sample = sample_of(record, self.base)
+            except Exception:  # a row with table problems: they are reported already
+                return
+            note = touch_warning(self.hand_vertices[hp], *self.object_meshes[key], sample, self.settings.validate,
+                                 self.settings.scene.margin_m)
+            if note is not None:
+                self.warnings.append(Problem(i, sid, "hand_mesh", note))
 
 
 def scale_warnings(object_vertices: np.ndarray | None, hand_vertices: np.ndarray | None,
