@@ -95,30 +95,16 @@ def object_hull_path(key: str, object_mesh: Path, hulls_dir: Path | None,
     return None
 
 
-def score_grasp(sample, hulls_path: Path | None, settings: Settings) -> tuple[dict, dict[str, float]]:
-    """The metrics row of one grasp (a manifest Sample, its object's hull file; without
-    the labelling's columns) and the seconds each metric took. Reads ``metrics``, ``hand``
-    and ``decompose``."""
-    import trimesh
+class _Unscorable(Exception):
+    """A grasp that cannot be scored, and why (its failed row's reason)."""
 
+
+def _grasp_inputs(sample, hulls_path: Path | None, settings: Settings):
+    """The grasp's hand (vertices (V, 3) m, faces, part labels (V,)), its object mesh
+    (vertices, faces, its own frame) and its object's CoACD hulls; raises
+    :class:`_Unscorable` with the reason where one cannot be had."""
     from forcelabel.failures import Failure
-    from forcelabel.labelling.decompose_hand import hand_part_hulls
     from forcelabel.labelling.hull_file import load_hulls
-    from forcelabel.labelling.scene import object_com
-    from forcelabel.scoring.contact import hand_proximity
-    from forcelabel.scoring.displacement import simulation_displacement
-    from forcelabel.scoring.diversity import hand_joints
-    from forcelabel.scoring.intersection import exact_volume, voxel_volume
-
-    m = settings.metrics
-    n_parts = int(settings.hand.n_parts)
-    row = {"sample_id": sample.sample_id, "object_id": sample.object_id, "side": sample.side}
-    row.update({f.name: None for f in METRICS_SCHEMA if f.name not in row})
-    seconds: dict[str, float] = {}
-
-    def failed(reason: str):
-        row.update(status=STATUS_FAILED, failed_reason=reason)
-        return row, seconds
 
     try:
         if getattr(sample, "mano", None) is not None:  # a hand given by MANO parameters, posed as the labeller posed it
@@ -129,67 +115,108 @@ def score_grasp(sample, hulls_path: Path | None, settings: Settings) -> tuple[di
             except MeshError:
                 raise
             except Exception as err:  # a missing, foreign or mismatched model or template
-                return failed(f"cannot pose the MANO hand: {err}")
+                raise _Unscorable(f"cannot pose the MANO hand: {err}") from None
             hand_v, hand_f, labels = posed.vertices, posed.faces, posed.part_labels
         else:
             hand_v, hand_f = read_checked_mesh(sample.hand_mesh)
             labels = read_labels(sample.hand_labels)
         obj_v, obj_f = read_checked_mesh(sample.object_mesh)
     except MeshError as err:
-        return failed(str(err))
+        raise _Unscorable(str(err)) from None
     if len(labels) != len(hand_v):
-        return failed(f"{len(labels)} part labels for a hand mesh of {len(hand_v)} vertices")
+        raise _Unscorable(f"{len(labels)} part labels for a hand mesh of {len(hand_v)} vertices")
     if hulls_path is None:
-        return failed("the object has no CoACD hulls (label the dataset first: the metrics use its hulls)")
+        raise _Unscorable("the object has no CoACD hulls (label the dataset first: the metrics use its hulls)")
     loaded = load_hulls(hulls_path)
     if isinstance(loaded, Failure):
-        return failed(f"the object has no hulls: {loaded.stage} failed: {loaded.reason}")
-    hulls, _ = loaded
-    notes = []
-    position, quaternion = sample.position, sample.quaternion
+        raise _Unscorable(f"the object has no hulls: {loaded.stage} failed: {loaded.reason}")
+    return hand_v, hand_f, labels, obj_v, obj_f, loaded[0]
 
-    t0 = time.perf_counter()
-    com = object_com(hulls)
-    sd = simulation_displacement(hand_v, hand_f, hulls, position, quaternion, com, m.sd,
-                                 int(settings.decompose.object.max_ch_vertex))
-    seconds["sd"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
+def _object_in_world(obj_v, obj_f, hulls, position, quaternion, notes: list[str]):
+    """The object placed in the world (a trimesh): its mesh, or where that is not
+    watertight its hulls' union (noted), for PD, CR and IV."""
+    import trimesh
+
     obj_world = trimesh.Trimesh(transform(obj_v, position, quaternion), obj_f, process=False)
-    if not obj_world.is_watertight:
-        obj_world = trimesh.boolean.union([trimesh.Trimesh(transform(v, position, quaternion), f) for v, f in hulls],
-                                          engine="manifold") if len(hulls) > 1 else \
-            trimesh.Trimesh(transform(hulls[0][0], position, quaternion), hulls[0][1])
-        notes.append("object mesh not watertight: its hulls' union stands in for PD, CR and IV")
-    prox = hand_proximity(hand_v, obj_world, 2.0 * float(m.contact_distance_m))
-    seconds["proximity"] = time.perf_counter() - t0
+    if obj_world.is_watertight:
+        return obj_world
+    notes.append("object mesh not watertight: its hulls' union stands in for PD, CR and IV")
+    if len(hulls) > 1:
+        return trimesh.boolean.union([trimesh.Trimesh(transform(v, position, quaternion), f) for v, f in hulls],
+                                     engine="manifold")
+    return trimesh.Trimesh(transform(hulls[0][0], position, quaternion), hulls[0][1])
 
-    t0 = time.perf_counter()
+
+def _voxel_iv_cm3(hand_v, hand_f, obj_world, voxel_m: float, notes: list[str]) -> float | None:
+    """IV by the field's voxel protocol (cm^3), or None (noted) where the hand mesh is
+    not watertight or the object cannot be voxelised."""
+    import trimesh
+
+    from forcelabel.scoring.intersection import voxel_volume
+
+    hand_mesh = trimesh.Trimesh(hand_v, hand_f, process=False)
+    if not hand_mesh.is_watertight:
+        notes.append("hand mesh not watertight: no voxel IV (its inside is undefined; the exact IV uses its part hulls)")
+        return None
+    try:
+        return voxel_volume(hand_mesh, obj_world, voxel_m) * 1e6
+    except ValueError as err:  # trimesh cannot subdivide it (an object in mm: 1000x too big)
+        notes.append(f"no voxel IV: the object cannot be voxelised at metrics.iv_voxel_m ({err}); is it in metres?")
+        return None
+
+
+def score_grasp(sample, hulls_path: Path | None, settings: Settings) -> tuple[dict, dict[str, float]]:
+    """The metrics row of one grasp (a manifest Sample, its object's hull file; without
+    the labelling's columns) and the seconds each metric took. Reads ``metrics``, ``hand``
+    and ``decompose``."""
+    from forcelabel.labelling.decompose_hand import hand_part_hulls
+    from forcelabel.labelling.scene import object_com
+    from forcelabel.scoring.contact import hand_proximity
+    from forcelabel.scoring.displacement import simulation_displacement
+    from forcelabel.scoring.diversity import hand_joints
+    from forcelabel.scoring.intersection import exact_volume
+
+    m = settings.metrics
+    n_parts = int(settings.hand.n_parts)
+    row = {"sample_id": sample.sample_id, "object_id": sample.object_id, "side": sample.side}
+    row.update({f.name: None for f in METRICS_SCHEMA if f.name not in row})
+    seconds: dict[str, float] = {}
+    try:
+        hand_v, hand_f, labels, obj_v, obj_f, hulls = _grasp_inputs(sample, hulls_path, settings)
+    except _Unscorable as why:
+        row.update(status=STATUS_FAILED, failed_reason=str(why))
+        return row, seconds
+    notes: list[str] = []
+    position, quaternion = sample.position, sample.quaternion
+    clock = time.perf_counter
+
+    t0 = clock()
+    sd = simulation_displacement(hand_v, hand_f, hulls, position, quaternion, object_com(hulls), m.sd,
+                                 int(settings.decompose.object.max_ch_vertex))
+    seconds["sd"] = clock() - t0
+
+    t0 = clock()
+    obj_world = _object_in_world(obj_v, obj_f, hulls, position, quaternion, notes)
+    prox = hand_proximity(hand_v, obj_world, 2.0 * float(m.contact_distance_m))
+    seconds["proximity"] = clock() - t0
+
+    t0 = clock()
     part_hulls, problems = hand_part_hulls(hand_v, labels, n_parts, int(settings.decompose.hand.min_part_vertices))
-    present = [h for h in part_hulls if h is not None]
     if problems:
         notes.append("exact IV without hand parts that have no hull: " + "; ".join(problems))
-    iv = exact_volume(present, obj_world)
-    seconds["iv"] = time.perf_counter() - t0
+    iv = exact_volume([h for h in part_hulls if h is not None], obj_world)
+    seconds["iv"] = clock() - t0
 
-    t0 = time.perf_counter()
-    hand_mesh = trimesh.Trimesh(hand_v, hand_f, process=False)
-    iv_voxel = None
-    if hand_mesh.is_watertight:
-        try:
-            iv_voxel = voxel_volume(hand_mesh, obj_world, float(m.iv_voxel_m)) * 1e6
-        except ValueError as err:  # trimesh cannot subdivide it (an object in mm: 1000x too big)
-            notes.append(f"no voxel IV: the object cannot be voxelised at metrics.iv_voxel_m ({err}); is it in metres?")
-    else:
-        notes.append("hand mesh not watertight: no voxel IV (its inside is undefined; the exact IV uses its part hulls)")
-    seconds["iv_voxel"] = time.perf_counter() - t0
+    t0 = clock()
+    iv_voxel = _voxel_iv_cm3(hand_v, hand_f, obj_world, float(m.iv_voxel_m), notes)
+    seconds["iv_voxel"] = clock() - t0
 
-    t0 = time.perf_counter()
-    rot = quat_to_matrix(quaternion)
-    joints = (hand_joints(hand_v, labels, n_parts) - position) @ rot
+    t0 = clock()
+    joints = (hand_joints(hand_v, labels, n_parts) - position) @ quat_to_matrix(quaternion)
     if sample.side == "left":
         joints = joints * REFLECT
-    seconds["joints"] = time.perf_counter() - t0
+    seconds["joints"] = clock() - t0
 
     row.update(
         status=STATUS_SCORED,
