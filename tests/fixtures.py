@@ -1,23 +1,52 @@
 """The expensive runs the tests share, each made once a session (pytest fixtures,
 registered by conftest.py): CI's dataset labelled by Snakemake, and the dataset
 fixtures of the importers' tests. What a test gets here it reads; a test that changes
-a run makes its own (:func:`projects.make_project`)."""
+a run makes its own (:func:`projects.make_project`).
+
+The suite runs on pytest-xdist's workers (pyproject.toml: a worker per core, a test
+file's tests on one worker): a run that tests of several files share is made once for
+all the workers (:func:`made_once`), the first worker to need it making it while the
+others wait for it."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Callable
+
 import pytest
 
+from forcelabel.files import file_lock, write_text_atomic
 from projects import Project, make_project
 
 
+def made_once(request, tmp_path_factory, name: str, make: Callable[[Path], str]) -> tuple[Path, str]:
+    """The folder ``name`` made by ``make(folder)`` (which returns what to keep of it,
+    a text) once for the whole session, xdist's workers included: (folder, text)."""
+    if getattr(request.config, "workerinput", None) is None:  # one process: no xdist workers
+        folder = tmp_path_factory.mktemp(name)
+        return folder, make(folder)
+    shared = tmp_path_factory.getbasetemp().parent  # the same for every worker
+    folder, record = shared / name, shared / f"{name}.done"
+    with file_lock(shared / f"{name}.lock"):
+        if not record.exists():
+            folder.mkdir(parents=True, exist_ok=True)
+            write_text_atomic(record, make(folder))
+    return folder, record.read_text()
+
+
 @pytest.fixture(scope="session")
-def two_meshes_run(tmp_path_factory) -> Project:
+def two_meshes_run(request, tmp_path_factory) -> Project:
     """CI's dataset (.test/two-meshes: a job per sample and stage) labelled by an
     uninterrupted Snakemake run with a fresh CoACD cache: the reference whose bytes
     the other runs (a second run, shard jobs, a kill -9, SLURM, faulty datasets) must
     give. Its Snakemake output is ``.output``."""
-    project = make_project(tmp_path_factory.mktemp("two-meshes"))
-    project.output = project.run().stdout
+
+    def label(root: Path) -> str:
+        return make_project(root).run().stdout
+
+    root, output = made_once(request, tmp_path_factory, "two-meshes", label)
+    project = make_project(root)  # its files as the run left them (the same config)
+    project.output = output
     return project
 
 

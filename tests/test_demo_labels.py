@@ -44,7 +44,7 @@ def demo(tmp_path_factory):
                                       "decompose": {"object": {"cache": str(root / "cache")}}}))
     proc = subprocess.run(
         [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(root / "wd"), "-j2",
-         "--configfile", str(REPO / "config.yaml"), str(config), str(root / "results" / "summary.md")],
+         str(root / "results" / "summary.md"), "--configfile", str(REPO / "config.yaml"), str(config)],
         cwd=root, env=run_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=2 * RUN_TIMEOUT_S,
     )
     assert proc.returncode == 0, proc.stdout[-6000:]

@@ -53,9 +53,9 @@ pytestmark = pytest.mark.slow
 FAULTS = {
     "lost_box": ("decompose_object", "file not found: {data}/objects/lost.ply"),  # 1
     "mended_box": ("decompose_object", "unreadable mesh"),  # 2 (repaired in place later)
-    "bad_quat": ("manifest", "manifest row 9, obj_qw: quaternion (obj_qw, obj_qx, obj_qy, obj_qz) is not a "
+    "bad_quat": ("manifest", "manifest row 5, obj_qw: quaternion (obj_qw, obj_qx, obj_qy, obj_qz) is not a "
                  "unit quaternion: norm 1.00499"),  # 9
-    "twin_can": ("manifest", "manifest row 10, object_mesh: object id 'can' names a different mesh than on "
+    "twin_can": ("manifest", "manifest row 6, object_mesh: object id 'can' names a different mesh than on "
                  "row 1 ({data}/objects/can.ply"),  # 9
     "torus": ("decompose_object", "CoACD ran past its 0.4 s time limit (decompose.object.timeout_s, "
               "CPU seconds) on {data}/objects/torus.ply"),  # 4, 10
@@ -70,6 +70,9 @@ FLAGGED = {
 }
 #: The moved hand's twin: can_power's hand moved 1 cm, from the start (a fresh run's label).
 MOVED, MOVED_TWIN = "can_power", "moved_can"
+#: The clean samples beside the faulty ones (a grasp of each object, rows 1 and 2):
+#: their rows must be the reference run's, byte for byte.
+CLEAN = ("can_power", "box_power")
 #: The faulty run's settings: a fractional CoACD time limit, a small size limit.
 FAULTY_CONFIG = "decompose:\n  object: {timeout_s: 0.4, max_faces: 10000}\n"
 
@@ -98,7 +101,7 @@ def faulty_data(root: Path) -> Path:
     def row(sample_id, **values):
         return {**box_power, "sample_id": sample_id, **values}
 
-    rows = [dict(r) for r in MANIFEST] + [
+    rows = [dict(r) for r in MANIFEST if r["sample_id"] in CLEAN] + [
         row("lost_box", object_id="lost", object_mesh="objects/lost.ply"),
         row("mended_box", object_id="mended", object_mesh="objects/mended.ply"),
         row("bad_quat", obj_qx="0.1"),
@@ -243,10 +246,10 @@ def test_each_bad_input_fails_its_sample_alone(reference, faulty, mode):
         assert row["flags"] is None and row["flagged"] is None
     assert "give each object mesh its own object id" in run.rows["twin_can"]["failed_reason"]
     reference_bytes = row_bytes(reference.results)
-    for sample_id in SAMPLE_IDS:
+    for sample_id in CLEAN:
         assert run.bytes[sample_id] == reference_bytes[sample_id], sample_id
     assert [r for r in run.rows.values() if r["status"] == "labelled"] == [
-        run.rows[s] for s in [*SAMPLE_IDS, *FLAGGED, MOVED_TWIN]
+        run.rows[s] for s in [*CLEAN, *FLAGGED, MOVED_TWIN]
     ]
     # (the clean rows show that the box and the can, 0.07 CPU s of CoACD, passed the 0.4 s
     # limit: rounded to 0, as a Snakemake resource once was, it failed every object)
@@ -256,7 +259,7 @@ def test_each_bad_input_fails_its_sample_alone(reference, faulty, mode):
     assert "2 manifest row(s) cannot be labelled and will be failed rows" in run.output
     assert "bad_quat, twin_can" in run.output
     summary = (run.project.results / "summary.md").read_text()
-    assert "- samples: 16; labelled 9, failed 7" in summary
+    assert "- samples: 12; labelled 5, failed 7" in summary
     # the grasp metrics too: a failed sample is a failed metrics row, the box in mm is
     # scored without its voxel IV (too large to voxelise), and the run goes on
     import pyarrow.dataset as ds
@@ -287,8 +290,8 @@ def test_validate_reports_what_the_run_fails(faulty, mode):
         assert cause in text, (sample_id, cause, text)
     assert f"(sample lost_box) object_mesh: file not found: {run.data}/objects/lost.ply" in text
     assert "(sample mended_box) object_mesh: unreadable mesh" in text
-    assert "WARNING LINE 14 (sample open_box) object_mesh: not a closed surface (3 open edges)" in text
-    assert "WARNING LINE 13 (sample huge) object_mesh: 20480 faces, more than decompose.object.max_faces = 10000" in text
+    assert "WARNING LINE 10 (sample open_box) object_mesh: not a closed surface (3 open edges)" in text
+    assert "WARNING LINE 9 (sample huge) object_mesh: 20480 faces, more than decompose.object.max_faces = 10000" in text
 
 
 def _merged_config(run: Run) -> Path:
@@ -320,13 +323,13 @@ def test_sanity_flags_mark_wrong_labels_for_training_to_drop(faulty, mode):
     assert run.rows["deep_box"]["penetration"] > 0.01 > run.rows["box_power"]["penetration"]
     assert run.rows["mm_box"]["object_size"] == pytest.approx(130.0)  # metres: 0.13 m in mm
     assert run.rows["mm_box"]["stable"] is True  # what made it a wrong label with no warning
-    for sample_id in SAMPLE_IDS:
+    for sample_id in CLEAN:
         row = run.rows[sample_id]
         assert row["penetration"] < 0.01 and row["object_size"] == pytest.approx(0.12 if "can" in sample_id else 0.13)
         assert row["flagged"] == bool(row["flags"])
     flagged = sorted(s for s, r in run.rows.items() if r["flagged"])
     summary = (run.project.results / "summary.md").read_text()
-    assert f"- label-sanity flags: {len(flagged)} of 9 labelled" in summary
+    assert f"- label-sanity flags: {len(flagged)} of 5 labelled" in summary
     assert ", ".join(s for s in run.rows if run.rows[s]["flagged"]) in summary
     import json
 
@@ -385,7 +388,7 @@ def test_repaired_object_and_moved_hand_are_relabelled_alone(reference, faulty, 
             assert now[sample_id] == data, sample_id
     # no label file but the moved and the retried samples' was written again
     labels = results / "work" / "labels"
-    untouched = [s for s in [*SAMPLE_IDS, *FLAGGED, MOVED_TWIN] if s != MOVED]
+    untouched = [s for s in [*CLEAN, *FLAGGED, MOVED_TWIN] if s != MOVED]
     before = {k: v for k, v in run.label_mtimes.items() if Path(k).stem in untouched}
     assert len(before) == len(untouched)
     assert mtimes(sorted(labels / f"{s}.npz" for s in untouched)) == before

@@ -179,13 +179,15 @@ def local_reference(two_meshes_run) -> Project:
 
 @live
 def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_reference, tmp_path):
-    """Every job of the two-meshes dataset (a job per sample and stage) runs as a SLURM
-    job of the profile, each asking for its rule's memory, time and cores; the label
-    tables are the local run's, byte for byte."""
+    """Every job of the two-meshes dataset in the default execution (a job per shard)
+    runs as a SLURM job of the profile, each asking for its rule's memory, time and
+    cores; the label tables are the local run's (a job per sample and stage), byte for
+    byte. (What a per-sample rule's job asks for is tests/test_resources.py's.)"""
     project = make_project(tmp_path)
+    shard_jobs = shard_jobs_file(tmp_path)
     proc = subprocess.run(
-        project.command(*LIVE_ARGS), cwd=project.root, env=run_env(), stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, timeout=SLURM_TIMEOUT_S,
+        project.command(*LIVE_ARGS, configfiles=(shard_jobs,)), cwd=project.root, env=run_env(),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=SLURM_TIMEOUT_S,
     )
     name = run_id(proc.stdout)
     try:
@@ -199,7 +201,7 @@ def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_refere
         jobs = squeue(name)  # MinJobAge keeps finished jobs in squeue for minutes
         assert {j["state"] for j in jobs} == {"COMPLETED"}, jobs
         assert len(jobs) == len(submitted) == len(re.findall(r"has been submitted with SLURM jobid", proc.stdout))
-        config = project_config(project)
+        config = project_config(project, shard_jobs)
         per_shard = TEST_CONFIG["shard"]["samples_per_shard"]
         shards = {"shard_00000": per_shard, "shard_00001": len(SAMPLE_IDS) - per_shard}
         seen = set()
@@ -213,8 +215,7 @@ def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_refere
             assert minutes(job["time"]) == req.runtime_min, job
             assert int(job["cpus"]) == req.threads, job
             seen.add(name_)
-        assert seen == {"decompose_object", "decompose_hand", "scene", "sweep", "label", "shard", "grasp_metrics",
-                        "report"}
+        assert seen == {"decompose_object", "label_shard", "grasp_metrics", "report"}
     finally:
         cancel_run(name)
 
