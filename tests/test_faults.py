@@ -34,6 +34,7 @@ from projects import (
     LABEL_COLUMNS,
     MANIFEST,
     MANIFEST_NAME,
+    PER_SHARD,
     RUN_TIMEOUT_S,
     SAMPLE_IDS,
     TEST_DATA,
@@ -395,7 +396,8 @@ def test_repaired_object_and_moved_hand_are_relabelled_alone(reference, faulty, 
     assert mtimes([labels / f"{MOVED}.npz"]) != {k: v for k, v in run.label_mtimes.items() if Path(k).stem == MOVED}
     if mode == "shard":
         log = (results / "logs" / "label_shard" / "00000.log").read_text()  # the second run's
-        assert f"{MOVED}: labelled," in log and log.count("labelled already") == 3, log
+        kept = [s for s in list(run.rows)[:PER_SHARD] if s in untouched]  # shard 0's untouched samples
+        assert f"{MOVED}: labelled," in log and log.count("labelled already") == len(kept) >= 1, log
     else:
         relabelled = {w for rule, w in executed_jobs(again) if rule == "label"}
         assert f"sample={MOVED}" in relabelled and f"sample={MOVED_TWIN}" not in relabelled
