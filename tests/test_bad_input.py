@@ -194,7 +194,8 @@ def test_a_run_fails_the_flat_object_and_the_zero_quaternion_rows_alone(tmp_path
     extra = tmp_path / "shard.yaml"
     extra.write_text("execution:\n  jobs: shard\n")
 
-    proc = project.snakemake("-j2", configfiles=(extra,))
+    summary = str(project.results / "summary.md")  # the labels (the metrics and report are others')
+    proc = project.snakemake("-j2", summary, configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-6000:]
     assert "1 manifest row(s) cannot be labelled and will be failed rows" in proc.stdout
     rows = {r["sample_id"]: r for r in read_table(project.results, "samples").to_pylist()}
@@ -221,7 +222,7 @@ def test_a_run_fails_the_flat_object_and_the_zero_quaternion_rows_alone(tmp_path
     assert f"(sample flat_sheet) object_mesh: {cause}: {sheet}" in val.stderr
     assert f"(sample zero_quat) obj_qw: {UNIT_QUATERNION_CAUSE}" in val.stderr
     # a second run resumes: nothing to do
-    again = project.snakemake("-n", configfiles=(extra,))
+    again = project.snakemake("-n", summary, configfiles=(extra,))
     assert again.returncode == 0 and "Nothing to be done" in again.stdout, again.stdout[-3000:]
 
 

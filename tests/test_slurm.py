@@ -127,12 +127,13 @@ def test_the_workflow_profile_holds_no_site_setting():
 @pytest.mark.skipif(shutil.which("sacct") is None,
                     reason="the SLURM executor plugin runs sacct before it submits: no SLURM client on this machine "
                            "(.ci/run installs one: .ci/slurm install)")
-def test_a_shard_job_asks_sbatch_for_its_memory_time_and_cores(tmp_path):
+def test_a_shard_job_asks_sbatch_for_its_memory_time_and_cores(two_meshes_run, tmp_path):
     """The sbatch command of a label_shard job, as the executor plugin builds it from
     the rule's resources and a site's copy of the profile (its partition filled in),
     read from the plugin's report of a submission that no scheduler takes (SLURM_CONF
-    names a file of no cluster, or SLURM is not installed)."""
-    project = make_project(tmp_path)
+    names a file of no cluster, or SLURM is not installed). (The objects' hulls: the
+    reference run's CoACD cache.)"""
+    project = make_project(tmp_path, cache=two_meshes_run.cache)
     shard_jobs = shard_jobs_file(tmp_path)
     first = project.snakemake("-j2", "--until", "prepare_manifest", "decompose_object", configfiles=(shard_jobs,))
     assert first.returncode == 0, first.stdout[-4000:]

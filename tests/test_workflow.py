@@ -284,8 +284,9 @@ def test_finished_run_has_nothing_to_do(reference):
 
 def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(reference, tmp_path):
     """execution.jobs: shard: one job per shard, the same shards; a rerun of a shard
-    job skips its samples that are labelled already."""
-    project = make_project(tmp_path)
+    job skips its samples that are labelled already. (The reference's CoACD cache:
+    CoACD's once-per-object is test_coacd_runs_once_per_object_and_the_cache_is_shared's.)"""
+    project = make_project(tmp_path, cache=reference.cache)
     extra = tmp_path / "shard_jobs.yaml"
     extra.write_text("execution:\n  jobs: shard\n")
     proc = project.snakemake("-j2", configfiles=(extra,))
@@ -311,7 +312,7 @@ def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(referenc
     # shard jobs forced to run again (as after a kill): they relabel nothing
     labels = project.results / "work" / "labels"
     before = mtimes(sorted(labels.glob("*.npz")))
-    proc = project.snakemake("-j2", "--forcerun", "label_shard", configfiles=(extra,))
+    proc = project.snakemake("-j2", "--forcerun", "label_shard", "--until", "label_shard", configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-4000:]
     assert mtimes(sorted(labels.glob("*.npz"))) == before
     logs = project.logs("label_shard")
