@@ -4,7 +4,7 @@
 
 # Where the samples come from: "demo" builds the bundled demo dataset (results/demo/)
 # as the first step; any other value is the path of a sample manifest (TSV or Parquet,
-# see README "Input format"), or of a GRAB or HO-3D root, imported first (see "import").
+# see docs/input.md), or of a GRAB or HO-3D root, imported first (see "import").
 dataset: demo
 
 # Where everything is written.
@@ -12,7 +12,7 @@ results: results
 
 # How the work is cut into Snakemake jobs: "shard" (one job per shard of
 # shard.samples_per_shard samples runs every per-sample stage of its samples in one
-# process: no process start per stage, a small DAG; README "Execution modes") or
+# process: no process start per stage, a small DAG; docs/scaling.md) or
 # "sample" (a job per sample and stage, each with its own log and benchmark: the
 # finest view, slower by a process start per stage). Both give the same bytes.
 execution:
@@ -234,7 +234,7 @@ optimise:
   objects: null              # dataset object ids (null: the training split's held-out objects)
   meshes: []                 # more objects by mesh path (own frame, m; the stem is the id)
 
-# The dataset importers (README "Labelling GRAB", "Labelling HO-3D"): forcelabel import
+# The dataset importers (docs/datasets.md): forcelabel import
 # grab | ho3d, or dataset: a GRAB or HO-3D root (hand.mano_path: your MANO folder).
 import:
   grab:
@@ -258,7 +258,7 @@ demo:
   variant_scale: [0.8, 1.25] # a variant's dimensions scaled by factors drawn from this
   train_epochs: 30           # `snakemake train` on the demo trains this many (null: train.epochs)
 
-# `forcelabel plan`: grasps of your own object meshes (README "Bring your own grasps"),
+# `forcelabel plan`: grasps of your own object meshes (docs/datasets.md),
 # planned as the demo's are, on a signed distance grid of each mesh.
 plan:
   per_object: 12             # grasps per mesh (--per-object)
@@ -271,7 +271,7 @@ plan:
     band_m: 0.004            # exact distance within this of the surface
     max_nodes: 4000000       # a bigger grid is coarsened until it has at most this many nodes
 
-# What each rule's job asks a scheduler for (README "On a cluster"): its threads, and
+# What each rule's job asks a scheduler for (docs/scaling.md): its threads, and
 # the peak memory (mem_mb, MB) and wall seconds (s) of one job as the rules'
 # benchmarks (results/benchmarks/) measured them on a 2-core x86_64 machine, plus
 # what grows with the job's work (forcelabel.resources says which work), all times

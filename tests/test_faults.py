@@ -1,7 +1,7 @@
 """Bad input through the real workflow (.test/two-meshes and faulty rows beside it):
 every bad input costs its own sample alone, a changed input is relabelled, and two
 runs sharing a CoACD cache decompose each object once. Real Snakemake in
-subprocesses, real CoACD, MuJoCo and Parquet (README "Failures, resuming, retrying").
+subprocesses, real CoACD, MuJoCo and Parquet (docs/failures.md).
 
 One clean reference run of the six samples, then the faulty dataset (those six and a
 faulty row per kind of fault) run twice at once, in the per-stage mode

@@ -1,4 +1,4 @@
-"""forcelabel on SLURM (profiles/slurm, README "On a cluster"), with the real executor
+"""forcelabel on SLURM (profiles/slurm, docs/scaling.md), with the real executor
 plugin: what a shard job asks sbatch for (no scheduler needed), and on a live
 scheduler, CI's dataset labelled through the profile with the local run's bytes, and
 a shard job cancelled halfway (scancel) that the same command resumes.

@@ -172,8 +172,8 @@ def test_dry_run_lists_every_job(tmp_path):
 
 
 def test_lint_is_clean_but_for_conda_and_every_job_says_one_line(tmp_path):
-    """`snakemake --lint`: nothing but the conda/container lint (README "Running the
-    workflow" says why); every rule that runs a command has a log, a benchmark and a
+    """`snakemake --lint`: nothing but the conda/container lint (docs/development.md
+    says why); every rule that runs a command has a log, a benchmark and a
     one-line message, and no param hard-codes a path prefix."""
     project = make_project(tmp_path)
     proc = project.snakemake("--lint")
@@ -609,7 +609,7 @@ def _check_optimised(results: Path, test_objects: list[str]) -> None:
 
 
 def test_demo_families_config_plans_the_demo_of_36_objects(tmp_path):
-    """.test/demo-families (README "Training") is a valid config whose `train` target
+    """.test/demo-families (docs/training.md) is a valid config whose `train` target
     plans the demo, its labelling and the training, writing nothing."""
     results = tmp_path / "results"
     override = tmp_path / "here.yaml"

@@ -1,5 +1,5 @@
 # The demo at a size to learn from: 360 grasps of 36 distinct objects, six shapes of
-# each of the six families (README "Training"), for the held-out evaluation:
+# each of the six families (docs/training.md), for the held-out evaluation:
 #
 #   snakemake -j2 train --configfile .test/demo-families/config.yaml
 #

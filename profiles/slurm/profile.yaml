@@ -1,4 +1,4 @@
-# forcelabel on a SLURM cluster (README "On a cluster"):
+# forcelabel on a SLURM cluster (docs/scaling.md):
 #
 #   snakemake --profile profiles/slurm
 #

@@ -1,5 +1,5 @@
 # Stage 0: the dataset. The demo is built when config dataset is "demo", a GRAB or
-# HO-3D root is imported (MANO hands, README "Labelling GRAB"); any manifest is then
+# HO-3D root is imported (MANO hands, docs/datasets.md); any manifest is then
 # read, checked and its objects keyed by content.
 
 

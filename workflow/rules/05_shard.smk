@@ -31,7 +31,7 @@ if SETTINGS.execution.jobs == "sample":
 else:
 
     # execution.jobs: shard (the default) -- one job per shard runs every per-sample
-    # stage of its samples in one process (README "Execution modes"); the same files,
+    # stage of its samples in one process (docs/scaling.md); the same files,
     # the same bytes
     rule label_shard:
         input:

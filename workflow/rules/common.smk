@@ -221,7 +221,7 @@ def keep(path, flag):
 # ---------------------------------------------------------------- job resources
 # Each job asks for its threads, memory (mem_mb, MB) and time (runtime, minutes) --
 # config resources: (the rules' measured benchmarks) scaled by the job's work, in
-# forcelabel.resources; a scheduler (README "On a cluster") reserves exactly that.
+# forcelabel.resources; a scheduler (docs/scaling.md) reserves exactly that.
 
 
 def n_samples():

@@ -120,7 +120,7 @@ def label_samples(
 
 def progress_line(n: int, total: int, sample_id: str, outcome: str, seconds: float | None,
                   spent: list[float]) -> str:
-    """One sample's progress line, ``label_shard 3/12 demo_007: labelled, 4.1 s, ETA 37 s``:
+    """One sample's progress line, ``label_shard 3/12 demo_007_bottle_power: labelled, 4.1 s, ETA 37 s``:
     its place in the shard, its outcome, its seconds (None: not redone) and the
     remaining samples' time at the mean of ``spent`` (the seconds of those labelled)."""
     line = f"label_shard {n}/{total} {sample_id}: {outcome}"

@@ -62,9 +62,9 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 VIEW_EPILOG = """example:
-  forcelabel view demo_007                      # results/scenes/demo_007/scene.xml
+  forcelabel view demo_007_bottle_power         # results/scenes/demo_007_bottle_power/scene.xml
   forcelabel view can_power --results .test/two-meshes/results
-  forcelabel view demo_007 --print              # say what it would open; no window
+  forcelabel view demo_007_bottle_power --print # say what it would open; no window
 
 The viewer opens paused at the label frame (the keyframe 'label', with the chosen
 damping ratio), the contact forces shown: they are the labelled ones.
@@ -80,7 +80,7 @@ def add_view(sub) -> None:
                     "to its label frame.",
         epilog=VIEW_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("sample", metavar="SAMPLE", help="the sample's id, as in the manifest (e.g. demo_007)")
+    p.add_argument("sample", metavar="SAMPLE", help="the sample's id, as in the manifest (e.g. demo_007_bottle_power)")
     p.add_argument("--results", default=None, metavar="DIR",
                    help="the run's results folder (default: results, as config.yaml's results)")
     p.add_argument("--scenes", default=None, metavar="DIR",

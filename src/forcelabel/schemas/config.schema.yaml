@@ -641,7 +641,7 @@ properties:
     type: object
     additionalProperties: false
     default: {}
-    description: the dataset importers (forcelabel import grab | ho3d; README "Labelling GRAB", "Labelling HO-3D")
+    description: the dataset importers (forcelabel import grab | ho3d; docs/datasets.md)
     properties:
       grab:
         type: object
@@ -725,7 +725,7 @@ properties:
         description: >
           shapes per object family (mug, bottle, can, box, ball, bowl): 1 gives the six
           canonical objects; v gives 6 v distinct objects, each variant's dimensions
-          scaled by factors drawn from variant_scale (README "Training")
+          scaled by factors drawn from variant_scale (docs/training.md)
       variant_scale:
         type: array
         minItems: 2
@@ -746,7 +746,7 @@ properties:
     default: {}
     description: >
       `forcelabel plan`: grasps of the user's own meshes, planned as the demo's are on a
-      signed distance grid of each mesh (README "Bring your own grasps")
+      signed distance grid of each mesh (docs/datasets.md)
     properties:
       per_object: {$ref: "#/definitions/count", default: 12, description: grasps per mesh}
       squeeze_m:
@@ -774,7 +774,7 @@ properties:
     additionalProperties: false
     default: {}
     description: >
-      What each rule's job asks a scheduler for (README "On a cluster"; forcelabel.resources):
+      What each rule's job asks a scheduler for (docs/scaling.md; forcelabel.resources):
       its threads, and the peak memory (mem_mb, MB) and wall seconds (s) of one job as the
       rules' benchmarks measured them, plus what grows with the job's work, all times margin
     properties:
