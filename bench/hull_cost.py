@@ -43,9 +43,9 @@ from forcelabel.datasets.demo.objects import demo_objects
 from forcelabel.hand import make_hand
 from forcelabel.labelling.coacd_run import coacd_hulls, coacd_params
 from forcelabel.labelling.decompose_hand import hand_part_hulls
-from forcelabel.labelling.scene import build_spec, index_scene
 from forcelabel.labelling.label import contact_labels, label_frame
-from forcelabel.labelling.sweep import sweep_dampratio, simulate
+from forcelabel.labelling.scene import build_spec, index_scene
+from forcelabel.labelling.sweep import simulate, sweep_dampratio
 
 #: name -> overrides of decompose.object; the first is the reference.
 CASES: list[tuple[str, dict]] = [

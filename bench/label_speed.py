@@ -65,7 +65,7 @@ from forcelabel.files import load_npz  # noqa: E402
 from forcelabel.labelling.decompose_object import run_decompose_object  # noqa: E402
 from forcelabel.labelling.paths import SAMPLE_FILES, sample_paths  # noqa: E402
 from forcelabel.labelling.scene import index_scene, load_model, n_steps  # noqa: E402
-from forcelabel.labelling.sweep import sweep_dampratio, set_dampratio  # noqa: E402
+from forcelabel.labelling.sweep import set_dampratio, sweep_dampratio  # noqa: E402
 
 
 def run_job(cmd: list[str]) -> tuple[float, float]:

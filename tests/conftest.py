@@ -1,7 +1,7 @@
 import pytest
 
-from forcelabel.config import default_settings
 from fixtures import fake_mano, grab_fixture, ho3d_fixture, two_meshes_run  # noqa: F401  (the shared runs)
+from forcelabel.config import default_settings
 
 
 @pytest.fixture

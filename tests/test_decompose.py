@@ -13,8 +13,8 @@ import pytest
 import trimesh
 
 from forcelabel.config import DecomposeObjectSettings, Settings, default_settings
-from forcelabel.hand.parts import PART_NAMES
 from forcelabel.failures import Failure, StageFailure
+from forcelabel.hand.parts import PART_NAMES
 from forcelabel.labelling.coacd_run import coacd_hulls, coacd_params, decompose_object_isolated
 from forcelabel.labelling.decompose_hand import hand_part_hulls, run_decompose_hand
 from forcelabel.labelling.decompose_object import ObjectResult, cache_key, object_mesh_for_coacd, run_decompose_object

@@ -22,11 +22,11 @@ import pyarrow.dataset as ds
 import pytest
 import trimesh
 import yaml
-from projects import REPO, RUN_TIMEOUT_S, run_env
 
 from forcelabel.config import default_settings
 from forcelabel.datasets.prepare import read_prepared
 from forcelabel.meshes import quat_to_matrix, read_mesh
+from projects import REPO, RUN_TIMEOUT_S, run_env
 
 pytestmark = pytest.mark.slow
 

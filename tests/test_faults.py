@@ -39,12 +39,12 @@ from projects import (
     SAMPLE_IDS,
     TEST_DATA,
     Project,
-    run_env,
     executed_jobs,
     forcelabel_retry,
     make_project,
     mtimes,
     read_table,
+    run_env,
     stray_files,
 )
 

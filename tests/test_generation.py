@@ -4,7 +4,6 @@ recovered from its own ground-truth maps."""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import torch
@@ -175,8 +174,8 @@ def _label(hand, grasp, obj, settings):
     """The grasp's contact labels by the labelling's physics (the ball's own convex hull)."""
     from forcelabel.labelling.decompose_hand import hand_part_hulls
     from forcelabel.labelling.hulls import convex_hull
-    from forcelabel.labelling.scene import build_spec, index_scene
     from forcelabel.labelling.label import contact_labels, label_frame
+    from forcelabel.labelling.scene import build_spec, index_scene
     from forcelabel.labelling.sweep import sweep_dampratio
 
     hulls, _ = hand_part_hulls(grasp.vertices, hand.part_labels, 16, 4)
@@ -198,7 +197,6 @@ def test_a_mano_hand_is_fitted_by_its_hulls_and_vertex_anchors(tmp_path):
     the rigid fit (< 1e-6 m), the hull distances match the built-in hand's where both are
     exact (inside), and the optimisation runs on it and lowers its loss."""
     import dataset_fixtures as fx
-
     from forcelabel.generation.fit import grasp_losses
     from forcelabel.generation.hand_sdf import part_sdf as make_sdf
 

@@ -18,8 +18,8 @@ import trimesh
 import yaml
 
 from dataset_fixtures import GRAB_EXPECTED
-from projects import run_env
 from forcelabel.meshes import read_mesh
+from projects import run_env
 
 pytestmark = pytest.mark.slow
 

@@ -19,14 +19,14 @@ from forcelabel.cli import main
 from forcelabel.config import default_settings
 from forcelabel.datasets.manifest import ManifestError, read_manifest, validate_manifest
 from forcelabel.datasets.prepare import prepare_manifest, read_prepared
+from forcelabel.files import load_npz
 from forcelabel.hand.mano import load_mano
 from forcelabel.hand.params import ManoParams, mano_model, pose_params, rotation_onto, turn_params
-from forcelabel.files import load_npz
-from forcelabel.learning.points import points_table, sample_maps
 from forcelabel.labelling.decompose_object import run_decompose_object
 from forcelabel.labelling.label_shard import label_samples
 from forcelabel.labelling.paths import sample_paths
 from forcelabel.labelling.shard import run_shard
+from forcelabel.learning.points import points_table, sample_maps
 
 HEADER_MESH = ["sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
                "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz"]  # fmt: skip

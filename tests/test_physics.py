@@ -10,15 +10,15 @@ import trimesh
 from forcelabel.config import Settings, default_settings
 from forcelabel.hand import make_hand
 from forcelabel.labelling.decompose_hand import hand_part_hulls
-from forcelabel.labelling.scene import build_spec, index_scene, n_steps
 from forcelabel.labelling.label import accelerations, contact_labels, label_frame, sample_weight
+from forcelabel.labelling.scene import build_spec, index_scene, n_steps
 from forcelabel.labelling.sweep import (
     coarse_candidates,
     fine_candidates,
     fine_range,
-    sweep_dampratio,
     set_dampratio,
     simulate,
+    sweep_dampratio,
 )
 from forcelabel.meshes import quat_to_matrix
 

@@ -10,10 +10,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import trimesh
-from helpers import label_arrays
 
 from forcelabel.config import default_settings
-
 from forcelabel.learning.points import (
     POINTS_SCHEMA,
     affinity_sets,
@@ -28,6 +26,7 @@ from forcelabel.learning.points import (
     point_maps,
     run_points,
 )
+from helpers import label_arrays
 
 
 def test_normal_fixed_distance_is_the_formula():

@@ -20,18 +20,18 @@ import numpy as np
 import pandas as pd
 import pytest
 import trimesh
-from helpers import label_arrays
 from PIL import Image
 
 from forcelabel.config import Settings, load_settings
-from forcelabel.hand.parts import PART_NAMES
 from forcelabel.failures import Failure
+from forcelabel.hand.parts import PART_NAMES
 from forcelabel.labelling.scene import write_scene
 from forcelabel.labelling.shard import SampleRecord, tables
-from forcelabel.tables import write_table
 from forcelabel.report import FIGURES, ReportError, run_report
 from forcelabel.report.data import bin_edges_cm, histogram_counts, pick_spread
 from forcelabel.report.gallery import wrap_path
+from forcelabel.tables import write_table
+from helpers import label_arrays
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 OBJECT_POS = {"s_stable_a": np.array([0.0, 0.0, 0.10]), "s_fall_a": np.array([0.02, -0.01, 0.12])}

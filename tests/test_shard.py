@@ -4,13 +4,13 @@ import numpy as np
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
-from helpers import label_arrays
 
 from forcelabel.config import Settings, default_settings
 from forcelabel.failures import Failure
 from forcelabel.labelling.shard import CONTACTS_SCHEMA, SampleRecord, tables
-from forcelabel.tables import write_table
 from forcelabel.labelling.summary import run_summary
+from forcelabel.tables import write_table
+from helpers import label_arrays
 
 
 @pytest.fixture

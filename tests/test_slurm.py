@@ -23,7 +23,15 @@ import yaml
 from forcelabel.config import default_settings, load_settings
 from forcelabel.resources import LOCAL, job_resources
 from projects import (
-    REPO, SAMPLE_IDS, TEST_CONFIG, Project, run_env, executed_jobs, make_project, mtimes, read_table,
+    REPO,
+    SAMPLE_IDS,
+    TEST_CONFIG,
+    Project,
+    executed_jobs,
+    make_project,
+    mtimes,
+    read_table,
+    run_env,
     table_bytes,
 )
 

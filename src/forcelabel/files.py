@@ -20,7 +20,6 @@ from typing import Iterator
 
 import numpy as np
 
-
 #: Temporary names: ``.<name>.<host>.<pid>.<random>.tmp`` beside the destination.
 _TMP_SUFFIX = ".tmp"
 

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from forcelabel.hand.params import rotation_onto, turn_params
 from forcelabel.files import write_text_atomic
+from forcelabel.hand.params import rotation_onto, turn_params
 
 #: The manifest columns an importer writes, in order (docs/input.md).
 IMPORT_COLUMNS = (

@@ -29,7 +29,7 @@ import numpy as np
 
 from forcelabel.failures import StageFailure
 from forcelabel.files import load_npz, save_npz, write_bytes_atomic
-from forcelabel.labelling.hull_file import unpack_hulls, save_hulls
+from forcelabel.labelling.hull_file import save_hulls, unpack_hulls
 from forcelabel.labelling.hulls import Hull
 
 if TYPE_CHECKING:  # the CoACD child process does without the config's import

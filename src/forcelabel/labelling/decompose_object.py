@@ -19,6 +19,7 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
 import numpy as np
 
 from forcelabel.config import DecomposeObjectSettings, Settings

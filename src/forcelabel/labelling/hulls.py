@@ -12,7 +12,6 @@ import numpy as np
 
 from forcelabel.meshes import mirror_left
 
-
 Hull = tuple[np.ndarray, np.ndarray]
 
 

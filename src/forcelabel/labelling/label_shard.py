@@ -79,8 +79,8 @@ def label_samples(
     import time
 
     from forcelabel.labelling.decompose_hand import run_decompose_hand
-    from forcelabel.labelling.scene import run_scene
     from forcelabel.labelling.label import run_label
+    from forcelabel.labelling.scene import run_scene
     from forcelabel.labelling.sweep import run_sweep
 
     report = progress if progress is not None else log.info

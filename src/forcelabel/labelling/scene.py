@@ -56,9 +56,9 @@ import mujoco
 import numpy as np
 
 from forcelabel.config import SceneSettings, Settings, WorldSettings
-from forcelabel.hand.parts import PART_NAMES
 from forcelabel.failures import Failure, StageFailure
 from forcelabel.files import atomic_dir, write_json_atomic
+from forcelabel.hand.parts import PART_NAMES
 from forcelabel.labelling.hulls import Hull
 from forcelabel.meshes import quat_to_matrix
 

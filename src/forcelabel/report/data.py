@@ -38,7 +38,6 @@ from forcelabel.config import LabelSettings, ReportSettings, SceneSettings, Worl
 from forcelabel.hand.parts import PART_NAMES
 from forcelabel.labelling.shard import CONTACTS_SCHEMA, SAMPLES_SCHEMA, STATUS_LABELLED, dampratio_at_top
 
-
 #: The results folder a run writes by default (config.yaml ``results``).
 DEFAULT_RESULTS = "results"
 

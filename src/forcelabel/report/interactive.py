@@ -24,7 +24,6 @@ import html
 import json
 
 import numpy as np
-
 from matplotlib.colors import to_hex
 
 from forcelabel.report.figures import FINGER_COLOURS, GRAVITY_COLOUR, HAND_COLOUR, OBJECT_COLOUR, finger_of

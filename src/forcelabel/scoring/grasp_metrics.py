@@ -41,9 +41,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from forcelabel.config import DecomposeObjectSettings, MetricsSettings, Settings
-from forcelabel.version import __version__
-from forcelabel.tables import schema_field
 from forcelabel.meshes import REFLECT, MeshError, quat_to_matrix, read_checked_mesh, read_labels, transform
+from forcelabel.tables import schema_field
+from forcelabel.version import __version__
 
 log = logging.getLogger(__name__)
 

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from forcelabel.config import Settings
-from forcelabel.hand.parts import FINGERS, PART_NAMES, PARENTS
+from forcelabel.hand.parts import FINGERS, PARENTS, PART_NAMES
 
 KINDS = ("power", "precision", "weak")
 _FINGER_OF_PART = {part: name for name, chain in FINGERS.items() for part in chain}
