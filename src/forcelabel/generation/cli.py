@@ -25,7 +25,8 @@ def _cmd_optimise(args: argparse.Namespace) -> int:
 
 def add_optimise(sub) -> None:
     p = sub.add_parser("optimise", help="generate grasps for an object: the force-aware method and the baseline",
-                       epilog="example:\n  forcelabel optimise --model results/model --object-id mug --mesh mug.obj --out mug_grasps")
+                       epilog="example:\n  forcelabel optimise --model results/model --object-id mug --mesh mug.obj"
+                              " --out mug_grasps")
     p.add_argument("--model", required=True, help="model folder (results/model)")
     p.add_argument("--object-id", required=True, help="the object's id (in file names and the grasps' ids)")
     p.add_argument("--mesh", required=True, help="the object's mesh, its own frame, metres")

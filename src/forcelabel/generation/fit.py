@@ -176,7 +176,8 @@ def limit_penalty(hand_pose: torch.Tensor, hand) -> torch.Tensor:
         return torch.zeros(hand_pose.shape[0], dtype=hand_pose.dtype, device=hand_pose.device)
     t = lambda a: torch.as_tensor(np.array(a), dtype=hand_pose.dtype, device=hand_pose.device)  # noqa: E731
     total = 0.0
-    for axes, limits in ((hand.flexion_axes[1:], hand.flexion_limits), (hand.abduction_axes[1:], hand.abduction_limits)):
+    for axes, limits in ((hand.flexion_axes[1:], hand.flexion_limits),
+                         (hand.abduction_axes[1:], hand.abduction_limits)):
         angle = (hand_pose * t(axes)).sum(-1)  # (B, 15)
         lo, hi = t(limits[:, 0]), t(limits[:, 1])
         total = total + (torch.relu(angle - hi) ** 2 + torch.relu(lo - angle) ** 2).sum(-1)
@@ -354,5 +355,5 @@ def random_rotation(seed: int, key: str, index: int) -> np.ndarray:
     return Rotation.random(random_state=np.random.default_rng(digest)).as_matrix()
 
 
-__all__ = ["NearPairs", "NearestPoints", "Pose", "Posing", "Problem", "grasp_losses", "hand_penetration", "kabsch", "keypoint_loss", "limit_penalty", "optimise",
-           "random_rotation", "rigid_fit"]
+__all__ = ["NearPairs", "NearestPoints", "Pose", "Posing", "Problem", "grasp_losses", "hand_penetration", "kabsch",
+           "keypoint_loss", "limit_penalty", "optimise", "random_rotation", "rigid_fit"]

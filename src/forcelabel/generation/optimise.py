@@ -59,7 +59,8 @@ GRASPS_SCHEMA = pa.schema([
     schema_field("draw", pa.int32(), "", "index of the latent draw"),
     schema_field("object_position", pa.list_(pa.float64(), 3), "m", "the object's pose: world = R u + position"),
     schema_field("object_quaternion", pa.list_(pa.float64(), 4), "", "R, w first"),
-    schema_field("global_orient", pa.list_(pa.float64(), 3), "rad", "the hand's global rotation (axis-angle, about the wrist)"),
+    schema_field("global_orient", pa.list_(pa.float64(), 3), "rad",
+                 "the hand's global rotation (axis-angle, about the wrist)"),
     schema_field("hand_pose", pa.list_(pa.float64(), 45), "rad", "its 15 joint rotations (axis-angle, MANO's layout)"),
     schema_field("transl", pa.list_(pa.float64(), 3), "m", "its translation"),
     schema_field("keypoint_parts", pa.list_(pa.int8()), "", "the keypoints' hand parts (0..15)"),
@@ -68,9 +69,11 @@ GRASPS_SCHEMA = pa.schema([
     schema_field("keypoint_residual", pa.float64(), "", "the chosen keypoints' stability residual (force_aware)"),
     schema_field("loss_contact", pa.float64(), "m", "final sum_i C_i |phi_h_i(p_i)|"),
     schema_field("loss_penetration", pa.float64(), "m", "final sum_i relu(-phi(p_i) - tol)"),
-    schema_field("loss_keypoints", pa.float64(), "m^2", "final L_kp (reported for both methods; the baseline does not minimise it)"),
+    schema_field("loss_keypoints", pa.float64(), "m^2",
+                 "final L_kp (reported for both methods; the baseline does not minimise it)"),
     schema_field("loss_regulariser", pa.float64(), "rad^2", "final |pose|^2 + joint-limit penalty"),
-    schema_field("loss_hand_penetration", pa.float64(), "m", "final sum of the hand vertices' depths under the object's surface"),
+    schema_field("loss_hand_penetration", pa.float64(), "m",
+                 "final sum of the hand vertices' depths under the object's surface"),
     schema_field("loss_total", pa.float64(), "", "final weighted total the method minimised"),
     schema_field("seconds", pa.float64(), "s", "the grasp's share of its batch's optimisation time (not reproducible)"),
 ])
@@ -171,7 +174,8 @@ def rotation_maps(model, meta: dict, points: np.ndarray, normals: np.ndarray, co
     for r in range(int(optimise_settings.rotations)):
         rot = random_rotation(seed, object_id, r)
         maps = predict_maps(model, meta, points, normals, com, rot, draws,
-                            seed=int.from_bytes(hashlib.sha256(f"{seed}:{object_id}:{r}".encode()).digest()[:4], "little"))
+                            seed=int.from_bytes(hashlib.sha256(f"{seed}:{object_id}:{r}".encode()).digest()[:4],
+                                                "little"))
         wp, wn = (points - com) @ rot.T, normals @ rot.T
         for d in range(draws):
             grasps.append(Grasp(r, d, rot, wp, wn, {k: v[d] for k, v in maps.items()}))

@@ -110,8 +110,9 @@ def run_decompose_object(
     ``cache_dir`` (default: ``decompose.object.cache``; none if that is empty) holds
     ``<content key>-<params key>.npz``. The entry of a key is looked up and made under
     a lock of that key (``locks/<key>.lock`` in the cache folder), so that runs
-    sharing the cache decompose each object once: the others wait, then find it. An entry is used only if its arrays match the sha256 it holds; a hit is
-    copied to ``out_path`` without running CoACD. Otherwise CoACD runs in a child
+    sharing the cache decompose each object once: the others wait, then find it. An
+    entry is used only if its arrays match the sha256 it holds; a hit is copied to
+    ``out_path`` without running CoACD. Otherwise CoACD runs in a child
     process (:func:`decompose_object_isolated`) and its hulls go to ``out_path`` and
     the cache. A failure (bad or too large mesh, CoACD timing out or crashing)
     writes a failure record to ``out_path`` only.

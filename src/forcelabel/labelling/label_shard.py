@@ -70,8 +70,9 @@ def label_samples(
     """Run every per-sample stage for ``sample_ids``; return their label files.
 
     ``prepared`` is the prepared manifest; the object hulls (rule decompose_object)
-    must exist. Every stage runs with ``settings``. Hand hulls, the sweep's scenes and sweeps are removed after use unless
-    ``keep_intermediate``; the scenes users open unless ``keep_scenes``.
+    must exist. Every stage runs with ``settings``. Hand hulls, the sweep's scenes and
+    sweeps are removed after use unless ``keep_intermediate``; the scenes users open
+    unless ``keep_scenes``.
     ``progress`` gets one line per sample (:func:`progress_line`: n of N, its outcome,
     seconds, the shard's ETA); default: the log.
     """

@@ -83,7 +83,8 @@ def _object_trimesh(path: str, size: int, mtime_ns: int):
     return trimesh.Trimesh(vertices, faces, process=False)
 
 
-def mesh_penetration(hand_vertices: np.ndarray, object_vertices: np.ndarray, object_faces: np.ndarray | None = None) -> float | None:
+def mesh_penetration(hand_vertices: np.ndarray, object_vertices: np.ndarray,
+                     object_faces: np.ndarray | None = None) -> float | None:
     """The deepest of ``hand_vertices`` (n, 3) inside a closed object mesh (m), all in
     the object's frame; 0 if none is inside; None if the mesh is not closed. The mesh:
     ``object_vertices`` (k, 3) and ``object_faces`` (m, 3), or a ``trimesh.Trimesh``

@@ -5,8 +5,8 @@ For each candidate damping ratio r the scene is reset, the hand held fixed and t
 object set free for ``scene.duration_s`` (1 s, 1000 steps); its score is the
 distance its centre of mass moved, |p_T - p_0|. The ``sweep.coarse.n`` (25) coarse
 candidates are spread uniformly in log space, eq. (3); the ``sweep.fine.n`` (20)
-fine ones linearly between the best coarse candidate's neighbours, eqs. (4)-(6). The result is the fine candidate of least score with its
-whole trajectory.
+fine ones linearly between the best coarse candidate's neighbours, eqs. (4)-(6). The
+result is the fine candidate of least score with its whole trajectory.
 
 The candidates of one stage run together in one ``mujoco.batch.Batch`` on one model
 whose hand-geom ``solref`` differs per simulation: MuJoCo steps them on its own

@@ -56,7 +56,8 @@ def add_points(sub) -> None:
 
 def add_train(sub) -> None:
     p = sub.add_parser("train", help="train the force-aware cVAE on points shards (stage 8)",
-                       epilog="example:\n  forcelabel train --points results/labels/points/*.parquet --out model --device cpu")
+                       epilog="example:\n  forcelabel train --points results/labels/points/*.parquet --out model"
+                              " --device cpu")
     p.add_argument("--points", nargs="+", required=True, help="points shards")
     p.add_argument("--out", required=True, help="model folder")
     p.add_argument("--state", default=None, help="training state file (resume from it; default: in --out)")
@@ -70,8 +71,8 @@ def add_train(sub) -> None:
 
 def add_evaluate(sub) -> None:
     p = sub.add_parser("evaluate", help="the model's losses and maps on its held-out objects (stage 8)",
-                       epilog="example:\n  forcelabel evaluate --model results/model --points results/labels/points/*.parquet"
-                              " --out eval.json")
+                       epilog="example:\n  forcelabel evaluate --model results/model"
+                              " --points results/labels/points/*.parquet --out eval.json")
     p.add_argument("--model", required=True, help="model folder")
     p.add_argument("--points", nargs="+", required=True, help="points shards")
     p.add_argument("--out", required=True, help="the evaluation to write (.json)")

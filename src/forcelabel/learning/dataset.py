@@ -89,8 +89,10 @@ def scan(points) -> list[Entry]:
         table = pf.read(columns=columns + (["flagged"] if has_flag else [])).to_pydict()
         flagged = table["flagged"] if has_flag else [False] * len(table["sample_id"])
         # one sample per row group (points.run_points); count rows per group anyway
-        rg_of_row = np.repeat(np.arange(pf.num_row_groups), [pf.metadata.row_group(k).num_rows for k in range(pf.num_row_groups)])
-        within = np.concatenate([np.arange(pf.metadata.row_group(k).num_rows) for k in range(pf.num_row_groups)]) if pf.num_row_groups else np.zeros(0, int)
+        rg_of_row = np.repeat(np.arange(pf.num_row_groups),
+                              [pf.metadata.row_group(k).num_rows for k in range(pf.num_row_groups)])
+        within = (np.concatenate([np.arange(pf.metadata.row_group(k).num_rows) for k in range(pf.num_row_groups)])
+                  if pf.num_row_groups else np.zeros(0, int))
         for r, sid in enumerate(table["sample_id"]):
             if within[r] != 0:
                 raise ValueError(f"{path}: row group {rg_of_row[r]} holds more than one sample")

@@ -282,7 +282,8 @@ def run_epoch(setup: Setup, model, opt, epoch: int, bar=None) -> dict:
         batch = load_batch(setup.train_ds, idx, setup.device)
         step = epoch * setup.n_batches + k
         w_kl = kl_weight(step, setup.total_steps, float(s.kl_min), float(s.kl_max))
-        out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
+        out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"],
+                    batch["force_class"])
         loss, terms = total_loss(out, batch, s, w_kl, setup.mass, setup.contact_threshold)
         lr = learning_rate(step, setup.total_steps, float(s.learning_rate), s.lr_schedule,
                            float(s.lr_final_fraction))
@@ -317,7 +318,8 @@ def test_losses(setup: Setup, model, w_kl: float) -> dict[str, float]:
     n = 0
     for idx in batches(len(setup.test_ds), int(setup.train.batch_size), 0, 0, shuffle=False):
         batch = load_batch(setup.test_ds, idx, setup.device)
-        out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
+        out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"],
+                    batch["force_class"])
         _, terms = total_loss(out, batch, setup.train, w_kl, setup.mass, setup.contact_threshold)
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + v * len(idx)

@@ -45,7 +45,8 @@ def add_grasp_metrics(sub) -> None:
 
 
 def add_grasp_metrics_summary(sub) -> None:
-    p = sub.add_parser("grasp-metrics-summary", help="the summary of a set's metrics shards (mean, std, shares, diversity)")
+    p = sub.add_parser("grasp-metrics-summary",
+                       help="the summary of a set's metrics shards (mean, std, shares, diversity)")
     p.add_argument("--metrics", nargs="+", required=True, help="metrics shards (.parquet)")
     p.add_argument("--out", required=True, help="summary (.json)")
     add_stage_config(p)

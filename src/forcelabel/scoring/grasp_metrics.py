@@ -59,15 +59,22 @@ METRICS_SCHEMA = pa.schema([
     schema_field("side", pa.string(), "", "the hand's side in the manifest", False),
     schema_field("status", pa.string(), "", "'scored' or 'failed'", False),
     schema_field("failed_reason", pa.string(), "", "why it could not be scored (null if scored)"),
-    schema_field("sd_cm", pa.float64(), "cm", "simulation displacement, the field's protocol (PyBullet, 35 steps of 1/240 s)"),
-    schema_field("label_displacement_cm", pa.float64(), "cm", "the labelling's displacement in 1 s (MuJoCo, the damping-ratio sweep's least)"),
+    schema_field("sd_cm", pa.float64(), "cm",
+                 "simulation displacement, the field's protocol (PyBullet, 35 steps of 1/240 s)"),
+    schema_field("label_displacement_cm", pa.float64(), "cm",
+                 "the labelling's displacement in 1 s (MuJoCo, the damping-ratio sweep's least)"),
     schema_field("label_stable", pa.bool_(), "", "the labelling's stable: label_displacement < label.d_th_m"),
     schema_field("pd_cm", pa.float64(), "cm", "penetration depth: the deepest hand vertex inside the object"),
-    schema_field("touches", pa.bool_(), "", "a hand vertex within metrics.contact_distance_m of the object's surface, or inside it"),
-    schema_field("distance_mm", pa.float64(), "mm", "the hand's least distance to the object's surface (0 when inside)"),
-    schema_field("iv_cm3", pa.float64(), "cm^3", "intersection volume, exact: the hand's part hulls' union & the object"),
-    schema_field("iv_voxel_cm3", pa.float64(), "cm^3", "intersection volume, the field's voxel protocol (surface voxels of the object inside the hand)"),
-    schema_field("joints", pa.list_(pa.float64(), 63), "m", "21 hand joints (16 part centroids, 5 tips) in the object's frame, a left hand mirrored"),
+    schema_field("touches", pa.bool_(), "",
+                 "a hand vertex within metrics.contact_distance_m of the object's surface, or inside it"),
+    schema_field("distance_mm", pa.float64(), "mm",
+                 "the hand's least distance to the object's surface (0 when inside)"),
+    schema_field("iv_cm3", pa.float64(), "cm^3",
+                 "intersection volume, exact: the hand's part hulls' union & the object"),
+    schema_field("iv_voxel_cm3", pa.float64(), "cm^3",
+                 "intersection volume, the field's voxel protocol (surface voxels of the object inside the hand)"),
+    schema_field("joints", pa.list_(pa.float64(), 63), "m",
+                 "21 hand joints (16 part centroids, 5 tips) in the object's frame, a left hand mirrored"),
     schema_field("notes", pa.string(), "", "why a metric is missing, or what stood in"),
 ])
 
@@ -157,7 +164,8 @@ def _voxel_iv_cm3(hand_v, hand_f, obj_world, voxel_m: float, notes: list[str]) -
 
     hand_mesh = trimesh.Trimesh(hand_v, hand_f, process=False)
     if not hand_mesh.is_watertight:
-        notes.append("hand mesh not watertight: no voxel IV (its inside is undefined; the exact IV uses its part hulls)")
+        notes.append("hand mesh not watertight: no voxel IV "
+                     "(its inside is undefined; the exact IV uses its part hulls)")
         return None
     try:
         return voxel_volume(hand_mesh, obj_world, voxel_m) * 1e6
@@ -390,7 +398,8 @@ def run_grasp_metrics(manifest, out, settings: Settings, hulls_dir=None, samples
     from forcelabel.tables import write_table
 
     manifest = Path(manifest)
-    prepared = read_prepared(manifest) if manifest.suffix == ".parquet" and _is_prepared(manifest) else prepare(manifest)
+    prepared = (read_prepared(manifest) if manifest.suffix == ".parquet" and _is_prepared(manifest)
+                else prepare(manifest))
     ids = [s.sample_id for s in prepared.samples]
     if shard is not None:
         ids = prepared.shards(settings.shard.samples_per_shard)[shard]
