@@ -67,7 +67,8 @@ def main() -> None:
         total_expected += expected
         total_requested += requested
         where = " (local)" if rule in LOCAL else ""
-        print(f"| {rule}{where} | {jobs} | {req.threads} | {req.mem_mb} | {req.runtime_min} | {expected:.1f} | {requested:.1f} |")
+        print(f"| {rule}{where} | {jobs} | {req.threads} | {req.mem_mb} | {req.runtime_min} "
+              f"| {expected:.1f} | {requested:.1f} |")
     print(f"| all | {int(total_jobs)} | | | | {total_expected:.1f} | {total_requested:.1f} |")
     if args.dag:
         import dag_scale

@@ -57,7 +57,9 @@ CASES: list[tuple[str, dict]] = [
 ]
 
 
-def plan_power_grasps(settings: Settings, obj, n: int, seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], object]:
+def plan_power_grasps(
+    settings: Settings, obj, n: int, seed: int
+) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], object]:
     """n seeded power grasps of ``obj`` placed at the origin with a seeded yaw:
     (object position, object quaternion, posed hand vertices) for each, and the hand."""
     rng = np.random.default_rng([seed, sum(map(ord, obj.object_id))])
@@ -164,8 +166,8 @@ def main() -> int:
             n_verts = sum(len(v) for v, _ in hulls)
             coacd_rows.append((oid, name, len(hulls), n_verts, seconds))
             for g, (pos, quat, _) in enumerate(grasps):
-                model = build_spec(hand_hulls[g], list(range(n_parts)), hulls, pos, quat, settings.scene, settings.world,
-                                   settings.decompose.object_mass_kg).compile()
+                model = build_spec(hand_hulls[g], list(range(n_parts)), hulls, pos, quat, settings.scene,
+                                   settings.world, settings.decompose.object_mass_kg).compile()
                 index = index_scene(model)
                 cost = us_per_step(model, index, args.steps, args.repeats)
                 ncon = contacts_at_start(model, index)

@@ -85,10 +85,12 @@ def ours(prepared, sample_id: str, work: Path, config_json: str, threads: int) -
     manifest = str(work / "manifest.parquet")
     cfg = ["--config-json", config_json]
     jobs = {
-        "decompose_hand": fl + ["decompose-hand", "--manifest", manifest, "--sample", sample_id, "--out", str(paths["hand_hulls"])] + cfg,
+        "decompose_hand": fl + ["decompose-hand", "--manifest", manifest, "--sample", sample_id,
+                                "--out", str(paths["hand_hulls"])] + cfg,
         "scene": fl + ["scene", "--manifest", manifest, "--sample", sample_id, "--hand-hulls", str(paths["hand_hulls"]),
                       "--object-hulls", str(paths["object_hulls"]), "--out", str(paths["work_scene"])] + cfg,
-        "sweep": fl + ["sweep", "--scene", str(paths["work_scene"]), "--out", str(paths["sweep"]), "--threads", str(threads)] + cfg,
+        "sweep": fl + ["sweep", "--scene", str(paths["work_scene"]), "--out", str(paths["sweep"]),
+                       "--threads", str(threads)] + cfg,
         "label": fl + ["label", "--manifest", manifest, "--sample", sample_id, "--scene", str(paths["work_scene"]),
                         "--sweep", str(paths["sweep"]), "--out", str(paths["labels"]),
                         "--viewer-scene", str(paths["scene"])] + cfg,
@@ -202,7 +204,8 @@ def main() -> None:
             t_base, chosen = baseline(load_model(scene), index, settings)
             same = chosen == float(sweep["dampratio"])
             rows.append((sample.sample_id, t_base, t_limit, same))
-            print(f"{sample.sample_id:34s} baseline {t_base:7.2f} s  limit {t_limit:6.2f} s  same r: {same}", flush=True)
+            print(f"{sample.sample_id:34s} baseline {t_base:7.2f} s  limit {t_limit:6.2f} s  same r: {same}",
+                  flush=True)
 
         # ours, execution.jobs: sample: a process per stage, for the first k samples,
         # then the shard command; and the same k samples as one shard job, to compare bytes
@@ -212,11 +215,13 @@ def main() -> None:
             per_job.append((t_ours, stages))
             peak = max(peak, mb)
         labels = [str(work / "work" / "labels" / f"{s.sample_id}.npz") for s in samples[:k]]
-        t_shard, mb_shard = run_job([sys.executable, "-m", "forcelabel.cli", "shard", "--manifest", str(work / "manifest.parquet"),
+        t_shard, mb_shard = run_job([sys.executable, "-m", "forcelabel.cli", "shard",
+                                     "--manifest", str(work / "manifest.parquet"),
                                      "--labels", *labels, "--samples-out", str(work / "s.parquet"),
                                      "--contacts-out", str(work / "c.parquet"), "--config-json", config_json])
         check = work / "check"
-        label_shard(work / "manifest.parquet", check, object_hulls, config_json, k, args.threads, keep_intermediate=False)
+        label_shard(work / "manifest.parquet", check, object_hulls, config_json, k, args.threads,
+                    keep_intermediate=False)
         same_bytes = all((check / f).read_bytes() == (work / f).read_bytes() for f in ("s.parquet", "c.parquet"))
 
     base = sum(r[1] for r in rows) / n

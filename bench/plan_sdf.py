@@ -61,7 +61,8 @@ def main() -> None:
     demo = {o.object_id: o for o in demo_objects()}
     meshes = {}
     for name in ("box", "can"):
-        meshes[f"ci-{name}"] = read_checked_mesh(REPO / ".test" / "two-meshes" / "data" / "objects" / f"{name}.ply", merge=True)
+        meshes[f"ci-{name}"] = read_checked_mesh(REPO / ".test" / "two-meshes" / "data" / "objects" / f"{name}.ply",
+                                                 merge=True)
     for name in ("mug", "bowl"):
         meshes[f"demo-{name}"] = (demo[name].mesh.vertices, demo[name].mesh.faces)
     rng = np.random.default_rng(0)

@@ -97,7 +97,8 @@ def test_validate_names_a_zero_quaternion_row_and_a_run_fails_it_alone(data: Pat
     path = write_manifest(data / "manifest.tsv", [
         row("s01", "box.obj"), row("s02", "box.obj", quat=(0.0, 0.0, 0.0, 0.0)), row("s03", "box.obj"),
     ])
-    proc = subprocess.run([FORCELABEL, "validate", str(path)], env=run_env(), capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([FORCELABEL, "validate", str(path)], env=run_env(), capture_output=True, text=True,
+                          timeout=120)
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr and "nan" not in proc.stderr.lower()
     assert proc.stderr.strip().splitlines() == [
@@ -143,7 +144,8 @@ def test_a_flat_object_is_refused_by_validate_and_by_its_stage_before_coacd(data
     rows = [row("box", "box.obj"), row("plate", "plate.obj", z=0.052)] + [row(f"s_{Path(n).stem}", n) for n in flats]
     path = write_manifest(data / "manifest.tsv", rows)
     causes = {n: flat_problem(read_mesh(data / n, merge=True)[0], MIN_THICKNESS) for n in flats}
-    assert all(c and c.startswith("zero volume: the mesh is flat (its extent along its thinnest axis is ") for c in causes.values())
+    assert all(c and c.startswith("zero volume: the mesh is flat (its extent along its thinnest axis is ")
+               for c in causes.values())
     assert causes["square.obj"] == (
         f"zero volume: the mesh is flat (its extent along its thinnest axis is 0 m, under "
         f"decompose.object.min_thickness_m = {MIN_THICKNESS:g} m), so it has no volume to give a mass or to "
@@ -153,7 +155,8 @@ def test_a_flat_object_is_refused_by_validate_and_by_its_stage_before_coacd(data
     assert [(p.row, p.sample_id, p.column, p.cause) for p in problems] == [
         (3 + k, f"s_{Path(n).stem}", "object_mesh", f"{causes[n]}: {data / n}") for k, n in enumerate(flats)
     ]
-    proc = subprocess.run([FORCELABEL, "validate", str(path)], env=run_env(), capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([FORCELABEL, "validate", str(path)], env=run_env(), capture_output=True, text=True,
+                          timeout=120)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert f"LINE 4 (sample s_square) object_mesh: {causes['square.obj']}: {data / 'square.obj'}" in proc.stderr
     assert "(sample box)" not in proc.stderr and "(sample plate)" not in proc.stderr
@@ -301,7 +304,8 @@ def test_a_trained_model_and_its_training_state_load_weights_only(tmp_path: Path
     rng = np.random.default_rng(0)
     points = tmp_path / "points"
     points.mkdir()
-    write_points_table(points / "part-00000.parquet", to_table([_row(k, o, cfg, rng) for o in OBJECTS for k in range(3)], cfg))
+    write_points_table(points / "part-00000.parquet",
+                       to_table([_row(k, o, cfg, rng) for o in OBJECTS for k in range(3)], cfg))
 
     state = tmp_path / "cut.state"
     assert train(points, tmp_path / "cut", cfg, state_path=state, device="cpu", stop_after=1) is None

@@ -90,7 +90,8 @@ def _one_line_exit_2(proc, *words):
 
 def test_missing_mesh_and_model_files_are_one_line_and_exit_2(tmp_path):
     missing = tmp_path / "nothing.obj"
-    _one_line_exit_2(forcelabel("predict", "--model", str(tmp_path), "--object", str(missing), "--out", str(tmp_path / "o")),
+    _one_line_exit_2(forcelabel("predict", "--model", str(tmp_path), "--object", str(missing),
+                                "--out", str(tmp_path / "o")),
                      "forcelabel predict:", str(missing), "file not found")
     trimesh.creation.box(extents=(0.05, 0.05, 0.05)).export(tmp_path / "box.obj")
     _one_line_exit_2(forcelabel("predict", "--model", str(tmp_path / "model"), "--object", str(tmp_path / "box.obj"),
@@ -99,7 +100,8 @@ def test_missing_mesh_and_model_files_are_one_line_and_exit_2(tmp_path):
     _one_line_exit_2(forcelabel("hand", "export", "--out", str(tmp_path / "h.ply"), "--pose", str(tmp_path / "p.json")),
                      str(tmp_path / "p.json"))
     (tmp_path / "pose.txt").write_text("0 0 0\n")
-    _one_line_exit_2(forcelabel("hand", "export", "--out", str(tmp_path / "h.ply"), "--pose", str(tmp_path / "pose.txt")),
+    _one_line_exit_2(forcelabel("hand", "export", "--out", str(tmp_path / "h.ply"),
+                                "--pose", str(tmp_path / "pose.txt")),
                      str(tmp_path / "pose.txt"), "pose file must be .npy or .json")
     _one_line_exit_2(forcelabel("train", "--points", str(tmp_path / "none.parquet"), "--out", str(tmp_path / "m")),
                      "forcelabel train:", "none.parquet")

@@ -35,7 +35,8 @@ def test_method_numbers(config):
         ({"scene": {"timestpe_s": 0.001}}, ["timestpe_s"]),
         ({"sweep": {"coarse": {"n": "many"}}}, ["many"]),
         # CoACD aborts below 5 ("prep resolution < 5, this is probably a bug")
-        ({"decompose": {"object": {"preprocess_resolution": 4}}}, ["preprocess_resolution", "4 is less than the minimum of 5"]),
+        ({"decompose": {"object": {"preprocess_resolution": 4}}},
+         ["preprocess_resolution", "4 is less than the minimum of 5"]),
         ({"sanity": {"max_penetration_m": 0}}, ["max_penetration_m"]),
     ],
 )
@@ -88,7 +89,8 @@ def test_settings_pickle_for_worker_processes(config):
 def test_a_config_file_is_read_once_with_one_line_errors(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("scene: {timestpe_s: 0.001}\n")
-    with pytest.raises(ConfigError, match=r"bad.yaml: unknown key scene.timestpe_s \(did you mean scene.timestep_s\?\)"):
+    with pytest.raises(ConfigError,
+                       match=r"bad.yaml: unknown key scene.timestpe_s \(did you mean scene.timestep_s\?\)"):
         load_settings(bad)
     with pytest.raises(ConfigError, match="cannot read the config"):
         load_settings(tmp_path / "missing.yaml")

@@ -129,7 +129,8 @@ def test_demo_table_counts_fingers_tips_and_shares_per_kind():
     from forcelabel.datasets.demo.measure import demo_table, format_table
 
     samples = {
-        "sample_id": ["d_000_mug_power", "d_001_can_power", "d_002_ball_precision", "d_003_box_weak", "d_004_bowl_weak"],
+        "sample_id": ["d_000_mug_power", "d_001_can_power", "d_002_ball_precision", "d_003_box_weak",
+                      "d_004_bowl_weak"],
         "status": ["labelled", "labelled", "labelled", "labelled", "failed"],
         "stable": [True, False, True, False, None],
         "displacement_norm": [0.01, 3.0, 0.12, 2.5, None],  # m

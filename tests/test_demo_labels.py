@@ -52,7 +52,8 @@ def demo(tmp_path_factory):
     samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
     contacts = ds.dataset(results / "labels" / "contacts").to_table().to_pylist()
     # the prepared manifest's paths are relative to its folder: read_prepared resolves them
-    manifest = {s.sample_id: {"object_mesh": s.object_mesh} for s in read_prepared(results / "manifest.parquet").samples}
+    manifest = {s.sample_id: {"object_mesh": s.object_mesh}
+                for s in read_prepared(results / "manifest.parquet").samples}
     by_sample: dict[str, list[dict]] = {}
     for c in contacts:
         by_sample.setdefault(c["sample_id"], []).append(c)

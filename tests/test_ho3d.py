@@ -70,7 +70,8 @@ def test_gravity_of_the_camera_frame_becomes_minus_z(imported, ho3d_fixture, fak
 
 def test_the_gravity_setting_and_the_stride(ho3d_fixture, fake_mano, settings):
     root, ycb, _ = ho3d_fixture
-    settings = settings.updated({"import": {"ho3d": {"gravity_camera": [0.0, 0.0, -1.0]}}})  # as if -z forward were down
+    # as if -z forward were down
+    settings = settings.updated({"import": {"ho3d": {"gravity_camera": [0.0, 0.0, -1.0]}}})
     rows = import_ho3d(root, ycb, fake_mano, settings).rows
     turned = {r["sample_id"]: r for r in rows}
     settings = settings.updated({"import": {"ho3d": {"gravity_camera": [0.0, -1.0, 0.0]}}})

@@ -49,7 +49,8 @@ def test_every_module_the_package_imports_is_declared():
     wanted = declared()
     missing = {}
     for module, where in third_party_imports().items():
-        owners = {d.lower() for d in dists.get(module, [])} | ({PROVIDED_BY[module]} if module in PROVIDED_BY else set())
+        owners = ({d.lower() for d in dists.get(module, [])}
+                  | ({PROVIDED_BY[module]} if module in PROVIDED_BY else set()))
         assert owners, f"{module} (imported by {where[0]}) is not installed here: is it a dependency at all?"
         if not owners & wanted:
             missing[module] = where[0]

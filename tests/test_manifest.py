@@ -418,8 +418,8 @@ def test_validate_warns_on_an_implausible_scale_and_a_hand_that_touches_nothing(
     for w in warnings:
         by_row.setdefault((w.row, w.column), []).append(w.cause)
     assert sorted(by_row) == [(4, "object_mesh"), (5, "hand_mesh"), (6, "hand_mesh")]
-    assert len(by_row[(4, "object_mesh")]) == 1 and by_row[(4, "object_mesh")][0].startswith("implausible object scale: its largest extent is 100 cm, outside "
-                                                 "validate.object_size_m = 1-50 cm")
+    assert len(by_row[(4, "object_mesh")]) == 1 and by_row[(4, "object_mesh")][0].startswith(
+        "implausible object scale: its largest extent is 100 cm, outside validate.object_size_m = 1-50 cm")
     # the least distance is the gap, 10 cm (the hand's top vertex at z = 5 cm, the mug's bottom at 15 cm)
     assert by_row[(5, "hand_mesh")] == [
         "the hand touches nothing: its least distance to the object is 10 cm, more than validate.touch_margins = 3 "
@@ -432,7 +432,8 @@ def test_validate_warns_on_an_implausible_scale_and_a_hand_that_touches_nothing(
     warnings = []
     validate_manifest(path, config, warnings)
     assert (5, "hand_mesh") not in {(w.row, w.column) for w in warnings}
-    res = subprocess.run([sys.executable, "-m", "forcelabel.cli", "validate", str(path)], capture_output=True, text=True)
+    res = subprocess.run([sys.executable, "-m", "forcelabel.cli", "validate", str(path)],
+                         capture_output=True, text=True)
     assert res.returncode == 0, res.stderr  # warnings only
     assert "WARNING LINE 5 (sample s04) object_mesh: implausible object scale" in res.stderr
     assert "WARNING LINE 6 (sample s05) hand_mesh: the hand touches nothing" in res.stderr

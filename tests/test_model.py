@@ -91,8 +91,8 @@ def test_stability_loss_closed_forms_of_the_hand_made_cases(cone):
     assert loss([[0.03, 0.0, -0.04], [-0.03, 0.0, -0.04]], [down, down], [mg / 2, mg / 2])[0] == pytest.approx(
         0.0, abs=1e-12)
     a, h = 0.02, 0.04
-    value, l = loss([[a, 0.0, -h]], [down], [mg])
-    assert value == pytest.approx(a**2 / (l**2 + h**2), rel=1e-6)
+    value, size = loss([[a, 0.0, -h]], [down], [mg])
+    assert value == pytest.approx(a**2 / (size**2 + h**2), rel=1e-6)
 
 
 def test_stability_loss_box_cone_is_the_appendix_s():

@@ -404,7 +404,8 @@ def test_mirrored_labels_are_in_the_frames_given(settings):
     _, d_world, _ = trimesh.proximity.closest_point(placed, labels.point_world)
     assert d_world.max() < margin
     np.testing.assert_allclose(np.linalg.det(labels.frame), 1.0, atol=1e-9)
-    np.testing.assert_allclose(np.einsum("jki,jk->ji", labels.frame, labels.force_local), labels.force_world, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("jki,jk->ji", labels.frame, labels.force_local), labels.force_world,
+                               atol=1e-12)
     # the normal still points from the hand into the object: up from the palm, and into
     # the box from the thumb's base (Thumb1, the thenar bulge beside the box)
     assert (labels.frame[labels.part == 0, 0, 2] > 0.9).all() and set(labels.part.tolist()) <= {0, 13}
@@ -435,7 +436,8 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(settings, tmp_p
     away = [rest[0], rest[1] + 0.4, rest[2]]
     header = "sample_id hand_mesh hand_labels side object_id object_mesh obj_x obj_y obj_z obj_qw obj_qx obj_qy obj_qz"
     rows = [header.split()] + [
-        [sid, "hand.ply", "hand.labels.npy", "right", "box", "box.ply", *(repr(float(v)) for v in pos), "1", "0", "0", "0"]
+        [sid, "hand.ply", "hand.labels.npy", "right", "box", "box.ply", *(repr(float(v)) for v in pos),
+         "1", "0", "0", "0"]
         for sid, pos in (("rest", rest), ("fall", away))
     ]
     (tmp_path / "m.tsv").write_text("\n".join("\t".join(r) for r in rows) + "\n")

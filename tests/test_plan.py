@@ -162,7 +162,8 @@ def test_plan_same_seed_same_bytes(right_plan, tmp_path, settings):
 
 def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(trimesh.exchange.ply.export_ply(trimesh.Trimesh(vertices, faces, process=False), encoding="binary"))
+    path.write_bytes(trimesh.exchange.ply.export_ply(trimesh.Trimesh(vertices, faces, process=False),
+                                                     encoding="binary"))
     return path
 
 
@@ -243,8 +244,10 @@ def test_a_planned_left_grasp_labels_end_to_end(tmp_path):
     (wd / "config.yaml").write_bytes((ROOT / "config.yaml").read_bytes())
     env = dict(os.environ, PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]))
     proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"), "-d", str(wd), "-j2",
-                           "--configfile", str(tmp_path / "config.yaml"), "--config", f"dataset={out / 'manifest.tsv'}"],
-                          cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
+                           "--configfile", str(tmp_path / "config.yaml"),
+                           "--config", f"dataset={out / 'manifest.tsv'}"],
+                          cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          timeout=600)
     assert proc.returncode == 0, proc.stdout[-6000:]
     (sample,) = ds.dataset(tmp_path / "results" / "labels" / "samples").to_table().to_pylist()
     assert sample["sample_id"] == "box_000_power" and sample["status"] == "labelled", sample["failed_reason"]

@@ -266,7 +266,8 @@ def shard(tmp_path, settings):
         hp = _write_mesh(tmp_path / f"{sid}.ply", hand)
         np.save(tmp_path / f"{sid}.labels.npy", np.full(len(hand.vertices), 15, dtype=np.int64))
         rows.append([sid, hp.name, f"{sid}.labels.npy", side, "box", obj.name, 0, 0, 0, 1, 0, 0, 0])
-    header = "sample_id hand_mesh hand_labels side object_id object_mesh obj_x obj_y obj_z obj_qw obj_qx obj_qy obj_qz".split()
+    header = ("sample_id hand_mesh hand_labels side object_id object_mesh "
+              "obj_x obj_y obj_z obj_qw obj_qx obj_qy obj_qz").split()
     (tmp_path / "manifest.tsv").write_text(
         "\n".join("\t".join(map(str, r)) for r in [header, *rows]) + "\n"
     )
@@ -349,5 +350,6 @@ def test_failed_samples_get_no_maps(shard, settings):
     samples = samples.set_column(samples.schema.get_field_index("status"), samples.schema.field("status"), status)
     pq.write_table(samples, shard / "samples2.parquet")
     settings = settings.updated({"points": {"n_points": 128}})
-    run_points(shard / "manifest.parquet", shard / "samples2.parquet", shard / "contacts.parquet", shard / "p.parquet", settings)
+    run_points(shard / "manifest.parquet", shard / "samples2.parquet", shard / "contacts.parquet", shard / "p.parquet",
+               settings)
     assert pq.read_table(shard / "p.parquet").column("sample_id").to_pylist() == ["l0"]

@@ -122,7 +122,8 @@ def _write_shards(labels_dir: Path, settings: Settings, ids: list[str], per_shar
         arrays.append(_label(disp, points, force_world, parts, pos))
         failures.append(None)
     for k in range(0, max(1, len(ids)), per_shard):
-        samples, contacts = tables(records[k:k + per_shard], arrays[k:k + per_shard], failures[k:k + per_shard], settings)
+        samples, contacts = tables(records[k:k + per_shard], arrays[k:k + per_shard], failures[k:k + per_shard],
+                                   settings)
         write_table(labels_dir / "samples" / f"part-{k // per_shard:05d}.parquet", samples)
         write_table(labels_dir / "contacts" / f"part-{k // per_shard:05d}.parquet", contacts)
 
@@ -396,6 +397,7 @@ def test_helpers():
     assert pick_spread(list(range(10)), 3) == [0, 4, 9] or pick_spread(list(range(10)), 3) == [0, 5, 9]
     assert pick_spread([1, 2], 5) == [1, 2] and pick_spread([1, 2], 0) == []
     lines = wrap_path("python -m mujoco.viewer --mjcf=results/scenes/demo_000_mug_precision/scene.xml", 40)
-    assert "".join(lines).replace(" ", "") == "python-mmujoco.viewer--mjcf=results/scenes/demo_000_mug_precision/scene.xml"
+    assert ("".join(lines).replace(" ", "")
+            == "python-mmujoco.viewer--mjcf=results/scenes/demo_000_mug_precision/scene.xml")
     assert all(len(line) <= 40 for line in lines)
     assert len(PART_NAMES) == 16

@@ -70,7 +70,8 @@ def test_the_request_is_the_measure_times_the_margin_in_whole_units(settings):
             margin = settings.resources.margin
             assert req.mem_mb == math.ceil(margin * mem), rule
             limit = settings.decompose.object.timeout_s if rule == "decompose_object" else 0
-            assert req.runtime_min == max(settings.resources.min_runtime_min, math.ceil((margin * s + limit) / 60)), rule
+            assert req.runtime_min == max(settings.resources.min_runtime_min,
+                                          math.ceil((margin * s + limit) / 60)), rule
             assert req.threads == (settings.resources.threads if rule in THREADED else 1), rule
     wide = settings.updated({"resources": {"margin": 3.0}})
     assert job_resources(wide, "report", 100_000).mem_mb == math.ceil(3.0 * measured(settings, "report", 100_000)[0])
@@ -157,8 +158,8 @@ def dry_run(tmp_path: Path, *args: str, configfiles: tuple[Path, ...] = ()) -> s
     printed; stdout and stderr together."""
     wd = tmp_path / "wd"
     wd.mkdir(exist_ok=True)
-    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(wd), "-n", "--cores", "64", *args,
-           "--configfile", *map(str, configfiles)]
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(wd), "-n", "--cores", "64",
+           *args, "--configfile", *map(str, configfiles)]
     proc = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-4000:]
     return proc.stdout
@@ -197,7 +198,8 @@ def test_the_check_finds_a_rule_without_resources(tmp_path):
         'rule asks:\n    output: "b"\n    threads: 2\n    resources:\n        mem_mb=100,\n        runtime=5,\n'
         '    shell: "touch {output}"\n'
     )
-    proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(snakefile), "-d", str(tmp_path), "-n", "--cores", "64"],
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(snakefile), "-d", str(tmp_path), "-n",
+                           "--cores", "64"],
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout
     assert lacking(proc.stdout) == ["bare"]

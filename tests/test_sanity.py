@@ -34,7 +34,8 @@ def settings() -> Settings:
 def test_depth_inside_a_convex_hull_is_the_distance_to_its_nearest_face():
     box = trimesh.creation.box(extents=(0.2, 0.1, 0.06))  # faces at x = +-0.1, y = +-0.05, z = +-0.03
     points = np.array([[0.0, 0.0, 0.0], [0.09, 0.0, 0.0], [0.0, 0.04, 0.01], [0.3, 0.0, 0.0], [0.1, 0.0, 0.0]])
-    np.testing.assert_allclose(depth_in_convex(points, box.vertices, box.faces), [0.03, 0.01, 0.01, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(depth_in_convex(points, box.vertices, box.faces), [0.03, 0.01, 0.01, 0.0, 0.0],
+                               atol=1e-12)
     assert hulls_penetration(points, [(box.vertices, box.faces)]) == pytest.approx(0.03)
     assert hulls_penetration(points + [1.0, 0, 0], [(box.vertices, box.faces)]) == 0.0
 

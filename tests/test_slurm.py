@@ -270,7 +270,8 @@ def test_a_shard_job_cancelled_on_slurm_resumes_by_rerunning_the_same_command(fu
             deadline = time.monotonic() + SLURM_TIMEOUT_S
             job = None
             while job is None:
-                assert run.poll() is None, "the run ended before its shard job could be cancelled:\n" + log.read_text()[-4000:]
+                assert run.poll() is None, (
+                    "the run ended before its shard job could be cancelled:\n" + log.read_text()[-4000:])
                 assert time.monotonic() < deadline, "no shard job labelled a sample in time"
                 done = [s for s in first_shard if (labels / f"{s}.npz").exists()]
                 if name is None and "SLURM run ID" in log.read_text():

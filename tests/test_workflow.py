@@ -307,7 +307,8 @@ def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(referenc
             assert re.search(line, proc.stdout, re.M), (line, proc.stdout[-4000:])
             assert re.search(line, project.logs("label_shard"), re.M)
     # the run ends with the summary: the flagged counts, then the report's path
-    assert re.search(r"^- flagged: \d+ labelled with no contacts; .*\n- report: .*index\.html \(open it in a browser\)$",
+    assert re.search(r"^- flagged: \d+ labelled with no contacts; .*\n"
+                     r"- report: .*index\.html \(open it in a browser\)$",
                      proc.stdout, re.M), proc.stdout[-2000:]
     # shard jobs forced to run again (as after a kill): they relabel nothing
     labels = project.results / "work" / "labels"
@@ -496,7 +497,8 @@ BAD_CONFIGS = {
                           ["invalid config: scene.timestep_s: -1 is less than or equal to the minimum of 0"]),
     "misspelled key": ("scene:\n  timestep: 0.002\n",
                        ["invalid config: unknown key scene.timestep (did you mean scene.timestep_s?)"]),
-    "misspelled section": ("senes:\n  timestep_s: 0.002\n", ["invalid config: unknown key senes (did you mean scene?)"]),
+    "misspelled section": ("senes:\n  timestep_s: 0.002\n",
+                           ["invalid config: unknown key senes (did you mean scene?)"]),
 }
 
 

@@ -103,7 +103,8 @@ def label_sample(
     with tempfile.TemporaryDirectory(prefix="forcelabel-") as tmp:
         if manifest is None:
             if hand_mesh is None or hand_labels is None or object_mesh is None:
-                raise ValueError("label_sample: give manifest= and sample_id=, or hand_mesh=, hand_labels= and object_mesh=")
+                raise ValueError("label_sample: give manifest= and sample_id=, "
+                                 "or hand_mesh=, hand_labels= and object_mesh=")
             sample_id = sample_id or "sample"
             manifest = _one_row_manifest(Path(tmp), sample_id, object_id or Path(object_mesh).stem, hand_mesh,
                                          hand_labels, object_mesh, object_position, object_quaternion, side)

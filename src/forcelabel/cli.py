@@ -39,7 +39,8 @@ STAGES = (
 )
 ORDER = USER + STAGES
 
-DESCRIPTION = "Label hand-object grasps with contact forces by physics simulation, train a force-aware grasp model, generate grasps."
+DESCRIPTION = ("Label hand-object grasps with contact forces by physics simulation, "
+               "train a force-aware grasp model, generate grasps.")
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):

@@ -41,6 +41,8 @@ def parquet_bytes(table: pa.Table, compression: str = "zstd", row_group_size: in
     return buf.getvalue()
 
 
-def write_table(path: str | Path, table: pa.Table, compression: str = "zstd", row_group_size: int | None = None) -> None:
+def write_table(
+    path: str | Path, table: pa.Table, compression: str = "zstd", row_group_size: int | None = None
+) -> None:
     """Write ``table`` to ``path`` as Parquet (:func:`parquet_bytes`), atomically."""
     write_bytes_atomic(path, parquet_bytes(table, compression, row_group_size))

@@ -116,14 +116,16 @@ def _cmd_import(args: argparse.Namespace) -> int:
 
 def add_import(sub) -> None:
     p = sub.add_parser("import", help="a GRAB or HO-3D download as a manifest of MANO hands",
-                       epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano --out grab/manifest.parquet")
+                       epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano"
+                              " --out grab/manifest.parquet")
     kinds = p.add_subparsers(dest="dataset", required=True, metavar="DATASET")
     g = kinds.add_parser("grab", help="GRAB: grab/s*/*.npz sequences, every n-th single-hand frame",
-                         epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano --out grab/manifest.parquet")
+                         epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano"
+                                " --out grab/manifest.parquet")
     g.add_argument("--root", required=True, help="the GRAB folder holding grab/ and tools/")
     h = kinds.add_parser("ho3d", help="HO-3D v2/v3: <subset>/<sequence>/meta/*.pkl frames",
-                         epilog="example:\n  forcelabel import ho3d --root ~/data/HO3D_v3 --ycb ~/data/YCB --mano ~/mano"
-                                " --out ho3d/manifest.parquet")
+                         epilog="example:\n  forcelabel import ho3d --root ~/data/HO3D_v3 --ycb ~/data/YCB"
+                                " --mano ~/mano --out ho3d/manifest.parquet")
     h.add_argument("--root", required=True, help="the HO-3D folder holding train/ (and evaluation/)")
     h.add_argument("--ycb", required=True, help="the YCB folder holding models/<name>/textured_simple.obj")
     h.add_argument("--gravity", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),

@@ -162,7 +162,8 @@ class Prepared:
         reruns its sample's jobs, and no other's."""
         if sample_id not in self._row_keys:
             sample = self.sample(sample_id)
-            row = {name: str(getattr(sample, name)) if name in PATH_COLUMNS else getattr(sample, name) for name in COLUMNS}
+            row = {name: str(getattr(sample, name)) if name in PATH_COLUMNS else getattr(sample, name)
+                   for name in COLUMNS}
             row.update(mano_columns(sample))  # a mesh hand's key as before MANO hands
             row.update({KEY_COLUMN: self.key(sample_id), PROBLEM_COLUMN: self.problem(sample_id)})
             blob = json.dumps(row, sort_keys=True, default=repr)

@@ -121,7 +121,8 @@ def _crossings(tri: np.ndarray, origin: np.ndarray, spacing: float, shape: tuple
     count = wi * wj
     # candidate (triangle, column) pairs, in chunks of about _PAIRS to bound memory
     cum = np.cumsum(count)
-    for sel in np.split(np.arange(len(count)), np.searchsorted(cum, np.arange(_PAIRS, cum[-1] if len(cum) else 0, _PAIRS))):
+    for sel in np.split(np.arange(len(count)),
+                        np.searchsorted(cum, np.arange(_PAIRS, cum[-1] if len(cum) else 0, _PAIRS))):
         if not len(sel) or not count[sel].sum():
             continue
         t = np.repeat(sel, count[sel])
@@ -191,7 +192,8 @@ def surface_distance(tri: np.ndarray, points: np.ndarray, spacing: float, k: int
         keep = i + j <= mm
         u, w = i[keep] / mm, j[keep] / mm  # barycentric weights of b and c
         t = tri[sel]
-        pts = t[:, None, 0] * (1 - u - w)[None, :, None] + t[:, None, 1] * u[None, :, None] + t[:, None, 2] * w[None, :, None]
+        pts = (t[:, None, 0] * (1 - u - w)[None, :, None] + t[:, None, 1] * u[None, :, None]
+               + t[:, None, 2] * w[None, :, None])
         samples.append(pts.reshape(-1, 3))
         owner.append(np.repeat(sel, len(u)))
     samples, owner = np.vstack(samples), np.concatenate(owner)

@@ -140,7 +140,8 @@ def _statistics_figures(labels: Labels, stats: dict, report: ReportSettings) -> 
         pngs["part_forces"] = F.png_bytes(F.part_violins(labels.part_id, labels.normal_force), dpi)
     else:
         why = f"No contact labels: {none_msg}." if not stats["n_labelled"] else (
-            f"No contact labels: none of the {stats['n_labelled']} labelled samples touches its object at the label frame.")
+            f"No contact labels: none of the {stats['n_labelled']} labelled samples "
+            "touches its object at the label frame.")
         pngs["normal_force_density"] = F.png_bytes(F.message_figure("No contact labels", why), dpi)
         pngs["part_forces"] = F.png_bytes(F.message_figure("No contact labels", why), dpi)
     return pngs
@@ -243,7 +244,8 @@ def _failures_figure(stats: dict, report: ReportSettings) -> bytes:
     else:
         fig = F.message_figure(
             "No failed samples",
-            f"All {stats['n_samples']} samples were labelled." if stats["n_samples"] else "The shard folder holds no samples.")
+            f"All {stats['n_samples']} samples were labelled." if stats["n_samples"]
+            else "The shard folder holds no samples.")
     return F.png_bytes(fig, int(report.dpi))
 
 

@@ -33,7 +33,8 @@ def add_report(sub) -> None:
                        epilog="example:\n  forcelabel report --labels results/labels --out my_report")
     p.add_argument("--labels", required=True, metavar="DIR", help="labels folder (samples/ and contacts/)")
     p.add_argument("--out", required=True, metavar="DIR", help="report folder (index.html and the PNG figures)")
-    p.add_argument("--scenes", default=None, metavar="DIR", help="the samples' scene folders (default: scenes/ beside --labels)")
+    p.add_argument("--scenes", default=None, metavar="DIR",
+                   help="the samples' scene folders (default: scenes/ beside --labels)")
     p.add_argument("--title", default=None, help="the page's title (default: forcelabel label report)")
     p.add_argument("--metrics", nargs="*", default=None, metavar="NAME=JSON",
                    help="grasp-metrics summaries to show, each a set's name and its summary.json")

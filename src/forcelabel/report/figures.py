@@ -250,7 +250,8 @@ def sweep_panels(sweeps: Sequence[dict], d_th_cm: float, free_fall_cm: float) ->
             ax.set_axis_off()
         for ax, sw in zip(axes.ravel(), sweeps):
             finite = [100.0 * d[np.isfinite(d)] for d in (sw["coarse_d"], sw["fine_d"])]
-            allv = np.concatenate([*finite, [100.0 * sw["chosen_d"]]]) if np.isfinite(sw["chosen_d"]) else np.concatenate(finite)
+            allv = (np.concatenate([*finite, [100.0 * sw["chosen_d"]]]) if np.isfinite(sw["chosen_d"])
+                    else np.concatenate(finite))
             ymax = max(float(allv.max()) if allv.size else 1.0, free_fall_cm) * 3
             ymin = max(floor_cm, min(float(allv.min()) if allv.size else 1.0, d_th_cm) / 3)
             for key, style_kw in (
@@ -273,8 +274,8 @@ def sweep_panels(sweeps: Sequence[dict], d_th_cm: float, free_fall_cm: float) ->
             ax.text(0.99, d_th_cm, f"d_th {d_th_cm:g} cm", transform=ax.get_yaxis_transform(),
                     ha="right", va="bottom", fontsize=7, color="#555555")
             ax.axhline(free_fall_cm, color="#c44e52", ls="--", lw=0.8)
-            ax.text(0.99, free_fall_cm * 1.15, f"free fall {free_fall_cm / 100:.2f} m", transform=ax.get_yaxis_transform(),
-                    ha="right", va="bottom", fontsize=7, color="#c44e52")
+            ax.text(0.99, free_fall_cm * 1.15, f"free fall {free_fall_cm / 100:.2f} m",
+                    transform=ax.get_yaxis_transform(), ha="right", va="bottom", fontsize=7, color="#c44e52")
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_ylim(ymin, ymax)
@@ -293,7 +294,8 @@ def failures_chart(failures: Sequence[dict]) -> Figure:
         fig = new_figure(8.0, 1.2 + 0.42 * n, layout="constrained")
         ax = fig.add_subplot()
         labels = [
-            "\n".join(textwrap.wrap(f"{f['stage']}: {f['reason']}", 70, max_lines=2, placeholder=" ...")) for f in failures
+            "\n".join(textwrap.wrap(f"{f['stage']}: {f['reason']}", 70, max_lines=2, placeholder=" ..."))
+            for f in failures
         ]
         counts = [f["count"] for f in failures]
         y = np.arange(n)[::-1]

@@ -227,8 +227,8 @@ class ArrowScale:
     def text(self, weight_n: float) -> str:
         """The scale in words, for a caption."""
         if self.largest_n <= 0:
-            return (f"No contact forces; gravity ({weight_n:.3g} N) drawn {100 * np.linalg.norm(self.gravity_m):.3g} cm "
-                    f"long ({100 * self.m_per_n:.3g} cm per N).")
+            return (f"No contact forces; gravity ({weight_n:.3g} N) drawn "
+                    f"{100 * np.linalg.norm(self.gravity_m):.3g} cm long ({100 * self.m_per_n:.3g} cm per N).")
         out = (f"Arrows {100 * self.m_per_n:.3g} cm per N: the largest contact force, {self.largest_n:.3g} N, "
                f"is {100 * self.largest_n * self.m_per_n:.3g} cm long.")
         if self.gravity_shortened:
@@ -296,8 +296,9 @@ def panel_scene(
 ) -> PanelScene:
     """What a sample's panel and 3-D page draw (pure). ``pose``: the object's
     orientation (3, 3) and centre of mass (3,) m at the label frame; forces in N,
-    points in m; the arrows scaled by ``report`` (:func:`arrow_scale`). Without a scene the object's size is the contacts' extent (10 cm
-    where they are fewer than two) and gravity sits at their centroid."""
+    points in m; the arrows scaled by ``report`` (:func:`arrow_scale`). Without a
+    scene the object's size is the contacts' extent (10 cm where they are fewer
+    than two) and gravity sits at their centroid."""
     point_world = np.asarray(point_world, dtype=np.float64).reshape(-1, 3)
     force_world = np.asarray(force_world, dtype=np.float64).reshape(-1, 3)
     part_id = np.asarray(part_id, dtype=np.int64)
@@ -359,7 +360,8 @@ def sample_panel(scene: PanelScene, weight_n: float, title: str, subtitle: str) 
         ax.add_collection3d(Line3DCollection(lines, colors=GROUND_COLOUR, linewidths=0.6, zorder=0))
         if s.hand_tris.size or s.object_tris.size:
             tris = np.concatenate([s.hand_tris, s.object_tris])
-            colours = np.array([to_rgba(HAND_COLOUR)] * len(s.hand_tris) + [to_rgba(OBJECT_COLOUR)] * len(s.object_tris))
+            colours = np.array([to_rgba(HAND_COLOUR)] * len(s.hand_tris)
+                               + [to_rgba(OBJECT_COLOUR)] * len(s.object_tris))
             colours[:, :3] *= _shading(tris)[:, None]
             mesh = Poly3DCollection(tris, facecolors=colours, edgecolors=colours, linewidths=0.2, zorder=1)
             ax.add_collection3d(mesh)

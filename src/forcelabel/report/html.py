@@ -99,7 +99,8 @@ def metrics_section(sets: dict[str, dict]) -> list[str]:
            "a biased measure printed beside the exact volume).</p>",
            '<table id="grasp-metrics-table"><tr><th></th>' + "".join(f"<th>{esc(n)}</th>" for n in names) + "</tr>"]
     for label, cell in rows:
-        out.append(f"<tr><th>{esc(label)}</th>" + "".join(f'<td class="num">{cell(sets[n])}</td>' for n in names) + "</tr>")
+        out.append(f"<tr><th>{esc(label)}</th>"
+                   + "".join(f'<td class="num">{cell(sets[n])}</td>' for n in names) + "</tr>")
     out.append("</table>")
     out.append('<script type="application/json" id="grasp-metrics-data">'
                + esc(json.dumps(sets, sort_keys=True, default=str)) + "</script>")
@@ -164,7 +165,8 @@ def _summary_rows(s: dict) -> list[tuple[str, str]]:
             "second peak (fullest bin after the first)",
             value("second-peak-cm", s["second_peak_bin_cm"],
                   "none" if s["second_peak_bin_cm"] is None
-                  else f"{s['second_peak_bin_cm'][0]:g}-{s['second_peak_bin_cm'][1]:g} cm ({s['second_peak_count']} samples)")
+                  else f"{s['second_peak_bin_cm'][0]:g}-{s['second_peak_bin_cm'][1]:g} cm "
+                       f"({s['second_peak_count']} samples)")
             + (
                 "" if s["median_beyond_first_bin_cm"] is None
                 else "; median beyond the first bin "
@@ -200,7 +202,8 @@ def _summary_rows(s: dict) -> list[tuple[str, str]]:
             value("largest-mean-part", s["largest_mean_part"], s["largest_mean_part"] or "n/a")
             + (
                 "" if s["largest_mean_force_n"] is None
-                else ", " + value("largest-mean-force-n", s["largest_mean_force_n"], f"{s['largest_mean_force_n']:.3g}") + " N"
+                else ", " + value("largest-mean-force-n", s["largest_mean_force_n"],
+                                  f"{s['largest_mean_force_n']:.3g}") + " N"
             ),
         ),
     ]

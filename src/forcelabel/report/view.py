@@ -75,7 +75,8 @@ def find_scene(sample_id: str, results: str | Path = DEFAULT_RESULTS, scenes: st
             f"recorded in {folder / FAILURE_FILE} and in {labels} (failed_stage, failed_reason)"
         )
     if not folder.parent.is_dir():
-        raise ViewError(f"sample {sample_id}: no scenes folder {folder.parent} (label the dataset first, or pass --results)")
+        raise ViewError(f"sample {sample_id}: no scenes folder {folder.parent} "
+                        "(label the dataset first, or pass --results)")
     raise ViewError(
         f"sample {sample_id} has no scene in {folder.parent} (not labelled yet, not in the manifest, "
         "or scenes not kept: shard.keep_scenes)"
@@ -141,8 +142,9 @@ class ViewSettings:
 
 def view_settings(state: LabelledState, report: ReportSettings) -> ViewSettings:
     """The camera and force-arrow scale of ``state`` (pure; ``report``: the camera's
-    distance, the arrows' scale, width and colour, the object's opacity). The object's size is the largest extent of its geoms'
-    bounding boxes, as the gallery's is of its hulls."""
+    distance, the arrows' scale, width and colour, the object's opacity). The
+    object's size is the largest extent of its geoms' bounding boxes, as the
+    gallery's is of its hulls."""
     from forcelabel.labelling.scene import index_scene
     from forcelabel.report.gallery import arrow_scale
 
