@@ -80,30 +80,25 @@ def scene_data(
     }
 
 
-# not a raw string: a backslash ending a line joins the next to it (the script has no other backslashes)
-SCRIPT = """
+SCRIPT = r"""
 (function () {
   var D = JSON.parse(document.getElementById('scene-data').textContent);
   var cv = document.getElementById('view'), ctx = cv.getContext('2d');
   var U = D.units_per_m;
-  function pts(a) { var o = []; for (var i = 0; i < a.length; i += 3) \
-o.push([a[i] / U, a[i + 1] / U, a[i + 2] / U]); return o; }
+  function pts(a) { var o = []; for (var i = 0; i < a.length; i += 3) o.push([a[i] / U, a[i + 1] / U, a[i + 2] / U]); return o; }
   function hex(c) { return [parseInt(c.substr(1, 2), 16), parseInt(c.substr(3, 2), 16), parseInt(c.substr(5, 2), 16)]; }
   var meshes = [D.hand, D.object].map(function (m) { return {v: pts(m.v), f: m.f, c: hex(m.c)}; });
   var all = [];
   meshes.forEach(function (m) { all = all.concat(m.v); });
-  D.arrows.forEach(function (a) { var p = pts(a.p)[0], d = pts(a.d)[0]; \
-all.push(p, [p[0] + d[0], p[1] + d[1], p[2] + d[2]]); });
+  D.arrows.forEach(function (a) { var p = pts(a.p)[0], d = pts(a.d)[0]; all.push(p, [p[0] + d[0], p[1] + d[1], p[2] + d[2]]); });
   var gp = pts(D.gravity.p)[0], gd = pts(D.gravity.d)[0];
   all.push(gp, [gp[0] + gd[0], gp[1] + gd[1], gp[2] + gd[2]]);
   var lo = [1e9, 1e9, 1e9], hi = [-1e9, -1e9, -1e9];
-  all.forEach(function (p) { for (var k = 0; k < 3; k++) { \
-lo[k] = Math.min(lo[k], p[k]); hi[k] = Math.max(hi[k], p[k]); } });
+  all.forEach(function (p) { for (var k = 0; k < 3; k++) { lo[k] = Math.min(lo[k], p[k]); hi[k] = Math.max(hi[k], p[k]); } });
   var gz = D.ground_z / U, step = D.grid / U;
   lo[2] = Math.min(lo[2], gz);
   var centre = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2];
-  var radius = 0.5 * Math.sqrt(Math.pow(hi[0] - lo[0], 2) + Math.pow(hi[1] - lo[1], 2) + \
-Math.pow(hi[2] - lo[2], 2)) || 0.1;
+  var radius = 0.5 * Math.sqrt(Math.pow(hi[0] - lo[0], 2) + Math.pow(hi[1] - lo[1], 2) + Math.pow(hi[2] - lo[2], 2)) || 0.1;
   var yaw0 = -0.6, pitch0 = 0.35, yaw = yaw0, pitch = pitch0, zoom = 1;
   var light = [-0.4, -0.5, 0.77];
   function basis() {
@@ -120,8 +115,7 @@ Math.pow(hi[2] - lo[2], 2)) || 0.1;
     function proj(p) { var q = sub(p, centre); return [W / 2 + s * dot(q, B.r), H / 2 - s * dot(q, B.u), dot(q, B.t)]; }
     ctx.fillStyle = '#ffffff'; ctx.fillRect(0, 0, W, H);
     // the ground: a grid at ground_z, step D.grid
-    var n = Math.ceil(1.3 * radius / step), \
-gx = Math.round(centre[0] / step) * step, gy = Math.round(centre[1] / step) * step;
+    var n = Math.ceil(1.3 * radius / step), gx = Math.round(centre[0] / step) * step, gy = Math.round(centre[1] / step) * step;
     ctx.strokeStyle = '#d0d0d0'; ctx.lineWidth = 1; ctx.beginPath();
     for (var i = -n; i <= n; i++) {
       var a = proj([gx + i * step, gy - n * step, gz]), b = proj([gx + i * step, gy + n * step, gz]);
@@ -144,8 +138,7 @@ gx = Math.round(centre[0] / step) * step, gy = Math.round(centre[1] / step) * st
     });
     tris.sort(function (x, y) { return x[0] - y[0]; });
     tris.forEach(function (t) {
-      var col = 'rgb(' + Math.round(t[4][0] * t[5]) + ',' + Math.round(t[4][1] * t[5]) + ',' + \
-Math.round(t[4][2] * t[5]) + ')';
+      var col = 'rgb(' + Math.round(t[4][0] * t[5]) + ',' + Math.round(t[4][1] * t[5]) + ',' + Math.round(t[4][2] * t[5]) + ')';
       ctx.fillStyle = col; ctx.strokeStyle = col; ctx.lineWidth = 0.6;
       ctx.beginPath(); ctx.moveTo(t[1][0], t[1][1]); ctx.lineTo(t[2][0], t[2][1]); ctx.lineTo(t[3][0], t[3][1]);
       ctx.closePath(); ctx.fill(); ctx.stroke();
@@ -181,8 +174,7 @@ Math.round(t[4][2] * t[5]) + ')';
     pitch = Math.max(-1.5, Math.min(1.5, drag[3] + 0.01 * (e.clientY - drag[1])));
     draw();
   });
-  cv.addEventListener('wheel', function (e) { e.preventDefault(); zoom *= Math.exp(-0.001 * e.deltaY); draw(); }, \
-{passive: false});
+  cv.addEventListener('wheel', function (e) { e.preventDefault(); zoom *= Math.exp(-0.001 * e.deltaY); draw(); }, {passive: false});
   cv.addEventListener('dblclick', function () { yaw = yaw0; pitch = pitch0; zoom = 1; draw(); });
   draw();
 })();
