@@ -23,18 +23,24 @@ from typing import Sequence
 import numpy as np
 
 from forcelabel.config import MetricsSdSettings
-from forcelabel.labelling.hulls import Hull, convex_hull, farthest_points
+from forcelabel.labelling.hulls import Hull, convex_hull
 
 
 def reduce_vertices(vertices: np.ndarray, max_vertices: int) -> np.ndarray:
     """At most ``max_vertices`` of a hull's vertices (k, 3), by farthest-point sampling
-    from its first vertex (:func:`forcelabel.labelling.hulls.farthest_points`): CoACD
-    keeps its hulls' full resolution unless told to decimate (a sphere's hull: 2 562
-    vertices), and PyBullet's cost against a triangle-mesh hand grows with them."""
+    from its first vertex (deterministic): CoACD keeps its hulls' full resolution unless
+    told to decimate (a sphere's hull: 2 562 vertices), and PyBullet's cost against a
+    triangle-mesh hand grows with them."""
     v = np.asarray(vertices, dtype=np.float64)
     if len(v) <= max_vertices:
         return v
-    return v[farthest_points(v, max_vertices, start=0)]
+    chosen = [0]
+    dist = np.linalg.norm(v - v[0], axis=1)  # distances, not squared: ties fall on these
+    for _ in range(max_vertices - 1):
+        j = int(np.argmax(dist))
+        chosen.append(j)
+        dist = np.minimum(dist, np.linalg.norm(v - v[j], axis=1))
+    return v[np.sort(chosen)]
 
 
 def _xyzw(quaternion: np.ndarray) -> list[float]:
