@@ -3,14 +3,15 @@ every bad input costs its own sample alone, a changed input is relabelled, and t
 runs sharing a CoACD cache decompose each object once. Real Snakemake in
 subprocesses, real CoACD, MuJoCo and Parquet (docs/failures.md).
 
-One clean reference run of the six samples, then the faulty dataset (those six and a
-faulty row per kind of fault) run twice at once, in the per-stage mode
-(``execution.jobs: sample``) and the default shard mode, sharing one fresh CoACD
-cache. In each, every faulty sample has its failed row (stage and reason), and every
-clean sample's row is byte-identical to the reference's. Then, in both projects, a
-corrupt object mesh is repaired in place and a hand mesh is moved 1 cm in place,
-``forcelabel retry`` and the same Snakemake command run again: the repaired sample is
-labelled, the moved hand relabelled (as a fresh run labels it), and nothing else.
+One clean reference run of the six samples, then the faulty dataset (two of those six
+and a faulty row per kind of fault) run twice at once, in the per-stage mode
+(``execution.jobs: sample``, up to the summary) and the default shard mode (the whole
+run: its grasp metrics and report too), sharing one fresh CoACD cache. In each, every
+faulty sample has its failed row (stage and reason), and every clean sample's row is
+byte-identical to the reference's. Then, in both projects, a corrupt object mesh is
+repaired in place and a hand mesh is moved 1 cm in place, ``forcelabel retry`` and
+Snakemake run again (up to the summary): the repaired sample is labelled, the moved
+hand relabelled (as a fresh run labels it), and nothing else.
 """
 
 from __future__ import annotations
@@ -159,8 +160,16 @@ class Run:
     shard_logs: str = ""
     label_mtimes: dict = field(default_factory=dict)
 
-    def snakemake(self, *args: str):
-        return self.project.snakemake(*args, configfiles=(self.extra,))
+    def command(self, *args: str, targets: tuple[str, ...] | None = None) -> list[str]:
+        """Snakemake with ``args`` and the faulty config, up to ``targets`` (files in
+        the results; None: this mode's :data:`TARGETS`)."""
+        names = TARGETS[self.mode] if targets is None else targets
+        return self.project.command(*args, *(str(self.project.results / n) for n in names), configfiles=(self.extra,))
+
+
+#: What each mode's runs make: the per-stage mode the labels (its grasp metrics and
+#: report are the shard mode's code), the shard mode everything.
+TARGETS = {"sample": ("summary.md",), "shard": ()}
 
 
 def faulty_run(root: Path, mode: str, cache: Path) -> Run:
@@ -197,7 +206,7 @@ def faulty(tmp_path_factory, reference) -> dict[str, Run]:
     runs = {mode: faulty_run(tmp_path_factory.mktemp(f"faulty-{mode}"), mode, cache) for mode in ("sample", "shard")}
     procs = {
         mode: subprocess.Popen(
-            run.project.command("-j2", configfiles=(run.extra,)), cwd=run.project.root, env=run_env(),
+            run.command("-j2"), cwd=run.project.root, env=run_env(),
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )
         for mode, run in runs.items()
@@ -212,18 +221,24 @@ def faulty(tmp_path_factory, reference) -> dict[str, Run]:
 @pytest.fixture(scope="module")
 def repaired(faulty) -> dict[str, tuple[Run, str, str]]:
     """After the first runs: the corrupt object mesh repaired in place (the box's
-    bytes), the moved hand's mesh moved in place, `forcelabel retry`, the same run
-    again. Mode -> (run, retry's output, the second run's output)."""
-    out = {}
+    bytes), the moved hand's mesh moved in place, `forcelabel retry`, Snakemake again up
+    to the summary. Mode -> (run, retry's output, the second run's output)."""
+    retries, procs = {}, {}
     for mode, run in faulty.items():
         objects, hands = run.data / "objects", run.data / "hands"
         shutil.copy(objects / "box.ply", objects / "mended.ply")
         shutil.copy(hands / f"{MOVED}_moved.ply", hands / f"{MOVED}.ply")
-        retry = forcelabel_retry(run.project.results)
-        assert retry.returncode == 0, retry.stdout
-        again = run.snakemake("-j2")
-        assert again.returncode == 0, again.stdout[-6000:]
-        out[mode] = (run, retry.stdout, again.stdout)
+        retries[mode] = forcelabel_retry(run.project.results)
+        assert retries[mode].returncode == 0, retries[mode].stdout
+        procs[mode] = subprocess.Popen(  # both at once, as the first runs
+            run.command("-j2", targets=("summary.md",)), cwd=run.project.root, env=run_env(),
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )
+    out = {}
+    for mode, proc in procs.items():
+        again, _ = proc.communicate(timeout=RUN_TIMEOUT_S)
+        assert proc.returncode == 0, f"{mode}:\n{again[-6000:]}"
+        out[mode] = (faulty[mode], retries[mode].stdout, again)
     return out
 
 
@@ -261,16 +276,20 @@ def test_each_bad_input_fails_its_sample_alone(reference, faulty, mode):
     assert "bad_quat, twin_can" in run.output
     summary = (run.project.results / "summary.md").read_text()
     assert "- samples: 12; labelled 5, failed 7" in summary
-    # the grasp metrics too: a failed sample is a failed metrics row, the box in mm is
-    # scored without its voxel IV (too large to voxelise), and the run goes on
+    assert stray_files(run.project.results) == []
+
+
+def test_the_grasp_metrics_score_around_the_failed_samples(faulty):
+    """A failed sample is a failed metrics row, the box in mm is scored without its voxel
+    IV (too large to voxelise), and the run goes on (the whole run, shard mode)."""
     import pyarrow.dataset as ds
 
+    run = faulty["shard"]
     metrics = {r["sample_id"]: r for r in ds.dataset(run.project.results / "metrics" / "dataset" / "grasps",
                                                      format="parquet").to_table().to_pylist()}
     assert sorted(metrics) == sorted(run.rows)
     assert {s for s, r in metrics.items() if r["status"] != "scored"} == set(FAULTS)
     assert metrics["mm_box"]["iv_voxel_cm3"] is None and "no voxel IV" in metrics["mm_box"]["notes"]
-    assert stray_files(run.project.results) == []
 
 
 @pytest.mark.parametrize("mode", ["sample", "shard"])
@@ -306,7 +325,7 @@ def _merged_config(run: Run) -> Path:
 @pytest.mark.parametrize("mode", ["sample", "shard"])
 def test_sanity_flags_mark_wrong_labels_for_training_to_drop(faulty, mode):
     """Item 8: a hand 3 cm inside its box and a box in millimetres are labelled (the
-    one in mm even 'stable') but flagged; the summary and the report name them."""
+    one in mm even 'stable') but flagged; the summary names them."""
     run = faulty[mode]
     for sample_id, expected in FLAGGED.items():
         row = run.rows[sample_id]
@@ -332,8 +351,15 @@ def test_sanity_flags_mark_wrong_labels_for_training_to_drop(faulty, mode):
     summary = (run.project.results / "summary.md").read_text()
     assert f"- label-sanity flags: {len(flagged)} of 5 labelled" in summary
     assert ", ".join(s for s in run.rows if run.rows[s]["flagged"]) in summary
+
+
+def test_the_report_names_the_flagged_samples(faulty):
+    """The report counts and lists the samples the sanity checks flag (shard mode: the
+    whole run)."""
     import json
 
+    run = faulty["shard"]
+    flagged = sorted(s for s, r in run.rows.items() if r["flagged"])
     stats = json.loads((run.project.results / "report" / "statistics.json").read_text())
     assert stats["n_flagged"] == len(flagged)
     assert sorted(f["sample_id"] for f in stats["flagged_samples"]) == flagged

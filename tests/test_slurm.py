@@ -191,8 +191,9 @@ def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_refere
     """Every job of the two-meshes dataset in the default execution (a job per shard)
     runs as a SLURM job of the profile, each asking for its rule's memory, time and
     cores; the label tables are the local run's (a job per sample and stage), byte for
-    byte. (What a per-sample rule's job asks for is tests/test_resources.py's.)"""
-    project = make_project(tmp_path)
+    byte. (What a per-sample rule's job asks for is tests/test_resources.py's; the
+    decompose_object jobs hit the reference run's CoACD cache.)"""
+    project = make_project(tmp_path, cache=local_reference.cache)
     shard_jobs = shard_jobs_file(tmp_path)
     proc = subprocess.run(
         project.command(*LIVE_ARGS, configfiles=(shard_jobs,)), cwd=project.root, env=run_env(),
@@ -230,15 +231,16 @@ def test_two_meshes_through_the_slurm_profile_gives_the_local_bytes(local_refere
 
 
 @pytest.fixture(scope="module")
-def full_sweep(tmp_path_factory) -> Project:
+def full_sweep(tmp_path_factory, two_meshes_run) -> Project:
     """The two-meshes data with the method's full sweep (25 + 20 candidates of 1 s), so
     that a shard job runs long enough to be cancelled halfway, labelled locally in
-    shard jobs, uninterrupted."""
+    shard jobs, uninterrupted, up to the summary (CoACD's hulls from the reference
+    run's cache)."""
     root = tmp_path_factory.mktemp("full_sweep_local")
-    project = make_project(root)
+    project = make_project(root, cache=two_meshes_run.cache)
     project.config.write_text(yaml.safe_dump(full_sweep_config(project)))
     shard_jobs = shard_jobs_file(root)
-    proc = project.snakemake("-j2", configfiles=(shard_jobs,))
+    proc = project.snakemake("-j2", str(project.results / "summary.md"), configfiles=(shard_jobs,))
     assert proc.returncode == 0, proc.stdout[-4000:]
     return project
 
@@ -254,12 +256,13 @@ def full_sweep_config(project: Project) -> dict:
 @live
 def test_a_shard_job_cancelled_on_slurm_resumes_by_rerunning_the_same_command(full_sweep, tmp_path):
     """scancel a label_shard job after its first sample and before its last: the run
-    fails; the same command again finishes it, relabelling none of the samples the
-    cancelled job had labelled, and the tables are an uninterrupted run's bytes."""
-    project = make_project(tmp_path)
+    (up to the summary) fails; the same command again finishes it, relabelling none of
+    the samples the cancelled job had labelled, and the tables are an uninterrupted
+    run's bytes."""
+    project = make_project(tmp_path, cache=full_sweep.cache)
     project.config.write_text(yaml.safe_dump(full_sweep_config(project)))
     shard_jobs = shard_jobs_file(tmp_path)
-    command = project.command(*LIVE_ARGS, configfiles=(shard_jobs,))
+    command = project.command(*LIVE_ARGS, str(project.results / "summary.md"), configfiles=(shard_jobs,))
     first_shard = SAMPLE_IDS[: TEST_CONFIG["shard"]["samples_per_shard"]]
     labels = project.results / "work" / "labels"
     log = tmp_path / "cancelled.log"
