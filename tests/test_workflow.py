@@ -401,13 +401,15 @@ def test_corrupt_hand_mesh_fails_alone_and_retry_relabels_it_alone(reference, co
 def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(reference, tmp_path):
     """The default execution (execution.jobs: shard): a corrupt hand mesh fails its
     sample alone inside its shard job; after the repair, retry + rerun redoes that
-    sample and no other, and the tables are the reference's bytes."""
+    sample and no other, and the tables are the reference's bytes (runs up to the
+    summary: the labels)."""
     data = copy_with_broken_hand(tmp_path)
     hand = data / "hands" / f"{BROKEN}.ply"
     project = make_project(tmp_path, data=data, cache=reference.cache)
     extra = tmp_path / "shard_jobs.yaml"
     extra.write_text("execution:\n  jobs: shard\n")
-    proc = project.snakemake("-j2", configfiles=(extra,))
+    summary = str(project.results / "summary.md")
+    proc = project.snakemake("-j2", summary, configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-4000:]
     results = project.results
     rows = {row["sample_id"]: row for row in read_table(results, "samples").to_pylist()}
@@ -421,7 +423,7 @@ def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(refere
     before = mtimes(others)
     retry = forcelabel_retry(results)
     assert retry.returncode == 0, retry.stdout
-    proc = project.snakemake("-j2", configfiles=(extra,))
+    proc = project.snakemake("-j2", summary, configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-4000:]
     assert [w for rule, w in executed_jobs(proc.stdout) if rule == "label_shard"] == [f"shard={BROKEN_SHARD}"]
     assert mtimes(others) == before  # no other sample was relabelled
