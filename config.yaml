@@ -67,6 +67,11 @@ decompose:
     max_faces: 200000        # larger object meshes are refused (simplify them first)
     min_thickness_m: 1.0e-5  # a flatter object mesh (along its thinnest axis) has no volume: refused
     cache: null              # hulls by mesh content; null: <results>/cache/coacd. Share one between datasets
+    accuracy:                # the hulls' error against the mesh, a length (docs/method.md 2)
+      max_error_m: 0.003     # above it, CoACD runs again at the finer thresholds (null: once, at threshold)
+      finer_thresholds: [0.03, 0.02]
+      quantile: 1.0          # of the distances over the surfaces (1: the largest; lower leaves slivers out)
+      n_points: 10000        # drawn over the mesh's and over the hulls' surfaces
   object_mass_kg: 1.0        # uniform density over the hulls
 
 # The MuJoCo scene (docs/method.md 3).

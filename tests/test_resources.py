@@ -69,7 +69,7 @@ def test_the_request_is_the_measure_times_the_margin_in_whole_units(settings):
             req = job_resources(settings, rule, n)
             margin = settings.resources.margin
             assert req.mem_mb == math.ceil(margin * mem), rule
-            limit = settings.decompose.object.timeout_s if rule == "decompose_object" else 0
+            limit = 3 * settings.decompose.object.timeout_s if rule == "decompose_object" else 0
             assert req.runtime_min == max(settings.resources.min_runtime_min,
                                           math.ceil((margin * s + limit) / 60)), rule
             assert req.threads == (settings.resources.threads if rule in THREADED else 1), rule
@@ -77,14 +77,20 @@ def test_the_request_is_the_measure_times_the_margin_in_whole_units(settings):
     assert job_resources(wide, "report", 100_000).mem_mb == math.ceil(3.0 * measured(settings, "report", 100_000)[0])
 
 
-def test_coacd_jobs_ask_for_its_time_limit_once(settings):
+def test_coacd_jobs_ask_for_its_time_limit_once_a_run(settings):
     """CoACD is stopped at decompose.object.timeout_s: the job asks for that limit
-    once, beyond its measured time times the margin."""
+    once for each run it may make (the default: at 0.05, then 0.03 and 0.02 while its
+    hulls are off the mesh by more than 3 mm), beyond its measured time times the
+    margin."""
     c, margin = settings.resources.decompose_object, settings.resources.margin
     req = job_resources(settings, "decompose_object")
-    assert req.runtime_min == math.ceil((margin * c.s + settings.decompose.object.timeout_s) / 60)
+    assert req.runtime_min == math.ceil((margin * c.s + 3 * settings.decompose.object.timeout_s) / 60)
     longer = settings.updated({"decompose": {"object": {"timeout_s": 3600}}})
-    assert job_resources(longer, "decompose_object").runtime_min == math.ceil((margin * c.s + 3600) / 60)
+    assert job_resources(longer, "decompose_object").runtime_min == math.ceil((margin * c.s + 3 * 3600) / 60)
+    once = settings.updated({"decompose": {"object": {"accuracy": {"max_error_m": None}}}})
+    assert job_resources(once, "decompose_object").runtime_min == math.ceil((margin * c.s + 600) / 60)
+    finer = settings.updated({"decompose": {"object": {"threshold": 0.025}}})  # only 0.02 is finer
+    assert job_resources(finer, "decompose_object").runtime_min == math.ceil((margin * c.s + 2 * 600) / 60)
 
 
 def test_training_scales_with_samples_points_and_epochs_and_asks_for_gpus(settings):

@@ -40,20 +40,23 @@ if TYPE_CHECKING:  # the CoACD child process does without the config's import
 #: whether CoACD may run (time limits, size limits) and where its hulls are kept, not
 #: what it makes; a change of them redoes no hulls.
 OPERATIONAL_KEYS = ("timeout_s", "wall_timeout_s", "max_faces", "min_thickness_m", "cache")
+#: The keys of ``decompose.object`` that are not CoACD's arguments but change the
+#: hulls: the accuracy they must meet (:mod:`forcelabel.labelling.hull_error`).
+ACCURACY_KEYS = ("accuracy",)
 
 
 def coacd_params(obj: DecomposeObjectSettings) -> dict[str, Any]:
     """CoACD's keyword arguments from the ``decompose.object`` settings, sorted by name.
 
     Every key that :func:`coacd.run_coacd` takes is passed on, with the value and type
-    it has in the config; :data:`OPERATIONAL_KEYS` are not CoACD's; any other key is
-    an error (a CoACD that no longer takes it).
+    it has in the config; :data:`OPERATIONAL_KEYS` and :data:`ACCURACY_KEYS` are not
+    CoACD's; any other key is an error (a CoACD that no longer takes it).
     """
     import coacd
 
     params = obj.as_dict()
     accepted = set(inspect.signature(coacd.run_coacd).parameters) - {"mesh"}
-    unknown = set(params) - accepted - set(OPERATIONAL_KEYS)
+    unknown = set(params) - accepted - set(OPERATIONAL_KEYS) - set(ACCURACY_KEYS)
     if unknown:
         raise ValueError(f"decompose.object: not CoACD parameters: {sorted(unknown)}")
     return {k: params[k] for k in sorted(params) if k in accepted}

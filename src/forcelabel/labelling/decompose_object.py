@@ -2,7 +2,10 @@
 CoACD's convex hulls of an object mesh (docs/method.md 2), through a cache.
 
 CoACD runs once per distinct object mesh *content*, in a child process with a time
-limit in CPU seconds (:mod:`forcelabel.labelling.coacd_run`). The mesh is read with
+limit in CPU seconds (:mod:`forcelabel.labelling.coacd_run`), again at finer
+thresholds while its hulls depart from the mesh by more than
+``decompose.object.accuracy.max_error_m`` (:func:`decompose_to_accuracy`); the
+hulls' error is recorded with them. The mesh is read with
 its coinciding vertices merged, and refused above ``decompose.object.max_faces``
 (:func:`object_mesh_for_coacd`). Results are cached by content and by the CoACD
 parameters that change the result, each key made under a lock of its own and each
@@ -26,7 +29,9 @@ from forcelabel.config import DecomposeObjectSettings, Settings
 from forcelabel.failures import Failure, StageFailure, write_failure
 from forcelabel.files import file_lock, remove_stale_temporaries, write_bytes_atomic
 from forcelabel.labelling.coacd_run import coacd_params, decompose_object_isolated
+from forcelabel.labelling.hull_error import HullError, hull_error
 from forcelabel.labelling.hull_file import read_cache_entry, save_hulls
+from forcelabel.labelling.hulls import Hull
 from forcelabel.meshes import MeshError, object_key, open_edges, read_checked_mesh
 
 log = logging.getLogger(__name__)
@@ -77,12 +82,14 @@ def cache_key(mesh_path: str | Path, obj: DecomposeObjectSettings) -> str:
     the mesh is read (:data:`OBJECT_READER`).
 
     ``timeout_s``, ``wall_timeout_s``, ``max_faces`` and ``cache`` do not change the
-    result and are not part of it.
+    result and are not part of it; the accuracy the hulls must meet
+    (``decompose.object.accuracy``) is.
     """
     from importlib.metadata import version
 
     blob = json.dumps(
-        {"coacd": version("coacd"), "params": coacd_params(obj), "reader": OBJECT_READER}, sort_keys=True
+        {"coacd": version("coacd"), "params": coacd_params(obj), "reader": OBJECT_READER,
+         "accuracy": obj.accuracy.as_dict()}, sort_keys=True
     )
     return f"{object_key(mesh_path)}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
 
@@ -150,21 +157,53 @@ def run_decompose_object(
         return ObjectResult(None, 0, False, time.monotonic() - start, failure)
 
 
+def decompose_to_accuracy(mesh: tuple[np.ndarray, np.ndarray], obj: DecomposeObjectSettings,
+                          mesh_path: str | Path = "the mesh") -> tuple[list[Hull], HullError, float]:
+    """CoACD's hulls of ``mesh`` (vertices (n, 3) m, faces (m, 3)) within the
+    ``decompose.object.accuracy`` bound: CoACD at ``threshold``, then at each of
+    ``accuracy.finer_thresholds`` below it in turn while the hulls' error
+    (:func:`forcelabel.labelling.hull_error.hull_error`) is above ``max_error_m``.
+    Returns the first hulls within the bound (else the most accurate), their error and
+    the threshold that made them. Each CoACD run has the stage's time limits."""
+    acc = obj.accuracy
+    bound = None if acc.max_error_m is None else float(acc.max_error_m)
+    thresholds = [float(obj.threshold)]
+    if bound is not None:
+        thresholds += [float(t) for t in acc.finer_thresholds if float(t) < thresholds[0]]
+    params = coacd_params(obj)
+    wall = obj.wall_timeout_s
+    best = None
+    for threshold in thresholds:
+        hulls = decompose_object_isolated(mesh, {**params, "threshold": threshold}, float(obj.timeout_s),
+                                          None if wall is None else float(wall), mesh_path=mesh_path)
+        error = hull_error(mesh[0], mesh[1], hulls, int(acc.n_points), float(acc.quantile))
+        log.info("object %s: CoACD threshold %g: %d hulls, error %.1f mm inside, %.1f mm outside, "
+                 "%.2f mm uncovered", mesh_path, threshold, len(hulls), error.inside_m * 1e3,
+                 error.outside_m * 1e3, error.uncovered_m * 1e3)
+        if best is None or error.worst_m < best[1].worst_m:
+            best = (hulls, error, threshold)
+        if bound is None or error.worst_m <= bound:
+            return hulls, error, threshold
+    log.warning("object %s: no CoACD threshold of %s meets decompose.object.accuracy.max_error_m = %g mm: "
+                "keeping threshold %g's hulls (%.1f mm)", mesh_path, thresholds, bound * 1e3, best[2],
+                best[1].worst_m * 1e3)
+    return best
+
+
 def _decompose(mesh_path: Path, out_path, obj: DecomposeObjectSettings, key: str, cached: Path | None,
                start: float) -> ObjectResult:
-    """CoACD on the mesh under the ``decompose.object`` settings ``obj``; its hulls to
-    ``out_path`` and (``cached``) the cache."""
+    """CoACD on the mesh under the ``decompose.object`` settings ``obj`` (within its
+    accuracy: :func:`decompose_to_accuracy`); its hulls and their error to ``out_path``
+    and (``cached``) the cache."""
     max_faces = None if obj.max_faces is None else int(obj.max_faces)
     mesh = object_mesh_for_coacd(mesh_path, max_faces, obj.min_thickness_m)
-    wall = obj.wall_timeout_s
-    hulls = decompose_object_isolated(
-        mesh, coacd_params(obj), float(obj.timeout_s), None if wall is None else float(wall), mesh_path=mesh_path
-    )
-    save_hulls(out_path, hulls)
+    hulls, error, threshold = decompose_to_accuracy(mesh, obj, mesh_path)
+    save_hulls(out_path, hulls, error=error, threshold=threshold)
     if cached is not None:
         write_bytes_atomic(cached, Path(out_path).read_bytes())
     seconds = time.monotonic() - start
     log.info(
-        "CoACD run for object key %s (%d hulls, %.1f s): %s", key, len(hulls), seconds, mesh_path
+        "CoACD run for object key %s (%d hulls, threshold %g, error %.1f mm, %.1f s): %s", key, len(hulls),
+        threshold, error.worst_m * 1e3, seconds, mesh_path
     )
     return ObjectResult(key, len(hulls), False, seconds)

@@ -8,6 +8,9 @@ Arrays (written through :func:`forcelabel.files.save_npz`)::
     vertex_offsets  (H+1,) int64     hull h: vertices[vertex_offsets[h]:vertex_offsets[h+1]]
     face_offsets    (H+1,) int64     hull h: faces[face_offsets[h]:face_offsets[h+1]]
     part_ids        (H,)   int64     hands only: the part of each hull
+    error_m         (3,)   float64   objects only: the hulls' error against the mesh,
+                                     inside, outside, uncovered (m; labelling.hull_error)
+    threshold       ()     float64   objects only: the CoACD threshold that made them
     sha256          ()     str       of the arrays above (:func:`hulls_digest`)
 
 or a failure record (:func:`forcelabel.failures.write_failure`) in its place. Hulls
@@ -26,6 +29,7 @@ import numpy as np
 
 from forcelabel.failures import Failure, read_failure
 from forcelabel.files import load_npz, save_npz
+from forcelabel.labelling.hull_error import HullError
 from forcelabel.labelling.hulls import Hull
 
 log = logging.getLogger(__name__)
@@ -49,10 +53,12 @@ def hulls_digest(arrays: dict[str, np.ndarray]) -> str:
 
 
 def save_hulls(
-    path: str | Path, hulls: list[Hull], part_ids: list[int] | np.ndarray | None = None
+    path: str | Path, hulls: list[Hull], part_ids: list[int] | np.ndarray | None = None,
+    error: HullError | None = None, threshold: float | None = None,
 ) -> None:
     """Write hulls (list of (vertices (k,3), faces (m,3))) to ``path`` atomically, with
-    the sha256 of their arrays inside (``sha256``), which :func:`load_hulls` checks."""
+    the sha256 of their arrays inside (``sha256``), which :func:`load_hulls` checks; an
+    object's hulls with their ``error`` and the CoACD ``threshold`` that made them."""
     vertices = [np.asarray(v, dtype=np.float64).reshape(-1, 3) for v, _ in hulls]
     faces = [np.asarray(f, dtype=np.int64).reshape(-1, 3) for _, f in hulls]
     arrays = {
@@ -66,6 +72,10 @@ def save_hulls(
         if len(part_ids) != len(hulls):
             raise ValueError(f"save_hulls: {len(part_ids)} part ids for {len(hulls)} hulls")
         arrays["part_ids"] = part_ids
+    if error is not None:
+        arrays["error_m"] = np.array([error.inside_m, error.outside_m, error.uncovered_m], dtype=np.float64)
+    if threshold is not None:
+        arrays["threshold"] = np.array(float(threshold))
     arrays[DIGEST] = np.array(hulls_digest(arrays))
     save_npz(path, **arrays)
 
@@ -89,6 +99,17 @@ def load_hulls(path: str | Path) -> tuple[list[Hull], np.ndarray | None] | Failu
     if failure is not None:
         return failure
     return unpack_hulls(arrays)
+
+
+def read_hull_error(path: str | Path) -> tuple[HullError, float] | None:
+    """An object hull file's recorded error and CoACD threshold; None for a failure
+    record or a file without them (a hand's, or one written before they were kept)."""
+    arrays = load_npz(path)
+    if read_failure(arrays) is not None or "error_m" not in arrays:
+        return None
+    inside, outside, uncovered = (float(x) for x in arrays["error_m"])
+    threshold = float(arrays["threshold"]) if "threshold" in arrays else float("nan")
+    return HullError(inside, outside, uncovered), threshold
 
 
 def read_cache_entry(path: Path) -> tuple[bytes, int] | None:

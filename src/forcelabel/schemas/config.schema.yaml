@@ -153,6 +153,41 @@ properties:
             default: null
             description: >
               hull cache folder, shared between datasets; null: <results>/cache/coacd
+          accuracy:
+            type: object
+            additionalProperties: false
+            default: {}
+            description: >
+              the hulls' error against the mesh as lengths (forcelabel.labelling.hull_error:
+              the mesh's surface buried in a hull, the hulls' surface standing off the mesh,
+              the mesh's surface outside every hull). Where its largest is above max_error_m,
+              CoACD runs again at each of finer_thresholds in turn until it is not; the
+              first hulls within the bound are kept (else the most accurate), their error
+              recorded in the hull file
+            properties:
+              max_error_m:
+                type: ["number", "null"]
+                exclusiveMinimum: 0
+                default: 0.003
+                description: "the bound (m); null: CoACD once at threshold, its error only measured"
+              finer_thresholds:
+                type: array
+                items: {type: number, exclusiveMinimum: 0, maximum: 1}
+                default: [0.03, 0.02]
+                description: "CoACD thresholds tried in this order after threshold (only those below it)"
+              quantile:
+                type: number
+                exclusiveMinimum: 0
+                maximum: 1
+                default: 1.0
+                description: >
+                  each length is this quantile of its distances over the surface's area (1: the
+                  largest); below 1, slivers a fingertip cannot reach (a scan's cracks, a crease
+                  that no CoACD threshold follows) are left out
+              n_points:
+                $ref: "#/definitions/count"
+                default: 10000
+                description: "points drawn over the mesh's and over the hulls' surfaces to measure it"
       object_mass_kg: {$ref: "#/definitions/positive", default: 1.0}
 
   scene:
@@ -715,8 +750,11 @@ properties:
         type: array
         minItems: 2
         maxItems: 2
-        items: {type: number, minimum: 0, maximum: 0.005}
+        items: {type: number, minimum: 0, maximum: 0.006}
         default: [0.001, 0.002]
+        description: >
+          range of the press-in depth of palm and fingers (m): a soft fingertip's, at most
+          the contact softness (scene.solimp's width, 6 mm)
       standoff_m: {$ref: "#/definitions/nonneg", default: 0.01}
       object_variants:
         type: integer
@@ -753,9 +791,11 @@ properties:
         type: array
         minItems: 2
         maxItems: 2
-        items: {type: number, minimum: 0, maximum: 0.005}
+        items: {type: number, minimum: 0, maximum: 0.006}
         default: [0.001, 0.002]
-        description: range of the press-in depth of palm and fingers (m)
+        description: >
+          range of the press-in depth of palm and fingers (m): a soft fingertip's, at most
+          the contact softness (scene.solimp's width, 6 mm)
       standoff_m: {$ref: "#/definitions/nonneg", default: 0.01, description: the open hand's gap to the surface before the fingers close (m)}
       offset_m: {$ref: "#/definitions/nonneg", default: 0.05, description: the object's centre moved up to this far from the origin in x and y (m)}
       sdf:
