@@ -1,14 +1,14 @@
 """The object's decomposition error as a length, and what following the surface costs.
 
-For each demo object (or mesh file given) and each CoACD threshold of
-``decompose.object`` (``threshold``, then ``accuracy.finer_thresholds``), this runs
+For each demo object (or mesh file given) and each CoACD threshold the object stage
+may run (:func:`forcelabel.labelling.coacd_run.coacd_thresholds`), this runs
 CoACD in this process (the config's other arguments), times it (CPU seconds), and
 measures its hulls against the mesh (:func:`forcelabel.labelling.hull_error.hull_error`):
 the mesh's surface buried in a hull (inside), the hulls' surface off the mesh
 (outside), the mesh outside every hull (uncovered), at the config's quantile and at
 the largest. The last table is what the object stage keeps under
-``accuracy.max_error_m`` (the first threshold within it) and what it costs against
-CoACD once at ``threshold``.
+``accuracy.max_error_m`` (:func:`forcelabel.labelling.decompose_object.kept_run`) and
+what it costs against CoACD once at ``threshold``.
 
     python bench/hull_error.py [--objects mug,bowl] [--meshes a.obj,b.obj] [--config config.yaml]
 """
@@ -24,7 +24,8 @@ import numpy as np
 
 from forcelabel.config import load_settings
 from forcelabel.datasets.demo.objects import demo_objects
-from forcelabel.labelling.coacd_run import coacd_hulls, coacd_params
+from forcelabel.labelling.coacd_run import coacd_hulls, coacd_params, coacd_thresholds
+from forcelabel.labelling.decompose_object import kept_run
 from forcelabel.labelling.hull_error import hull_error
 from forcelabel.meshes import read_checked_mesh
 
@@ -38,7 +39,7 @@ def main() -> int:
 
     obj = load_settings(args.config).decompose.object
     acc = obj.accuracy
-    thresholds = [float(obj.threshold)] + [float(t) for t in acc.finer_thresholds if t < obj.threshold]
+    thresholds = coacd_thresholds(obj)
     meshes = {o.object_id: (np.asarray(o.mesh.vertices), np.asarray(o.mesh.faces))
               for o in demo_objects() if o.object_id in args.objects.split(",")}
     for path in filter(None, args.meshes.split(",")):
@@ -62,15 +63,12 @@ def main() -> int:
             hulls = coacd_hulls(v, f, {**coacd_params(obj), "threshold": threshold})
             cpu = time.process_time() - start
             err = hull_error(v, f, hulls, int(acc.n_points), q)
-            top = hull_error(v, f, hulls, int(acc.n_points), 1.0)
+            top = err if q == 1.0 else hull_error(v, f, hulls, int(acc.n_points), 1.0)
             runs.append((threshold, len(hulls), cpu, err))
             print(f"| {name} | {threshold:g} | {len(hulls)} | {cpu:.1f} | {err.inside_m * 1e3:.1f} | "
                   f"{err.outside_m * 1e3:.1f} | {err.uncovered_m * 1e3:.2f} | "
                   f"{top.inside_m * 1e3:.1f} / {top.outside_m * 1e3:.1f} |", flush=True)
-        bound = acc.max_error_m
-        kept = next((i for i, r in enumerate(runs) if bound is None or r[3].worst_m <= bound),
-                    int(np.argmin([r[3].worst_m for r in runs])))
-        chosen.append((name, runs, kept))
+        chosen.append((name, runs, kept_run([r[3] for r in runs], acc.max_error_m)))
 
     print("\n| object | kept threshold | hulls | error (mm) | CoACD CPU s, all runs | x CoACD once |")
     print("|---|---|---|---|---|---|")

@@ -49,6 +49,7 @@ from dataclasses import dataclass
 
 from forcelabel.config import Settings
 from forcelabel.generation import METHODS
+from forcelabel.labelling.coacd_run import coacd_thresholds
 
 #: Every rule that runs a command, in pipeline order, and the samples its job's work
 #: is counted in: "demo" (the demo's grasps), "dataset" (all samples), "shard" (the
@@ -171,28 +172,19 @@ def measured(settings: Settings, rule: str, samples: int = 1) -> tuple[float, fl
     return mem, s
 
 
-def coacd_runs(settings: Settings) -> int:
-    """The most CoACD runs of one object: at ``decompose.object.threshold`` and, under
-    an accuracy bound (``accuracy.max_error_m``), at each finer threshold below it."""
-    obj = settings.decompose.object
-    if obj.accuracy.max_error_m is None:
-        return 1
-    return 1 + sum(1 for t in obj.accuracy.finer_thresholds if t < obj.threshold)
-
-
 def job_resources(settings: Settings, rule: str, samples: int = 1) -> JobResources:
     """What one job of ``rule`` on ``samples`` samples asks for: the measured memory and
     time of :func:`measured` times ``resources.margin`` (memory in whole MB, time in
     whole minutes, at least ``resources.min_runtime_min``), its threads, and for
     ``train_model`` the ``resources.train_gpus``. A ``decompose_object`` job adds
     CoACD's time limit, ``decompose.object.timeout_s``, once for each CoACD run it may
-    make (``threshold`` and, under an accuracy bound, the finer thresholds below it): a
-    bound, not a measure."""
+    make (:func:`forcelabel.labelling.coacd_run.coacd_thresholds`): a bound, not a
+    measure."""
     res = settings.resources
     mem, s = measured(settings, rule, samples)
     seconds = res.margin * s
     if rule == "decompose_object":
-        seconds += settings.decompose.object.timeout_s * coacd_runs(settings)
+        seconds += settings.decompose.object.timeout_s * len(coacd_thresholds(settings.decompose.object))
     runtime = max(int(res.min_runtime_min), math.ceil(seconds / 60.0))
     gpus = int(res.train_gpus) if rule == "train_model" else 0
     return JobResources(threads(settings, rule), math.ceil(res.margin * mem), runtime, gpus)

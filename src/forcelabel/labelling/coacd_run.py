@@ -62,6 +62,16 @@ def coacd_params(obj: DecomposeObjectSettings) -> dict[str, Any]:
     return {k: params[k] for k in sorted(params) if k in accepted}
 
 
+def coacd_thresholds(obj: DecomposeObjectSettings) -> list[float]:
+    """The CoACD thresholds the object stage may run, in order: ``threshold`` and,
+    under an accuracy bound (``accuracy.max_error_m``), each of
+    ``accuracy.finer_thresholds`` below it."""
+    first = float(obj.threshold)
+    if obj.accuracy.max_error_m is None:
+        return [first]
+    return [first] + [float(t) for t in obj.accuracy.finer_thresholds if float(t) < first]
+
+
 def coacd_hulls(vertices: np.ndarray, faces: np.ndarray, params: dict[str, Any]) -> list[Hull]:
     """CoACD in this process on a mesh (vertices (n, 3) m, faces (m, 3)): hulls
     (float64 vertices (k, 3) m, int64 faces), deterministic order.

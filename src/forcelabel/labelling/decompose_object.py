@@ -28,7 +28,7 @@ import numpy as np
 from forcelabel.config import DecomposeObjectSettings, Settings
 from forcelabel.failures import Failure, StageFailure, write_failure
 from forcelabel.files import file_lock, remove_stale_temporaries, write_bytes_atomic
-from forcelabel.labelling.coacd_run import coacd_params, decompose_object_isolated
+from forcelabel.labelling.coacd_run import coacd_params, coacd_thresholds, decompose_object_isolated
 from forcelabel.labelling.hull_error import HullError, hull_error
 from forcelabel.labelling.hull_file import read_cache_entry, save_hulls
 from forcelabel.labelling.hulls import Hull
@@ -157,37 +157,42 @@ def run_decompose_object(
         return ObjectResult(None, 0, False, time.monotonic() - start, failure)
 
 
+def kept_run(errors: list[HullError], max_error_m: float | None) -> int:
+    """Which of CoACD's runs, in the order they ran, the object stage keeps: the first
+    whose error is within ``max_error_m`` (None: no bound, the first), else the most
+    accurate (the first of equals)."""
+    within = [max_error_m is None or e.worst_m <= max_error_m for e in errors]
+    return within.index(True) if any(within) else int(np.argmin([e.worst_m for e in errors]))
+
+
 def decompose_to_accuracy(mesh: tuple[np.ndarray, np.ndarray], obj: DecomposeObjectSettings,
                           mesh_path: str | Path = "the mesh") -> tuple[list[Hull], HullError, float]:
     """CoACD's hulls of ``mesh`` (vertices (n, 3) m, faces (m, 3)) within the
-    ``decompose.object.accuracy`` bound: CoACD at ``threshold``, then at each of
-    ``accuracy.finer_thresholds`` below it in turn while the hulls' error
-    (:func:`forcelabel.labelling.hull_error.hull_error`) is above ``max_error_m``.
-    Returns the first hulls within the bound (else the most accurate), their error and
+    ``decompose.object.accuracy`` bound: CoACD at each of :func:`coacd_thresholds` in
+    turn until the hulls' error (:func:`forcelabel.labelling.hull_error.hull_error`) is
+    within ``max_error_m``. Returns the hulls :func:`kept_run` keeps, their error and
     the threshold that made them. Each CoACD run has the stage's time limits."""
     acc = obj.accuracy
     bound = None if acc.max_error_m is None else float(acc.max_error_m)
-    thresholds = [float(obj.threshold)]
-    if bound is not None:
-        thresholds += [float(t) for t in acc.finer_thresholds if float(t) < thresholds[0]]
     params = coacd_params(obj)
     wall = obj.wall_timeout_s
-    best = None
-    for threshold in thresholds:
+    runs = []
+    for threshold in coacd_thresholds(obj):
         hulls = decompose_object_isolated(mesh, {**params, "threshold": threshold}, float(obj.timeout_s),
                                           None if wall is None else float(wall), mesh_path=mesh_path)
         error = hull_error(mesh[0], mesh[1], hulls, int(acc.n_points), float(acc.quantile))
         log.info("object %s: CoACD threshold %g: %d hulls, error %.1f mm inside, %.1f mm outside, "
                  "%.2f mm uncovered", mesh_path, threshold, len(hulls), error.inside_m * 1e3,
                  error.outside_m * 1e3, error.uncovered_m * 1e3)
-        if best is None or error.worst_m < best[1].worst_m:
-            best = (hulls, error, threshold)
+        runs.append((hulls, error, threshold))
         if bound is None or error.worst_m <= bound:
-            return hulls, error, threshold
-    log.warning("object %s: no CoACD threshold of %s meets decompose.object.accuracy.max_error_m = %g mm: "
-                "keeping threshold %g's hulls (%.1f mm)", mesh_path, thresholds, bound * 1e3, best[2],
-                best[1].worst_m * 1e3)
-    return best
+            break
+    hulls, error, threshold = runs[kept_run([e for _, e, _ in runs], bound)]
+    if bound is not None and error.worst_m > bound:
+        log.warning("object %s: no CoACD threshold of %s meets decompose.object.accuracy.max_error_m = %g mm: "
+                    "keeping threshold %g's hulls (%.1f mm)", mesh_path, [t for _, _, t in runs], bound * 1e3,
+                    threshold, error.worst_m * 1e3)
+    return hulls, error, threshold
 
 
 def _decompose(mesh_path: Path, out_path, obj: DecomposeObjectSettings, key: str, cached: Path | None,

@@ -64,10 +64,10 @@ def _plane_distances(points: np.ndarray, planes: list[np.ndarray]) -> np.ndarray
 _SHARED_FACE_M = 1e-4
 
 
-def _union_surface(hulls: list[Hull], n_points: int, seed: int) -> np.ndarray:
+def _union_surface(hulls: list[Hull], planes: list[np.ndarray], n_points: int, seed: int) -> np.ndarray:
     """Points (k, 3) m on the surface of the hulls' union: ``n_points`` drawn over the
-    hulls' faces (area-weighted), those inside or on another hull (within
-    :data:`_SHARED_FACE_M`) dropped."""
+    hulls' faces (area-weighted), those inside or on another hull (its ``planes``,
+    :func:`hull_planes`; within :data:`_SHARED_FACE_M`) dropped."""
     import trimesh
 
     meshes = [trimesh.Trimesh(np.asarray(v, dtype=np.float64), np.asarray(f), process=False) for v, f in hulls]
@@ -81,7 +81,7 @@ def _union_surface(hulls: list[Hull], n_points: int, seed: int) -> np.ndarray:
             points.append(np.asarray(trimesh.sample.sample_surface(m, int(k), seed=rng)[0]))
             owner.append(np.full(int(k), h))
     points, owner = np.concatenate(points), np.concatenate(owner)
-    signed = _plane_distances(points, hull_planes(hulls))
+    signed = _plane_distances(points, planes)
     signed[np.arange(len(points)), owner] = np.inf
     return points[signed.min(axis=1) > _SHARED_FACE_M]
 
@@ -97,8 +97,9 @@ def hull_error(vertices: np.ndarray, faces: np.ndarray, hulls: list[Hull], n_poi
 
     mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False)
     on_mesh = np.asarray(trimesh.sample.sample_surface(mesh, n_points, seed=seed)[0])
-    nearest = _plane_distances(on_mesh, hull_planes(hulls)).min(axis=1)  # < 0: inside a hull
-    surface = _union_surface(hulls, n_points, seed)
+    planes = hull_planes(hulls)
+    nearest = _plane_distances(on_mesh, planes).min(axis=1)  # < 0: inside a hull
+    surface = _union_surface(hulls, planes, n_points, seed)
     outside = trimesh.proximity.closest_point(mesh, surface)[1] if len(surface) else np.zeros(1)
 
     def q(values: np.ndarray) -> float:
