@@ -257,8 +257,9 @@ import:
 demo:
   seed: 0
   n_grasps: 48
-  squeeze_m: [0.001, 0.002]  # fingers pressed in by a squeeze drawn from this range
+  squeeze_m: [0.004, 0.006]  # soft tissue: each touching segment pressed in by a depth drawn from this
   standoff_m: 0.01           # palm placed this far from the surface along the approach
+  tilt_deg: 0                # objects tilted from upright by up to this (degrees; 0: only turned about the vertical)
   object_variants: 1         # shapes per object family: 1, the six objects; v, 6 v objects
   variant_scale: [0.8, 1.25] # a variant's dimensions scaled by factors drawn from this
   train_epochs: 30           # `snakemake train` on the demo trains this many (null: train.epochs)
@@ -267,7 +268,7 @@ demo:
 # planned as the demo's are, on a signed distance grid of each mesh.
 plan:
   per_object: 12             # grasps per mesh (--per-object)
-  squeeze_m: [0.001, 0.002]  # fingers pressed in by a squeeze drawn from this range
+  squeeze_m: [0.004, 0.006]  # soft tissue: each touching segment pressed in by a depth drawn from this
   standoff_m: 0.01           # palm placed this far from the surface along the approach
   offset_m: 0.05             # the object's centre moved up to this far from the origin in x and y
   sdf:
@@ -285,12 +286,12 @@ plan:
 resources:
   margin: 2.0                # measured memory and time are multiplied by this
   min_runtime_min: 5         # the least time a job asks for, minutes
-  threads: 2                 # threads of sweep, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object, optimise_metrics
+  threads: 2                 # threads of demo, sweep, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object, optimise_metrics
   train_gpus: 0              # GPUs the train_model job asks for (0: none)
   # a GRAB or HO-3D import reads every sequence once: about 0.1 CPU s a kept frame (bench/import_speed.py),
   # so an hour bounds GRAB's full release at its stride of 10; its frames are unknown before it runs
   import_dataset: {mem_mb: 2000, s: 3600.0}
-  demo: {mem_mb: 400, s: 5.0, s_per_sample: 0.5}   # per grasp
+  demo: {mem_mb: 400, s: 5.0, cpu_s_per_sample: 1.2}   # CPU seconds per grasp planned
   prepare_manifest: {mem_mb: 150, s: 2.0, s_per_sample: 0.0005}
   decompose_object: {mem_mb: 300, s: 20.0}   # CoACD; the job adds decompose.object.timeout_s
   decompose_hand: {mem_mb: 250, s: 3.0}

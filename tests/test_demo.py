@@ -178,18 +178,18 @@ def test_tip_distance_is_between_the_thumb_and_index_tips():
     assert tip_distance_m(rest.vertices, rest.part_labels) == pytest.approx(want, abs=1e-4)
 
 
-def test_the_planners_pinch_brings_the_thumb_tip_to_the_index_tip():
-    """The pinch a precision grasp aims at the object (grasps._PINCH_RAD) is one in which
-    the built-in thumb's tip point meets the index's: within 3 mm, inside the limits."""
-    from forcelabel.datasets.demo import grasps
+def test_the_built_in_thumb_opposes_the_index_within_its_limits():
+    """The built-in thumb can oppose the index finger: in a pinch inside the joint limits
+    (index flexion 0.785, 0.873, 0.349 rad; thumb 0.341, 0.492, 0.008 rad, its base's
+    second degree of freedom -0.09 rad) its tip point meets the index's, within 3 mm."""
     from forcelabel.hand import ProceduralHand
     from forcelabel.hand.kinematics import forward_kinematics_np
 
     hand = ProceduralHand(default_settings().hand.procedural)
     flex, abd = np.zeros(15), np.zeros(15)
-    flex[0:3] = grasps._PINCH_RAD["index"]
-    flex[12:15] = grasps._PINCH_RAD["thumb"][0]
-    abd[12] = grasps._PINCH_RAD["thumb"][1]
+    flex[0:3] = (0.785, 0.873, 0.349)
+    flex[12:15] = (0.341, 0.492, 0.008)
+    abd[12] = -0.090
     assert np.array_equal((flex, abd), hand.clamp_angles(flex, abd))
     _, a = forward_kinematics_np(np.zeros(3), hand.pose_from_angles(flex, abd), np.zeros(3), hand.rest_joints)
     index_tip = a[3, :3, :3] @ hand.tips[0] + a[3, :3, 3]

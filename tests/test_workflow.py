@@ -631,3 +631,23 @@ def test_demo_families_config_plans_the_demo_of_36_objects(tmp_path):
 
     demo = load_settings(REPO / ".test/demo-families/config.yaml").demo
     assert demo.n_grasps == 360 and demo.object_variants == 6
+
+
+def test_demo_large_config_plans_a_training_set_of_2000_tilted_grasps(tmp_path):
+    """.test/demo-large (docs/training.md): at least 2 000 grasps of at least 60 objects,
+    tilted; its `train` target plans the demo, the labelling and the training."""
+    from forcelabel.config import load_settings
+
+    config = REPO / ".test/demo-large/config.yaml"
+    demo = load_settings(config).demo
+    assert demo.n_grasps >= 2000 and 6 * demo.object_variants >= 60 and demo.tilt_deg > 0
+    override = tmp_path / "here.yaml"
+    override.write_text(f"results: {tmp_path / 'results'}\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(tmp_path / "wd"), "-n",
+         "--configfile", str(config), str(override), "--", "train"],
+        env=run_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=RUN_TIMEOUT_S,
+    )
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    stats = job_stats(proc.stdout)
+    assert stats["demo"] == 1 and stats["train_model"] == 1, stats

@@ -88,7 +88,7 @@ RULES = tuple(SCOPE)
 LOCAL = ("prepare_manifest", "summary", "grasp_metrics_summary", "optimise_summary")
 
 #: The rules that run on ``resources.threads`` threads (the others on one).
-THREADED = ("sweep", "label_shard", "train_model", "evaluate_model", "grasp_metrics", "optimise_object",
+THREADED = ("demo", "sweep", "label_shard", "train_model", "evaluate_model", "grasp_metrics", "optimise_object",
             "optimise_metrics")
 
 #: The rules whose figures (config ``resources.<rule>``) hold ``mb_per_sample``: memory
@@ -96,7 +96,7 @@ THREADED = ("sweep", "label_shard", "train_model", "evaluate_model", "grasp_metr
 MB_PER_SAMPLE = ("summary", "report", "grasp_metrics_summary", "optimise_report")
 
 #: The rules whose figures hold ``s_per_sample``: time that grows with the job's samples.
-S_PER_SAMPLE = ("demo", "prepare_manifest", "shard", "label_shard", "summary", "report", "grasp_metrics_summary",
+S_PER_SAMPLE = ("prepare_manifest", "shard", "label_shard", "summary", "report", "grasp_metrics_summary",
                 "optimise_summary", "optimise_report")
 
 
@@ -153,7 +153,7 @@ def measured(settings: Settings, rule: str, samples: int = 1) -> tuple[float, fl
         s += n * c.cpu_s_per_kstep * sweep_ksteps(settings) / cores
     elif rule == "points":
         s += n * kpoints * c.s_per_kpoint
-    elif rule in ("grasp_metrics", "optimise_metrics"):
+    elif rule in ("demo", "grasp_metrics", "optimise_metrics"):
         s += n * c.cpu_s_per_sample / cores
     elif rule == "optimise_object":
         opt = settings.optimise

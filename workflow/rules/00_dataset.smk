@@ -23,7 +23,7 @@ rule demo:
     benchmark:
         f"{RESULTS}/benchmarks/demo.tsv"
     shell:
-        "forcelabel demo --out {params.out} --config-json {params.config:q} > {log} 2>&1"
+        "forcelabel demo --out {params.out} --threads {threads} --config-json {params.config:q} > {log} 2>&1"
 
 
 if DATASET_KIND in ("grab", "ho3d"):

@@ -34,7 +34,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     overrides = {key: value for key, value in given.items() if value is not None}
     if overrides:
         settings = settings.updated({"demo": overrides})
-    manifest = write_demo(args.out, settings)
+    manifest = write_demo(args.out, settings, workers=args.threads)
     print(manifest)
     return 0
 
@@ -160,6 +160,8 @@ def add_demo(sub) -> None:
     p.add_argument("--n-grasps", type=int, default=None, help="grasps (default: demo.n_grasps)")
     p.add_argument("--object-variants", type=int, default=None,
                    help="shapes per object family (default: demo.object_variants)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="processes that plan the grasps (the same bytes for any number)")
     add_stage_config(p)
     p.set_defaults(func=_cmd_demo)
 

@@ -200,8 +200,7 @@ def write_plan(out: str | Path, meshes: Iterable[str | Path], settings: Settings
         for k in range(per_object):
             pos, quat = placement(mesh, rng, plan.offset_m)
             planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
-            squeeze = rng.uniform(*plan.squeeze_m)
-            grasp = plan_grasp(planner, rng, kind_of[k], squeeze, plan.standoff_m, pos, quat)
+            grasp = plan_grasp(planner, rng, kind_of[k], tuple(plan.squeeze_m), plan.standoff_m, pos, quat)
             verts, faces = grasp.vertices, hand.faces
             if side == "left":
                 verts, faces = mirror_left(verts, faces)

@@ -751,11 +751,20 @@ properties:
         minItems: 2
         maxItems: 2
         items: {type: number, minimum: 0, maximum: 0.006}
-        default: [0.001, 0.002]
+        default: [0.004, 0.006]
         description: >
-          range of the press-in depth of palm and fingers (m): a soft fingertip's, at most
-          the contact softness (scene.solimp's width, 6 mm)
+          range of the soft tissue's press-in depth (m): each touching finger segment (and
+          a power grasp's palm) is pressed in by its own depth drawn from it, at most the
+          contact softness (scene.solimp's width, 6 mm)
       standoff_m: {$ref: "#/definitions/nonneg", default: 0.01}
+      tilt_deg:
+        type: number
+        minimum: 0
+        maximum: 180
+        default: 0
+        description: >
+          each object tilted from upright by an angle drawn up to this (degrees) about a
+          random horizontal axis, after its random turn about the vertical (gravity stays -z)
       object_variants:
         type: integer
         minimum: 1
@@ -792,10 +801,11 @@ properties:
         minItems: 2
         maxItems: 2
         items: {type: number, minimum: 0, maximum: 0.006}
-        default: [0.001, 0.002]
+        default: [0.004, 0.006]
         description: >
-          range of the press-in depth of palm and fingers (m): a soft fingertip's, at most
-          the contact softness (scene.solimp's width, 6 mm)
+          range of the soft tissue's press-in depth (m): each touching finger segment (and
+          a power grasp's palm) is pressed in by its own depth drawn from it, at most the
+          contact softness (scene.solimp's width, 6 mm)
       standoff_m: {$ref: "#/definitions/nonneg", default: 0.01, description: the open hand's gap to the surface before the fingers close (m)}
       offset_m: {$ref: "#/definitions/nonneg", default: 0.05, description: the object's centre moved up to this far from the origin in x and y (m)}
       sdf:
@@ -837,7 +847,7 @@ properties:
         properties:
           mem_mb: {$ref: "#/definitions/positive", default: 400}
           s: {$ref: "#/definitions/nonneg", default: 5.0}
-          s_per_sample: {$ref: "#/definitions/nonneg", default: 0.5, description: per demo grasp}
+          cpu_s_per_sample: {$ref: "#/definitions/nonneg", default: 1.2, description: CPU seconds per demo grasp planned, shared by the threads}
       prepare_manifest:
         type: object
         additionalProperties: false

@@ -58,36 +58,87 @@ def _mirror_left_sample(verts: np.ndarray, faces: np.ndarray, pos: np.ndarray, q
     return mverts, mfaces, mpos, q
 
 
-def write_demo(out: str | Path, settings: Settings) -> Path:
+def _placement(yaw: float, tilt: float, tilt_axis: float) -> np.ndarray:
+    """The object's orientation (4,) w-first: turned by ``yaw`` rad about the vertical,
+    then tilted by ``tilt`` rad about the horizontal axis at ``tilt_axis`` rad from +x."""
+    from scipy.spatial.transform import Rotation
+
+    axis = np.array([math.cos(tilt_axis), math.sin(tilt_axis), 0.0])
+    rot = Rotation.from_rotvec(axis * tilt) * Rotation.from_rotvec([0.0, 0.0, yaw])
+    x, y, z, w = rot.as_quat()
+    return np.array([w, x, y, z])
+
+
+def _plan_sample(k: int, kind: str, demo, hand: ProceduralHand, objects: list) -> tuple[str, bytes, dict]:
+    """Grasp ``k`` of the demo: its sample id, hand mesh (PLY bytes) and manifest row.
+    Its placement and grasp are drawn from its own random stream (seed, k), so each
+    grasp is the same whichever worker plans it, and in whatever order."""
+    rng = np.random.default_rng([demo.seed, k])
+    obj = objects[k % len(objects)]
+    yaw = rng.uniform(0.0, 2.0 * math.pi)
+    pos = np.round(rng.uniform(-0.05, 0.05, size=3) * np.array([1.0, 1.0, 0.0]), 6)
+    quat = _placement(yaw, math.radians(rng.uniform(0.0, demo.tilt_deg)), rng.uniform(0.0, 2.0 * math.pi))
+    planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
+    grasp = plan_grasp(planner, rng, kind, tuple(demo.squeeze_m), demo.standoff_m, pos, quat)
+    verts, faces = grasp.vertices, hand.faces
+    side = "right"
+    if k % _LEFT_EVERY == _LEFT_EVERY - 1:
+        verts, faces, pos, quat = _mirror_left_sample(verts, faces, pos, quat)
+        side = "left"
+    sample_id = f"demo_{k:03d}_{obj.object_id}_{grasp.kind}"
+    row = manifest_row(sample_id, f"hands/{sample_id}.ply", f"hands/{sample_id}.labels.npy", side,
+                       obj.object_id, f"objects/{obj.object_id}.ply", pos, quat)
+    return sample_id, ply_bytes(verts, faces), row
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(settings: Settings) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    demo = settings.demo
+    _WORKER.update(demo=demo, hand=ProceduralHand(settings.hand.procedural),
+                   objects=demo_objects(demo.object_variants, demo.seed, tuple(demo.variant_scale)))
+
+
+def _worker_plan(job: tuple[int, str]) -> tuple[str, bytes, dict]:
+    return _plan_sample(*job, _WORKER["demo"], _WORKER["hand"], _WORKER["objects"])
+
+
+def write_demo(out: str | Path, settings: Settings, workers: int = 1) -> Path:
     """Write the demo dataset into ``out``; return the manifest's path. The hand is the
-    built-in procedural one, whatever ``hand.model`` says."""
+    built-in procedural one, whatever ``hand.model`` says; ``workers`` processes plan
+    the grasps (the same bytes for any number)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from tqdm import tqdm
+
     out = Path(out)
     demo = settings.demo
-    rng = np.random.default_rng(demo.seed)
     hand = ProceduralHand(settings.hand.procedural)
     objects = demo_objects(demo.object_variants, demo.seed, tuple(demo.variant_scale))
     for obj in objects:
         write_bytes_atomic(out / "objects" / f"{obj.object_id}.ply", ply_bytes(obj.mesh.vertices, obj.mesh.faces))
-
-    n = demo.n_grasps
-    kind_of = kinds(n, rng)
+    labels = npy_bytes(hand.part_labels.astype(np.int64))
+    jobs = list(enumerate(kinds(demo.n_grasps, np.random.default_rng(demo.seed))))
+    if workers > 1:
+        pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init,
+                                   initargs=(settings,))
+        planned = pool.map(_worker_plan, jobs, chunksize=4)
+    else:
+        pool = None
+        planned = (_plan_sample(k, kind, demo, hand, objects) for k, kind in jobs)
     rows = []
-    for k in range(n):
-        obj = objects[k % len(objects)]
-        yaw = rng.uniform(0.0, 2.0 * math.pi)
-        pos = np.round(rng.uniform(-0.05, 0.05, size=3) * np.array([1.0, 1.0, 0.0]), 6)
-        quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-        planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
-        squeeze = rng.uniform(*demo.squeeze_m)
-        grasp = plan_grasp(planner, rng, kind_of[k], squeeze, demo.standoff_m, pos, quat)
-        verts, faces = grasp.vertices, hand.faces
-        side = "right"
-        if k % _LEFT_EVERY == _LEFT_EVERY - 1:
-            verts, faces, pos, quat = _mirror_left_sample(verts, faces, pos, quat)
-            side = "left"
-        sample_id = f"demo_{k:03d}_{obj.object_id}_{grasp.kind}"
-        write_bytes_atomic(out / "hands" / f"{sample_id}.ply", ply_bytes(verts, faces))
-        write_bytes_atomic(out / "hands" / f"{sample_id}.labels.npy", npy_bytes(hand.part_labels.astype(np.int64)))
-        rows.append(manifest_row(sample_id, f"hands/{sample_id}.ply", f"hands/{sample_id}.labels.npy", side,
-                                 obj.object_id, f"objects/{obj.object_id}.ply", pos, quat))
+    try:
+        for sample_id, ply, row in tqdm(planned, total=len(jobs), desc="demo grasps", unit="grasp",
+                                        mininterval=5.0):
+            write_bytes_atomic(out / "hands" / f"{sample_id}.ply", ply)
+            write_bytes_atomic(out / "hands" / f"{sample_id}.labels.npy", labels)
+            rows.append(row)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     return write_manifest_tsv(out / "manifest.tsv", rows)

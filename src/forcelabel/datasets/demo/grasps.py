@@ -1,26 +1,30 @@
 """The demo's grasp planner: palm placed along an approach, fingers closed to contact.
 
 As a grasp planner would (docs/method.md 10): the palm is turned to face the object along
-an approach direction, with a wrist roll, and moved in until the open hand is a
-standoff away from the surface (a power grasp presses the palm in by the squeeze);
+an approach line through its centre of mass, with a wrist roll, and moved in until the
+open hand is a standoff away from the surface (a power grasp presses the palm in);
 then each taking part finger is closed from its base joint outwards, each joint until
-its segment (or a segment beyond it) touches the surface, pressed in by the squeeze.
-Contact is judged with the object's exact signed distance function, so no vertex of
-the hand is ever deeper in the object than the squeeze.
+its segment (or a segment beyond it) touches the surface pressed in by a soft tissue's
+depth, drawn for each segment from a range. Contact is judged as the simulation will
+see it (:meth:`GraspPlanner.depth`): by the object's exact signed distance at the hand's
+vertices and by the object's surface inside each hand part's convex hull, so that no
+hand part is deeper in the object than its drawn depth, not even where a thin wall
+passes through a finger between its vertices.
 
 Grasp kinds, so that the labels show holds and drops:
 
 - ``power``: palm on the object, all five fingers wrapping it (the thumb swung back
   while the palm comes in, then closed round from the other side);
-- ``precision``: palm away, the thumb's tip opposing the index's (and the middle's):
-  the point where the two tips meet in a pinch is aimed at the object, so that both
-  close onto it from opposite sides;
+- ``precision``: a tripod, palm away: the thumb (swung back and out) and the index and
+  middle fingers (nearly straight) opened round the object's centre of mass, then
+  closed onto it from opposite sides, so that three point contacts can hold it;
 - ``weak``: palm and thumb away, one or two fingertips curled onto it (at most 35
   degrees a joint): these cannot hold.
 
 A planner keeps the grasps that do what they should: each grasp is drawn up to
 ``_ATTEMPTS`` times until it looks like its kind (palm and four fingers with the
-thumb on the object; thumb and index tips on it; a finger but neither palm nor thumb).
+thumb on the object; thumb, index and middle tips on it; a finger but neither palm
+nor thumb).
 """
 
 from __future__ import annotations
@@ -29,10 +33,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
 
 from forcelabel.datasets.demo.objects import DemoObject
 from forcelabel.hand.kinematics import HandModel
-from forcelabel.hand.parts import descendants
+from forcelabel.hand.parts import N_PARTS, descendants
 
 #: The joints of each finger, base to tip (MANO order).
 CHAINS = {"index": (1, 2, 3), "middle": (4, 5, 6), "pinky": (7, 8, 9), "ring": (10, 11, 12), "thumb": (13, 14, 15)}
@@ -41,6 +47,12 @@ CHAINS = {"index": (1, 2, 3), "middle": (4, 5, 6), "pinky": (7, 8, 9), "ring": (
 # of a closing joint and the bisection steps that refine its contact angle.
 _STEP_RAD = math.radians(4.0)
 _BISECT = 12
+#: Spacing (m) of the object's surface points that find a thin wall passing through a
+#: hand part (:meth:`GraspPlanner.crossing_depth`): under a mug's 4 mm wall.
+_SURFACE_SPACING_M = 0.0015
+#: ... which can only happen where a part's vertices are this near the surface (m): the
+#: built-in hand's vertices are at most 10 mm apart (the palm's).
+_CROSSING_REACH_M = 0.01
 _KINDS = ("power", "precision", "weak")
 #: Approach elevation range of each kind (deg; -90: hand below the object, palm up).
 _ELEVATION_DEG = {"power": (-70.0, 20.0), "precision": (-30.0, 30.0), "weak": (-20.0, 70.0)}
@@ -52,17 +64,12 @@ _AIM_FRACTION = {"power": (0.75, 0.0)}
 #: preshape (rad, base to tip) of the fingers that take part and of those tucked away.
 _PRECISION_GAP_M = (0.003, 0.012)
 _WEAK_GAP_M = (0.002, 0.01)
-_PRESHAPE_RAD = {"active": (0.3, 0.3, 0.15), "tucked": (1.2, 1.2, 0.8)}
-#: The pinch (rad) in which the built-in thumb's tip meets the index's: index flexion
-#: (base to tip), thumb flexion and its base's second degree of freedom. A precision
-#: grasp aims the point where the two tips meet at the object, so that closing from the
-#: open preshape brings both tips onto it from opposite sides.
-_PINCH_RAD = {"index": (0.785, 0.873, 0.349), "thumb": ((0.341, 0.492, 0.008), -0.090)}
+_PRESHAPE_RAD = {"active": (0.1, 0.1, 0.1), "tucked": (1.2, 1.2, 0.8)}
 #: The thumb's preshape: flexion of its three joints and its base's second degree of
 #: freedom (rad). Precision: opposing the index finger's tip across the object; power
 #: and weak: the base swung back (dorsally), so that the open hand's palm meets the
 #: object before the thumb does and the thumb then wraps it from the other side.
-_THUMB_PRESHAPE_RAD = {"precision": ((0.0, 0.1, 0.0), 0.0), "power": ((-0.5, 0.0, 0.0), 0.0),
+_THUMB_PRESHAPE_RAD = {"precision": ((-0.5, 0.0, 0.0), 0.3), "power": ((-0.5, 0.0, 0.0), 0.0),
                        "weak": ((-0.52, 0.0, 0.0), 0.0)}
 _ROLL_SPREAD_RAD = 0.25
 #: A weak grasp's fingers close at most this far (deg): they touch, they do not hold.
@@ -71,15 +78,6 @@ _WEAK_MAX_DEG = 35.0
 _TOUCH_M = 0.001
 #: ... and a grasp is drawn at most this many times until it looks like its kind.
 _ATTEMPTS = 6
-#: The deepest a hand vertex may lie inside the object's convex hull (m). The
-#: simulation sees the object as CoACD's hulls, each the hull of a piece of the mesh,
-#: so inside them all; a finger in a cavity that the hulls fill (a bowl's rim, a mug's
-#: handle) would press into solid hulls (demo_023: 11.6 mm, forces of 17 000 m g).
-#: Under the label-sanity flag's 1 cm (``sanity.max_hull_penetration_m``).
-_HULL_DEPTH_M = 0.008
-#: A draw in a cavity does not count among the attempts; at most this many times
-#: ``_ATTEMPTS`` draws are made in all.
-_CAVITY_DRAWS = 3
 #: The mix of grasp kinds.
 _KIND_SHARES = {"power": 0.6, "precision": 0.22, "weak": 0.18}
 
@@ -90,8 +88,8 @@ class Grasp:
 
     global_orient (3,) rad, hand_pose (15, 3) rad, transl (3,) m; object_pos (3,) m
     and object_quat (4,) w-first place the object in the world; kind is one of
-    power / precision / weak; squeeze_m the press-in depth; vertices (V, 3) m the
-    posed hand.
+    power / precision / weak; squeeze_m (16,) m the soft tissue's press-in depth of the
+    palm and of each joint's segment (MANO part order); vertices (V, 3) m the posed hand.
     """
 
     global_orient: np.ndarray
@@ -128,6 +126,25 @@ def _hand_rotation(approach: np.ndarray, roll: float) -> np.ndarray:
     return np.column_stack([fingers, ey, ez])
 
 
+def _part_hull_faces(vertices: np.ndarray, labels: np.ndarray) -> list[np.ndarray]:
+    """Each hand part's convex hull as faces (F, 3) of indices into ``vertices`` (V, 3),
+    wound outwards: the built-in hand's parts are rigid, so the same faces bound each
+    part's hull in every pose."""
+    from scipy.spatial import ConvexHull
+
+    out = []
+    for part in range(N_PARTS):
+        index = np.flatnonzero(labels == part)
+        hull = ConvexHull(vertices[index])
+        faces = hull.simplices.copy()
+        corners = vertices[index][faces]
+        normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        inward = np.einsum("fi,fi->f", normal, hull.equations[:, :3]) < 0
+        faces[inward] = faces[inward][:, ::-1]
+        out.append(index[faces])
+    return out
+
+
 class GraspPlanner:
     """Plans grasps of one object placed in the world by a hand model."""
 
@@ -140,22 +157,55 @@ class GraspPlanner:
         self.rot = quat_to_matrix(quat)
         self.flexion_limits = flexion_limits
         self.labels = hand.part_labels
-        self.centre = self.rot @ obj.mesh.bounds.mean(axis=0) + self.pos
+        mesh = obj.mesh
+        com = mesh.center_mass if mesh.is_watertight else mesh.bounds.mean(axis=0)
+        #: The object's centre of mass (3,) m, world: every approach line passes through it.
+        self.centre = self.rot @ com + self.pos
+        count = int(math.ceil(mesh.area / _SURFACE_SPACING_M**2))
+        points, _ = trimesh.sample.sample_surface(mesh, count, seed=0)
+        #: Points (n, 3) m of the object's surface, world, about _SURFACE_SPACING_M apart.
+        self.surface = np.asarray(points, dtype=np.float64) @ self.rot.T + self.pos
+        self._surface_tree = cKDTree(self.surface)
+        self._part_faces = _part_hull_faces(hand.rest_vertices, self.labels)
+        # each part's bounding sphere about its vertices' mean (rigid parts: any pose)
+        self._part_index = [np.flatnonzero(self.labels == part) for part in range(N_PARTS)]
+        self._part_radius = [float(np.linalg.norm(v - v.mean(axis=0), axis=1).max())
+                             for v in (hand.rest_vertices[i] for i in self._part_index)]
 
     def sdf(self, points: np.ndarray) -> np.ndarray:
         """The object's signed distance (n,) m at world points (n, 3); < 0 inside."""
         return self.obj.sdf((points - self.pos) @ self.rot)
 
-    def hull_depth(self, points: np.ndarray) -> np.ndarray:
-        """How deep (n,) m world points (n, 3) lie inside the object's convex hull
-        (0 outside): the least distance to its face planes."""
-        if not hasattr(self, "_hull_planes"):
-            from scipy.spatial import ConvexHull
+    def crossing_depth(self, vertices: np.ndarray, parts) -> float:
+        """How deep (m) the object's surface lies inside any of ``parts`` of the posed
+        hand (vertices (V, 3) m, world), 0 if nowhere: each part is the convex hull of
+        its vertices, as the simulation sees it. This finds what the hand's vertices
+        alone miss: a thin wall (a bowl's rim, a mug's) passing through a finger or the
+        palm between its vertices."""
+        deepest = 0.0
+        for part in parts:
+            centre = vertices[self._part_index[part]].mean(axis=0)
+            near = self._surface_tree.query_ball_point(centre, self._part_radius[part])
+            if not near:
+                continue
+            near = self.surface[near]
+            corners = vertices[self._part_faces[part]]  # (F, 3, 3)
+            a = corners[:, 0]
+            normal = np.cross(corners[:, 1] - a, corners[:, 2] - a)
+            normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+            outside = near @ normal.T - np.einsum("fi,fi->f", normal, a)  # (k, F), > 0 outside a face
+            deepest = max(deepest, float(-outside.max(axis=1).min()))
+        return deepest
 
-            self._hull_planes = ConvexHull(np.asarray(self.obj.mesh.vertices, dtype=np.float64)).equations
-        local = (points - self.pos) @ self.rot
-        signed = local @ self._hull_planes[:, :3].T + self._hull_planes[:, 3]  # (n, faces), < 0 inside
-        return np.maximum(-signed.max(axis=1), 0.0)
+    def depth(self, vertices: np.ndarray, parts) -> float:
+        """How far (m) ``parts`` of the posed hand (vertices (V, 3) m, world) are pressed
+        into the object: the deepest of their vertices inside it or of its surface
+        inside them (:meth:`crossing_depth`); negative: the gap between them."""
+        inside = -float(self.sdf(vertices[np.isin(self.labels, parts)]).min())
+        if inside < -_CROSSING_REACH_M:
+            return inside
+        crossing = self.crossing_depth(vertices, parts)
+        return max(inside, crossing) if crossing > 0.0 else inside
 
     def _verts(self, orient: np.ndarray, transl: np.ndarray, flexion: np.ndarray, abduction: np.ndarray) -> np.ndarray:
         pose = self.hand.pose_from_angles(flexion, abduction)
@@ -175,8 +225,10 @@ class GraspPlanner:
         def transl_at(s: float) -> np.ndarray:
             return self.centre - approach * s - rot @ palm_point
 
+        every = range(N_PARTS)
+
         def gap(s: float) -> float:
-            return float(self.sdf(rest + transl_at(s)).min())
+            return -self.depth(rest + transl_at(s), every)
 
         lo, hi = 0.0, 0.4
         for _ in range(40):
@@ -188,18 +240,18 @@ class GraspPlanner:
         return orient, transl_at(hi)
 
     def close(self, orient: np.ndarray, transl: np.ndarray, flexion: np.ndarray, abduction: np.ndarray,
-              joints: tuple[int, ...], squeeze: float, max_angle: float | None = None) -> np.ndarray:
-        """Close ``joints`` in order, each until contact pressed in by ``squeeze`` m."""
+              joints: tuple[int, ...], press: np.ndarray, max_angle: float | None = None) -> np.ndarray:
+        """Close ``joints`` in order, joint ``joints[i]`` until its segment (or one beyond
+        it) touches the object pressed in by ``press[i]`` m (:meth:`depth`)."""
         flexion = flexion.copy()
-        for j in joints:
-            moving = np.isin(self.labels, descendants(j, include_self=True))
+        for j, squeeze in zip(joints, press):
+            moving = descendants(j, include_self=True)
             top = self.flexion_limits[j - 1, 1] if max_angle is None else min(max_angle, self.flexion_limits[j - 1, 1])
 
             def depth(angle: float) -> float:
                 f = flexion.copy()
                 f[j - 1] = angle
-                verts = self._verts(orient, transl, f, abduction)[moving]
-                return float(-self.sdf(verts).min())
+                return self.depth(self._verts(orient, transl, f, abduction), moving)
 
             good = flexion[j - 1]
             bad = None
@@ -243,18 +295,15 @@ def _aim_point(hand: HandModel, kind: str, flexion: np.ndarray, abduction: np.nd
     """The point (3,) m of the hand (its own frame, preshaped) the approach line meets.
 
     Power grasps: a point of the palm's surface (fractions of its length and half
-    width, :data:`_AIM_FRACTION`). Precision grasps: where the thumb's and the index
-    finger's tips meet in the pinch :data:`_PINCH_RAD`. Weak grasps: the centroid of
+    width, :data:`_AIM_FRACTION`). Precision grasps: midway between the thumb's tip
+    and the index's and middle's tips, opened round the object. Weak grasps: the centroid of
     the tips of the ``fingers`` that take part, so that they, not the palm, meet it.
     """
+    posed = hand.pose(hand_pose=hand.pose_from_angles(flexion, abduction))
     if kind == "precision":
-        pinch, pinch_abd = np.zeros(15), np.zeros(15)
-        pinch[[j - 1 for j in CHAINS["index"]]] = _PINCH_RAD["index"]
-        pinch[[j - 1 for j in CHAINS["thumb"]]] = _PINCH_RAD["thumb"][0]
-        pinch_abd[CHAINS["thumb"][0] - 1] = _PINCH_RAD["thumb"][1]
-        posed = hand.pose(hand_pose=hand.pose_from_angles(pinch, pinch_abd))
-        tips = [posed.vertices[posed.part_labels == part].mean(axis=0) for part in (3, 15)]
-        return 0.5 * (tips[0] + tips[1])
+        index, middle, thumb = (posed.vertices[posed.part_labels == CHAINS[f][-1]].mean(axis=0)
+                                for f in ("index", "middle", "thumb"))
+        return 0.5 * (thumb + 0.5 * (index + middle))
     posed = hand.pose(hand_pose=hand.pose_from_angles(flexion, abduction))
     if kind == "weak":
         return np.mean([posed.vertices[posed.part_labels == CHAINS[f][-1]].mean(axis=0) for f in fingers], axis=0)
@@ -280,42 +329,35 @@ def _looks_like(kind: str, palm: bool, fingers: set[str]) -> bool:
     if kind == "power":
         return palm and len(fingers) >= 4 and "thumb" in fingers
     if kind == "precision":
-        return {"thumb", "index"} <= fingers
+        return {"thumb", "index", "middle"} <= fingers
     return not palm and "thumb" not in fingers and len(fingers) >= 1
 
 
-def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squeeze: float,
+def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squeeze,
                standoff: float, object_pos: np.ndarray, object_quat: np.ndarray) -> Grasp:
-    """Plan one grasp of ``kind`` with random approach, roll and fingers from ``rng``.
+    """Plan one grasp of ``kind`` with random approach, roll, fingers and press-in
+    depths from ``rng``; ``squeeze``: the soft tissue's depth (m), one value or a range
+    (lo, hi) from which each touching segment's (and a power grasp's palm's) is drawn.
 
     As a planner keeps a grasp that does what it should, up to :data:`_ATTEMPTS`
-    draws with no vertex deeper than :data:`_HULL_DEPTH_M` in the object's convex hull
-    are judged (draws in a cavity are dropped, up to :data:`_CAVITY_DRAWS` times as
-    many draws in all) and the first that looks like its kind (:func:`_looks_like`) is
-    kept; if none does, the judged one with the most fingers on the object (for a weak
+    draws are judged and the first that looks like its kind (:func:`_looks_like`) is
+    kept; if none does, the one with the most fingers on the object (for a weak
     grasp: the last).
     """
+    lo, hi = (float(squeeze),) * 2 if np.ndim(squeeze) == 0 else (float(squeeze[0]), float(squeeze[1]))
     best, best_score = None, -np.inf
-    judged = 0
-    for _ in range(_CAVITY_DRAWS * _ATTEMPTS):
-        grasp = _plan_once(planner, rng, kind, squeeze, standoff, object_pos, object_quat)
-        if planner.hull_depth(grasp.vertices).max() > _HULL_DEPTH_M:
-            if best is None:
-                best = grasp  # kept only if no draw keeps out of the cavities
-            continue
+    for _ in range(_ATTEMPTS):
+        grasp = _plan_once(planner, rng, kind, (lo, hi), standoff, object_pos, object_quat)
         palm, fingers = touching(planner, grasp.vertices)
         if _looks_like(kind, palm, fingers):
             return grasp
         score = len(fingers) + palm if kind != "weak" else 0
         if score >= best_score:
             best, best_score = grasp, score
-        judged += 1
-        if judged == _ATTEMPTS:
-            break
     return best
 
 
-def _plan_once(planner: GraspPlanner, rng: np.random.Generator, kind: str, squeeze: float,
+def _plan_once(planner: GraspPlanner, rng: np.random.Generator, kind: str, squeeze: tuple[float, float],
                standoff: float, object_pos: np.ndarray, object_quat: np.ndarray) -> Grasp:
     """One draw of :func:`plan_grasp`."""
     hand = planner.hand
@@ -326,13 +368,14 @@ def _plan_once(planner: GraspPlanner, rng: np.random.Generator, kind: str, squee
     # fingers across the object's vertical axis, either way round, a little tilted
     roll = rng.normal(0.0, _ROLL_SPREAD_RAD) + (math.pi if rng.uniform() < 0.5 else 0.0)
     rot = _hand_rotation(approach, roll)
+    press = rng.uniform(*squeeze, size=16)  # the palm's, then each joint's segment's
 
     abduction = np.zeros(15)
     if kind == "power":
         fingers = ["thumb", "index", "middle", "ring", "pinky"]
-        gap = -squeeze  # the palm pressed on the object
+        gap = -press[0]  # the palm pressed on the object
     elif kind == "precision":
-        fingers = ["thumb", "index"] + (["middle"] if rng.uniform() < 0.6 else [])
+        fingers = ["thumb", "index", "middle"]  # a tripod: the thumb against two fingers
         gap = rng.uniform(*_PRECISION_GAP_M)  # the fingertips near the surface
     else:
         fingers = list(rng.choice(["index", "middle", "ring"], size=int(rng.integers(1, 3)), replace=False))
@@ -342,16 +385,18 @@ def _plan_once(planner: GraspPlanner, rng: np.random.Generator, kind: str, squee
     orient, transl = planner.place(rot, gap, _aim_point(hand, kind, flexion, abduction, fingers), flexion, abduction)
     max_angle = math.radians(_WEAK_MAX_DEG) if kind == "weak" else None
     for name in ("index", "middle", "ring", "pinky", "thumb"):
+        joints = CHAINS[name]
+        depths = press[list(joints)]
         if name in fingers:
-            flexion = planner.close(orient, transl, flexion, abduction, CHAINS[name], squeeze, max_angle)
+            flexion = planner.close(orient, transl, flexion, abduction, joints, depths, max_angle)
         elif kind == "weak" and name == "thumb":
             continue  # swung back, out of the way
         else:
             # a finger that takes no part rests slightly curled, never in the object
-            flexion = planner.close(orient, transl, flexion, abduction, CHAINS[name], squeeze, math.radians(15.0))
+            flexion = planner.close(orient, transl, flexion, abduction, joints, depths, math.radians(15.0))
     hand_pose = hand.pose_from_angles(flexion, abduction)
     verts = hand.pose(orient, hand_pose, transl).vertices
-    return Grasp(orient, hand_pose, transl, object_pos, object_quat, kind, squeeze, verts)
+    return Grasp(orient, hand_pose, transl, object_pos, object_quat, kind, press, verts)
 
 
 def kinds(n: int, rng: np.random.Generator) -> list[str]:
