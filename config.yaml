@@ -257,7 +257,7 @@ import:
 demo:
   seed: 0
   n_grasps: 48
-  squeeze_m: [0.004, 0.006]  # soft tissue: each touching segment pressed in by a depth drawn from this
+  squeeze_m: [0.004, 0.0055]  # soft tissue: each touching segment pressed in by a depth drawn from this
   standoff_m: 0.01           # palm placed this far from the surface along the approach
   tilt_deg: 0                # objects tilted from upright by up to this (degrees; 0: only turned about the vertical)
   object_variants: 1         # shapes per object family: 1, the six objects; v, 6 v objects
@@ -268,7 +268,7 @@ demo:
 # planned as the demo's are, on a signed distance grid of each mesh.
 plan:
   per_object: 12             # grasps per mesh (--per-object)
-  squeeze_m: [0.004, 0.006]  # soft tissue: each touching segment pressed in by a depth drawn from this
+  squeeze_m: [0.004, 0.0055]  # soft tissue: each touching segment pressed in by a depth drawn from this
   standoff_m: 0.01           # palm placed this far from the surface along the approach
   offset_m: 0.05             # the object's centre moved up to this far from the origin in x and y
   sdf:

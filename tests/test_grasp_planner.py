@@ -120,3 +120,26 @@ def test_demo_planned_by_two_workers_is_the_same_bytes(tmp_path):
     names = sorted(p.relative_to(one.parent) for p in one.parent.rglob("*") if p.is_file())
     assert names == sorted(p.relative_to(two.parent) for p in two.parent.rglob("*") if p.is_file())
     assert all((one.parent / n).read_bytes() == (two.parent / n).read_bytes() for n in names)
+
+
+def test_imbalance_of_one_push_is_one_and_of_a_planned_wrap_is_small(hand):
+    """GraspPlanner.imbalance: the palm alone pressed 3 mm into a wide box's top pushes
+    it one way (1.0); the power grasps the planner keeps on the can nearly cancel (at
+    most grasps._MAX_IMBALANCE["power"])."""
+    box = _wall(0.2)  # 20 cm thick across x: a wide block
+    planner = _planner(hand, box)
+    rest = hand.pose()
+    turn = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # hand -z (palm) -> world -x
+    verts = rest.vertices @ turn.T
+    palm = rest.part_labels == 0
+    verts[:, 0] += 0.1 - 0.003 - verts[palm, 0].min()  # the palm 3 mm into the block's +x face
+    verts[:, 2] -= verts[palm, 2].mean()
+    verts[~palm] += [1.0, 0.0, 0.0]  # every other part well clear of it
+    assert -planner.sdf(verts).min() == pytest.approx(0.003, abs=1e-4)
+    assert planner.imbalance(verts) == pytest.approx(1.0, abs=1e-3)
+    can = {o.object_id: o for o in demo_objects()}["can"]
+    planner = _planner(hand, can)
+    for seed in range(2):
+        grasp = grasps.plan_grasp(planner, np.random.default_rng(seed), "power", (0.004, 0.006), 0.01,
+                                  np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+        assert planner.imbalance(grasp.vertices) <= grasps._MAX_IMBALANCE["power"]

@@ -751,7 +751,7 @@ properties:
         minItems: 2
         maxItems: 2
         items: {type: number, minimum: 0, maximum: 0.006}
-        default: [0.004, 0.006]
+        default: [0.004, 0.0055]
         description: >
           range of the soft tissue's press-in depth (m): each touching finger segment (and
           a power grasp's palm) is pressed in by its own depth drawn from it, at most the
@@ -801,7 +801,7 @@ properties:
         minItems: 2
         maxItems: 2
         items: {type: number, minimum: 0, maximum: 0.006}
-        default: [0.004, 0.006]
+        default: [0.004, 0.0055]
         description: >
           range of the soft tissue's press-in depth (m): each touching finger segment (and
           a power grasp's palm) is pressed in by its own depth drawn from it, at most the

@@ -76,8 +76,12 @@ _ROLL_SPREAD_RAD = 0.25
 _WEAK_MAX_DEG = 35.0
 #: A part counts as touching the object within this distance of its surface (m) ...
 _TOUCH_M = 0.001
-#: ... and a grasp is drawn at most this many times until it looks like its kind.
-_ATTEMPTS = 6
+#: ... and a grasp is drawn at most this many times until it looks like its kind and,
+#: for power and precision grasps, its forces nearly cancel: at most this
+#: :meth:`GraspPlanner.imbalance` (on the demo, every power grasp that fell had 0.78
+#: or more, nine in ten of those that held less; the precision grasps that held, 0.3-0.5).
+_ATTEMPTS = 10
+_MAX_IMBALANCE = {"power": 0.7, "precision": 0.5}
 #: The mix of grasp kinds.
 _KIND_SHARES = {"power": 0.6, "precision": 0.22, "weak": 0.18}
 
@@ -206,6 +210,30 @@ class GraspPlanner:
             return inside
         crossing = self.crossing_depth(vertices, parts)
         return max(inside, crossing) if crossing > 0.0 else inside
+
+    def imbalance(self, vertices: np.ndarray) -> float:
+        """How far the forces a posed hand (vertices (V, 3) m, world) starts with on the
+        object are from cancelling, 0 (they cancel) to 1 (all one way): with each
+        touching part pushing the object in along the surface's mean inward normal
+        under its vertices inside, by its deepest vertex's depth (a spring per part),
+        |sum of the forces| / sum of their sizes. A fixed hand holds a free object only
+        if this is small; otherwise the object is pushed out of the grasp."""
+        d = self.sdf(vertices)
+        inside = d < 0.0
+        if not inside.any():
+            return 1.0
+        points, labels = vertices[inside], self.labels[inside]
+        step = 1e-4
+        grad = np.stack([self.sdf(points + step * e) - self.sdf(points - step * e) for e in np.eye(3)], axis=1)
+        grad /= np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-12)
+        forces = []
+        for part in np.unique(labels):
+            mine = labels == part
+            inward = -grad[mine].mean(axis=0)
+            inward /= max(float(np.linalg.norm(inward)), 1e-12)
+            forces.append(-d[inside][mine].min() * inward)
+        forces = np.array(forces)
+        return float(np.linalg.norm(forces.sum(axis=0)) / np.linalg.norm(forces, axis=1).sum())
 
     def _verts(self, orient: np.ndarray, transl: np.ndarray, flexion: np.ndarray, abduction: np.ndarray) -> np.ndarray:
         pose = self.hand.pose_from_angles(flexion, abduction)
@@ -340,18 +368,27 @@ def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squee
     (lo, hi) from which each touching segment's (and a power grasp's palm's) is drawn.
 
     As a planner keeps a grasp that does what it should, up to :data:`_ATTEMPTS`
-    draws are judged and the first that looks like its kind (:func:`_looks_like`) is
-    kept; if none does, the one with the most fingers on the object (for a weak
-    grasp: the last).
+    draws are judged and the first that looks like its kind (:func:`_looks_like`)
+    and, unless weak, whose forces nearly cancel (:meth:`GraspPlanner.imbalance` at
+    most :data:`_MAX_IMBALANCE` of its kind) is kept; if none is, the one that looks like its kind
+    with the most fingers on the object and the least imbalance (for a weak grasp:
+    the last).
     """
     lo, hi = (float(squeeze),) * 2 if np.ndim(squeeze) == 0 else (float(squeeze[0]), float(squeeze[1]))
     best, best_score = None, -np.inf
     for _ in range(_ATTEMPTS):
         grasp = _plan_once(planner, rng, kind, (lo, hi), standoff, object_pos, object_quat)
         palm, fingers = touching(planner, grasp.vertices)
-        if _looks_like(kind, palm, fingers):
+        looks = _looks_like(kind, palm, fingers)
+        if kind == "weak":
+            if looks:
+                return grasp
+            best = grasp
+            continue
+        imbalance = planner.imbalance(grasp.vertices)
+        if looks and imbalance <= _MAX_IMBALANCE[kind]:
             return grasp
-        score = len(fingers) + palm if kind != "weak" else 0
+        score = 10.0 * looks + len(fingers) + palm - imbalance
         if score >= best_score:
             best, best_score = grasp, score
     return best
