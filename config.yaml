@@ -291,7 +291,7 @@ resources:
   # a GRAB or HO-3D import reads every sequence once: about 0.1 CPU s a kept frame (bench/import_speed.py),
   # so an hour bounds GRAB's full release at its stride of 10; its frames are unknown before it runs
   import_dataset: {mem_mb: 2000, s: 3600.0}
-  demo: {mem_mb: 400, s: 5.0, cpu_s_per_sample: 1.2}   # CPU seconds per grasp planned
+  demo: {mem_mb: 1000, s: 5.0, cpu_s_per_sample: 3.0}   # CPU seconds per grasp planned; 2 worker processes
   prepare_manifest: {mem_mb: 150, s: 2.0, s_per_sample: 0.0005}
   decompose_object: {mem_mb: 300, s: 20.0}   # CoACD; the job adds decompose.object.timeout_s
   decompose_hand: {mem_mb: 250, s: 3.0}

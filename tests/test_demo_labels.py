@@ -142,17 +142,34 @@ def test_every_demo_scene_replays_its_label(demo):
 def test_demo_grasps_do_what_their_kinds_say(demo):
     """The labelled demo by grasp kind (forcelabel.datasets.demo.measure, the README's
     table): power grasps wrap the object with most of the five fingers at the label
-    frame (3.8 measured); precision grasps bring the thumb's tip near the index's (on
-    main before issue 16: 145 mm apart, median, the thumb nowhere near; now 44 mm, the
-    object between them) with two or more fingers on it; weak grasps touch it with a
-    finger and never hold it; power grasps hold more often than the others."""
+    frame and hold it at least 80 % of the time (measured 86.7 %; 36.7 % with the
+    earlier 1-2 mm planner), precision tripods bring two or more fingers onto it and
+    hold at least 40 % (70 %; 0 %), weak grasps touch it with a finger and never hold
+    it; at most 2 of the 48 samples are flagged (1)."""
     from forcelabel.datasets.demo.measure import measure_results
 
     results = demo[0]
     table = measure_results(results, CONFIG)
     power, precision, weak = (table["kinds"][k] for k in ("power", "precision", "weak"))
-    assert power["fingers_in_contact"] >= 3.5
-    assert precision["fingers_in_contact"] >= 2.0
-    assert precision["tip_mm_median"] < 60.0
+    assert power["fingers_in_contact"] >= 4.0 and power["stable_share"] >= 0.8
+    assert precision["fingers_in_contact"] >= 2.0 and precision["stable_share"] >= 0.4
     assert weak["fingers_in_contact"] >= 1.0 and weak["stable_share"] == 0.0
-    assert power["stable_share"] > precision["stable_share"] >= weak["stable_share"]
+    assert sum(s["flagged"] for s in demo[1]) <= 2
+
+
+def test_demo_contacts_lie_on_the_object_mesh(demo):
+    """Every labelled contact point (the object's frame) lies within 3.5 mm of its
+    object's mesh (measured: 3.4 mm, 2 of 1 910 beyond half the 6 mm contact softness):
+    the planner presses no hand part deeper than 5.5 mm, the object's hulls are within
+    3 mm of the mesh, and a contact lies midway in the overlap."""
+    _, samples, by_sample, manifest = demo
+    far = {}
+    for sample in samples:
+        points = [c["point_object"] for c in by_sample.get(sample["sample_id"], [])]
+        if not points:
+            continue
+        mesh = _object(manifest[sample["sample_id"]])
+        _, distance, _ = trimesh.proximity.closest_point(mesh, np.asarray(points))
+        far[sample["sample_id"]] = float(distance.max())
+    assert len(far) >= 40
+    assert max(far.values()) <= 0.0035, sorted(far.items(), key=lambda kv: -kv[1])[:3]

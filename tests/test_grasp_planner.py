@@ -124,7 +124,7 @@ def test_demo_planned_by_two_workers_is_the_same_bytes(tmp_path):
 
 def test_imbalance_of_one_push_is_one_and_of_a_planned_wrap_is_small(hand):
     """GraspPlanner.imbalance: the palm alone pressed 3 mm into a wide box's top pushes
-    it one way (1.0); the power grasps the planner keeps on the can nearly cancel (at
+    it one way (1.0); the power grasps the planner keeps on the mug nearly cancel (at
     most grasps._MAX_IMBALANCE["power"])."""
     box = _wall(0.2)  # 20 cm thick across x: a wide block
     planner = _planner(hand, box)
@@ -137,9 +137,9 @@ def test_imbalance_of_one_push_is_one_and_of_a_planned_wrap_is_small(hand):
     verts[~palm] += [1.0, 0.0, 0.0]  # every other part well clear of it
     assert -planner.sdf(verts).min() == pytest.approx(0.003, abs=1e-4)
     assert planner.imbalance(verts) == pytest.approx(1.0, abs=1e-3)
-    can = {o.object_id: o for o in demo_objects()}["can"]
-    planner = _planner(hand, can)
+    mug = {o.object_id: o for o in demo_objects()}["mug"]
+    planner = _planner(hand, mug)
     for seed in range(2):
-        grasp = grasps.plan_grasp(planner, np.random.default_rng(seed), "power", (0.004, 0.006), 0.01,
+        grasp = grasps.plan_grasp(planner, np.random.default_rng(seed), "power", (0.004, 0.0055), 0.01,
                                   np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
         assert planner.imbalance(grasp.vertices) <= grasps._MAX_IMBALANCE["power"]

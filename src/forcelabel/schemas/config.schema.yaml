@@ -845,9 +845,9 @@ properties:
         additionalProperties: false
         default: {}
         properties:
-          mem_mb: {$ref: "#/definitions/positive", default: 400}
+          mem_mb: {$ref: "#/definitions/positive", default: 1000}
           s: {$ref: "#/definitions/nonneg", default: 5.0}
-          cpu_s_per_sample: {$ref: "#/definitions/nonneg", default: 1.2, description: CPU seconds per demo grasp planned, shared by the threads}
+          cpu_s_per_sample: {$ref: "#/definitions/nonneg", default: 3.0, description: CPU seconds per demo grasp planned, shared by the threads}
       prepare_manifest:
         type: object
         additionalProperties: false
