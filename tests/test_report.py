@@ -401,3 +401,26 @@ def test_helpers():
             == "python-mmujoco.viewer--mjcf=results/scenes/demo_000_mug_precision/scene.xml")
     assert all(len(line) <= 40 for line in lines)
     assert len(PART_NAMES) == 16
+
+
+def test_kind_table_counts_the_planned_kinds(dataset):
+    """kind_stats and the page's "By grasp kind" table: the fixture's labelled samples
+    renamed as a planner names them (..._power, ..._precision, ..._weak) are counted by
+    kind, their stable and flagged samples with them; ids that name no kind, none."""
+    from dataclasses import replace
+
+    from forcelabel.report.data import kind_stats, read_labels
+    from forcelabel.report.html import _kind_table
+
+    labels = read_labels(dataset / "labels")
+    assert kind_stats(labels) == []
+    kinds = ["power", "precision", "weak"]
+    renamed = replace(labels, sample_id=[f"{sid}_{kinds[k % 3]}" for k, sid in enumerate(labels.sample_id)])
+    rows = kind_stats(renamed)
+    for row in rows:
+        mine = [k for k in np.flatnonzero(labels.labelled) if kinds[k % 3] == row["kind"]]
+        assert row["n"] == len(mine) and row["n_stable"] == int(labels.stable[mine].sum())
+        assert row["n_flagged"] == sum(bool(labels.flags[k]) for k in mine)
+    assert sum(r["n"] for r in rows) == int(labels.labelled.sum())
+    html = "\n".join(_kind_table(rows))
+    assert html.count("<tr data-kind=") == len(rows) and _kind_table([]) == []

@@ -37,13 +37,13 @@ from typing import Callable, Iterable
 import numpy as np
 
 from forcelabel.config import Settings
+from forcelabel.datasets.demo import KINDS
 from forcelabel.datasets.manifest import manifest_row, write_manifest_tsv
 from forcelabel.datasets.sdf import GridSDF, grid_sdf, repair
 from forcelabel.files import npy_bytes, write_bytes_atomic
 from forcelabel.meshes import MeshError, largest_extent, mirror_left, mirror_pose, ply_bytes, read_checked_mesh
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")
-KINDS = ("power", "precision", "weak")
 
 
 class PlanError(ValueError):

@@ -266,6 +266,22 @@ def part_stats(labels: Labels) -> list[dict]:
     return out
 
 
+def kind_stats(labels: Labels) -> list[dict]:
+    """Labelled, stable and flagged samples of each grasp kind that ends the sample
+    ids (the demo's and ``forcelabel plan``'s: power, precision, weak), in that
+    order; empty where no id names a kind."""
+    from forcelabel.datasets.demo import KINDS, grasp_kind
+
+    rows = []
+    for kind in KINDS:
+        mine = [k for k in np.flatnonzero(labels.labelled) if grasp_kind(labels.sample_id[k]) == kind]
+        if mine:
+            n_stable = int(labels.stable[mine].sum())
+            rows.append({"kind": kind, "n": len(mine), "n_stable": n_stable, "stable_share": n_stable / len(mine),
+                         "n_flagged": sum(bool(labels.flags[k]) for k in mine)})
+    return rows
+
+
 def statistics(labels: Labels, report: ReportSettings, phys: dict) -> dict:
     """Every number the report prints (see the module docstring for definitions); the
     bins of ``report``, the marks of ``phys`` (:func:`physics`)."""
@@ -301,6 +317,7 @@ def statistics(labels: Labels, report: ReportSettings, phys: dict) -> dict:
         )),
     }
     flagged = [k for k in np.flatnonzero(labelled) if labels.flags[k]]
+    stats["kinds"] = kind_stats(labels)
     stats["n_flagged"] = len(flagged)
     stats["flags"] = dict(sorted(Counter(f for k in flagged for f in labels.flags[k]).items()))
     stats["flagged_samples"] = [{"sample_id": labels.sample_id[k], "flags": labels.flags[k]} for k in flagged]

@@ -210,8 +210,25 @@ def _summary_rows(s: dict) -> list[tuple[str, str]]:
 
 
 def _summary(s: dict) -> list[str]:
-    """The summary section: a table of :func:`_summary_rows`."""
-    return ["<h2>Summary</h2><table>", *(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in _summary_rows(s)), "</table>"]
+    """The summary section: a table of :func:`_summary_rows`, then the grasp kinds'
+    (:func:`_kind_table`)."""
+    return ["<h2>Summary</h2><table>", *(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in _summary_rows(s)), "</table>",
+            *_kind_table(s.get("kinds", []))]
+
+
+def _kind_table(kinds: Sequence[dict]) -> list[str]:
+    """Labelled, stable and flagged samples per grasp kind (the planned datasets'); none
+    where the sample ids name no kind."""
+    if not kinds:
+        return []
+    out = ["<h3>By grasp kind</h3>", '<table id="kind-table"><tr><th>kind</th><th>labelled</th><th>stable</th>'
+           "<th>flagged</th></tr>"]
+    for k in kinds:
+        out.append(f'<tr data-kind="{esc(k["kind"])}"><td>{esc(k["kind"])}</td><td class="num">{k["n"]}</td>'
+                   f'<td class="num">{k["n_stable"]} ({percent(k["stable_share"])})</td>'
+                   f'<td class="num">{k["n_flagged"]}</td></tr>')
+    out.append("</table>")
+    return out
 
 
 def _part_table(parts: Sequence[dict]) -> list[str]:

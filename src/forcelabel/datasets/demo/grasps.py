@@ -36,6 +36,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from forcelabel.datasets.demo import KINDS
 from forcelabel.datasets.demo.objects import DemoObject
 from forcelabel.hand.kinematics import HandModel
 from forcelabel.hand.parts import N_PARTS, descendants
@@ -53,7 +54,6 @@ _SURFACE_SPACING_M = 0.0015
 #: ... which can only happen where a part's vertices are this near the surface (m): the
 #: built-in hand's vertices are at most 10 mm apart (the palm's).
 _CROSSING_REACH_M = 0.01
-_KINDS = ("power", "precision", "weak")
 #: Approach elevation range of each kind (deg; -90: hand below the object, palm up).
 _ELEVATION_DEG = {"power": (-70.0, 20.0), "precision": (-30.0, 30.0), "weak": (-20.0, 70.0)}
 #: Where the approach line meets the palm, as fractions of its length (from the wrist)
@@ -438,10 +438,10 @@ def _plan_once(planner: GraspPlanner, rng: np.random.Generator, kind: str, squee
 
 def kinds(n: int, rng: np.random.Generator) -> list[str]:
     """The kinds of n grasps: :data:`_KIND_SHARES` of power, precision and weak."""
-    weights = np.array([_KIND_SHARES[k] for k in _KINDS])
+    weights = np.array([_KIND_SHARES[k] for k in KINDS])
     counts = np.floor(weights * n).astype(int)
     counts[0] += n - counts.sum()
-    out = [k for k, c in zip(_KINDS, counts) for _ in range(c)]
+    out = [k for k, c in zip(KINDS, counts) for _ in range(c)]
     return [out[i] for i in rng.permutation(n)]
 
 

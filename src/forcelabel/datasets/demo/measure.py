@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from forcelabel.config import Settings
+from forcelabel.datasets.demo import KINDS, grasp_kind
 from forcelabel.hand.parts import FINGERS, PARENTS, PART_NAMES
 
-KINDS = ("power", "precision", "weak")
 _FINGER_OF_PART = {part: name for name, chain in FINGERS.items() for part in chain}
 
 
@@ -100,7 +100,7 @@ def demo_table(samples: dict[str, list], contacts: dict[str, list], tip_m: dict[
 
     kinds = {}
     for kind in KINDS:
-        mine = [sid for sid in ids if sid.rsplit("_", 1)[-1] == kind]
+        mine = [sid for sid in ids if grasp_kind(sid) == kind]
         tips = np.array([1000.0 * tip_m[sid] for sid in mine if sid in tip_m])
         kinds[kind] = {
             "n": len(mine),
