@@ -95,8 +95,8 @@ def main() -> None:
                 for label, o in (("analytic", obj), ("grid", gridded)):
                     planner = GraspPlanner(hand, o, np.zeros(3), np.array([1.0, 0, 0, 0]), hand.flexion_limits)
                     start = time.perf_counter()
-                    grasp = plan_grasp(planner, np.random.default_rng(g), kind, 0.0015, settings.plan.standoff_m,
-                                       np.zeros(3), np.array([1.0, 0, 0, 0]))
+                    grasp = plan_grasp(planner, np.random.default_rng(g), kind, tuple(settings.plan.squeeze_m),
+                                       settings.plan.standoff_m, np.zeros(3), np.array([1.0, 0, 0, 0]))
                     times[label] += time.perf_counter() - start
                     verts[label] = grasp.vertices
                 diffs.append(np.abs(verts["grid"] - verts["analytic"]).max() * 1000)
@@ -104,7 +104,8 @@ def main() -> None:
         n = 3 * args.grasps
         print(f"  {name:5s}: s/grasp analytic {times['analytic'] / n:.2f} grid {times['grid'] / n:.2f} "
               f"(ratio {times['grid'] / times['analytic']:.2f}); hands differ by median {np.median(diffs):.2f} mm, "
-              f"max {max(diffs):.1f} mm; deepest vertex (exact) {max(depth):.2f} mm for a 1.5 mm squeeze")
+              f"max {max(diffs):.1f} mm; deepest vertex (exact) {max(depth):.2f} mm for a soft tissue of at most "
+              f"{1000 * settings.plan.squeeze_m[1]:.1f} mm")
 
 
 if __name__ == "__main__":
