@@ -34,7 +34,7 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from forcelabel.config import Settings, load_settings
+from forcelabel.config import Settings, default_settings, load_settings
 from forcelabel.hand.parts import PARENTS
 
 M = np.diag([-1.0, 1.0, 1.0])
@@ -181,7 +181,9 @@ def plan_scene(object_name: str, seed: int, kind: str = "power", settings: Setti
     pos = np.array([0.02, -0.01, 0.0])
     quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
     rng = np.random.default_rng(seed)
-    grasp = plan_grasp(GraspPlanner(hand, obj, pos, quat, hand.flexion_limits), rng, kind, 0.0015, 0.01, pos, quat)
+    demo = (settings or default_settings()).demo
+    grasp = plan_grasp(GraspPlanner(hand, obj, pos, quat, hand.flexion_limits), rng, kind, tuple(demo.squeeze_m),
+                       demo.standoff_m, pos, quat)
     mesh = obj.mesh.copy()
     v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=0.006)
     rot = Rotation.from_quat(quat, scalar_first=True).as_matrix()
@@ -203,7 +205,7 @@ def posed_fake_mano(mano_dir: Path, side: str, global_orient, hand_pose, transl,
 #: The fixture's two sequences: (file, GRAB object name, demo object, planner seed,
 #: side, frames of no contact, of one hand's, of both hands', of another body part's).
 #: The seeds plan power grasps that hold their object (stable under forcelabel's
-#: default labelling, as about a third of the demo planner's power grasps are).
+#: default labelling, as nearly nine in ten of the demo planner's power grasps are).
 GRAB_SEQUENCES = (
     ("s1/toothpaste_pass_1.npz", "toothpaste", "box", 2, "right", range(0, 4), range(4, 24), range(24, 30), (10,)),
     ("s1/cylindermedium_lift.npz", "cylindermedium", "can", 6, "left", range(0, 3), range(3, 28), range(28, 30), ()),

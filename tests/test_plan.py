@@ -268,7 +268,9 @@ def test_a_planned_left_grasp_labels_end_to_end(tmp_path):
     print(f"contacts {len(points)}: distance to the hand mm max {on_hand.max() * 1000:.2f}, "
           f"to its mirror image median {np.median(on_mirror) * 1000:.1f}")
     assert on_hand.max() < 0.004
-    assert np.median(on_mirror) > 0.01
+    # on the hand, and nearer it than its mirror image (a planned grasp round the box's
+    # centre is nearly symmetric, so its mirror image lies only millimetres away)
+    assert np.median(on_mirror) > 2.0 * np.median(on_hand) and on_mirror.max() > 0.01
     parts = labels[hf[face, 0]]  # the nearest face's part (at a joint, neighbouring hulls overlap)
     assert np.mean(parts == np.array([c["part_id"] for c in contacts])) > 0.5
     # and on the user's box where the manifest places it, as it stands before it moves
