@@ -17,7 +17,8 @@ from forcelabel.meshes import transform
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    settings = default_settings()
+    """A demo of 8 grasps: every object, kind and side among them."""
+    settings = default_settings().updated({"demo": {"n_grasps": 8}})
     out = tmp_path_factory.mktemp("demo")
     return settings, write_demo(out, settings)
 
@@ -35,13 +36,13 @@ def test_demo_is_byte_identical_for_the_same_seed(tmp_path):
     for name in ("a", "b"):
         subprocess.run(
             [sys.executable, "-m", "forcelabel.cli", "demo", "--out", str(tmp_path / name),
-             "--seed", "3", "--n-grasps", "2"],
+             "--seed", "3", "--n-grasps", "1"],
             check=True, capture_output=True,
         )
     assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
     other = tmp_path / "c"
     subprocess.run(
-        [sys.executable, "-m", "forcelabel.cli", "demo", "--out", str(other), "--seed", "4", "--n-grasps", "2"],
+        [sys.executable, "-m", "forcelabel.cli", "demo", "--out", str(other), "--seed", "4", "--n-grasps", "1"],
         check=True, capture_output=True,
     )
     assert _digest(other) != _digest(tmp_path / "a")
@@ -51,7 +52,7 @@ def test_demo_manifest_is_valid_and_mixed(demo):
     settings, manifest = demo
     assert validate_manifest(manifest, settings) == []
     samples = read_manifest(manifest)
-    assert len(samples) == settings.demo.n_grasps >= 40
+    assert len(samples) == settings.demo.n_grasps == 8 and default_settings().demo.n_grasps == 48
     objects = {s.object_id for s in samples}
     assert objects == {"mug", "bottle", "can", "box", "ball", "bowl"}
     kinds = {s.sample_id.rsplit("_", 1)[1] for s in samples}

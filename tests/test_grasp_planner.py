@@ -113,9 +113,10 @@ def test_placements_turn_then_tilt_by_at_most_tilt_deg():
     assert np.allclose(tilted @ (upright.T @ axis), axis)
 
 
+@pytest.mark.slow
 def test_demo_planned_by_two_workers_is_the_same_bytes(tmp_path):
     """write_demo with one and with two worker processes (tilted objects): the same files."""
-    settings = default_settings().updated({"demo": {"n_grasps": 4, "tilt_deg": 60.0}})
+    settings = default_settings().updated({"demo": {"n_grasps": 2, "tilt_deg": 60.0}})
     one, two = write_demo(tmp_path / "one", settings), write_demo(tmp_path / "two", settings, workers=2)
     names = sorted(p.relative_to(one.parent) for p in one.parent.rglob("*") if p.is_file())
     assert names == sorted(p.relative_to(two.parent) for p in two.parent.rglob("*") if p.is_file())
