@@ -19,6 +19,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import trimesh
 
+from forcelabel.datasets.demo import grasp_kind
+
 _BOUND_M = 0.003
 
 
@@ -33,7 +35,7 @@ def main() -> None:
     print("| kind | grasps | stable | stable, unflagged | flagged |\n|---|---|---|---|---|")
     by_kind = defaultdict(list)
     for s in labelled:
-        by_kind[s["sample_id"].rsplit("_", 1)[1]].append(s)
+        by_kind[grasp_kind(s["sample_id"]) or "no kind"].append(s)
     for kind, rows in sorted(by_kind.items()):
         stable = sum(r["stable"] for r in rows)
         clean = sum(r["stable"] and not r["flagged"] for r in rows)

@@ -71,8 +71,7 @@ def plan_power_grasps(
         pos = np.zeros(3)
         quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
         planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
-        squeeze = rng.uniform(*demo.squeeze_m)
-        grasp = plan_grasp(planner, rng, "power", squeeze, demo.standoff_m, pos, quat)
+        grasp = plan_grasp(planner, rng, "power", tuple(demo.squeeze_m), demo.standoff_m, pos, quat)
         grasps.append((pos, quat, grasp.vertices))
     return grasps, hand
 

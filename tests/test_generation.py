@@ -145,7 +145,8 @@ def test_a_demo_grasp_is_recovered_from_its_own_maps(hand):
     ball = next(o for o in demo_objects() if o.object_id == "ball")
     pos, quat = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
     planner = GraspPlanner(hand, ball, pos, quat, hand.flexion_limits)
-    grasp = plan_grasp(planner, np.random.default_rng(3), "power", 0.0015, settings.demo.standoff_m, pos, quat)
+    grasp = plan_grasp(planner, np.random.default_rng(3), "power", (0.0015, 0.0015), settings.demo.standoff_m,
+                       pos, quat)
     labels = _label(hand, grasp, ball, settings)
     com = np.asarray(ball.mesh.center_mass)
     points, normals = sample_surface(ball.mesh.vertices, ball.mesh.faces, 2048, 0)

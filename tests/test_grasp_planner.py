@@ -5,12 +5,11 @@ import math
 
 import numpy as np
 import pytest
-import trimesh
 
 from forcelabel.config import default_settings
 from forcelabel.datasets.demo import grasps
 from forcelabel.datasets.demo.dataset import _placement, write_demo
-from forcelabel.datasets.demo.objects import DemoObject, demo_objects
+from forcelabel.datasets.demo.objects import DemoObject, _box, demo_objects
 from forcelabel.hand import ProceduralHand
 
 
@@ -24,15 +23,12 @@ def _planner(hand, obj, quat=(1.0, 0.0, 0.0, 0.0)):
 
 
 def _wall(thickness_m: float) -> DemoObject:
-    """A wall (m) 10 cm by 10 cm, ``thickness_m`` thick across x, centred on the origin."""
-    extents = np.array([thickness_m, 0.1, 0.1])
-    mesh = trimesh.creation.box(extents=extents)
+    """A wall (m) 10 cm by 10 cm, ``thickness_m`` thick across x, centred on x = y = 0 and
+    standing on z = 0, as the demo's boxes do (its centre: :data:`_WALL_CENTRE`)."""
+    return DemoObject("wall", *_box(np.array([thickness_m, 0.1, 0.1])))
 
-    def sdf(p):
-        q = np.abs(p) - extents / 2
-        return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
 
-    return DemoObject("wall", mesh, sdf)
+_WALL_CENTRE = np.array([0.0, 0.0, 0.05])
 
 
 def test_a_thin_wall_through_a_finger_between_its_vertices_is_found(hand):
@@ -47,7 +43,7 @@ def test_a_thin_wall_through_a_finger_between_its_vertices_is_found(hand):
     axis_point = np.array([gap, *index1[:, 1:].mean(axis=0)])
     planner = grasps.GraspPlanner(hand, _wall(0.002), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),
                                   hand.flexion_limits)
-    verts = rest.vertices - axis_point  # the wall, at x = 0, through the segment's axis
+    verts = rest.vertices - axis_point + _WALL_CENTRE  # the wall, at x = 0, through the segment's axis
     assert planner.sdf(verts[rest.part_labels == 1]).min() > 0.0
     half_thickness = 0.5 * (index1[:, 2].max() - index1[:, 2].min())
     depth = planner.crossing_depth(verts, [1])
@@ -134,7 +130,7 @@ def test_imbalance_of_one_push_is_one_and_of_a_planned_wrap_is_small(hand):
     verts = rest.vertices @ turn.T
     palm = rest.part_labels == 0
     verts[:, 0] += 0.1 - 0.003 - verts[palm, 0].min()  # the palm 3 mm into the block's +x face
-    verts[:, 2] -= verts[palm, 2].mean()
+    verts[:, 2] += _WALL_CENTRE[2] - verts[palm, 2].mean()
     verts[~palm] += [1.0, 0.0, 0.0]  # every other part well clear of it
     assert -planner.sdf(verts).min() == pytest.approx(0.003, abs=1e-4)
     assert planner.imbalance(verts) == pytest.approx(1.0, abs=1e-3)

@@ -213,7 +213,7 @@ def _summary(s: dict) -> list[str]:
     """The summary section: a table of :func:`_summary_rows`, then the grasp kinds'
     (:func:`_kind_table`)."""
     return ["<h2>Summary</h2><table>", *(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in _summary_rows(s)), "</table>",
-            *_kind_table(s.get("kinds", []))]
+            *_kind_table(s["kinds"])]
 
 
 def _kind_table(kinds: Sequence[dict]) -> list[str]:

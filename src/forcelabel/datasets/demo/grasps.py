@@ -102,7 +102,7 @@ class Grasp:
     object_pos: np.ndarray
     object_quat: np.ndarray
     kind: str
-    squeeze_m: float
+    squeeze_m: np.ndarray
     vertices: np.ndarray
 
 
@@ -111,10 +111,6 @@ def _rotvec(mat: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_matrix(mat).as_rotvec()
-
-
-def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
 
 def _hand_rotation(approach: np.ndarray, roll: float) -> np.ndarray:
@@ -243,8 +239,8 @@ class GraspPlanner:
               flexion: np.ndarray, abduction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The translation (3,) m that puts the open hand ``standoff`` m from the object.
 
-        The hand moves along the approach line through the object's centre until
-        the least signed distance of its vertices is ``standoff``.
+        The hand moves along the approach line through the object's centre of mass
+        until its gap to the object (minus :meth:`depth` of every part) is ``standoff``.
         """
         orient = _rotvec(rot)
         approach = -rot[:, 2]
@@ -332,7 +328,6 @@ def _aim_point(hand: HandModel, kind: str, flexion: np.ndarray, abduction: np.nd
         index, middle, thumb = (posed.vertices[posed.part_labels == CHAINS[f][-1]].mean(axis=0)
                                 for f in ("index", "middle", "thumb"))
         return 0.5 * (thumb + 0.5 * (index + middle))
-    posed = hand.pose(hand_pose=hand.pose_from_angles(flexion, abduction))
     if kind == "weak":
         return np.mean([posed.vertices[posed.part_labels == CHAINS[f][-1]].mean(axis=0) for f in fingers], axis=0)
     palm = posed.vertices[posed.part_labels == 0]
@@ -361,11 +356,11 @@ def _looks_like(kind: str, palm: bool, fingers: set[str]) -> bool:
     return not palm and "thumb" not in fingers and len(fingers) >= 1
 
 
-def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squeeze,
+def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squeeze: tuple[float, float],
                standoff: float, object_pos: np.ndarray, object_quat: np.ndarray) -> Grasp:
     """Plan one grasp of ``kind`` with random approach, roll, fingers and press-in
-    depths from ``rng``; ``squeeze``: the soft tissue's depth (m), one value or a range
-    (lo, hi) from which each touching segment's (and a power grasp's palm's) is drawn.
+    depths from ``rng``; ``squeeze``: the range (lo, hi) m of the soft tissue's depth,
+    from which each touching segment's (and a power grasp's palm's) is drawn.
 
     As a planner keeps a grasp that does what it should, up to :data:`_ATTEMPTS`
     draws are judged and the first that looks like its kind (:func:`_looks_like`)
@@ -374,10 +369,9 @@ def plan_grasp(planner: GraspPlanner, rng: np.random.Generator, kind: str, squee
     with the most fingers on the object and the least imbalance (for a weak grasp:
     the last).
     """
-    lo, hi = (float(squeeze),) * 2 if np.ndim(squeeze) == 0 else (float(squeeze[0]), float(squeeze[1]))
     best, best_score = None, -np.inf
     for _ in range(_ATTEMPTS):
-        grasp = _plan_once(planner, rng, kind, (lo, hi), standoff, object_pos, object_quat)
+        grasp = _plan_once(planner, rng, kind, squeeze, standoff, object_pos, object_quat)
         palm, fingers = touching(planner, grasp.vertices)
         looks = _looks_like(kind, palm, fingers)
         if kind == "weak":
@@ -405,7 +399,7 @@ def _plan_once(planner: GraspPlanner, rng: np.random.Generator, kind: str, squee
     # fingers across the object's vertical axis, either way round, a little tilted
     roll = rng.normal(0.0, _ROLL_SPREAD_RAD) + (math.pi if rng.uniform() < 0.5 else 0.0)
     rot = _hand_rotation(approach, roll)
-    press = rng.uniform(*squeeze, size=16)  # the palm's, then each joint's segment's
+    press = rng.uniform(*squeeze, size=N_PARTS)  # the palm's, then each joint's segment's
 
     abduction = np.zeros(15)
     if kind == "power":
@@ -445,4 +439,4 @@ def kinds(n: int, rng: np.random.Generator) -> list[str]:
     return [out[i] for i in rng.permutation(n)]
 
 
-__all__ = ["CHAINS", "Grasp", "GraspPlanner", "kinds", "plan_grasp", "touching", "_yaw_quat"]
+__all__ = ["CHAINS", "Grasp", "GraspPlanner", "kinds", "plan_grasp", "touching"]
