@@ -43,13 +43,14 @@ def test_a_thin_wall_through_a_finger_between_its_vertices_is_found(hand):
     axis_point = np.array([gap, *index1[:, 1:].mean(axis=0)])
     planner = grasps.GraspPlanner(hand, _wall(0.002), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),
                                   hand.flexion_limits)
-    verts = rest.vertices - axis_point + _WALL_CENTRE  # the wall, at x = 0, through the segment's axis
-    assert planner.sdf(verts[rest.part_labels == 1]).min() > 0.0
+    # the hand moved so that the wall, at x = 0, passes through the segment's axis
+    posed = planner.pose(np.zeros(3), np.zeros((15, 3)), _WALL_CENTRE - axis_point)
+    assert planner.sdf(planner.vertices(posed, [1])).min() > 0.0
     half_thickness = 0.5 * (index1[:, 2].max() - index1[:, 2].min())
-    depth = planner.crossing_depth(verts, [1])
+    depth = planner.crossing_depth(posed, [1])
     assert depth == pytest.approx(half_thickness, abs=0.0015)
-    assert planner.depth(verts, [1]) == pytest.approx(depth)
-    assert planner.crossing_depth(verts, [7]) == 0.0  # the pinky is clear of it
+    assert planner.depth(posed, [1]) == pytest.approx(depth)
+    assert planner.crossing_depth(posed, [7]) == 0.0  # the pinky is clear of it
 
 
 @pytest.mark.parametrize("name", ["mug", "bowl"])
@@ -64,7 +65,10 @@ def test_no_part_hull_of_a_planned_grasp_is_deeper_than_the_soft_tissue(hand, na
         grasp = grasps.plan_grasp(planner, np.random.default_rng(seed), kind, (lo, hi), 0.01,
                                   np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
         assert np.all((grasp.squeeze_m >= lo) & (grasp.squeeze_m <= hi)) and len(grasp.squeeze_m) == 16
-        assert planner.crossing_depth(grasp.vertices, range(16)) <= hi + grasps._SURFACE_SPACING_M
+        posed = planner.pose(grasp.global_orient, grasp.hand_pose, grasp.transl)
+        for part in (0, 2, 15):  # each part placed as the hand poses it
+            assert np.allclose(planner.vertices(posed, [part]), grasp.vertices[hand.part_labels == part], atol=1e-12)
+        assert planner.crossing_depth(posed, range(16)) <= hi + grasps._SURFACE_SPACING_M
         assert -planner.sdf(grasp.vertices).min() <= hi + 1e-4
 
 

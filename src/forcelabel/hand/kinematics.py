@@ -14,8 +14,9 @@ Conventions (MANO's, as in smplx/manopth):
   attached to part ``k`` to its posed world position: ``x = A[k] @ [x_rest, 1]``.
 
 Everything here works on batches and keeps the input's dtype (float32 or float64) and
-device; the ``*_np`` wrappers take and return float64 numpy arrays and compute in torch
-float64.
+device; the ``*_np`` twins take and return float64 numpy arrays and compute in numpy, the
+same formulas, for callers that pose one hand thousands of times (a grasp planner), where
+torch's per-call overhead would dominate; they are tested equal to the torch ones.
 """
 
 from __future__ import annotations
@@ -191,8 +192,21 @@ def pose_feature(hand_pose: torch.Tensor) -> torch.Tensor:
 
 
 def axis_angle_to_matrix_np(rotvec: np.ndarray) -> np.ndarray:
-    """Axis-angle (..., 3) rad -> rotation matrices (..., 3, 3), float64."""
-    return axis_angle_to_matrix(torch.as_tensor(np.asarray(rotvec, dtype=np.float64))).numpy()
+    """Axis-angle (..., 3) rad -> rotation matrices (..., 3, 3), float64: Rodrigues'
+    formula as :func:`axis_angle_to_matrix`, in numpy."""
+    v = np.asarray(rotvec, dtype=np.float64)
+    theta2 = (v * v).sum(-1)
+    small = theta2 < _SMALL_ANGLE_SQ
+    theta2_safe = np.where(small, 1.0, theta2)
+    theta = np.sqrt(theta2_safe)
+    half_sin = np.sin(0.5 * theta)
+    a = np.where(small, 1.0 - theta2 / 6.0 + theta2 * theta2 / 120.0, np.sin(theta) / theta)[..., None, None]
+    b = np.where(small, 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0,
+                 2.0 * half_sin * half_sin / theta2_safe)[..., None, None]
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    zero = np.zeros_like(x)
+    k = np.stack((zero, -z, y, z, zero, -x, -y, x, zero), axis=-1).reshape(v.shape[:-1] + (3, 3))
+    return np.eye(3) + a * k + b * (k @ k)
 
 
 def forward_kinematics_np(
@@ -200,20 +214,32 @@ def forward_kinematics_np(
     hand_pose: np.ndarray,
     transl: np.ndarray,
     rest_joints: np.ndarray,
+    parents: Sequence[int] = PARENTS,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Unbatched :func:`forward_kinematics` in float64.
+    """Unbatched :func:`forward_kinematics` in float64 numpy.
 
     Args: global_orient (3,) rad, hand_pose (15, 3) or (45,) rad, transl (3,) m,
     rest_joints (16, 3) m. Returns joints (16, 3) m and transforms (16, 4, 4).
     """
     go, hp, tr = _np_pose(global_orient, hand_pose, transl)
-    joints, transforms = forward_kinematics(
-        torch.from_numpy(go)[None],
-        torch.from_numpy(hp)[None],
-        torch.from_numpy(tr)[None],
-        torch.from_numpy(np.array(rest_joints, dtype=np.float64)),
-    )
-    return joints[0].numpy(), transforms[0].numpy()
+    rots = axis_angle_to_matrix_np(np.vstack((go[None], hp)))
+    rest = np.asarray(rest_joints, dtype=np.float64)
+    n = rest.shape[0]
+    rot = np.empty((n, 3, 3))
+    pos = np.empty((n, 3))
+    for j in range(n):
+        p = parents[j]
+        if p < 0:
+            rot[j], pos[j] = rots[j], rest[j]
+        else:
+            rot[j] = rot[p] @ rots[j]
+            pos[j] = pos[p] + rot[p] @ (rest[j] - rest[p])
+    joints = pos + tr
+    transforms = np.zeros((n, 4, 4))
+    transforms[:, :3, :3] = rot
+    transforms[:, :3, 3] = joints - np.einsum("kij,kj->ki", rot, rest)
+    transforms[:, 3, 3] = 1.0
+    return joints, transforms
 
 
 def rotvec_compose_np(first: np.ndarray, then: np.ndarray) -> np.ndarray:

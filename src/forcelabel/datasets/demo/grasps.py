@@ -48,6 +48,10 @@ CHAINS = {"index": (1, 2, 3), "middle": (4, 5, 6), "pinky": (7, 8, 9), "ring": (
 # of a closing joint and the bisection steps that refine its contact angle.
 _STEP_RAD = math.radians(4.0)
 _BISECT = 12
+#: Placing the hand: how far (m) along the approach line it may start, and the bisection
+#: steps that find where its gap is the standoff (to 0.4 m / 2^30, under a nanometre).
+_PLACE_REACH_M = 0.4
+_PLACE_BISECT = 30
 #: Spacing (m) of the object's surface points that find a thin wall passing through a
 #: hand part (:meth:`GraspPlanner.crossing_depth`): under a mug's 4 mm wall.
 _SURFACE_SPACING_M = 0.0015
@@ -126,27 +130,35 @@ def _hand_rotation(approach: np.ndarray, roll: float) -> np.ndarray:
     return np.column_stack([fingers, ey, ez])
 
 
-def _part_hull_faces(vertices: np.ndarray, labels: np.ndarray) -> list[np.ndarray]:
-    """Each hand part's convex hull as faces (F, 3) of indices into ``vertices`` (V, 3),
-    wound outwards: the built-in hand's parts are rigid, so the same faces bound each
-    part's hull in every pose."""
+def _part_hull_planes(vertices: np.ndarray, labels: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each hand part's convex hull at rest (vertices (V, 3) m, part labels (V,)) as its
+    faces' planes: outward unit normals (F, 3) and offsets (F,) m, so that a point x is
+    outside face f by ``normals[f] @ x - offsets[f]``. The built-in hand's parts are
+    rigid, so a part's hull in any pose is its rest hull moved with it."""
     from scipy.spatial import ConvexHull
 
-    out = []
+    planes = []
     for part in range(N_PARTS):
-        index = np.flatnonzero(labels == part)
-        hull = ConvexHull(vertices[index])
-        faces = hull.simplices.copy()
-        corners = vertices[index][faces]
-        normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        inward = np.einsum("fi,fi->f", normal, hull.equations[:, :3]) < 0
-        faces[inward] = faces[inward][:, ::-1]
-        out.append(index[faces])
-    return out
+        hull = ConvexHull(vertices[labels == part])
+        planes.append((hull.equations[:, :3].copy(), -hull.equations[:, 3].copy()))
+    return planes
+
+
+@dataclass(frozen=True)
+class PosedParts:
+    """A posed hand as its rigid parts' placements: part k's rest point x is at
+    ``rot[k] @ x + trans[k]``; rot (16, 3, 3), trans (16, 3) m."""
+
+    rot: np.ndarray
+    trans: np.ndarray
+
+    def moved(self, shift: np.ndarray) -> "PosedParts":
+        """The same pose translated by ``shift`` (3,) m."""
+        return PosedParts(self.rot, self.trans + shift)
 
 
 class GraspPlanner:
-    """Plans grasps of one object placed in the world by a hand model."""
+    """Plans grasps of one object placed in the world by a hand model with rigid parts."""
 
     def __init__(self, hand: HandModel, obj: DemoObject, pos: np.ndarray, quat: np.ndarray, flexion_limits: np.ndarray):
         from forcelabel.meshes import quat_to_matrix
@@ -166,45 +178,60 @@ class GraspPlanner:
         #: Points (n, 3) m of the object's surface, world, about _SURFACE_SPACING_M apart.
         self.surface = np.asarray(points, dtype=np.float64) @ self.rot.T + self.pos
         self._surface_tree = cKDTree(self.surface)
-        self._part_faces = _part_hull_faces(hand.rest_vertices, self.labels)
-        # each part's bounding sphere about its vertices' mean (rigid parts: any pose)
-        self._part_index = [np.flatnonzero(self.labels == part) for part in range(N_PARTS)]
-        self._part_radius = [float(np.linalg.norm(v - v.mean(axis=0), axis=1).max())
-                             for v in (hand.rest_vertices[i] for i in self._part_index)]
+        rest = hand.rest_vertices
+        self._part_rest = [rest[self.labels == part] for part in range(N_PARTS)]
+        self._part_planes = _part_hull_planes(rest, self.labels)
+        # each part's bounding sphere about its rest vertices' mean (rigid parts: any pose)
+        self._part_mean = [v.mean(axis=0) for v in self._part_rest]
+        self._part_radius = [float(np.linalg.norm(v - c, axis=1).max())
+                             for v, c in zip(self._part_rest, self._part_mean)]
+        self._part_box = [(v.min(axis=0), v.max(axis=0)) for v in self._part_rest]
 
     def sdf(self, points: np.ndarray) -> np.ndarray:
         """The object's signed distance (n,) m at world points (n, 3); < 0 inside."""
         return self.obj.sdf((points - self.pos) @ self.rot)
 
-    def crossing_depth(self, vertices: np.ndarray, parts) -> float:
+    def pose(self, global_orient: np.ndarray, hand_pose: np.ndarray, transl: np.ndarray) -> PosedParts:
+        """The hand's parts placed by a MANO-layout pose: global_orient (3,) rad,
+        hand_pose (15, 3) rad, transl (3,) m."""
+        from forcelabel.hand.kinematics import forward_kinematics_np
+
+        _, transforms = forward_kinematics_np(global_orient, hand_pose, transl, self.hand.rest_joints)
+        return PosedParts(transforms[:, :3, :3], transforms[:, :3, 3])
+
+    def vertices(self, posed: PosedParts, parts=range(N_PARTS)) -> np.ndarray:
+        """The posed vertices (n, 3) m, world, of ``parts``, part after part."""
+        return np.concatenate([self._part_rest[k] @ posed.rot[k].T + posed.trans[k] for k in parts])
+
+    def crossing_depth(self, posed: PosedParts, parts) -> float:
         """How deep (m) the object's surface lies inside any of ``parts`` of the posed
-        hand (vertices (V, 3) m, world), 0 if nowhere: each part is the convex hull of
-        its vertices, as the simulation sees it. This finds what the hand's vertices
-        alone miss: a thin wall (a bowl's rim, a mug's) passing through a finger or the
-        palm between its vertices."""
+        hand, 0 if nowhere: each part is the convex hull of its vertices, as the
+        simulation sees it. This finds what the hand's vertices alone miss: a thin wall
+        (a bowl's rim, a mug's) passing through a finger or the palm between its vertices."""
         deepest = 0.0
         for part in parts:
-            centre = vertices[self._part_index[part]].mean(axis=0)
-            near = self._surface_tree.query_ball_point(centre, self._part_radius[part])
+            rot, trans = posed.rot[part], posed.trans[part]
+            near = self._surface_tree.query_ball_point(rot @ self._part_mean[part] + trans, self._part_radius[part])
             if not near:
                 continue
-            near = self.surface[near]
-            corners = vertices[self._part_faces[part]]  # (F, 3, 3)
-            a = corners[:, 0]
-            normal = np.cross(corners[:, 1] - a, corners[:, 2] - a)
-            normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-            outside = near @ normal.T - np.einsum("fi,fi->f", normal, a)  # (k, F), > 0 outside a face
+            local = (self.surface[near] - trans) @ rot  # the part's rest frame
+            lo, hi = self._part_box[part]
+            local = local[np.all((local > lo) & (local < hi), axis=1)]  # only these can be inside
+            if not len(local):
+                continue
+            normals, offsets = self._part_planes[part]
+            outside = local @ normals.T - offsets  # (k, F), > 0 outside a face
             deepest = max(deepest, float(-outside.max(axis=1).min()))
         return deepest
 
-    def depth(self, vertices: np.ndarray, parts) -> float:
-        """How far (m) ``parts`` of the posed hand (vertices (V, 3) m, world) are pressed
-        into the object: the deepest of their vertices inside it or of its surface
-        inside them (:meth:`crossing_depth`); negative: the gap between them."""
-        inside = -float(self.sdf(vertices[np.isin(self.labels, parts)]).min())
+    def depth(self, posed: PosedParts, parts) -> float:
+        """How far (m) ``parts`` of the posed hand are pressed into the object: the
+        deepest of their vertices inside it or of its surface inside them
+        (:meth:`crossing_depth`); negative: the gap between them."""
+        inside = -float(self.sdf(self.vertices(posed, parts)).min())
         if inside < -_CROSSING_REACH_M:
             return inside
-        crossing = self.crossing_depth(vertices, parts)
+        crossing = self.crossing_depth(posed, parts)
         return max(inside, crossing) if crossing > 0.0 else inside
 
     def imbalance(self, vertices: np.ndarray) -> float:
@@ -231,20 +258,17 @@ class GraspPlanner:
         forces = np.array(forces)
         return float(np.linalg.norm(forces.sum(axis=0)) / np.linalg.norm(forces, axis=1).sum())
 
-    def _verts(self, orient: np.ndarray, transl: np.ndarray, flexion: np.ndarray, abduction: np.ndarray) -> np.ndarray:
-        pose = self.hand.pose_from_angles(flexion, abduction)
-        return self.hand.pose(orient, pose, transl).vertices
-
     def place(self, rot: np.ndarray, standoff: float, palm_point: np.ndarray,
               flexion: np.ndarray, abduction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The translation (3,) m that puts the open hand ``standoff`` m from the object.
+        """The global orientation (3,) rad of ``rot`` and the translation (3,) m that
+        puts the open hand ``standoff`` m from the object.
 
         The hand moves along the approach line through the object's centre of mass
         until its gap to the object (minus :meth:`depth` of every part) is ``standoff``.
         """
         orient = _rotvec(rot)
         approach = -rot[:, 2]
-        rest = self._verts(orient, np.zeros(3), flexion, abduction)
+        rest = self.pose(orient, self.hand.pose_from_angles(flexion, abduction), np.zeros(3))
 
         def transl_at(s: float) -> np.ndarray:
             return self.centre - approach * s - rot @ palm_point
@@ -252,10 +276,10 @@ class GraspPlanner:
         every = range(N_PARTS)
 
         def gap(s: float) -> float:
-            return -self.depth(rest + transl_at(s), every)
+            return -self.depth(rest.moved(transl_at(s)), every)
 
-        lo, hi = 0.0, 0.4
-        for _ in range(40):
+        lo, hi = 0.0, _PLACE_REACH_M
+        for _ in range(_PLACE_BISECT):
             mid = 0.5 * (lo + hi)
             if gap(mid) < standoff:
                 lo = mid
@@ -275,7 +299,7 @@ class GraspPlanner:
             def depth(angle: float) -> float:
                 f = flexion.copy()
                 f[j - 1] = angle
-                return self.depth(self._verts(orient, transl, f, abduction), moving)
+                return self.depth(self.pose(orient, self.hand.pose_from_angles(f, abduction), transl), moving)
 
             good = flexion[j - 1]
             bad = None
@@ -439,4 +463,4 @@ def kinds(n: int, rng: np.random.Generator) -> list[str]:
     return [out[i] for i in rng.permutation(n)]
 
 
-__all__ = ["CHAINS", "Grasp", "GraspPlanner", "kinds", "plan_grasp", "touching"]
+__all__ = ["CHAINS", "Grasp", "GraspPlanner", "PosedParts", "kinds", "plan_grasp", "touching"]
