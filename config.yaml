@@ -68,7 +68,7 @@ decompose:
     min_thickness_m: 1.0e-5  # a flatter object mesh (along its thinnest axis) has no volume: refused
     cache: null              # hulls by mesh content; null: <results>/cache/coacd. Share one between datasets
     accuracy:                # the hulls' error against the mesh, a length (docs/method.md 2)
-      max_error_m: 0.003     # above it, CoACD runs again at the finer thresholds (null: once, at threshold)
+      max_error_m: 0.0015    # (solimp width - margin) / 2: a contact at the margin then lies within half the width of the mesh; above it, CoACD runs again at the finer thresholds (null: once)
       finer_thresholds: [0.03, 0.02]
       quantile: 1.0          # of the distances over the surfaces (1: the largest; lower leaves slivers out)
       n_points: 10000        # drawn over the mesh's and over the hulls' surfaces
@@ -257,7 +257,7 @@ import:
 demo:
   seed: 0
   n_grasps: 48
-  squeeze_m: [0.004, 0.0055]  # soft tissue: each touching segment pressed in by a depth drawn from this
+  squeeze_m: [0.004, 0.005]  # soft tissue: each touching segment pressed in by a depth drawn from this
   standoff_m: 0.01           # palm placed this far from the surface along the approach
   tilt_deg: 0                # objects tilted from upright by up to this (degrees; 0: only turned about the vertical)
   object_variants: 1         # shapes per object family: 1, the six objects; v, 6 v objects
@@ -268,7 +268,7 @@ demo:
 # planned as the demo's are, on a signed distance grid of each mesh.
 plan:
   per_object: 12             # grasps per mesh (--per-object)
-  squeeze_m: [0.004, 0.0055]  # soft tissue: each touching segment pressed in by a depth drawn from this
+  squeeze_m: [0.004, 0.005]  # soft tissue: each touching segment pressed in by a depth drawn from this
   standoff_m: 0.01           # palm placed this far from the surface along the approach
   offset_m: 0.05             # the object's centre moved up to this far from the origin in x and y
   sdf:

@@ -168,7 +168,7 @@ properties:
               max_error_m:
                 type: ["number", "null"]
                 exclusiveMinimum: 0
-                default: 0.003
+                default: 0.0015
                 description: "the bound (m); null: CoACD once at threshold, its error only measured"
               finer_thresholds:
                 type: array
@@ -751,7 +751,7 @@ properties:
         minItems: 2
         maxItems: 2
         items: {type: number, minimum: 0, maximum: 0.006}
-        default: [0.004, 0.0055]
+        default: [0.004, 0.005]
         description: >
           range of the soft tissue's press-in depth (m): each touching finger segment (and
           a power grasp's palm) is pressed in by its own depth drawn from it, at most the
@@ -801,7 +801,7 @@ properties:
         minItems: 2
         maxItems: 2
         items: {type: number, minimum: 0, maximum: 0.006}
-        default: [0.004, 0.0055]
+        default: [0.004, 0.005]
         description: >
           range of the soft tissue's press-in depth (m): each touching finger segment (and
           a power grasp's palm) is pressed in by its own depth drawn from it, at most the
