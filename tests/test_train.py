@@ -242,6 +242,41 @@ def test_predict_and_evaluate(dataset, tmp_path):
     assert totals.shape == (16,) and np.all(totals >= forces - 1e-12)
     assert result["metrics"]["part_force_mae_model_z0"] is not None
     assert "part-force error" in text
+    # the trivial answers, from the labels themselves: the all-zero map's error is the
+    # mean true C, no force's the mean true F at the contact points; the majority
+    # part is the training contact points' most common
+    c_th = result["contact_threshold"]
+    held = PointsDataset([e for e in scan(folder) if e.object_id == "mug"])
+    trained = PointsDataset([e for e in scan(folder) if e.object_id != "mug"])
+    reads = [held.read(k) for k in range(len(held))]
+    m = result["metrics"]
+    assert m["contact_mae_zero_map"] == pytest.approx(np.mean([s["contact"].mean() for s in reads]))
+    with_contact = [s for s in reads if (s["contact"] > c_th).any()]
+    assert m["force_mae_zero"] == pytest.approx(np.mean([s["force"][s["contact"] > c_th].mean() for s in with_contact]))
+    train_parts = np.concatenate([s["part"][s["contact"] > c_th] for s in map(trained.read, range(len(trained)))])
+    majority = int(np.bincount(train_parts, minlength=16).argmax())
+    assert result["average_predictor_majority_part"] == majority
+    assert m["part_accuracy_majority"] == pytest.approx(
+        np.mean([(s["part"][s["contact"] > c_th] == majority).mean() for s in with_contact]))
+    assert result["n_samples"]["contact_mae_z0"] == 3 and result["n_samples"]["part_accuracy_z0"] == len(with_contact)
+    assert len(result["verdicts"]) == 5 and "against the trivial answers:" in text
+
+
+def test_a_result_that_does_not_beat_its_trivial_answer_says_so():
+    """judge: a contact map worse than the all-zero map, a part accuracy below the
+    majority part's, forces better than both of theirs: said in words, each with its count."""
+    from forcelabel.learning.evaluate import judge
+
+    metrics = {"contact_mae_z0": 0.42, "contact_mae_zero_map": 0.12, "contact_mae_mean_map": 0.2,
+               "part_accuracy_z0": 0.10, "part_accuracy_majority": 0.21,
+               "part_force_mae_model_z0": 1.0, "part_force_mae_average": 1.4, "part_force_mae_zero": 1.3}
+    lines = judge(metrics, {"contact_mae_z0": 8, "part_accuracy_z0": 7, "part_force_mae_model_z0": 7})
+    assert lines[0] == ("contact map error: the model's 0.42 does NOT beat the all-zero map (0.12) or the "
+                        "training mean map (0.2) (over 8 held-out samples)")
+    assert lines[1].startswith("part accuracy on contact points: the model's 0.1 does NOT beat the majority part")
+    assert lines[2] == ("part-force error: the model's 1 beats the average predictor (1.4) and no force (1.3) "
+                        "(over 7 held-out samples)")
+    assert lines[3] == "per-point force error: not measured (no held-out sample with contact points)"
 
 
 def maps_bytes(folder):

@@ -26,6 +26,10 @@ C_i > C_th:
   follows from the nearest-label assignment, so the per-point errors are dominated
   by a few single-point sets; the part's force is what a grasp is made of.
 
+Each result is also judged against the trivial answers it must beat (:data:`JUDGED`,
+:func:`judge`: the all-zero and the training mean map, the majority part, no force, the
+majority force bin), said in words in the printout and in ``verdicts``.
+
 Each error is a mean over samples of the per-sample mean over its points or parts (a
 sample with no contact point counts only in the all-point errors). The force errors are
 also given weighted by the samples' weights (``weighted_*``: the labels' own trust,
@@ -42,33 +46,49 @@ import numpy as np
 import torch
 
 from forcelabel.learning.dataset import PointsDataset, batches, load_batch, scan, shard_paths
+from forcelabel.learning.points import force_class
 
 N_PARTS = 16
 
 
 @dataclass
 class AveragePredictor:
-    """The average predictor of the appendix's Fig. 7, from the training set (N, (16,)
-    each): ``point_forces``, each part's mean F_i over its contact points;
-    ``weighted_point_forces``, the same with each point weighing its sample's weight;
-    ``part_totals``, each part's mean force T_k (the sum of F_i over its contact
-    points) over the samples in which it touches. A part that never touches gets the
-    mean over all contact points (or all parts' totals)."""
+    """The average predictor of the appendix's Fig. 7 and the trivial answers, from the
+    training set: ``point_forces`` (16,) N, each part's mean F_i over its contact points;
+    ``weighted_point_forces`` (16,) N, the same with each point weighing its sample's
+    weight; ``part_totals`` (16,) N, each part's mean force T_k (the sum of F_i over its
+    contact points) over the samples in which it touches (a part that never touches
+    gets the mean over all contact points, or all parts' totals); ``mean_contact``, the
+    mean C_i over every point (the training mean map, the same at every point: the
+    objects differ, so no map is shared point for point); ``majority_part``, the most
+    common part of the contact points; ``majority_force_class``, the most common force
+    class of the contact points (-1 without bin edges)."""
 
     point_forces: np.ndarray
     weighted_point_forces: np.ndarray
     part_totals: np.ndarray
+    mean_contact: float = 0.0
+    majority_part: int = 0
+    majority_force_class: int = -1
 
 
-def average_predictor(dataset: PointsDataset, contact_threshold: float, n_parts: int = N_PARTS) -> AveragePredictor:
-    """:class:`AveragePredictor` of ``dataset``, streamed in one pass."""
+def average_predictor(dataset: PointsDataset, contact_threshold: float, n_parts: int = N_PARTS,
+                      edges: np.ndarray | None = None) -> AveragePredictor:
+    """:class:`AveragePredictor` of ``dataset``, streamed in one pass; ``edges`` the
+    force bins' edges (N) for the majority force class."""
     sums, counts = np.zeros(n_parts), np.zeros(n_parts)
     wsums, wcounts = np.zeros(n_parts), np.zeros(n_parts)
     tsums, tcounts = np.zeros(n_parts), np.zeros(n_parts)
+    contact_sum, n_points = 0.0, 0
+    classes = np.zeros(0 if edges is None else len(edges) + 1)
     for k in range(len(dataset)):
         s = dataset.read(k)
+        contact_sum += float(np.sum(s["contact"], dtype=np.float64))
+        n_points += int(s["contact"].size)
         mask = s["contact"] > contact_threshold
         part, force, w = s["part"][mask], s["force"][mask], float(s["weight"])
+        if edges is not None:
+            classes += np.bincount(force_class(force, edges), minlength=len(classes))
         np.add.at(sums, part, force)
         np.add.at(counts, part, 1)
         np.add.at(wsums, part, w * force)
@@ -81,7 +101,9 @@ def average_predictor(dataset: PointsDataset, contact_threshold: float, n_parts:
         overall = total.sum() / count.sum() if count.sum() else 0.0
         return np.where(count > 0, total / np.maximum(count, 1), overall)
 
-    return AveragePredictor(means(sums, counts), means(wsums, wcounts), means(tsums, tcounts))
+    return AveragePredictor(means(sums, counts), means(wsums, wcounts), means(tsums, tcounts),
+                            mean_contact=contact_sum / max(n_points, 1), majority_part=int(np.argmax(counts)),
+                            majority_force_class=int(np.argmax(classes)) if len(classes) else -1)
 
 
 def part_totals(force: np.ndarray, part: np.ndarray, mask: np.ndarray, n_parts: int = N_PARTS) -> np.ndarray:
@@ -159,9 +181,11 @@ def _add_sample(tally: _Tally, b: dict, r: int, drawn: dict, entry, c_th: float,
     add("contact_mae_z0", float(np.abs(np_(drawn["prior0"], "contact") - c).mean()))
     add("contact_mae_draws", float(np.mean([np.abs(np_(p, "contact") - c).mean() for p in drawn["priors"]])))
     add("contact_mae_zero_map", float(np.abs(c).mean()))
+    add("contact_mae_mean_map", float(np.abs(average.mean_contact - c).mean()))
     if mask.any():
         add("part_accuracy_z0", float((np_(drawn["part0"], "part")[mask] == h[mask]).mean()))
         add("part_accuracy_draws", float(np.mean([(np_(p, "part")[mask] == h[mask]).mean() for p in drawn["parts"]])))
+        add("part_accuracy_majority", float((h[mask] == average.majority_part).mean()))
     f_avg = np.where(mask, avg[h], 0.0)
     f_avg_w = np.where(mask, avg_w[h], 0.0)
     f0 = np.where(mask, np_(drawn["force0"], "force"), 0.0)
@@ -180,6 +204,7 @@ def _add_sample(tally: _Tally, b: dict, r: int, drawn: dict, entry, c_th: float,
         add(f"{subset}force_mae_model_z0", _masked_mae(f0, f, mask))
         add(f"{subset}force_mae_model_draws", _mean([_masked_mae(x, f, mask) for x in fd]))
         add(f"{subset}force_mae_average", _masked_mae(f_avg, f, mask))
+        add(f"{subset}force_mae_zero", _masked_mae(np.zeros_like(f), f, mask))
         add(f"{subset}force_mae_all_model_z0", float(np.abs(f0 - f).mean()))
         add(f"{subset}force_mae_all_average", float(np.abs(f_avg - f).mean()))
         if mask.any():
@@ -189,6 +214,7 @@ def _add_sample(tally: _Tally, b: dict, r: int, drawn: dict, entry, c_th: float,
             add(f"{subset}part_force_mae_zero", float(np.abs(true_t).mean()))
     if mask.any():
         add("force_class_accuracy_z0", float((np_(drawn["force0"], "force_class")[mask] == cls[mask]).mean()))
+        add("force_class_accuracy_majority", float((cls[mask] == average.majority_force_class).mean()))
 
 
 def _ratios(metrics: dict) -> tuple[float | None, float | None, float | None]:
@@ -229,7 +255,7 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     train_ds = PointsDataset([e for e in entries if e.object_id in split["train_objects"]])
     test_entries = [e for e in entries if e.object_id in split["test_objects"]]
     test_ds = PointsDataset(test_entries, edges=np.asarray(meta["force_bin_edges"]))
-    average = average_predictor(train_ds, c_th)
+    average = average_predictor(train_ds, c_th, edges=np.asarray(meta["force_bin_edges"]))
     avg, avg_w, avg_part = average.point_forces, average.weighted_point_forces, average.part_totals
 
     tally = _Tally()
@@ -243,6 +269,7 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     metrics = tally.means()
     part_ratio, ratio, ratio_w = _ratios(metrics)
     per = tally.per
+    counts = {k: int(sum(v is not None and bool(np.isfinite(v)) for v in values)) for k, values in sorted(per.items())}
     return {
         "train_objects": split["train_objects"],
         "test_objects": split["test_objects"],
@@ -256,10 +283,54 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
         "average_predictor_weighted_part_forces_n": avg_w.tolist(),
         "average_predictor_part_totals_n": avg_part.tolist(),
         "metrics": metrics,
+        "n_samples": counts,
+        "average_predictor_mean_contact": average.mean_contact,
+        "average_predictor_majority_part": average.majority_part,
+        "average_predictor_majority_force_class": average.majority_force_class,
+        "verdicts": judge(metrics, counts),
         "part_force_error_ratio_model_to_average": part_ratio,
         "force_error_ratio_model_to_average": ratio,
         "weighted_force_error_ratio_model_to_best_average": ratio_w,
     }
+
+
+#: What each of the model's results is judged against (module docstring): (name, the
+#: model's metric, whether higher is better, [(trivial answer, its metric)]).
+JUDGED = (
+    ("contact map error", "contact_mae_z0", False,
+     [("the all-zero map", "contact_mae_zero_map"), ("the training mean map", "contact_mae_mean_map")]),
+    ("part accuracy on contact points", "part_accuracy_z0", True, [("the majority part", "part_accuracy_majority")]),
+    ("part-force error", "part_force_mae_model_z0", False,
+     [("the average predictor", "part_force_mae_average"), ("no force", "part_force_mae_zero")]),
+    ("per-point force error", "force_mae_model_z0", False,
+     [("the average predictor", "force_mae_average"), ("no force", "force_mae_zero")]),
+    ("force-bin accuracy", "force_class_accuracy_z0", True, [("the majority bin", "force_class_accuracy_majority")]),
+)
+
+
+def judge(metrics: dict, counts: dict) -> list[str]:
+    """Each of the model's results against its trivial answers (:data:`JUDGED`), in
+    words: one line each, saying whether it beats every one of them, over how many
+    held-out samples."""
+    lines = []
+    for name, key, higher, baselines in JUDGED:
+        model = metrics.get(key)
+        if model is None:
+            lines.append(f"{name}: not measured (no held-out sample with contact points)")
+            continue
+        beaten, missed = [], []
+        for label, bkey in baselines:
+            base = metrics.get(bkey)
+            if base is None:
+                continue
+            (beaten if (model > base if higher else model < base) else missed).append(f"{label} ({base:.4g})")
+        n = counts.get(key, 0)
+        if missed:
+            verdict = f"does NOT beat {' or '.join(missed)}" + (f"; beats {', '.join(beaten)}" if beaten else "")
+        else:
+            verdict = f"beats {' and '.join(beaten)}"
+        lines.append(f"{name}: the model's {model:.4g} {verdict} (over {n} held-out samples)")
+    return lines
 
 
 def _relative(ratio: float) -> str:
@@ -279,15 +350,17 @@ def format_eval(result: dict) -> str:
         f"({result['n_test_samples_stable']} stable); trained on {result['n_train_samples']} samples of "
         f"{', '.join(result['train_objects'])}",
         f"contact-map error (mean |C^ - C|): model z=0 {f('contact_mae_z0')}, "
-        f"draws {f('contact_mae_draws')}; all-zero map {f('contact_mae_zero_map')}",
-        f"part accuracy on contact points: z=0 {f('part_accuracy_z0')}, draws {f('part_accuracy_draws')}",
+        f"draws {f('contact_mae_draws')}; all-zero map {f('contact_mae_zero_map')}, "
+        f"training mean map {f('contact_mae_mean_map')}",
+        f"part accuracy on contact points: z=0 {f('part_accuracy_z0')}, draws {f('part_accuracy_draws')}; "
+        f"majority part {f('part_accuracy_majority')}",
         f"part-force error (N, each part's sum over its contact points): model z=0 "
         f"{f('part_force_mae_model_z0')}, draws {f('part_force_mae_model_draws')}; average predictor "
         f"{f('part_force_mae_average')}; all-zero {f('part_force_mae_zero')}",
         f"  stable samples only: model z=0 {f('stable_part_force_mae_model_z0')}; average predictor "
         f"{f('stable_part_force_mae_average')}",
         f"force error on contact points (N): model z=0 {f('force_mae_model_z0')}, draws "
-        f"{f('force_mae_model_draws')}; average predictor {f('force_mae_average')}",
+        f"{f('force_mae_model_draws')}; average predictor {f('force_mae_average')}; no force {f('force_mae_zero')}",
         f"  stable samples only: model z=0 {f('stable_force_mae_model_z0')}; average predictor "
         f"{f('stable_force_mae_average')}",
         f"  all points: model z=0 {f('force_mae_all_model_z0')}; average predictor {f('force_mae_all_average')}",
@@ -295,6 +368,8 @@ def format_eval(result: dict) -> str:
         f"{f('weighted_force_mae_model_draws')}; average predictor {f('weighted_force_mae_average')}, "
         f"of weighted means {f('weighted_force_mae_average_weighted')}",
     ]
+    lines.append(f"force-bin accuracy on contact points: z=0 {f('force_class_accuracy_z0')}; majority bin "
+                 f"{f('force_class_accuracy_majority')}")
     r = result.get("part_force_error_ratio_model_to_average")
     if r is not None:
         lines.append(f"model / average predictor part-force error: {r:.3f} ({_relative(r)})")
@@ -304,6 +379,9 @@ def format_eval(result: dict) -> str:
     r = result.get("weighted_force_error_ratio_model_to_best_average")
     if r is not None:
         lines.append(f"  weighted, model / the better average predictor: {r:.3f} ({_relative(r)})")
+    verdicts = result.get("verdicts") or judge(m, result.get("n_samples", {}))
+    lines.append("against the trivial answers:")
+    lines.extend(f"  {v}" for v in verdicts)
     return "\n".join(lines)
 
 
