@@ -174,6 +174,7 @@ train:
   kl_min: 1.0e-7             # KL weight linear from kl_min to kl_max over the steps
   kl_max: 0.05               # (ContactGen's annealing); robust KL sqrt(1 + KL^2) - 1
   robust_kl: true
+  kl_floor_nats: 0.0         # each cVAE's KL counts as at least this (free bits; 0: off)
   w_part: 0.5                # part and force terms inside the reconstruction loss
   w_force: 1.0
   w_part_force: 1.0          # inside the force term: L1 of each part's summed force / m|g|
@@ -182,6 +183,9 @@ train:
   test_fraction: 0.2         # objects held out (split by object id, split_seed)
   split_seed: 0
   test_objects: null         # or the held-out object ids by name
+  validation_fraction: 0.0   # of the training objects, kept out for the validation losses (0: none)
+  early_stopping_patience: null  # epochs without a better validation loss before stopping; best weights kept
+  early_stopping_min_delta: 0.0  # (null: every epoch, the last weights)
   rotation: vertical         # augmentation about the gravity axis ("none": off)
   rotation_deg: 180.0
   grad_clip: 10.0

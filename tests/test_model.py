@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -254,3 +256,22 @@ def test_sampling_shapes_and_conditioning():
     z0a = model.sample(*args, zero=True)
     z0b = model.sample(*args, zero=True)
     assert torch.equal(z0a["force"], z0b["force"])
+
+
+def test_a_kl_below_its_floor_counts_as_the_floor_and_pulls_no_further(settings):
+    """train.kl_floor_nats (free bits): a posterior KL under the floor is logged and
+    weighed as the floor (robust: sqrt(1 + 25) - 1 for 5 nats), and no gradient of the
+    KL term reaches the encoder's log-std; with the floor off the KL is its own value."""
+    torch.manual_seed(0)
+    batch, values = synthetic_batch()
+    model = ForceCVAE(tiny_spec(), torch.tensor(values))
+    out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"], batch["force_class"])
+    plain = total_loss(out, batch, settings.train, 1.0, 1.0, 0.5)[1]
+    assert plain["kl_contact"] < 5.0
+    floored = settings.updated({"train": {"kl_floor_nats": 5.0}}).train
+    loss_kl, terms = total_loss(out, batch, floored, 1.0, 1.0, 0.5)
+    assert terms["kl_contact"] == pytest.approx(math.sqrt(26.0) - 1.0)
+    assert terms["kl_part"] == pytest.approx(math.sqrt(26.0) - 1.0)
+    loss_none, _ = total_loss(out, batch, floored, 0.0, 1.0, 0.5)  # the same loss without the KL term
+    grad = torch.autograd.grad(loss_kl - loss_none, out["logstd_contact"], retain_graph=True)[0]
+    assert torch.count_nonzero(grad) == 0

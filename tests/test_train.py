@@ -103,6 +103,47 @@ def test_split_by_object_never_leaks():
         split_objects(ids, 0.3, 0, test_objects=["nope"])
 
 
+def test_validation_objects_come_from_the_training_objects_alone():
+    """validation_split: round(fraction * n) of the training objects, at least one when
+    asked for and at least two left to train on, the same for the same seed, none at 0."""
+    from forcelabel.learning.dataset import validation_split
+
+    ids = [f"o{k}" for k in range(10)]
+    train, val = validation_split(ids, 0.2, seed=3)
+    assert len(val) == 2 and set(train).isdisjoint(val) and sorted(train + val) == ids
+    assert validation_split(ids, 0.2, seed=3) == (train, val)
+    assert validation_split(ids, 0.0, seed=3) == (ids, [])
+    assert len(validation_split(ids[:3], 0.01, seed=0)[1]) == 1  # at least one ...
+    assert len(validation_split(ids[:3], 0.5, seed=0)[0]) == 2  # ... and two left to train on
+    assert validation_split(ids[:2], 0.5, seed=0) == (ids[:2], [])
+
+
+def test_early_stopping_keeps_the_best_validation_epoch(dataset, tmp_path):
+    """With validation objects and a patience, the run stops once the validation loss
+    has not improved for that many epochs, and model.pt holds the weights of the epoch
+    with the least validation loss: they give that epoch's validation loss again."""
+    from forcelabel.learning.predict import load_model
+    from forcelabel.learning.train import split_losses, train
+
+    folder, _, cfg = dataset
+    cfg = cfg.updated({"train": {"epochs": 8, "learning_rate": 0.05, "validation_fraction": 0.3,
+                                 "early_stopping_patience": 2}})
+    records = train(folder, tmp_path / "m", cfg, state_path=tmp_path / "s.state", device="cpu")
+    used = json.loads((tmp_path / "m" / "config.json").read_text())
+    assert used["split"]["validation_objects"] and used["split"]["test_objects"] == ["mug"]
+    assert set(used["split"]["validation_objects"]).isdisjoint(used["split"]["train_objects"])
+    val = [r["val_loss"] for r in records]
+    best = int(np.argmin(val)) + 1
+    assert used["best_epoch"] == best and used["epochs_run"] == len(records)
+    assert len(records) == 8 or len(records) - best == 2
+    setup = Setup(folder, cfg, device="cpu")
+    model, _ = load_model(tmp_path / "m", "cpu")
+    again = split_losses(setup, model, setup.validation_ds, records[best - 1]["train_w_kl"])["loss"]
+    assert again == pytest.approx(val[best - 1], rel=1e-5)
+    with pytest.raises(ValueError, match="validation_fraction"):
+        Setup(folder, cfg.updated({"train": {"validation_fraction": 0.0}}), device="cpu")
+
+
 def test_flagged_samples_are_left_out_of_training_when_the_setting_says(tmp_path, settings):
     """The samples table's `flagged` travels through the points shards; with
     train.drop_flagged (the default) those samples neither train nor evaluate, and the

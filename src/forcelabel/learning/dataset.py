@@ -128,6 +128,22 @@ def split_objects(
     return train, test
 
 
+def validation_split(train_objects: Sequence[str], fraction: float, seed: int = 0) -> tuple[list[str], list[str]]:
+    """(train, validation) object ids of the training objects: round(fraction * n) kept
+    out for validation (at least one when fraction > 0 and two or more are left to
+    train on; none when fraction is 0), drawn with ``seed`` apart from the test draw;
+    both sorted."""
+    ids = sorted(set(train_objects))
+    n_val = int(round(fraction * len(ids)))
+    if fraction > 0 and len(ids) >= 3:
+        n_val = min(max(n_val, 1), len(ids) - 2)
+    elif len(ids) < 3:
+        n_val = 0
+    order = np.random.default_rng([seed, 1]).permutation(len(ids))
+    val = sorted(ids[k] for k in order[:n_val])
+    return [i for i in ids if i not in val], val
+
+
 def force_values(entries: Sequence[Entry]) -> np.ndarray:
     """Every point force F_i (N) of the samples of ``entries``, concatenated: what the
     force classes are fitted to. Reads the ``force`` column alone."""

@@ -13,10 +13,19 @@ Outputs (``out_dir``, written when training ends):
 - ``model.pt``: the weights, the model's hyperparameters, the force classes, the
   split and the settings (everything :mod:`forcelabel.learning.predict` needs);
 - ``config.json``: the settings it trained with (train and points sections,
-  defaults filled in, the epochs it ran, gravity, mass) and the split;
-- ``metrics.json``: a record per epoch: the train and test losses and their terms,
-  the KL weight and learning rate, the seconds the epoch took;
+  defaults filled in, the epochs it ran, gravity, mass), the split and the epoch whose
+  weights model.pt holds (``best_epoch``);
+- ``metrics.json``: a record per epoch: the train, validation (``val_``) and
+  held-out (``test_``) losses and their terms, the KL weight and learning rate, the
+  seconds the epoch took;
 - ``loss.png``: the loss curves.
+
+Validation and early stopping. ``train.validation_fraction`` of the training objects
+(:func:`forcelabel.learning.dataset.validation_split`) are kept out of training; their
+loss each epoch is the validation loss. With ``train.early_stopping_patience`` the run
+stops once that many epochs have passed without a validation loss below the best by
+``train.early_stopping_min_delta``, and model.pt holds the best epoch's weights. The
+held-out objects are only evaluated, never chosen by.
 
 Resuming. After every epoch the whole training state (weights, optimiser, metrics,
 the torch / numpy / python RNG states) is saved atomically to ``state_path``. Each
@@ -37,6 +46,7 @@ import logging
 import math
 import random
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +62,7 @@ from forcelabel.learning.dataset import (
     scan,
     shard_paths,
     split_objects,
+    validation_split,
 )
 from forcelabel.learning.model.cvae import ForceCVAE, ModelSpec
 from forcelabel.learning.model.losses import kl_weight, total_loss
@@ -206,12 +217,18 @@ class Setup:
         self.train_objects, self.test_objects = split_objects(
             [e.object_id for e in entries], self.train.test_fraction, self.train.split_seed, self.train.test_objects
         )
+        self.train_objects, self.validation_objects = validation_split(
+            self.train_objects, float(self.train.validation_fraction), self.train.split_seed)
+        if self.train.early_stopping_patience is not None and not self.validation_objects:
+            raise ValueError("train.early_stopping_patience needs validation objects: set train.validation_fraction "
+                             f"above 0 (with at least 3 training objects; there are {len(self.train_objects)})")
         # the split is of every object; flagged labels are then left out (train.drop_flagged)
         self.n_flagged = sum(e.flagged for e in entries)
         if self.train.drop_flagged:
             entries = [e for e in entries if not e.flagged]
         self.train_entries = [e for e in entries if e.object_id in self.train_objects]
         self.test_entries = [e for e in entries if e.object_id in self.test_objects]
+        self.validation_entries = [e for e in entries if e.object_id in self.validation_objects]
         if not self.train_entries:
             raise ValueError("no training samples (every object is held out?)")
         self.edges = force_edges(self.train, self.train_entries)
@@ -224,6 +241,7 @@ class Setup:
         self.train_ds = PointsDataset(self.train_entries, self.train.rotation, self.train.rotation_deg, seed,
                                       edges=self.edges)
         self.test_ds = PointsDataset(self.test_entries, "none", 0.0, seed, edges=self.edges)
+        self.validation_ds = PointsDataset(self.validation_entries, "none", 0.0, seed, edges=self.edges)
         self.n_batches = math.ceil(len(self.train_ds) / int(self.train.batch_size))
         self.total_steps = self.n_batches * int(self.train.epochs)
         self.fingerprint = fingerprint(
@@ -238,6 +256,8 @@ class Setup:
             "test_objects": self.test_objects,
             "train_samples": [e.sample_id for e in self.train_entries],
             "test_samples": [e.sample_id for e in self.test_entries],
+            "validation_objects": self.validation_objects,
+            "validation_samples": [e.sample_id for e in self.validation_entries],
         }
 
     def build(self) -> tuple[ForceCVAE, torch.optim.Optimizer]:
@@ -303,32 +323,66 @@ def run_epoch(setup: Setup, model, opt, epoch: int, bar=None) -> dict:
             bar.update(1)
     record = {"epoch": epoch + 1}
     record.update({f"train_{k}": v / n_seen for k, v in sums.items()})
-    record.update({f"test_{k}": v for k, v in test_losses(setup, model, record["train_w_kl"]).items()})
+    record.update({f"val_{k}": v for k, v in split_losses(setup, model, setup.validation_ds,
+                                                          record["train_w_kl"]).items()})
+    record.update({f"test_{k}": v for k, v in split_losses(setup, model, setup.test_ds, record["train_w_kl"]).items()})
     record["seconds"] = time.perf_counter() - t0
     return record
 
 
 @torch.no_grad()
-def test_losses(setup: Setup, model, w_kl: float) -> dict[str, float]:
-    """The loss terms on the held-out objects (eval mode; empty if none held out)."""
-    if len(setup.test_ds) == 0:
+def split_losses(setup: Setup, model, dataset: PointsDataset, w_kl: float) -> dict[str, float]:
+    """The loss terms on the samples of ``dataset`` (the validation or the held-out
+    objects; eval mode, no augmentation; empty if it has none). The posterior draws
+    come from a generator seeded by ``train.seed`` alone, apart from the run's own, so
+    that the same weights give the same losses (epochs compare; early stopping sees
+    the weights, not the draw)."""
+    if len(dataset) == 0:
         return {}
     model.eval()
     sums: dict[str, float] = {}
     n = 0
-    for idx in batches(len(setup.test_ds), int(setup.train.batch_size), 0, 0, shuffle=False):
-        batch = load_batch(setup.test_ds, idx, setup.device)
-        out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"],
-                    batch["force_class"])
-        _, terms = total_loss(out, batch, setup.train, w_kl, setup.mass, setup.contact_threshold)
-        for k, v in terms.items():
-            sums[k] = sums.get(k, 0.0) + v * len(idx)
-        n += len(idx)
+    with torch.random.fork_rng(devices=[setup.device] if setup.device.type == "cuda" else []):
+        torch.manual_seed(int(setup.train.seed))
+        for idx in batches(len(dataset), int(setup.train.batch_size), 0, 0, shuffle=False):
+            batch = load_batch(dataset, idx, setup.device)
+            out = model(batch["xyz"], batch["normals"], batch["gravity"], batch["contact"], batch["part"],
+                        batch["force_class"])
+            _, terms = total_loss(out, batch, setup.train, w_kl, setup.mass, setup.contact_threshold)
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v * len(idx)
+            n += len(idx)
     sums.pop("w_kl", None)
     return {k: v / n for k, v in sums.items()}
 
 
-def save_state(path: Path, setup: Setup, model, opt, epoch: int, metrics: list) -> None:
+@dataclass
+class Best:
+    """Early stopping's record: the epoch (1-based; 0: none yet) of the least validation
+    loss so far, that loss, and the model's weights then (on the CPU)."""
+
+    epoch: int = 0
+    loss: float = math.inf
+    weights: dict | None = None
+
+    def after(self, record: dict, model, min_delta: float) -> "Best":
+        """This record, or the epoch of ``record`` if its validation loss is below this
+        one's by more than ``min_delta``."""
+        loss = record.get("val_loss")
+        if loss is None or not loss < self.loss - min_delta:
+            return self
+        weights = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        return Best(int(record["epoch"]), float(loss), weights)
+
+
+def stopped(best: Best, epochs_done: int, patience: int | None) -> bool:
+    """Whether early stopping ends the run after ``epochs_done`` epochs: ``patience``
+    epochs have passed since the best validation loss (never with patience None)."""
+    return patience is not None and best.epoch > 0 and epochs_done - best.epoch >= patience
+
+
+def save_state(path: Path, setup: Setup, model, opt, epoch: int, metrics: list, best: Best | None = None) -> None:
+    best = best or Best()
     state = {
         "fingerprint": setup.fingerprint,
         "epoch": epoch,
@@ -336,30 +390,33 @@ def save_state(path: Path, setup: Setup, model, opt, epoch: int, metrics: list) 
         "optimizer": opt.state_dict(),
         "metrics": metrics,
         "rng": rng_states(),
+        "best": {"epoch": best.epoch, "loss": best.loss, "weights": best.weights},
     }
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
 
 
-def load_state(path: Path, setup: Setup, model, opt) -> tuple[int, list]:
-    """(epochs done, metrics) of a matching saved state, else (0, [])."""
+def load_state(path: Path, setup: Setup, model, opt) -> tuple[int, list, Best]:
+    """(epochs done, metrics, early stopping's best) of a matching saved state, else (0, [], Best())."""
     if not path.exists():
-        return 0, []
+        return 0, [], Best()
     try:
         # on the CPU: the RNG states must stay CPU tensors; the weights and the
         # optimiser's moments move to the model's device as they are loaded
         state = load_weights(path, map_location="cpu")
     except ModelFileError as err:  # a torn or foreign file: start again
         log.warning("ignoring the training state %s", err)
-        return 0, []
+        return 0, [], Best()
     if state.get("fingerprint") != setup.fingerprint:
         log.info("training state %s is of other data or settings: starting afresh", path)
-        return 0, []
+        return 0, [], Best()
     model.load_state_dict(state["model"])
     opt.load_state_dict(state["optimizer"])
     set_rng_states(state["rng"])
     log.info("resuming after epoch %d of %d", state["epoch"], setup.train.epochs)
-    return int(state["epoch"]), list(state["metrics"])
+    best = state.get("best") or {}
+    best = Best(int(best.get("epoch", 0)), float(best.get("loss", math.inf)), best.get("weights"))
+    return int(state["epoch"]), list(state["metrics"]), best
 
 
 def train(
@@ -393,23 +450,35 @@ def train(
         log.info("%d samples' labels are flagged by the sanity checks: %s (train.drop_flagged)",
                  setup.n_flagged, "left out" if setup.train.drop_flagged else "kept")
     model, opt = setup.build()
-    start, metrics = load_state(state_path, setup, model, opt)
+    start, metrics, best = load_state(state_path, setup, model, opt)
+    patience = setup.train.early_stopping_patience
+    min_delta = float(setup.train.early_stopping_min_delta)
     done = 0
     bar = progress_bar(setup, start) if progress else None
     try:
         for epoch in range(start, int(setup.train.epochs)):
+            if stopped(best, epoch, patience):
+                break
             record = run_epoch(setup, model, opt, epoch, bar)
             metrics.append(record)
-            save_state(state_path, setup, model, opt, epoch + 1, metrics)
+            if patience is not None:
+                best = best.after(record, model, min_delta)
+            save_state(state_path, setup, model, opt, epoch + 1, metrics, best)
             log.info("%s", epoch_line(record, int(setup.train.epochs)))
             log.debug("epoch %d: %s", epoch + 1, ", ".join(f"{k} {v:.4g}" for k, v in record.items() if k != "epoch"))
             done += 1
+            if stopped(best, epoch + 1, patience):
+                log.info("early stop after epoch %d: no validation loss below %.4g (epoch %d) for %d epochs; "
+                         "keeping epoch %d's weights", epoch + 1, best.loss, best.epoch, patience, best.epoch)
+                break
             if stop_after is not None and done >= stop_after and epoch + 1 < int(setup.train.epochs):
                 return None
     finally:
         if bar is not None:
             bar.close()
-    write_outputs(out_dir, setup, model, metrics)
+    if patience is not None and best.weights is not None:
+        model.load_state_dict(best.weights)
+    write_outputs(out_dir, setup, model, metrics, best if patience is not None else None)
     if state_path.exists():
         state_path.unlink()
     return metrics
@@ -452,7 +521,9 @@ def checkpoint(setup: Setup, model) -> dict:
     }
 
 
-def write_outputs(out_dir: Path, setup: Setup, model, metrics: list[dict]) -> None:
+def write_outputs(out_dir: Path, setup: Setup, model, metrics: list[dict], best: Best | None = None) -> None:
+    """model.pt, config.json (with the epochs run and, under early stopping, the epoch
+    whose weights model.pt holds), metrics.json and loss.png."""
     out_dir.mkdir(parents=True, exist_ok=True)
     with atomic_path(out_dir / MODEL_FILE) as tmp:
         torch.save(checkpoint(setup, model), tmp)
@@ -467,6 +538,8 @@ def write_outputs(out_dir: Path, setup: Setup, model, metrics: list[dict]) -> No
             "split": setup.split(),
             "shards": [Path(p).name for p in setup.paths],
             "device": setup.device.type,
+            "epochs_run": len(metrics),
+            "best_epoch": best.epoch if best is not None else len(metrics),
         },
     )
     write_json_atomic(out_dir / METRICS_FILE, metrics)
@@ -474,7 +547,7 @@ def write_outputs(out_dir: Path, setup: Setup, model, metrics: list[dict]) -> No
 
 
 def plot_losses(metrics: list[dict], path: Path) -> None:
-    """The loss curves: total (train, test), each term and the learning rate, per epoch, log scale."""
+    """The loss curves: total (train, validation, held out), each term and the learning rate, per epoch, log scale."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -485,11 +558,11 @@ def plot_losses(metrics: list[dict], path: Path) -> None:
     cols = math.ceil(len(terms) / 2)
     fig, axes = plt.subplots(2, cols, figsize=(3.5 * cols, 6), sharex=True)
     for ax, term in zip(axes.flat, terms):
-        for split, style in (("train", "-"), ("test", "--")):
+        for split, style, label in (("train", "-", "train"), ("val", ":", "validation"), ("test", "--", "held out")):
             key = f"{split}_{term}"
             ys = [m.get(key) for m in metrics]
             if any(y is not None for y in ys):
-                ax.plot(epochs, [np.nan if y is None else max(y, 1e-12) for y in ys], style, label=split)
+                ax.plot(epochs, [np.nan if y is None else max(y, 1e-12) for y in ys], style, label=label)
         ax.set_title(term)
         ax.set_yscale("log")
         ax.grid(True, alpha=0.3)

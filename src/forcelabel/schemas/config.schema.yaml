@@ -485,6 +485,12 @@ properties:
           steps; robust_kl: sqrt(1 + KL^2) - 1 per branch
       kl_max: {$ref: "#/definitions/nonneg", default: 0.05}
       robust_kl: {type: boolean, default: true}
+      kl_floor_nats:
+        $ref: "#/definitions/nonneg"
+        default: 0.0
+        description: >
+          each cVAE's KL (nats, the batch mean) counts as at least this ("free bits"), so
+          that the loss does not push a latent to carry nothing (posterior collapse); 0: off
       w_part:
         $ref: "#/definitions/nonneg"
         default: 0.5
@@ -517,6 +523,24 @@ properties:
         items: {type: string}
         default: null
         description: the held-out object ids by name (instead of test_fraction)
+      validation_fraction:
+        type: number
+        minimum: 0
+        maximum: 0.5
+        default: 0.0
+        description: >
+          of the training objects, round(validation_fraction * n) (at least one, if any and
+          two or more are left to train on) kept out of training for the validation
+          losses each epoch, which early stopping watches; drawn with split_seed; 0: none
+      early_stopping_patience:
+        type: [integer, "null"]
+        minimum: 1
+        default: null
+        description: >
+          stop after this many epochs without a validation loss below the best by
+          early_stopping_min_delta, and keep the best epoch's weights (needs validation
+          objects); null: every epoch, the last weights
+      early_stopping_min_delta: {$ref: "#/definitions/nonneg", default: 0.0, description: "see early_stopping_patience"}
       rotation:
         type: string
         enum: [vertical, none]

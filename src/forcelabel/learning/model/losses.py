@@ -12,7 +12,7 @@ points count), means taken over the batch's samples b and points i:
     L_force   = mean_b w_b mean_i a_i CE(class_i, force logits_i)
     L_T       = mean_b w_b mean_{k in K_b} |T^_bk - T_bk| / (m |g|)
     L_stab    = mean_b w_b L_stability_b
-    KL_*      = robust(mean_b KL(q(z | .) || N(0, I))),  robust(k) = sqrt(1 + k^2) - 1
+    KL_*      = robust(max(mean_b KL(q(z | .) || N(0, I)), kl_floor)),  robust(k) = sqrt(1 + k^2) - 1
     w_KL(t)   = clip(kl_min + (kl_max - kl_min) t / T, kl_min, kl_max)
 
 L_T is the part-force term: K_b the hand parts of sample b's contact points
@@ -24,7 +24,9 @@ whose size the decoder must count, and an L1 loss on it drives the model towards
 the median part force of a shape, the best guess under the evaluation's error.
 
 t the optimiser step, T all steps of the run (ContactGen's linear annealing and
-robust KL). The stability loss is :func:`stability_loss` of the expected forces
+robust KL); kl_floor (``train.kl_floor_nats``, 0: off) the "free bits" below which a
+latent's KL is not pushed down, so that the latent is not driven to carry nothing.
+The stability loss is :func:`stability_loss` of the expected forces
 F_i = sum_k p_ik v_k at the points in contact (C_i > C_th; zero elsewhere), weighted
 by the sample's weight like the reconstruction: a sample whose object fell has
 contact points that cannot hold it, and more force there teaches nothing.
@@ -221,6 +223,8 @@ def total_loss(
     kls = {}
     for name in ("contact", "part", "force"):
         kl = kl_normal(out[f"mean_{name}"], out[f"logstd_{name}"]).mean()
+        if train.kl_floor_nats:
+            kl = kl.clamp_min(float(train.kl_floor_nats))  # free bits: no pull below the floor
         kls[name] = robust(kl) if train.robust_kl else kl
     in_contact = batch["contact"] > contact_threshold
     force = out["force"] * in_contact.to(out["force"].dtype)
