@@ -3,6 +3,7 @@ the model directory, inference and evaluation, on a small synthetic points datas
 
 from __future__ import annotations
 
+import html
 import json
 import re
 
@@ -268,7 +269,7 @@ def test_predict_and_evaluate(dataset, tmp_path):
     assert (tmp_path / "pred2" / "maps.parquet").read_bytes() == maps_bytes(tmp_path / "pred")
     assert len(again) == len(files)
 
-    text = run_evaluate(tmp_path / "model", folder, tmp_path / "model" / "eval.json")
+    text = run_evaluate(tmp_path / "model", folder, tmp_path / "model" / "eval.json", report_dir=tmp_path / "report")
     result = json.loads((tmp_path / "model" / "eval.json").read_text())
     assert result["test_objects"] == ["mug"] and result["n_test_samples"] == 3
     for key in ("contact_mae_z0", "part_accuracy_z0", "force_mae_model_z0", "force_mae_average"):
@@ -301,6 +302,23 @@ def test_predict_and_evaluate(dataset, tmp_path):
         np.mean([(s["part"][s["contact"] > c_th] == majority).mean() for s in with_contact]))
     assert result["n_samples"]["contact_mae_z0"] == 3 and result["n_samples"]["part_accuracy_z0"] == len(with_contact)
     assert len(result["verdicts"]) == 5 and "against the trivial answers:" in text
+    # the model's report: the verdicts in words, the curves, and Fig. 7 of the held-out
+    # samples with the most contact points, their labelled forces as the labels give them
+    from forcelabel.learning.evaluate import force_map_examples
+
+    page = (tmp_path / "report" / "index.html").read_text()
+    assert all(html.escape(v, quote=True) in page for v in result["verdicts"])
+    assert (tmp_path / "report" / "curves.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "report" / "force_maps.png").read_bytes()[:4] == b"\x89PNG"
+    examples = force_map_examples(tmp_path / "model", folder, n=2)
+    most = sorted((-(s["contact"] > c_th).sum(), held.entries[k].sample_id) for k, s in enumerate(reads))
+    assert [e["sample_id"] for e in examples] == [sid for _, sid in most[:2]]
+    for e in examples:
+        s = reads[[x.sample_id for x in held.entries].index(e["sample_id"])]
+        np.testing.assert_allclose(e["true"], s["force"])
+        mask = s["contact"] > c_th
+        np.testing.assert_allclose(e["average"], np.where(mask, forces[s["part"]], 0.0))
+        assert np.all(e["model"][~mask] == 0.0)
 
 
 def test_a_result_that_does_not_beat_its_trivial_answer_says_so():

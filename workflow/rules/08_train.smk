@@ -1,6 +1,6 @@
 # Stage 8: train the force-aware cVAE on the points shards (docs/method.md 8) and evaluate
 # it on the held-out objects: results/model/ (model.pt, config.json, metrics.json,
-# loss.png, eval.json).
+# loss.png, eval.json, report/index.html).
 #
 #   snakemake -j2 train      label the dataset if needed, train, evaluate
 #
@@ -45,8 +45,10 @@ rule evaluate_model:
         points=points_shards,
     output:
         eval=f"{MODEL}/eval.json",
+        report=f"{MODEL}/report/index.html",
     params:
         model=folder("input", "model"),
+        report=folder("output", "report"),
     message:
         job_message("evaluate the model, {output.eval}")
     threads: rule_threads("evaluate_model")
@@ -59,7 +61,7 @@ rule evaluate_model:
         f"{RESULTS}/benchmarks/evaluate.tsv"
     shell:
         "forcelabel evaluate --model {params.model} --points {input.points}"
-        " --out {output.eval} --threads {threads} 2>&1 | tee {log}"
+        " --out {output.eval} --report {params.report} --threads {threads} 2>&1 | tee {log}"
 
 
 rule train:
@@ -69,3 +71,4 @@ rule train:
         f"{MODEL}/metrics.json",
         f"{MODEL}/loss.png",
         rules.evaluate_model.output.eval,
+        rules.evaluate_model.output.report,

@@ -385,14 +385,68 @@ def format_eval(result: dict) -> str:
     return "\n".join(lines)
 
 
+@torch.no_grad()
+def force_map_examples(model_dir, points, n: int = 4, device=None) -> list[dict]:
+    """The appendix's Fig. 7 for the ``n`` held-out samples with the most contact
+    points (ties by sample id): each one's ``sample_id``, points ``xyz`` (N, 3) m (its
+    object's frame) and the force (N,) N at each: ``true`` (the label), ``model`` (the
+    force stage at z = 0 given the true contact and part maps) and ``average`` (the
+    average predictor), both zero off the contact points."""
+    from forcelabel.learning.predict import load_model
+
+    model, meta = load_model(model_dir, device)
+    c_th = float(meta["points"]["contact_threshold"])
+    entries = scan(shard_paths(points))
+    if meta["train"].get("drop_flagged", False):
+        entries = [e for e in entries if not e.flagged]
+    split = meta["split"]
+    edges = np.asarray(meta["force_bin_edges"])
+    test_ds = PointsDataset([e for e in entries if e.object_id in split["test_objects"]], edges=edges)
+    average = average_predictor(PointsDataset([e for e in entries if e.object_id in split["train_objects"]]), c_th)
+    counts = [(-(int((test_ds.read(k)["contact"] > c_th).sum())), test_ds.entries[k].sample_id, k)
+              for k in range(len(test_ds))]
+    chosen = [k for _, _, k in sorted(counts)[:n]]
+    if not chosen:
+        return []
+    b = load_batch(test_ds, chosen, meta["device"])
+    out = model.sample(b["xyz"], b["normals"], b["gravity"], contact=b["contact"], part=b["part"], zero=True)
+    examples = []
+    for r, k in enumerate(chosen):
+        mask = b["contact"][r].cpu().numpy() > c_th
+        h = b["part"][r].cpu().numpy()
+        examples.append({
+            "sample_id": test_ds.entries[k].sample_id,
+            "xyz": b["xyz"][r].cpu().numpy().astype(np.float64),
+            "true": b["force"][r].cpu().numpy().astype(np.float64),
+            "model": np.where(mask, out["force"][r].cpu().numpy(), 0.0),
+            "average": np.where(mask, average.point_forces[h], 0.0),
+        })
+    return examples
+
+
 def run_evaluate(model_dir, points, out_path, draws=None, seed: int = 0, threads: int | None = None,
-                 device=None) -> str:
+                 device=None, report_dir=None) -> str:
     """Edge of the stage: evaluate on ``device`` (a torch device name; None: the GPU
-    when torch sees one), write ``out_path`` (JSON), return the printout."""
+    when torch sees one), write ``out_path`` (JSON) and, with ``report_dir``, the
+    model's report page there (:mod:`forcelabel.report.training`); return the printout."""
+    import json
+    from pathlib import Path
+
     from forcelabel.files import write_json_atomic
 
     if threads:
         torch.set_num_threads(int(threads))
     result = evaluate(model_dir, points, draws, seed, device=device)
     write_json_atomic(out_path, result)
-    return format_eval(result)
+    text = format_eval(result)
+    if report_dir is not None:
+        from forcelabel.learning.train import CONFIG_FILE, METRICS_FILE
+        from forcelabel.report.training import write_report
+
+        model_dir = Path(model_dir)
+        metrics = json.loads((model_dir / METRICS_FILE).read_text())
+        config = json.loads((model_dir / CONFIG_FILE).read_text())
+        page = write_report(report_dir, result, metrics, force_map_examples(model_dir, points, device=device),
+                            config.get("best_epoch"), int(config.get("epochs_run", len(metrics))))
+        text += f"\nreport: {page}"
+    return text

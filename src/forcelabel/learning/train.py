@@ -543,36 +543,16 @@ def write_outputs(out_dir: Path, setup: Setup, model, metrics: list[dict], best:
         },
     )
     write_json_atomic(out_dir / METRICS_FILE, metrics)
-    plot_losses(metrics, out_dir / CURVE_FILE)
+    plot_losses(metrics, out_dir / CURVE_FILE, best.epoch if best is not None else None)
 
 
-def plot_losses(metrics: list[dict], path: Path) -> None:
-    """The loss curves: total (train, validation, held out), each term and the learning rate, per epoch, log scale."""
-    import matplotlib
+def plot_losses(metrics: list[dict], path: Path, best_epoch: int | None = None) -> None:
+    """The loss curves (:func:`forcelabel.report.training.learning_curves`) as a PNG at ``path``."""
+    from forcelabel.files import write_bytes_atomic
+    from forcelabel.report.figures import png_bytes
+    from forcelabel.report.training import learning_curves
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    epochs = [m["epoch"] for m in metrics]
-    terms = ["loss", "contact", "part", "force", "part_force", "stability", "kl_contact", "kl_part", "kl_force", "lr"]
-    cols = math.ceil(len(terms) / 2)
-    fig, axes = plt.subplots(2, cols, figsize=(3.5 * cols, 6), sharex=True)
-    for ax, term in zip(axes.flat, terms):
-        for split, style, label in (("train", "-", "train"), ("val", ":", "validation"), ("test", "--", "held out")):
-            key = f"{split}_{term}"
-            ys = [m.get(key) for m in metrics]
-            if any(y is not None for y in ys):
-                ax.plot(epochs, [np.nan if y is None else max(y, 1e-12) for y in ys], style, label=label)
-        ax.set_title(term)
-        ax.set_yscale("log")
-        ax.grid(True, alpha=0.3)
-    axes.flat[0].legend()
-    for ax in axes[1]:
-        ax.set_xlabel("epoch")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
+    write_bytes_atomic(path, png_bytes(learning_curves(metrics, best_epoch)))
 
 
 def run_train(points, out_dir, settings: Settings, state_path=None, epochs=None, threads=None, progress=True,

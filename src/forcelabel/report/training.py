@@ -1,0 +1,158 @@
+"""Stage 8's report (``forcelabel evaluate --report``, rule ``evaluate_model``): how the
+model trained and what it predicts on the held-out objects, one self-contained page
+(``results/model/report/index.html``, PNGs embedded) beside ``eval.json``.
+
+- the learning curves: each loss term per epoch, on the training, validation and
+  held-out samples (:func:`learning_curves`);
+- each result against the trivial answers it must beat, in words and as a table
+  (:data:`forcelabel.learning.evaluate.JUDGED`);
+- the appendix's Fig. 7: for held-out samples, the labelled force map beside the
+  model's and the average predictor's, drawn on the object's points
+  (:func:`force_maps`).
+
+Figures are pure (arrays in, matplotlib figures out, as :mod:`forcelabel.report.figures`).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from forcelabel.report.figures import new_figure, png_bytes, style
+from forcelabel.report.html import CSS, esc, figure, value
+
+#: The loss terms drawn, in order (metrics.json's keys without their split prefix).
+CURVE_TERMS = ("loss", "contact", "part", "force", "part_force", "stability", "kl_contact", "kl_part", "kl_force", "lr")
+_SPLITS = (("train", "-", "train"), ("val", ":", "validation"), ("test", "--", "held out"))
+
+
+def learning_curves(metrics: Sequence[dict], best_epoch: int | None = None):
+    """The loss curves (a Figure): one panel per term of :data:`CURVE_TERMS`, each split
+    that has it (train, validation, held out) per epoch, log scale; ``best_epoch`` (the
+    weights kept) marked."""
+    epochs = [m["epoch"] for m in metrics]
+    cols = math.ceil(len(CURVE_TERMS) / 2)
+    with style():
+        fig = new_figure(3.2 * cols, 5.6)
+        axes = fig.subplots(2, cols, sharex=True)
+        for ax, term in zip(axes.flat, CURVE_TERMS):
+            for split, line, label in _SPLITS:
+                ys = [m.get(f"{split}_{term}") for m in metrics]
+                if any(y is not None for y in ys):
+                    ax.plot(epochs, [np.nan if y is None else max(y, 1e-12) for y in ys], line, label=label)
+            if best_epoch:
+                ax.axvline(best_epoch, color="#999999", lw=0.8)
+            ax.set_title(term)
+            ax.set_yscale("log")
+            ax.grid(True, alpha=0.3)
+        axes.flat[0].legend(fontsize=7)
+        for ax in axes[1]:
+            ax.set_xlabel("epoch")
+        fig.tight_layout()
+    return fig
+
+
+def force_maps(examples: Sequence[dict]):
+    """The appendix's Fig. 7 (a Figure): a row per held-out sample, its object's points
+    (``xyz`` (N, 3) m) coloured by the force (N) at each point: ``true`` (the label),
+    ``model`` and ``average`` (the average predictor), each (N,) N, one colour scale
+    for the figure; points without force grey."""
+    from matplotlib import colormaps
+    from matplotlib.colors import Normalize
+
+    columns = (("true", "labelled"), ("model", "model"), ("average", "average predictor"))
+    top = max([float(np.max(e[k])) for e in examples for k, _ in columns] + [1e-6])
+    norm = Normalize(0.0, top)
+    cmap = colormaps["viridis"]
+    with style():
+        fig = new_figure(9.0, 2.8 * max(len(examples), 1) + 0.6)
+        for r, e in enumerate(examples):
+            xyz = np.asarray(e["xyz"])
+            for c, (key, title) in enumerate(columns):
+                ax = fig.add_subplot(len(examples), 3, 3 * r + c + 1, projection="3d")
+                f = np.asarray(e[key])
+                on = f > 0
+                ax.scatter(*xyz[~on].T, s=1, c="#d0d0d0", depthshade=False)
+                ax.scatter(*xyz[on].T, s=6, c=cmap(norm(f[on])), depthshade=False)
+                ax.set_title(f"{title}: {f.sum():.2f} N" if r == 0 else f"{f.sum():.2f} N", fontsize=8)
+                ax.set_axis_off()
+                ax.view_init(elev=20, azim=-60)
+                ax.set_box_aspect(np.ptp(xyz, axis=0) + 1e-9)
+            fig.text(0.01, 1 - (r + 0.5) / len(examples) * (1 - 0.6 / fig.get_figheight()), e["sample_id"],
+                     rotation=90, va="center", fontsize=7)
+        bar = fig.colorbar(matplotlib_mappable(norm, cmap), ax=fig.axes, shrink=0.6, pad=0.02)
+        bar.set_label("force at the point (N)")
+    return fig
+
+
+def matplotlib_mappable(norm, cmap):
+    """A ScalarMappable of ``norm`` and ``cmap`` for a colour bar."""
+    from matplotlib.cm import ScalarMappable
+
+    return ScalarMappable(norm=norm, cmap=cmap)
+
+
+def _judged_table(result: dict) -> list[str]:
+    from forcelabel.learning.evaluate import JUDGED
+
+    m, n = result["metrics"], result.get("n_samples", {})
+
+    def shown(x):
+        return "n/a" if x is None else f"{x:.4g}"
+
+    rows = ["<table><tr><th>result</th><th>held-out samples</th><th>model</th><th>trivial answers</th></tr>"]
+    for name, key, higher, baselines in JUDGED:
+        trivial = "; ".join(f"{esc(label)} {value(bkey, m.get(bkey), shown(m.get(bkey)))}" for label, bkey in baselines)
+        better = "higher" if higher else "lower"
+        rows.append(f"<tr><td>{esc(name)} ({better} is better)</td><td class=num>{n.get(key, 0)}</td>"
+                    f"<td class=num>{value(key, m.get(key), shown(m.get(key)))}</td><td>{trivial}</td></tr>")
+    rows.append("</table>")
+    return rows
+
+
+def page(result: dict, figures: dict[str, bytes], best_epoch: int | None, epochs_run: int) -> str:
+    """The page: the held-out samples, each result's verdict in words and the table
+    beside the trivial answers, the learning curves and Fig. 7."""
+    out = ["<!doctype html><html><head><meta charset=utf-8><title>forcelabel: the trained model</title>",
+           f"<style>{CSS}</style></head><body>", "<h1>The trained model</h1>",
+           f"<p>Trained on {result['n_train_samples']} samples of {len(result['train_objects'])} objects; "
+           f"{epochs_run} epochs run, the weights of epoch {best_epoch or epochs_run} kept. Held out: "
+           f"{result['n_test_samples']} samples ({result['n_test_samples_stable']} stable) of "
+           f"{esc(', '.join(result['test_objects']))}.</p>",
+           "<h2>Against the trivial answers</h2>", "<ul>"]
+    out += [f"<li>{esc(v)}</li>" for v in result.get("verdicts", [])]
+    out += ["</ul>", *_judged_table(result), "<h2>Learning curves</h2>",
+            figure(figures["curves"], "learning curves",
+                   "Each loss term per epoch on the training samples, the validation objects (kept out of "
+                   "training; early stopping watches their loss) and the held-out objects (only evaluated); "
+                   "the grey line marks the epoch whose weights are kept.", "curves"),
+            "<h2>Force maps of held-out samples (the appendix's Fig. 7)</h2>",
+            figure(figures["force_maps"], "force maps",
+                   "Held-out samples with the most contact points: the force at each of the object's points, "
+                   "labelled, predicted by the model (z = 0, given the true contact and part maps) and by the "
+                   "average predictor (each part's mean training force); the sum over the points above each.",
+                   "force-maps"),
+            "</body></html>"]
+    return "\n".join(out) + "\n"
+
+
+def write_report(out_dir, result: dict, metrics: Sequence[dict], examples: Sequence[dict],
+                 best_epoch: int | None, epochs_run: int) -> Path:
+    """Edge: the page and its PNGs into ``out_dir`` (index.html, curves.png,
+    force_maps.png), each written whole; returns the page's path."""
+    from forcelabel.files import write_bytes_atomic
+
+    out_dir = Path(out_dir)
+    figures = {"curves": png_bytes(learning_curves(metrics, best_epoch)),
+               "force_maps": png_bytes(force_maps(examples))}
+    for name, png in figures.items():
+        write_bytes_atomic(out_dir / f"{name}.png", png)
+    path = out_dir / "index.html"
+    write_bytes_atomic(path, page(result, figures, best_epoch, epochs_run).encode())
+    return path
+
+
+__all__ = ["CURVE_TERMS", "force_maps", "learning_curves", "page", "write_report"]
