@@ -142,7 +142,7 @@ def test_every_demo_scene_replays_its_label(demo):
 def test_demo_grasps_do_what_their_kinds_say(demo):
     """The labelled demo by grasp kind (forcelabel.datasets.demo.measure, the README's
     table): power grasps wrap the object with most of the five fingers at the label
-    frame and hold it at least 80 % of the time (measured 86.7 %; 36.7 % with the
+    frame and hold it at least 80 % of the time (measured 83.3 %; 36.7 % with the
     earlier 1-2 mm planner), precision tripods bring two or more fingers onto it and
     hold at least 40 % (70 %; 0 %), weak grasps touch it with a finger and never hold
     it; at most 2 of the 48 samples are flagged (1)."""
@@ -158,18 +158,23 @@ def test_demo_grasps_do_what_their_kinds_say(demo):
 
 
 def test_demo_contacts_lie_on_the_object_mesh(demo):
-    """Every labelled contact point (the object's frame) lies within 3.5 mm of its
-    object's mesh (measured: 3.4 mm, 2 of 1 910 beyond half the 6 mm contact softness):
-    the planner presses no hand part deeper than 5.5 mm, the object's hulls are within
-    3 mm of the mesh, and a contact lies midway in the overlap."""
+    """Every labelled contact point (the object's frame) that carries force (0.05 N or
+    more) lies within 3 mm, half the contact softness, of its object's mesh, and every
+    contact within 3.2 mm (measured: 3.13 mm, 2 of 2 209 beyond 3 mm, both within
+    MuJoCo's contact margin and at most 0.01 N): the planner presses no hand part deeper
+    than 5 mm, the object's hulls are within 1.5 mm of the mesh, and a contact lies
+    midway in the overlap, or in the gap up to the 3 mm margin."""
     _, samples, by_sample, manifest = demo
-    far = {}
+    far, far_loaded = {}, {}
     for sample in samples:
-        points = [c["point_object"] for c in by_sample.get(sample["sample_id"], [])]
-        if not points:
+        contacts = by_sample.get(sample["sample_id"], [])
+        if not contacts:
             continue
         mesh = _object(manifest[sample["sample_id"]])
-        _, distance, _ = trimesh.proximity.closest_point(mesh, np.asarray(points))
+        _, distance, _ = trimesh.proximity.closest_point(mesh, np.asarray([c["point_object"] for c in contacts]))
+        loaded = np.array([c["normal_force"] >= 0.05 for c in contacts])
         far[sample["sample_id"]] = float(distance.max())
+        far_loaded[sample["sample_id"]] = float(distance[loaded].max()) if loaded.any() else 0.0
     assert len(far) >= 40
-    assert max(far.values()) <= 0.0035, sorted(far.items(), key=lambda kv: -kv[1])[:3]
+    assert max(far_loaded.values()) <= 0.003, sorted(far_loaded.items(), key=lambda kv: -kv[1])[:3]
+    assert max(far.values()) <= 0.0032, sorted(far.items(), key=lambda kv: -kv[1])[:3]
