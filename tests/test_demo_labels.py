@@ -71,8 +71,10 @@ def _size(mesh: trimesh.Trimesh, com: np.ndarray) -> float:
 
 
 def test_every_stable_demo_sample_balances_gravity_in_force_and_moment(demo):
-    """Every stable sample: none starts jammed into the object's hulls (the planner keeps
-    the hand out of the object's convex hull, which holds CoACD's hulls)."""
+    """Every stable sample's labelled contact forces and torques balance gravity, in
+    force and in moment about the centre of mass, to 2 % of the weight (and of weight x
+    size) plus 1e-4 of their normal forces' sum; and none starts jammed into the
+    object's hulls."""
     results, samples, contacts, manifest = demo
     stable = [r for r in samples if r["status"] == "labelled" and r["stable"]]
     assert not [r["sample_id"] for r in stable if "hull_penetration" in r["flags"]]
@@ -87,8 +89,12 @@ def test_every_stable_demo_sample_balances_gravity_in_force_and_moment(demo):
         net = forces.sum(axis=0) + np.array(CONFIG.world.gravity_m_s2) * CONFIG.decompose.object_mass_kg
         moment = np.cross(points - com, forces).sum(axis=0) + torques.sum(axis=0)
         size = _size(_object(manifest[row["sample_id"]]), np.array(row["com_object"]))
-        assert np.linalg.norm(net) < 0.02 * G, row["sample_id"]
-        assert np.linalg.norm(moment) < 0.02 * G * size, (row["sample_id"], np.linalg.norm(moment) / (G * size))
+        # 2 % of the weight, plus the solver's residual, which scales with the squeeze: a
+        # grasp the sanity checks flag (normal_force) presses thousands of newtons
+        # through the object and balances them to 1e-5 of that
+        tol = 0.02 * G + 1e-4 * sum(x["normal_force"] for x in c)
+        assert np.linalg.norm(net) < tol, (row["sample_id"], np.linalg.norm(net), tol)
+        assert np.linalg.norm(moment) < tol * size, (row["sample_id"], np.linalg.norm(moment) / (G * size))
 
 
 def test_left_demo_samples_lie_on_the_object_as_given(demo):
