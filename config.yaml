@@ -237,6 +237,7 @@ optimise:
   penetration_tolerance_m: 0.001   # object points deeper than this inside the hand are penalised
   cluster_distance_m: 0.02   # a part's contact points linked within this (normal-fixed) are one cluster
   rotations: 5               # random rotations of each test object (gravity stays -z) ...
+  max_tilt_deg: null         # ... uniform (null), or turned and tilted at most this from upright
   draws: 4                   # ... and latent draws of each: 20 grasps an object and method
   batch_size: 20             # grasps optimised together (the paper's batches of 20)
   seed: 0

@@ -4,6 +4,8 @@ recovered from its own ground-truth maps."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -227,3 +229,17 @@ def test_a_mano_hand_is_fitted_by_its_hulls_and_vertex_anchors(tmp_path):
     before = float(grasp_losses(start, problem, posing, part_sdf, anchors, s)["total"][0])
     _, terms = optimise(start, problem, posing, part_sdf, anchors, s)
     assert np.isfinite(terms["total"][0]) and terms["total"][0] < before
+
+
+def test_generation_rotations_within_a_tilt_stay_that_near_upright():
+    """optimise.max_tilt_deg: each rotation keeps the object's own vertical within the
+    tilt of the world's (the poses a model trained on tilted objects saw), the same for
+    the same (seed, object, index); without it, uniform rotations turn some objects far
+    further over."""
+    tilts = [math.degrees(math.acos(np.clip(random_rotation(0, "mug", k, 30.0)[2, 2], -1, 1))) for k in range(200)]
+    assert max(tilts) <= 30.0 + 1e-9 and min(tilts) < 5.0
+    np.testing.assert_array_equal(random_rotation(0, "mug", 3, 30.0), random_rotation(0, "mug", 3, 30.0))
+    uniform = [math.degrees(math.acos(np.clip(random_rotation(0, "mug", k)[2, 2], -1, 1))) for k in range(200)]
+    assert max(uniform) > 150.0
+    rot = random_rotation(0, "mug", 7, 30.0)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)

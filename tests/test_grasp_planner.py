@@ -8,7 +8,7 @@ import pytest
 
 from forcelabel.config import default_settings
 from forcelabel.datasets.demo import grasps
-from forcelabel.datasets.demo.dataset import _placement, write_demo
+from forcelabel.datasets.demo.dataset import write_demo
 from forcelabel.datasets.demo.objects import DemoObject, _box, demo_objects
 from forcelabel.hand import ProceduralHand
 
@@ -99,14 +99,15 @@ def test_precision_grasps_are_tripods_round_the_centre_of_mass(hand):
 
 
 def test_placements_turn_then_tilt_by_at_most_tilt_deg():
-    """_placement: a turn of yaw about +z, then a tilt about a horizontal axis; the
+    """turned_and_tilted (the demo's placements): a turn of yaw about +z, then a tilt
+    about a horizontal axis; the
     object's own vertical ends tilt_deg from the world's."""
-    from forcelabel.meshes import quat_to_matrix
+    from forcelabel.meshes import quat_to_matrix, turned_and_tilted
 
-    upright = quat_to_matrix(_placement(1.0, 0.0, 2.0))
+    upright = quat_to_matrix(turned_and_tilted(1.0, 0.0, 2.0))
     assert np.allclose(upright[:, 2], [0.0, 0.0, 1.0])
     assert np.allclose(upright[:2, 0], [math.cos(1.0), math.sin(1.0)])
-    tilted = quat_to_matrix(_placement(1.0, math.radians(40.0), 2.0))
+    tilted = quat_to_matrix(turned_and_tilted(1.0, math.radians(40.0), 2.0))
     assert math.degrees(math.acos(tilted[2, 2])) == pytest.approx(40.0)
     # the tilt axis is horizontal, at 2 rad from +x: it is left where it is
     axis = np.array([math.cos(2.0), math.sin(2.0), 0.0])

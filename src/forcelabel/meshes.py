@@ -17,6 +17,7 @@ the mesh or of its hulls) at the mirrored pose (:func:`mirror_pose`): position
 from __future__ import annotations
 
 import hashlib
+import math
 from pathlib import Path
 
 import numpy as np
@@ -264,6 +265,17 @@ def quat_to_matrix(quaternion: np.ndarray) -> np.ndarray:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def turned_and_tilted(yaw: float, tilt: float, tilt_axis: float) -> np.ndarray:
+    """An orientation (4,) w-first: turned by ``yaw`` rad about the vertical (+z), then
+    tilted by ``tilt`` rad about the horizontal axis at ``tilt_axis`` rad from +x."""
+    from scipy.spatial.transform import Rotation
+
+    axis = np.array([math.cos(tilt_axis), math.sin(tilt_axis), 0.0])
+    rot = Rotation.from_rotvec(axis * tilt) * Rotation.from_rotvec([0.0, 0.0, yaw])
+    x, y, z, w = rot.as_quat()
+    return np.array([w, x, y, z])
 
 
 def transform(vertices: np.ndarray, position: np.ndarray, quaternion: np.ndarray) -> np.ndarray:

@@ -345,14 +345,24 @@ def optimise(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, optimis
     return pose, {k: v.detach().cpu().numpy().astype(np.float64) for k, v in terms.items()}
 
 
-def random_rotation(seed: int, key: str, index: int) -> np.ndarray:
-    """A uniform random rotation (3, 3), from (seed, key, index) alone."""
+def random_rotation(seed: int, key: str, index: int, max_tilt_deg: float | None = None) -> np.ndarray:
+    """A random rotation (3, 3), from (seed, key, index) alone: uniform over all
+    rotations (``max_tilt_deg`` None), or as the demo places its objects: a uniform turn
+    about the vertical, then a tilt of up to ``max_tilt_deg`` degrees (uniform) about a
+    uniform horizontal axis (:func:`forcelabel.meshes.turned_and_tilted`)."""
     import hashlib
 
     from scipy.spatial.transform import Rotation
 
+    from forcelabel.meshes import quat_to_matrix, turned_and_tilted
+
     digest = int.from_bytes(hashlib.sha256(f"{seed}:{key}:{index}".encode()).digest()[:8], "little")
-    return Rotation.random(random_state=np.random.default_rng(digest)).as_matrix()
+    rng = np.random.default_rng(digest)
+    if max_tilt_deg is None:
+        return Rotation.random(random_state=rng).as_matrix()
+    yaw = rng.uniform(0.0, 2.0 * np.pi)
+    tilt = np.radians(rng.uniform(0.0, max_tilt_deg))
+    return quat_to_matrix(turned_and_tilted(yaw, tilt, rng.uniform(0.0, 2.0 * np.pi)))
 
 
 __all__ = ["NearPairs", "NearestPoints", "Pose", "Posing", "Problem", "grasp_losses", "hand_penetration", "kabsch",

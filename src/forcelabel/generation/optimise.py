@@ -161,7 +161,8 @@ def _stability(meta: dict) -> Stability:
 def rotation_maps(model, meta: dict, points: np.ndarray, normals: np.ndarray, com: np.ndarray, object_id: str,
                   optimise_settings: OptimiseSettings) -> list[Grasp]:
     """The grasps to generate for an object: ``optimise.rotations`` random rotations
-    (seeded by (seed, object id, index)), the model's maps of each drawn
+    (seeded by (seed, object id, index); uniform, or within ``optimise.max_tilt_deg`` of
+    upright), the model's maps of each drawn
     ``optimise.draws`` times (:func:`forcelabel.learning.predict.predict_maps`, seeded
     by (seed, object id, rotation)); ``points`` (N, 3) m and ``normals`` (N, 3) the
     object's, in its own frame, ``com`` (3,) m its centre of mass. In rotation, then
@@ -172,7 +173,7 @@ def rotation_maps(model, meta: dict, points: np.ndarray, normals: np.ndarray, co
     seed, draws = int(optimise_settings.seed), int(optimise_settings.draws)
     grasps = []
     for r in range(int(optimise_settings.rotations)):
-        rot = random_rotation(seed, object_id, r)
+        rot = random_rotation(seed, object_id, r, optimise_settings.max_tilt_deg)
         maps = predict_maps(model, meta, points, normals, com, rot, draws,
                             seed=int.from_bytes(hashlib.sha256(f"{seed}:{object_id}:{r}".encode()).digest()[:4],
                                                 "little"))

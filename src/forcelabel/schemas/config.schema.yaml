@@ -682,6 +682,15 @@ properties:
         default: 0.02
         description: a part's contact points form one cluster when linked within this normal-fixed distance
       rotations: {$ref: "#/definitions/count", default: 5, description: "random rotations of each test object, gravity staying -z"}
+      max_tilt_deg:
+        type: ["number", "null"]
+        minimum: 0
+        maximum: 180
+        default: null
+        description: >
+          null: the rotations uniform over all rotations (the field's protocol); a number:
+          a turn about the vertical and a tilt of at most this from upright, the poses a
+          model trained on upright or tilted objects (demo.tilt_deg) saw
       draws: {$ref: "#/definitions/count", default: 4, description: "latent draws per rotation"}
       batch_size: {$ref: "#/definitions/count", default: 20, description: "grasps optimised together"}
       seed: {type: integer, minimum: 0, default: 0, description: "the rotations, the surface points, the draws"}

@@ -31,7 +31,7 @@ from forcelabel.datasets.demo.objects import demo_objects
 from forcelabel.datasets.manifest import manifest_row, write_manifest_tsv
 from forcelabel.files import npy_bytes, write_bytes_atomic
 from forcelabel.hand.procedural import ProceduralHand
-from forcelabel.meshes import ply_bytes
+from forcelabel.meshes import ply_bytes, turned_and_tilted
 
 _LEFT_EVERY = 8
 
@@ -58,17 +58,6 @@ def _mirror_left_sample(verts: np.ndarray, faces: np.ndarray, pos: np.ndarray, q
     return mverts, mfaces, mpos, q
 
 
-def _placement(yaw: float, tilt: float, tilt_axis: float) -> np.ndarray:
-    """The object's orientation (4,) w-first: turned by ``yaw`` rad about the vertical,
-    then tilted by ``tilt`` rad about the horizontal axis at ``tilt_axis`` rad from +x."""
-    from scipy.spatial.transform import Rotation
-
-    axis = np.array([math.cos(tilt_axis), math.sin(tilt_axis), 0.0])
-    rot = Rotation.from_rotvec(axis * tilt) * Rotation.from_rotvec([0.0, 0.0, yaw])
-    x, y, z, w = rot.as_quat()
-    return np.array([w, x, y, z])
-
-
 def _plan_sample(k: int, kind: str, demo, hand: ProceduralHand, objects: list) -> tuple[str, bytes, dict]:
     """Grasp ``k`` of the demo: its sample id, hand mesh (PLY bytes) and manifest row.
     Its placement and grasp are drawn from its own random stream (seed, k), so each
@@ -77,7 +66,7 @@ def _plan_sample(k: int, kind: str, demo, hand: ProceduralHand, objects: list) -
     obj = objects[k % len(objects)]
     yaw = rng.uniform(0.0, 2.0 * math.pi)
     pos = np.round(rng.uniform(-0.05, 0.05, size=3) * np.array([1.0, 1.0, 0.0]), 6)
-    quat = _placement(yaw, math.radians(rng.uniform(0.0, demo.tilt_deg)), rng.uniform(0.0, 2.0 * math.pi))
+    quat = turned_and_tilted(yaw, math.radians(rng.uniform(0.0, demo.tilt_deg)), rng.uniform(0.0, 2.0 * math.pi))
     planner = GraspPlanner(hand, obj, pos, quat, hand.flexion_limits)
     grasp = plan_grasp(planner, rng, kind, tuple(demo.squeeze_m), demo.standoff_m, pos, quat)
     verts, faces = grasp.vertices, hand.faces
