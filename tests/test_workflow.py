@@ -543,8 +543,9 @@ def test_train_target_maps_trains_and_evaluates(reference, tmp_path):
     proc = project.snakemake("-j2", "train", configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-6000:]
     model = project.results / "model"
-    for name in ("model.pt", "config.json", "metrics.json", "loss.png", "eval.json"):
+    for name in ("model.pt", "config.json", "metrics.json", "loss.png", "eval.json", "report/index.html"):
         assert (model / name).is_file() and (model / name).stat().st_size > 0, name
+    assert "Against the trivial answers" in (model / "report" / "index.html").read_text()
     epochs = json.loads((model / "metrics.json").read_text())
     epochs = epochs if isinstance(epochs, list) else epochs["epochs"]
     assert len(epochs) == 2 and all(np.isfinite(e["train_loss"]) for e in epochs)
