@@ -311,6 +311,7 @@ resources:
   points: {mem_mb: 600, s: 3.0, s_per_kpoint: 0.7}   # per 1000 points of each sample
   train_model: {mem_mb: 500, mb_per_batch_kpoint: 35.0, s: 10.0, cpu_s_per_kpoint_epoch: 0.13}
   evaluate_model: {mem_mb: 500, mb_per_batch_kpoint: 2.0, s: 5.0, cpu_s_per_kpoint_draw: 0.05}
+  model_report: {mem_mb: 700, s: 15.0}   # the model, four held-out samples' maps, two figures
   # CPU seconds per grasp (bench/grasp_metrics.py: SD, PD and CR, both IVs on one core)
   grasp_metrics: {mem_mb: 550, s: 2.0, cpu_s_per_sample: 1.36}   # per grasp of the shard
   grasp_metrics_summary: {mem_mb: 200, mb_per_sample: 0.01, s: 2.0, s_per_sample: 0.001}

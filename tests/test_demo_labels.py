@@ -71,15 +71,22 @@ def _size(mesh: trimesh.Trimesh, com: np.ndarray) -> float:
 
 
 def test_every_stable_demo_sample_balances_gravity_in_force_and_moment(demo):
-    """Every stable sample's labelled contact forces and torques balance gravity, in
-    force and in moment about the centre of mass, to 2 % of the weight (and of weight x
-    size) plus 1e-4 of their normal forces' sum; and none starts jammed into the
-    object's hulls."""
+    """Every stable, unflagged sample's labelled contact forces and torques balance
+    gravity, in force and in moment about the centre of mass, to 2 % of the weight (and
+    of weight x size); a flagged one is flagged for its normal forces alone; none starts
+    jammed into the object's hulls."""
     results, samples, contacts, manifest = demo
     stable = [r for r in samples if r["status"] == "labelled" and r["stable"]]
     assert not [r["sample_id"] for r in stable if "hull_penetration" in r["flags"]]
     assert len(stable) >= 8
-    for row in stable:
+    # a label the sanity checks flag is one they do not trust (training leaves it out):
+    # the demo's one, a box precision grasp, squeezes 19 kN through the 1 kg box
+    # (normal_force), balanced to 0.25 N and 0.47 N m, which no absolute bound on the
+    # weight can judge
+    for row in [r for r in stable if r["flagged"]]:
+        assert set(row["flags"]) <= {"normal_force"}, row["sample_id"]
+        assert row["normal_force_ratio"] > CONFIG.sanity.max_normal_force_ratio, row["sample_id"]
+    for row in [r for r in stable if not r["flagged"]]:
         c = contacts[row["sample_id"]]
         rot = quat_to_matrix(np.array(row["object_quaternion"]))
         com = rot @ np.array(row["com_object"]) + np.array(row["object_position"])
@@ -89,12 +96,8 @@ def test_every_stable_demo_sample_balances_gravity_in_force_and_moment(demo):
         net = forces.sum(axis=0) + np.array(CONFIG.world.gravity_m_s2) * CONFIG.decompose.object_mass_kg
         moment = np.cross(points - com, forces).sum(axis=0) + torques.sum(axis=0)
         size = _size(_object(manifest[row["sample_id"]]), np.array(row["com_object"]))
-        # 2 % of the weight, plus the solver's residual, which scales with the squeeze: a
-        # grasp the sanity checks flag (normal_force) presses thousands of newtons
-        # through the object and balances them to 1e-5 of that
-        tol = 0.02 * G + 1e-4 * sum(x["normal_force"] for x in c)
-        assert np.linalg.norm(net) < tol, (row["sample_id"], np.linalg.norm(net), tol)
-        assert np.linalg.norm(moment) < tol * size, (row["sample_id"], np.linalg.norm(moment) / (G * size))
+        assert np.linalg.norm(net) < 0.02 * G, row["sample_id"]
+        assert np.linalg.norm(moment) < 0.02 * G * size, (row["sample_id"], np.linalg.norm(moment) / (G * size))
 
 
 def test_left_demo_samples_lie_on_the_object_as_given(demo):

@@ -269,7 +269,7 @@ def test_predict_and_evaluate(dataset, tmp_path):
     assert (tmp_path / "pred2" / "maps.parquet").read_bytes() == maps_bytes(tmp_path / "pred")
     assert len(again) == len(files)
 
-    text = run_evaluate(tmp_path / "model", folder, tmp_path / "model" / "eval.json", report_dir=tmp_path / "report")
+    text = run_evaluate(tmp_path / "model", folder, tmp_path / "model" / "eval.json")
     result = json.loads((tmp_path / "model" / "eval.json").read_text())
     assert result["test_objects"] == ["mug"] and result["n_test_samples"] == 3
     for key in ("contact_mae_z0", "part_accuracy_z0", "force_mae_model_z0", "force_mae_average"):
@@ -305,8 +305,9 @@ def test_predict_and_evaluate(dataset, tmp_path):
     # the model's report: the verdicts in words, the curves, and Fig. 7 of the held-out
     # samples with the most contact points, their labelled forces as the labels give them
     from forcelabel.learning.evaluate import force_map_examples
+    from forcelabel.report.training import run_model_report
 
-    page = (tmp_path / "report" / "index.html").read_text()
+    page = run_model_report(tmp_path / "model", folder, tmp_path / "report").read_text()
     assert all(html.escape(v, quote=True) in page for v in result["verdicts"])
     assert (tmp_path / "report" / "curves.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "report" / "force_maps.png").read_bytes()[:4] == b"\x89PNG"

@@ -30,7 +30,7 @@ log = logging.getLogger("forcelabel")
 #: by its phase (``forcelabel.<phase>.cli``).
 USER = (
     "validate", "view", "demo", "plan", "import", "hand", "report", "retry",
-    "train", "evaluate", "predict", "optimise", "grasp-metrics",
+    "train", "evaluate", "model-report", "predict", "optimise", "grasp-metrics",
 )
 #: The pipeline's stages, as the Snakemake rules call them (listed apart, in the epilog).
 STAGES = (

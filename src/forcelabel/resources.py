@@ -23,6 +23,7 @@ train_model               the dataset's samples x ``points.n_points`` x epochs;
                           memory with a batch's points
 evaluate_model            the dataset's samples x ``points.n_points`` x
                           ``train.eval_draws``; memory with a batch's points
+model_report              nothing (the model and a few held-out samples)
 grasp_metrics             the shard's samples (grasps)
 grasp_metrics_summary     the dataset's samples
 optimise_object           an object's grasps (``optimise.rotations`` x
@@ -73,6 +74,7 @@ SCOPE = {
     "points": "shard",
     "train_model": "dataset",
     "evaluate_model": "dataset",
+    "model_report": "one",
     "grasp_metrics": "shard",
     "grasp_metrics_summary": "dataset",
     "optimise_object": "object",

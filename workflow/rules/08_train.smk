@@ -45,10 +45,8 @@ rule evaluate_model:
         points=points_shards,
     output:
         eval=f"{MODEL}/eval.json",
-        report=f"{MODEL}/report/index.html",
     params:
         model=folder("input", "model"),
-        report=folder("output", "report"),
     message:
         job_message("evaluate the model, {output.eval}")
     threads: rule_threads("evaluate_model")
@@ -61,7 +59,32 @@ rule evaluate_model:
         f"{RESULTS}/benchmarks/evaluate.tsv"
     shell:
         "forcelabel evaluate --model {params.model} --points {input.points}"
-        " --out {output.eval} --report {params.report} --threads {threads} 2>&1 | tee {log}"
+        " --out {output.eval} --threads {threads} 2>&1 | tee {log}"
+
+
+rule model_report:
+    input:
+        model=f"{MODEL}/model.pt",
+        eval=f"{MODEL}/eval.json",
+        points=points_shards,
+    output:
+        page=f"{MODEL}/report/index.html",
+    params:
+        model=folder("input", "model"),
+        out=folder("output", "page"),
+    message:
+        job_message("the model's report, {output.page}")
+    threads: rule_threads("model_report")
+    resources:
+        mem_mb=mem_mb("model_report"),
+        runtime=runtime_min("model_report"),
+    log:
+        f"{RESULTS}/logs/model_report.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/model_report.tsv"
+    shell:
+        "forcelabel model-report --model {params.model} --points {input.points} --out {params.out}"
+        " --threads {threads} 2>&1 | tee {log}"
 
 
 rule train:
@@ -71,4 +94,4 @@ rule train:
         f"{MODEL}/metrics.json",
         f"{MODEL}/loss.png",
         rules.evaluate_model.output.eval,
-        rules.evaluate_model.output.report,
+        rules.model_report.output.page,

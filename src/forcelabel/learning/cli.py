@@ -26,8 +26,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from forcelabel.learning.evaluate import run_evaluate
 
-    print(run_evaluate(args.model, args.points, args.out, threads=args.threads, device=torch_device(args),
-                       report_dir=args.report))
+    print(run_evaluate(args.model, args.points, args.out, threads=args.threads, device=torch_device(args)))
     return 0
 
 
@@ -77,7 +76,6 @@ def add_evaluate(sub) -> None:
     p.add_argument("--model", required=True, help="model folder")
     p.add_argument("--points", nargs="+", required=True, help="points shards")
     p.add_argument("--out", required=True, help="the evaluation to write (.json)")
-    p.add_argument("--report", default=None, help="also write the model's report page into this folder")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     add_device(p)
     p.set_defaults(func=_cmd_evaluate)

@@ -425,28 +425,13 @@ def force_map_examples(model_dir, points, n: int = 4, device=None) -> list[dict]
 
 
 def run_evaluate(model_dir, points, out_path, draws=None, seed: int = 0, threads: int | None = None,
-                 device=None, report_dir=None) -> str:
+                 device=None) -> str:
     """Edge of the stage: evaluate on ``device`` (a torch device name; None: the GPU
-    when torch sees one), write ``out_path`` (JSON) and, with ``report_dir``, the
-    model's report page there (:mod:`forcelabel.report.training`); return the printout."""
-    import json
-    from pathlib import Path
-
+    when torch sees one), write ``out_path`` (JSON), return the printout."""
     from forcelabel.files import write_json_atomic
 
     if threads:
         torch.set_num_threads(int(threads))
     result = evaluate(model_dir, points, draws, seed, device=device)
     write_json_atomic(out_path, result)
-    text = format_eval(result)
-    if report_dir is not None:
-        from forcelabel.learning.train import CONFIG_FILE, METRICS_FILE
-        from forcelabel.report.training import write_report
-
-        model_dir = Path(model_dir)
-        metrics = json.loads((model_dir / METRICS_FILE).read_text())
-        config = json.loads((model_dir / CONFIG_FILE).read_text())
-        page = write_report(report_dir, result, metrics, force_map_examples(model_dir, points, device=device),
-                            config.get("best_epoch"), int(config.get("epochs_run", len(metrics))))
-        text += f"\nreport: {page}"
-    return text
+    return format_eval(result)

@@ -546,13 +546,43 @@ def write_outputs(out_dir: Path, setup: Setup, model, metrics: list[dict], best:
     plot_losses(metrics, out_dir / CURVE_FILE, best.epoch if best is not None else None)
 
 
-def plot_losses(metrics: list[dict], path: Path, best_epoch: int | None = None) -> None:
-    """The loss curves (:func:`forcelabel.report.training.learning_curves`) as a PNG at ``path``."""
-    from forcelabel.files import write_bytes_atomic
-    from forcelabel.report.figures import png_bytes
-    from forcelabel.report.training import learning_curves
+#: The loss terms the curves show, in order (metrics.json's keys without their split prefix).
+CURVE_TERMS = ("loss", "contact", "part", "force", "part_force", "stability", "kl_contact", "kl_part", "kl_force", "lr")
 
-    write_bytes_atomic(path, png_bytes(learning_curves(metrics, best_epoch)))
+
+def loss_figure(metrics: list[dict], best_epoch: int | None = None):
+    """The learning curves, a matplotlib Figure (Agg, no pyplot): one panel per term of
+    :data:`CURVE_TERMS`, each split that has it (train, validation, held out) per epoch,
+    log scale; ``best_epoch`` (the weights kept) marked."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    epochs = [m["epoch"] for m in metrics]
+    cols = math.ceil(len(CURVE_TERMS) / 2)
+    fig = Figure(figsize=(3.2 * cols, 5.6))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, cols, sharex=True)
+    for ax, term in zip(axes.flat, CURVE_TERMS):
+        for split, line, label in (("train", "-", "train"), ("val", ":", "validation"), ("test", "--", "held out")):
+            ys = [m.get(f"{split}_{term}") for m in metrics]
+            if any(y is not None for y in ys):
+                ax.plot(epochs, [np.nan if y is None else max(y, 1e-12) for y in ys], line, label=label)
+        if best_epoch:
+            ax.axvline(best_epoch, color="#999999", lw=0.8)
+        ax.set_title(term)
+        ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+    axes.flat[0].legend(fontsize=7)
+    for ax in axes[1]:
+        ax.set_xlabel("epoch")
+    fig.tight_layout()
+    return fig
+
+
+def plot_losses(metrics: list[dict], path: Path, best_epoch: int | None = None) -> None:
+    """The learning curves (:func:`loss_figure`) as a PNG at ``path``."""
+    with atomic_path(path) as tmp:
+        loss_figure(metrics, best_epoch).savefig(tmp, format="png", dpi=100, metadata={"Software": None})
 
 
 def run_train(points, out_dir, settings: Settings, state_path=None, epochs=None, threads=None, progress=True,

@@ -1,5 +1,6 @@
 """``forcelabel report``, stage 6 (the label report): the report of a shard folder;
-``forcelabel view``: a labelled sample in MuJoCo's viewer at its label frame."""
+``forcelabel view``: a labelled sample in MuJoCo's viewer at its label frame;
+``forcelabel model-report``: stage 8's page of a trained model."""
 
 from __future__ import annotations
 
@@ -92,4 +93,27 @@ def add_view(sub) -> None:
     p.set_defaults(func=_cmd_view)
 
 
-COMMANDS = {"report": add_report, "view": add_view}
+def _cmd_model_report(args: argparse.Namespace) -> int:
+    from forcelabel.cliargs import torch_device
+    from forcelabel.report.training import run_model_report
+
+    print(run_model_report(args.model, args.points, args.out, threads=args.threads, device=torch_device(args)))
+    return 0
+
+
+def add_model_report(sub) -> None:
+    from forcelabel.cliargs import add_device
+
+    p = sub.add_parser("model-report", help="the trained model's page: its results against the trivial answers, "
+                       "learning curves, force maps of held-out samples",
+                       epilog="example:\n  forcelabel model-report --model results/model"
+                              " --points results/labels/points/*.parquet --out results/model/report")
+    p.add_argument("--model", required=True, help="model folder (with eval.json: forcelabel evaluate)")
+    p.add_argument("--points", nargs="+", required=True, help="points shards")
+    p.add_argument("--out", required=True, metavar="DIR", help="report folder (index.html and the PNGs)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    add_device(p)
+    p.set_defaults(func=_cmd_model_report)
+
+
+COMMANDS = {"report": add_report, "view": add_view, "model-report": add_model_report}

@@ -1,9 +1,9 @@
-"""Stage 8's report (``forcelabel evaluate --report``, rule ``evaluate_model``): how the
-model trained and what it predicts on the held-out objects, one self-contained page
+"""Stage 8's report (``forcelabel model-report``, rule ``model_report``): how the model
+trained and what it predicts on the held-out objects, one self-contained page
 (``results/model/report/index.html``, PNGs embedded) beside ``eval.json``.
 
 - the learning curves: each loss term per epoch, on the training, validation and
-  held-out samples (:func:`learning_curves`);
+  held-out samples (:func:`forcelabel.learning.train.loss_figure`, as loss.png);
 - each result against the trivial answers it must beat, in words and as a table
   (:data:`forcelabel.learning.evaluate.JUDGED`);
 - the appendix's Fig. 7: for held-out samples, the labelled force map beside the
@@ -15,7 +15,6 @@ Figures are pure (arrays in, matplotlib figures out, as :mod:`forcelabel.report.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Sequence
 
@@ -23,36 +22,6 @@ import numpy as np
 
 from forcelabel.report.figures import new_figure, png_bytes, style
 from forcelabel.report.html import CSS, esc, figure, value
-
-#: The loss terms drawn, in order (metrics.json's keys without their split prefix).
-CURVE_TERMS = ("loss", "contact", "part", "force", "part_force", "stability", "kl_contact", "kl_part", "kl_force", "lr")
-_SPLITS = (("train", "-", "train"), ("val", ":", "validation"), ("test", "--", "held out"))
-
-
-def learning_curves(metrics: Sequence[dict], best_epoch: int | None = None):
-    """The loss curves (a Figure): one panel per term of :data:`CURVE_TERMS`, each split
-    that has it (train, validation, held out) per epoch, log scale; ``best_epoch`` (the
-    weights kept) marked."""
-    epochs = [m["epoch"] for m in metrics]
-    cols = math.ceil(len(CURVE_TERMS) / 2)
-    with style():
-        fig = new_figure(3.2 * cols, 5.6)
-        axes = fig.subplots(2, cols, sharex=True)
-        for ax, term in zip(axes.flat, CURVE_TERMS):
-            for split, line, label in _SPLITS:
-                ys = [m.get(f"{split}_{term}") for m in metrics]
-                if any(y is not None for y in ys):
-                    ax.plot(epochs, [np.nan if y is None else max(y, 1e-12) for y in ys], line, label=label)
-            if best_epoch:
-                ax.axvline(best_epoch, color="#999999", lw=0.8)
-            ax.set_title(term)
-            ax.set_yscale("log")
-            ax.grid(True, alpha=0.3)
-        axes.flat[0].legend(fontsize=7)
-        for ax in axes[1]:
-            ax.set_xlabel("epoch")
-        fig.tight_layout()
-    return fig
 
 
 def force_maps(examples: Sequence[dict]):
@@ -141,12 +110,13 @@ def page(result: dict, figures: dict[str, bytes], best_epoch: int | None, epochs
 
 def write_report(out_dir, result: dict, metrics: Sequence[dict], examples: Sequence[dict],
                  best_epoch: int | None, epochs_run: int) -> Path:
-    """Edge: the page and its PNGs into ``out_dir`` (index.html, curves.png,
+    """The page and its PNGs into ``out_dir`` (index.html, curves.png,
     force_maps.png), each written whole; returns the page's path."""
     from forcelabel.files import write_bytes_atomic
+    from forcelabel.learning.train import loss_figure
 
     out_dir = Path(out_dir)
-    figures = {"curves": png_bytes(learning_curves(metrics, best_epoch)),
+    figures = {"curves": png_bytes(loss_figure(list(metrics), best_epoch)),
                "force_maps": png_bytes(force_maps(examples))}
     for name, png in figures.items():
         write_bytes_atomic(out_dir / f"{name}.png", png)
@@ -155,4 +125,25 @@ def write_report(out_dir, result: dict, metrics: Sequence[dict], examples: Seque
     return path
 
 
-__all__ = ["CURVE_TERMS", "force_maps", "learning_curves", "page", "write_report"]
+def run_model_report(model_dir, points, out_dir, threads: int | None = None, device=None) -> Path:
+    """Edge of the stage: the report of the model in ``model_dir`` (its metrics.json,
+    config.json and eval.json) and of its held-out samples in ``points`` (Fig. 7,
+    :func:`forcelabel.learning.evaluate.force_map_examples`) into ``out_dir``."""
+    import json
+
+    import torch
+
+    from forcelabel.learning.evaluate import force_map_examples
+    from forcelabel.learning.train import CONFIG_FILE, METRICS_FILE
+
+    if threads:
+        torch.set_num_threads(int(threads))
+    model_dir = Path(model_dir)
+    metrics = json.loads((model_dir / METRICS_FILE).read_text())
+    config = json.loads((model_dir / CONFIG_FILE).read_text())
+    result = json.loads((model_dir / "eval.json").read_text())
+    return write_report(out_dir, result, metrics, force_map_examples(model_dir, points, device=device),
+                        config.get("best_epoch"), int(config.get("epochs_run", len(metrics))))
+
+
+__all__ = ["force_maps", "page", "run_model_report", "write_report"]

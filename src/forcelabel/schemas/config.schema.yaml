@@ -990,6 +990,13 @@ properties:
           mb_per_batch_kpoint: {$ref: "#/definitions/nonneg", default: 2.0, description: per 1000 points of each sample of a batch}
           s: {$ref: "#/definitions/nonneg", default: 5.0}
           cpu_s_per_kpoint_draw: {$ref: "#/definitions/nonneg", default: 0.05, description: CPU seconds per latent draw (train.eval_draws) and 1000 points of each sample of the dataset}
+      model_report:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mem_mb: {$ref: "#/definitions/positive", default: 700}
+          s: {$ref: "#/definitions/nonneg", default: 15.0}
       grasp_metrics:
         type: object
         additionalProperties: false
