@@ -179,12 +179,15 @@ def test_lint_is_clean_but_for_conda_and_every_job_says_one_line(tmp_path):
     proc = project.snakemake("--lint")
     titles = set(re.findall(r"^\s+\* (.*):$", proc.stdout, re.M))
     assert titles == {"Specify a conda environment or container for each rule."}, proc.stdout
-    # the 20 rules that run a command (shard or label_shard, by execution.jobs), each with only that lint
-    assert proc.stdout.count("Lints for rule ") == 20
+    # every rule that runs a command (forcelabel.resources.RULES) but one of shard and
+    # label_shard (by execution.jobs), each with only that lint
+    from forcelabel.resources import RULES
+
+    assert proc.stdout.count("Lints for rule ") == len(RULES) - 1 == 21
     text = "\n".join(p.read_text() for p in sorted((REPO / "workflow" / "rules").glob("*.smk")))
     rules = re.split(r"^\s*(?:rule|checkpoint) ", text, flags=re.M)[1:]
     with_shell = [r for r in rules if re.search(r"^\s+shell:", r, re.M)]
-    assert len(with_shell) == 21
+    assert len(with_shell) == len(RULES)
     for rule in with_shell:
         name = rule.split(":")[0]
         for directive in ("log:", "benchmark:", "message:"):
