@@ -235,6 +235,22 @@ def _ratios(metrics: dict) -> tuple[float | None, float | None, float | None]:
     return part_ratio, ratio, ratio_w
 
 
+def held_out(meta: dict, points) -> tuple[PointsDataset, list, PointsDataset, AveragePredictor]:
+    """What a trained model is judged on, from its checkpoint's ``meta`` and the points
+    shards ``points``: the training split's dataset, the held-out entries and their
+    dataset (the model's force bins), and the training split's :class:`AveragePredictor`;
+    flagged labels left out as the model trained."""
+    edges = np.asarray(meta["force_bin_edges"])
+    split = meta["split"]
+    entries = scan(shard_paths(points))
+    if meta["train"].get("drop_flagged", False):
+        entries = [e for e in entries if not e.flagged]
+    train_ds = PointsDataset([e for e in entries if e.object_id in split["train_objects"]])
+    test_entries = [e for e in entries if e.object_id in split["test_objects"]]
+    average = average_predictor(train_ds, float(meta["points"]["contact_threshold"]), edges=edges)
+    return train_ds, test_entries, PointsDataset(test_entries, edges=edges), average
+
+
 @torch.no_grad()
 def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=None) -> dict:
     """The evaluation of the model in ``model_dir`` on the held-out samples of ``points``
@@ -249,13 +265,7 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     c_th = float(meta["points"]["contact_threshold"])
     # the checkpoint's train settings, as the version that trained it wrote them
     draws = int(meta["train"].get("eval_draws", 5) if draws is None else draws)
-    entries = scan(shard_paths(points))
-    if meta["train"].get("drop_flagged", False):  # as the model trained: flagged labels left out
-        entries = [e for e in entries if not e.flagged]
-    train_ds = PointsDataset([e for e in entries if e.object_id in split["train_objects"]])
-    test_entries = [e for e in entries if e.object_id in split["test_objects"]]
-    test_ds = PointsDataset(test_entries, edges=np.asarray(meta["force_bin_edges"]))
-    average = average_predictor(train_ds, c_th, edges=np.asarray(meta["force_bin_edges"]))
+    train_ds, test_entries, test_ds, average = held_out(meta, points)
     avg, avg_w, avg_part = average.point_forces, average.weighted_point_forces, average.part_totals
 
     tally = _Tally()
@@ -396,13 +406,7 @@ def force_map_examples(model_dir, points, n: int = 4, device=None) -> list[dict]
 
     model, meta = load_model(model_dir, device)
     c_th = float(meta["points"]["contact_threshold"])
-    entries = scan(shard_paths(points))
-    if meta["train"].get("drop_flagged", False):
-        entries = [e for e in entries if not e.flagged]
-    split = meta["split"]
-    edges = np.asarray(meta["force_bin_edges"])
-    test_ds = PointsDataset([e for e in entries if e.object_id in split["test_objects"]], edges=edges)
-    average = average_predictor(PointsDataset([e for e in entries if e.object_id in split["train_objects"]]), c_th)
+    _, _, test_ds, average = held_out(meta, points)
     counts = [(-(int((test_ds.read(k)["contact"] > c_th).sum())), test_ds.entries[k].sample_id, k)
               for k in range(len(test_ds))]
     chosen = [k for _, _, k in sorted(counts)[:n]]

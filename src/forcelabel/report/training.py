@@ -30,6 +30,7 @@ def force_maps(examples: Sequence[dict]):
     ``model`` and ``average`` (the average predictor), each (N,) N, one colour scale
     for the figure; points without force grey."""
     from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
     from matplotlib.colors import Normalize
 
     columns = (("true", "labelled"), ("model", "model"), ("average", "average predictor"))
@@ -52,16 +53,9 @@ def force_maps(examples: Sequence[dict]):
                 ax.set_box_aspect(np.ptp(xyz, axis=0) + 1e-9)
             fig.text(0.01, 1 - (r + 0.5) / len(examples) * (1 - 0.6 / fig.get_figheight()), e["sample_id"],
                      rotation=90, va="center", fontsize=7)
-        bar = fig.colorbar(matplotlib_mappable(norm, cmap), ax=fig.axes, shrink=0.6, pad=0.02)
+        bar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=fig.axes, shrink=0.6, pad=0.02)
         bar.set_label("force at the point (N)")
     return fig
-
-
-def matplotlib_mappable(norm, cmap):
-    """A ScalarMappable of ``norm`` and ``cmap`` for a colour bar."""
-    from matplotlib.cm import ScalarMappable
-
-    return ScalarMappable(norm=norm, cmap=cmap)
 
 
 def _judged_table(result: dict) -> list[str]:
