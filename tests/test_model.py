@@ -7,10 +7,20 @@ import math
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from forcelabel.config import default_settings
 from forcelabel.learning.model.cvae import ForceCVAE, ModelSpec
-from forcelabel.learning.model.encoder import ball_group, farthest_point_sample, gather, three_nn
+from forcelabel.learning.model.encoder import (
+    PointBatchNorm1d,
+    PointBatchNorm2d,
+    PointConv1d,
+    PointConv2d,
+    ball_group,
+    farthest_point_sample,
+    gather,
+    three_nn,
+)
 from forcelabel.learning.model.losses import kl_weight, part_force_loss, stability_loss, tangent_basis, total_loss
 from forcelabel.learning.points import class_values, force_bin_edges
 
@@ -166,6 +176,32 @@ def test_encoder_ops():
     assert torch.equal(farthest_point_sample(xr, 20), idx)
     nn_idx, w = three_nn(x, centres)
     assert torch.allclose(w.sum(-1), torch.ones(2, 200))
+
+
+@pytest.mark.parametrize("dims", [1, 2])
+def test_channel_last_layers_are_the_convolution_and_batch_norm_they_extend(dims):
+    """The encoder's per-point layers on channel-last input give what a 1x1 convolution
+    and a batch norm give on the same data channel-first: outputs, gradients, running
+    statistics and state dict."""
+    conv_cls, norm_cls = (nn.Conv1d, nn.BatchNorm1d) if dims == 1 else (nn.Conv2d, nn.BatchNorm2d)
+    ours_cls = (PointConv1d, PointBatchNorm1d) if dims == 1 else (PointConv2d, PointBatchNorm2d)
+    torch.manual_seed(0)
+    ref = nn.Sequential(conv_cls(5, 7, 1), norm_cls(7))
+    ours = nn.Sequential(ours_cls[0](5, 7, 1), ours_cls[1](7))
+    ours.load_state_dict(ref.state_dict())
+    shape = (3, 40, 5) if dims == 1 else (3, 10, 4, 5)  # channel-last
+    x = torch.randn(*shape, requires_grad=True)
+    x_first = x.detach().movedim(-1, 1).clone().requires_grad_(True)  # (3, 5, ...)
+    y, y_ref = ours(x), ref(x_first).movedim(1, -1)
+    assert torch.allclose(y, y_ref, atol=1e-5)
+    (y * torch.arange(7.0)).sum().backward()
+    (y_ref * torch.arange(7.0)).sum().backward()
+    assert torch.allclose(x.grad, x_first.grad.movedim(1, -1), atol=1e-5)
+    assert torch.allclose(ours[0].weight.grad, ref[0].weight.grad, atol=1e-4)
+    assert torch.allclose(ours[1].running_var, ref[1].running_var)
+    assert ours.state_dict().keys() == ref.state_dict().keys()
+    ours.eval(), ref.eval()
+    assert torch.allclose(ours(x), ref(x_first).movedim(1, -1), atol=1e-5)
 
 
 def test_kl_annealing_is_linear_and_capped():

@@ -35,7 +35,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from forcelabel.learning.model.encoder import PointNet2Encoder
+from forcelabel.learning.model.encoder import PointBatchNorm1d, PointConv1d, PointNet2Encoder
 
 
 class PointMLP(nn.Module):
@@ -45,15 +45,15 @@ class PointMLP(nn.Module):
         super().__init__()
         h = hidden
         self.net = nn.Sequential(
-            nn.Conv1d(c_in, h, 1), nn.BatchNorm1d(h), nn.ReLU(),
-            nn.Conv1d(h, 2 * h, 1), nn.BatchNorm1d(2 * h), nn.ReLU(),
-            nn.Conv1d(2 * h, 4 * h, 1), nn.BatchNorm1d(4 * h), nn.ReLU(),
-            nn.Conv1d(4 * h, out_dim, 1),
+            PointConv1d(c_in, h, 1), PointBatchNorm1d(h), nn.ReLU(inplace=True),
+            PointConv1d(h, 2 * h, 1), PointBatchNorm1d(2 * h), nn.ReLU(inplace=True),
+            PointConv1d(2 * h, 4 * h, 1), PointBatchNorm1d(4 * h), nn.ReLU(inplace=True),
+            PointConv1d(4 * h, out_dim, 1),
         )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, N, c_in) -> per-point (B, N, out), pooled (B, out)."""
-        y = self.net(x.transpose(1, 2)).transpose(1, 2)
+        y = self.net(x)
         return y, y.max(dim=1).values
 
 

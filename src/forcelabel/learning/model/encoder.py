@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 #: Largest distance matrix built at once (elements); bigger batches are chunked.
 _CHUNK_ELEMENTS = 1 << 24
@@ -98,17 +99,56 @@ def three_nn(xyz: torch.Tensor, known: torch.Tensor) -> tuple[torch.Tensor, torc
     return torch.cat(idxs), torch.cat(weights)
 
 
+class _ChannelLastConv:
+    """A 1x1 convolution applied to channel-last input (..., c_in) -> (..., c_out), as a
+    matrix product: the same weights (and state dict) as the convolution it extends,
+    without the transposes and the convolution kernel's overhead on many points."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.linear(x, self.weight.flatten(1), self.bias)
+
+
+class PointConv1d(_ChannelLastConv, nn.Conv1d):
+    """``nn.Conv1d(c_in, c_out, 1)`` on channel-last input (B, N, c_in) -> (B, N, c_out)."""
+
+
+class PointConv2d(_ChannelLastConv, nn.Conv2d):
+    """``nn.Conv2d(c_in, c_out, 1)`` on channel-last input (B, m, k, c_in) -> (B, m, k, c_out)."""
+
+
+class _ChannelLastNorm:
+    """Batch normalisation over every axis but the last (the channels), as the
+    batch norm it extends normalises a channel-first tensor: the same statistics,
+    running averages and state dict."""
+
+    def _check_input_dim(self, x: torch.Tensor) -> None:
+        if x.dim() != 2:
+            raise ValueError(f"expected the flattened (rows, channels) input, got {x.dim()} dimensions")
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(x.reshape(-1, x.shape[-1])).reshape(x.shape)
+
+
+class PointBatchNorm1d(_ChannelLastNorm, nn.BatchNorm1d):
+    """``nn.BatchNorm1d(c)`` of channel-first (B, c, N), on channel-last (B, N, c)."""
+
+
+class PointBatchNorm2d(_ChannelLastNorm, nn.BatchNorm2d):
+    """``nn.BatchNorm2d(c)`` of channel-first (B, c, k, m), on channel-last (B, m, k, c)."""
+
+
 def _mlp2d(channels: list[int]) -> nn.Sequential:
     layers: list[nn.Module] = []
     for c_in, c_out in zip(channels[:-1], channels[1:]):
-        layers += [nn.Conv2d(c_in, c_out, 1), nn.BatchNorm2d(c_out), nn.ReLU()]
+        layers += [PointConv2d(c_in, c_out, 1), PointBatchNorm2d(c_out), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
 
 
 def _mlp1d(channels: list[int]) -> nn.Sequential:
+    """A shared per-point MLP of channel-last input (B, N, channels[0])."""
     layers: list[nn.Module] = []
     for c_in, c_out in zip(channels[:-1], channels[1:]):
-        layers += [nn.Conv1d(c_in, c_out, 1), nn.BatchNorm1d(c_out), nn.ReLU()]
+        layers += [PointConv1d(c_in, c_out, 1), PointBatchNorm1d(c_out), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
 
 
@@ -133,8 +173,7 @@ class SetAbstraction(nn.Module):
             centres = gather(xyz, farthest_point_sample(xyz, m))
             idx = ball_group(xyz, centres, self.radius, self.k)
             grouped = torch.cat([gather(xyz, idx) - centres.unsqueeze(2), gather(feat, idx)], -1)
-        out = self.mlp(grouped.permute(0, 3, 2, 1))  # (B, C', k, m)
-        return centres, out.max(dim=2).values.transpose(1, 2)
+        return centres, self.mlp(grouped).max(dim=2).values  # (B, m, k, C') -> (B, m, C')
 
 
 class FeaturePropagation(nn.Module):
@@ -151,7 +190,7 @@ class FeaturePropagation(nn.Module):
             idx, w = three_nn(xyz, known)
             interp = (gather(known_feat, idx) * w.unsqueeze(-1)).sum(2)
         x = torch.cat([feat, interp], -1) if feat is not None else interp
-        return self.mlp(x.transpose(1, 2)).transpose(1, 2)
+        return self.mlp(x)
 
 
 class PointNet2Encoder(nn.Module):
@@ -188,4 +227,4 @@ class PointNet2Encoder(nn.Module):
         l2 = self.fp3(l2_xyz, l3_xyz, l2, l3)
         l1 = self.fp2(l1_xyz, l2_xyz, l1, l2)
         l0 = self.fp1(xyz, l1_xyz, torch.cat([xyz, feat], -1), l1)
-        return self.head(l0.transpose(1, 2)).transpose(1, 2)
+        return self.head(l0)
