@@ -144,6 +144,21 @@ def test_early_stopping_keeps_the_best_validation_epoch(dataset, tmp_path):
     with pytest.raises(ValueError, match="validation_fraction"):
         Setup(folder, cfg.updated({"train": {"validation_fraction": 0.0}}), device="cpu")
 
+    # a run that stops early (improvements under min_delta do not count), interrupted
+    # after its best epoch and resumed: the same stop, the same best weights
+    strict = cfg.updated({"train": {"early_stopping_min_delta": 0.5}})
+    whole = train(folder, tmp_path / "w", strict, state_path=tmp_path / "w.state", device="cpu")
+    best = json.loads((tmp_path / "w" / "config.json").read_text())["best_epoch"]
+    assert len(whole) == best + 2 < 8
+    cut = tmp_path / "cut.state"
+    assert train(folder, tmp_path / "c", strict, state_path=cut, device="cpu", stop_after=best + 1) is None
+    resumed = train(folder, tmp_path / "c", strict, state_path=cut, device="cpu")
+    assert _same(whole, resumed)
+    assert json.loads((tmp_path / "c" / "config.json").read_text())["best_epoch"] == best
+    a = torch.load(tmp_path / "w" / "model.pt", weights_only=False)["state_dict"]
+    b = torch.load(tmp_path / "c" / "model.pt", weights_only=False)["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
 
 def test_flagged_samples_are_left_out_of_training_when_the_setting_says(tmp_path, settings):
     """The samples table's `flagged` travels through the points shards; with
