@@ -243,3 +243,45 @@ def test_generation_rotations_within_a_tilt_stay_that_near_upright():
     assert max(uniform) > 150.0
     rot = random_rotation(0, "mug", 7, 30.0)
     np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+
+
+def test_no_grasp_starts_inside_the_object(hand):
+    """Maps that name contact points but put no force on them start force_aware from the
+    baseline's contact targets; maps with no contact at all start above the object: the
+    open hand's every vertex above the object's highest point, none inside the box (the
+    old start put the wrist at the centre of mass)."""
+    from forcelabel.generation.keypoints import FROM_CONTACT, FROM_FORCES
+    from forcelabel.generation.optimise import Grasp, HandFit, _batch_problem, method_keypoints
+
+    pts, nrm = _box_maps()
+    rot = random_rotation(0, "box", 1)
+    pts, nrm = pts @ rot.T, nrm @ rot.T  # a turned box, as generation turns the objects
+    side = pts[np.argmax(pts @ rot[:, 0])]  # the middle of the box's +x face
+    squeezed = (np.abs(pts @ rot[:, 0]) > 0.029) & (np.linalg.norm(pts - side, axis=1) < 0.02)
+
+    def grasp(contact, force):
+        part = np.where(contact > 0, 15, 0)
+        return Grasp(0, 0, rot, pts, nrm, {"contact": contact, "part": part, "force": force,
+                                           "force_class": (force > 0).astype(np.int64)})
+
+    forced = grasp(squeezed.astype(float), np.where(squeezed, 1.0, 0.0))
+    unforced = grasp(squeezed.astype(float), np.zeros(len(pts)))
+    empty = grasp(np.zeros(len(pts)), np.zeros(len(pts)))
+    meta = {"points": {"contact_threshold": 0.5, "normal_weight": 0.1}, "gravity_m_s2": [0.0, 0.0, -9.81],
+            "object_mass_kg": 1.0, "train": {"friction_mu": 1.0, "stability_iterations": 50, "friction_cone": "box"}}
+    settings = default_settings().optimise
+    fit = HandFit(hand)
+    kps = method_keypoints("force_aware", [forced, unforced, empty], settings, meta)
+    assert [k.source for k in kps[:2]] == [FROM_FORCES, FROM_CONTACT] and len(kps[1].parts) == 1
+    assert len(kps[2].parts) == 0
+    _, pose = _batch_problem([0, 1, 2], [forced, unforced, empty], kps, fit, settings.target_offset_m, "cpu")
+    verts, _, _ = fit.posing(Pose(pose.global_orient.double(), pose.hand_pose.double(), pose.transl.double()),
+                             vertices=True)
+    top = pts[:, 2].max()
+    assert verts[2, :, 2].min().item() == pytest.approx(top + settings.target_offset_m, abs=1e-6)
+    box = trimesh.creation.box([0.06] * 3)
+    box.apply_transform(np.block([[rot, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]))
+    assert not box.contains(verts[2].numpy()).any()
+    # the wrist of the contact-target start is outside too: on the squeezed face's side
+    joints = fit.posing(Pose(pose.global_orient.double(), pose.hand_pose.double(), pose.transl.double()))[1]
+    assert not box.contains(joints[1, :1].numpy()).any()

@@ -599,6 +599,8 @@ def _check_optimised(results: Path, test_objects: list[str]) -> None:
         assert np.isfinite(r["loss_total"]) and r["loss_total"] >= 0
         w = np.array(r["keypoint_weights"])
         assert len(w) == len(r["keypoint_parts"]) and (len(w) == 0 or abs(w.sum() - 1) < 1e-6)
+        sources = {"force_aware": ("force keypoints", "contact targets"), "baseline": ("contact targets",)}
+        assert r["start"] in (sources[r["method"]] if len(w) else ("above the object",))
         # the hand mesh written is the pose in the table, in the object's world
         ply = trimesh.load(opt / r["method"] / "hands" / f"{r['sample_id']}.ply", process=False)
         posed = hand.pose(np.array(r["global_orient"]), np.array(r["hand_pose"]).reshape(15, 3), np.array(r["transl"]))

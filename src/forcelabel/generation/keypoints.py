@@ -30,11 +30,17 @@ import torch
 
 from forcelabel.config import OptimiseSettings
 
+#: :class:`Keypoints` chosen by the force map (:func:`force_keypoints`)
+FROM_FORCES = "force keypoints"
+#: :class:`Keypoints` of the contact and part maps alone (:func:`contact_targets`)
+FROM_CONTACT = "contact targets"
+
 
 @dataclass
 class Keypoints:
     """Chosen parts (K,), their targets (K, 3) m, weights (K,) summing to 1, forces
-    (K, 3) N into the object, force points (K, 3) m, and the stability residual."""
+    (K, 3) N into the object, force points (K, 3) m, the stability residual, and what
+    chose them (``source``: :data:`FROM_FORCES` or :data:`FROM_CONTACT`)."""
 
     parts: np.ndarray
     targets: np.ndarray
@@ -42,6 +48,7 @@ class Keypoints:
     forces: np.ndarray
     points: np.ndarray
     residual: float
+    source: str = FROM_FORCES
 
 
 @dataclass(frozen=True)
@@ -157,4 +164,5 @@ def contact_targets(points, normals, contact, part, optimise_settings: OptimiseS
     w = np.array(weights, dtype=np.float64)
     n = len(parts)
     return Keypoints(np.array(parts, dtype=np.int64), np.array(targets).reshape(n, 3),
-                     w / w.sum() if n else w, np.zeros((n, 3)), np.array(centres).reshape(n, 3), float("nan"))
+                     w / w.sum() if n else w, np.zeros((n, 3)), np.array(centres).reshape(n, 3), float("nan"),
+                     FROM_CONTACT)

@@ -63,6 +63,8 @@ GRASPS_SCHEMA = pa.schema([
                  "the hand's global rotation (axis-angle, about the wrist)"),
     schema_field("hand_pose", pa.list_(pa.float64(), 45), "rad", "its 15 joint rotations (axis-angle, MANO's layout)"),
     schema_field("transl", pa.list_(pa.float64(), 3), "m", "its translation"),
+    schema_field("start", pa.string(), "",
+                 "what the hand started from: force keypoints, contact targets or above the object (no contact)"),
     schema_field("keypoint_parts", pa.list_(pa.int8()), "", "the keypoints' hand parts (0..15)"),
     schema_field("keypoint_targets", pa.list_(pa.float64()), "m", "their targets y_k, flattened (K x 3), world frame"),
     schema_field("keypoint_weights", pa.list_(pa.float64()), "", "their weights w_k"),
@@ -186,33 +188,69 @@ def rotation_maps(model, meta: dict, points: np.ndarray, normals: np.ndarray, co
 def method_keypoints(method: str, grasps: list[Grasp], optimise_settings: OptimiseSettings, meta: dict) -> list:
     """Each grasp's keypoints (:class:`~forcelabel.generation.keypoints.Keypoints`) by
     ``method``: ``force_aware``, from its force map
-    (:func:`~forcelabel.generation.keypoints.force_keypoints`); ``baseline``, from its
-    contact and part maps (:func:`~forcelabel.generation.keypoints.contact_targets`). The
-    contact threshold and normal weight are the model's points settings (``meta``)."""
+    (:func:`~forcelabel.generation.keypoints.force_keypoints`), or where the map puts
+    no force on a contact point, from its contact and part maps as the baseline's;
+    ``baseline``, from its contact and part maps
+    (:func:`~forcelabel.generation.keypoints.contact_targets`). The contact threshold
+    and normal weight are the model's points settings (``meta``). A grasp whose maps
+    name no contact at all has no keypoint (it starts above the object,
+    :func:`start_above`)."""
     from forcelabel.generation.keypoints import contact_targets, force_keypoints
 
     contact_threshold = float(meta["points"]["contact_threshold"])
+
+    def from_contact(g: Grasp):
+        return contact_targets(g.points, g.normals, g.maps["contact"], g.maps["part"], optimise_settings,
+                               contact_threshold=contact_threshold)
+
     if method != "force_aware":
-        return [contact_targets(g.points, g.normals, g.maps["contact"], g.maps["part"], optimise_settings,
-                                contact_threshold=contact_threshold) for g in grasps]
+        return [from_contact(g) for g in grasps]
     stability, normal_weight = _stability(meta), float(meta["points"]["normal_weight"])
-    return [force_keypoints(g.points, g.normals, g.maps["contact"], g.maps["part"], g.maps["force"], optimise_settings,
-                            stability, contact_threshold=contact_threshold, normal_weight=normal_weight)
-            for g in grasps]
+    out = []
+    for g in grasps:
+        kp = force_keypoints(g.points, g.normals, g.maps["contact"], g.maps["part"], g.maps["force"],
+                             optimise_settings, stability, contact_threshold=contact_threshold,
+                             normal_weight=normal_weight)
+        out.append(kp if len(kp.parts) else from_contact(g))
+    return out
 
 
-def _batch_problem(batch: list[int], grasps: list[Grasp], keypoints: list, fit: HandFit, device):
+#: Against gravity in the world frame of :class:`Grasp` (gravity -z).
+_UP = np.array([0.0, 0.0, 1.0])
+#: What a grasp with no keypoint starts from (:data:`GRASPS_SCHEMA`'s ``start``).
+START_ABOVE = "above the object"
+
+
+def start_above(points: np.ndarray, fit: HandFit, offset_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The start of a grasp without keypoints: the rest hand, palm down over the
+    object's centre of mass (the origin), raised until its lowest vertex is
+    ``offset_m`` above the object's highest point (points (N, 3) m, the world frame of
+    :class:`Grasp`): the whole hand outside the object. Global orientation (3,) rad,
+    translation (3,) m."""
+    from forcelabel.generation.fit import Pose, rigid_fit
+
+    top = float(np.max(np.asarray(points) @ _UP))
+    orient, transl = rigid_fit(fit.rest_anchors, fit.hand.rest_joints[0], np.array([0]), (top * _UP)[None],
+                               np.ones(1), fit.palm_normal)
+    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float64))[None]  # noqa: E731
+    verts, _, _ = fit.posing(Pose(as_t(orient), torch.zeros((1, 15, 3), dtype=torch.float64), as_t(transl)),
+                             vertices=True)
+    lowest = float((verts[0].numpy() @ _UP).min())
+    return orient, transl + (top + offset_m - lowest) * _UP
+
+
+def _batch_problem(batch: list[int], grasps: list[Grasp], keypoints: list, fit: HandFit, offset_m: float, device):
     """The :class:`~forcelabel.generation.fit.Problem` of grasps ``batch`` (indices),
     their keypoints padded to the batch's most (K; zero weights), and their initial
     :class:`~forcelabel.generation.fit.Pose` (B grasps): each rigid fit of the rest
-    anchors to its keypoints' targets (no keypoint: the rest pose at the origin), the
-    joints at rest. Float32 tensors on ``device``."""
+    anchors to its keypoints' targets (no keypoint: :func:`start_above`, ``offset_m``
+    above the object), the joints at rest. Float32 tensors on ``device``."""
     from forcelabel.generation.fit import Pose, Problem, rigid_fit
 
     hand = fit.hand
     init = [rigid_fit(fit.rest_anchors, hand.rest_joints[0], keypoints[i].parts, keypoints[i].targets,
-                      keypoints[i].weights, fit.palm_normal) if len(keypoints[i].parts) else (np.zeros(3), np.zeros(3))
-            for i in batch]
+                      keypoints[i].weights, fit.palm_normal) if len(keypoints[i].parts)
+            else start_above(grasps[i].points, fit, offset_m) for i in batch]
     k_max = max(1, max(len(keypoints[i].parts) for i in batch))
 
     def pad(i, attr, shape, fill=0.0):
@@ -250,7 +288,8 @@ def optimise_method(method: str, grasps: list[Grasp], keypoints: list, fit: Hand
     for start in range(0, len(grasps), size):
         batch = list(range(start, min(start + size, len(grasps))))
         t0 = time.perf_counter()
-        problem, pose = _batch_problem(batch, grasps, keypoints, fit, device)
+        problem, pose = _batch_problem(batch, grasps, keypoints, fit, float(optimise_settings.target_offset_m),
+                                       device)
         pose, term = optimise(pose, problem, fit.posing, fit.sdf, fit.anchors, optimise_settings,
                               use_keypoints=method == "force_aware", progress=progress)
         elapsed += time.perf_counter() - t0
@@ -290,6 +329,7 @@ def write_method(folder: Path, method: str, object_id: str, object_mesh, hand, c
             "sample_id": sample_id, "object_id": object_id, "method": method, "rotation": g.rotation, "draw": g.draw,
             "object_position": position.tolist(), "object_quaternion": quat.tolist(),
             "global_orient": go.tolist(), "hand_pose": hp.reshape(-1).tolist(), "transl": tr.tolist(),
+            "start": kp.source if len(kp.parts) else START_ABOVE,
             "keypoint_parts": kp.parts.astype(np.int8).tolist(), "keypoint_targets": kp.targets.reshape(-1).tolist(),
             "keypoint_weights": kp.weights.tolist(),
             "keypoint_residual": None if not np.isfinite(kp.residual) else kp.residual,
