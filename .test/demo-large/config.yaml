@@ -11,3 +11,6 @@ demo:
   n_grasps: 2100
   object_variants: 10
   tilt_deg: 60
+train:
+  validation_fraction: 0.1     # 5 of the 48 training objects (12 are held out), for the validation loss
+  early_stopping_patience: 10  # epochs without a better validation loss; the best epoch's weights are kept
