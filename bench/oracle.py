@@ -118,7 +118,7 @@ def generate_and_score(method: str, grasps_by_object: dict, manifest_rows: dict,
     if method == "uniform":
         grasps = [uniform_force(g, float(settings.points.contact_threshold)) for g in grasps]
     keypoints = method_keypoints(fit_as, grasps, o, meta)
-    poses, _, _ = optimise_method(fit_as, grasps, keypoints, fit, o, torch.device("cpu"), False)
+    poses, terms, _ = optimise_method(fit_as, grasps, keypoints, fit, o, torch.device("cpu"), False)
     out, failed = {}, []
     start = 0
     for object_id, group in sorted(grasps_by_object.items()):
@@ -128,8 +128,7 @@ def generate_and_score(method: str, grasps_by_object: dict, manifest_rows: dict,
         first = manifest_rows[rows[0]["sample_id"]]
         com = np.asarray(rows[0]["com"], dtype=np.float64)
         manifest, written = write_method(out_dir / method, method, object_id, results / first["object_mesh"], hand,
-                                         com, grasps[span], keypoints[span], poses[span],
-                                         [_no_terms()] * len(group), 0.0)
+                                         com, grasps[span], keypoints[span], poses[span], terms[span], 0.0)
         samples = prepare(manifest).samples
         hulls = [results / "work" / "object_hulls" / f"{rows[0]['object_key']}.npz"] * len(samples)
         scored, _ = score_grasps(samples, hulls, settings, threads=threads, progress=False)
@@ -143,21 +142,9 @@ def generate_and_score(method: str, grasps_by_object: dict, manifest_rows: dict,
     return out
 
 
-def _no_terms() -> dict:
-    return {k: 0.0 for k in ("contact", "penetration", "keypoints", "regulariser", "hand_penetration", "total")}
-
-
-def _summary(rows: list[dict]) -> dict:
-    def stat(name):
-        v = np.array([r[name] for r in rows if r.get(name) is not None], dtype=np.float64)
-        return {"mean": float(v.mean()) if len(v) else None, "std": float(v.std()) if len(v) else None,
-                "median": float(np.median(v)) if len(v) else None, "n": int(len(v))}
-
-    return {"sd_cm": stat("sd_cm"), "pd_cm": stat("pd_cm"), "iv_cm3": stat("iv_cm3")}
-
-
 def main() -> None:
     from forcelabel.config import load_settings
+    from forcelabel.scoring.grasp_metrics import summarise
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--results", default="results", help="a labelled run's results folder, with its points")
@@ -189,29 +176,36 @@ def main() -> None:
             scored[method] = generate_and_score(method, by_object, manifest_rows, results, settings, Path(tmp),
                                                 args.threads)
             print(f"  {method}: {time.perf_counter() - start:.0f} s")
-    dataset_rows = {r["sample_id"]: r for r in ds.dataset(results / "metrics" / "dataset" / "grasps").to_table(
-        columns=["sample_id", "sd_cm", "pd_cm", "iv_cm3"]).to_pylist()} if (results / "metrics" / "dataset"
-                                                                            / "grasps").is_dir() else {}
+    dataset_dir = results / "metrics" / "dataset" / "grasps"
+    dataset_rows = ({r["sample_id"]: r for r in ds.dataset(dataset_dir).to_table().to_pylist()}
+                    if dataset_dir.is_dir() else {})
     ids = [r["sample_id"] for r in rows
            if all(scored[m][r["sample_id"]].get("sd_cm") is not None for m in METHODS)]
     report = {"n_grasps": len(rows), "n_paired": len(ids), "objects": sorted(by_object),
               "seconds": time.perf_counter() - t0, "methods": {}, "pairs": {}}
     print(f"\n{len(ids)} grasps scored by every method\n")
-    print("| method | SD (cm) mean +- std | SD median | PD (cm) | IV (cm^3) | starts |\n|---|---|---|---|---|---|")
+    print(f"| method | SD (cm) mean +- std | SD under {settings.metrics.sd.stable_cm:g} cm | PD (cm) | IV (cm^3) "
+          "| starts |\n|---|---|---|---|---|---|")
+
+    def summary(rows: list[dict]) -> dict:
+        s = summarise(rows, settings.metrics)
+        return {k: s[k] for k in ("sd_cm", "sd_share_stable", "pd_cm", "iv_cm3")}
+
+    def line(name: str, s: dict, starts: str) -> str:
+        return (f"| {name} | {s['sd_cm']['mean']:.2f} +- {s['sd_cm']['std']:.2f} | {100 * s['sd_share_stable']:.0f} % "
+                f"| {s['pd_cm']['mean']:.2f} | {s['iv_cm3']['mean']:.2f} | {starts} |")
+
     for method in METHODS:
-        s = _summary([scored[method][i] for i in ids])
+        s = summary([scored[method][i] for i in ids])
         starts = defaultdict(int)
         for i in ids:
             starts[scored[method][i]["start"]] += 1
         report["methods"][method] = {**s, "starts": dict(starts)}
-        print(f"| {method} | {s['sd_cm']['mean']:.2f} +- {s['sd_cm']['std']:.2f} | {s['sd_cm']['median']:.2f} | "
-              f"{s['pd_cm']['mean']:.2f} | {s['iv_cm3']['mean']:.2f} | "
-              f"{', '.join(f'{k}: {v}' for k, v in sorted(starts.items()))} |")
+        print(line(method, s, ", ".join(f"{k}: {v}" for k, v in sorted(starts.items()))))
     if dataset_rows:
-        s = _summary([dataset_rows[i] for i in ids if i in dataset_rows])
+        s = summary([dataset_rows[i] for i in ids if i in dataset_rows])
         report["methods"]["dataset"] = s
-        print(f"| the dataset's own | {s['sd_cm']['mean']:.2f} +- {s['sd_cm']['std']:.2f} | "
-              f"{s['sd_cm']['median']:.2f} | {s['pd_cm']['mean']:.2f} | {s['iv_cm3']['mean']:.2f} | |")
+        print(line("the dataset's own", s, ""))
     print("\n| a against b | mean SD a - b (cm) [95 % CI] | a moves less | Wilcoxon p |\n|---|---|---|---|")
     for a, b in PAIRS:
         p = paired([scored[a][i]["sd_cm"] for i in ids], [scored[b][i]["sd_cm"] for i in ids])
