@@ -232,19 +232,19 @@ def test_a_mano_hands_label_inputs_are_its_parameters_and_model_contents(fake_ma
 
     params = ManoParams("left", (0.1, 0.2, 0.3), (0.0,) * 45, (0.0, 0.0, 0.1), betas=(0.5,), model=fake_mano)
     sample = Sample("s", None, None, "left", "box", tmp_path / "box.ply", 0, 0, 0, 1, 0, 0, 0, mano=params)
-    inputs = label_inputs(sample, "k", settings)
+    inputs = label_inputs(sample, "k", None, settings)
     recorded = json.loads(inputs)["mano"]
     assert recorded["global_orient"] == [0.1, 0.2, 0.3] and recorded["betas"] == [0.5]
     assert len(recorded["model"]) == 2 and "missing" not in recorded["model"]  # the left and the right model
     copied = tmp_path / "copied"
     shutil.copytree(fake_mano, copied)
-    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", settings) == inputs
+    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", None, settings) == inputs
     changed = [replace(params, hand_pose=(0.0,) * 44 + (1e-9,)), replace(params, transl=(0.0, 0.0, 0.1000001)),
                replace(params, betas=None), replace(params, model=tmp_path / "nowhere")]  # fmt: skip
     for other in changed:
-        assert label_inputs(replace(sample, mano=other), "k", settings) != inputs
+        assert label_inputs(replace(sample, mano=other), "k", None, settings) != inputs
     (copied / "MANO_RIGHT.pkl").write_bytes((copied / "MANO_RIGHT.pkl").read_bytes() + b"\0")
-    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", settings) != inputs
+    assert label_inputs(replace(sample, mano=replace(params, model=copied)), "k", None, settings) != inputs
 
 
 # ---------------------------------------------------------------------------- labels

@@ -13,6 +13,8 @@ import trimesh
 from forcelabel.config import Settings, default_settings
 from forcelabel.datasets.manifest import Sample
 from forcelabel.files import save_npz
+from forcelabel.labelling.hull_error import HullError
+from forcelabel.labelling.hull_file import save_hulls
 from forcelabel.labelling.label_shard import is_labelled
 from forcelabel.labelling.sanity import (
     depth_in_convex,
@@ -75,12 +77,16 @@ def _sample(tmp: Path, **kw) -> Sample:
 
 def test_a_label_records_the_content_of_what_made_it(tmp_path, settings):
     """A shard job's 'labelled already' holds only for the same hand mesh and labels
-    (by content, not name), object, side, pose and label settings."""
+    (by content, not name), object, object hulls (by geometry), side, pose and label
+    settings; the object's CoACD settings count only through the hulls they make."""
     sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
     sphere.export(tmp_path / "hand.ply")
     (tmp_path / "labels.txt").write_text("\n".join(str(k % 16) for k in range(len(sphere.vertices))) + "\n")
+    box = trimesh.creation.box((0.05, 0.05, 0.05))
+    hulls = tmp_path / "hulls.npz"
+    save_hulls(hulls, [(box.vertices, box.faces)], error=HullError(0.0, 0.0, 0.0), threshold=0.05)
     sample = _sample(tmp_path)
-    inputs = label_inputs(sample, "k1", settings)
+    inputs = label_inputs(sample, "k1", hulls, settings)
     label = tmp_path / "label.npz"
     save_npz(label, dampratio=np.array(1.0), inputs=np.array(inputs))
     assert is_labelled(label, inputs)
@@ -88,22 +94,32 @@ def test_a_label_records_the_content_of_what_made_it(tmp_path, settings):
 
     # the same content under another name: the same inputs
     shutil.copy(tmp_path / "hand.ply", tmp_path / "renamed.ply")
-    assert label_inputs(_sample(tmp_path, hand_mesh=tmp_path / "renamed.ply"), "k1", settings) == inputs
+    assert label_inputs(_sample(tmp_path, hand_mesh=tmp_path / "renamed.ply"), "k1", hulls, settings) == inputs
     # a time limit does not change a label
     slow = settings.updated({"decompose": {"object": {"timeout_s": 6000}}})
-    assert label_inputs(sample, "k1", slow) == inputs
+    assert label_inputs(sample, "k1", hulls, slow) == inputs
+    # nor another accuracy bound or threshold that made the same hulls (their recorded
+    # error and threshold aside): the label is made from the hulls
+    bound = settings.updated({"decompose": {"object": {"accuracy": {"max_error_m": 0.0001}, "threshold": 0.02}}})
+    same = tmp_path / "same.npz"
+    save_hulls(same, [(box.vertices, box.faces)], error=HullError(0.001, 0.0, 0.0), threshold=0.02)
+    assert label_inputs(sample, "k1", same, bound) == inputs
 
     moved = sphere.copy()
     moved.vertices = moved.vertices + [0.01, 0.0, 0.0]
     moved.export(tmp_path / "hand.ply")  # moved 1 cm, in place
-    changed = [label_inputs(sample, "k1", settings)]
+    changed = [label_inputs(sample, "k1", hulls, settings)]
     sphere.export(tmp_path / "hand.ply")
-    assert label_inputs(sample, "k1", settings) == inputs
-    changed.append(label_inputs(sample, "k2", settings))  # another object
-    changed.append(label_inputs(_sample(tmp_path, obj_z=0.1000001), "k1", settings))
-    changed.append(label_inputs(_sample(tmp_path, side="left"), "k1", settings))
+    assert label_inputs(sample, "k1", hulls, settings) == inputs
+    changed.append(label_inputs(sample, "k2", hulls, settings))  # another object
+    finer = tmp_path / "finer.npz"  # other hulls of the same object
+    save_hulls(finer, [(box.vertices * 0.999, box.faces)], error=HullError(0.0, 0.0, 0.0), threshold=0.05)
+    changed.append(label_inputs(sample, "k1", finer, settings))
+    changed.append(label_inputs(sample, "k1", tmp_path / "no-hulls.npz", settings))
+    changed.append(label_inputs(_sample(tmp_path, obj_z=0.1000001), "k1", hulls, settings))
+    changed.append(label_inputs(_sample(tmp_path, side="left"), "k1", hulls, settings))
     finer = settings.updated({"sweep": {"fine": {"n": 21}}})
-    changed.append(label_inputs(sample, "k1", finer))
+    changed.append(label_inputs(sample, "k1", hulls, finer))
     for other in changed:
         assert other != inputs and not is_labelled(label, other)
     # a failure record is never "labelled", nor a missing or damaged file

@@ -9,6 +9,7 @@ rule label:
         manifest=prepared_manifest(),
         scene=sample_file("work_scene"),
         sweep=sample_file("sweep"),
+        object=object_hulls,
     output:
         labels=sample_file("labels"),
         scene=keep(directory(sample_file("scene")), "keep_scenes"),
@@ -27,5 +28,5 @@ rule label:
         f"{RESULTS}/benchmarks/label/{{sample}}.tsv"
     shell:
         "forcelabel label --manifest {input.manifest} --sample {wildcards.sample}"
-        " --scene {input.scene} --sweep {input.sweep} --out {output.labels} --viewer-scene {output.scene}"
+        " --scene {input.scene} --sweep {input.sweep} --object-hulls {input.object} --out {output.labels} --viewer-scene {output.scene}"
         " --config-json {params.config:q} > {log} 2>&1"

@@ -82,7 +82,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
     sample = prepared.sample(args.sample)
     settings = stage_config(args)
     run_label(args.scene, args.sweep, args.out, args.viewer_scene, settings, mirrored=sample.side == "left",
-              sample=sample, inputs=label_inputs(sample, prepared.key(args.sample), settings))
+              sample=sample, inputs=label_inputs(sample, prepared.key(args.sample), args.object_hulls, settings))
     return 0
 
 
@@ -199,6 +199,7 @@ def add_label(sub) -> None:
     p.add_argument("--sample", required=True, help="the sample's id")
     p.add_argument("--scene", required=True, help="the sweep's scene folder")
     p.add_argument("--sweep", required=True, help="the sweep file (sweep)")
+    p.add_argument("--object-hulls", required=True, help="the object's hull file (in the label's inputs)")
     p.add_argument("--out", required=True, help="label file (.npz)")
     p.add_argument("--viewer-scene", required=True, help="the scene folder to open in MuJoCo's viewer (written)")
     add_stage_config(p)

@@ -20,9 +20,11 @@ object's own frame for an object.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +52,35 @@ def hulls_digest(arrays: dict[str, np.ndarray]) -> str:
         digest.update(f"{name}:{arr.dtype.str}:{arr.shape}:".encode())
         digest.update(arr.tobytes())
     return digest.hexdigest()
+
+
+#: The arrays of a hull file that say its hulls' shape (not their recorded error).
+GEOMETRY = ("vertices", "faces", "vertex_offsets", "face_offsets", "part_ids")
+
+
+def geometry_key(path: str | Path | None) -> str:
+    """The digest (sha256, 16 hex digits) of a hull file's geometry (:data:`GEOMETRY`:
+    the hulls, not the error recorded with them); ``failed`` for a failure record,
+    ``missing`` for no file or one that cannot be read. Read once per process while the
+    file's size and modification time stay."""
+    if path is None:
+        return "missing"
+    try:
+        st = os.stat(path)
+    except OSError:
+        return "missing"
+    return _geometry_key(os.fspath(path), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=256)
+def _geometry_key(path: str, mtime_ns: int, size: int) -> str:
+    try:
+        arrays = load_npz(path)
+    except Exception:
+        return "missing"
+    if read_failure(arrays) is not None:
+        return "failed"
+    return hulls_digest({k: v for k, v in arrays.items() if k in GEOMETRY})[:16]
 
 
 def save_hulls(

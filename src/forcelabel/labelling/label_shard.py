@@ -10,7 +10,7 @@ The object hulls come from rule ``decompose_object`` (once per object, not per
 shard).
 
 A sample whose label file is already there, made from the same inputs (the content
-of its hand mesh and labels, its object, its pose, the label settings:
+of its hand mesh and labels, its object and its hulls, its pose, the label settings:
 :func:`forcelabel.labelling.settings.label_inputs`), is not redone: a job that was
 killed resumes at the sample it was on, a retried shard redoes only its failed
 samples, and a sample whose hand or object changed is labelled again, alone.
@@ -93,7 +93,7 @@ def label_samples(
         sample = prepared.sample(sample_id)
         paths = sample_paths(results, sample_id, prepared.key(sample_id))
         out.append(paths["labels"])
-        inputs = label_inputs(sample, prepared.key(sample_id), settings)
+        inputs = label_inputs(sample, prepared.key(sample_id), paths["object_hulls"], settings)
         if is_labelled(paths["labels"], inputs) and (paths["scene"].is_dir() or not keep_scenes):
             report(progress_line(n, len(sample_ids), sample_id, "labelled already", None, spent))
             continue

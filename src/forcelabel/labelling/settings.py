@@ -3,12 +3,15 @@ settings, and the content of its inputs.
 
 A label file records :func:`label_inputs`: the content keys of the hand mesh and its
 part labels (or of a MANO hand: its parameters, and the keys of its template and
-MANO model files), the object's key (its mesh's content), the sample's side and
-pose, and :func:`settings_key` of the config that made it. A shard job skips a
-sample whose label file records the same (:mod:`forcelabel.labelling.label_shard`):
-a sample whose hand mesh, labels, MANO parameters, object, pose or settings changed
-is labelled again, and only it; the per-sample rules rerun on the same changes by
-their inputs and params.
+MANO model files), the object's key (its mesh's content) and the digest of its hulls'
+geometry, the sample's side and pose, and :func:`settings_key` of the config that
+made it. A shard job skips a sample whose label file records the same
+(:mod:`forcelabel.labelling.label_shard`): a sample whose hand mesh, labels, MANO
+parameters, object, object hulls, pose or settings changed is labelled again, and
+only it; the per-sample rules rerun on the same changes by their inputs and params.
+The object's CoACD settings (``decompose.object``) reach a label only through its
+hulls, so they count by the hulls they make: a finer accuracy bound relabels the
+samples of the objects whose hulls it changes, not every sample.
 """
 
 from __future__ import annotations
@@ -43,8 +46,11 @@ def label_settings(settings: Settings) -> dict:
 
 
 def settings_key(settings: Settings) -> str:
-    """A short hash (16 hex digits) of :func:`label_settings` as sorted JSON."""
-    blob = json.dumps(label_settings(settings), sort_keys=True)
+    """A short hash (16 hex digits) of :func:`label_settings` as sorted JSON, less
+    ``decompose.object`` (a label has it through the object's hulls: :func:`label_inputs`)."""
+    sections = label_settings(settings)
+    sections["decompose"].pop("object", None)
+    blob = json.dumps(sections, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -68,15 +74,19 @@ def _file_key(path: str, mtime_ns: int, size: int) -> str:
     return object_key(path)
 
 
-def label_inputs(sample, object_key: str, settings: Settings) -> str:
+def label_inputs(sample, object_key: str, object_hulls, settings: Settings) -> str:
     """What the label of ``sample`` (a manifest Sample) is made from, as sorted JSON:
     the content keys of its hand mesh and labels, or for a hand given by MANO
     parameters (``sample.mano``) those parameters (exact) and the content keys of its
     template and MANO model files (the row's, or ``settings.hand.mano_path``); its
-    object's key, side and pose (exact), and the label settings' key
-    (:func:`settings_key` of ``settings``)."""
+    object's key, the geometry digest of its hull file ``object_hulls``
+    (:func:`forcelabel.labelling.hull_file.geometry_key`), side and pose (exact), and
+    the label settings' key (:func:`settings_key` of ``settings``)."""
+    from forcelabel.labelling.hull_file import geometry_key
+
     inputs = {
         "object": object_key,
+        "object_hulls": geometry_key(object_hulls),
         "side": sample.side,
         "position": [float(v) for v in sample.position],
         "quaternion": [float(v) for v in sample.quaternion],
