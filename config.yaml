@@ -200,6 +200,13 @@ train:
     sa_radius_m: [0.02, 0.04]  # ball radius (m) and
     sa_neighbours: [32, 32]  # neighbours grouped per point
 
+# How `snakemake train` judges the model on the held-out objects (docs/method.md 8).
+evaluate:
+  targets:                             # eval.json "targets", each met or not
+    contact_error_below_zero_map: 0.3    # contact-map error at least 30 % below the all-zero map's
+    part_accuracy_above_majority: 0.25   # part accuracy 25 points above the majority part's
+    part_force_error_below_average: 0.15 # part-force error 15 % below the average predictor's, and below no force's
+
 # The field's grasp metrics (docs/method.md 9), of the dataset's grasps and of generated ones.
 metrics:
   sd:                        # simulation displacement, the field's protocol (PyBullet)

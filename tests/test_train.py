@@ -317,6 +317,9 @@ def test_predict_and_evaluate(dataset, tmp_path):
         np.mean([(s["part"][s["contact"] > c_th] == majority).mean() for s in with_contact]))
     assert result["n_samples"]["contact_mae_z0"] == 3 and result["n_samples"]["part_accuracy_z0"] == len(with_contact)
     assert len(result["verdicts"]) == 5 and "against the trivial answers:" in text
+    assert [t["name"] for t in result["targets"]] == ["contact map error", "part accuracy on contact points",
+                                                     "part-force error"]
+    assert "against the targets of a model that learns" in text
     # the model's report: the verdicts in words, the curves, and Fig. 7 of the held-out
     # samples with the most contact points, their labelled forces as the labels give them
     from forcelabel.learning.evaluate import force_map_examples
@@ -324,6 +327,7 @@ def test_predict_and_evaluate(dataset, tmp_path):
 
     page = run_model_report(tmp_path / "model", folder, tmp_path / "report").read_text()
     assert all(html.escape(v, quote=True) in page for v in result["verdicts"])
+    assert all(html.escape(t["line"], quote=True) in page for t in result["targets"])
     assert (tmp_path / "report" / "curves.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "report" / "force_maps.png").read_bytes()[:4] == b"\x89PNG"
     examples = force_map_examples(tmp_path / "model", folder, n=2)
@@ -352,6 +356,67 @@ def test_a_result_that_does_not_beat_its_trivial_answer_says_so():
     assert lines[2] == ("part-force error: the model's 1 beats the average predictor (1.4) and no force (1.3) "
                         "(over 7 held-out samples)")
     assert lines[3] == "per-point force error: not measured (no held-out sample with contact points)"
+
+
+def test_the_targets_arithmetic_on_known_cases():
+    """targets: each margin beyond its trivial answer, met or not, at and off its bound:
+    a contact error half the all-zero map's is 50 % below it (target 30 %: met), a
+    quarter below is not; a part accuracy exactly 25 points above the majority's meets
+    a 25-point target; a part-force error 25 % below the average predictor's but above
+    no force's does not meet its target."""
+    from forcelabel.learning.evaluate import targets
+
+    wanted = default_settings().evaluate.targets
+    assert (wanted.contact_error_below_zero_map, wanted.part_accuracy_above_majority,
+            wanted.part_force_error_below_average) == (0.3, 0.25, 0.15)
+    metrics = {"contact_mae_z0": 0.25, "contact_mae_zero_map": 0.5,
+               "part_accuracy_z0": 0.5, "part_accuracy_majority": 0.25,
+               "part_force_mae_model_z0": 0.75, "part_force_mae_average": 1.0, "part_force_mae_zero": 0.5}
+    contact, part, force = targets(metrics, wanted)
+    assert (contact["measured"], contact["met"]) == (0.5, True)
+    assert contact["line"] == ("contact map error: 0.25, 50.0 % below the all-zero map's 0.5: meets its target "
+                               "(30 % below the all-zero map's)")
+    assert (part["measured"], part["met"]) == (0.25, True)
+    assert (force["measured"], force["met"]) == (0.25, False)
+    assert "NOT below no force's 0.5 N: does NOT meet its target" in force["line"]
+    contact, _, force = targets({**metrics, "contact_mae_z0": 0.375, "part_force_mae_zero": 1.5}, wanted)
+    assert (contact["measured"], contact["met"]) == (0.25, False)
+    assert force["met"] is True
+    # nothing measured: said so, neither met nor missed
+    assert [t["met"] for t in targets({}, wanted)] == [None, None, None]
+
+
+def test_a_model_answering_the_majority_part_scores_exactly_the_majority_rate():
+    """The evaluation's own tally (_add_sample) of a held-out sample whose predicted
+    part is the training majority part at every point: its part accuracy is the
+    majority part's, so its margin is 0 and the target is missed; a model that answers
+    the true parts scores 1."""
+    from types import SimpleNamespace
+
+    from forcelabel.learning.evaluate import AveragePredictor, _add_sample, _Tally, targets
+
+    contact = torch.tensor([[0.9, 0.8, 0.7, 0.1, 0.0, 0.0, 0.6, 0.0]])
+    part = torch.tensor([[0, 3, 3, 5, 1, 1, 0, 2]])
+    force = torch.tensor([[1.0, 2.0, 0.5, 0.0, 0.0, 0.0, 1.5, 0.0]])
+    truth = {"contact": contact, "part": part, "force": force, "force_class": torch.zeros_like(part)}
+    average = AveragePredictor(np.ones(16), np.ones(16), np.ones(16), mean_contact=0.3, majority_part=3,
+                               majority_force_class=0)
+    entry = SimpleNamespace(stable=True, weight=1.0)
+
+    def tally_of(answer):
+        drawn_one = {**truth, "part": answer}
+        drawn = {"prior0": drawn_one, "priors": [drawn_one], "part0": drawn_one, "parts": [drawn_one],
+                 "force0": drawn_one, "forces": [drawn_one]}
+        tally = _Tally()
+        _add_sample(tally, truth, 0, drawn, entry, 0.5, average)
+        return tally.means()
+
+    majority = tally_of(torch.full_like(part, 3))
+    # contact points 0, 1, 2, 6: parts 0, 3, 3, 0; the majority part 3 is right on half
+    assert majority["part_accuracy_z0"] == majority["part_accuracy_majority"] == 0.5
+    _, part_target, _ = targets(majority, default_settings().evaluate.targets)
+    assert (part_target["measured"], part_target["met"]) == (0.0, False)
+    assert tally_of(part)["part_accuracy_z0"] == 1.0
 
 
 def maps_bytes(folder):

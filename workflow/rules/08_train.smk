@@ -47,6 +47,7 @@ rule evaluate_model:
         eval=f"{MODEL}/eval.json",
     params:
         model=folder("input", "model"),
+        config=SETTINGS.as_json("evaluate"),
     message:
         job_message("evaluate the model, {output.eval}")
     threads: rule_threads("evaluate_model")
@@ -59,7 +60,7 @@ rule evaluate_model:
         f"{RESULTS}/benchmarks/evaluate.tsv"
     shell:
         "forcelabel evaluate --model {params.model} --points {input.points}"
-        " --out {output.eval} --threads {threads} 2>&1 | tee {log}"
+        " --out {output.eval} --threads {threads} --config-json {params.config:q} 2>&1 | tee {log}"
 
 
 rule model_report:

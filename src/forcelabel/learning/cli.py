@@ -26,7 +26,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from forcelabel.learning.evaluate import run_evaluate
 
-    print(run_evaluate(args.model, args.points, args.out, threads=args.threads, device=torch_device(args)))
+    print(run_evaluate(args.model, args.points, args.out, threads=args.threads, device=torch_device(args),
+                       settings=stage_config(args)))
     return 0
 
 
@@ -78,6 +79,7 @@ def add_evaluate(sub) -> None:
     p.add_argument("--out", required=True, help="the evaluation to write (.json)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     add_device(p)
+    add_stage_config(p)
     p.set_defaults(func=_cmd_evaluate)
 
 

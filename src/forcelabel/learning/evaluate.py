@@ -28,7 +28,11 @@ C_i > C_th:
 
 Each result is also judged against the trivial answers it must beat (:data:`JUDGED`,
 :func:`judge`: the all-zero and the training mean map, the majority part, no force, the
-majority force bin), said in words in the printout and in ``verdicts``.
+majority force bin), said in words in the printout and in ``verdicts``; and against the
+margins a model that learns reaches beyond them (``evaluate.targets``, :func:`targets`:
+the contact error a share below the all-zero map's, the part accuracy some points above
+the majority part's, the part-force error a share below the average predictor's and
+below no force's), each met or not, in ``targets``.
 
 Each error is a mean over samples of the per-sample mean over its points or parts (a
 sample with no contact point counts only in the all-point errors). The force errors are
@@ -45,6 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from forcelabel.config import Settings, load_settings
 from forcelabel.learning.dataset import PointsDataset, batches, load_batch, scan, shard_paths
 from forcelabel.learning.points import force_class
 
@@ -252,11 +257,13 @@ def held_out(meta: dict, points) -> tuple[PointsDataset, list, PointsDataset, Av
 
 
 @torch.no_grad()
-def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=None) -> dict:
+def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=None,
+             settings: Settings | None = None) -> dict:
     """The evaluation of the model in ``model_dir`` on the held-out samples of ``points``
     (module docstring): ``draws`` latent draws a sample (None: the model's
-    ``train.eval_draws``) from a generator seeded by ``seed``, on ``device``. Returns
-    what eval.json holds."""
+    ``train.eval_draws``) from a generator seeded by ``seed``, on ``device``, judged by
+    the ``evaluate`` settings of ``settings`` (None: the method's). Returns what
+    eval.json holds."""
     from forcelabel.learning.predict import load_model
 
     model, meta = load_model(model_dir, device)
@@ -298,6 +305,7 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
         "average_predictor_majority_part": average.majority_part,
         "average_predictor_majority_force_class": average.majority_force_class,
         "verdicts": judge(metrics, counts),
+        "targets": targets(metrics, load_settings(settings).evaluate.targets),
         "part_force_error_ratio_model_to_average": part_ratio,
         "force_error_ratio_model_to_average": ratio,
         "weighted_force_error_ratio_model_to_best_average": ratio_w,
@@ -341,6 +349,51 @@ def judge(metrics: dict, counts: dict) -> list[str]:
             verdict = f"beats {' and '.join(beaten)}"
         lines.append(f"{name}: the model's {model:.4g} {verdict} (over {n} held-out samples)")
     return lines
+
+
+def targets(metrics: dict, wanted) -> list[dict]:
+    """The model's results against the margins of ``wanted`` (the
+    ``evaluate.targets`` settings): for each, ``name``, ``target`` (in words),
+    ``measured`` (the margin reached: a share below, or points above, the trivial
+    answer; None where not measured), ``met`` (bool, None where not measured) and
+    ``line``, the sentence the printout gives.
+
+    - contact map: 1 - model / all-zero map error >= ``contact_error_below_zero_map``;
+    - part accuracy: model - majority part accuracy >= ``part_accuracy_above_majority``;
+    - part force: 1 - model / average predictor error >= ``part_force_error_below_average``,
+      and the model's error below no force's.
+    """
+    out = []
+
+    def one(name, target, measured, met, said):
+        line = (f"{name}: not measured (no held-out sample with contact points)" if measured is None else
+                f"{name}: {said}: {'meets' if met else 'does NOT meet'} its target ({target})")
+        out.append({"name": name, "target": target, "measured": measured, "met": met, "line": line})
+
+    m = metrics.get
+    want = float(wanted.contact_error_below_zero_map)
+    model, zero = m("contact_mae_z0"), m("contact_mae_zero_map")
+    below = None if model is None or not zero else 1.0 - model / zero
+    one("contact map error", f"{100 * want:.0f} % below the all-zero map's", below,
+        None if below is None else below >= want,
+        "" if below is None else f"{model:.4g}, {100 * below:.1f} % below the all-zero map's {zero:.4g}")
+    want = float(wanted.part_accuracy_above_majority)
+    model, majority = m("part_accuracy_z0"), m("part_accuracy_majority")
+    above = None if model is None or majority is None else model - majority
+    one("part accuracy on contact points", f"{100 * want:.0f} points above the majority part's", above,
+        None if above is None else above >= want,
+        "" if above is None else f"{100 * model:.1f} %, {100 * above:.1f} points above the majority part's "
+                                 f"{100 * majority:.1f} %")
+    want = float(wanted.part_force_error_below_average)
+    model, average, none = m("part_force_mae_model_z0"), m("part_force_mae_average"), m("part_force_mae_zero")
+    below = None if model is None or not average else 1.0 - model / average
+    under_none = below is not None and (none is None or model < none)
+    one("part-force error", f"{100 * want:.0f} % below the average predictor's and below no force's", below,
+        None if below is None else bool(below >= want and under_none),
+        "" if below is None else f"{model:.4g} N, {100 * below:.1f} % below the average predictor's {average:.4g} N"
+                                 + ("" if none is None else f", {'below' if model < none else 'NOT below'} no "
+                                                            f"force's {none:.4g} N"))
+    return out
 
 
 def _relative(ratio: float) -> str:
@@ -392,6 +445,9 @@ def format_eval(result: dict) -> str:
     verdicts = result.get("verdicts") or judge(m, result.get("n_samples", {}))
     lines.append("against the trivial answers:")
     lines.extend(f"  {v}" for v in verdicts)
+    if result.get("targets"):
+        lines.append("against the targets of a model that learns (evaluate.targets):")
+        lines.extend(f"  {t['line']}" for t in result["targets"])
     return "\n".join(lines)
 
 
@@ -429,13 +485,14 @@ def force_map_examples(model_dir, points, n: int = 4, device=None) -> list[dict]
 
 
 def run_evaluate(model_dir, points, out_path, draws=None, seed: int = 0, threads: int | None = None,
-                 device=None) -> str:
+                 device=None, settings: Settings | None = None) -> str:
     """Edge of the stage: evaluate on ``device`` (a torch device name; None: the GPU
-    when torch sees one), write ``out_path`` (JSON), return the printout."""
+    when torch sees one), judged by ``settings`` (None: the method's), write
+    ``out_path`` (JSON), return the printout."""
     from forcelabel.files import write_json_atomic
 
     if threads:
         torch.set_num_threads(int(threads))
-    result = evaluate(model_dir, points, draws, seed, device=device)
+    result = evaluate(model_dir, points, draws, seed, device=device, settings=settings)
     write_json_atomic(out_path, result)
     return format_eval(result)

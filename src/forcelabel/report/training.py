@@ -87,7 +87,13 @@ def page(result: dict, figures: dict[str, bytes], best_epoch: int | None, epochs
            f"{esc(', '.join(result['test_objects']))}.</p>",
            "<h2>Against the trivial answers</h2>", "<ul>"]
     out += [f"<li>{esc(v)}</li>" for v in result.get("verdicts", [])]
-    out += ["</ul>", *_judged_table(result), "<h2>Learning curves</h2>",
+    out += ["</ul>", *_judged_table(result)]
+    if result.get("targets"):
+        out += ["<h2>Against the targets of a model that learns</h2>",
+                "<p>The margins beyond the trivial answers that <code>evaluate.targets</code> asks for.</p><ul>"]
+        out += [f"<li>{esc(t['line'])}</li>" for t in result["targets"]]
+        out += ["</ul>"]
+    out += ["<h2>Learning curves</h2>",
             figure(figures["curves"], "learning curves",
                    "Each loss term per epoch on the training samples, the validation objects (kept out of "
                    "training; early stopping watches their loss) and the held-out objects (only evaluated); "

@@ -586,6 +586,29 @@ properties:
             default: [32, 32]
             description: neighbours grouped per point at each level
 
+  evaluate:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: how `forcelabel evaluate` judges a trained model on its held-out objects (docs/method.md 8)
+    properties:
+      targets:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: >
+          what a model that learns reaches beyond the trivial answers (eval.json "targets",
+          each met or not, said in words)
+        properties:
+          contact_error_below_zero_map:
+            {type: number, minimum: 0, maximum: 1, default: 0.3,
+             description: "contact-map error at least this share below the all-zero map's"}
+          part_accuracy_above_majority:
+            {type: number, minimum: 0, maximum: 1, default: 0.25,
+             description: "part accuracy on contact points at least this much (a share of points) above the majority part's"}
+          part_force_error_below_average:
+            {type: number, minimum: 0, maximum: 1, default: 0.15,
+             description: "part-force error at least this share below the average predictor's, and below no force's"}
   metrics:
     type: object
     additionalProperties: false
