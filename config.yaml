@@ -218,6 +218,7 @@ metrics:
     steps: 35
     gravity_m_s2: [0.0, 0.0, -9.8]
     stable_cm: 2.0           # the share of grasps under this displacement
+  low_pd_cm: 0.5             # SD also over the grasps whose PD is under this (sets compared at low penetration)
   iv_voxel_m: 0.005          # IV's voxel protocol: the object's surface voxels inside the hand
   contact_distance_m: 0.005  # CR: a hand vertex this near the object's surface, or inside it
   diversity: {clusters: 20, seed: 0}   # k-means of the 21 hand joints, whitened

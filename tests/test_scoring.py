@@ -174,3 +174,22 @@ def test_stage_scores_good_grasps_and_gives_bad_ones_a_reason(tmp_path, settings
     # the same grasps, the same bytes
     run_grasp_metrics(tmp_path / "m.tsv", tmp_path / "again.parquet", settings, hulls_dir=tmp_path / "hulls")
     assert (tmp_path / "again.parquet").read_bytes() == (tmp_path / "m.parquet").read_bytes()
+
+
+def test_sd_is_also_given_over_the_grasps_under_the_pd_bound():
+    """summarise: SD's mean and std over the scored grasps whose PD is under
+    metrics.low_pd_cm (0.5 cm), beside their share; a failed grasp counts in neither."""
+    from forcelabel.config import default_settings
+    from forcelabel.scoring.grasp_metrics import STATUS_FAILED, STATUS_SCORED, summarise
+
+    def row(sd, pd, status=STATUS_SCORED):
+        return {"status": status, "sd_cm": sd, "pd_cm": pd, "iv_cm3": 1.0, "iv_voxel_cm3": 1.0, "touches": True,
+                "label_stable": None, "label_displacement_cm": None, "joints": None, "failed_reason": None}
+
+    rows = [row(1.0, 0.1), row(3.0, 0.4), row(10.0, 0.5), row(20.0, 2.0), row(None, None, STATUS_FAILED)]
+    metrics = default_settings().metrics
+    assert metrics.low_pd_cm == 0.5
+    summary = summarise(rows, metrics)
+    assert summary["sd_cm_low_pd"] == {"n": 2, "mean": 2.0, "std": 1.0}
+    assert summary["low_pd_share"] == 0.5 and summary["low_pd_cm"] == 0.5
+    assert summary["sd_cm"]["n"] == 4

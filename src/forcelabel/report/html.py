@@ -79,10 +79,14 @@ def metrics_section(sets: dict[str, dict]) -> list[str]:
     names = list(sets)
     first = sets[names[0]]
     stable_cm = first.get("sd_stable_cm", 2.0)
+    low_pd_cm = first.get("low_pd_cm", 0.5)
     rows = [
         ("grasps scored (of all)", lambda m: f"{m['n_scored']} ({m['n_grasps']})"),
         ("SD, the field's protocol (PyBullet), cm", lambda m: _pm(m["sd_cm"])),
         (f"SD under {stable_cm:g} cm", lambda m: _share(m["sd_share_stable"])),
+        (f"SD of the grasps under {low_pd_cm:g} cm PD (their share), cm",
+         lambda m: "n/a" if "sd_cm_low_pd" not in m else
+         f"{_pm(m['sd_cm_low_pd'])} ({_share(m['low_pd_share'])})"),
         ("displacement in our labelling physics (MuJoCo, 1 s), cm", lambda m: _pm(m["label_displacement_cm"])),
         ("stable in our labelling physics", lambda m: _share(m["label_stable_share"])),
         ("PD, penetration depth, cm", lambda m: _pm(m["pd_cm"])),

@@ -637,6 +637,10 @@ properties:
             maxItems: 3
             default: [0.0, 0.0, -9.8]
           stable_cm: {$ref: "#/definitions/positive", default: 2.0, description: "the share of grasps under this SD"}
+      low_pd_cm:
+        $ref: "#/definitions/positive"
+        default: 0.5
+        description: SD is also given over the grasps whose PD is under this (cm), so that sets compare at low penetration
       iv_voxel_m:
         $ref: "#/definitions/positive"
         default: 0.005

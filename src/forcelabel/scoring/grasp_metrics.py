@@ -331,10 +331,16 @@ def _stats(values) -> dict:
     return {"n": int(v.size), "mean": float(v.mean()), "std": float(v.std())}
 
 
+def _under(value, bound) -> bool:
+    return value is not None and value < bound
+
+
 def summarise(rows: list[dict], metrics: MetricsSettings) -> dict:
     """The set's metrics (pure; plain data, as summary.json holds them): mean and std of
-    each, SD's share under ``metrics.sd.stable_cm``, the labelling's stable share, CR,
-    diversity (``metrics.diversity``), and the published SD beside."""
+    each, SD's share under ``metrics.sd.stable_cm``, SD over the grasps whose PD is under
+    ``metrics.low_pd_cm`` (``sd_cm_low_pd``, with their share ``low_pd_share``), the
+    labelling's stable share, CR, diversity (``metrics.diversity``), and the published
+    SD beside."""
     from collections import Counter
 
     from forcelabel.scoring.diversity import diversity
@@ -354,6 +360,9 @@ def summarise(rows: list[dict], metrics: MetricsSettings) -> dict:
         "sd_cm": _stats(sd),
         "sd_stable_cm": float(m.sd.stable_cm),
         "sd_share_stable": float(np.mean([x < m.sd.stable_cm for x in sd])) if sd else None,
+        "low_pd_cm": float(m.low_pd_cm),
+        "sd_cm_low_pd": _stats(r["sd_cm"] for r in scored if _under(r["pd_cm"], m.low_pd_cm)),
+        "low_pd_share": float(np.mean([_under(r["pd_cm"], m.low_pd_cm) for r in scored])) if scored else None,
         "label_displacement_cm": _stats(r["label_displacement_cm"] for r in labelled),
         "label_stable_share": float(np.mean([r["label_stable"] for r in labelled])) if labelled else None,
         "pd_cm": _stats(r["pd_cm"] for r in scored),
