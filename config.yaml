@@ -243,7 +243,13 @@ optimise:
   w_reg: 0.01
   target_offset_m: 0.005     # a keypoint's target: this far outside the surface, against its force
   penetration_tolerance_m: 0.001   # object points deeper than this inside the hand are penalised
+  penetration_pairs: least   # ... at the part they are deepest in (every: each (point, part) pair, the authors')
   cluster_distance_m: 0.02   # a part's contact points linked within this (normal-fixed) are one cluster
+  cluster_linkage: single    # ... by single linkage (average: the method's authors' code, cut at 8 cm)
+  cluster_min_points: 0      # ... a part with fewer contact points is one cluster (the authors': 10)
+  keypoint_contact_threshold: null   # the keypoints' contact set C_i above this (null: points.contact_threshold; the authors': 0.11)
+  keypoint_weights: force    # a chosen part's weight: its force share (force), or 1 each, the palm palm_weight (uniform: the authors')
+  palm_weight: 0.4
   rotations: 5               # random rotations of each test object (gravity stays -z) ...
   max_tilt_deg: null         # ... uniform (null), or turned and tilted at most this from upright
   draws: 4                   # ... and latent draws of each: 20 grasps an object and method

@@ -63,6 +63,36 @@ def test_part_distances_are_the_parts_surfaces(hand):
     assert sorted(zip(pi.tolist(), pk.tolist())) == sorted(map(tuple, dense.tolist()))
 
 
+def test_the_penetration_term_at_the_deepest_part_or_over_every_pair(hand):
+    """An object point inside two parts counts its deepest depth once (least, ours) or
+    each part's depth (every, the method's authors'); a point inside one part the same
+    either way."""
+    from forcelabel.generation.fit import grasp_losses
+
+    posing, anchors = Posing(hand), Anchors(hand)
+    z = torch.zeros((1, 3), dtype=torch.float64)
+    pose = Pose(z, torch.zeros((1, 15, 3), dtype=torch.float64), z)
+    posed, transforms = _posed(hand, np.zeros(3), np.zeros((15, 3)), np.zeros(3))
+    sdf = ProceduralSDF(hand)
+    # the hand's surface points drawn a tenth of the way to its centre: some inside one
+    # part, some where two parts meet
+    rng = np.random.default_rng(1)
+    v = np.asarray(posed.vertices)
+    pts = v[rng.choice(len(v), 300)] * 0.9 + v.mean(axis=0) * 0.1
+    phi = sdf(_t(pts)[None], transforms)[0].numpy()
+    tol = 0.001
+    least = np.maximum(-phi.min(axis=1) - tol, 0.0).sum()
+    every = np.maximum(-phi - tol, 0.0).sum()
+    assert every > least > 0  # some point is deep in more than one part
+    problem = Problem(_t(pts)[None], torch.zeros((1, len(pts)), dtype=torch.float64),
+                      torch.zeros((1, len(pts)), dtype=torch.int64), torch.zeros((1, 0), dtype=torch.int64),
+                      torch.zeros((1, 0, 3), dtype=torch.float64), torch.zeros((1, 0), dtype=torch.float64))
+    for pairs, want in (("least", least), ("every", every)):
+        s = load_settings({"optimise": {"penetration_pairs": pairs, "w_pene_hand": 0.0}}).optimise
+        terms = grasp_losses(pose, problem, posing, sdf, anchors, s, use_keypoints=False)
+        assert float(terms["penetration"][0]) == pytest.approx(want, rel=1e-9)
+
+
 def _rest_anchors(hand):
     posing, anchors = Posing(hand), Anchors(hand)
     z = torch.zeros((1, 3), dtype=torch.float64)
@@ -130,6 +160,41 @@ def test_a_pinched_box_chooses_the_pinching_parts():
     everything = force_keypoints(pts, nrm, contact, part, force, five, stability, contact_threshold=0.5,
                                  normal_weight=0.1)
     assert sorted(everything.parts.tolist()) == [0, 3, 6, 15]  # fewer touch than asked: all
+
+
+def test_the_authors_keypoint_settings():
+    """The method's authors' choices as settings: the keypoints' own contact threshold
+    (0.11 takes a lightly touching part in that 0.5 leaves out), each chosen part
+    weighing 1 and the palm 0.4 (normalised), average linkage (a chain of points 1.5 cm
+    apart is one cluster by single linkage at 2 cm, not by average), and parts of
+    fewer points than cluster_min_points left whole."""
+    from forcelabel.generation.keypoints import _clusters
+
+    pts, nrm = _box_maps()
+    contact, part, force = np.zeros(len(pts)), np.zeros(len(pts), dtype=np.int64), np.zeros(len(pts))
+    for axis_sign, k, total, c in (((0, 1.0), 15, 6.0, 1.0), ((0, -1.0), 3, 6.0, 1.0), ((2, 1.0), 0, 0.5, 1.0),
+                                   ((1, 1.0), 6, 0.3, 0.3)):
+        axis, sign = axis_sign
+        sel = (nrm[:, axis] * sign > 0.9) & (np.linalg.norm(np.delete(pts, axis, axis=1), axis=1) < 0.01)
+        contact[sel], part[sel], force[sel] = c, k, total / sel.sum()
+    stability = Stability(gravity_m_s2=[0.0, 0.0, -9.81], mass_kg=1.0, mu=1.0, iterations=50, cone="box")
+
+    def keypoints(**optimise):
+        o = load_settings({"optimise": {"n_keypoints": 5, **optimise}}).optimise
+        return force_keypoints(pts, nrm, contact, part, force, o, stability, contact_threshold=0.5, normal_weight=0.1)
+
+    assert keypoints().parts.tolist() == [0, 3, 15]  # part 6 at C 0.3 is under the model's 0.5
+    assert keypoints(keypoint_contact_threshold=0.11).parts.tolist() == [0, 3, 6, 15]
+    uniform = keypoints(keypoint_weights="uniform", keypoint_contact_threshold=0.11)
+    np.testing.assert_allclose(uniform.weights, np.array([0.4, 1.0, 1.0, 1.0]) / 3.4)
+    by_force = keypoints(keypoint_contact_threshold=0.11)
+    np.testing.assert_allclose(by_force.weights, np.linalg.norm(by_force.forces, axis=1) / 12.8, rtol=1e-9)
+
+    chain = np.stack([np.arange(8) * 0.015, np.zeros(8), np.zeros(8)], axis=1)
+    up = np.tile([0.0, 0.0, 1.0], (8, 1))
+    assert len(set(_clusters(chain, up, 0.1, 0.02, "single"))) == 1
+    assert len(set(_clusters(chain, up, 0.1, 0.02, "average"))) > 1
+    assert len(set(_clusters(chain, up, 0.1, 0.02, "average", min_points=10))) == 1
 
 
 @pytest.mark.slow  # labels the grasp by a full sweep

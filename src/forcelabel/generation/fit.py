@@ -14,7 +14,9 @@ w_k; padded to one K with zero weights):
    w_c sum_i C_i |phi_{h_i}(p_i)| + w_pene sum_i relu(-phi(p_i) - tol)
    + w_kp L_kp + w_reg (|pose|^2 + joint-limit penalty),
    phi_k the signed distance to hand part k (:mod:`forcelabel.generation.hand_sdf`),
-   phi their minimum, tol ``optimise.penetration_tolerance_m`` (1 mm); and beside the
+   phi their minimum, tol ``optimise.penetration_tolerance_m`` (1 mm) (or, with
+   ``optimise.penetration_pairs: every``, the method's authors' sum over every
+   (point, part) pair, sum_i sum_k relu(-phi_k(p_i) - tol)); and beside the
    method's terms, ``w_pene_hand`` sum_v relu(-(v - p_v) . n_v) over the hand's
    vertices v, p_v the object point nearest v and n_v its outward normal. The method's
    penetration term sees only object points inside the hand: a finger wholly inside
@@ -213,8 +215,11 @@ def grasp_losses(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, opt
     else:
         pb, pi, pk = deep(problem.points, transforms, verts)
     phi = sdf.pairs(problem.points[pb, pi], pb, pk, transforms, verts)
-    depth = _least(b_n, problem.points.shape[1], pb, pi, phi)
-    pene = torch.relu(-depth - tol).sum(-1)
+    if s.penetration_pairs == "every":
+        pene = torch.zeros(b_n, dtype=phi.dtype, device=phi.device).index_add(0, pb, torch.relu(-phi - tol))
+    else:
+        depth = _least(b_n, problem.points.shape[1], pb, pi, phi)
+        pene = torch.relu(-depth - tol).sum(-1)
     kp = keypoint_loss(anchors(joints, verts, transforms), problem)
     reg = (pose.hand_pose ** 2).sum((-1, -2)) + limit_penalty(pose.hand_pose, posing.hand)
     w_kp = s.w_kp if use_keypoints else 0.0

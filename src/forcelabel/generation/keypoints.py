@@ -3,17 +3,21 @@
 From a sample's maps on the object's points p_i (normals n_i, contact C_i, part h_i,
 force F_i, N), in the world frame (gravity down, the centre of mass at the origin):
 
-1. the contact set M = {C_i > C_th}; per part k its points P_k = M with h_i = k,
-   clustered by the normal-fixed distance |p - q| + w (1 - n_p . n_q) (single linkage,
-   cut at ``optimise.cluster_distance_m``); each part keeps the cluster whose force,
-   with the other parts' strongest, leaves the least stability residual;
+1. the contact set M = {C_i > C_th} (C_th ``optimise.keypoint_contact_threshold``, or
+   the model's own); per part k its points P_k = M with h_i = k, clustered by the
+   normal-fixed distance |p - q| + w (1 - n_p . n_q) (``optimise.cluster_linkage``,
+   single or average, cut at ``optimise.cluster_distance_m``; a part of fewer than
+   ``optimise.cluster_min_points`` points is one cluster); each part keeps the cluster
+   whose force, with the other parts' strongest, leaves the least stability residual;
 2. per part, its force T_k = sum F_i (-n_i) (into the object), its point
    x_k = sum F_i p_i / sum F_i, and its target y_k = x_k - d T_k / |T_k|, d =
    ``optimise.target_offset_m`` (5 mm) outside the surface;
 3. the ``optimise.n_keypoints`` parts (fewer if fewer touch) whose forces, each with
    friction mu, balance gravity best: the least residual of the training's stability
    loss (:func:`forcelabel.learning.model.losses.stability_loss`), every subset in one
-   batch. Their weights w_k are their shares of the chosen parts' force.
+   batch. Their weights w_k are their shares of the chosen parts' force
+   (``optimise.keypoint_weights: force``), or 1 each and the palm
+   ``optimise.palm_weight`` (``uniform``, the method's authors'), normalised to sum 1.
 
 The baseline of the paper has no force branch: :func:`contact_targets` gives its
 initial targets from the contact and part maps alone.
@@ -64,17 +68,23 @@ class Stability:
     cone: str
 
 
-def _clusters(points: np.ndarray, normals: np.ndarray, w: float, cut: float) -> np.ndarray:
-    """Single-linkage cluster labels (n,) by the normal-fixed distance, cut at ``cut``."""
+#: The palm's part index (MANO's order, :data:`forcelabel.hand.PART_NAMES`).
+PALM = 0
+
+
+def _clusters(points: np.ndarray, normals: np.ndarray, w: float, cut: float, linkage_method: str = "single",
+              min_points: int = 0) -> np.ndarray:
+    """Cluster labels (n,) by the normal-fixed distance, ``linkage_method`` ("single" or
+    "average") cut at ``cut``; one cluster for fewer than ``min_points`` points."""
     from scipy.cluster.hierarchy import fcluster, linkage
     from scipy.spatial.distance import squareform
 
-    if len(points) == 1:
-        return np.zeros(1, dtype=np.int64)
+    if len(points) == 1 or len(points) < min_points:
+        return np.zeros(len(points), dtype=np.int64)
     d = np.linalg.norm(points[:, None] - points[None], axis=-1) + w * (1.0 - normals @ normals.T)
     d = np.maximum((d + d.T) / 2, 0.0)
     np.fill_diagonal(d, 0.0)
-    return fcluster(linkage(squareform(d, checks=False), "single"), cut, criterion="distance") - 1
+    return fcluster(linkage(squareform(d, checks=False), linkage_method), cut, criterion="distance") - 1
 
 
 def _part_force(p: np.ndarray, n: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,11 +116,13 @@ def force_keypoints(points, normals, contact, part, force, optimise_settings: Op
     trained with."""
     points, normals = np.asarray(points, np.float64), np.asarray(normals, np.float64)
     contact, part, force = np.asarray(contact), np.asarray(part), np.asarray(force, np.float64)
-    in_contact = (contact > contact_threshold) & (force > 0)
+    c_th = optimise_settings.keypoint_contact_threshold
+    in_contact = (contact > (contact_threshold if c_th is None else float(c_th))) & (force > 0)
     candidates: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
     for k in np.unique(part[in_contact]):
         idx = np.flatnonzero(in_contact & (part == k))
-        labels = _clusters(points[idx], normals[idx], normal_weight, optimise_settings.cluster_distance_m)
+        labels = _clusters(points[idx], normals[idx], normal_weight, optimise_settings.cluster_distance_m,
+                           optimise_settings.cluster_linkage, int(optimise_settings.cluster_min_points))
         candidates[int(k)] = [_part_force(points[idx[labels == c]], normals[idx[labels == c]],
                                           force[idx[labels == c]]) for c in np.unique(labels)]
     if not candidates:
@@ -135,7 +147,18 @@ def force_keypoints(points, normals, contact, part, force, optimise_settings: Op
     t, x = ts[best], xs[best]
     mag = np.linalg.norm(t, axis=1)
     targets = x - optimise_settings.target_offset_m * t / np.maximum(mag, 1e-12)[:, None]
-    return Keypoints(sel, targets, mag / mag.sum(), t, x, float(res[best]))
+    return Keypoints(sel, targets, keypoint_weights(sel, mag, optimise_settings), t, x, float(res[best]))
+
+
+def keypoint_weights(parts: np.ndarray, force_n: np.ndarray, optimise_settings: OptimiseSettings) -> np.ndarray:
+    """The weights (K,) of chosen ``parts`` (K,) whose forces are ``force_n`` (K,) N,
+    summing to 1: their force shares (``optimise.keypoint_weights: force``), or 1 each
+    with the palm at ``optimise.palm_weight`` (``uniform``)."""
+    if optimise_settings.keypoint_weights == "uniform":
+        w = np.where(np.asarray(parts) == PALM, float(optimise_settings.palm_weight), 1.0)
+    else:
+        w = np.asarray(force_n, dtype=np.float64)
+    return w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / max(1, len(w)))
 
 
 def contact_targets(points, normals, contact, part, optimise_settings: OptimiseSettings, *,

@@ -708,6 +708,33 @@ properties:
         $ref: "#/definitions/positive"
         default: 0.02
         description: a part's contact points form one cluster when linked within this normal-fixed distance
+      penetration_pairs:
+        enum: [least, every]
+        default: least
+        description: the penetration term per object point at its deepest part (least), or summed over every (point, part) pair (every - the method's authors')
+      cluster_linkage:
+        enum: [single, average]
+        default: single
+        description: the clustering's linkage (the method's authors' code - average, cut at 8 cm)
+      cluster_min_points:
+        type: integer
+        minimum: 0
+        default: 0
+        description: a part with fewer contact points than this is one cluster, not clustered (the authors' - 10)
+      keypoint_contact_threshold:
+        type: ["number", "null"]
+        exclusiveMinimum: 0
+        maximum: 1
+        default: null
+        description: the keypoints' contact set C_i above this (null - the model's points.contact_threshold; the authors' 0.11)
+      keypoint_weights:
+        enum: [force, uniform]
+        default: force
+        description: each chosen part's keypoint weight - its share of the chosen parts' force, or 1 each with the palm at palm_weight (the authors'), normalised to sum 1
+      palm_weight:
+        $ref: "#/definitions/nonneg"
+        default: 0.4
+        description: the palm's keypoint weight beside 1 for each finger part (keypoint_weights uniform)
       rotations: {$ref: "#/definitions/count", default: 5, description: "random rotations of each test object, gravity staying -z"}
       max_tilt_deg:
         type: ["number", "null"]
