@@ -8,6 +8,8 @@
 #
 # The stages, one include each, in pipeline order; input functions in common.smk.
 
+import re
+
 from snakemake.exceptions import WorkflowError
 from snakemake.utils import min_version
 
@@ -36,7 +38,7 @@ wildcard_constraints:
     sample=r"[A-Za-z0-9_.][A-Za-z0-9_.-]*",
     key=r"[A-Za-z0-9-]+",
     shard=r"\d{5}",
-    method="|".join(OPTIMISE_METHODS),
+    method="|".join(re.escape(m) for m in OPTIMISE_METHOD_FOLDERS),
 
 
 

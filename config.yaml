@@ -236,6 +236,7 @@ optimise:
   learning_rate: 0.005
   w_c: 0.1
   w_pene: 0.5
+  w_pene_sweep: []           # each method again at each of these penetration weights: SD against PD and IV (e.g. [0.5, 1, 3, 10])
   w_pene_hand: 1.0           # ours: hand vertices under the object's surface (0: the method's terms alone)
   nearest_every: 10          # ... each vertex's nearest object point found again every this many steps,
   nearest_margin_m: 0.01     # ... for the vertices then this near the object

@@ -138,6 +138,10 @@ def test_an_objects_optimisation_grows_with_both_methods_grasps_steps_and_sweep(
     few = settings.updated({"optimise": {"init_iterations": 20, "iterations": 100}})
     _, s_few = measured(few, "optimise_object", n)
     assert s_few == pytest.approx(c.s + 2 * (steps / 10 + sweeps) / cores)
+    # a penetration sweep of two weights: both methods three times
+    swept = settings.updated({"optimise": {"w_pene_sweep": [1.0, 3.0]}})
+    _, s_swept = measured(swept, "optimise_object", n)
+    assert s_swept == pytest.approx(c.s + 6 * (steps + sweeps) / cores)
     # two batches: twice the time, memory as one batch's
     mem2, s2 = measured(settings, "optimise_object", 2 * n)
     assert (mem2, s2 - c.s) == (pytest.approx(mem), pytest.approx(2 * (s - c.s)))

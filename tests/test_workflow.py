@@ -575,11 +575,28 @@ def test_train_target_maps_trains_and_evaluates(reference, tmp_path):
     # `snakemake -j2 optimise`, reduced (a few iterations, 1 rotation x 2 draws): the
     # held-out object's grasps by both methods, their hands, labels, metrics and report
     reduced = tmp_path / "optimise.yaml"
-    reduced.write_text(extra.read_text() + "optimise: {init_iterations: 5, iterations: 10, rotations: 1, draws: 2}\n")
+    reduced.write_text(extra.read_text() + "optimise: {init_iterations: 5, iterations: 10, rotations: 1, draws: 2, "
+                                            "w_pene_sweep: [3.0]}\n")
     proc = project.snakemake("-j2", "optimise", configfiles=(reduced,))
     assert proc.returncode == 0, proc.stdout[-6000:]
     assert "train_model" not in proc.stdout  # the trained model is reused
     _check_optimised(project.results, result["test_objects"])
+    # the penetration sweep: each method again at w_pene 3, from the same keypoints,
+    # labelled, scored and drawn beside the configured 0.5
+    opt = project.results / "optimise"
+    main = ds.dataset(opt / "grasps").to_table().to_pylist()
+    swept = ds.dataset(opt / "w_pene" / "3" / "grasps").to_table().to_pylist()
+    assert {r["w_pene"] for r in main} == {0.5} and {r["w_pene"] for r in swept} == {3.0}
+    key = lambda r: (r["object_id"], r["method"], r["rotation"], r["draw"])  # noqa: E731
+    assert sorted(map(key, swept)) == sorted(map(key, main))
+    first = {key(r): r["keypoint_parts"] for r in main}
+    assert all(first[key(r)] == r["keypoint_parts"] for r in swept)
+    for method in ("force_aware", "baseline"):
+        summary = json.loads((opt / "w_pene" / "3" / method / "metrics" / "summary.json").read_text())
+        assert summary["n_grasps"] == 2 * len(result["test_objects"])
+    page = (opt / "report" / "index.html").read_text()
+    assert 'id="penetration-sweep-table"' in page and (opt / "report" / "penetration_sweep.png").is_file()
+    assert page.count("<tr><th>force-aware</th>") == 2 and page.count("<tr><th>baseline</th>") == 2
 
 
 def _check_optimised(results: Path, test_objects: list[str]) -> None:

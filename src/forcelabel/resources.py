@@ -27,7 +27,8 @@ model_report              nothing (the model and a few held-out samples)
 grasp_metrics             the shard's samples (grasps)
 grasp_metrics_summary     the dataset's samples
 optimise_object           an object's grasps (``optimise.rotations`` x
-                          ``optimise.draws``) by both methods: each batch's
+                          ``optimise.draws``) by both methods (and again at each
+                          ``optimise.w_pene_sweep`` weight): each batch's
                           and each grasp's ``optimise.init_iterations +
                           iterations`` steps, each grasp's labelling sweep;
                           memory with a batch's grasps
@@ -163,7 +164,8 @@ def measured(settings: Settings, rule: str, samples: int = 1) -> tuple[float, fl
         kiterations = (opt.init_iterations + opt.iterations) / 1000.0
         mem += c.mb_per_batch_grasp * min(n, opt.batch_size)
         step = batches * c.cpu_s_per_batch_kiteration + n * c.cpu_s_per_grasp_kiteration
-        s += len(METHODS) * (kiterations * step + n * c.cpu_s_per_kstep * sweep_ksteps(settings)) / cores
+        runs = len(METHODS) * (1 + len(opt.w_pene_sweep))  # each method, and again at each swept weight
+        s += runs * (kiterations * step + n * c.cpu_s_per_kstep * sweep_ksteps(settings)) / cores
     elif rule in ("train_model", "evaluate_model"):
         batch = min(n, settings.train.batch_size)
         mem += c.mb_per_batch_kpoint * batch * kpoints

@@ -3,8 +3,10 @@
 # any optimise.meshes) generates optimise.rotations x optimise.draws grasps by the
 # force-aware method and by the paper's baseline, labels them by the dataset's own
 # physics, scores them by the field's metrics and reports them beside the dataset's
-# own grasps: results/optimise/ (report/index.html). A job per object: an interrupted
-# run resumes at the objects not done.
+# own grasps: results/optimise/ (report/index.html). With optimise.w_pene_sweep, each
+# method again at each of those penetration weights (results/optimise/w_pene/<w>/),
+# drawn in the report as SD against PD and IV. A job per object: an interrupted run
+# resumes at the objects not done.
 
 
 rule optimise_object:
@@ -14,9 +16,11 @@ rule optimise_object:
         hulls=optimise_hulls,
     output:
         grasps=f"{OPTIMISE}/grasps/{{object}}.parquet",
-        manifests=expand(f"{OPTIMISE}/{{method}}/manifest/{{{{object}}}}.tsv", method=OPTIMISE_METHODS),
-        samples=expand(f"{OPTIMISE}/{{method}}/labels/samples/{{{{object}}}}.parquet", method=OPTIMISE_METHODS),
-        contacts=expand(f"{OPTIMISE}/{{method}}/labels/contacts/{{{{object}}}}.parquet", method=OPTIMISE_METHODS),
+        swept=expand(f"{OPTIMISE}/{{folder}}/grasps/{{{{object}}}}.parquet", folder=OPTIMISE_SWEEP),
+        manifests=expand(f"{OPTIMISE}/{{method}}/manifest/{{{{object}}}}.tsv", method=OPTIMISE_METHOD_FOLDERS),
+        samples=expand(f"{OPTIMISE}/{{method}}/labels/samples/{{{{object}}}}.parquet", method=OPTIMISE_METHOD_FOLDERS),
+        contacts=expand(f"{OPTIMISE}/{{method}}/labels/contacts/{{{{object}}}}.parquet",
+                        method=OPTIMISE_METHOD_FOLDERS),
     params:
         config=optimise_config(),
         model=folder("input", "model"),
@@ -89,6 +93,8 @@ rule optimise_report:
         dataset=f"{METRICS}/dataset/summary.json",
         force_aware=f"{OPTIMISE}/force_aware/metrics/summary.json",
         baseline=f"{OPTIMISE}/baseline/metrics/summary.json",
+        swept=expand(f"{OPTIMISE}/{{method}}/metrics/summary.json",
+                     method=OPTIMISE_METHOD_FOLDERS[len(OPTIMISE_METHODS):]),
         samples=lambda wildcards: [f"{OPTIMISE}/force_aware/labels/samples/{o}.parquet" for o in optimise_objects()],
     output:
         page=f"{OPTIMISE}/report/index.html",
@@ -97,6 +103,7 @@ rule optimise_report:
         scenes=f"{OPTIMISE}/force_aware/scenes",
         out=folder("output", "page"),
         config=report_config(),
+        sweep=penetration_sweep_args(),
     message:
         job_message("the optimisation report, {output.page}")
     threads: rule_threads("optimise_report")
@@ -110,7 +117,7 @@ rule optimise_report:
     shell:
         "forcelabel report --labels {params.labels} --scenes {params.scenes} --out {params.out}"
         " --title 'forcelabel generated grasps' --metrics 'dataset grasps={input.dataset}'"
-        " 'force-aware={input.force_aware}' 'baseline={input.baseline}'"
+        " 'force-aware={input.force_aware}' 'baseline={input.baseline}'{params.sweep}"
         " --config-json {params.config:q} > {log} 2>&1"
 
 

@@ -14,6 +14,7 @@ from forcelabel.datasets.prepare import content_key, prepare, read_prepared
 from forcelabel.datasets.kind import dataset_kind
 from forcelabel import resources as job_requests
 from forcelabel.generation import METHODS as OPTIMISE_METHODS
+from forcelabel.generation import sweep_folder
 
 RESULTS = SETTINGS.results
 WORK = f"{RESULTS}/{paths.WORK}"
@@ -355,6 +356,12 @@ def dataset_metrics_parts(wildcards=None):
 
 
 OPTIMISE = f"{RESULTS}/optimise"
+#: The penetration sweep's folders under OPTIMISE (optimise.w_pene_sweep), and every
+#: folder of one method's generated grasps: the methods', then each swept weight's.
+OPTIMISE_SWEEP = [sweep_folder(w) for w in SETTINGS.optimise.w_pene_sweep]
+OPTIMISE_METHOD_FOLDERS = [*OPTIMISE_METHODS, *(f"{f}/{m}" for f in OPTIMISE_SWEEP for m in OPTIMISE_METHODS)]
+#: The report's name of each method.
+OPTIMISE_NAMES = {"force_aware": "force-aware", "baseline": "baseline"}
 
 
 
@@ -404,6 +411,18 @@ def optimise_mesh(wildcards):
 
 def optimise_hulls(wildcards):
     return sample_file("object_hulls", key=optimise_objects()[wildcards.object][1])
+
+
+def penetration_sweep_args():
+    """The optimisation report's ``--penetration-sweep`` (empty without a sweep): each
+    method's summary at optimise.w_pene and at each swept weight."""
+    if not OPTIMISE_SWEEP:
+        return ""
+    weights = [SETTINGS.optimise.w_pene, *SETTINGS.optimise.w_pene_sweep]
+    folders = ["", *(f + "/" for f in OPTIMISE_SWEEP)]
+    items = [f"{OPTIMISE_NAMES[m]}@{float(w):g}={OPTIMISE}/{f}{m}/metrics/summary.json"
+             for m in OPTIMISE_METHODS for w, f in zip(weights, folders)]
+    return " --penetration-sweep " + " ".join(f"'{i}'" for i in items)
 
 
 def optimise_parts(method):

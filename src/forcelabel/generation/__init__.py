@@ -5,3 +5,9 @@ object (keypoints from the force map, a rigid fit, then the optimisation)."""
 #: ``force_aware`` (keypoints from the force map) and ``baseline`` (the paper's: the
 #: contact and part maps alone).
 METHODS = ("force_aware", "baseline")
+
+
+def sweep_folder(w_pene: float) -> str:
+    """The folder, under the optimisation's, of the grasps optimised again at the
+    penetration weight ``w_pene`` (``optimise.w_pene_sweep``): ``w_pene/<w>``."""
+    return f"w_pene/{float(w_pene):g}"

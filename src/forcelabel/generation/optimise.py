@@ -26,7 +26,9 @@ Written under the stage's folder (``results/optimise/`` by default):
 - ``<method>/labels/{samples,contacts}/<object>.parquet`` and
   ``<method>/scenes/<sample>/``: the generated grasps labelled by the same physics as
   the dataset (so their stability in our protocol is known and their MuJoCo scenes open
-  in the viewer).
+  in the viewer);
+- ``w_pene/<w>/``, for each weight w of ``optimise.w_pene_sweep``: the same again, each
+  method optimised from the same keypoints at the penetration weight w.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import pyarrow as pa
 import torch
 
 from forcelabel.config import OptimiseSettings, Settings
-from forcelabel.generation import METHODS
+from forcelabel.generation import METHODS, sweep_folder
 from forcelabel.generation.keypoints import Stability
 from forcelabel.tables import schema_field
 from forcelabel.version import __version__
@@ -55,6 +57,8 @@ GRASPS_SCHEMA = pa.schema([
     schema_field("sample_id", pa.string(), "", "the generated grasp's id (its manifest row)"),
     schema_field("object_id", pa.string(), "", "the object"),
     schema_field("method", pa.string(), "", "force_aware or baseline"),
+    schema_field("w_pene", pa.float64(), "", "the penetration weight it was optimised at (optimise.w_pene, or one of "
+                 "optimise.w_pene_sweep)"),
     schema_field("rotation", pa.int32(), "", "index of the object's random rotation"),
     schema_field("draw", pa.int32(), "", "index of the latent draw"),
     schema_field("object_position", pa.list_(pa.float64(), 3), "m", "the object's pose: world = R u + position"),
@@ -359,8 +363,9 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
     the model's own points and train settings come with it. For each method in turn:
     its keypoints (:func:`method_keypoints`), its hands fitted (:func:`optimise_method`),
     its hands and manifest written (:func:`write_method`); then the grasps table of
-    both, and each method's grasps labelled (:func:`label_generated`, unless ``label``
-    is False).
+    both; the same again in ``w_pene/<w>/`` at each weight of ``optimise.w_pene_sweep``
+    (the same keypoints); and each method's grasps labelled (:func:`label_generated`,
+    unless ``label`` is False).
     """
     from forcelabel.hand import make_hand
     from forcelabel.learning.predict import load_model
@@ -377,20 +382,26 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
     fit = HandFit(hand)
     grasps = rotation_maps(model, meta, points, normals, com, object_id, optimise_settings)
 
-    rows, seconds, manifests = [], {}, {}
-    for method in METHODS:
-        keypoints = method_keypoints(method, grasps, optimise_settings, meta)
-        poses, terms, seconds[method] = optimise_method(method, grasps, keypoints, fit, optimise_settings,
-                                                        meta["device"], progress)
-        log.info("%s, %s: %d grasps, %.2f s a grasp", object_id, method, len(grasps), seconds[method])
-        manifests[method], method_rows = write_method(out_dir / method, method, object_id, object_mesh, hand, com,
-                                                      grasps, keypoints, poses, terms, seconds[method])
-        rows += method_rows
-
-    write_grasps(out_dir, object_id, rows)
+    keypoints = {method: method_keypoints(method, grasps, optimise_settings, meta) for method in METHODS}
+    seconds, manifests = {}, {}
+    variants = [(out_dir, "", optimise_settings)] + [
+        (out_dir / sweep_folder(w), f" at w_pene {float(w):g}", settings.updated({"optimise": {"w_pene": w}}).optimise)
+        for w in optimise_settings.w_pene_sweep]
+    for folder, variant, opt in variants:
+        rows = []
+        for method in METHODS:
+            name = method + variant
+            poses, terms, seconds[name] = optimise_method(method, grasps, keypoints[method], fit, opt,
+                                                          meta["device"], progress)
+            log.info("%s, %s: %d grasps, %.2f s a grasp", object_id, name, len(grasps), seconds[name])
+            manifests[folder / method], method_rows = write_method(
+                folder / method, method, object_id, object_mesh, hand, com, grasps, keypoints[method], poses, terms,
+                seconds[name])
+            rows += [{**r, "w_pene": float(opt.w_pene)} for r in method_rows]
+        write_grasps(folder, object_id, rows)
     if label:
-        for method, manifest in manifests.items():
-            label_generated(manifest, out_dir / method, object_id, hulls_path, settings)
+        for method_dir, manifest in manifests.items():
+            label_generated(manifest, method_dir, object_id, hulls_path, settings)
     return seconds
 
 

@@ -274,9 +274,12 @@ def build_report(
     labels: Labels, scenes_dir: str | Path, settings: Settings, labels_name: str = "",
     grasp_metrics: dict[str, dict] | None = None,
     title: str | None = None,
+    penetration_sweep: dict[str, list[tuple[float, dict]]] | None = None,
 ) -> dict:
     """Every file of the report as bytes, by name relative to the report folder (pure
-    but for reading the scene folders of the gallery's samples). Reads ``report``, and
+    but for reading the scene folders of the gallery's samples); ``penetration_sweep``:
+    method name -> (penetration weight, grasp-metrics summary) pairs, drawn as SD
+    against PD and IV (``penetration_sweep.png``). Reads ``report``, and
     ``world``, ``scene``, ``label`` and ``decompose.object_mass_kg`` where the shards
     do not record them (:func:`forcelabel.report.data.physics`)."""
     from forcelabel.report import html
@@ -296,9 +299,14 @@ def build_report(
         files[item["page"]] = item["page_html"].encode()
     files[FAILURES_TSV] = _failures_tsv(stats)
     files[STATISTICS] = _statistics_json(stats, gallery, sweeps, report, grasp_metrics)
+    if penetration_sweep:
+        from forcelabel.report import figures as F
+
+        pngs["penetration_sweep"] = F.png_bytes(F.penetration_sweep(penetration_sweep), int(report.dpi))
+        files["penetration_sweep.png"] = pngs["penetration_sweep"]
     files[PAGE] = html.page(
         stats, labels_name, str(scenes_dir), pngs, _captions(stats, report, phys), gallery, __version__,
-        grasp_metrics, title,
+        grasp_metrics, title, penetration_sweep,
     ).encode()
     return files
 
@@ -310,6 +318,7 @@ def run_report(
     settings: Settings | None = None,
     metrics: dict[str, str | Path] | None = None,
     title: str | None = None,
+    penetration_sweep: dict[str, dict[float, str | Path]] | None = None,
 ) -> Path:
     """Write the report of ``labels_dir``'s shards into ``out_dir``; return its page.
 
@@ -318,7 +327,9 @@ def run_report(
     (None: the method's values, :func:`forcelabel.config.default_settings`). Raises
     :class:`~forcelabel.report.data.ReportError` where ``labels_dir`` holds no
     ``samples/`` folder. ``metrics``: set name -> the grasp-metrics summary (JSON) of
-    that set, shown side by side. Stale gallery images in ``out_dir`` are removed.
+    that set, shown side by side. ``penetration_sweep``: method name -> penetration
+    weight -> the summary (JSON) of its grasps at that weight, drawn as curves. Stale
+    gallery images in ``out_dir`` are removed.
     """
     from forcelabel.config import default_settings
     from forcelabel.files import write_bytes_atomic
@@ -329,7 +340,9 @@ def run_report(
     labels = read_labels(labels_dir)
     log.info("report of %d samples from %s", len(labels.sample_id), labels_dir)
     grasp_metrics = {name: json.loads(Path(path).read_text()) for name, path in (metrics or {}).items()}
-    files = build_report(labels, scenes_dir, settings, str(labels_dir), grasp_metrics or None, title)
+    sweep = {name: [(float(w), json.loads(Path(path).read_text())) for w, path in sorted(points.items())]
+             for name, points in (penetration_sweep or {}).items()}
+    files = build_report(labels, scenes_dir, settings, str(labels_dir), grasp_metrics or None, title, sweep or None)
     (out_dir / GALLERY_DIR).mkdir(parents=True, exist_ok=True)
     for stale in sorted([*(out_dir / GALLERY_DIR).glob("*.png"), *(out_dir / GALLERY_DIR).glob("*.html")]):
         if f"{GALLERY_DIR}/{stale.name}" not in files:

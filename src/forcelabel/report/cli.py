@@ -20,8 +20,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
         for item in args.metrics or []:
             name, _, path = item.rpartition("=")
             metrics[name or Path(path).parent.name] = path
+        sweep: dict[str, dict[float, str]] = {}
+        for item in args.penetration_sweep or []:
+            key, _, path = item.rpartition("=")
+            name, _, weight = key.rpartition("@")
+            try:
+                sweep.setdefault(name, {})[float(weight)] = path
+            except ValueError:
+                raise ReportError(f"--penetration-sweep {item!r}: not NAME@WEIGHT=JSON") from None
         page = run_report(args.labels, args.out, scenes_dir=args.scenes, settings=stage_config(args), metrics=metrics,
-                          title=args.title)
+                          title=args.title, penetration_sweep=sweep)
     except ReportError as err:  # the user's mistake (no shard folder there): one line, exit 2
         print(f"forcelabel report: {err}", file=sys.stderr)
         return 2
@@ -39,6 +47,8 @@ def add_report(sub) -> None:
     p.add_argument("--title", default=None, help="the page's title (default: forcelabel label report)")
     p.add_argument("--metrics", nargs="*", default=None, metavar="NAME=JSON",
                    help="grasp-metrics summaries to show, each a set's name and its summary.json")
+    p.add_argument("--penetration-sweep", nargs="*", default=None, metavar="NAME@WEIGHT=JSON",
+                   help="a method's grasp-metrics summary at a penetration weight, drawn as SD against PD and IV")
     add_stage_config(p)
     p.set_defaults(func=_cmd_report)
 

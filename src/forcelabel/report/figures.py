@@ -308,3 +308,33 @@ def failures_chart(failures: Sequence[dict]) -> Figure:
         ax.set_xlabel("failed samples")
         ax.set_title(f"{sum(counts)} failed samples by stage and reason", fontsize=9)
     return fig
+
+
+def penetration_sweep(sets: dict[str, Sequence[tuple[float, dict]]]) -> Figure:
+    """SD against PD and against IV (two panels) of each method (name -> (penetration
+    weight, its grasp-metrics summary) pairs) over its penetration weights: one line a
+    method, a point a weight, labelled by it; the means, with the std as error bars."""
+    with style():
+        fig = new_figure(9.0, 3.6)
+        axes = fig.subplots(1, 2)
+        for ax, key, label in ((axes[0], "pd_cm", "PD, penetration depth (cm)"),
+                               (axes[1], "iv_cm3", "IV, intersection volume, exact (cm$^3$)")):
+            for name, points in sets.items():
+                rows = sorted((w, s) for w, s in points if s.get("sd_cm", {}).get("mean") is not None)
+                if not rows:
+                    continue
+                x = [s[key]["mean"] for _, s in rows]
+                y = [s["sd_cm"]["mean"] for _, s in rows]
+                line = ax.errorbar(x, y, xerr=[s[key]["std"] for _, s in rows],
+                                   yerr=[s["sd_cm"]["std"] for _, s in rows], marker="o", capsize=2,
+                                   elinewidth=0.6, label=name)
+                for (w, _), xi, yi in zip(rows, x, y):
+                    ax.annotate(f"{w:g}", (xi, yi), textcoords="offset points", xytext=(4, 4), fontsize=7,
+                                color=line[0].get_color())
+            ax.set_xlabel(label)
+            ax.set_ylabel("SD, simulation displacement (cm)")
+            ax.set_xlim(left=0)
+            ax.set_ylim(bottom=0)
+        axes[0].legend(fontsize=8)
+        fig.tight_layout()
+    return fig

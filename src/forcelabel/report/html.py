@@ -115,6 +115,28 @@ def metrics_section(sets: dict[str, dict]) -> list[str]:
     return out
 
 
+def penetration_sweep_section(sets: dict[str, list[tuple[float, dict]]], png: bytes) -> list[str]:
+    """The penetration-weight sweep (``optimise.w_pene_sweep``): SD beside PD and IV of
+    each method at each weight (name -> (weight, summary) pairs), its figure and table."""
+    low = next((s.get("low_pd_cm") for points in sets.values() for _, s in points if "low_pd_cm" in s), 0.5)
+    out = ['<h2 id="penetration-sweep">SD at equal penetration: the penetration weight swept</h2>',
+           "<p>Each method optimised again at each penetration weight w_pene: a grasp can hold by sinking "
+           "into the object, so methods compare where their penetration (PD, IV) is the same, along these "
+           "curves, not at one weight.</p>",
+           figure(png, "SD against PD and IV", "SD against PD (left) and IV (right), mean &plusmn; std, each "
+                  "point one penetration weight (labelled).", "penetration-sweep-figure"),
+           '<table id="penetration-sweep-table"><tr><th>method</th><th>w_pene</th><th>SD, cm</th>'
+           f"<th>SD under {low:g} cm PD (share), cm</th><th>PD, cm</th><th>IV, cm^3</th></tr>"]
+    for name, points in sets.items():
+        for w, m in sorted(points, key=lambda p: p[0]):
+            low_sd = "n/a" if "sd_cm_low_pd" not in m else f"{_pm(m['sd_cm_low_pd'])} ({_share(m['low_pd_share'])})"
+            out.append(f"<tr><th>{esc(name)}</th><td class=\"num\">{w:g}</td><td class=\"num\">{_pm(m['sd_cm'])}</td>"
+                       f"<td class=\"num\">{low_sd}</td><td class=\"num\">{_pm(m['pd_cm'])}</td>"
+                       f"<td class=\"num\">{_pm(m['iv_cm3'])}</td></tr>")
+    out.append("</table>")
+    return out
+
+
 def _head(title: str | None, labels_dir: str, scenes_dir: str, version: str) -> list[str]:
     """The page's head (title, style) and its heading, with the folders it was made from."""
     return [
@@ -343,9 +365,12 @@ def page(
     version: str,
     grasp_metrics: dict[str, dict] | None = None,
     title: str | None = None,
+    penetration_sweep: dict[str, list[tuple[float, dict]]] | None = None,
 ) -> str:
-    """The page: its head, the summary, the grasp metrics (where given), the figures'
-    sections, the gallery, the sweeps and the failures. ``stats``:
+    """The page: its head, the summary, the grasp metrics (where given), the
+    penetration-weight sweep (where given: :func:`penetration_sweep_section`, its figure
+    ``figures["penetration_sweep"]``), the figures' sections, the gallery, the sweeps and
+    the failures. ``stats``:
     :func:`forcelabel.report.data.statistics`; ``figures``: name -> PNG bytes;
     ``captions``: name -> caption HTML; ``gallery``: per sample, ``sample_id``,
     ``stable``, ``png``, ``displacement_cm``, ``n_contacts``, ``dampratio``, ``command``,
@@ -354,6 +379,8 @@ def page(
     out = [*_head(title, labels_dir, scenes_dir, version), *_no_labels(stats), *_summary(stats)]
     if grasp_metrics:
         out += metrics_section(grasp_metrics)
+    if penetration_sweep:
+        out += penetration_sweep_section(penetration_sweep, figures["penetration_sweep"])
     out += _statistics_figures(stats, figures, captions)
     out += _gallery(gallery, captions["gallery"])
     out += _sweeps(figures, captions)

@@ -681,6 +681,12 @@ properties:
       learning_rate: {$ref: "#/definitions/positive", default: 0.005}
       w_c: {$ref: "#/definitions/nonneg", default: 0.1}
       w_pene: {$ref: "#/definitions/nonneg", default: 0.5}
+      w_pene_sweep:
+        type: array
+        items: {$ref: "#/definitions/nonneg"}
+        uniqueItems: true
+        default: []
+        description: each method optimised again at each of these penetration weights (results/optimise/w_pene/<w>/), drawn as SD against PD and IV in the optimisation report ([] - none)
       w_pene_hand:
         $ref: "#/definitions/nonneg"
         default: 1.0
