@@ -260,7 +260,7 @@ optimise:
   meshes: []                 # more objects by mesh path (own frame, m; the stem is the id)
 
 # The dataset importers (docs/datasets.md): forcelabel import
-# grab | ho3d, or dataset: a GRAB or HO-3D root (hand.mano_path: your MANO folder).
+# grab | ho3d | dexycb, or dataset: a GRAB, HO-3D or DexYCB root (hand.mano_path: your MANO folder).
 import:
   grab:
     frame_stride: 10         # every 10th single-hand frame of a sequence (the appendix's)
@@ -272,6 +272,12 @@ import:
     gravity_camera: [0.0, -1.0, 0.0]  # in HO-3D's OpenGL camera frame (y up): the camera's down
     subsets: [train]         # evaluation frames carry no hand pose
     ycb_path: null           # YCB models folder (models/<name>/textured_simple.obj)
+  dexycb:
+    frames: grasp            # each sequence's grasp frame (its last frame index divisible by 4), or all
+    frame_stride: 1          # with frames: all, every n-th frame
+    split: s0                # the toolkit's setup: s0 seen subjects, s1 unseen subjects, s3 unseen objects
+    gravity_from_apriltag: true        # gravity: -z of the AprilTag on the table (else gravity_camera)
+    gravity_camera: [0.0, 1.0, 0.0]    # in the master camera's frame (y down)
 
 # The built-in demo dataset (docs/method.md 10).
 demo:

@@ -1,6 +1,6 @@
 import pytest
 
-from fixtures import fake_mano, grab_fixture, ho3d_fixture, two_meshes_run  # noqa: F401  (the shared runs)
+from fixtures import dexycb_fixture, fake_mano, grab_fixture, ho3d_fixture, two_meshes_run  # noqa: F401  (the shared runs)
 from forcelabel.config import default_settings
 
 

@@ -114,8 +114,9 @@ def fake_mano_params(hand, side: str) -> dict:
     }
 
 
-def write_fake_mano(folder: Path, settings: Settings | None = None) -> Path:
-    """Write MANO_RIGHT.pkl and MANO_LEFT.pkl (see the module docstring) into ``folder``."""
+def write_fake_mano(folder: Path, settings: Settings | None = None, hands_components: np.ndarray | None = None) -> Path:
+    """Write MANO_RIGHT.pkl and MANO_LEFT.pkl (see the module docstring) into ``folder``;
+    ``hands_components`` (45, 45) replaces the identity pose basis."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     hand = procedural_hand(settings)
@@ -125,7 +126,10 @@ def write_fake_mano(folder: Path, settings: Settings | None = None) -> Path:
     sys.modules["chumpy"], sys.modules["chumpy.ch"] = chumpy, chumpy_ch
     try:
         for side, name in (("right", "MANO_RIGHT.pkl"), ("left", "MANO_LEFT.pkl")):
-            (folder / name).write_bytes(pickle.dumps(fake_mano_params(hand, side), protocol=2))
+            params = fake_mano_params(hand, side)
+            if hands_components is not None:
+                params["hands_components"] = np.asarray(hands_components, dtype=np.float64)
+            (folder / name).write_bytes(pickle.dumps(params, protocol=2))
     finally:
         for k, v in saved.items():
             if v is None:
@@ -364,4 +368,78 @@ def write_ho3d(root: Path, ycb: Path, mano_dir: Path, settings: Settings | None 
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(pickle.dumps(meta, protocol=2))
         scenes[frame] = scene
+    return scenes
+
+
+# ---------------------------------------------------------------------------- DexYCB
+
+DEXYCB_SUBJECT = "20200709-subject-01"
+DEXYCB_OBJECT = "005_tomato_soup_can"  # YCB-Video class 4
+DEXYCB_BETAS = np.array([0.2, 0.1, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+#: The AprilTag on the table, tag (= the world, z up) -> master camera (x right, y down,
+#: z forward): c = T w + t, the world's down the camera's down-and-forward.
+DEXYCB_TAG = (Rotation.from_rotvec([-2.0, 0.0, 0.0]).as_matrix(), np.array([0.03, 0.1, 0.6]))
+DEXYCB_FRAMES = 10  # the grasp frame: 8
+
+
+def dexycb_basis() -> np.ndarray:
+    """A fixed orthonormal (45, 45) pose basis, so that a PCA read as axis-angle shows."""
+    q, _ = np.linalg.qr(np.random.default_rng(7).normal(size=(45, 45)))
+    return q
+
+
+def write_dexycb(root: Path, mano_dir: Path, settings: Settings | None = None) -> dict:
+    """Write the DexYCB fixture: one subject, a right-hand sequence and a left-hand one
+    of DEXYCB_FRAMES frames each (frame 0 without a hand pose, frame 1 with the object
+    unposed), its calibration (extrinsics with the AprilTag, the subject's MANO betas)
+    and its YCB model; poses in the master camera's frame, the hand by 45 PCA
+    coefficients of ``mano_dir``'s basis with flat_hand_mean false. Return {(sequence,
+    frame): Scene in the world (z up)}."""
+    import yaml
+
+    from forcelabel.hand.params import mano_model, turn_params
+
+    root = Path(root)
+    tag_rot, tag_t = DEXYCB_TAG
+    model = root / "models" / DEXYCB_OBJECT
+    model.mkdir(parents=True, exist_ok=True)
+    base = plan_scene("can", 0, settings=settings)
+    v, f = base.mesh.vertices, base.mesh.faces
+    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in v] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f]
+    (model / "textured_simple.obj").write_text("\n".join(lines) + "\n")
+    calib = root / "calibration"
+    (calib / "extrinsics_20200702_151821").mkdir(parents=True, exist_ok=True)
+    extrinsics = {"840412060917": [1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0, 0],
+                  "apriltag": np.c_[tag_rot, tag_t].reshape(-1).tolist()}
+    (calib / "extrinsics_20200702_151821" / "extrinsics.yml").write_text(
+        yaml.safe_dump({"extrinsics": extrinsics, "master": "840412060917"}))
+    (calib / "mano_20200709_140042_subject-01_right").mkdir(parents=True, exist_ok=True)
+    (calib / "mano_20200709_140042_subject-01_right" / "mano.yml").write_text(
+        yaml.safe_dump({"betas": DEXYCB_BETAS.tolist()}))
+    scenes = {}
+    for sequence, side in (("20200709_141754", "right"), ("20200709_141841", "left")):
+        hand = mano_model(mano_dir, side)
+        root_joint = hand.rest_root(DEXYCB_BETAS)
+        pose_m = np.zeros((DEXYCB_FRAMES, 1, 51), dtype=np.float32)
+        pose_y = np.tile(np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], np.float32), (DEXYCB_FRAMES, 2, 1))
+        for k in range(DEXYCB_FRAMES):
+            scene = base.moved(*grab_frame_motion(k))
+            if side == "left":
+                scene = scene.mirrored()
+            go, tr = turn_params(scene.global_orient, scene.transl, root_joint, tag_rot, tag_t)
+            pca = (scene.hand_pose - hand.hands_mean) @ np.linalg.inv(hand.hands_components)
+            if k:
+                pose_m[k, 0] = np.concatenate([go, pca, tr])
+            rot = Rotation.from_matrix(tag_rot @ scene.rotation).as_quat()  # x, y, z, w
+            if k != 1:
+                pose_y[k, 1] = np.concatenate([rot, tag_rot @ scene.position + tag_t])
+            pose_y[k, 0] = [0.0, 0.0, 0.0, 1.0, 0.1, 0.0, 0.5]  # another object, not grasped
+            scenes[(sequence, k)] = scene
+        folder = root / DEXYCB_SUBJECT / sequence
+        folder.mkdir(parents=True, exist_ok=True)
+        np.savez(folder / "pose.npz", pose_y=pose_y, pose_m=pose_m)
+        meta = {"serials": ["840412060917"], "num_frames": DEXYCB_FRAMES, "ycb_ids": [1, 4], "ycb_grasp_ind": 1,
+                "mano_sides": [side], "mano_calib": ["20200709_140042_subject-01_right"],
+                "extrinsics": "20200702_151821"}
+        (folder / "meta.yml").write_text(yaml.safe_dump(meta))
     return scenes

@@ -74,3 +74,14 @@ def ho3d_fixture(tmp_path_factory, fake_mano):
 
     base = tmp_path_factory.mktemp("HO3D")
     return base / "HO3D", base / "YCB", write_ho3d(base / "HO3D", base / "YCB", fake_mano)
+
+
+@pytest.fixture(scope="session")
+def dexycb_fixture(tmp_path_factory):
+    """A DexYCB root and its fake MANO, whose pose basis is not the identity
+    (tests/dataset_fixtures.py): (root, mano folder, scenes)."""
+    from dataset_fixtures import dexycb_basis, write_dexycb, write_fake_mano
+
+    mano = write_fake_mano(tmp_path_factory.mktemp("mano_pca"), hands_components=dexycb_basis())
+    root = tmp_path_factory.mktemp("DexYCB") / "dex-ycb"
+    return root, mano, write_dexycb(root, mano)

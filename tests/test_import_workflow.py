@@ -129,3 +129,30 @@ def test_an_ho3d_root_is_imported_by_the_workflow(ho3d_fixture, fake_mano, tmp_p
     (root / "config.yaml").write_text(yaml.safe_dump(config))
     proc = _snakemake(root, "-n", "--config", f"dataset={ho3d_fixture[0]}")
     assert proc.returncode != 0 and "is an HO-3D root: set import.ho3d.ycb_path" in proc.stdout
+
+
+def test_snakemake_labels_a_dexycb_root_end_to_end(dexycb_fixture, tmp_path):
+    """`snakemake -j2 --config dataset=<DexYCB root>`: each sequence's grasp frame
+    imported (the fixture's PCA basis, the subject's betas, gravity from the AprilTag),
+    labelled, the left hand simulated mirrored, every grasp scored; every contact point
+    (the object's frame) within the 3 mm margin of the grasped can's surface."""
+    from forcelabel.datasets.manifest import read_manifest
+
+    root, mano, _ = dexycb_fixture
+    project = _project(tmp_path, mano)
+    proc = _snakemake(project, "-j2", "--config", f"dataset={root}")
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    results = project / "results"
+    samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
+    assert sorted((s["side"], s["mirrored"], s["status"]) for s in samples) == [
+        ("left", True, "labelled"), ("right", False, "labelled")], [s["failed_reason"] for s in samples]
+    assert all(s["n_contacts"] > 0 for s in samples)
+    manifest = {s.sample_id: s for s in read_manifest(results / "import" / "manifest.parquet")}
+    contacts = ds.dataset(results / "labels" / "contacts").to_table(
+        columns=["sample_id", "point_object"]).to_pylist()
+    for sample_id, sample in manifest.items():
+        mesh = trimesh.Trimesh(*read_mesh(sample.object_mesh))
+        points = np.array([c["point_object"] for c in contacts if c["sample_id"] == sample_id])
+        assert len(points) and trimesh.proximity.closest_point(mesh, points)[1].max() < 0.0035, sample_id
+    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
+    assert sorted(m["status"] for m in metrics) == ["scored", "scored"]

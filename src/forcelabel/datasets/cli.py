@@ -1,5 +1,5 @@
 """The subcommands of stage 0, the dataset: ``demo`` (rule ``demo``), ``import`` (GRAB,
-HO-3D: rule ``import_dataset``) and ``prepare`` (rule ``prepare_manifest``), and the
+HO-3D, DexYCB: rule ``import_dataset``) and ``prepare`` (rule ``prepare_manifest``), and the
 user's ``validate`` and ``plan`` (grasps of the user's meshes)."""
 
 from __future__ import annotations
@@ -97,6 +97,10 @@ def _cmd_import(args: argparse.Namespace) -> int:
             from forcelabel.datasets.grab import import_grab
 
             imported = import_grab(args.root, args.mano, settings)
+        elif args.dataset == "dexycb":
+            from forcelabel.datasets.dexycb import import_dexycb
+
+            imported = import_dexycb(args.root, args.mano, settings)
         else:
             from forcelabel.datasets.ho3d import import_ho3d
 
@@ -115,7 +119,7 @@ def _cmd_import(args: argparse.Namespace) -> int:
 
 
 def add_import(sub) -> None:
-    p = sub.add_parser("import", help="a GRAB or HO-3D download as a manifest of MANO hands",
+    p = sub.add_parser("import", help="a GRAB, HO-3D or DexYCB download as a manifest of MANO hands",
                        epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano"
                               " --out grab/manifest.parquet")
     kinds = p.add_subparsers(dest="dataset", required=True, metavar="DATASET")
@@ -130,7 +134,11 @@ def add_import(sub) -> None:
     h.add_argument("--ycb", required=True, help="the YCB folder holding models/<name>/textured_simple.obj")
     h.add_argument("--gravity", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
                    help="gravity's direction in the OpenGL camera frame (default: import.ho3d.gravity_camera)")
-    for q in (g, h):
+    d = kinds.add_parser("dexycb", help="DexYCB: <subject>/<sequence>/pose.npz, each sequence's grasp frame",
+                         epilog="example:\n  forcelabel import dexycb --root ~/data/dex-ycb --mano ~/mano"
+                                " --out dexycb/manifest.parquet")
+    d.add_argument("--root", required=True, help="the DexYCB folder holding the subjects, calibration/ and models/")
+    for q in (g, h, d):
         q.add_argument("--mano", required=True, help="your MANO folder (MANO_RIGHT.pkl, MANO_LEFT.pkl)")
         q.add_argument("--out", required=True, help="the manifest to write (.parquet)")
         q.add_argument("--frame-stride", type=int, default=None,

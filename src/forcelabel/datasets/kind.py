@@ -9,7 +9,8 @@ from pathlib import Path
 def dataset_kind(dataset: str) -> str:
     """What ``dataset`` (the setting) names: ``demo``, ``manifest`` (a TSV or Parquet
     file), ``grab`` (a GRAB root: a folder with ``grab/s*/*.npz``, or the ``grab``
-    folder itself) or ``ho3d`` (an HO-3D root: ``train/<sequence>/meta/*.pkl``).
+    folder itself), ``ho3d`` (an HO-3D root: ``train/<sequence>/meta/*.pkl``) or ``dexycb``
+    (a DexYCB root: ``<subject>/<sequence>/pose.npz`` beside ``calibration/``).
 
     Raises ValueError for a folder that is neither.
     """
@@ -18,6 +19,7 @@ def dataset_kind(dataset: str) -> str:
     path = Path(dataset).expanduser()
     if not path.is_dir():
         return "manifest"
+    from forcelabel.datasets.dexycb import is_dexycb_root
     from forcelabel.datasets.grab import is_grab_root
     from forcelabel.datasets.ho3d import is_ho3d_root
 
@@ -25,7 +27,10 @@ def dataset_kind(dataset: str) -> str:
         return "grab"
     if is_ho3d_root(path):
         return "ho3d"
+    if is_dexycb_root(path):
+        return "dexycb"
     raise ValueError(
-        f"dataset {dataset}: a folder that is neither a GRAB root (grab/s*/*.npz beside tools/) nor an "
-        "HO-3D root (train/<sequence>/meta/*.pkl); name a manifest file, a GRAB or HO-3D root, or demo"
+        f"dataset {dataset}: a folder that is neither a GRAB root (grab/s*/*.npz beside tools/), an "
+        "HO-3D root (train/<sequence>/meta/*.pkl) nor a DexYCB root (<subject>/<sequence>/pose.npz beside "
+        "calibration/); name a manifest file, a GRAB, HO-3D or DexYCB root, or demo"
     )

@@ -831,6 +831,35 @@ properties:
             type: ["string", "null"]
             default: null
             description: the YCB models folder (models/<name>/textured_simple.obj), for dataset = an HO-3D root
+      dexycb:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          frames:
+            enum: [grasp, all]
+            default: grasp
+            description: each sequence's grasp frame (its last frame whose index is a multiple of 4, the toolkit's grasp target), or every frame_stride-th frame
+          frame_stride:
+            type: integer
+            minimum: 1
+            default: 1
+            description: with frames all, every n-th frame of a sequence is kept
+          split:
+            enum: [s0, s1, s3]
+            default: s0
+            description: the toolkit's setup whose train, val and test the rows carry (s0 seen subjects, s1 unseen subjects, s3 unseen grasped objects)
+          gravity_from_apriltag:
+            type: boolean
+            default: true
+            description: gravity from the extrinsics' AprilTag lying on the table (its -z), else gravity_camera
+          gravity_camera:
+            type: array
+            items: {type: number}
+            minItems: 3
+            maxItems: 3
+            default: [0.0, 1.0, 0.0]
+            description: gravity's direction in the master camera's frame (x right, y down, z forward) when not from the AprilTag
 
   demo:
     type: object
