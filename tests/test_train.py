@@ -442,3 +442,8 @@ def test_the_progress_bar_advances_over_batches_on_one_short_line(dataset, tmp_p
     epochs = [r.getMessage() for r in caplog.records if r.getMessage().startswith("epoch ")]
     assert [e.split(":")[0] for e in epochs] == ["epoch 1/3", "epoch 2/3", "epoch 3/3"]
     assert all(re.fullmatch(r"epoch \d/3: train loss \S+, test loss \S+, \d+\.\d s", e) for e in epochs), epochs
+    # with validation objects, the loss early stopping watches is on the line too
+    from forcelabel.learning.train import epoch_line
+
+    record = {"epoch": 2, "train_loss": 1.0, "val_loss": 0.5, "test_loss": 0.75, "seconds": 3.0}
+    assert epoch_line(record, 5) == "epoch 2/5: train loss 1, validation loss 0.5, test loss 0.75, 3.0 s"

@@ -495,10 +495,11 @@ def progress_bar(setup: Setup, start_epoch: int):
 
 
 def epoch_line(record: dict, epochs: int) -> str:
-    """An epoch's one log line: its train and test loss and seconds (every term of it
-    is in metrics.json and loss.png)."""
-    test = record.get("test_loss")
+    """An epoch's one log line: its train, validation (what early stopping watches) and
+    test loss and seconds (every term of it is in metrics.json and loss.png)."""
+    val, test = record.get("val_loss"), record.get("test_loss")
     return (f"epoch {record['epoch']}/{epochs}: train loss {record['train_loss']:.4g}"
+            + (f", validation loss {val:.4g}" if val is not None else "")
             + (f", test loss {test:.4g}" if test is not None else "") + f", {record['seconds']:.1f} s")
 
 
