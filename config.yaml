@@ -260,7 +260,7 @@ optimise:
   meshes: []                 # more objects by mesh path (own frame, m; the stem is the id)
 
 # The dataset importers (docs/datasets.md): forcelabel import
-# grab | ho3d | dexycb, or dataset: a GRAB, HO-3D or DexYCB root (hand.mano_path: your MANO folder).
+# grab | ho3d | dexycb | oakink, or dataset: such a root (hand.mano_path: your MANO folder).
 import:
   grab:
     frame_stride: 10         # every 10th single-hand frame of a sequence (the appendix's)
@@ -272,6 +272,9 @@ import:
     gravity_camera: [0.0, -1.0, 0.0]  # in HO-3D's OpenGL camera frame (y up): the camera's down
     subsets: [train]         # evaluation frames carry no hand pose
     ycb_path: null           # YCB models folder (models/<name>/textured_simple.obj)
+  oakink:                    # OakInk-Shape's grasps, in each object's canonical frame
+    gravity: [0.0, 0.0, -1.0]  # its direction in that frame (OakInk states none: an assumption)
+    virtual: false           # also the grasps transferred to its virtual objects
   dexycb:
     frames: grasp            # each sequence's grasp frame (its last frame index divisible by 4), or all
     frame_stride: 1          # with frames: all, every n-th frame

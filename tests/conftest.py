@@ -1,6 +1,13 @@
 import pytest
 
-from fixtures import dexycb_fixture, fake_mano, grab_fixture, ho3d_fixture, two_meshes_run  # noqa: F401  (the shared runs)
+from fixtures import (  # noqa: F401  (the shared runs)
+    dexycb_fixture,
+    fake_mano,
+    grab_fixture,
+    ho3d_fixture,
+    oakink_fixture,
+    two_meshes_run,
+)
 from forcelabel.config import default_settings
 
 

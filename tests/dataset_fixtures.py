@@ -25,7 +25,7 @@ import math
 import pickle
 import sys
 import types
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -114,9 +114,11 @@ def fake_mano_params(hand, side: str) -> dict:
     }
 
 
-def write_fake_mano(folder: Path, settings: Settings | None = None, hands_components: np.ndarray | None = None) -> Path:
+def write_fake_mano(folder: Path, settings: Settings | None = None, hands_components: np.ndarray | None = None,
+                    root_shift: np.ndarray | None = None) -> Path:
     """Write MANO_RIGHT.pkl and MANO_LEFT.pkl (see the module docstring) into ``folder``;
-    ``hands_components`` (45, 45) replaces the identity pose basis."""
+    ``hands_components`` (45, 45) replaces the identity pose basis; ``root_shift`` (3,) m
+    moves the template (and so its root joint) off the origin, as MANO's is."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     hand = procedural_hand(settings)
@@ -129,6 +131,8 @@ def write_fake_mano(folder: Path, settings: Settings | None = None, hands_compon
             params = fake_mano_params(hand, side)
             if hands_components is not None:
                 params["hands_components"] = np.asarray(hands_components, dtype=np.float64)
+            if root_shift is not None:
+                params["v_template"] = params["v_template"] + np.asarray(root_shift, dtype=np.float64)
             (folder / name).write_bytes(pickle.dumps(params, protocol=2))
     finally:
         for k, v in saved.items():
@@ -373,6 +377,10 @@ def write_ho3d(root: Path, ycb: Path, mano_dir: Path, settings: Settings | None 
 
 # ---------------------------------------------------------------------------- DexYCB
 
+#: How far the DexYCB and OakInk fixtures' fake MANO moves its template (and root joint)
+#: off the origin, as MANO's own is: their hands' translations are the planned ones less it.
+ROOT_SHIFT = np.array([0.09, 0.005, 0.006])
+
 DEXYCB_SUBJECT = "20200709-subject-01"
 DEXYCB_OBJECT = "005_tomato_soup_can"  # YCB-Video class 4
 DEXYCB_BETAS = np.array([0.2, 0.1, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -426,6 +434,7 @@ def write_dexycb(root: Path, mano_dir: Path, settings: Settings | None = None) -
             scene = base.moved(*grab_frame_motion(k))
             if side == "left":
                 scene = scene.mirrored()
+            scene = replace(scene, transl=scene.transl - ROOT_SHIFT)  # the planned hand, with MANO's root
             go, tr = turn_params(scene.global_orient, scene.transl, root_joint, tag_rot, tag_t)
             pca = (scene.hand_pose - hand.hands_mean) @ np.linalg.inv(hand.hands_components)
             if k:
@@ -442,4 +451,58 @@ def write_dexycb(root: Path, mano_dir: Path, settings: Settings | None = None) -
                 "mano_sides": [side], "mano_calib": ["20200709_140042_subject-01_right"],
                 "extrinsics": "20200702_151821"}
         (folder / "meta.yml").write_text(yaml.safe_dump(meta))
+    return scenes
+
+
+# ---------------------------------------------------------------------------- OakInk-Shape
+
+OAKINK_OBJECT, OAKINK_VIRTUAL = "C90001", "V00001"
+OAKINK_BETAS = np.array([0.1, -0.1, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+#: Where the fixture's mesh files put the object: canonical (bounding box centred) + this.
+OAKINK_MESH_OFFSET = np.array([0.1, 0.2, 0.3])
+OAKINK_GRASPS = ("0001", "0002")  # the grasp ids' last digits; the second one has a damaged hand_param
+
+
+def write_oakink(root: Path, mano_dir: Path, settings: Settings | None = None) -> dict:
+    """Write the OakInk-Shape fixture: a real object (C90001, a can) and a virtual one
+    (V00001, the same mesh) whose mesh files stand off their canonical frame (the
+    bounding box centred) by OAKINK_MESH_OFFSET; two grasps of the real object (the
+    second's hand_param.pkl damaged) and the first transferred to the virtual object;
+    each a manotorch-style hand (axis-angle pose, flat mean, tsl the wrist joint), z
+    up. Return {grasp id: Scene in the canonical frame}."""
+    import json
+
+    from forcelabel.hand.params import mano_model
+
+    root = Path(root) / "shape"
+    base = plan_scene("can", 0, settings=settings, yaw=0.0)
+    mesh = np.asarray(base.mesh.vertices)
+    centre = (mesh.min(axis=0) + mesh.max(axis=0)) / 2
+    canonical = base.moved(np.eye(3), -(base.position + centre))  # the object at its canonical frame
+    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in mesh + OAKINK_MESH_OFFSET]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in base.mesh.faces]
+    for kind, oid in (("OakInkObjectsV2", OAKINK_OBJECT), ("OakInkVirtualObjectsV2", OAKINK_VIRTUAL)):
+        folder = root / kind / f"{oid}_can" / "align"
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / f"{oid}_can_align.obj").write_text("\n".join(lines) + "\n")
+    (root / "metaV2").mkdir(parents=True, exist_ok=True)
+    (root / "metaV2" / "object_id.json").write_text(json.dumps({OAKINK_OBJECT: {"name": f"{OAKINK_OBJECT}_can"}}))
+    (root / "metaV2" / "virtual_object_id.json").write_text(
+        json.dumps({OAKINK_VIRTUAL: {"name": f"{OAKINK_VIRTUAL}_can"}}))
+    root_joint = mano_model(mano_dir, "right").rest_root(OAKINK_BETAS)
+    scenes = {}
+    for k, last in enumerate(OAKINK_GRASPS):
+        gid = f"{OAKINK_OBJECT}{last}"  # 10 characters
+        scene = canonical.moved(*grab_frame_motion(k))
+        scene = replace(scene, transl=scene.transl - ROOT_SHIFT)  # the planned hand, with MANO's root
+        folder = root / "oakink_shape_v2" / "can" / OAKINK_OBJECT / gid
+        folder.mkdir(parents=True, exist_ok=True)
+        params = {"pose": np.concatenate([scene.global_orient, scene.hand_pose]).astype(np.float32),
+                  "shape": OAKINK_BETAS.astype(np.float32), "tsl": (root_joint + scene.transl).astype(np.float32)}
+        (folder / "hand_param.pkl").write_bytes(pickle.dumps(params, protocol=2) if k == 0 else b"\x80\x02damaged")
+        (folder / "source.txt").write_text(f"pass1/{OAKINK_OBJECT}_0002_0001/2021-10-01-10-00-0{k}\n")
+        if k == 0:
+            (folder / OAKINK_VIRTUAL).mkdir(exist_ok=True)
+            (folder / OAKINK_VIRTUAL / "hand_param.pkl").write_bytes(pickle.dumps(params, protocol=2))
+        scenes[gid] = scene
     return scenes

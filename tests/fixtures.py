@@ -78,10 +78,21 @@ def ho3d_fixture(tmp_path_factory, fake_mano):
 
 @pytest.fixture(scope="session")
 def dexycb_fixture(tmp_path_factory):
-    """A DexYCB root and its fake MANO, whose pose basis is not the identity
-    (tests/dataset_fixtures.py): (root, mano folder, scenes)."""
-    from dataset_fixtures import dexycb_basis, write_dexycb, write_fake_mano
+    """A DexYCB root and its fake MANO, whose pose basis is not the identity and whose
+    root joint is off the origin (tests/dataset_fixtures.py): (root, mano folder, scenes)."""
+    from dataset_fixtures import ROOT_SHIFT, dexycb_basis, write_dexycb, write_fake_mano
 
-    mano = write_fake_mano(tmp_path_factory.mktemp("mano_pca"), hands_components=dexycb_basis())
+    mano = write_fake_mano(tmp_path_factory.mktemp("mano_pca"), hands_components=dexycb_basis(), root_shift=ROOT_SHIFT)
     root = tmp_path_factory.mktemp("DexYCB") / "dex-ycb"
     return root, mano, write_dexycb(root, mano)
+
+
+@pytest.fixture(scope="session")
+def oakink_fixture(tmp_path_factory):
+    """An OakInk root with OakInk-Shape grasps and its fake MANO, whose root joint is off
+    the origin as MANO's is (tests/dataset_fixtures.py): (root, mano folder, scenes)."""
+    from dataset_fixtures import ROOT_SHIFT, write_fake_mano, write_oakink
+
+    mano = write_fake_mano(tmp_path_factory.mktemp("mano_root"), root_shift=ROOT_SHIFT)
+    root = tmp_path_factory.mktemp("OakInk") / "OakInk"
+    return root, mano, write_oakink(root, mano)

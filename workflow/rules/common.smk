@@ -75,7 +75,7 @@ def manifest_source():
     """The user's manifest, or the demo's (built by rule demo)."""
     if SETTINGS.dataset == "demo":
         return f"{RESULTS}/demo/manifest.tsv"
-    if DATASET_KIND in ("grab", "ho3d", "dexycb"):
+    if DATASET_KIND in ("grab", "ho3d", "dexycb", "oakink"):
         return IMPORTED
     return SETTINGS.dataset
 

@@ -1,5 +1,5 @@
 """The subcommands of stage 0, the dataset: ``demo`` (rule ``demo``), ``import`` (GRAB,
-HO-3D, DexYCB: rule ``import_dataset``) and ``prepare`` (rule ``prepare_manifest``), and the
+HO-3D, DexYCB, OakInk: rule ``import_dataset``) and ``prepare`` (rule ``prepare_manifest``), and the
 user's ``validate`` and ``plan`` (grasps of the user's meshes)."""
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def _cmd_import(args: argparse.Namespace) -> int:
     from forcelabel.datasets.importing import write_import
 
     settings = stage_config(args)
-    overrides = {} if args.frame_stride is None else {"frame_stride": args.frame_stride}
+    overrides = {} if getattr(args, "frame_stride", None) is None else {"frame_stride": args.frame_stride}
     if args.dataset == "ho3d" and args.gravity is not None:
         overrides["gravity_camera"] = args.gravity
     if overrides:
@@ -101,6 +101,10 @@ def _cmd_import(args: argparse.Namespace) -> int:
             from forcelabel.datasets.dexycb import import_dexycb
 
             imported = import_dexycb(args.root, args.mano, settings)
+        elif args.dataset == "oakink":
+            from forcelabel.datasets.oakink import import_oakink
+
+            imported = import_oakink(args.root, args.mano, settings)
         else:
             from forcelabel.datasets.ho3d import import_ho3d
 
@@ -119,7 +123,7 @@ def _cmd_import(args: argparse.Namespace) -> int:
 
 
 def add_import(sub) -> None:
-    p = sub.add_parser("import", help="a GRAB, HO-3D or DexYCB download as a manifest of MANO hands",
+    p = sub.add_parser("import", help="a GRAB, HO-3D, DexYCB or OakInk download as a manifest of MANO hands",
                        epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano"
                               " --out grab/manifest.parquet")
     kinds = p.add_subparsers(dest="dataset", required=True, metavar="DATASET")
@@ -138,11 +142,16 @@ def add_import(sub) -> None:
                          epilog="example:\n  forcelabel import dexycb --root ~/data/dex-ycb --mano ~/mano"
                                 " --out dexycb/manifest.parquet")
     d.add_argument("--root", required=True, help="the DexYCB folder holding the subjects, calibration/ and models/")
-    for q in (g, h, d):
+    o = kinds.add_parser("oakink", help="OakInk-Shape: shape/oakink_shape_v2/.../hand_param.pkl grasps",
+                         epilog="example:\n  forcelabel import oakink --root ~/data/OakInk --mano ~/mano"
+                                " --out oakink/manifest.parquet")
+    o.add_argument("--root", required=True, help="the OakInk folder holding shape/")
+    for q in (g, h, d, o):
         q.add_argument("--mano", required=True, help="your MANO folder (MANO_RIGHT.pkl, MANO_LEFT.pkl)")
         q.add_argument("--out", required=True, help="the manifest to write (.parquet)")
-        q.add_argument("--frame-stride", type=int, default=None,
-                       help="keep every n-th frame (default: import.<dataset>.frame_stride)")
+        if q is not o:  # OakInk-Shape's grasps are not frames of a sequence
+            q.add_argument("--frame-stride", type=int, default=None,
+                           help="keep every n-th frame (default: import.<dataset>.frame_stride)")
         add_stage_config(q)
         q.set_defaults(func=_cmd_import)
 

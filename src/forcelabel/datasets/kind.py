@@ -22,6 +22,7 @@ def dataset_kind(dataset: str) -> str:
     from forcelabel.datasets.dexycb import is_dexycb_root
     from forcelabel.datasets.grab import is_grab_root
     from forcelabel.datasets.ho3d import is_ho3d_root
+    from forcelabel.datasets.oakink import is_oakink_root
 
     if is_grab_root(path):
         return "grab"
@@ -29,8 +30,11 @@ def dataset_kind(dataset: str) -> str:
         return "ho3d"
     if is_dexycb_root(path):
         return "dexycb"
+    if is_oakink_root(path):
+        return "oakink"
     raise ValueError(
         f"dataset {dataset}: a folder that is neither a GRAB root (grab/s*/*.npz beside tools/), an "
-        "HO-3D root (train/<sequence>/meta/*.pkl) nor a DexYCB root (<subject>/<sequence>/pose.npz beside "
-        "calibration/); name a manifest file, a GRAB, HO-3D or DexYCB root, or demo"
+        "HO-3D root (train/<sequence>/meta/*.pkl), a DexYCB root (<subject>/<sequence>/pose.npz beside "
+        "calibration/) nor an OakInk root (shape/oakink_shape_v2/, shape/metaV2/); name a manifest file, "
+        "a GRAB, HO-3D, DexYCB or OakInk root, or demo"
     )

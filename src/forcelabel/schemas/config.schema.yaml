@@ -831,6 +831,22 @@ properties:
             type: ["string", "null"]
             default: null
             description: the YCB models folder (models/<name>/textured_simple.obj), for dataset = an HO-3D root
+      oakink:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          gravity:
+            type: array
+            items: {type: number}
+            minItems: 3
+            maxItems: 3
+            default: [0.0, 0.0, -1.0]
+            description: gravity's direction in OakInk-Shape's canonical object frame (OakInk states none), turned onto -z
+          virtual:
+            type: boolean
+            default: false
+            description: also the grasps transferred to OakInk's virtual objects
       dexycb:
         type: object
         additionalProperties: false

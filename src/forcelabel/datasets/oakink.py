@@ -1,0 +1,158 @@
+"""Stage 0 (rule ``import_dataset``, ``forcelabel import oakink``): OakInk-Shape's grasps as a
+manifest of MANO hands (docs/datasets.md).
+
+OakInk-Shape (Yang et al. 2022) holds grasps in each object's canonical frame, under
+``shape/`` of an OakInk root, read as the toolkit's ``OakInkShape`` reads them:
+
+- ``oakink_shape_v2/<category>/<object id>/<grasp id>/hand_param.pkl``, a grasp of a real
+  object, with ``source.txt`` beside it, and ``.../<grasp id>/<virtual id>/
+  hand_param.pkl``, the same grasp transferred to a virtual object; each a pickled dict
+  of ``pose`` (48,) axis-angle (rad: the global rotation, then MANO's full pose,
+  ``flat_hand_mean`` true), ``shape`` (10,) and ``tsl`` (3,) m, the wrist joint's
+  position (manotorch's ``center_idx=0``); right hands;
+- ``metaV2/object_id.json`` and ``metaV2/virtual_object_id.json``: each object id's
+  ``name``, its mesh the one ``.obj`` or ``.ply`` of ``OakInkObjectsV2/<name>/align/``
+  (``OakInkVirtualObjectsV2`` for virtual ones; with several, those named ``*align*``);
+- the canonical frame is the mesh's re-centred on its bounding box's centre, as the
+  loader does: the manifest places the mesh file as it is, shifted by minus that
+  centre.
+
+OakInk's canonical frames know no gravity: ``import.oakink.gravity`` is its direction in
+that frame (a setting; every grasp is turned by the least rotation taking it onto -z,
+hand and object together). ``split`` is the toolkit's: train, val or test as the md5 of
+the object id (the virtual one for a transferred grasp) is 0-7, 8 or 9 modulo 10.
+``import.oakink.virtual`` keeps the transferred grasps too.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from forcelabel.config import Settings
+from forcelabel.datasets.importing import Imported, SafeUnpickler, Skipped, gravity_turn, hand_params, object_pose, row
+
+log = logging.getLogger(__name__)
+
+SHAPE = "shape"
+GRASPS = "oakink_shape_v2"
+PARAMS = "hand_param.pkl"
+FIELDS = {"pose": 48, "shape": 10, "tsl": 3}
+MESH_SUFFIXES = (".obj", ".ply")
+
+
+def is_oakink_root(path: str | Path) -> bool:
+    """Whether ``path`` holds OakInk-Shape's ``shape/oakink_shape_v2/`` and ``shape/metaV2/``."""
+    shape = Path(path) / SHAPE
+    return (shape / GRASPS).is_dir() and (shape / "metaV2").is_dir()
+
+
+def oakink_split(object_id: str) -> str:
+    """The toolkit's split of an object id: the md5 of its bytes modulo 10, 0-7 train, 8 val, 9 test."""
+    h = int(hashlib.md5(object_id.encode()).hexdigest(), 16) % 10
+    return "train" if h < 8 else "val" if h == 8 else "test"
+
+
+def grasp_files(root: Path, virtual: bool) -> list[tuple[str, str, str, str | None, Path]]:
+    """(category, object id, grasp id, virtual id or None, hand_param.pkl) of every grasp, sorted."""
+    out = []
+    base = root / SHAPE / GRASPS
+    for path in sorted(base.glob(f"*/*/*/{PARAMS}")):
+        cat, oid, gid = path.relative_to(base).parts[:3]
+        out.append((cat, oid, gid, None, path))
+    if virtual:
+        for path in sorted(base.glob(f"*/*/*/*/{PARAMS}")):
+            cat, oid, gid, vid = path.relative_to(base).parts[:4]
+            out.append((cat, oid, gid, vid, path))
+    return out
+
+
+def object_mesh(root: Path, names: dict, object_id: str, is_virtual: bool) -> Path:
+    """The mesh of ``object_id`` (raises ValueError naming what is missing)."""
+    entry = names.get(object_id)
+    if not isinstance(entry, dict) or "name" not in entry:
+        raise ValueError(f"object {object_id} is not in metaV2/{'virtual_' if is_virtual else ''}object_id.json")
+    folder = root / SHAPE / ("OakInkVirtualObjectsV2" if is_virtual else "OakInkObjectsV2") / entry["name"] / "align"
+    meshes = sorted(p for p in folder.glob("*") if p.suffix.lower() in MESH_SUFFIXES)
+    if len(meshes) > 1:
+        meshes = [p for p in meshes if "align" in p.stem]
+    if len(meshes) != 1:
+        raise ValueError(f"object {object_id}: {len(meshes)} meshes in {folder}, expected one")
+    return meshes[0]
+
+
+def read_params(path: Path) -> dict[str, np.ndarray]:
+    """A grasp's hand_param.pkl (numpy arrays and builtins alone are unpickled), checked."""
+    with open(path, "rb") as fh:
+        params = SafeUnpickler(fh).load()
+    if not isinstance(params, dict):
+        raise ValueError(f"not an OakInk hand_param (a pickled {type(params).__name__}, not a dict)")
+    out = {}
+    for key, size in FIELDS.items():
+        if key not in params:
+            raise ValueError(f"no {key}")
+        arr = np.asarray(params[key], dtype=np.float64).reshape(-1)
+        if arr.size != size or not np.isfinite(arr).all():
+            raise ValueError(f"{key} has {arr.size} values{'' if arr.size != size else ', not all finite'}, "
+                             f"expected {size} finite ones")
+        out[key] = arr
+    return out
+
+
+def bbox_centre(mesh: Path) -> np.ndarray:
+    """The centre (3,) m of a mesh's bounding box, which the toolkit subtracts."""
+    from forcelabel.meshes import read_mesh
+
+    v, _ = read_mesh(mesh)
+    return (v.min(axis=0) + v.max(axis=0)) / 2.0
+
+
+def import_oakink(root: str | Path, mano: str | Path, settings: Settings) -> Imported:
+    """Read OakInk-Shape's grasps under ``root`` into manifest rows (``import.oakink``:
+    gravity, virtual); a grasp whose file or object cannot be read is skipped with the
+    reason, the others go on."""
+    from forcelabel.hand.params import mano_model
+
+    ok = settings.import_.oakink
+    root, mano = Path(root).expanduser().resolve(), Path(mano).expanduser().resolve()
+    hand = mano_model(mano, "right")  # a MANO folder that does not load stops the import here
+    if not is_oakink_root(root):
+        raise ValueError(f"{root}: no OakInk-Shape ({SHAPE}/{GRASPS}/ and {SHAPE}/metaV2/)")
+    meta = {}
+    for kind in ("object_id", "virtual_object_id"):
+        path = root / SHAPE / "metaV2" / f"{kind}.json"
+        meta[kind] = json.loads(path.read_text()) if path.is_file() else {}
+    turn = gravity_turn(ok.gravity)
+    centres: dict[Path, np.ndarray] = {}
+    out = Imported()
+    for cat, oid, gid, vid, path in grasp_files(root, bool(ok.virtual)):
+        source = str(path.relative_to(root))
+        out.count("grasps")
+        object_id = vid or oid
+        try:
+            params = read_params(path)
+            mesh = object_mesh(root, meta["virtual_object_id" if vid else "object_id"], object_id, vid is not None)
+            if mesh not in centres:
+                centres[mesh] = bbox_centre(mesh)
+        except Exception as err:
+            reason = f"{type(err).__name__}: {err}" if not isinstance(err, ValueError) else str(err)
+            out.skipped.append(Skipped(source, 0, reason))
+            log.warning("OakInk %s: skipped: %s", source, reason)
+            continue
+        betas = params["shape"]
+        # manotorch's center_idx 0: the wrist joint at tsl; smplx-style transl puts it at J0 + transl
+        transl = params["tsl"] - hand.rest_root(betas)
+        position, quaternion = object_pose(np.eye(3), -centres[mesh], turn)
+        go, transl = hand_params(params["pose"][:3], transl, hand.rest_root(betas), turn)
+        sample_id = "_".join(["oakink", cat, oid, gid] + ([vid] if vid else []))
+        out.rows.append(row(sample_id, "right", object_id, mesh, position, quaternion, go, params["pose"][3:], transl,
+                            mano, oakink_split(object_id), source, 0, betas=betas))
+        out.count("grasps kept")
+    return out
+
+
+__all__ = ["grasp_files", "import_oakink", "is_oakink_root", "oakink_split", "read_params"]
