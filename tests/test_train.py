@@ -229,6 +229,12 @@ def test_resume_after_interruption_equals_an_uninterrupted_run(dataset, tmp_path
     state = tmp_path / "cut.state"
     assert train(folder, tmp_path / "cut", cfg, state_path=state, device="cpu", stop_after=1) is None
     assert state.exists() and not (tmp_path / "cut" / MODEL_FILE).exists()
+    # a snapshot of the state as it is: the first epoch's model, the state left for the run to go on
+    snap = train(folder, tmp_path / "snap", cfg, state_path=state, device="cpu", snapshot=True)
+    assert [r["epoch"] for r in snap] == [1] and state.exists()
+    assert all((tmp_path / "snap" / name).stat().st_size > 0 for name in OUTPUTS)
+    with pytest.raises(ValueError, match="no training state of this run"):
+        train(folder, tmp_path / "none", cfg, state_path=tmp_path / "none.state", device="cpu", snapshot=True)
     resumed = train(folder, tmp_path / "cut", cfg, state_path=state, device="cpu")
     assert _same(full, resumed)
     a = torch.load(tmp_path / "full" / MODEL_FILE, weights_only=False)["state_dict"]

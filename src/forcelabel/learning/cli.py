@@ -18,8 +18,13 @@ def _cmd_points(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from forcelabel.learning.train import run_train
 
-    run_train(args.points, args.out, stage_config(args), state_path=args.state, epochs=args.epochs,
-              threads=args.threads, progress=not args.no_progress, device=torch_device(args))
+    try:
+        run_train(args.points, args.out, stage_config(args), state_path=args.state, epochs=args.epochs,
+                  threads=args.threads, progress=not args.no_progress, device=torch_device(args),
+                  snapshot=args.snapshot)
+    except ValueError as err:  # --snapshot of no matching state
+        print(f"forcelabel train: {err}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -65,6 +70,9 @@ def add_train(sub) -> None:
     p.add_argument("--epochs", type=int, default=None, help="epochs (default: train.epochs)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--snapshot", action="store_true",
+                   help="write the model of the training state as it is (its best epoch so far), without training:"
+                        " a run in progress goes on; evaluate it with forcelabel evaluate")
     add_device(p)
     add_stage_config(p)
     p.set_defaults(func=_cmd_train)

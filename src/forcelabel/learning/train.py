@@ -428,11 +428,17 @@ def train(
     device=None,
     progress: bool = False,
     stop_after: int | None = None,
+    snapshot: bool = False,
 ) -> list[dict] | None:
     """Train, resuming from ``state_path`` if it holds a matching state; write the outputs.
 
     ``settings``: the run's (:class:`Setup`), with ``train.epochs`` replaced by
     ``epochs`` if given.
+
+    ``snapshot`` writes the outputs of the state as it is, without training and
+    leaving the state in place (a run in progress goes on): the best epoch's weights
+    so far under early stopping, else the last epoch's. Raises ValueError where
+    ``state_path`` holds no state of this run.
 
     ``stop_after`` ends the run after that many epochs of this call without writing
     the outputs (as an interruption would; for tests). Returns the per-epoch metrics,
@@ -452,6 +458,14 @@ def train(
     model, opt = setup.build()
     start, metrics, best = load_state(state_path, setup, model, opt)
     patience = setup.train.early_stopping_patience
+    if snapshot:
+        if not start:
+            raise ValueError(f"{state_path}: no training state of this run (its data, settings and epochs) to snapshot")
+        if patience is not None and best.weights is not None:
+            model.load_state_dict(best.weights)
+        write_outputs(out_dir, setup, model, metrics, best if patience is not None else None)
+        log.info("snapshot of epoch %d of %d written to %s", start, setup.train.epochs, out_dir)
+        return metrics
     min_delta = float(setup.train.early_stopping_min_delta)
     done = 0
     bar = progress_bar(setup, start) if progress else None
@@ -587,9 +601,10 @@ def plot_losses(metrics: list[dict], path: Path, best_epoch: int | None = None) 
 
 
 def run_train(points, out_dir, settings: Settings, state_path=None, epochs=None, threads=None, progress=True,
-              device=None) -> list[dict] | None:
+              device=None, snapshot: bool = False) -> list[dict] | None:
     """Edge of the stage: set the thread count and train on ``device`` (a torch device
-    name; None: the GPU when torch sees one)."""
+    name; None: the GPU when torch sees one), or write a ``snapshot`` of the state."""
     if threads:
         torch.set_num_threads(int(threads))
-    return train(points, out_dir, settings, state_path=state_path, epochs=epochs, progress=progress, device=device)
+    return train(points, out_dir, settings, state_path=state_path, epochs=epochs, progress=progress, device=device,
+                 snapshot=snapshot)
