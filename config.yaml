@@ -260,7 +260,7 @@ optimise:
   meshes: []                 # more objects by mesh path (own frame, m; the stem is the id)
 
 # The dataset importers (docs/datasets.md): forcelabel import
-# grab | ho3d | dexycb | oakink, or dataset: such a root (hand.mano_path: your MANO folder).
+# grab | ho3d | dexycb | oakink | arctic, or dataset: such a root (hand.mano_path: your MANO folder).
 import:
   grab:
     frame_stride: 10         # every 10th single-hand frame of a sequence (the appendix's)
@@ -275,6 +275,13 @@ import:
   oakink:                    # OakInk-Shape's grasps, in each object's canonical frame
     gravity: [0.0, 0.0, -1.0]  # its direction in that frame (OakInk states none: an assumption)
     virtual: false           # also the grasps transferred to its virtual objects
+  arctic:                    # ARCTIC's single-hand frames, each object frozen at its articulation
+    frame_stride: 10
+    trim_frames: 10          # the first and last frames left out (as the toolkit's images)
+    contact_distance_m: 0.005  # a hand touches within this; kept where exactly one hand does
+    angle_step_deg: 1.0      # articulation rounded to this, so frames share frozen meshes
+    gravity: [0.0, 0.0, -1.0]  # in the motion-capture world (ARCTIC states none: z taken as up)
+    protocol: p1             # the splits_json/protocol_<p>.json of the rows' splits
   dexycb:
     frames: grasp            # each sequence's grasp frame (its last frame index divisible by 4), or all
     frame_stride: 1          # with frames: all, every n-th frame

@@ -1,6 +1,7 @@
 import pytest
 
 from fixtures import (  # noqa: F401  (the shared runs)
+    arctic_fixture,
     dexycb_fixture,
     fake_mano,
     grab_fixture,

@@ -21,6 +21,7 @@ own procedural hand and demo objects.
 
 from __future__ import annotations
 
+import json
 import math
 import pickle
 import sys
@@ -505,4 +506,55 @@ def write_oakink(root: Path, mano_dir: Path, settings: Settings | None = None) -
             (folder / OAKINK_VIRTUAL).mkdir(exist_ok=True)
             (folder / OAKINK_VIRTUAL / "hand_param.pkl").write_bytes(pickle.dumps(params, protocol=2))
         scenes[gid] = scene
+    return scenes
+
+
+# ---------------------------------------------------------------------------- ARCTIC
+
+ARCTIC_FRAMES = 25  # read with trim 10, stride 2: frames 10, 12, 14
+ARCTIC_ANGLE = 0.2  # rad, the box's articulation: frozen at 11.0 degrees (1-degree steps)
+ARCTIC_BETAS = np.array([0.1, 0.0, -0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+def write_arctic(root: Path, mano_dir: Path, settings: Settings | None = None) -> dict:
+    """Write the ARCTIC fixture under ``root`` (its ``arctic_data/data``): a "box"
+    template (the demo can, millimetres; its upper half the part that articulates,
+    parts.json 0) and one sequence s01/box_grab_01 of ARCTIC_FRAMES frames, both hands
+    by smplx's convention (the pose relative to the mean), z up: the right hand grasps
+    the box until frame 13, then moves 0.5 m off; the left hand stays 0.6 m away. Return
+    {frame: (Scene of the right hand, the left hand's Scene)}."""
+    from forcelabel.hand.params import mano_model
+
+    root = Path(root)
+    base = plan_scene("can", 0, settings=settings)
+    v = np.asarray(base.mesh.vertices)
+    template = root / "meta" / "object_vtemplates" / "box"
+    template.mkdir(parents=True, exist_ok=True)
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v * 1000.0]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in base.mesh.faces]
+    (template / "mesh.obj").write_text("\n".join(lines) + "\n")
+    mid = (v[:, 2].min() + v[:, 2].max()) / 2
+    (template / "parts.json").write_text(json.dumps([0 if z > mid else 1 for z in v[:, 2]]))
+    mean = {side: mano_model(mano_dir, side).hands_mean for side in ("right", "left")}
+    hands = {side: {"rot": [], "pose": [], "trans": [], "fitting_err": []} for side in ("right", "left")}
+    obj, scenes = [], {}
+    for k in range(ARCTIC_FRAMES):
+        scene = base.moved(*grab_frame_motion(k))
+        right = scene if k <= 13 else scene.moved(np.eye(3), np.array([0.0, 0.5, 0.0]))
+        left = scene.mirrored().moved(np.eye(3), np.array([0.6, 0.0, 0.0]))
+        for side, hand in (("right", right), ("left", left)):
+            hands[side]["rot"].append(hand.global_orient)
+            hands[side]["pose"].append(hand.hand_pose - mean[side])
+            hands[side]["trans"].append(hand.transl)
+            hands[side]["fitting_err"].append(0.001)
+        obj.append(np.concatenate([[ARCTIC_ANGLE], Rotation.from_matrix(scene.rotation).as_rotvec(),
+                                   scene.position * 1000.0]))
+        scenes[k] = (right, left)
+    data = {side: {key: np.asarray(val, dtype=np.float32) for key, val in h.items()} for side, h in hands.items()}
+    for side in data:
+        data[side]["shape"] = ARCTIC_BETAS.astype(np.float32)
+    seqs = root / "raw_seqs" / "s01"
+    seqs.mkdir(parents=True, exist_ok=True)
+    np.save(seqs / "box_grab_01.mano.npy", data, allow_pickle=True)
+    np.save(seqs / "box_grab_01.object.npy", np.asarray(obj, dtype=np.float32))
     return scenes

@@ -96,3 +96,12 @@ def oakink_fixture(tmp_path_factory):
     mano = write_fake_mano(tmp_path_factory.mktemp("mano_root"), root_shift=ROOT_SHIFT)
     root = tmp_path_factory.mktemp("OakInk") / "OakInk"
     return root, mano, write_oakink(root, mano)
+
+
+@pytest.fixture(scope="session")
+def arctic_fixture(tmp_path_factory, fake_mano):
+    """ARCTIC's arctic_data/data with one sequence (tests/dataset_fixtures.py): (root, scenes)."""
+    from dataset_fixtures import write_arctic
+
+    root = tmp_path_factory.mktemp("ARCTIC") / "arctic_data" / "data"
+    return root, write_arctic(root, fake_mano)

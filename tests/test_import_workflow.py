@@ -176,3 +176,29 @@ def test_snakemake_labels_an_oakink_root_end_to_end(oakink_fixture, tmp_path):
     assert trimesh.proximity.closest_point(mesh, points)[1].max() < 0.0035
     (metric,) = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
     assert metric["status"] == "scored"
+
+
+def test_snakemake_labels_an_arctic_root_end_to_end(arctic_fixture, fake_mano, tmp_path):
+    """`snakemake -j2 --config dataset=<ARCTIC arctic_data/data>`: the single-hand frames
+    imported with the box frozen at its articulation (its mesh written beside the
+    manifest), labelled and scored; contact points (the object's frame) within the 3 mm
+    margin of the frozen mesh."""
+    root, _ = arctic_fixture
+    project = _project(tmp_path, fake_mano)
+    config = yaml.safe_load((project / "config.yaml").read_text())
+    config["import"] = {"arctic": {"frame_stride": 2}}
+    (project / "config.yaml").write_text(yaml.safe_dump(config))
+    proc = _snakemake(project, "-j2", "--config", f"dataset={root}")
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    results = project / "results"
+    samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
+    assert sorted(s["sample_id"] for s in samples) == ["arctic_s01_box_grab_01_00010_right",
+                                                       "arctic_s01_box_grab_01_00012_right"]
+    reasons = [s["failed_reason"] for s in samples]
+    assert all(s["status"] == "labelled" and s["n_contacts"] > 0 for s in samples), reasons
+    mesh = trimesh.Trimesh(*read_mesh(results / "import" / "objects" / "box_+11.0deg.ply"))
+    points = np.array(ds.dataset(results / "labels" / "contacts").to_table(columns=["point_object"])
+                      .column("point_object").to_pylist())
+    assert trimesh.proximity.closest_point(mesh, points)[1].max() < 0.0035
+    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
+    assert [m["status"] for m in metrics] == ["scored", "scored"]

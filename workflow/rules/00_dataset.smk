@@ -26,7 +26,7 @@ rule demo:
         "forcelabel demo --out {params.out} --threads {threads} --config-json {params.config:q} > {log} 2>&1"
 
 
-if DATASET_KIND in ("grab", "ho3d", "dexycb", "oakink"):
+if DATASET_KIND in ("grab", "ho3d", "dexycb", "oakink", "arctic"):
     if not SETTINGS.hand.mano_path:
         raise WorkflowError(
             f"dataset {SETTINGS.dataset} is a {DATASET_KIND} root: set hand.mano_path to your MANO "

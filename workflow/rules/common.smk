@@ -75,7 +75,7 @@ def manifest_source():
     """The user's manifest, or the demo's (built by rule demo)."""
     if SETTINGS.dataset == "demo":
         return f"{RESULTS}/demo/manifest.tsv"
-    if DATASET_KIND in ("grab", "ho3d", "dexycb", "oakink"):
+    if DATASET_KIND in ("grab", "ho3d", "dexycb", "oakink", "arctic"):
         return IMPORTED
     return SETTINGS.dataset
 

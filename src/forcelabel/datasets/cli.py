@@ -1,5 +1,5 @@
 """The subcommands of stage 0, the dataset: ``demo`` (rule ``demo``), ``import`` (GRAB,
-HO-3D, DexYCB, OakInk: rule ``import_dataset``) and ``prepare`` (rule ``prepare_manifest``), and the
+HO-3D, DexYCB, OakInk, ARCTIC: rule ``import_dataset``) and ``prepare`` (rule ``prepare_manifest``), and the
 user's ``validate`` and ``plan`` (grasps of the user's meshes)."""
 
 from __future__ import annotations
@@ -105,6 +105,10 @@ def _cmd_import(args: argparse.Namespace) -> int:
             from forcelabel.datasets.oakink import import_oakink
 
             imported = import_oakink(args.root, args.mano, settings)
+        elif args.dataset == "arctic":
+            from forcelabel.datasets.arctic import import_arctic
+
+            imported = import_arctic(args.root, args.mano, args.out, settings)
         else:
             from forcelabel.datasets.ho3d import import_ho3d
 
@@ -123,7 +127,7 @@ def _cmd_import(args: argparse.Namespace) -> int:
 
 
 def add_import(sub) -> None:
-    p = sub.add_parser("import", help="a GRAB, HO-3D, DexYCB or OakInk download as a manifest of MANO hands",
+    p = sub.add_parser("import", help="a GRAB, HO-3D, DexYCB, OakInk or ARCTIC download as a manifest of MANO hands",
                        epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano"
                               " --out grab/manifest.parquet")
     kinds = p.add_subparsers(dest="dataset", required=True, metavar="DATASET")
@@ -146,7 +150,11 @@ def add_import(sub) -> None:
                          epilog="example:\n  forcelabel import oakink --root ~/data/OakInk --mano ~/mano"
                                 " --out oakink/manifest.parquet")
     o.add_argument("--root", required=True, help="the OakInk folder holding shape/")
-    for q in (g, h, d, o):
+    a = kinds.add_parser("arctic", help="ARCTIC: raw_seqs/<subject>/<sequence>.{mano,object}.npy, single-hand frames",
+                         epilog="example:\n  forcelabel import arctic --root ~/arctic_data/data --mano ~/mano"
+                                " --out arctic/manifest.parquet")
+    a.add_argument("--root", required=True, help="ARCTIC's arctic_data/data folder (raw_seqs/, meta/)")
+    for q in (g, h, d, o, a):
         q.add_argument("--mano", required=True, help="your MANO folder (MANO_RIGHT.pkl, MANO_LEFT.pkl)")
         q.add_argument("--out", required=True, help="the manifest to write (.parquet)")
         if q is not o:  # OakInk-Shape's grasps are not frames of a sequence

@@ -19,6 +19,7 @@ def dataset_kind(dataset: str) -> str:
     path = Path(dataset).expanduser()
     if not path.is_dir():
         return "manifest"
+    from forcelabel.datasets.arctic import is_arctic_root
     from forcelabel.datasets.dexycb import is_dexycb_root
     from forcelabel.datasets.grab import is_grab_root
     from forcelabel.datasets.ho3d import is_ho3d_root
@@ -32,9 +33,12 @@ def dataset_kind(dataset: str) -> str:
         return "dexycb"
     if is_oakink_root(path):
         return "oakink"
+    if is_arctic_root(path):
+        return "arctic"
     raise ValueError(
         f"dataset {dataset}: a folder that is neither a GRAB root (grab/s*/*.npz beside tools/), an "
         "HO-3D root (train/<sequence>/meta/*.pkl), a DexYCB root (<subject>/<sequence>/pose.npz beside "
-        "calibration/) nor an OakInk root (shape/oakink_shape_v2/, shape/metaV2/); name a manifest file, "
-        "a GRAB, HO-3D, DexYCB or OakInk root, or demo"
+        "calibration/), an OakInk root (shape/oakink_shape_v2/, shape/metaV2/) nor an ARCTIC root "
+        "(raw_seqs/, meta/object_vtemplates/); name a manifest file, a GRAB, HO-3D, DexYCB, OakInk or ARCTIC root, "
+        "or demo"
     )

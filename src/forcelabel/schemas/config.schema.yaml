@@ -847,6 +847,40 @@ properties:
             type: boolean
             default: false
             description: also the grasps transferred to OakInk's virtual objects
+      arctic:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          frame_stride:
+            type: integer
+            minimum: 1
+            default: 10
+            description: every n-th frame of a sequence is read
+          trim_frames:
+            type: integer
+            minimum: 0
+            default: 10
+            description: the first and last this many frames of a sequence are left out (as the toolkit's images)
+          contact_distance_m:
+            $ref: "#/definitions/positive"
+            default: 0.005
+            description: a hand touches the object when a vertex lies this near its surface; a frame is kept where exactly one does
+          angle_step_deg:
+            $ref: "#/definitions/nonneg"
+            default: 1.0
+            description: the articulation angle is rounded to this, so that frames share the frozen meshes (0 - exact)
+          gravity:
+            type: array
+            items: {type: number}
+            minItems: 3
+            maxItems: 3
+            default: [0.0, 0.0, -1.0]
+            description: gravity's direction in ARCTIC's motion-capture world (ARCTIC states none; its viewer treats z as up)
+          protocol:
+            type: string
+            default: p1
+            description: the splits_json/protocol_<p>.json whose train, val and test the rows carry (train without it)
       dexycb:
         type: object
         additionalProperties: false
