@@ -1,9 +1,13 @@
-"""The time per frame of a GRAB or HO-3D import and of labelling its frames, hands from
-parameters against the same hands given as mesh files.
+"""The time per frame of a dataset import (GRAB, HO-3D, DexYCB, OakInk-Shape, ARCTIC) and
+of labelling its frames, hands from parameters against the same hands given as mesh
+files.
 
 On the fixtures of the tests (tests/dataset_fixtures.py: a fake MANO derived from the
 procedural hand; GRAB: two 30-frame sequences of a box and a can, power grasps that
-hold; HO-3D: three frames of a can, one without a hand pose) it times
+hold; HO-3D: three frames of a can, one without a hand pose; DexYCB: two 10-frame
+sequences, a right and a left hand, each giving its grasp frame; OakInk-Shape: two
+grasps of a can, one damaged; ARCTIC: a 25-frame sequence of an articulated box, its
+single-hand frames) it times
 
 - the importer's core (reading the files, filtering, writing the manifest), per kept
   frame;
@@ -15,7 +19,7 @@ hold; HO-3D: three frames of a can, one without a hand pose) it times
 and prints seconds per frame (wall and CPU) and the ratio parameters / meshes. CoACD
 runs once per object before the timing (it is per object, not per frame).
 
-    python bench/import_speed.py [--dataset grab|ho3d] [--threads 2]
+    python bench/import_speed.py [--dataset grab|ho3d|dexycb|oakink|arctic] [--threads 2]
 """
 
 from __future__ import annotations
@@ -35,10 +39,13 @@ sys.path.insert(0, str(REPO / "tests"))
 
 import dataset_fixtures as fixtures  # noqa: E402
 from forcelabel.config import Settings, default_settings  # noqa: E402
+from forcelabel.datasets.arctic import import_arctic  # noqa: E402
+from forcelabel.datasets.dexycb import import_dexycb  # noqa: E402
 from forcelabel.datasets.grab import import_grab  # noqa: E402
 from forcelabel.datasets.ho3d import import_ho3d  # noqa: E402
 from forcelabel.datasets.importing import write_import  # noqa: E402
 from forcelabel.datasets.manifest import read_manifest  # noqa: E402
+from forcelabel.datasets.oakink import import_oakink  # noqa: E402
 from forcelabel.datasets.prepare import prepare_manifest, read_prepared  # noqa: E402
 from forcelabel.hand.params import pose_params  # noqa: E402
 from forcelabel.labelling.decompose_object import run_decompose_object  # noqa: E402
@@ -82,23 +89,33 @@ def _label(manifest: Path, results: Path, settings: Settings, threads: int) -> t
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", choices=("grab", "ho3d"), default="grab")
+    parser.add_argument("--dataset", choices=("grab", "ho3d", "dexycb", "oakink", "arctic"), default="grab")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="forcelabel-import-speed-") as tmp:
         tmp = Path(tmp)
-        mano = fixtures.write_fake_mano(tmp / "mano")
-        if args.dataset == "grab":
-            fixtures.write_grab(tmp / "GRAB", mano)
+        out = tmp / "import" / "manifest.parquet"
+        if args.dataset == "dexycb":
+            mano = fixtures.write_fake_mano(tmp / "mano", hands_components=fixtures.dexycb_basis(),
+                                            root_shift=fixtures.ROOT_SHIFT)
+        elif args.dataset == "oakink":
+            mano = fixtures.write_fake_mano(tmp / "mano", root_shift=fixtures.ROOT_SHIFT)
         else:
-            fixtures.write_ho3d(tmp / "HO3D", tmp / "YCB", mano)
+            mano = fixtures.write_fake_mano(tmp / "mano")
+        root = tmp / "root"
+        write, read = {
+            "grab": (lambda: fixtures.write_grab(root, mano), lambda s: import_grab(root, mano, s)),
+            "ho3d": (lambda: fixtures.write_ho3d(root, tmp / "YCB", mano),
+                     lambda s: import_ho3d(root, tmp / "YCB", mano, s)),
+            "dexycb": (lambda: fixtures.write_dexycb(root, mano), lambda s: import_dexycb(root, mano, s)),
+            "oakink": (lambda: fixtures.write_oakink(root, mano), lambda s: import_oakink(root, mano, s)),
+            "arctic": (lambda: fixtures.write_arctic(root, mano), lambda s: import_arctic(root, mano, out, s)),
+        }[args.dataset]
+        write()
         settings = default_settings().updated({"decompose": {"object": {"cache": str(tmp / "cache")}}})
         wall, cpu = _clock()
-        if args.dataset == "grab":
-            imported = import_grab(tmp / "GRAB", mano, settings)
-        else:
-            imported = import_ho3d(tmp / "HO3D", tmp / "YCB", mano, settings)
-        write_import(tmp / "import" / "manifest.parquet", imported)
+        imported = read(settings)
+        write_import(out, imported)
         wall_i, cpu_i = _clock()
         n = len(imported.rows)
         (tmp / "meshes").mkdir()
