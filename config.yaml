@@ -272,9 +272,11 @@ import:
     gravity_camera: [0.0, -1.0, 0.0]  # in HO-3D's OpenGL camera frame (y up): the camera's down
     subsets: [train]         # evaluation frames carry no hand pose
     ycb_path: null           # YCB models folder (models/<name>/textured_simple.obj)
-  oakink:                    # OakInk-Shape's grasps, in each object's canonical frame
-    gravity: [0.0, 0.0, -1.0]  # its direction in that frame (OakInk states none: an assumption)
+  oakink:                    # OakInk-Image's frames and OakInk-Shape's grasps
+    gravity: [0.0, 0.0, -1.0]  # OakInk-Shape: gravity in the object's canonical frame (none stated)
     virtual: false           # also the grasps transferred to its virtual objects
+    gravity_world: [0.0, 0.0, -1.0]  # OakInk-Image's frames: gravity in its capture world (none stated)
+    image_split: split0      # the toolkit's OakInk-Image split files the rows' splits follow
   arctic:                    # ARCTIC's single-hand frames, each object frozen at its articulation
     frame_stride: 10
     trim_frames: 10          # the first and last frames left out (as the toolkit's images)

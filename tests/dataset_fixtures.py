@@ -506,7 +506,58 @@ def write_oakink(root: Path, mano_dir: Path, settings: Settings | None = None) -
             (folder / OAKINK_VIRTUAL).mkdir(exist_ok=True)
             (folder / OAKINK_VIRTUAL / "hand_param.pkl").write_bytes(pickle.dumps(params, protocol=2))
         scenes[gid] = scene
+    _write_oakink_image(Path(root).parent, base, mano_dir, scenes)
     return scenes
+
+
+OAKINK_SEQUENCE = f"{OAKINK_OBJECT}_0002_0000/2021-10-01-10-00-00"
+OAKINK_IMAGE_FRAMES = (16, 20, 24)  # frame 24's general_info is damaged
+
+
+def _write_oakink_image(root: Path, base: "Scene", mano_dir: Path, scenes: dict) -> None:
+    """OakInk-Image's part of the fixture under ``root/image``: seq_all.json listing
+    OAKINK_IMAGE_FRAMES of one sequence from two cameras each, their general_info
+    pickles (torch tensors: the hand as w-first quaternions and the wrist's position, the
+    object's canonical-to-world pose, in the capture's world, z up), the split files and
+    the object mesh (offset like OakInk-Shape's); adds {("image", frame): Scene in the world}."""
+    import json
+
+    import torch
+
+    from forcelabel.hand.params import mano_model
+
+    anno = root / "image" / "anno"
+    (anno / "general_info").mkdir(parents=True, exist_ok=True)
+    (root / "image" / "obj").mkdir(parents=True, exist_ok=True)
+    mesh = np.asarray(base.mesh.vertices)
+    centre = (mesh.min(axis=0) + mesh.max(axis=0)) / 2
+    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in mesh + OAKINK_MESH_OFFSET]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in base.mesh.faces]
+    (root / "image" / "obj" / f"{OAKINK_OBJECT}.obj").write_text("\n".join(lines) + "\n")
+    root_joint = mano_model(mano_dir, "right").rest_root(OAKINK_BETAS)
+    entries = []
+    for k, frame in enumerate(OAKINK_IMAGE_FRAMES):
+        scene = base.moved(*grab_frame_motion(k))
+        scene = replace(scene, transl=scene.transl - ROOT_SHIFT)  # the planned hand, with MANO's root
+        rotvecs = np.concatenate([scene.global_orient[None], scene.hand_pose.reshape(15, 3)])
+        quats = Rotation.from_rotvec(rotvecs).as_quat()[:, [3, 0, 1, 2]]  # w first
+        obj = np.eye(4)
+        obj[:3, :3], obj[:3, 3] = scene.rotation, scene.rotation @ centre + scene.position
+        info = {"hand_anno": {"hand_pose": torch.tensor(quats, dtype=torch.float32),
+                              "hand_shape": torch.tensor(OAKINK_BETAS, dtype=torch.float32),
+                              "hand_tsl": torch.tensor(root_joint + scene.transl, dtype=torch.float32)},
+                "cam_extr": torch.eye(4), "cam_intr": np.eye(3, dtype=np.float32), "obj_anno": obj.astype(np.float32)}
+        for cam in (2, 0):  # two cameras of the same frame, listed out of order
+            entries.append([OAKINK_SEQUENCE, 0, frame, cam])
+            info_str = "__".join(map(str, (OAKINK_SEQUENCE, 0, frame, cam))).replace("/", "__")
+            data = pickle.dumps(info, protocol=2) if frame != OAKINK_IMAGE_FRAMES[-1] else b"not a pickle"
+            (anno / "general_info" / f"{info_str}.pkl").write_bytes(data)
+        scenes[("image", frame)] = scene
+    (anno / "seq_all.json").write_text(json.dumps(entries))
+    (anno / "seq_status.json").write_text(json.dumps({OAKINK_SEQUENCE: 0}))
+    (anno / "split" / "split0").mkdir(parents=True, exist_ok=True)
+    (anno / "split" / "split0" / "seq_train.json").write_text(json.dumps(entries[:2]))
+    (anno / "split" / "split0" / "seq_test.json").write_text(json.dumps(entries[2:]))
 
 
 # ---------------------------------------------------------------------------- ARCTIC

@@ -159,23 +159,26 @@ def test_snakemake_labels_a_dexycb_root_end_to_end(dexycb_fixture, tmp_path):
 
 
 def test_snakemake_labels_an_oakink_root_end_to_end(oakink_fixture, tmp_path):
-    """`snakemake -j2 --config dataset=<OakInk root>`: OakInk-Shape's readable grasp
-    imported (the damaged one skipped, listed), labelled and scored; its contact points
-    (the object's frame) within the 3 mm margin of the re-centred object's surface."""
+    """`snakemake -j2 --config dataset=<OakInk root>`: OakInk-Image's two readable frames
+    and OakInk-Shape's readable grasp imported (the damaged ones skipped, listed),
+    labelled and scored; their contact points (the object's frame) within the 3 mm
+    margin of the object's surface."""
     root, mano, _ = oakink_fixture
     project = _project(tmp_path, mano)
     proc = _snakemake(project, "-j2", "--config", f"dataset={root}")
     assert proc.returncode == 0, proc.stdout[-6000:]
     results = project / "results"
-    (sample,) = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
-    assert sample["status"] == "labelled" and sample["n_contacts"] > 0, sample["failed_reason"]
-    assert len((results / "import" / "manifest.skipped.tsv").read_text().splitlines()) == 2
+    samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
+    assert len(samples) == 3 and all(s["status"] == "labelled" and s["n_contacts"] > 0 for s in samples), [
+        s["failed_reason"] for s in samples]
+    assert sum(s["sample_id"].startswith("oakink_image_") for s in samples) == 2
+    assert len((results / "import" / "manifest.skipped.tsv").read_text().splitlines()) == 3
     mesh = trimesh.Trimesh(*read_mesh(next((root / "shape" / "OakInkObjectsV2").glob("*/align/*.obj"))))
     points = np.array(ds.dataset(results / "labels" / "contacts").to_table(columns=["point_object"])
                       .column("point_object").to_pylist())
     assert trimesh.proximity.closest_point(mesh, points)[1].max() < 0.0035
-    (metric,) = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
-    assert metric["status"] == "scored"
+    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
+    assert [m["status"] for m in metrics] == ["scored"] * 3
 
 
 def test_snakemake_labels_an_arctic_root_end_to_end(arctic_fixture, fake_mano, tmp_path):

@@ -101,6 +101,30 @@ class SafeUnpickler(pickle.Unpickler):
         raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
 
 
+def _storage_from_bytes(data: bytes):
+    """A pickled torch storage's bytes loaded with ``weights_only`` (tensors alone, no code)."""
+    import io
+
+    import torch
+
+    return torch.load(io.BytesIO(data), weights_only=True)
+
+
+class TorchSafeUnpickler(SafeUnpickler):
+    """:class:`SafeUnpickler` that also reads the torch tensors a dataset pickled
+    (OakInk-Image's annotations): a tensor's rebuild, its storage loaded with
+    ``weights_only`` (torch's own unpickler would run the storage's pickle unchecked)."""
+
+    def find_class(self, module: str, name: str):
+        if (module, name) == ("torch._utils", "_rebuild_tensor_v2"):
+            return super(SafeUnpickler, self).find_class(module, name)
+        if (module, name) == ("torch.storage", "_load_from_bytes"):
+            return _storage_from_bytes
+        if (module, name) == ("collections", "OrderedDict"):
+            return super(SafeUnpickler, self).find_class(module, name)
+        return super().find_class(module, name)
+
+
 def read_npz(path: Path) -> dict[str, Any]:
     """An ``.npz`` archive's arrays, object arrays unpickled by :class:`SafeUnpickler`
     (what ``np.load(path, allow_pickle=True)`` reads, without running a file's code)."""
@@ -223,6 +247,7 @@ __all__ = [
     "Imported",
     "SafeUnpickler",
     "Skipped",
+    "TorchSafeUnpickler",
     "gravity_turn",
     "hand_params",
     "manifest_table",

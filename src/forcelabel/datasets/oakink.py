@@ -1,5 +1,21 @@
-"""Stage 0 (rule ``import_dataset``, ``forcelabel import oakink``): OakInk-Shape's grasps as a
-manifest of MANO hands (docs/datasets.md).
+"""Stage 0 (rule ``import_dataset``, ``forcelabel import oakink``): OakInk's grasps, both its
+parts, as a manifest of MANO hands (docs/datasets.md).
+
+OakInk-Image (``image/``) holds per-frame annotations of captured sequences, read as the
+toolkit's ``OakInkImage`` reads them: ``anno/seq_all.json`` lists each frame of each
+camera, ``[<sequence>/<timestamp>, subject flag, frame, camera]``; a frame is read once
+for all its cameras, from ``anno/general_info/<info>.pkl`` (``info`` the entry's fields
+joined by ``__``, ``/`` as ``__``): ``hand_anno`` with ``hand_pose`` (16, 4) quaternions
+(w first; the global rotation, then MANO's 15 joints, flat mean) and ``hand_tsl`` (3,) m,
+the wrist joint's position, and ``hand_shape`` (10,), all in the capture's world frame,
+and ``obj_anno`` (4, 4), the object's canonical frame to the world. The pickles hold
+torch tensors, read without running a file's code (:class:`TorchSafeUnpickler`). The
+object is ``image/obj/<object id>.obj`` (or ``.ply``, the sequence id's first field),
+re-centred on its bounding box as in OakInk-Shape. Right hands (the giver and, in a
+handover, the receiver, each a sample); ``split`` from the toolkit's
+``anno/split/<import.oakink.image_split>/seq_{train,test}.json`` where they are there,
+else ``train``. The world's gravity is ``import.oakink.gravity_world`` (OakInk states
+none).
 
 OakInk-Shape (Yang et al. 2022) holds grasps in each object's canonical frame, under
 ``shape/`` of an OakInk root, read as the toolkit's ``OakInkShape`` reads them:
@@ -34,7 +50,16 @@ from pathlib import Path
 import numpy as np
 
 from forcelabel.config import Settings
-from forcelabel.datasets.importing import Imported, SafeUnpickler, Skipped, gravity_turn, hand_params, object_pose, row
+from forcelabel.datasets.importing import (
+    Imported,
+    SafeUnpickler,
+    Skipped,
+    TorchSafeUnpickler,
+    gravity_turn,
+    hand_params,
+    object_pose,
+    row,
+)
 
 log = logging.getLogger(__name__)
 
@@ -46,9 +71,11 @@ MESH_SUFFIXES = (".obj", ".ply")
 
 
 def is_oakink_root(path: str | Path) -> bool:
-    """Whether ``path`` holds OakInk-Shape's ``shape/oakink_shape_v2/`` and ``shape/metaV2/``."""
+    """Whether ``path`` holds OakInk-Shape (``shape/oakink_shape_v2/``, ``shape/metaV2/``)
+    or OakInk-Image (``image/anno/seq_all.json``)."""
     shape = Path(path) / SHAPE
-    return (shape / GRASPS).is_dir() and (shape / "metaV2").is_dir()
+    return ((shape / GRASPS).is_dir() and (shape / "metaV2").is_dir()) or (
+        Path(path) / "image" / "anno" / "seq_all.json").is_file()
 
 
 def oakink_split(object_id: str) -> str:
@@ -111,24 +138,111 @@ def bbox_centre(mesh: Path) -> np.ndarray:
     return (v.min(axis=0) + v.max(axis=0)) / 2.0
 
 
+def _numpy(value) -> np.ndarray:
+    """A torch tensor's or an array's values as float64."""
+    return np.asarray(value.numpy() if hasattr(value, "numpy") else value, dtype=np.float64)
+
+
+def read_general_info(path: Path) -> dict[str, np.ndarray]:
+    """An OakInk-Image frame's world annotation, checked: ``hand_pose`` (16, 4) w-first
+    quaternions, ``hand_shape`` (10,), ``hand_tsl`` (3,) m, ``obj_anno`` (4, 4)."""
+    with open(path, "rb") as fh:
+        info = TorchSafeUnpickler(fh).load()
+    if not isinstance(info, dict) or not isinstance(info.get("hand_anno"), dict) or "obj_anno" not in info:
+        raise ValueError("not an OakInk general_info (no hand_anno and obj_anno)")
+    hand = info["hand_anno"]
+    out = {"hand_pose": _numpy(hand["hand_pose"]).reshape(-1), "hand_shape": _numpy(hand["hand_shape"]).reshape(-1),
+           "hand_tsl": _numpy(hand["hand_tsl"]).reshape(-1), "obj_anno": _numpy(info["obj_anno"]).reshape(-1)}
+    for key, size in (("hand_pose", 64), ("hand_shape", 10), ("hand_tsl", 3), ("obj_anno", 16)):
+        if out[key].size != size or not np.isfinite(out[key]).all():
+            raise ValueError(f"{key} has {out[key].size} values, expected {size} finite ones")
+    return out
+
+
+def image_frames(root: Path) -> list[tuple[str, int, int, int]]:
+    """(``<sequence>/<timestamp>``, subject flag, frame, the least camera) of every frame
+    of ``image/anno/seq_all.json``, once for all its cameras, in its order."""
+    entries = json.loads((root / "image" / "anno" / "seq_all.json").read_text())
+    first: dict[tuple, int] = {}
+    for seq, flag, frame, cam in entries:
+        key = (str(seq), int(flag), int(frame))
+        first[key] = min(int(cam), first.get(key, int(cam)))
+    return [(*key, cam) for key, cam in first.items()]
+
+
+def image_splits(root: Path, split: str) -> dict[tuple, str]:
+    """(sequence, flag, frame) -> train or test from the toolkit's split files ({} without them)."""
+    out = {}
+    for name in ("train", "test"):
+        path = root / "image" / "anno" / "split" / split / f"seq_{name}.json"
+        if path.is_file():
+            for seq, flag, frame, *_ in json.loads(path.read_text()):
+                out[(str(seq), int(flag), int(frame))] = name
+    return out
+
+
+def _import_image(root: Path, mano: Path, hand, ok, out: Imported) -> None:
+    """OakInk-Image's frames into ``out`` (module docstring)."""
+    from scipy.spatial.transform import Rotation
+
+    turn = gravity_turn(ok.gravity_world)
+    splits = image_splits(root, ok.image_split)
+    centres: dict[Path, np.ndarray] = {}
+    for seq, flag, frame, cam in image_frames(root):
+        info_str = "__".join(map(str, (seq, flag, frame, cam))).replace("/", "__")
+        path = root / "image" / "anno" / "general_info" / f"{info_str}.pkl"
+        source = str(path.relative_to(root))
+        out.count("image frames")
+        oid = seq.split("_")[0]
+        try:
+            info = read_general_info(path)
+            meshes = [p for p in (root / "image" / "obj" / f"{oid}{s}" for s in MESH_SUFFIXES) if p.is_file()]
+            if not meshes:
+                raise ValueError(f"object {oid}: no image/obj/{oid}.obj or .ply")
+            mesh = meshes[0]
+            if mesh not in centres:
+                centres[mesh] = bbox_centre(mesh)
+        except Exception as err:
+            reason = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
+            out.skipped.append(Skipped(source, frame, reason))
+            log.warning("OakInk %s: skipped: %s", source, reason)
+            continue
+        quats = info["hand_pose"].reshape(16, 4)
+        aa = Rotation.from_quat(quats[:, [1, 2, 3, 0]]).as_rotvec()  # w first -> scipy's x, y, z, w
+        betas = info["hand_shape"]
+        pose = info["obj_anno"].reshape(4, 4)  # canonical (re-centred) -> world
+        position, quaternion = object_pose(pose[:3, :3], pose[:3, :3] @ -centres[mesh] + pose[:3, 3], turn)
+        go, transl = hand_params(aa[0], info["hand_tsl"] - hand.rest_root(betas), hand.rest_root(betas), turn)
+        sample_id = f"oakink_image_{seq.replace('/', '_')}_{flag}_{frame:05d}"
+        out.rows.append(row(sample_id, "right", oid, mesh, position, quaternion, go, aa[1:].reshape(45), transl,
+                            mano, splits.get((seq, flag, frame), "train"), source, frame, betas=betas))
+        out.count("image frames kept")
+
+
 def import_oakink(root: str | Path, mano: str | Path, settings: Settings) -> Imported:
-    """Read OakInk-Shape's grasps under ``root`` into manifest rows (``import.oakink``:
-    gravity, virtual); a grasp whose file or object cannot be read is skipped with the
-    reason, the others go on."""
+    """Read OakInk's grasps under ``root`` into manifest rows, OakInk-Image's frames
+    (``image/``) and OakInk-Shape's grasps (``shape/``), whichever are there
+    (``import.oakink``); a frame or grasp whose file or object cannot be read is skipped
+    with the reason, the others go on."""
     from forcelabel.hand.params import mano_model
 
     ok = settings.import_.oakink
     root, mano = Path(root).expanduser().resolve(), Path(mano).expanduser().resolve()
     hand = mano_model(mano, "right")  # a MANO folder that does not load stops the import here
     if not is_oakink_root(root):
-        raise ValueError(f"{root}: no OakInk-Shape ({SHAPE}/{GRASPS}/ and {SHAPE}/metaV2/)")
+        raise ValueError(f"{root}: no OakInk-Shape ({SHAPE}/{GRASPS}/ and {SHAPE}/metaV2/) nor OakInk-Image "
+                         "(image/anno/seq_all.json)")
+    out = Imported()
+    if (root / "image" / "anno" / "seq_all.json").is_file():
+        _import_image(root, mano, hand, ok, out)
+    if not (root / SHAPE / GRASPS).is_dir():
+        return out
     meta = {}
     for kind in ("object_id", "virtual_object_id"):
         path = root / SHAPE / "metaV2" / f"{kind}.json"
         meta[kind] = json.loads(path.read_text()) if path.is_file() else {}
     turn = gravity_turn(ok.gravity)
     centres: dict[Path, np.ndarray] = {}
-    out = Imported()
     for cat, oid, gid, vid, path in grasp_files(root, bool(ok.virtual)):
         source = str(path.relative_to(root))
         out.count("grasps")
@@ -155,4 +269,5 @@ def import_oakink(root: str | Path, mano: str | Path, settings: Settings) -> Imp
     return out
 
 
-__all__ = ["grasp_files", "import_oakink", "is_oakink_root", "oakink_split", "read_params"]
+__all__ = ["grasp_files", "image_frames", "image_splits", "import_oakink", "is_oakink_root", "oakink_split",
+           "read_general_info", "read_params"]

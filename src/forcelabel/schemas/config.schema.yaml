@@ -847,6 +847,17 @@ properties:
             type: boolean
             default: false
             description: also the grasps transferred to OakInk's virtual objects
+          gravity_world:
+            type: array
+            items: {type: number}
+            minItems: 3
+            maxItems: 3
+            default: [0.0, 0.0, -1.0]
+            description: gravity's direction in OakInk-Image's capture world (OakInk states none), turned onto -z
+          image_split:
+            enum: [split0, split1, split2, split0_ho]
+            default: split0
+            description: the toolkit's OakInk-Image split whose seq_train and seq_test the rows carry (SP0 views, SP1 subjects, SP2 objects)
       arctic:
         type: object
         additionalProperties: false
