@@ -419,9 +419,9 @@ def penetration_sweep_args():
     if not OPTIMISE_SWEEP:
         return ""
     weights = [SETTINGS.optimise.w_pene, *SETTINGS.optimise.w_pene_sweep]
-    folders = ["", *(f + "/" for f in OPTIMISE_SWEEP)]
-    items = [f"{OPTIMISE_NAMES[m]}@{float(w):g}={OPTIMISE}/{f}{m}/metrics/summary.json"
-             for m in OPTIMISE_METHODS for w, f in zip(weights, folders)]
+    folders = [OPTIMISE, *(f"{OPTIMISE}/{f}" for f in OPTIMISE_SWEEP)]
+    items = [f"{OPTIMISE_NAMES[m]}@{float(w):g}={folder}/{m}/metrics/summary.json"
+             for m in OPTIMISE_METHODS for w, folder in zip(weights, folders)]
     return " --penetration-sweep " + " ".join(f"'{i}'" for i in items)
 
 
