@@ -388,6 +388,10 @@ def test_the_targets_arithmetic_on_known_cases():
     contact, _, force = targets({**metrics, "contact_mae_z0": 0.375, "part_force_mae_zero": 1.5}, wanted)
     assert (contact["measured"], contact["met"]) == (0.25, False)
     assert force["met"] is True
+    # worse than the trivial answer: said as above it, not as a negative share below
+    contact, part, _ = targets({**metrics, "contact_mae_z0": 0.625, "part_accuracy_z0": 0.125}, wanted)
+    assert "0.625, 25.0 % above the all-zero map's 0.5: does NOT meet" in contact["line"]
+    assert "12.5 %, 12.5 points below the majority part's 25.0 %" in part["line"]
     # nothing measured: said so, neither met nor missed
     assert [t["met"] for t in targets({}, wanted)] == [None, None, None]
 

@@ -376,13 +376,14 @@ def targets(metrics: dict, wanted) -> list[dict]:
     below = None if model is None or not zero else 1.0 - model / zero
     one("contact map error", f"{100 * want:.0f} % below the all-zero map's", below,
         None if below is None else below >= want,
-        "" if below is None else f"{model:.4g}, {100 * below:.1f} % below the all-zero map's {zero:.4g}")
+        "" if below is None else f"{model:.4g}, {_share_of(below)} the all-zero map's {zero:.4g}")
     want = float(wanted.part_accuracy_above_majority)
     model, majority = m("part_accuracy_z0"), m("part_accuracy_majority")
     above = None if model is None or majority is None else model - majority
     one("part accuracy on contact points", f"{100 * want:.0f} points above the majority part's", above,
         None if above is None else above >= want,
-        "" if above is None else f"{100 * model:.1f} %, {100 * above:.1f} points above the majority part's "
+        "" if above is None else f"{100 * model:.1f} %, {abs(100 * above):.1f} points "
+                                 f"{'above' if above >= 0 else 'below'} the majority part's "
                                  f"{100 * majority:.1f} %")
     want = float(wanted.part_force_error_below_average)
     model, average, none = m("part_force_mae_model_z0"), m("part_force_mae_average"), m("part_force_mae_zero")
@@ -390,10 +391,15 @@ def targets(metrics: dict, wanted) -> list[dict]:
     under_none = below is not None and (none is None or model < none)
     one("part-force error", f"{100 * want:.0f} % below the average predictor's and below no force's", below,
         None if below is None else bool(below >= want and under_none),
-        "" if below is None else f"{model:.4g} N, {100 * below:.1f} % below the average predictor's {average:.4g} N"
+        "" if below is None else f"{model:.4g} N, {_share_of(below)} the average predictor's {average:.4g} N"
                                  + ("" if none is None else f", {'below' if model < none else 'NOT below'} no "
                                                             f"force's {none:.4g} N"))
     return out
+
+
+def _share_of(below: float) -> str:
+    """A margin in words: '33.3 % below' (>= 0) or '11.3 % above' (< 0)."""
+    return f"{100 * below:.1f} % below" if below >= 0 else f"{-100 * below:.1f} % above"
 
 
 def _relative(ratio: float) -> str:
