@@ -41,11 +41,11 @@ import numpy as np
 from forcelabel.config import Settings
 from forcelabel.datasets.importing import (
     Imported,
-    SafeUnpickler,
     Skipped,
     gravity_turn,
     hand_params,
     object_pose,
+    read_npy_stream,
     row,
 )
 
@@ -61,20 +61,11 @@ def is_arctic_root(path: str | Path) -> bool:
 
 
 def read_npy(path: Path) -> Any:
-    """An ``.npy`` file's array, an object array's content unpickled by
-    :class:`SafeUnpickler` (numpy arrays and builtins alone): what ``np.load(path,
-    allow_pickle=True)`` reads, without running a file's code; a 0-d object array gives
-    its one item."""
+    """An ``.npy`` file's array (:func:`forcelabel.datasets.importing.read_npy_stream`: an
+    object array unpickled safely); a 0-d object array gives its one item."""
     with open(path, "rb") as fh:
-        version = np.lib.format.read_magic(fh)
-        read_header = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
-        if version not in read_header:
-            raise ValueError(f".npy format version {version} not read")
-        shape, fortran, dtype = read_header[version](fh)
-        if dtype.hasobject:
-            arr = SafeUnpickler(fh).load()
-            return arr.item() if isinstance(arr, np.ndarray) and arr.shape == () else arr
-        return np.frombuffer(fh.read(), dtype=dtype).reshape(shape, order="F" if fortran else "C")
+        arr = read_npy_stream(fh)
+    return arr.item() if isinstance(arr, np.ndarray) and arr.shape == () else arr
 
 
 def articulated(vertices_m: np.ndarray, moving: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -92,10 +83,9 @@ def touches(mesh, points: np.ndarray, distance_m: float) -> bool:
     (a trimesh): the points near a vertex (within the distance and the longest edge)
     measured exactly, the rest too far to touch."""
     import trimesh
-    from scipy.spatial import cKDTree
 
     reach = distance_m + float(mesh.edges_unique_length.max())
-    near = cKDTree(mesh.vertices).query(points, distance_upper_bound=reach)[0] < reach
+    near = mesh.kdtree.query(points, distance_upper_bound=reach)[0] < reach  # the mesh's own cached tree
     if not near.any():
         return False
     return bool(trimesh.proximity.closest_point(mesh, points[near])[1].min() <= distance_m)

@@ -126,38 +126,38 @@ def _cmd_import(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Each importer's subcommand: its help, its --root's help, the example's root, and
+#: whether it takes --frame-stride (OakInk's grasps are not all frames of a sequence).
+IMPORTERS = {
+    "grab": ("GRAB: grab/s*/*.npz sequences, every n-th single-hand frame",
+             "the GRAB folder holding grab/ and tools/", "--root ~/data/GRAB", True),
+    "ho3d": ("HO-3D v2/v3: <subset>/<sequence>/meta/*.pkl frames",
+             "the HO-3D folder holding train/ (and evaluation/)", "--root ~/data/HO3D_v3 --ycb ~/data/YCB", True),
+    "dexycb": ("DexYCB: <subject>/<sequence>/pose.npz, each sequence's grasp frame",
+               "the DexYCB folder holding the subjects, calibration/ and models/", "--root ~/data/dex-ycb", True),
+    "oakink": ("OakInk: image/anno frames and shape/oakink_shape_v2 grasps",
+               "the OakInk folder holding image/ and shape/", "--root ~/data/OakInk", False),
+    "arctic": ("ARCTIC: raw_seqs/<subject>/<sequence>.{mano,object}.npy, single-hand frames",
+               "ARCTIC's arctic_data/data folder (raw_seqs/, meta/)", "--root ~/arctic_data/data", True),
+}
+
+
 def add_import(sub) -> None:
     p = sub.add_parser("import", help="a GRAB, HO-3D, DexYCB, OakInk or ARCTIC download as a manifest of MANO hands",
                        epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano"
                               " --out grab/manifest.parquet")
     kinds = p.add_subparsers(dest="dataset", required=True, metavar="DATASET")
-    g = kinds.add_parser("grab", help="GRAB: grab/s*/*.npz sequences, every n-th single-hand frame",
-                         epilog="example:\n  forcelabel import grab --root ~/data/GRAB --mano ~/mano"
-                                " --out grab/manifest.parquet")
-    g.add_argument("--root", required=True, help="the GRAB folder holding grab/ and tools/")
-    h = kinds.add_parser("ho3d", help="HO-3D v2/v3: <subset>/<sequence>/meta/*.pkl frames",
-                         epilog="example:\n  forcelabel import ho3d --root ~/data/HO3D_v3 --ycb ~/data/YCB"
-                                " --mano ~/mano --out ho3d/manifest.parquet")
-    h.add_argument("--root", required=True, help="the HO-3D folder holding train/ (and evaluation/)")
-    h.add_argument("--ycb", required=True, help="the YCB folder holding models/<name>/textured_simple.obj")
-    h.add_argument("--gravity", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
-                   help="gravity's direction in the OpenGL camera frame (default: import.ho3d.gravity_camera)")
-    d = kinds.add_parser("dexycb", help="DexYCB: <subject>/<sequence>/pose.npz, each sequence's grasp frame",
-                         epilog="example:\n  forcelabel import dexycb --root ~/data/dex-ycb --mano ~/mano"
-                                " --out dexycb/manifest.parquet")
-    d.add_argument("--root", required=True, help="the DexYCB folder holding the subjects, calibration/ and models/")
-    o = kinds.add_parser("oakink", help="OakInk-Shape: shape/oakink_shape_v2/.../hand_param.pkl grasps",
-                         epilog="example:\n  forcelabel import oakink --root ~/data/OakInk --mano ~/mano"
-                                " --out oakink/manifest.parquet")
-    o.add_argument("--root", required=True, help="the OakInk folder holding shape/")
-    a = kinds.add_parser("arctic", help="ARCTIC: raw_seqs/<subject>/<sequence>.{mano,object}.npy, single-hand frames",
-                         epilog="example:\n  forcelabel import arctic --root ~/arctic_data/data --mano ~/mano"
-                                " --out arctic/manifest.parquet")
-    a.add_argument("--root", required=True, help="ARCTIC's arctic_data/data folder (raw_seqs/, meta/)")
-    for q in (g, h, d, o, a):
+    for name, (help_, root_help, example, strided) in IMPORTERS.items():
+        q = kinds.add_parser(name, help=help_, epilog=f"example:\n  forcelabel import {name} {example}"
+                             f" --mano ~/mano --out {name}/manifest.parquet")
+        q.add_argument("--root", required=True, help=root_help)
+        if name == "ho3d":
+            q.add_argument("--ycb", required=True, help="the YCB folder holding models/<name>/textured_simple.obj")
+            q.add_argument("--gravity", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                           help="gravity's direction in the OpenGL camera frame (default: import.ho3d.gravity_camera)")
         q.add_argument("--mano", required=True, help="your MANO folder (MANO_RIGHT.pkl, MANO_LEFT.pkl)")
         q.add_argument("--out", required=True, help="the manifest to write (.parquet)")
-        if q is not o:  # OakInk-Shape's grasps are not frames of a sequence
+        if strided:
             q.add_argument("--frame-stride", type=int, default=None,
                            help="keep every n-th frame (default: import.<dataset>.frame_stride)")
         add_stage_config(q)

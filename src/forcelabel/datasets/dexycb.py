@@ -62,6 +62,8 @@ YCB_CLASSES = (
 YCB_MESH = "textured_simple.obj"
 #: An object's pose.npz entry where it is not posed: the identity quaternion (x, y, z, w), no shift.
 UNPOSED = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+#: The toolkit's BOP targets are every this many frames; a sequence's last one is its grasp target.
+TARGET_EVERY = 4
 #: The setups whose splits forcelabel applies (the toolkit's s0, s1, s3).
 SETUPS = ("s0", "s1", "s3")
 
@@ -124,7 +126,7 @@ def sequence_frames(pose_m: np.ndarray, settings) -> list[int]:
     """The frames of a sequence of ``len(pose_m)`` frames that ``import.dexycb`` keeps."""
     n = len(pose_m)
     if settings.frames == "grasp":
-        return [4 * ((n - 1) // 4)] if n else []
+        return [TARGET_EVERY * ((n - 1) // TARGET_EVERY)] if n else []
     return list(range(0, n, int(settings.frame_stride)))
 
 

@@ -136,19 +136,27 @@ def read_npz(path: Path) -> dict[str, Any]:
             if not member.endswith(".npy"):
                 continue
             with zf.open(member) as fh:
-                version = np.lib.format.read_magic(fh)
-                if version == (1, 0):
-                    shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
-                elif version == (2, 0):
-                    shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
-                else:
-                    raise ValueError(f"{member}: .npy format version {version} not read")
-                if dtype.hasobject:
-                    arr = SafeUnpickler(fh).load()
-                else:
-                    arr = np.frombuffer(fh.read(), dtype=dtype).reshape(shape, order="F" if fortran else "C")
-            out[member[: -len(".npy")]] = arr
+                try:
+                    out[member[: -len(".npy")]] = read_npy_stream(fh)
+                except ValueError as err:
+                    raise ValueError(f"{member}: {err}") from None
     return out
+
+
+def read_npy_stream(fh) -> Any:
+    """One ``.npy`` array from an open binary file, an object array's content
+    unpickled by :class:`SafeUnpickler` (what ``np.load(..., allow_pickle=True)``
+    reads, without running a file's code)."""
+    version = np.lib.format.read_magic(fh)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f".npy format version {version} not read")
+    if dtype.hasobject:
+        return SafeUnpickler(fh).load()
+    return np.frombuffer(fh.read(), dtype=dtype).reshape(shape, order="F" if fortran else "C")
 
 
 def gravity_turn(gravity: np.ndarray) -> np.ndarray:
@@ -252,6 +260,7 @@ __all__ = [
     "hand_params",
     "manifest_table",
     "object_pose",
+    "read_npy_stream",
     "read_npz",
     "row",
     "sidecar",
