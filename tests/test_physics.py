@@ -447,6 +447,16 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(settings, tmp_p
     hulls = sample_paths(results, "rest", prepared.key("rest"))["object_hulls"]
     run_decompose_object(tmp_path / "box.ply", hulls, settings, cache_dir=tmp_path / "cache")
     labels = label_samples(prepared, ["rest", "fall"], results, settings, nthread=2)
+    # a run killed between a label and its clean-up leaves intermediates: a rerun that
+    # finds the label current removes them, and redoes nothing
+    stray = sample_paths(results, "fall", prepared.key("fall"))
+    stray["hand_hulls"].parent.mkdir(parents=True, exist_ok=True)
+    stray["hand_hulls"].write_bytes(b"left by a kill")
+    stray["work_scene"].mkdir(parents=True, exist_ok=True)
+    lines = []
+    assert label_samples(prepared, ["rest", "fall"], results, settings, progress=lines.append) == labels
+    assert all("labelled already" in line for line in lines) and len(lines) == 2
+    assert not stray["hand_hulls"].exists() and not stray["work_scene"].exists()
     run_shard(tmp_path / "manifest.parquet", labels, tmp_path / "s.parquet", tmp_path / "c.parquet", settings)
     samples = {r["sample_id"]: r for r in pq.read_table(tmp_path / "s.parquet").to_pylist()}
     contacts = pq.read_table(tmp_path / "c.parquet").to_pylist()

@@ -95,6 +95,8 @@ def label_samples(
         out.append(paths["labels"])
         inputs = label_inputs(sample, prepared.key(sample_id), paths["object_hulls"], settings)
         if is_labelled(paths["labels"], inputs) and (paths["scene"].is_dir() or not keep_scenes):
+            if not keep_intermediate:  # a run killed between the label and its clean-up left them
+                _remove_intermediates(paths)
             report(progress_line(n, len(sample_ids), sample_id, "labelled already", None, spent))
             continue
         run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], settings,
@@ -105,9 +107,7 @@ def label_samples(
         run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], settings,
                    mirrored=sample.side == "left", model=model, sample=sample, inputs=inputs)
         if not keep_intermediate:
-            paths["hand_hulls"].unlink(missing_ok=True)
-            paths["sweep"].unlink(missing_ok=True)
-            shutil.rmtree(paths["work_scene"], ignore_errors=True)
+            _remove_intermediates(paths)
         if not keep_scenes:
             shutil.rmtree(paths["scene"], ignore_errors=True)
         del model
@@ -117,6 +117,15 @@ def label_samples(
         outcome = "labelled" if failure is None else f"failed at {failure.stage}: {failure.reason}"
         report(progress_line(n, len(sample_ids), sample_id, outcome, spent[-1], spent))
     return out
+
+
+def _remove_intermediates(paths: dict[str, Path]) -> None:
+    """Remove a sample's hand hulls, sweep scene and sweep (its label keeps what they gave)."""
+    import shutil
+
+    paths["hand_hulls"].unlink(missing_ok=True)
+    paths["sweep"].unlink(missing_ok=True)
+    shutil.rmtree(paths["work_scene"], ignore_errors=True)
 
 
 def progress_line(n: int, total: int, sample_id: str, outcome: str, seconds: float | None,
