@@ -1,7 +1,8 @@
-"""``snakemake -j2 --config dataset=<GRAB root>``: the GRAB fixture imported and labelled
-end to end by a real Snakemake in a subprocess (real CoACD, MuJoCo, Parquet), with
-the reduced sweep of CI's .test/two-meshes config and the fake MANO of
-tests/dataset_fixtures.py as hand.mano_path."""
+"""``snakemake -j2 --config dataset=<root>``: each importer's fixture (GRAB, HO-3D,
+DexYCB, OakInk, ARCTIC) imported and labelled end to end by a real Snakemake in a
+subprocess (real CoACD, MuJoCo, Parquet), with the reduced sweep of CI's
+.test/two-meshes config and the fake MANO of tests/dataset_fixtures.py as
+hand.mano_path."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import pytest
 import trimesh
 import yaml
 
-from dataset_fixtures import GRAB_EXPECTED
+from dataset_fixtures import GRAB_EXPECTED, HO3D_OBJECT
 from forcelabel.meshes import read_mesh
 from projects import run_env
 
@@ -114,7 +115,11 @@ def test_a_grab_root_without_mano_stops_before_any_job(grab_fixture, tmp_path):
     assert "is a grab root: set hand.mano_path" in proc.stdout
 
 
-def test_an_ho3d_root_is_imported_by_the_workflow(ho3d_fixture, fake_mano, tmp_path):
+def test_an_ho3d_root_is_imported_and_labelled_by_the_workflow(ho3d_fixture, fake_mano, tmp_path):
+    """`snakemake -j2 --config dataset=<HO-3D root>` with `import.ho3d.ycb_path`: the
+    import rule, then the labelling rules every dataset goes through; the two annotated
+    frames labelled and scored, their contact points (the object's frame) within the
+    3 mm margin of the YCB model; without the YCB folder the run stops before any job."""
     root = _project(tmp_path, fake_mano)
     config = yaml.safe_load((root / "config.yaml").read_text())
     config["import"] = {"ho3d": {"ycb_path": str(ho3d_fixture[1])}}
@@ -125,6 +130,19 @@ def test_an_ho3d_root_is_imported_by_the_workflow(ho3d_fixture, fake_mano, tmp_p
     assert re.search(r"^Job \d+: import_dataset: ", proc.stdout, re.M), proc.stdout
     assert re.search(r"^Job \d+: prepare_manifest: ", proc.stdout, re.M), proc.stdout
     assert f"forcelabel import ho3d --root {ho3d_fixture[0]} --mano {fake_mano} --ycb {ho3d_fixture[1]}" in proc.stdout
+    proc = _snakemake(root, "-j2", "--config", f"dataset={ho3d_fixture[0]}")
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    results = root / "results"
+    samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
+    assert sorted(s["sample_id"] for s in samples) == ["ho3d_train_MC1_0000", "ho3d_train_MC1_0002"]
+    assert all(s["status"] == "labelled" and s["n_contacts"] > 0 for s in samples), [
+        s["failed_reason"] for s in samples]
+    mesh = trimesh.Trimesh(*read_mesh(ho3d_fixture[1] / "models" / HO3D_OBJECT / "textured_simple.obj"))
+    points = np.array(ds.dataset(results / "labels" / "contacts").to_table(columns=["point_object"])
+                      .column("point_object").to_pylist())
+    assert trimesh.proximity.closest_point(mesh, points)[1].max() < 0.0035
+    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
+    assert [m["status"] for m in metrics] == ["scored", "scored"]
     del config["import"]
     (root / "config.yaml").write_text(yaml.safe_dump(config))
     proc = _snakemake(root, "-n", "--config", f"dataset={ho3d_fixture[0]}")
