@@ -206,6 +206,7 @@ evaluate:
     contact_error_below_zero_map: 0.3    # contact-map error at least 30 % below the all-zero map's
     part_accuracy_above_majority: 0.25   # part accuracy 25 points above the majority part's
     part_force_error_below_average: 0.15 # part-force error 15 % below the average predictor's, and below no force's
+  collapse_nats: 0.5                   # a latent whose held-out KL is under this is said to have collapsed (eval.json "collapsed")
 
 # The field's grasp metrics (docs/method.md 9), of the dataset's grasps and of generated ones.
 metrics:

@@ -293,8 +293,11 @@ def test_predict_and_evaluate(dataset, tmp_path):
     text = run_evaluate(tmp_path / "model", folder, tmp_path / "model" / "eval.json")
     result = json.loads((tmp_path / "model" / "eval.json").read_text())
     assert result["test_objects"] == ["mug"] and result["n_test_samples"] == 3
-    for key in ("contact_mae_z0", "part_accuracy_z0", "force_mae_model_z0", "force_mae_average"):
+    for key in ("contact_mae_z0", "part_accuracy_z0", "force_mae_model_z0", "force_mae_average",
+                "contact_mae_posterior", "part_accuracy_posterior"):
         assert result["metrics"][key] is not None
+    assert result["metrics"]["kl_contact_nats"] >= 0 and result["metrics"]["kl_part_nats"] >= 0
+    assert "the latents, from the true maps" in text and result["collapse_nats"] == 0.5
     assert "average predictor" in text
     # the average predictor: each part's mean training force at its contact points
     forces = np.array(result["average_predictor_part_forces_n"])
@@ -334,6 +337,7 @@ def test_predict_and_evaluate(dataset, tmp_path):
     page = run_model_report(tmp_path / "model", folder, tmp_path / "report").read_text()
     assert all(html.escape(v, quote=True) in page for v in result["verdicts"])
     assert all(html.escape(t["line"], quote=True) in page for t in result["targets"])
+    assert "What the latents carry" in page
     assert (tmp_path / "report" / "curves.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "report" / "force_maps.png").read_bytes()[:4] == b"\x89PNG"
     examples = force_map_examples(tmp_path / "model", folder, n=2)
@@ -415,8 +419,9 @@ def test_a_model_answering_the_majority_part_scores_exactly_the_majority_rate():
 
     def tally_of(answer):
         drawn_one = {**truth, "part": answer}
+        posterior = {**drawn_one, "kl_contact": torch.tensor([0.25]), "kl_part": torch.tensor([3.0])}
         drawn = {"prior0": drawn_one, "priors": [drawn_one], "part0": drawn_one, "parts": [drawn_one],
-                 "force0": drawn_one, "forces": [drawn_one]}
+                 "force0": drawn_one, "forces": [drawn_one], "posterior": posterior}
         tally = _Tally()
         _add_sample(tally, truth, 0, drawn, entry, 0.5, average)
         return tally.means()
@@ -424,6 +429,17 @@ def test_a_model_answering_the_majority_part_scores_exactly_the_majority_rate():
     majority = tally_of(torch.full_like(part, 3))
     # contact points 0, 1, 2, 6: parts 0, 3, 3, 0; the majority part 3 is right on half
     assert majority["part_accuracy_z0"] == majority["part_accuracy_majority"] == 0.5
+    # the maps decoded from the latents of the true maps, as the prior's here: the same
+    # scores, the latents' KL as given, and the mean C predicted and labelled
+    assert majority["part_accuracy_posterior"] == 0.5 and majority["contact_mae_posterior"] == 0.0
+    assert (majority["kl_contact_nats"], majority["kl_part_nats"]) == (0.25, 3.0)
+    assert majority["contact_mean_model_z0"] == majority["contact_mean_labelled"] == pytest.approx(3.1 / 8)
+    from forcelabel.learning.evaluate import collapsed
+
+    assert collapsed(majority, 0.5) == [
+        "the contact latent has collapsed (0.25 nats, under 0.5): the model's contact map is one map a shape, "
+        "whatever the grasp (posterior collapse)"]
+    assert collapsed(majority, 0.1) == []
     _, part_target, _ = targets(majority, default_settings().evaluate.targets)
     assert (part_target["measured"], part_target["met"]) == (0.0, False)
     assert tally_of(part)["part_accuracy_z0"] == 1.0

@@ -34,6 +34,12 @@ the contact error a share below the all-zero map's, the part accuracy some point
 the majority part's, the part-force error a share below the average predictor's and
 below no force's), each met or not, in ``targets``.
 
+What the latents carry: the contact and part maps decoded at the posterior means the
+encoders give from the true maps (``*_posterior``), the latents' KL to the prior
+(``kl_contact_nats``, ``kl_part_nats``), and the mean contact value predicted and
+labelled; a latent whose KL is under ``evaluate.collapse_nats`` is said, in words, to
+have collapsed (``collapsed``): its map is then one map a shape, whatever the grasp.
+
 Each error is a mean over samples of the per-sample mean over its points or parts (a
 sample with no contact point counts only in the all-point errors). The force errors are
 also given weighted by the samples' weights (``weighted_*``: the labels' own trust,
@@ -162,6 +168,7 @@ def _draws(model, b: dict, draws: int, gen: torch.Generator) -> dict:
     out["parts"] = [model.sample(*args, generator=gen, contact=b["contact"]) for _ in range(draws)]
     out["force0"] = model.sample(*args, contact=b["contact"], part=b["part"], zero=True)
     out["forces"] = [model.sample(*args, generator=gen, contact=b["contact"], part=b["part"]) for _ in range(draws)]
+    out["posterior"] = model.posterior(*args, b["contact"], b["part"])
     return out
 
 
@@ -187,6 +194,15 @@ def _add_sample(tally: _Tally, b: dict, r: int, drawn: dict, entry, c_th: float,
     add("contact_mae_draws", float(np.mean([np.abs(np_(p, "contact") - c).mean() for p in drawn["priors"]])))
     add("contact_mae_zero_map", float(np.abs(c).mean()))
     add("contact_mae_mean_map", float(np.abs(average.mean_contact - c).mean()))
+    add("contact_mean_model_z0", float(np_(drawn["prior0"], "contact").mean()))
+    add("contact_mean_labelled", float(c.mean()))
+    post = drawn.get("posterior")
+    if post is not None:  # the maps the latents of the true maps decode: what the latents carry
+        add("contact_mae_posterior", float(np.abs(np_(post, "contact") - c).mean()))
+        add("kl_contact_nats", float(post["kl_contact"][r]))
+        add("kl_part_nats", float(post["kl_part"][r]))
+        if mask.any():
+            add("part_accuracy_posterior", float((np_(post, "part")[mask] == h[mask]).mean()))
     if mask.any():
         add("part_accuracy_z0", float((np_(drawn["part0"], "part")[mask] == h[mask]).mean()))
         add("part_accuracy_draws", float(np.mean([(np_(p, "part")[mask] == h[mask]).mean() for p in drawn["parts"]])))
@@ -306,6 +322,8 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
         "average_predictor_majority_force_class": average.majority_force_class,
         "verdicts": judge(metrics, counts),
         "targets": targets(metrics, load_settings(settings).evaluate.targets),
+        "collapse_nats": float(load_settings(settings).evaluate.collapse_nats),
+        "collapsed": collapsed(metrics, float(load_settings(settings).evaluate.collapse_nats)),
         "part_force_error_ratio_model_to_average": part_ratio,
         "force_error_ratio_model_to_average": ratio,
         "weighted_force_error_ratio_model_to_best_average": ratio_w,
@@ -407,6 +425,18 @@ def _relative(ratio: float) -> str:
     return f"{100 * (1 - ratio):.1f} % lower" if ratio <= 1 else f"{100 * (ratio - 1):.1f} % higher"
 
 
+def collapsed(metrics: dict, floor_nats: float) -> list[str]:
+    """A line in words for each latent whose mean KL on the held-out samples is under
+    ``floor_nats`` (``evaluate.collapse_nats``): its map does not depend on it."""
+    lines = []
+    for name, key in (("contact", "kl_contact_nats"), ("part", "kl_part_nats")):
+        kl = metrics.get(key)
+        if kl is not None and kl < floor_nats:
+            lines.append(f"the {name} latent has collapsed ({kl:.3g} nats, under {floor_nats:g}): the model's "
+                         f"{name} map is one map a shape, whatever the grasp (posterior collapse)")
+    return lines
+
+
 def format_eval(result: dict) -> str:
     m = result["metrics"]
 
@@ -439,6 +469,11 @@ def format_eval(result: dict) -> str:
     ]
     lines.append(f"force-bin accuracy on contact points: z=0 {f('force_class_accuracy_z0')}; majority bin "
                  f"{f('force_class_accuracy_majority')}")
+    lines.append(f"the latents, from the true maps (posterior means): KL contact {f('kl_contact_nats')}, part "
+                 f"{f('kl_part_nats')} nats; contact-map error {f('contact_mae_posterior')} (prior z=0 "
+                 f"{f('contact_mae_z0')}); part accuracy {f('part_accuracy_posterior')} (z=0 {f('part_accuracy_z0')}); "
+                 f"mean C {f('contact_mean_model_z0')} (labelled {f('contact_mean_labelled')})")
+    lines.extend(collapsed(m, result.get("collapse_nats", 0.0)))
     r = result.get("part_force_error_ratio_model_to_average")
     if r is not None:
         lines.append(f"model / average predictor part-force error: {r:.3f} ({_relative(r)})")

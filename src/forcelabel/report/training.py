@@ -58,6 +58,10 @@ def force_maps(examples: Sequence[dict]):
     return fig
 
 
+def _num(value) -> str:
+    return "n/a" if value is None else f"{value:.4g}"
+
+
 def _judged_table(result: dict) -> list[str]:
     from forcelabel.learning.evaluate import JUDGED
 
@@ -93,6 +97,21 @@ def page(result: dict, figures: dict[str, bytes], best_epoch: int | None, epochs
                 "<p>The margins beyond the trivial answers that <code>evaluate.targets</code> asks for.</p><ul>"]
         out += [f"<li>{esc(t['line'])}</li>" for t in result["targets"]]
         out += ["</ul>"]
+    m = result.get("metrics", {})
+    if m.get("kl_contact_nats") is not None:
+        out += ["<h2>What the latents carry</h2>",
+                "<p>The maps decoded at the latents the encoders give from the true maps, beside the prior's "
+                "(z = 0), and each latent's KL to the prior (nats), on the held-out samples.</p>",
+                "<table><tr><th></th><th>from the true maps</th><th>prior (z = 0)</th></tr>",
+                f"<tr><td>contact-map error</td><td>{_num(m.get('contact_mae_posterior'))}</td>"
+                f"<td>{_num(m.get('contact_mae_z0'))}</td></tr>",
+                f"<tr><td>part accuracy on contact points</td><td>{_num(m.get('part_accuracy_posterior'))}</td>"
+                f"<td>{_num(m.get('part_accuracy_z0'))}</td></tr>",
+                f"<tr><td>KL, contact / part latent (nats)</td><td colspan=2>{_num(m.get('kl_contact_nats'))} / "
+                f"{_num(m.get('kl_part_nats'))}</td></tr>",
+                f"<tr><td>mean C, model / labelled</td><td colspan=2>{_num(m.get('contact_mean_model_z0'))} / "
+                f"{_num(m.get('contact_mean_labelled'))}</td></tr></table>"]
+        out += [f"<p><b>{esc(line)}</b></p>" for line in result.get("collapsed", [])]
     out += ["<h2>Learning curves</h2>",
             figure(figures["curves"], "learning curves",
                    "Each loss term per epoch on the training samples, the validation objects (kept out of "

@@ -609,6 +609,9 @@ properties:
           part_force_error_below_average:
             {type: number, minimum: 0, maximum: 1, default: 0.15,
              description: "part-force error at least this share below the average predictor's, and below no force's"}
+      collapse_nats:
+        {type: number, minimum: 0, default: 0.5,
+         description: "a latent whose mean KL to the prior on the held-out samples is under this many nats is said to have collapsed (eval.json collapsed)"}
   metrics:
     type: object
     additionalProperties: false

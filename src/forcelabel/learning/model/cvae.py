@@ -193,6 +193,31 @@ class ForceCVAE(nn.Module):
             "force": self.expected_force(force_logits),
         }
 
+    @torch.no_grad()
+    def posterior(self, xyz, normals, gravity, contact, part) -> dict[str, torch.Tensor]:
+        """The contact and part maps decoded at the posterior means the encoders give
+        from the true ``contact`` (B, N) and ``part`` (B, N) maps, and those latents'
+        KL to the prior (B,) nats: what the latents carry. A latent that has collapsed
+        (KL near 0) decodes the prior's map whatever the true one."""
+        cond = self.object_features(xyz, normals, gravity)
+        n = cond.shape[1]
+        _, g_c = self.contact_encoder(torch.cat([cond, contact.unsqueeze(-1)], -1))
+        mu_c, ls_c = self.contact_latent(g_c)
+        _, g_h = self.part_encoder(torch.cat([cond, self._tile(mu_c, n), self.part_embedding(part)], -1))
+        mu_h, ls_h = self.part_latent(g_h)
+        part_logits = self.decode_part(cond, mu_h, mu_c, contact)
+
+        def kl(mean, logstd):
+            return (0.5 * (mean**2 + torch.exp(2 * logstd) - 1.0) - logstd).sum(-1)
+
+        return {
+            "contact": self.decode_contact(cond, mu_c),
+            "part_logits": part_logits,
+            "part": part_logits.argmax(-1),
+            "kl_contact": kl(mu_c, ls_c),
+            "kl_part": kl(mu_h, ls_h),
+        }
+
     # ------------------------------------------------------------------ sampling
 
     def latent(self, b: int, generator: torch.Generator | None, device, zero: bool = False) -> torch.Tensor:
