@@ -48,6 +48,24 @@ def _project(root: Path, mano: Path | None) -> Path:
     return root
 
 
+#: the 3 mm contact margin, and rounding: a contact point lies this near its object's surface
+ON_SURFACE_M = 0.0035
+
+
+def _farthest_contact_m(results: Path, mesh_path: Path) -> float:
+    """The farthest labelled contact point (the object's frame) from the mesh's surface, m."""
+    mesh = trimesh.Trimesh(*read_mesh(mesh_path))
+    points = np.array(ds.dataset(results / "labels" / "contacts").to_table(columns=["point_object"])
+                      .column("point_object").to_pylist())
+    return float(trimesh.proximity.closest_point(mesh, points)[1].max())
+
+
+def _grasp_statuses(results: Path) -> list[str]:
+    """The dataset's grasps' metric statuses, in the table's order."""
+    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
+    return [m["status"] for m in metrics]
+
+
 @pytest.fixture(scope="module")
 def grab_run(grab_fixture, fake_mano, tmp_path_factory):
     root = _project(tmp_path_factory.mktemp("grab_run"), fake_mano)
@@ -92,7 +110,7 @@ def test_labels_lie_on_the_objects_as_grab_placed_them(grab_run, grab_fixture):
         for obj in {c["object_id"] for c in mine}:
             points = np.array([c["point_object"] for c in mine if c["object_id"] == obj])
             _, dist, _ = trimesh.proximity.closest_point(meshes[obj], points)
-            assert dist.max() < 0.0035, (side, obj, dist.max())
+            assert dist.max() < ON_SURFACE_M, (side, obj, dist.max())
 
 
 def test_stable_samples_hold_their_object_against_gravity(grab_run):
@@ -137,12 +155,8 @@ def test_an_ho3d_root_is_imported_and_labelled_by_the_workflow(ho3d_fixture, fak
     assert sorted(s["sample_id"] for s in samples) == ["ho3d_train_MC1_0000", "ho3d_train_MC1_0002"]
     assert all(s["status"] == "labelled" and s["n_contacts"] > 0 for s in samples), [
         s["failed_reason"] for s in samples]
-    mesh = trimesh.Trimesh(*read_mesh(ho3d_fixture[1] / "models" / HO3D_OBJECT / "textured_simple.obj"))
-    points = np.array(ds.dataset(results / "labels" / "contacts").to_table(columns=["point_object"])
-                      .column("point_object").to_pylist())
-    assert trimesh.proximity.closest_point(mesh, points)[1].max() < 0.0035
-    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
-    assert [m["status"] for m in metrics] == ["scored", "scored"]
+    assert _farthest_contact_m(results, ho3d_fixture[1] / "models" / HO3D_OBJECT / "textured_simple.obj") < ON_SURFACE_M
+    assert _grasp_statuses(results) == ["scored", "scored"]
     del config["import"]
     (root / "config.yaml").write_text(yaml.safe_dump(config))
     proc = _snakemake(root, "-n", "--config", f"dataset={ho3d_fixture[0]}")
@@ -171,9 +185,8 @@ def test_snakemake_labels_a_dexycb_root_end_to_end(dexycb_fixture, tmp_path):
     for sample_id, sample in manifest.items():
         mesh = trimesh.Trimesh(*read_mesh(sample.object_mesh))
         points = np.array([c["point_object"] for c in contacts if c["sample_id"] == sample_id])
-        assert len(points) and trimesh.proximity.closest_point(mesh, points)[1].max() < 0.0035, sample_id
-    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
-    assert sorted(m["status"] for m in metrics) == ["scored", "scored"]
+        assert len(points) and trimesh.proximity.closest_point(mesh, points)[1].max() < ON_SURFACE_M, sample_id
+    assert sorted(_grasp_statuses(results)) == ["scored", "scored"]
 
 
 def test_snakemake_labels_an_oakink_root_end_to_end(oakink_fixture, tmp_path):
@@ -191,12 +204,8 @@ def test_snakemake_labels_an_oakink_root_end_to_end(oakink_fixture, tmp_path):
         s["failed_reason"] for s in samples]
     assert sum(s["sample_id"].startswith("oakink_image_") for s in samples) == 2
     assert len((results / "import" / "manifest.skipped.tsv").read_text().splitlines()) == 3
-    mesh = trimesh.Trimesh(*read_mesh(next((root / "shape" / "OakInkObjectsV2").glob("*/align/*.obj"))))
-    points = np.array(ds.dataset(results / "labels" / "contacts").to_table(columns=["point_object"])
-                      .column("point_object").to_pylist())
-    assert trimesh.proximity.closest_point(mesh, points)[1].max() < 0.0035
-    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
-    assert [m["status"] for m in metrics] == ["scored"] * 3
+    assert _farthest_contact_m(results, next((root / "shape" / "OakInkObjectsV2").glob("*/align/*.obj"))) < ON_SURFACE_M
+    assert _grasp_statuses(results) == ["scored"] * 3
 
 
 def test_snakemake_labels_an_arctic_root_end_to_end(arctic_fixture, fake_mano, tmp_path):
@@ -217,9 +226,5 @@ def test_snakemake_labels_an_arctic_root_end_to_end(arctic_fixture, fake_mano, t
                                                        "arctic_s01_box_grab_01_00012_right"]
     reasons = [s["failed_reason"] for s in samples]
     assert all(s["status"] == "labelled" and s["n_contacts"] > 0 for s in samples), reasons
-    mesh = trimesh.Trimesh(*read_mesh(results / "import" / "objects" / "box_+11.0deg.ply"))
-    points = np.array(ds.dataset(results / "labels" / "contacts").to_table(columns=["point_object"])
-                      .column("point_object").to_pylist())
-    assert trimesh.proximity.closest_point(mesh, points)[1].max() < 0.0035
-    metrics = ds.dataset(results / "metrics" / "dataset" / "grasps", format="parquet").to_table().to_pylist()
-    assert [m["status"] for m in metrics] == ["scored", "scored"]
+    assert _farthest_contact_m(results, results / "import" / "objects" / "box_+11.0deg.ply") < ON_SURFACE_M
+    assert _grasp_statuses(results) == ["scored", "scored"]

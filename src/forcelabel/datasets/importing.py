@@ -115,13 +115,14 @@ class TorchSafeUnpickler(SafeUnpickler):
     (OakInk-Image's annotations): a tensor's rebuild, its storage loaded with
     ``weights_only`` (torch's own unpickler would run the storage's pickle unchecked)."""
 
+    #: what a pickled tensor needs beyond SafeUnpickler's: its rebuild and its dict
+    TENSOR_CLASSES = frozenset({("torch._utils", "_rebuild_tensor_v2"), ("collections", "OrderedDict")})
+
     def find_class(self, module: str, name: str):
-        if (module, name) == ("torch._utils", "_rebuild_tensor_v2"):
-            return super(SafeUnpickler, self).find_class(module, name)
+        if (module, name) in self.TENSOR_CLASSES:
+            return pickle.Unpickler.find_class(self, module, name)
         if (module, name) == ("torch.storage", "_load_from_bytes"):
             return _storage_from_bytes
-        if (module, name) == ("collections", "OrderedDict"):
-            return super(SafeUnpickler, self).find_class(module, name)
         return super().find_class(module, name)
 
 

@@ -68,14 +68,16 @@ GRASPS = "oakink_shape_v2"
 PARAMS = "hand_param.pkl"
 FIELDS = {"pose": 48, "shape": 10, "tsl": 3}
 MESH_SUFFIXES = (".obj", ".ply")
+#: OakInk-Image's annotations under the root, and its frame list
+ANNO = Path("image") / "anno"
+SEQ_ALL = ANNO / "seq_all.json"
 
 
 def is_oakink_root(path: str | Path) -> bool:
     """Whether ``path`` holds OakInk-Shape (``shape/oakink_shape_v2/``, ``shape/metaV2/``)
     or OakInk-Image (``image/anno/seq_all.json``)."""
     shape = Path(path) / SHAPE
-    return ((shape / GRASPS).is_dir() and (shape / "metaV2").is_dir()) or (
-        Path(path) / "image" / "anno" / "seq_all.json").is_file()
+    return ((shape / GRASPS).is_dir() and (shape / "metaV2").is_dir()) or (Path(path) / SEQ_ALL).is_file()
 
 
 def oakink_split(object_id: str) -> str:
@@ -162,7 +164,7 @@ def read_general_info(path: Path) -> dict[str, np.ndarray]:
 def image_frames(root: Path) -> list[tuple[str, int, int, int]]:
     """(``<sequence>/<timestamp>``, subject flag, frame, the least camera) of every frame
     of ``image/anno/seq_all.json``, once for all its cameras, in its order."""
-    entries = json.loads((root / "image" / "anno" / "seq_all.json").read_text())
+    entries = json.loads((root / SEQ_ALL).read_text())
     first: dict[tuple, int] = {}
     for seq, flag, frame, cam in entries:
         key = (str(seq), int(flag), int(frame))
@@ -174,11 +176,19 @@ def image_splits(root: Path, split: str) -> dict[tuple, str]:
     """(sequence, flag, frame) -> train or test from the toolkit's split files ({} without them)."""
     out = {}
     for name in ("train", "test"):
-        path = root / "image" / "anno" / "split" / split / f"seq_{name}.json"
+        path = root / ANNO / "split" / split / f"seq_{name}.json"
         if path.is_file():
             for seq, flag, frame, *_ in json.loads(path.read_text()):
                 out[(str(seq), int(flag), int(frame))] = name
     return out
+
+
+def _skip(out: Imported, source: str, frame: int, err: Exception) -> None:
+    """A frame or grasp left out for ``err``: its reason (a ValueError's own words, else
+    the error's type too) recorded in ``out`` and logged."""
+    reason = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
+    out.skipped.append(Skipped(source, frame, reason))
+    log.warning("OakInk %s: skipped: %s", source, reason)
 
 
 def _import_image(root: Path, mano: Path, hand, ok, out: Imported) -> None:
@@ -190,7 +200,7 @@ def _import_image(root: Path, mano: Path, hand, ok, out: Imported) -> None:
     centres: dict[Path, np.ndarray] = {}
     for seq, flag, frame, cam in image_frames(root):
         info_str = "__".join(map(str, (seq, flag, frame, cam))).replace("/", "__")
-        path = root / "image" / "anno" / "general_info" / f"{info_str}.pkl"
+        path = root / ANNO / "general_info" / f"{info_str}.pkl"
         source = str(path.relative_to(root))
         out.count("image frames")
         oid = seq.split("_")[0]
@@ -203,16 +213,15 @@ def _import_image(root: Path, mano: Path, hand, ok, out: Imported) -> None:
             if mesh not in centres:
                 centres[mesh] = bbox_centre(mesh)
         except Exception as err:
-            reason = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
-            out.skipped.append(Skipped(source, frame, reason))
-            log.warning("OakInk %s: skipped: %s", source, reason)
+            _skip(out, source, frame, err)
             continue
         quats = info["hand_pose"].reshape(16, 4)
         aa = Rotation.from_quat(quats[:, [1, 2, 3, 0]]).as_rotvec()  # w first -> scipy's x, y, z, w
         betas = info["hand_shape"]
         pose = info["obj_anno"].reshape(4, 4)  # canonical (re-centred) -> world
         position, quaternion = object_pose(pose[:3, :3], pose[:3, :3] @ -centres[mesh] + pose[:3, 3], turn)
-        go, transl = hand_params(aa[0], info["hand_tsl"] - hand.rest_root(betas), hand.rest_root(betas), turn)
+        root_joint = hand.rest_root(betas)
+        go, transl = hand_params(aa[0], info["hand_tsl"] - root_joint, root_joint, turn)
         sample_id = f"oakink_image_{seq.replace('/', '_')}_{flag}_{frame:05d}"
         out.rows.append(row(sample_id, "right", oid, mesh, position, quaternion, go, aa[1:].reshape(45), transl,
                             mano, splits.get((seq, flag, frame), "train"), source, frame, betas=betas))
@@ -233,7 +242,7 @@ def import_oakink(root: str | Path, mano: str | Path, settings: Settings) -> Imp
         raise ValueError(f"{root}: no OakInk-Shape ({SHAPE}/{GRASPS}/ and {SHAPE}/metaV2/) nor OakInk-Image "
                          "(image/anno/seq_all.json)")
     out = Imported()
-    if (root / "image" / "anno" / "seq_all.json").is_file():
+    if (root / SEQ_ALL).is_file():
         _import_image(root, mano, hand, ok, out)
     if not (root / SHAPE / GRASPS).is_dir():
         return out
@@ -253,15 +262,13 @@ def import_oakink(root: str | Path, mano: str | Path, settings: Settings) -> Imp
             if mesh not in centres:
                 centres[mesh] = bbox_centre(mesh)
         except Exception as err:
-            reason = f"{type(err).__name__}: {err}" if not isinstance(err, ValueError) else str(err)
-            out.skipped.append(Skipped(source, 0, reason))
-            log.warning("OakInk %s: skipped: %s", source, reason)
+            _skip(out, source, 0, err)
             continue
         betas = params["shape"]
         # manotorch's center_idx 0: the wrist joint at tsl; smplx-style transl puts it at J0 + transl
-        transl = params["tsl"] - hand.rest_root(betas)
+        root_joint = hand.rest_root(betas)
         position, quaternion = object_pose(np.eye(3), -centres[mesh], turn)
-        go, transl = hand_params(params["pose"][:3], transl, hand.rest_root(betas), turn)
+        go, transl = hand_params(params["pose"][:3], params["tsl"] - root_joint, root_joint, turn)
         sample_id = "_".join(["oakink", cat, oid, gid] + ([vid] if vid else []))
         out.rows.append(row(sample_id, "right", object_id, mesh, position, quaternion, go, params["pose"][3:], transl,
                             mano, oakink_split(object_id), source, 0, betas=betas))

@@ -19,6 +19,7 @@ samples, and a sample whose hand or object changed is labelled again, alone.
 from __future__ import annotations
 
 import logging
+import shutil
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -76,7 +77,6 @@ def label_samples(
     ``progress`` gets one line per sample (:func:`progress_line`: n of N, its outcome,
     seconds, the shard's ETA); default: the log.
     """
-    import shutil
     import time
 
     from forcelabel.labelling.decompose_hand import run_decompose_hand
@@ -121,8 +121,6 @@ def label_samples(
 
 def _remove_intermediates(paths: dict[str, Path]) -> None:
     """Remove a sample's hand hulls, sweep scene and sweep (its label keeps what they gave)."""
-    import shutil
-
     paths["hand_hulls"].unlink(missing_ok=True)
     paths["sweep"].unlink(missing_ok=True)
     shutil.rmtree(paths["work_scene"], ignore_errors=True)

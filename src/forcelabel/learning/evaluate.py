@@ -301,6 +301,7 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
 
     metrics = tally.means()
     part_ratio, ratio, ratio_w = _ratios(metrics)
+    judging = load_settings(settings).evaluate
     per = tally.per
     counts = {k: int(sum(v is not None and bool(np.isfinite(v)) for v in values)) for k, values in sorted(per.items())}
     return {
@@ -321,9 +322,9 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
         "average_predictor_majority_part": average.majority_part,
         "average_predictor_majority_force_class": average.majority_force_class,
         "verdicts": judge(metrics, counts),
-        "targets": targets(metrics, load_settings(settings).evaluate.targets),
-        "collapse_nats": float(load_settings(settings).evaluate.collapse_nats),
-        "collapsed": collapsed(metrics, float(load_settings(settings).evaluate.collapse_nats)),
+        "targets": targets(metrics, judging.targets),
+        "collapse_nats": float(judging.collapse_nats),
+        "collapsed": collapsed(metrics, float(judging.collapse_nats)),
         "part_force_error_ratio_model_to_average": part_ratio,
         "force_error_ratio_model_to_average": ratio,
         "weighted_force_error_ratio_model_to_best_average": ratio_w,

@@ -59,6 +59,7 @@ def force_maps(examples: Sequence[dict]):
 
 
 def _num(value) -> str:
+    """A metric as shown on the page, four significant digits ("n/a" for None)."""
     return "n/a" if value is None else f"{value:.4g}"
 
 
@@ -66,16 +67,12 @@ def _judged_table(result: dict) -> list[str]:
     from forcelabel.learning.evaluate import JUDGED
 
     m, n = result["metrics"], result.get("n_samples", {})
-
-    def shown(x):
-        return "n/a" if x is None else f"{x:.4g}"
-
     rows = ["<table><tr><th>result</th><th>held-out samples</th><th>model</th><th>trivial answers</th></tr>"]
     for name, key, higher, baselines in JUDGED:
-        trivial = "; ".join(f"{esc(label)} {value(bkey, m.get(bkey), shown(m.get(bkey)))}" for label, bkey in baselines)
+        trivial = "; ".join(f"{esc(label)} {value(bkey, m.get(bkey), _num(m.get(bkey)))}" for label, bkey in baselines)
         better = "higher" if higher else "lower"
         rows.append(f"<tr><td>{esc(name)} ({better} is better)</td><td class=num>{n.get(key, 0)}</td>"
-                    f"<td class=num>{value(key, m.get(key), shown(m.get(key)))}</td><td>{trivial}</td></tr>")
+                    f"<td class=num>{value(key, m.get(key), _num(m.get(key)))}</td><td>{trivial}</td></tr>")
     rows.append("</table>")
     return rows
 

@@ -36,6 +36,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from forcelabel.learning.model.encoder import PointBatchNorm1d, PointConv1d, PointNet2Encoder
+from forcelabel.learning.model.losses import kl_normal
 
 
 class PointMLP(nn.Module):
@@ -134,6 +135,17 @@ class ForceCVAE(nn.Module):
     def _tile(z: torch.Tensor, n: int) -> torch.Tensor:
         return z.unsqueeze(1).expand(-1, n, -1)
 
+    def encode_contact(self, cond, contact) -> tuple[torch.Tensor, torch.Tensor]:
+        """The contact latent's posterior (mean, log std), (B, z) each, of a contact map (B, N)."""
+        _, g_c = self.contact_encoder(torch.cat([cond, contact.unsqueeze(-1)], -1))
+        return self.contact_latent(g_c)
+
+    def encode_part(self, cond, z_c, part_embedded) -> tuple[torch.Tensor, torch.Tensor]:
+        """The part latent's posterior (mean, log std), (B, z) each, of an embedded part
+        map (B, N, h) given the contact latent z_c (B, z)."""
+        _, g_h = self.part_encoder(torch.cat([cond, self._tile(z_c, cond.shape[1]), part_embedded], -1))
+        return self.part_latent(g_h)
+
     def decode_contact(self, cond, z_c):
         logit, _ = self.contact_decoder(torch.cat([cond, self._tile(z_c, cond.shape[1])], -1))
         return torch.sigmoid(logit.squeeze(-1))
@@ -169,13 +181,10 @@ class ForceCVAE(nn.Module):
     def forward(self, xyz, normals, gravity, contact, part, force_class) -> dict[str, torch.Tensor]:
         """Posteriors and teacher-forced reconstructions of a batch of true maps."""
         cond = self.object_features(xyz, normals, gravity)
-        n = cond.shape[1]
         e_part = self.part_embedding(part)
-        _, g_c = self.contact_encoder(torch.cat([cond, contact.unsqueeze(-1)], -1))
-        mu_c, ls_c = self.contact_latent(g_c)
+        mu_c, ls_c = self.encode_contact(cond, contact)
         z_c = mu_c + torch.randn_like(mu_c) * ls_c.exp()
-        _, g_h = self.part_encoder(torch.cat([cond, self._tile(z_c, n), e_part], -1))
-        mu_h, ls_h = self.part_latent(g_h)
+        mu_h, ls_h = self.encode_part(cond, z_c, e_part)
         z_h = mu_h + torch.randn_like(mu_h) * ls_h.exp()
         onehot = F.one_hot(force_class, self.spec.n_force_classes).to(cond.dtype)
         _, g_f = self.force_encoder(torch.cat([cond, contact.unsqueeze(-1), e_part, onehot], -1))
@@ -200,22 +209,15 @@ class ForceCVAE(nn.Module):
         KL to the prior (B,) nats: what the latents carry. A latent that has collapsed
         (KL near 0) decodes the prior's map whatever the true one."""
         cond = self.object_features(xyz, normals, gravity)
-        n = cond.shape[1]
-        _, g_c = self.contact_encoder(torch.cat([cond, contact.unsqueeze(-1)], -1))
-        mu_c, ls_c = self.contact_latent(g_c)
-        _, g_h = self.part_encoder(torch.cat([cond, self._tile(mu_c, n), self.part_embedding(part)], -1))
-        mu_h, ls_h = self.part_latent(g_h)
+        mu_c, ls_c = self.encode_contact(cond, contact)
+        mu_h, ls_h = self.encode_part(cond, mu_c, self.part_embedding(part))
         part_logits = self.decode_part(cond, mu_h, mu_c, contact)
-
-        def kl(mean, logstd):
-            return (0.5 * (mean**2 + torch.exp(2 * logstd) - 1.0) - logstd).sum(-1)
-
         return {
             "contact": self.decode_contact(cond, mu_c),
             "part_logits": part_logits,
             "part": part_logits.argmax(-1),
-            "kl_contact": kl(mu_c, ls_c),
-            "kl_part": kl(mu_h, ls_h),
+            "kl_contact": kl_normal(mu_c, ls_c),
+            "kl_part": kl_normal(mu_h, ls_h),
         }
 
     # ------------------------------------------------------------------ sampling
@@ -249,8 +251,7 @@ class ForceCVAE(nn.Module):
             contact_map = self.decode_contact(cond, z_c)
         else:
             contact_map = contact
-            _, g_c = self.contact_encoder(torch.cat([cond, contact.unsqueeze(-1)], -1))
-            z_c, _ = self.contact_latent(g_c)
+            z_c, _ = self.encode_contact(cond, contact)
         part_logits = self.decode_part(cond, z_h, z_c, contact_map)
         part_map = part_logits.argmax(-1) if part is None else part
         force_logits = self.decode_force(cond, z_f, part_map, contact_map)
