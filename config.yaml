@@ -97,6 +97,13 @@ sweep:
     n: 20
     low_end_factor: 0.1      # r'_min = 0.1 r_i0 when i0 is the first coarse value
     high_end_factor: 1.2     # r'_max = 1.2 r_i0 when i0 is the last coarse value
+  backend: cpu               # cpu: mujoco.batch, float64; warp: MuJoCo Warp searches many samples at once
+                             # (float32), each chosen r simulated again on the CPU for its label (docs/scaling.md)
+  warp:                      # how the warp backend runs (none of it changes a label)
+    device: null             # a Warp device ("cuda:0", "cpu"); null: the GPU where Warp sees one, else the CPU
+    tile_samples: 64         # K samples' scenes side by side in one Warp model
+    tile_gap_m: 0.5          # free space between two tiles
+    contacts_per_sample: 128 # contact room per sample and world (more raises, naming this key)
 
 # The label (docs/method.md 5).
 label:
@@ -327,6 +334,7 @@ resources:
   min_runtime_min: 5         # the least time a job asks for, minutes
   threads: 2                 # threads of demo, sweep, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object, optimise_metrics
   train_gpus: 0              # GPUs the train_model job asks for (0: none)
+  label_shard_gpus: 1        # with sweep.backend: warp, GPUs each label_shard job asks for (cpu: none)
   # a GRAB or HO-3D import reads every sequence once: about 0.1 CPU s a kept frame (bench/import_speed.py),
   # so an hour bounds GRAB's full release at its stride of 10; its frames are unknown before it runs
   import_dataset: {mem_mb: 2000, s: 3600.0}

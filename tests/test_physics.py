@@ -21,6 +21,7 @@ from forcelabel.labelling.sweep import (
     sweep_dampratio,
 )
 from forcelabel.meshes import quat_to_matrix
+from helpers import two_boxes
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -421,31 +422,11 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(settings, tmp_p
     its labelled forces carrying its weight (9.81 N up)."""
     import pyarrow.parquet as pq
 
-    from forcelabel.datasets.prepare import prepare_manifest, read_prepared
-    from forcelabel.labelling.decompose_object import run_decompose_object
     from forcelabel.labelling.label_shard import label_samples
     from forcelabel.labelling.paths import sample_paths
     from forcelabel.labelling.shard import run_shard
 
-    _, _, posed = _hand_hulls(settings, global_orient=np.array([math.pi, 0.0, 0.0]))
-    trimesh.Trimesh(posed.vertices, posed.faces, process=False).export(str(tmp_path / "hand.ply"))
-    np.save(tmp_path / "hand.labels.npy", posed.part_labels)
-    trimesh.creation.box(extents=[0.05, 0.05, 0.03]).export(str(tmp_path / "box.ply"))
-    palm = posed.vertices[posed.part_labels == 0]
-    rest = [palm[:, 0].mean(), palm[:, 1].mean(), palm[:, 2].max() + 0.015 - 0.0005]
-    away = [rest[0], rest[1] + 0.4, rest[2]]
-    header = "sample_id hand_mesh hand_labels side object_id object_mesh obj_x obj_y obj_z obj_qw obj_qx obj_qy obj_qz"
-    rows = [header.split()] + [
-        [sid, "hand.ply", "hand.labels.npy", "right", "box", "box.ply", *(repr(float(v)) for v in pos),
-         "1", "0", "0", "0"]
-        for sid, pos in (("rest", rest), ("fall", away))
-    ]
-    (tmp_path / "m.tsv").write_text("\n".join("\t".join(r) for r in rows) + "\n")
-    prepare_manifest(tmp_path / "m.tsv", tmp_path / "manifest.parquet")
-    prepared = read_prepared(tmp_path / "manifest.parquet")
-    results = tmp_path / "results"
-    hulls = sample_paths(results, "rest", prepared.key("rest"))["object_hulls"]
-    run_decompose_object(tmp_path / "box.ply", hulls, settings, cache_dir=tmp_path / "cache")
+    prepared, results = two_boxes(settings, tmp_path)
     labels = label_samples(prepared, ["rest", "fall"], results, settings, nthread=2)
     # a run killed between a label and its clean-up leaves intermediates: a rerun that
     # finds the label current removes them, and redoes nothing

@@ -130,6 +130,9 @@ def user_error(err: BaseException) -> str | None:
         return f"invalid manifest: {err}"
     if isinstance(err, MeshError):
         return f"{err.path}: {err.cause}"
+    warp = sys.modules.get("forcelabel.labelling.sweep_warp")  # sweep.backend: warp, not installed
+    if warp is not None and isinstance(err, warp.WarpMissing):
+        return str(err)
     train = sys.modules.get("forcelabel.learning.train")  # a model file's error (not imported here: torch)
     if train is not None and isinstance(err, train.ModelFileError):
         return f"{err.path}: {err.cause}"

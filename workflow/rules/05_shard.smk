@@ -48,11 +48,13 @@ else:
             rows=shard_rows,
             results=folder("output", "samples", up=3),
         message:
-            job_message("every stage of a shard's samples (log: {log})", wildcards=("shard",))
+            job_message("every stage of a shard's samples (log: {log})", wildcards=("shard",), gpu=True)
         threads: rule_threads("label_shard")
         resources:
             mem_mb=mem_mb("label_shard"),
             runtime=runtime_min("label_shard"),
+            # sweep.backend: warp searches the shard's samples at once on a GPU
+            gpu=SETTINGS.resources.label_shard_gpus if SETTINGS.sweep.backend == "warp" else 0,
         log:
             f"{RESULTS}/logs/label_shard/{{shard}}.log",
         benchmark:

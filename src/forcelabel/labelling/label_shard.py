@@ -74,6 +74,9 @@ def label_samples(
     must exist. Every stage runs with ``settings``. Hand hulls, the sweep's scenes and
     sweeps are removed after use unless ``keep_intermediate``; the scenes users open
     unless ``keep_scenes``.
+    With ``sweep.backend: warp`` every sample's scene is made first, then all are
+    searched at once on MuJoCo Warp (:func:`forcelabel.labelling.sweep_warp.search_scenes`),
+    then each is labelled from the CPU's simulation of its chosen r.
     ``progress`` gets one line per sample (:func:`progress_line`: n of N, its outcome,
     seconds, the shard's ETA); default: the log.
     """
@@ -85,9 +88,31 @@ def label_samples(
     from forcelabel.labelling.sweep import run_sweep
 
     report = progress if progress is not None else log.info
+    warp = settings.sweep.backend == "warp"
+    if warp:
+        from forcelabel.labelling.sweep_warp import require_warp, search_scenes
+
+        require_warp()  # before any work: one line if it is not installed
     sample_ids = list(sample_ids)
     out = []
     spent: list[float] = []  # seconds of each sample labelled by this call
+    waiting = []  # with the warp backend: the samples whose scenes wait for one search
+
+    def finish(n, sample_id, sample, paths, inputs, model, seconds, found=None):
+        t0 = time.perf_counter()
+        run_sweep(paths["work_scene"], paths["sweep"], settings, nthread=nthread, model=model, found=found)
+        run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], settings,
+                   mirrored=sample.side == "left", model=model, sample=sample, inputs=inputs)
+        if not keep_intermediate:
+            _remove_intermediates(paths)
+        if not keep_scenes:
+            shutil.rmtree(paths["scene"], ignore_errors=True)
+        release_memory()
+        failure = read_failure(load_npz(paths["labels"]))
+        spent.append(seconds + time.perf_counter() - t0)
+        outcome = "labelled" if failure is None else f"failed at {failure.stage}: {failure.reason}"
+        report(progress_line(n, len(sample_ids), sample_id, outcome, spent[-1], spent))
+
     for n, sample_id in enumerate(sample_ids, start=1):
         t0 = time.perf_counter()
         sample = prepared.sample(sample_id)
@@ -103,19 +128,19 @@ def label_samples(
                            problem=prepared.problem(sample_id), mano=sample.mano)
         # the scene is compiled once, and its model handed on
         model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], settings)
-        run_sweep(paths["work_scene"], paths["sweep"], settings, nthread=nthread, model=model)
-        run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], settings,
-                   mirrored=sample.side == "left", model=model, sample=sample, inputs=inputs)
-        if not keep_intermediate:
-            _remove_intermediates(paths)
-        if not keep_scenes:
-            shutil.rmtree(paths["scene"], ignore_errors=True)
-        del model
-        release_memory()
-        failure = read_failure(load_npz(paths["labels"]))
-        spent.append(time.perf_counter() - t0)
-        outcome = "labelled" if failure is None else f"failed at {failure.stage}: {failure.reason}"
-        report(progress_line(n, len(sample_ids), sample_id, outcome, spent[-1], spent))
+        job = (n, sample_id, sample, paths, inputs, model, time.perf_counter() - t0)
+        if warp:
+            waiting.append(job)
+        else:
+            finish(*job)
+    if waiting:
+        t0 = time.perf_counter()
+        searched = [job for job in waiting if job[5] is not None]  # a scene that failed has no model
+        found = dict(zip([job[1] for job in searched],
+                         search_scenes([job[3]["work_scene"] for job in searched], settings)))
+        share = (time.perf_counter() - t0) / len(waiting)
+        for job in waiting:
+            finish(*job[:-1], job[-1] + share, found=found.get(job[1]))
     return out
 
 

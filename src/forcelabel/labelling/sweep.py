@@ -279,14 +279,18 @@ def sweep_arrays(result: SweepResult) -> dict[str, np.ndarray]:
     }
 
 
-def run_sweep(scene_dir, out_path, settings: Settings, nthread: int = 1, model: mujoco.MjModel | None = None) -> None:
+def run_sweep(scene_dir, out_path, settings: Settings, nthread: int = 1, model: mujoco.MjModel | None = None,
+              found=None) -> None:
     """Edge of the stage: sweep the scene in ``scene_dir`` (``settings.sweep``,
     ``settings.scene``), write ``out_path`` (.npz).
 
     A scene folder holding a failure record passes it on; a sweep whose every
     candidate went unstable is recorded as a failure of this stage. ``model``: the
     scene's model as :func:`forcelabel.labelling.scene.load_model` compiled it, when the caller
-    holds it already (``forcelabel label-shard``); otherwise it is loaded.
+    holds it already (``forcelabel label-shard``); otherwise it is loaded. With
+    ``sweep.backend: warp`` the search runs on MuJoCo Warp
+    (:mod:`forcelabel.labelling.sweep_warp`; ``found``: its result for this scene,
+    when the caller searched many scenes at once) and the chosen r on the CPU.
     """
     import logging
 
@@ -302,7 +306,16 @@ def run_sweep(scene_dir, out_path, settings: Settings, nthread: int = 1, model: 
     if model is None:
         model = load_model(scene_dir)
     index = index_scene(model)
-    result = sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=nthread)
+    if settings.sweep.backend == "warp":
+        from forcelabel.labelling.sweep_warp import label_trajectory, search_scenes
+
+        if found is None:
+            found = search_scenes([scene_dir], settings)[0]
+        result, how = label_trajectory(model, index, found, settings.sweep, settings.scene, nthread=nthread)
+        if how != "warp":
+            log.warning("%s: swept on the CPU instead (%s)", scene_dir, how)
+    else:
+        result = sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=nthread)
     if result.unstable_reason:
         log.error("%s: simulation unstable: %s", scene_dir, result.unstable_reason)
         write_failure(out_path, Failure("sweep", result.unstable_reason))

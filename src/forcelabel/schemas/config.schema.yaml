@@ -264,6 +264,25 @@ properties:
           n: {type: integer, minimum: 2, default: 20}
           low_end_factor: {$ref: "#/definitions/positive", default: 0.1}
           high_end_factor: {$ref: "#/definitions/positive", default: 1.2}
+      backend:
+        enum: [cpu, warp]
+        default: cpu
+        description: >
+          cpu: every candidate on mujoco.batch (float64); warp: MuJoCo Warp searches (float32, many samples
+          at once), the chosen r simulated again on the CPU for the label (pip install -r environment-warp.txt)
+      warp:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: how the warp backend runs; none of it changes a label
+        properties:
+          device:
+            type: ["null", string]
+            default: null
+            description: a Warp device name (cuda:0, cpu); null, the GPU where Warp sees one, else the CPU
+          tile_samples: {type: integer, minimum: 1, default: 64, description: samples side by side in one Warp model}
+          tile_gap_m: {$ref: "#/definitions/positive", default: 0.5, description: free space between two tiles (m)}
+          contacts_per_sample: {type: integer, minimum: 8, default: 128, description: contact room per sample and world}
 
   label:
     type: object
@@ -1018,6 +1037,7 @@ properties:
       min_runtime_min: {$ref: "#/definitions/count", default: 5, description: the least time a job asks for (minutes)}
       threads: {$ref: "#/definitions/count", default: 2, description: threads of sweep, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object and optimise_metrics}
       train_gpus: {type: integer, minimum: 0, default: 0, description: GPUs the train_model job asks for (0 none)}
+      label_shard_gpus: {type: integer, minimum: 0, default: 1, description: "with sweep.backend: warp, GPUs each label_shard job asks for (the cpu backend: none)"}
       import_dataset:
         type: object
         additionalProperties: false

@@ -1,0 +1,299 @@
+"""Stage 3 on a GPU (``sweep.backend: warp``): the damping-ratio search of many samples
+at once on MuJoCo Warp, the chosen r of each simulated again on the CPU (docs/scaling.md).
+
+The search. K samples' sweep scenes (``sweep.warp.tile_samples``) are put side by side
+in one model, each in its own tile of a square grid ``sweep.warp.tile_gap_m`` apart
+(the objects fall along -z, so no two samples' bodies meet; a tile's geoms collide
+only with geoms of their own colour, so even an object thrown out of its tile meets
+no neighbour's). Each Warp world holds every tile and simulates one candidate damping
+ratio: the coarse stage's candidates (eq. 3) first, the same in every tile, then each
+sample's own fine candidates (eqs. 4-6) through a per-world, per-geom ``geom_solref``.
+Each candidate's score is |p_T - p_0|, as on the CPU; non-finite is unstable (+inf).
+
+The label. Warp steps in float32, so it only searches: the fine candidate it chose for
+a sample is simulated once more by :func:`forcelabel.labelling.sweep.simulate`
+(float64, the CPU path's own code), and that trajectory makes the label. Where the
+search and the CPU agree on r the label is the CPU pipeline's label, bit for bit; the
+sweep's candidate scores in it are Warp's. A chosen r that the CPU finds unstable, or
+a sample whose every candidate went unstable on Warp, is swept on the CPU instead.
+
+MuJoCo Warp is an optional install (``pip install -r environment-warp.txt``);
+:func:`require_warp` says so in one line where it is missing.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from forcelabel.config import SceneSettings, Settings, SweepSettings
+from forcelabel.labelling.scene import HAND_GEOM_PREFIX, OBJECT_BODY, SCENE_FILE, SceneIndex, n_steps
+from forcelabel.labelling.sweep import (
+    SweepResult,
+    _com_from_qpos,
+    coarse_candidates,
+    fine_candidates,
+    fine_range,
+    simulate,
+    sweep_dampratio,
+)
+
+log = logging.getLogger(__name__)
+
+#: The install that brings MuJoCo Warp (a file beside ``environment.txt``).
+WARP_REQUIREMENTS = "environment-warp.txt"
+#: Collision colours: a tile's geoms collide with geoms of the same colour only
+#: (contype = conaffinity = one bit); colours repeat every COLOURS_X tiles along x and
+#: COLOURS_Y along y, so two tiles of one colour are at least 5 tiles apart.
+COLOURS_X, COLOURS_Y = 6, 5
+
+
+class WarpMissing(RuntimeError):
+    """``sweep.backend: warp`` asked for, and MuJoCo Warp not installed."""
+
+
+def require_warp():
+    """The modules ``(warp, mujoco_warp)``, or :class:`WarpMissing` with the install line."""
+    try:
+        import mujoco_warp
+        import warp
+    except ImportError as err:
+        raise WarpMissing(
+            f"sweep.backend: warp needs MuJoCo Warp, which is not installed ({err.name} is missing): "
+            f"pip install -r {WARP_REQUIREMENTS}"
+        ) from None
+    return warp, mujoco_warp
+
+
+@dataclass(frozen=True)
+class Tile:
+    """One sample's place in a tiled model: its hand geoms (h,) and object body ids,
+    its free joint's qpos address, its object's body-frame centre of mass (3,) m,
+    and its tile's offset (3,) m from the sample's own frame."""
+
+    hand_geoms: np.ndarray
+    object_body: int
+    free_qpos: int
+    ipos: np.ndarray
+    offset: np.ndarray
+
+
+def tile_offsets(extents_m: np.ndarray, gap_m: float) -> np.ndarray:
+    """Offsets (K, 3) m of K tiles on a square grid in the xy plane: cells as wide as
+    the largest scene's xy extent (``extents_m`` (K, 2) m) plus ``gap_m``."""
+    k = len(extents_m)
+    side = math.ceil(math.sqrt(k))
+    cell = float(np.max(extents_m)) + gap_m
+    i = np.arange(k)
+    return np.stack([(i % side) * cell, (i // side) * cell, np.zeros(k)], axis=1)
+
+
+def tile_scenes(scene_dirs: Sequence[str | Path], gap_m: float) -> tuple[mujoco.MjModel, list[Tile]]:
+    """One model of the sweep scenes ``scene_dirs`` (each ``scene.xml``), side by side.
+
+    Each scene is attached under the prefix ``t<k>/`` at its tile's offset
+    (:func:`tile_offsets`); the first scene's options (time step, gravity) are the
+    model's. Returns the compiled model and each sample's :class:`Tile`.
+    """
+    specs = [mujoco.MjSpec.from_file(str(Path(d) / SCENE_FILE)) for d in scene_dirs]
+    extents = []
+    for spec in specs:
+        model = spec.compile()
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        lo = np.min(data.geom_xpos - model.geom_rbound[:, None], axis=0)
+        hi = np.max(data.geom_xpos + model.geom_rbound[:, None], axis=0)
+        extents.append((hi - lo)[:2])
+    offsets = tile_offsets(np.array(extents), gap_m)
+    parent = mujoco.MjSpec()
+    parent.modelname = "forcelabel_tiles"
+    parent.option.timestep = specs[0].option.timestep
+    parent.option.gravity = specs[0].option.gravity
+    side = math.ceil(math.sqrt(len(specs)))
+    for k, spec in enumerate(specs):
+        colour = 1 << ((k % side) % COLOURS_X + COLOURS_X * ((k // side) % COLOURS_Y))
+        for geom in spec.geoms:
+            geom.contype = colour
+            geom.conaffinity = colour
+        frame = parent.worldbody.add_frame(pos=offsets[k].tolist())
+        parent.attach(spec, frame=frame, prefix=f"t{k}/")
+    model = parent.compile()
+    tiles = []
+    for k in range(len(specs)):
+        prefix = f"t{k}/"
+        hand = [g for g in range(model.ngeom)
+                if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith(prefix + HAND_GEOM_PREFIX)]
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, prefix + OBJECT_BODY)
+        tiles.append(Tile(
+            hand_geoms=np.asarray(hand, dtype=np.int64),
+            object_body=int(body),
+            free_qpos=int(model.jnt_qposadr[model.body_jntadr[body]]),
+            ipos=model.body_ipos[body].copy(),
+            offset=offsets[k],
+        ))
+    return model, tiles
+
+
+@dataclass
+class Search:
+    """One sample's search on Warp: candidates and scores (m, +inf unstable) of both
+    stages, the best of each (indices), and the chosen r (NaN: every coarse or fine
+    candidate went unstable)."""
+
+    coarse_r: np.ndarray
+    coarse_score: np.ndarray
+    fine_r: np.ndarray
+    fine_score: np.ndarray
+    best_coarse: int
+    best_fine: int
+    dampratio: float
+
+
+def _device(settings_device: str | None) -> str:
+    warp, _ = require_warp()
+    if settings_device:
+        return settings_device
+    return "cuda:0" if warp.get_cuda_device_count() > 0 else "cpu"
+
+
+class TiledSimulator:
+    """The tiled model on a Warp device, ready to simulate one set of candidates a tile.
+
+    ``contacts_per_sample``: contact capacity per sample and world; a rollout that
+    needs more raises (so that no contact is silently dropped)."""
+
+    def __init__(self, model: mujoco.MjModel, tiles: list[Tile], nworld: int, contacts_per_sample: int,
+                 device: str):
+        warp, mjw = require_warp()
+        self.warp, self.mjw = warp, mjw
+        self.model, self.tiles, self.nworld, self.device = model, tiles, nworld, device
+        self.naconmax = nworld * len(tiles) * contacts_per_sample
+        # a pyramidal contact of condim c has 2 (c - 1) rows
+        rows = 2 * (int(np.max(model.geom_condim)) - 1)
+        self.njmax = len(tiles) * contacts_per_sample * rows
+        with warp.ScopedDevice(device):
+            self.m = mjw.put_model(model, batch_sizes={"geom_solref": nworld})
+            data = mujoco.MjData(model)
+            self.d = mjw.put_data(model, data, nworld=nworld, naconmax=self.naconmax, njmax=self.njmax)
+        self.qadr = np.array([t.free_qpos for t in tiles])
+
+    def rollout(self, dampratios: np.ndarray, nstep: int) -> np.ndarray:
+        """Scores |p_T - p_0| (K, nworld) m of every tile's sample at ``dampratios``
+        (K, nworld): tile k in world w has its hand geoms' damping ratio
+        ``dampratios[k, w]``; +inf where the state went non-finite."""
+        warp, mjw = self.warp, self.mjw
+        solref = np.repeat(self.model.geom_solref[None].astype(np.float32), self.nworld, axis=0)
+        for k, tile in enumerate(self.tiles):
+            solref[:, tile.hand_geoms, 1] = dampratios[k][:, None]
+        with warp.ScopedDevice(self.device):
+            self.m.geom_solref = warp.array(solref, dtype=warp.vec2)
+            mjw.reset_data(self.m, self.d)
+            mjw.forward(self.m, self.d)
+            q0 = self.d.qpos.numpy().astype(np.float64)
+            peak_con, peak_efc = 0, 0
+            for step in range(nstep):
+                mjw.step(self.m, self.d)
+                if step % 50 == 0 or step == nstep - 1:
+                    peak_con = max(peak_con, int(self.d.nacon.numpy()[0]))
+                    peak_efc = max(peak_efc, int(self.d.nefc.numpy().max()))
+            q1 = self.d.qpos.numpy().astype(np.float64)
+        if peak_con > self.naconmax or peak_efc > self.njmax:
+            raise RuntimeError(
+                f"MuJoCo Warp ran out of contact room ({peak_con} contacts of {self.naconmax}, "
+                f"{peak_efc} constraint rows of {self.njmax}): raise sweep.warp.contacts_per_sample"
+            )
+        scores = np.empty((len(self.tiles), self.nworld))
+        for k, tile in enumerate(self.tiles):
+            sl = slice(tile.free_qpos, tile.free_qpos + 7)
+            c0, _ = _com_from_qpos(q0[:, sl], tile.ipos)
+            c1, _ = _com_from_qpos(q1[:, sl], tile.ipos)
+            score = np.linalg.norm(c1 - c0, axis=1)
+            scores[k] = np.where(np.isfinite(score), score, np.inf)
+        return scores
+
+
+def search_tiles(model: mujoco.MjModel, tiles: list[Tile], sweep: SweepSettings, scene: SceneSettings,
+                 device: str | None = None) -> list[Search]:
+    """The coarse-to-fine search of docs/method.md 4 for every tile of ``model`` on
+    MuJoCo Warp (``device``: a Warp device name; None: ``sweep.warp.device``, then the
+    GPU where there is one, else the CPU)."""
+    nstep = n_steps(scene)
+    k = len(tiles)
+    nworld = max(sweep.coarse.n, sweep.fine.n)
+    sim = TiledSimulator(model, tiles, nworld, sweep.warp.contacts_per_sample,
+                         _device(device or sweep.warp.device))
+    coarse_r = coarse_candidates(sweep.coarse.n, sweep.coarse.log_r_min, sweep.coarse.log_r_max)
+    r = np.ones((k, nworld))
+    r[:, : sweep.coarse.n] = coarse_r
+    coarse_score = sim.rollout(r, nstep)[:, : sweep.coarse.n]
+    fine_r = np.ones((k, sweep.fine.n))
+    best_coarse = np.full(k, -1)
+    for i in range(k):
+        if np.isfinite(coarse_score[i]).any():
+            best_coarse[i] = int(np.argmin(coarse_score[i]))
+            lo, hi = fine_range(coarse_r, best_coarse[i], sweep.fine.low_end_factor, sweep.fine.high_end_factor)
+            fine_r[i] = fine_candidates(sweep.fine.n, lo, hi)
+    r = np.ones((k, nworld))
+    r[:, : sweep.fine.n] = fine_r
+    fine_score = sim.rollout(r, nstep)[:, : sweep.fine.n]
+    out = []
+    for i in range(k):
+        if best_coarse[i] < 0:
+            out.append(Search(coarse_r, coarse_score[i], np.array([]), np.array([]), -1, -1, math.nan))
+        elif not np.isfinite(fine_score[i]).any():
+            out.append(Search(coarse_r, coarse_score[i], fine_r[i], fine_score[i], int(best_coarse[i]), -1, math.nan))
+        else:
+            j0 = int(np.argmin(fine_score[i]))
+            out.append(Search(coarse_r, coarse_score[i], fine_r[i], fine_score[i], int(best_coarse[i]), j0,
+                              float(fine_r[i, j0])))
+    return out
+
+
+def label_trajectory(model: mujoco.MjModel, index: SceneIndex, found: Search, sweep: SweepSettings,
+                     scene: SceneSettings, nthread: int = 1) -> tuple[SweepResult, str]:
+    """The sweep result of one sample from its Warp search: the chosen r simulated on
+    the CPU (float64), the search's candidates and scores beside it; or, where the
+    search found no stable r or the CPU finds the chosen one unstable, the CPU's own
+    sweep. Returns the result and how it was made (``warp`` or the fallback's cause)."""
+    if math.isnan(found.dampratio):
+        return sweep_dampratio(model, index, sweep, scene, nthread=nthread), "every Warp candidate unstable"
+    chosen = simulate(model, index, np.array([found.dampratio]), n_steps(scene), nthread=1)
+    if chosen.unstable[0]:
+        return sweep_dampratio(model, index, sweep, scene, nthread=nthread), f"the CPU: {chosen.reason[0]}"
+    result = SweepResult(
+        found.coarse_r, found.coarse_score, found.fine_r, found.fine_score, found.best_coarse, found.best_fine,
+        found.dampratio, chosen.com[0], chosen.quat[0], chosen.state[0], "",
+    )
+    return result, "warp"
+
+
+def search_scenes(scene_dirs: Sequence[str | Path], settings: Settings) -> list[Search]:
+    """:func:`search_tiles` over ``scene_dirs`` in tiles of ``sweep.warp.tile_samples``."""
+    per_tile = settings.sweep.warp.tile_samples
+    out: list[Search] = []
+    for start in range(0, len(scene_dirs), per_tile):
+        chunk = list(scene_dirs[start : start + per_tile])
+        model, tiles = tile_scenes(chunk, settings.sweep.warp.tile_gap_m)
+        out.extend(search_tiles(model, tiles, settings.sweep, settings.scene))
+        log.info("Warp searched %d of %d samples", start + len(chunk), len(scene_dirs))
+    return out
+
+
+__all__ = [
+    "Search",
+    "Tile",
+    "TiledSimulator",
+    "WarpMissing",
+    "label_trajectory",
+    "require_warp",
+    "search_scenes",
+    "search_tiles",
+    "tile_offsets",
+    "tile_scenes",
+]

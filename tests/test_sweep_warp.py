@@ -1,0 +1,154 @@
+"""The warp backend of the sweep (``sweep.backend: warp``): tiles that do not meet, a
+search that agrees with the CPU's, labels that are the CPU's. The MuJoCo Warp runs use
+Warp's CPU device where there is no GPU (``pip install -r environment-warp.txt``)."""
+
+import math
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from forcelabel.config import default_settings
+from forcelabel.files import load_npz
+from forcelabel.labelling.label_shard import label_samples
+from forcelabel.labelling.paths import sample_paths
+from forcelabel.labelling.scene import index_scene, load_model, n_steps
+from forcelabel.labelling.sweep import _com_from_qpos, simulate
+from forcelabel.labelling.sweep_warp import WarpMissing, require_warp, tile_offsets, tile_scenes
+from helpers import two_boxes
+
+SEARCH_KEYS = ("coarse_dampratios", "coarse_displacements", "fine_dampratios", "fine_displacements")
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    """The two boxes' sweep scenes (rest, fall), as the scene stage writes them."""
+    from forcelabel.labelling.decompose_hand import run_decompose_hand
+    from forcelabel.labelling.scene import run_scene
+
+    settings = default_settings()
+    folder = tmp_path_factory.mktemp("warp_scenes")
+    prepared, results = two_boxes(settings, folder)
+    dirs = {}
+    for sid in ("rest", "fall"):
+        sample = prepared.sample(sid)
+        paths = sample_paths(results, sid, prepared.key(sid))
+        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], settings)
+        run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], settings)
+        dirs[sid] = paths["work_scene"]
+    return dirs
+
+
+def test_tile_offsets_leave_the_gap_between_scenes():
+    offsets = tile_offsets(np.array([[0.2, 0.1], [0.3, 0.25], [0.1, 0.1]]), gap_m=0.5)
+    assert offsets.shape == (3, 3)
+    np.testing.assert_allclose(offsets, [[0, 0, 0], [0.8, 0, 0], [0, 0.8, 0]])
+
+
+def test_tiled_scenes_meet_nothing_of_each_other(scenes):
+    """Four tiles (rest, fall, rest, fall) in one model, stepped on the CPU: each tile's
+    contacts are its own scene's, and each object moves as in its scene alone (to 1 nm
+    after 0.2 s: MuJoCo solves each island of constraints on its own)."""
+    order = ["rest", "fall", "rest", "fall"]
+    model, tiles = tile_scenes([scenes[s] for s in order], gap_m=0.5)
+    alone = {s: load_model(scenes[s]) for s in ("rest", "fall")}
+    assert model.ngeom == sum(alone[s].ngeom for s in order)
+    colours = [int(model.geom_contype[t.hand_geoms[0]]) for t in tiles]
+    assert len(set(colours)) == 4 and all(bin(c).count("1") == 1 for c in colours)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    tile_of = np.full(model.ngeom, -1)
+    for k, t in enumerate(tiles):
+        tile_of[t.hand_geoms] = k
+        tile_of[model.body_geomadr[t.object_body]: model.body_geomadr[t.object_body] + model.body_geomnum[t.object_body]] = k
+    pairs = [(tile_of[c.geom[0]], tile_of[c.geom[1]]) for c in data.contact[: data.ncon]]
+    assert all(a == b for a, b in pairs)
+    rest = mujoco.MjData(alone["rest"])
+    mujoco.mj_forward(alone["rest"], rest)
+    assert rest.ncon > 0 and data.ncon == 2 * rest.ncon
+    steps = 200
+    for _ in range(steps):
+        mujoco.mj_step(model, data)
+    for k, s in enumerate(order):
+        index = index_scene(alone[s])
+        one = simulate(alone[s], index, np.array([alone[s].geom_solref[index.hand_geoms[0], 1]]), steps)
+        qpos = data.qpos[tiles[k].free_qpos: tiles[k].free_qpos + 7]
+        moved = _com_from_qpos(qpos, tiles[k].ipos)[0] - tiles[k].offset
+        np.testing.assert_allclose(moved, one.com[0, -1], atol=1e-9)
+
+
+def test_warp_missing_says_how_to_install(monkeypatch):
+    from forcelabel.cli import user_error
+
+    monkeypatch.setitem(sys.modules, "mujoco_warp", None)  # as if not installed
+    with pytest.raises(WarpMissing) as err:
+        require_warp()
+    assert "pip install -r environment-warp.txt" in str(err.value)
+    assert user_error(err.value) == str(err.value) and "\n" not in str(err.value)
+
+
+warp_installed = pytest.mark.skipif(
+    "mujoco_warp" not in sys.modules and __import__("importlib").util.find_spec("mujoco_warp") is None,
+    reason="MuJoCo Warp not installed (pip install -r environment-warp.txt)",
+)
+
+
+@pytest.mark.slow  # MuJoCo Warp on its CPU device: its kernels compile, then 16 tiles step
+@warp_installed
+def test_a_sample_alone_and_in_a_tile_of_16_scores_the_same(scenes):
+    """The coarse stage of 50 steps: the rest box's scores alone and as the first of 16
+    tiles agree within float32 tolerance, and the Warp scores are the CPU's (float64)
+    within 2 %, or 0.1 mm where they are small."""
+    from forcelabel.labelling.sweep_warp import search_tiles
+
+    settings = default_settings().updated({"scene": {"duration_s": 0.05}})
+    order = ["rest"] + ["fall", "rest"] * 7 + ["fall"]
+    one = search_tiles(*tile_scenes([scenes["rest"]], 0.5), settings.sweep, settings.scene, device="cpu")[0]
+    many = search_tiles(*tile_scenes([scenes[s] for s in order], 0.5), settings.sweep, settings.scene, device="cpu")
+    np.testing.assert_allclose(many[0].coarse_score, one.coarse_score, rtol=1e-4, atol=1e-7)
+    for k in range(2, 16, 2):
+        np.testing.assert_allclose(many[k].coarse_score, one.coarse_score, rtol=1e-4, atol=1e-7)
+    model = load_model(scenes["rest"])
+    cpu = simulate(model, index_scene(model), one.coarse_r, n_steps(settings.scene)).scores
+    np.testing.assert_allclose(one.coarse_score, cpu, rtol=0.02, atol=1e-4)
+    # the falling boxes: nothing holds them, the same fall in every world
+    fall = np.array([many[k].coarse_score for k in range(1, 16, 2)])
+    t = settings.scene.duration_s
+    assert fall == pytest.approx(0.5 * 9.81 * t**2 * (1 - settings.scene.free_joint_damping * t / 3), rel=0.01)
+
+
+@pytest.mark.slow  # both backends label the two boxes; Warp on its CPU device
+@warp_installed
+def test_warp_backend_labels_are_the_cpus_where_r_agrees(tmp_path):
+    """The same two samples through ``label_samples`` on each backend: where Warp chose the
+    CPU's r every label array is the CPU's, bit for bit, but the search's scores; where
+    it did not, the CPU's displacement at Warp's r is within 1 mm or 2 % of its best."""
+    cpu_settings = default_settings()
+    warp_settings = cpu_settings.updated({"sweep": {"backend": "warp", "warp": {"device": "cpu"}}})
+    prepared, results = two_boxes(cpu_settings, tmp_path)
+    ids = ["rest", "fall"]
+    cpu = [load_npz(p) for p in label_samples(prepared, ids, results, cpu_settings, nthread=2)]
+    warp_results = tmp_path / "warp_results"
+    import shutil
+
+    shutil.copytree(results / "work" / "object_hulls", warp_results / "work" / "object_hulls")
+    warp = [load_npz(p) for p in label_samples(prepared, ids, warp_results, warp_settings, nthread=2)]
+    agreed = 0
+    for sid, c, w in zip(ids, cpu, warp):
+        assert "failed_stage" not in w, sid
+        if float(w["dampratio"]) == float(c["dampratio"]):
+            agreed += 1
+            assert set(w) == set(c)
+            for key in set(c) - set(SEARCH_KEYS):
+                np.testing.assert_array_equal(w[key], c[key], err_msg=f"{sid}: {key}")
+            assert np.isfinite(w["fine_displacements"]).all()
+        else:
+            best = float(np.linalg.norm(c["displacement"]))
+            at = float(np.linalg.norm(w["displacement"]))
+            assert at - best <= max(0.001, 0.02 * best), sid
+    # nothing holds the falling box: every candidate ties, both choose the first fine one
+    assert float(warp[1]["dampratio"]) == float(cpu[1]["dampratio"]) and agreed >= 1
+    b, t = cpu_settings.scene.free_joint_damping, cpu_settings.scene.duration_s
+    assert float(np.linalg.norm(warp[1]["displacement"])) == pytest.approx(
+        9.81 / b * (t - (1 - math.exp(-b * t)) / b), rel=0.01)
