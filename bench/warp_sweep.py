@@ -67,7 +67,8 @@ def agreement(results: Path, settings, n: int, tile: int, threads: int) -> None:
             far.append((sid, cpu_r, f.dampratio, cpu_best, at))
     print(f"Warp search of {len(ids)} samples in tiles of {tile}: {seconds:.1f} s ({len(ids) / seconds:.3f} samples/s)")
     print(f"  chose the CPU's r: {same} of {len(ids)} ({100 * same / len(ids):.1f} %)")
-    print(f"  elsewhere, CPU displacement at Warp's r within 1 mm or 2 % of the CPU's best: {near} of {len(ids) - same}")
+    print(f"  elsewhere, the CPU's displacement at Warp's r within 1 mm or 2 % of its best: "
+          f"{near} of {len(ids) - same}")
     for sid, cr, wr, best, at in far:
         print(f"    {sid}: CPU r {cr:.4g} ({best * 1000:.2f} mm), Warp r {wr:.4g} (CPU {at * 1000:.2f} mm there)")
 

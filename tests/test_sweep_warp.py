@@ -43,7 +43,7 @@ def scenes(tmp_path_factory):
 def test_tile_offsets_leave_the_gap_between_scenes():
     offsets = tile_offsets(np.array([[0.2, 0.1], [0.3, 0.25], [0.1, 0.1]]), gap_m=0.5)
     assert offsets.shape == (3, 3)
-    np.testing.assert_allclose(offsets, [[0, 0, 0], [0.8, 0, 0], [0, 0.8, 0]])
+    np.testing.assert_allclose(offsets, [[-0.4, -0.4, 0], [0.4, -0.4, 0], [-0.4, 0.4, 0]])
 
 
 def test_tiled_scenes_meet_nothing_of_each_other(scenes):
@@ -61,7 +61,8 @@ def test_tiled_scenes_meet_nothing_of_each_other(scenes):
     tile_of = np.full(model.ngeom, -1)
     for k, t in enumerate(tiles):
         tile_of[t.hand_geoms] = k
-        tile_of[model.body_geomadr[t.object_body]: model.body_geomadr[t.object_body] + model.body_geomnum[t.object_body]] = k
+        first = model.body_geomadr[t.object_body]
+        tile_of[first: first + model.body_geomnum[t.object_body]] = k
     pairs = [(tile_of[c.geom[0]], tile_of[c.geom[1]]) for c in data.contact[: data.ncon]]
     assert all(a == b for a, b in pairs)
     rest = mujoco.MjData(alone["rest"])
@@ -98,7 +99,8 @@ warp_installed = pytest.mark.skipif(
 @warp_installed
 def test_a_sample_alone_and_in_a_tile_of_16_scores_the_same(scenes):
     """The coarse stage of 50 steps: the rest box's scores alone and as the first of 16
-    tiles agree within float32 tolerance, and the Warp scores are the CPU's (float64)
+    tiles agree within float32 tolerance (5 um: a tile's positions, up to 1.2 m from the
+    origin, are resolved to 0.1 um, and 50 steps of contact amplify that), and the Warp scores are the CPU's (float64)
     within 2 %, or 0.1 mm where they are small."""
     from forcelabel.labelling.sweep_warp import search_tiles
 
@@ -106,16 +108,17 @@ def test_a_sample_alone_and_in_a_tile_of_16_scores_the_same(scenes):
     order = ["rest"] + ["fall", "rest"] * 7 + ["fall"]
     one = search_tiles(*tile_scenes([scenes["rest"]], 0.5), settings.sweep, settings.scene, device="cpu")[0]
     many = search_tiles(*tile_scenes([scenes[s] for s in order], 0.5), settings.sweep, settings.scene, device="cpu")
-    np.testing.assert_allclose(many[0].coarse_score, one.coarse_score, rtol=1e-4, atol=1e-7)
-    for k in range(2, 16, 2):
-        np.testing.assert_allclose(many[k].coarse_score, one.coarse_score, rtol=1e-4, atol=1e-7)
+    for k in range(0, 16, 2):
+        np.testing.assert_allclose(many[k].coarse_score, one.coarse_score, rtol=1e-4, atol=5e-6)
     model = load_model(scenes["rest"])
     cpu = simulate(model, index_scene(model), one.coarse_r, n_steps(settings.scene)).scores
     np.testing.assert_allclose(one.coarse_score, cpu, rtol=0.02, atol=1e-4)
-    # the falling boxes: nothing holds them, the same fall in every world
+    # the falling boxes: nothing holds them, the same fall in every world, the CPU's
+    model = load_model(scenes["fall"])
+    cpu_fall = simulate(model, index_scene(model), np.array([1.0]), n_steps(settings.scene)).scores[0]
     fall = np.array([many[k].coarse_score for k in range(1, 16, 2)])
-    t = settings.scene.duration_s
-    assert fall == pytest.approx(0.5 * 9.81 * t**2 * (1 - settings.scene.free_joint_damping * t / 3), rel=0.01)
+    assert cpu_fall == pytest.approx(0.0123, abs=1e-4)  # 1/2 g t^2 (t = 50 dt), less the damping's
+    np.testing.assert_allclose(fall, cpu_fall, rtol=1e-5)
 
 
 @pytest.mark.slow  # both backends label the two boxes; Warp on its CPU device

@@ -30,7 +30,7 @@ LABEL_SECTIONS = ("world", "hand", "decompose", "scene", "sweep", "label")
 #: size limits and cache folder (:data:`forcelabel.labelling.coacd_run.OPERATIONAL_KEYS`).
 #: So are the sweep's backend and its device, tile size and capacities: a label is the
 #: CPU's for the chosen r on either backend, and labels made already stay.
-OPERATIONAL = tuple(("decompose", "object", key) for key in OPERATIONAL_KEYS) + (("sweep", "backend"), ("sweep", "warp"))
+OPERATIONAL = (*(("decompose", "object", key) for key in OPERATIONAL_KEYS), ("sweep", "backend"), ("sweep", "warp"))
 
 
 def label_settings(settings: Settings) -> dict:

@@ -68,6 +68,7 @@ def require_warp():
             f"sweep.backend: warp needs MuJoCo Warp, which is not installed ({err.name} is missing): "
             f"pip install -r {WARP_REQUIREMENTS}"
         ) from None
+    warp.config.quiet = True  # not a line for each kernel module loaded
     return warp, mujoco_warp
 
 
@@ -85,13 +86,15 @@ class Tile:
 
 
 def tile_offsets(extents_m: np.ndarray, gap_m: float) -> np.ndarray:
-    """Offsets (K, 3) m of K tiles on a square grid in the xy plane: cells as wide as
-    the largest scene's xy extent (``extents_m`` (K, 2) m) plus ``gap_m``."""
+    """Offsets (K, 3) m of K tiles on a square grid in the xy plane, centred on the
+    origin (float32 resolves a position 1 m out to 0.06 um, 30 m out to 2 um): cells as
+    wide as the largest scene's xy extent (``extents_m`` (K, 2) m) plus ``gap_m``."""
     k = len(extents_m)
     side = math.ceil(math.sqrt(k))
     cell = float(np.max(extents_m)) + gap_m
     i = np.arange(k)
-    return np.stack([(i % side) * cell, (i // side) * cell, np.zeros(k)], axis=1)
+    centre = (side - 1) / 2
+    return np.stack([(i % side - centre) * cell, (i // side - centre) * cell, np.zeros(k)], axis=1)
 
 
 def tile_scenes(scene_dirs: Sequence[str | Path], gap_m: float) -> tuple[mujoco.MjModel, list[Tile]]:
