@@ -104,6 +104,7 @@ sweep:
     tile_samples: 64         # K samples' scenes side by side in one Warp model
     tile_gap_m: 0.5          # free space between two tiles
     contacts_per_sample: 128 # contact room per sample and world (more raises, naming this key)
+    cpu_candidates: 3        # Warp's best fine candidates simulated again on the CPU; the least displaced labels
 
 # The label (docs/method.md 5).
 label:
@@ -334,7 +335,7 @@ resources:
   min_runtime_min: 5         # the least time a job asks for, minutes
   threads: 2                 # threads of demo, sweep, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object, optimise_metrics
   train_gpus: 0              # GPUs the train_model job asks for (0: none)
-  label_shard_gpus: 1        # with sweep.backend: warp, GPUs each label_shard job asks for (cpu: none)
+  sweep_gpus: 1              # with sweep.backend: warp, GPUs each sweep or label_shard job asks for (cpu: none)
   # a GRAB or HO-3D import reads every sequence once: about 0.1 CPU s a kept frame (bench/import_speed.py),
   # so an hour bounds GRAB's full release at its stride of 10; its frames are unknown before it runs
   import_dataset: {mem_mb: 2000, s: 3600.0}

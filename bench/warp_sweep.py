@@ -2,9 +2,10 @@
 
 Agreement: on a labelled run's samples (``results``: the CPU backend's labels and the
 scenes users open, whose models are the sweep's), MuJoCo Warp searches every
-sample's damping ratio in tiles of ``--tile``; the bench prints the share of samples
-where it chose the CPU's r and, where it did not, how far the CPU's displacement at
-Warp's choice lies from the CPU's best (the issue's bound: 1 mm or 2 %).
+sample's damping ratio in tiles of ``--tile``; for each ``sweep.warp.cpu_candidates``
+M up to ``--cpu-candidates`` the bench prints the share of samples where the backend
+chose the CPU's r and, where it did not, whether the CPU's displacement at its choice
+lies within 1 mm or 2 % of the CPU's best.
 
 Speed: samples a second of the Warp search for tiles of each ``--speed-tiles`` size
 against ``mujoco.batch`` on ``--threads`` CPU threads, the same candidates and steps
@@ -12,7 +13,7 @@ against ``mujoco.batch`` on ``--threads`` CPU threads, the same candidates and s
 Where Warp sees no GPU it runs on its CPU device, and the figure is that device's:
 no GPU figure.
 
-    python bench/warp_sweep.py results [--samples 48] [--tile 48] [--speed-tiles 16,64] [--speed-steps 100]
+    python bench/warp_sweep.py results [--samples 48] [--tile 16] [--cpu-candidates 5] [--speed-tiles 16,64]
 """
 
 from __future__ import annotations
@@ -40,7 +41,10 @@ def _samples(results: Path) -> dict[str, dict]:
     return rows
 
 
-def agreement(results: Path, settings, n: int, tile: int, threads: int) -> None:
+def agreement(results: Path, settings, n: int, tile: int, threads: int, most: int) -> None:
+    """The Warp search of ``n`` labelled samples in tiles of ``tile``, against the CPU's
+    labels; for each ``cpu_candidates`` M of 1..``most``: the share of samples whose r is
+    the CPU's, and the CPU's displacement at the r chosen elsewhere."""
     rows = _samples(results)
     ids = sorted(rows)[:n]
     dirs = [results / "scenes" / sid for sid in ids]
@@ -50,27 +54,31 @@ def agreement(results: Path, settings, n: int, tile: int, threads: int) -> None:
     start = time.perf_counter()
     found = search_scenes(dirs, settings)
     seconds = time.perf_counter() - start
-    same, near, far = 0, 0, []
-    for sid, d, f in zip(ids, dirs, found):
-        cpu_r = rows[sid]["dampratio"]
-        cpu_best = rows[sid]["displacement_norm"]
-        if f.dampratio == cpu_r:
-            same += 1
-            continue
-        model = load_model(d)
-        index = index_scene(model)
-        at = simulate(model, index, np.array([f.dampratio]), n_steps(settings.scene)).scores[0]
-        gap = at - cpu_best
-        ok = gap <= max(0.001, 0.02 * cpu_best)
-        near += ok
-        if not ok:
-            far.append((sid, cpu_r, f.dampratio, cpu_best, at))
     print(f"Warp search of {len(ids)} samples in tiles of {tile}: {seconds:.1f} s ({len(ids) / seconds:.3f} samples/s)")
-    print(f"  chose the CPU's r: {same} of {len(ids)} ({100 * same / len(ids):.1f} %)")
-    print(f"  elsewhere, the CPU's displacement at Warp's r within 1 mm or 2 % of its best: "
-          f"{near} of {len(ids) - same}")
-    for sid, cr, wr, best, at in far:
-        print(f"    {sid}: CPU r {cr:.4g} ({best * 1000:.2f} mm), Warp r {wr:.4g} (CPU {at * 1000:.2f} mm there)")
+    coarse_same = sum(f.best_coarse == int(np.argmin(rows[sid]["coarse_displacements"])) for sid, f in zip(ids, found))
+    print(f"  the CPU's best coarse candidate: {coarse_same} of {len(ids)}")
+    # the CPU's scores of Warp's `most` best fine candidates, once for every M
+    ranked = []
+    for sid, d, f in zip(ids, dirs, found):
+        finite = np.flatnonzero(np.isfinite(f.fine_score))
+        best = finite[np.argsort(f.fine_score[finite], kind="stable")][:most]
+        model = load_model(d)
+        scores = simulate(model, index_scene(model), f.fine_r[best], n_steps(settings.scene), nthread=threads).scores
+        ranked.append((f.fine_r[best], scores))
+    for m in range(1, most + 1):
+        same, near, far = 0, 0, []
+        for sid, (r, scores) in zip(ids, ranked):
+            k = int(np.argmin(scores[:m]))
+            cpu_r, cpu_best = rows[sid]["dampratio"], rows[sid]["displacement_norm"]
+            if r[k] == cpu_r:
+                same += 1
+            elif scores[k] - cpu_best <= max(0.001, 0.02 * cpu_best):
+                near += 1
+            else:
+                far.append(f"{sid} ({cpu_best * 1000:.2f} mm at the CPU's r, {scores[k] * 1000:.2f} mm at Warp's)")
+        print(f"  cpu_candidates {m}: the CPU's r in {same} of {len(ids)} ({100 * same / len(ids):.1f} %); "
+              f"elsewhere within 1 mm or 2 % of the CPU's displacement: {near} of {len(ids) - same}"
+              + (f"; beyond: {', '.join(far)}" if far else ""))
 
 
 def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -> None:
@@ -113,7 +121,8 @@ def main() -> None:
     parser.add_argument("results", type=Path)
     parser.add_argument("--config", default="config.yaml")
     parser.add_argument("--samples", type=int, default=48)
-    parser.add_argument("--tile", type=int, default=48)
+    parser.add_argument("--tile", type=int, default=16)
+    parser.add_argument("--cpu-candidates", type=int, default=5, help="agreement for each cpu_candidates up to this")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--speed-tiles", default="16,64", help="tile sizes K to time (comma-separated; '' none)")
     parser.add_argument("--speed-steps", type=int, default=100)
@@ -122,7 +131,7 @@ def main() -> None:
     settings = load_settings(args.config)
     require_warp()
     if not args.no_agreement:
-        agreement(args.results, settings, args.samples, args.tile, args.threads)
+        agreement(args.results, settings, args.samples, args.tile, args.threads, args.cpu_candidates)
     if args.speed_tiles:
         speed(args.results, settings, [int(k) for k in args.speed_tiles.split(",")], args.speed_steps, args.threads)
 

@@ -155,3 +155,40 @@ def test_warp_backend_labels_are_the_cpus_where_r_agrees(tmp_path):
     b, t = cpu_settings.scene.free_joint_damping, cpu_settings.scene.duration_s
     assert float(np.linalg.norm(warp[1]["displacement"])) == pytest.approx(
         9.81 / b * (t - (1 - math.exp(-b * t)) / b), rel=0.01)
+
+
+@pytest.mark.slow  # the two-meshes set through Snakemake, its sweeps on Warp's CPU device
+@warp_installed
+def test_the_workflow_labels_the_two_meshes_on_warp_as_on_the_cpu(two_meshes_run, tmp_path):
+    """``snakemake -j2`` with ``sweep.backend: warp`` (shard jobs, tiles of 4 and 2 samples):
+    each job asks for a GPU; where Warp chose the CPU run's r the sample's label columns
+    and contacts are the CPU's; elsewhere the CPU's displacement at Warp's r is within
+    1 mm or 2 % of the CPU run's."""
+    from projects import LABEL_COLUMNS, job_messages, make_project, read_table
+
+    project = make_project(tmp_path, cache=two_meshes_run.cache)
+    extra = tmp_path / "warp.yaml"
+    extra.write_text("execution: {jobs: shard}\nsweep: {backend: warp, warp: {device: cpu}}\n")
+    proc = project.snakemake("-j2", configfiles=(extra,))
+    assert proc.returncode == 0, proc.stdout[-6000:]
+    asks = [fields for rule, _, fields in job_messages(proc.stdout) if rule == "label_shard"]
+    assert asks and all(fields.get("gpu") == "1" for fields in asks)
+    cpu = {r["sample_id"]: r for r in read_table(two_meshes_run.results, "samples").to_pylist()}
+    warp = {r["sample_id"]: r for r in read_table(project.results, "samples").to_pylist()}
+    assert set(warp) == set(cpu)
+    cpu_contacts = read_table(two_meshes_run.results, "contacts").to_pylist()
+    warp_contacts = read_table(project.results, "contacts").to_pylist()
+    agreed = []
+    for sid, c in cpu.items():
+        w = warp[sid]
+        assert w["status"] == c["status"] == "labelled", sid
+        if w["dampratio"] == c["dampratio"]:
+            agreed.append(sid)
+            assert {k: w[k] for k in LABEL_COLUMNS} == {k: c[k] for k in LABEL_COLUMNS}, sid
+            assert [x for x in warp_contacts if x["sample_id"] == sid] == \
+                [x for x in cpu_contacts if x["sample_id"] == sid], sid
+        else:
+            best = c["displacement_norm"]
+            assert w["displacement_norm"] - best <= max(0.001, 0.02 * best), sid
+    print(f"Warp chose the CPU's r in {len(agreed)} of {len(cpu)} samples: {agreed}")
+    assert len(agreed) >= len(cpu) // 2

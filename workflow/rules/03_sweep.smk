@@ -1,5 +1,5 @@
 # Stage 3: the coarse then fine damping-ratio sweep; the candidates of a stage run
-# in parallel on the rule's threads (mujoco.batch).
+# in parallel on the rule's threads (mujoco.batch), or with sweep.backend: warp on MuJoCo Warp.
 
 
 rule sweep:
@@ -8,17 +8,18 @@ rule sweep:
     output:
         sweep=keep(sample_file("sweep"), "keep_intermediate"),
     params:
-        config=stage_config("scene", "sweep"),
+        config=sweep_config(),
     message:
-        job_message("the damping-ratio sweep", wildcards=("sample",))
+        job_message("the damping-ratio sweep", wildcards=("sample",), gpu=True)
     threads: rule_threads("sweep")
     resources:
         mem_mb=mem_mb("sweep"),
         runtime=runtime_min("sweep"),
+        **sweep_backend_resources(),
     log:
         f"{RESULTS}/logs/sweep/{{sample}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/sweep/{{sample}}.tsv"
     shell:
         "forcelabel sweep --scene {input.scene} --out {output.sweep} --threads {threads}"
-        " --config-json {params.config:q} > {log} 2>&1"
+        " --config-json {params.config:q}" + SWEEP_BACKEND_ARGS + " > {log} 2>&1"

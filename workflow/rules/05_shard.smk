@@ -53,8 +53,7 @@ else:
         resources:
             mem_mb=mem_mb("label_shard"),
             runtime=runtime_min("label_shard"),
-            # sweep.backend: warp searches the shard's samples at once on a GPU
-            gpu=SETTINGS.resources.label_shard_gpus if SETTINGS.sweep.backend == "warp" else 0,
+            **sweep_backend_resources(),  # sweep.backend: warp searches the shard's samples at once on a GPU
         log:
             f"{RESULTS}/logs/label_shard/{{shard}}.log",
         benchmark:
@@ -63,7 +62,7 @@ else:
             "forcelabel label-shard --manifest {input.manifest} --shard {wildcards.shard}"
             " --results {params.results} --threads {threads}"
             " --samples-out {output.samples} --contacts-out {output.contacts}"
-            " --config-json {params.config:q} 2>&1 | tee {log}"
+            " --config-json {params.config:q}" + SWEEP_BACKEND_ARGS + " 2>&1 | tee {log}"
 
 
 rule summary:

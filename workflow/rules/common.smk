@@ -56,6 +56,39 @@ def stage_config(*sections):
     return SETTINGS.as_json(*sections)
 
 
+def sweep_backend_resources():
+    """The sweep's backend settings (``sweep.backend``, ``sweep.warp``) as Snakemake
+    resources (not params: a label is the CPU's for its r on either backend, so a
+    change relabels nothing), read by SWEEP_BACKEND_ARGS; the warp backend's jobs
+    also ask for ``resources.sweep_gpus`` GPUs."""
+    warp = SETTINGS.sweep.warp
+    return {
+        "gpu": SETTINGS.resources.sweep_gpus if SETTINGS.sweep.backend == "warp" else 0,
+        "sweep_backend": SETTINGS.sweep.backend,
+        "warp_device": warp.device or "auto",
+        "warp_tile_samples": warp.tile_samples,
+        "warp_tile_gap_m": str(warp.tile_gap_m),  # a float: as a string
+        "warp_contacts_per_sample": warp.contacts_per_sample,
+        "warp_cpu_candidates": warp.cpu_candidates,
+    }
+
+
+#: The command-line options that pass sweep_backend_resources() to a job.
+SWEEP_BACKEND_ARGS = (
+    " --backend {resources.sweep_backend} --warp-device {resources.warp_device}"
+    " --warp-tile-samples {resources.warp_tile_samples} --warp-tile-gap-m {resources.warp_tile_gap_m}"
+    " --warp-contacts-per-sample {resources.warp_contacts_per_sample}"
+    " --warp-cpu-candidates {resources.warp_cpu_candidates}"
+)
+
+
+def sweep_config():
+    """The sweep's params: the scene and sweep sections less the backend's settings
+    (they come as resources, sweep_backend_resources)."""
+    sections = label_settings(SETTINGS)
+    return json.dumps({key: sections[key] for key in ("scene", "sweep")}, sort_keys=True)
+
+
 def object_config():
     """CoACD's settings that change its hulls (not its time limits, size limit or cache
     folder: they decide whether it may run, not what it makes)."""

@@ -39,6 +39,36 @@ def _limits(args: argparse.Namespace) -> dict:
     return changes
 
 
+def add_backend(p: argparse.ArgumentParser) -> None:
+    """The sweep's backend options (the rules pass them as resources, not params: a
+    label is the CPU's for its r on either backend, so a change relabels nothing)."""
+    p.add_argument("--backend", choices=("cpu", "warp"), default=None,
+                   help="the sweep's backend (default: sweep.backend)")
+    p.add_argument("--warp-device", default=None,
+                   help="the warp backend's device, e.g. cuda:0 or cpu; auto: the GPU where Warp sees one "
+                        "(default: sweep.warp.device)")
+    p.add_argument("--warp-tile-samples", type=int, default=None,
+                   help="samples in one Warp model (default: sweep.warp.tile_samples)")
+    p.add_argument("--warp-tile-gap-m", type=float, default=None,
+                   help="free space between tiles, m (default: sweep.warp.tile_gap_m)")
+    p.add_argument("--warp-contacts-per-sample", type=int, default=None,
+                   help="contact room per sample and world (default: sweep.warp.contacts_per_sample)")
+    p.add_argument("--warp-cpu-candidates", type=int, default=None,
+                   help="Warp's best fine candidates simulated again on the CPU (default: sweep.warp.cpu_candidates)")
+
+
+def backend_settings(args: argparse.Namespace, settings):
+    """``settings`` with the sweep's backend options of ``args`` (:func:`add_backend`) set."""
+    keys = ("device", "tile_samples", "tile_gap_m", "contacts_per_sample", "cpu_candidates")
+    warp = {key: getattr(args, f"warp_{key}") for key in keys if getattr(args, f"warp_{key}", None) is not None}
+    if warp.get("device") == "auto":
+        warp["device"] = None
+    changes: dict = {"warp": warp} if warp else {}
+    if getattr(args, "backend", None):
+        changes["backend"] = args.backend
+    return settings.updated({"sweep": changes}) if changes else settings
+
+
 def _cmd_decompose_object(args: argparse.Namespace) -> int:
     from forcelabel.labelling.decompose_object import run_decompose_object
 
@@ -70,7 +100,14 @@ def _cmd_scene(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from forcelabel.labelling.sweep import run_sweep
 
-    run_sweep(args.scene, args.out, stage_config(args), nthread=args.threads)
+    settings = backend_settings(args, stage_config(args))
+    warp_sweep = None
+    if settings.sweep.backend == "warp":
+        from forcelabel.labelling.sweep_warp import require_warp, sweeper
+
+        require_warp()
+        warp_sweep = sweeper(args.scene, settings, nthread=args.threads)
+    run_sweep(args.scene, args.out, settings, nthread=args.threads, sweeper=warp_sweep)
     return 0
 
 
@@ -98,7 +135,7 @@ def _cmd_label_shard(args: argparse.Namespace) -> int:
     from forcelabel.labelling.label_shard import label_samples
     from forcelabel.labelling.shard import run_shard
 
-    settings = stage_config(args)
+    settings = backend_settings(args, stage_config(args))
     prepared = read_prepared(args.manifest)
     sample_ids = prepared.shards(settings.shard.samples_per_shard)[args.shard]
     labels = label_samples(
@@ -189,6 +226,7 @@ def add_sweep(sub) -> None:
     p.add_argument("--scene", required=True, help="scene folder")
     p.add_argument("--out", required=True, help="the sweep file to write (.npz)")
     p.add_argument("--threads", type=int, default=1, help="threads of the candidates' simulations")
+    add_backend(p)
     add_stage_config(p)
     p.set_defaults(func=_cmd_sweep)
 
@@ -224,6 +262,7 @@ def add_label_shard(sub) -> None:
     p.add_argument("--threads", type=int, default=1, help="threads of the sweep's simulations")
     p.add_argument("--samples-out", required=True, help="the samples shard to write (.parquet)")
     p.add_argument("--contacts-out", required=True, help="the contacts shard to write (.parquet)")
+    add_backend(p)
     add_stage_config(p)
     p.set_defaults(func=_cmd_label_shard)
 

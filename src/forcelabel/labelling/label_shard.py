@@ -90,7 +90,7 @@ def label_samples(
     report = progress if progress is not None else log.info
     warp = settings.sweep.backend == "warp"
     if warp:
-        from forcelabel.labelling.sweep_warp import require_warp, search_scenes
+        from forcelabel.labelling.sweep_warp import require_warp, search_scenes, sweeper
 
         require_warp()  # before any work: one line if it is not installed
     sample_ids = list(sample_ids)
@@ -100,7 +100,8 @@ def label_samples(
 
     def finish(n, sample_id, sample, paths, inputs, model, seconds, found=None):
         t0 = time.perf_counter()
-        run_sweep(paths["work_scene"], paths["sweep"], settings, nthread=nthread, model=model, found=found)
+        warp_sweep = sweeper(paths["work_scene"], settings, found, nthread) if warp else None
+        run_sweep(paths["work_scene"], paths["sweep"], settings, nthread=nthread, model=model, sweeper=warp_sweep)
         run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], settings,
                    mirrored=sample.side == "left", model=model, sample=sample, inputs=inputs)
         if not keep_intermediate:

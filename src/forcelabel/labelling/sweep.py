@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import mujoco
 import numpy as np
@@ -280,17 +281,16 @@ def sweep_arrays(result: SweepResult) -> dict[str, np.ndarray]:
 
 
 def run_sweep(scene_dir, out_path, settings: Settings, nthread: int = 1, model: mujoco.MjModel | None = None,
-              found=None) -> None:
+              sweeper: Callable[[mujoco.MjModel, SceneIndex], SweepResult] | None = None) -> None:
     """Edge of the stage: sweep the scene in ``scene_dir`` (``settings.sweep``,
     ``settings.scene``), write ``out_path`` (.npz).
 
     A scene folder holding a failure record passes it on; a sweep whose every
     candidate went unstable is recorded as a failure of this stage. ``model``: the
     scene's model as :func:`forcelabel.labelling.scene.load_model` compiled it, when the caller
-    holds it already (``forcelabel label-shard``); otherwise it is loaded. With
-    ``sweep.backend: warp`` the search runs on MuJoCo Warp
-    (:mod:`forcelabel.labelling.sweep_warp`; ``found``: its result for this scene,
-    when the caller searched many scenes at once) and the chosen r on the CPU.
+    holds it already (``forcelabel label-shard``); otherwise it is loaded.
+    ``sweeper``: what makes the result instead of :func:`sweep_dampratio` (the warp
+    backend's, :func:`forcelabel.labelling.sweep_warp.sweeper`).
     """
     import logging
 
@@ -306,14 +306,8 @@ def run_sweep(scene_dir, out_path, settings: Settings, nthread: int = 1, model: 
     if model is None:
         model = load_model(scene_dir)
     index = index_scene(model)
-    if settings.sweep.backend == "warp":
-        from forcelabel.labelling.sweep_warp import label_trajectory, search_scenes
-
-        if found is None:
-            found = search_scenes([scene_dir], settings)[0]
-        result, how = label_trajectory(model, index, found, settings.sweep, settings.scene, nthread=nthread)
-        if how != "warp":
-            log.warning("%s: swept on the CPU instead (%s)", scene_dir, how)
+    if sweeper is not None:
+        result = sweeper(model, index)
     else:
         result = sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=nthread)
     if result.unstable_reason:

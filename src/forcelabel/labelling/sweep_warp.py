@@ -10,11 +10,12 @@ ratio: the coarse stage's candidates (eq. 3) first, the same in every tile, then
 sample's own fine candidates (eqs. 4-6) through a per-world, per-geom ``geom_solref``.
 Each candidate's score is |p_T - p_0|, as on the CPU; non-finite is unstable (+inf).
 
-The label. Warp steps in float32, so it only searches: the fine candidate it chose for
-a sample is simulated once more by :func:`forcelabel.labelling.sweep.simulate`
-(float64, the CPU path's own code), and that trajectory makes the label. Where the
-search and the CPU agree on r the label is the CPU pipeline's label, bit for bit; the
-sweep's candidate scores in it are Warp's. A chosen r that the CPU finds unstable, or
+The label. Warp steps in float32, so it only searches: the ``sweep.warp.cpu_candidates``
+fine candidates it scored best for a sample are simulated once more by
+:func:`forcelabel.labelling.sweep.simulate` (float64, the CPU path's own code), and the
+least displaced of them makes the label. Where the search and the CPU agree on r the
+label is the CPU pipeline's label, bit for bit; the sweep's candidate scores in it are
+Warp's. A chosen r that the CPU finds unstable, or
 a sample whose every candidate went unstable on Warp, is swept on the CPU instead.
 
 MuJoCo Warp is an optional install (``pip install -r environment-warp.txt``);
@@ -260,20 +261,42 @@ def search_tiles(model: mujoco.MjModel, tiles: list[Tile], sweep: SweepSettings,
 
 def label_trajectory(model: mujoco.MjModel, index: SceneIndex, found: Search, sweep: SweepSettings,
                      scene: SceneSettings, nthread: int = 1) -> tuple[SweepResult, str]:
-    """The sweep result of one sample from its Warp search: the chosen r simulated on
-    the CPU (float64), the search's candidates and scores beside it; or, where the
-    search found no stable r or the CPU finds the chosen one unstable, the CPU's own
-    sweep. Returns the result and how it was made (``warp`` or the fallback's cause)."""
+    """The sweep result of one sample from its Warp search: the ``sweep.warp.cpu_candidates``
+    fine candidates Warp scored best simulated on the CPU (float64), the least
+    displaced of them chosen, the search's candidates and (Warp's) scores beside it;
+    or, where the search found no stable r or the CPU finds each of them unstable, the
+    CPU's own sweep. Returns the result and how it was made (``warp`` or the
+    fallback's cause)."""
     if math.isnan(found.dampratio):
         return sweep_dampratio(model, index, sweep, scene, nthread=nthread), "every Warp candidate unstable"
-    chosen = simulate(model, index, np.array([found.dampratio]), n_steps(scene), nthread=1)
-    if chosen.unstable[0]:
-        return sweep_dampratio(model, index, sweep, scene, nthread=nthread), f"the CPU: {chosen.reason[0]}"
+    finite = np.flatnonzero(np.isfinite(found.fine_score))
+    best = finite[np.argsort(found.fine_score[finite], kind="stable")][: sweep.warp.cpu_candidates]
+    rollouts = simulate(model, index, found.fine_r[best], n_steps(scene), nthread=nthread)
+    scores = rollouts.scores
+    if not np.isfinite(scores).any():
+        reasons = "; ".join(sorted({r for r in rollouts.reason if r}))
+        return sweep_dampratio(model, index, sweep, scene, nthread=nthread), f"the CPU: {reasons}"
+    k = int(np.argmin(scores))
     result = SweepResult(
-        found.coarse_r, found.coarse_score, found.fine_r, found.fine_score, found.best_coarse, found.best_fine,
-        found.dampratio, chosen.com[0], chosen.quat[0], chosen.state[0], "",
+        found.coarse_r, found.coarse_score, found.fine_r, found.fine_score, found.best_coarse, int(best[k]),
+        float(found.fine_r[best[k]]), rollouts.com[k], rollouts.quat[k], rollouts.state[k], "",
     )
     return result, "warp"
+
+
+def sweeper(scene_dir: str | Path, settings: Settings, found: Search | None = None, nthread: int = 1):
+    """What :func:`forcelabel.labelling.sweep.run_sweep` calls to make the sweep result of
+    ``scene_dir`` on the warp backend: :func:`label_trajectory` of ``found`` (the
+    scene's search, when the caller searched many at once; else searched here)."""
+
+    def sweep(model: mujoco.MjModel, index: SceneIndex) -> SweepResult:
+        search = found if found is not None else search_scenes([scene_dir], settings)[0]
+        result, how = label_trajectory(model, index, search, settings.sweep, settings.scene, nthread=nthread)
+        if how != "warp":
+            log.warning("%s: swept on the CPU instead (%s)", scene_dir, how)
+        return result
+
+    return sweep
 
 
 def search_scenes(scene_dirs: Sequence[str | Path], settings: Settings) -> list[Search]:
@@ -297,6 +320,7 @@ __all__ = [
     "require_warp",
     "search_scenes",
     "search_tiles",
+    "sweeper",
     "tile_offsets",
     "tile_scenes",
 ]

@@ -283,6 +283,7 @@ properties:
           tile_samples: {type: integer, minimum: 1, default: 64, description: samples side by side in one Warp model}
           tile_gap_m: {$ref: "#/definitions/positive", default: 0.5, description: free space between two tiles (m)}
           contacts_per_sample: {type: integer, minimum: 8, default: 128, description: contact room per sample and world}
+          cpu_candidates: {type: integer, minimum: 1, default: 3, description: "Warp's best fine candidates simulated again on the CPU (float64); the least displaced of them makes the label"}
 
   label:
     type: object
@@ -1037,7 +1038,7 @@ properties:
       min_runtime_min: {$ref: "#/definitions/count", default: 5, description: the least time a job asks for (minutes)}
       threads: {$ref: "#/definitions/count", default: 2, description: threads of sweep, label_shard, train_model, evaluate_model, grasp_metrics, optimise_object and optimise_metrics}
       train_gpus: {type: integer, minimum: 0, default: 0, description: GPUs the train_model job asks for (0 none)}
-      label_shard_gpus: {type: integer, minimum: 0, default: 1, description: "with sweep.backend: warp, GPUs each label_shard job asks for (the cpu backend: none)"}
+      sweep_gpus: {type: integer, minimum: 0, default: 1, description: "with sweep.backend: warp, GPUs each sweep or label_shard job asks for (the cpu backend: none)"}
       import_dataset:
         type: object
         additionalProperties: false
