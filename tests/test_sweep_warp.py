@@ -192,3 +192,23 @@ def test_the_workflow_labels_the_two_meshes_on_warp_as_on_the_cpu(two_meshes_run
             assert w["displacement_norm"] - best <= max(0.001, 0.02 * best), sid
     print(f"Warp chose the CPU's r in {len(agreed)} of {len(cpu)} samples: {agreed}")
     assert len(agreed) >= len(cpu) // 2
+
+
+@pytest.mark.slow  # one sweep on Warp's CPU device
+@warp_installed
+def test_forcelabel_sweep_on_warp_writes_the_cpus_trajectory(scenes, tmp_path):
+    """``forcelabel sweep --backend warp`` (the per-sample rule's command) on the falling
+    box: every candidate ties, so its r is the CPU's, and its trajectory the CPU's bit for bit."""
+    from forcelabel.cli import main
+    from forcelabel.labelling.sweep import sweep_dampratio
+
+    out = tmp_path / "sweep.npz"
+    assert main(["sweep", "--scene", str(scenes["fall"]), "--out", str(out), "--backend", "warp",
+                 "--warp-device", "cpu", "--warp-cpu-candidates", "1"]) == 0
+    warp = load_npz(out)
+    settings = default_settings()
+    model = load_model(scenes["fall"])
+    cpu = sweep_dampratio(model, index_scene(model), settings.sweep, settings.scene)
+    assert float(warp["dampratio"]) == cpu.dampratio
+    np.testing.assert_array_equal(warp["state"], cpu.state)
+    np.testing.assert_allclose(warp["coarse_displacements"], cpu.coarse_score, rtol=1e-4)
