@@ -92,7 +92,8 @@ def ours(prepared, sample_id: str, work: Path, config_json: str, threads: int) -
         "sweep": fl + ["sweep", "--scene", str(paths["work_scene"]), "--out", str(paths["sweep"]),
                        "--threads", str(threads)] + cfg,
         "label": fl + ["label", "--manifest", manifest, "--sample", sample_id, "--scene", str(paths["work_scene"]),
-                        "--sweep", str(paths["sweep"]), "--out", str(paths["labels"]),
+                        "--sweep", str(paths["sweep"]), "--object-hulls", str(paths["object_hulls"]),
+                        "--out", str(paths["labels"]),
                         "--viewer-scene", str(paths["scene"])] + cfg,
     }
     stages, peak = {}, 0.0
