@@ -21,8 +21,11 @@ PROVIDED_BY = {"mpl_toolkits": "matplotlib"}
 
 
 def declared() -> set[str]:
-    """The distributions pyproject.toml's [project] dependencies name (lower case)."""
-    deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
+    """The distributions pyproject.toml's [project] dependencies and optional
+    dependencies (extras) name (lower case)."""
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    extras = project.get("optional-dependencies", {}).values()
+    deps = [*project["dependencies"], *(d for extra in extras for d in extra)]
     return {re.split(r"[<>=!~ \[;]", d, maxsplit=1)[0].lower() for d in deps}
 
 
