@@ -106,8 +106,10 @@ def test_a_sample_alone_and_in_a_tile_of_16_scores_the_same(scenes):
 
     settings = default_settings().updated({"scene": {"duration_s": 0.05}})
     order = ["rest"] + ["fall", "rest"] * 7 + ["fall"]
-    one = search_tiles(*tile_scenes([scenes["rest"]], 0.5), settings.sweep, settings.scene, device="cpu")[0]
-    many = search_tiles(*tile_scenes([scenes[s] for s in order], 0.5), settings.sweep, settings.scene, device="cpu")
+    one = search_tiles(*tile_scenes([scenes["rest"]], 0.5), settings.sweep, settings.scene, [scenes["rest"]],
+                       device="cpu")[0]
+    dirs = [scenes[s] for s in order]
+    many = search_tiles(*tile_scenes(dirs, 0.5), settings.sweep, settings.scene, dirs, device="cpu")
     for k in range(0, 16, 2):
         np.testing.assert_allclose(many[k].coarse_score, one.coarse_score, rtol=1e-4, atol=5e-6)
     model = load_model(scenes["rest"])
@@ -212,3 +214,37 @@ def test_forcelabel_sweep_on_warp_writes_the_cpus_trajectory(scenes, tmp_path):
     assert float(warp["dampratio"]) == cpu.dampratio
     np.testing.assert_array_equal(warp["state"], cpu.state)
     np.testing.assert_allclose(warp["coarse_displacements"], cpu.coarse_score, rtol=1e-4)
+
+
+@pytest.mark.slow  # MuJoCo Warp on its CPU device
+@warp_installed
+def test_a_tile_that_blows_up_leaves_the_others_their_scores(tmp_path):
+    """A box sunk 2.5 cm into a slab and a box resting on one, at damping ratios from
+    1e-9 (where the CPU warns of a bad acceleration) to 5: at 1e-9 both are unstable,
+    as on the CPU, though float32 ends with an object that does not move; at the other
+    ratios each tile scores as alone, the CPU's scores within 2 %."""
+    import trimesh
+
+    from forcelabel.labelling.scene import build_spec
+    from forcelabel.labelling.sweep_warp import TiledSimulator
+
+    settings = default_settings()
+    slab = trimesh.creation.box([0.1, 0.1, 0.02])
+    dirs = {}
+    for name, height, z in (("sunk", 0.05, 0.0), ("rest", 0.03, 0.0245)):
+        box = trimesh.creation.box([0.05, 0.05, height])
+        spec = build_spec([(slab.vertices, slab.faces)], [0], [(box.vertices, box.faces)], np.array([0.0, 0.0, z]),
+                          np.array([1.0, 0, 0, 0]), settings.scene, settings.world, 1.0)
+        dirs[name] = tmp_path / name
+        dirs[name].mkdir()
+        (dirs[name] / "scene.xml").write_text(spec.to_xml())
+    r = np.array([1e-9, 1e-3, 0.1, 1.0, 5.0])
+    model, tiles = tile_scenes([dirs["rest"], dirs["sunk"]], 0.5)
+    scores, suspect = TiledSimulator(model, tiles, len(r), 128, "cpu").rollout(np.tile(r, (2, 1)), 200)
+    for k, name in enumerate(("rest", "sunk")):
+        own = load_model(dirs[name])
+        cpu = simulate(own, index_scene(own), r, 200)
+        assert cpu.unstable[0] and not cpu.unstable[1:].any()
+        assert scores[k, 0] == np.inf or suspect[k, 0], name  # unstable, or to be simulated again
+        np.testing.assert_allclose(scores[k, 1:], cpu.scores[1:], rtol=0.02)
+        assert not suspect[k, 1:].any()

@@ -8,7 +8,11 @@ only with geoms of their own colour, so even an object thrown out of its tile me
 no neighbour's). Each Warp world holds every tile and simulates one candidate damping
 ratio: the coarse stage's candidates (eq. 3) first, the same in every tile, then each
 sample's own fine candidates (eqs. 4-6) through a per-world, per-geom ``geom_solref``.
-Each candidate's score is |p_T - p_0|, as on the CPU; non-finite is unstable (+inf).
+A world's constraints are solved together: where one tile's forces blow up past what
+float32 holds, the other tiles' scores of that world are simulated again on the CPU.
+Each candidate's score is |p_T - p_0|, as on the CPU; a sample one of whose contact
+forces went NaN or beyond MuJoCo's limit (mjMAXVAL; where the CPU warns of a bad
+acceleration) is unstable there (+inf).
 
 The label. Warp steps in float32, so it only searches: the ``sweep.warp.cpu_candidates``
 fine candidates it scored best for a sample are simulated once more by
@@ -34,7 +38,15 @@ import mujoco
 import numpy as np
 
 from forcelabel.config import SceneSettings, Settings, SweepSettings
-from forcelabel.labelling.scene import HAND_GEOM_PREFIX, OBJECT_BODY, SCENE_FILE, SceneIndex, n_steps
+from forcelabel.labelling.scene import (
+    HAND_GEOM_PREFIX,
+    OBJECT_BODY,
+    SCENE_FILE,
+    SceneIndex,
+    index_scene,
+    load_model,
+    n_steps,
+)
 from forcelabel.labelling.sweep import (
     SweepResult,
     _com_from_qpos,
@@ -159,6 +171,39 @@ class Search:
     dampratio: float
 
 
+def _bad_force_kernel():
+    """A Warp kernel that marks each (world, tile) one of whose contacts' constraint
+    forces or reference accelerations went NaN or beyond ``limit``. Float32 cannot
+    carry the stiffness of a tiny damping ratio: where MuJoCo on the CPU warns of a bad
+    acceleration (mjWARN_BADQACC), Warp can end with forces of 1e12 N and an object
+    that does not move (a score of 0), or with no force at all; this is the test that
+    finds both."""
+    warp, _ = require_warp()
+
+    @warp.kernel
+    def mark_bad_force(nacon: warp.array(dtype=int), worldid: warp.array(dtype=int),
+                       geom: warp.array(dtype=warp.vec2i), efc_address: warp.array2d(dtype=int),
+                       dim: warp.array(dtype=int), force: warp.array2d(dtype=float),
+                       aref: warp.array2d(dtype=float),
+                       tile_of_geom: warp.array(dtype=int), limit: float, bad: warp.array2d(dtype=int)):
+        c = warp.tid()
+        if c >= nacon[0]:
+            return
+        world = worldid[c]
+        tile = tile_of_geom[geom[c][0]]
+        if tile < 0:
+            tile = tile_of_geom[geom[c][1]]
+        for j in range(2 * (dim[c] - 1)):
+            adr = efc_address[c, j]
+            if adr >= 0:
+                f = force[world, adr]
+                a = aref[world, adr]
+                if warp.isnan(f) or warp.abs(f) > limit or warp.isnan(a) or warp.abs(a) > limit:
+                    bad[world, tile] = 1
+
+    return mark_bad_force
+
+
 def _device(settings_device: str | None) -> str:
     warp, _ = require_warp()
     if settings_device:
@@ -185,12 +230,24 @@ class TiledSimulator:
             self.m = mjw.put_model(model, batch_sizes={"geom_solref": nworld})
             data = mujoco.MjData(model)
             self.d = mjw.put_data(model, data, nworld=nworld, naconmax=self.naconmax, njmax=self.njmax)
-        self.qadr = np.array([t.free_qpos for t in tiles])
+        self.mark_bad_force = _bad_force_kernel()
+        tile_of_geom = np.full(model.ngeom, -1, dtype=np.int32)
+        for k, tile in enumerate(tiles):
+            tile_of_geom[tile.hand_geoms] = k
+            first = model.body_geomadr[tile.object_body]
+            tile_of_geom[first : first + model.body_geomnum[tile.object_body]] = k
+        with warp.ScopedDevice(device):
+            self.tile_of_geom = warp.array(tile_of_geom, dtype=int)
 
-    def rollout(self, dampratios: np.ndarray, nstep: int) -> np.ndarray:
+    def rollout(self, dampratios: np.ndarray, nstep: int) -> tuple[np.ndarray, np.ndarray]:
         """Scores |p_T - p_0| (K, nworld) m of every tile's sample at ``dampratios``
         (K, nworld): tile k in world w has its hand geoms' damping ratio
-        ``dampratios[k, w]``; +inf where the state went non-finite."""
+        ``dampratios[k, w]``; +inf where one of its contacts' forces or reference
+        accelerations went NaN or beyond
+        MuJoCo's ``mjMAXVAL`` at any step (:func:`_bad_force_kernel`) or its state
+        went non-finite; and which other scores (K, nworld) bool are suspect: a world's
+        constraints are solved together, so forces beyond the limit in one tile can
+        stop the solver for every tile of that world."""
         warp, mjw = self.warp, self.mjw
         solref = np.repeat(self.model.geom_solref[None].astype(np.float32), self.nworld, axis=0)
         for k, tile in enumerate(self.tiles):
@@ -200,13 +257,19 @@ class TiledSimulator:
             mjw.reset_data(self.m, self.d)
             mjw.forward(self.m, self.d)
             q0 = self.d.qpos.numpy().astype(np.float64)
+            bad = warp.zeros((self.nworld, len(self.tiles)), dtype=int)
+            contact = self.d.contact
             peak_con, peak_efc = 0, 0
             for step in range(nstep):
                 mjw.step(self.m, self.d)
+                warp.launch(self.mark_bad_force, dim=self.naconmax, outputs=[bad],
+                            inputs=[self.d.nacon, contact.worldid, contact.geom, contact.efc_address, contact.dim,
+                                    self.d.efc.force, self.d.efc.aref, self.tile_of_geom, float(mujoco.mjMAXVAL)])
                 if step % 50 == 0 or step == nstep - 1:
                     peak_con = max(peak_con, int(self.d.nacon.numpy()[0]))
                     peak_efc = max(peak_efc, int(self.d.nefc.numpy().max()))
             q1 = self.d.qpos.numpy().astype(np.float64)
+            bad = bad.numpy().astype(bool)
         if peak_con > self.naconmax or peak_efc > self.njmax:
             raise RuntimeError(
                 f"MuJoCo Warp ran out of contact room ({peak_con} contacts of {self.naconmax}, "
@@ -218,24 +281,36 @@ class TiledSimulator:
             c0, _ = _com_from_qpos(q0[:, sl], tile.ipos)
             c1, _ = _com_from_qpos(q1[:, sl], tile.ipos)
             score = np.linalg.norm(c1 - c0, axis=1)
-            scores[k] = np.where(np.isfinite(score), score, np.inf)
-        return scores
+            unstable = bad[:, k] | ~np.isfinite(score)
+            scores[k] = np.where(unstable, np.inf, score)
+        suspect = bad.any(axis=1)[None, :] & ~bad.T
+        return scores, suspect
 
 
 def search_tiles(model: mujoco.MjModel, tiles: list[Tile], sweep: SweepSettings, scene: SceneSettings,
-                 device: str | None = None) -> list[Search]:
+                 scene_dirs: Sequence[str | Path], device: str | None = None) -> list[Search]:
     """The coarse-to-fine search of docs/method.md 4 for every tile of ``model`` on
     MuJoCo Warp (``device``: a Warp device name; None: ``sweep.warp.device``, then the
-    GPU where there is one, else the CPU)."""
+    GPU where there is one, else the CPU). ``scene_dirs``: each tile's own scene, where
+    a score that another tile's blow-up made suspect is simulated again on the CPU."""
     nstep = n_steps(scene)
     k = len(tiles)
     nworld = max(sweep.coarse.n, sweep.fine.n)
     sim = TiledSimulator(model, tiles, nworld, sweep.warp.contacts_per_sample,
                          _device(device or sweep.warp.device))
+
+    def scores(r: np.ndarray) -> np.ndarray:
+        out, suspect = sim.rollout(r, nstep)
+        for i in np.flatnonzero(suspect.any(axis=1)):
+            own = load_model(scene_dirs[i])
+            worlds = np.flatnonzero(suspect[i])
+            out[i, worlds] = simulate(own, index_scene(own), r[i, worlds], nstep).scores
+        return out
+
     coarse_r = coarse_candidates(sweep.coarse.n, sweep.coarse.log_r_min, sweep.coarse.log_r_max)
     r = np.ones((k, nworld))
     r[:, : sweep.coarse.n] = coarse_r
-    coarse_score = sim.rollout(r, nstep)[:, : sweep.coarse.n]
+    coarse_score = scores(r)[:, : sweep.coarse.n]
     fine_r = np.ones((k, sweep.fine.n))
     best_coarse = np.full(k, -1)
     for i in range(k):
@@ -245,7 +320,7 @@ def search_tiles(model: mujoco.MjModel, tiles: list[Tile], sweep: SweepSettings,
             fine_r[i] = fine_candidates(sweep.fine.n, lo, hi)
     r = np.ones((k, nworld))
     r[:, : sweep.fine.n] = fine_r
-    fine_score = sim.rollout(r, nstep)[:, : sweep.fine.n]
+    fine_score = scores(r)[:, : sweep.fine.n]
     out = []
     for i in range(k):
         if best_coarse[i] < 0:
@@ -306,7 +381,7 @@ def search_scenes(scene_dirs: Sequence[str | Path], settings: Settings) -> list[
     for start in range(0, len(scene_dirs), per_tile):
         chunk = list(scene_dirs[start : start + per_tile])
         model, tiles = tile_scenes(chunk, settings.sweep.warp.tile_gap_m)
-        out.extend(search_tiles(model, tiles, settings.sweep, settings.scene))
+        out.extend(search_tiles(model, tiles, settings.sweep, settings.scene, chunk))
         log.info("Warp searched %d of %d samples", start + len(chunk), len(scene_dirs))
     return out
 
