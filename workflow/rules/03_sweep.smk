@@ -22,4 +22,9 @@ rule sweep:
         f"{RESULTS}/benchmarks/sweep/{{sample}}.tsv"
     shell:
         "forcelabel sweep --scene {input.scene} --out {output.sweep} --threads {threads}"
-        " --config-json {params.config:q}" + SWEEP_BACKEND_ARGS + " > {log} 2>&1"
+        " --config-json {params.config:q}"
+        " --backend {resources.sweep_backend} --warp-device {resources.warp_device}"
+        " --warp-tile-samples {resources.warp_tile_samples} --warp-tile-gap-m {resources.warp_tile_gap_m}"
+        " --warp-contacts-per-sample {resources.warp_contacts_per_sample}"
+        " --warp-cpu-candidates {resources.warp_cpu_candidates}"
+        " > {log} 2>&1"

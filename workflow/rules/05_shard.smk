@@ -62,7 +62,12 @@ else:
             "forcelabel label-shard --manifest {input.manifest} --shard {wildcards.shard}"
             " --results {params.results} --threads {threads}"
             " --samples-out {output.samples} --contacts-out {output.contacts}"
-            " --config-json {params.config:q}" + SWEEP_BACKEND_ARGS + " 2>&1 | tee {log}"
+            " --config-json {params.config:q}"
+            " --backend {resources.sweep_backend} --warp-device {resources.warp_device}"
+            " --warp-tile-samples {resources.warp_tile_samples} --warp-tile-gap-m {resources.warp_tile_gap_m}"
+            " --warp-contacts-per-sample {resources.warp_contacts_per_sample}"
+            " --warp-cpu-candidates {resources.warp_cpu_candidates}"
+            " 2>&1 | tee {log}"
 
 
 rule summary:

@@ -59,8 +59,9 @@ def stage_config(*sections):
 def sweep_backend_resources():
     """The sweep's backend settings (``sweep.backend``, ``sweep.warp``) as Snakemake
     resources (not params: a label is the CPU's for its r on either backend, so a
-    change relabels nothing), read by SWEEP_BACKEND_ARGS; the warp backend's jobs
-    also ask for ``resources.sweep_gpus`` GPUs."""
+    change relabels nothing), passed on by the sweep's and label_shard's commands as
+    their --backend and --warp-* options; the warp backend's jobs also ask for
+    ``resources.sweep_gpus`` GPUs."""
     warp = SETTINGS.sweep.warp
     return {
         "gpu": SETTINGS.resources.sweep_gpus if SETTINGS.sweep.backend == "warp" else 0,
@@ -71,15 +72,6 @@ def sweep_backend_resources():
         "warp_contacts_per_sample": warp.contacts_per_sample,
         "warp_cpu_candidates": warp.cpu_candidates,
     }
-
-
-#: The command-line options that pass sweep_backend_resources() to a job.
-SWEEP_BACKEND_ARGS = (
-    " --backend {resources.sweep_backend} --warp-device {resources.warp_device}"
-    " --warp-tile-samples {resources.warp_tile_samples} --warp-tile-gap-m {resources.warp_tile_gap_m}"
-    " --warp-contacts-per-sample {resources.warp_contacts_per_sample}"
-    " --warp-cpu-candidates {resources.warp_cpu_candidates}"
-)
 
 
 def sweep_config():
