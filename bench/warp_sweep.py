@@ -29,7 +29,7 @@ import pyarrow.parquet as pq
 from forcelabel.config import load_settings
 from forcelabel.labelling.scene import index_scene, load_model, n_steps
 from forcelabel.labelling.sweep import coarse_candidates, simulate
-from forcelabel.labelling.sweep_warp import TiledSimulator, require_warp, search_scenes, tile_scenes
+from forcelabel.labelling.sweep_warp import TiledSimulator, require_warp, search_scenes, tile_scenes, warp_device
 
 
 def _samples(results: Path) -> dict[str, dict]:
@@ -83,11 +83,9 @@ def agreement(results: Path, settings, n: int, tile: int, threads: int, most: in
 
 def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -> None:
     warp, _ = require_warp()
-    from mujoco import batch
-
     rows = _samples(results)
     ids = sorted(rows)
-    device = settings.sweep.warp.device or ("cuda:0" if warp.get_cuda_device_count() > 0 else "cpu")
+    device = warp_device(settings.sweep.warp.device)
     n_cand = settings.sweep.coarse.n
     r = coarse_candidates(n_cand, settings.sweep.coarse.log_r_min, settings.sweep.coarse.log_r_max)
     print(f"device {device}; one stage ({n_cand} candidates) of {steps} steps a candidate, both sides")
@@ -105,12 +103,7 @@ def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -
         start = time.perf_counter()
         for d in dirs:
             m = load_model(d)
-            index = index_scene(m)
-            sims = batch.Batch(m, n_cand, nthread=threads)
-            solref = sims.expand("geom_solref")
-            solref[:, index.hand_geoms, 1] = r[:, None]
-            sims.reset()
-            sims.rollout(steps)
+            simulate(m, index_scene(m), r, steps, nthread=threads)
         c = time.perf_counter() - start
         print(f"  K = {k:5d}: Warp {k / w:8.3f} samples/s, CPU ({threads} threads) {k / c:8.3f} samples/s,"
               f" Warp/CPU {c / w:.2f}{mem}")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import shutil
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -56,6 +57,20 @@ def release_memory() -> None:
     import mujoco
 
     mujoco.mj_clearCache(mujoco.mj_getCache())
+
+
+@dataclass(frozen=True)
+class _Scened:
+    """A sample whose scene is made: its place n in the shard, its manifest Sample,
+    file paths, label inputs, compiled model (None: the scene failed) and the seconds
+    spent on it so far."""
+
+    n: int
+    sample: object
+    paths: dict
+    inputs: str
+    model: object
+    seconds: float
 
 
 def label_samples(
@@ -96,23 +111,24 @@ def label_samples(
     sample_ids = list(sample_ids)
     out = []
     spent: list[float] = []  # seconds of each sample labelled by this call
-    waiting = []  # with the warp backend: the samples whose scenes wait for one search
+    waiting: list[_Scened] = []  # with the warp backend: the samples whose scenes wait for one search
 
-    def finish(n, sample_id, sample, paths, inputs, model, seconds, found=None):
+    def finish(job: _Scened, found=None) -> None:
         t0 = time.perf_counter()
+        paths, sample = job.paths, job.sample
         warp_sweep = sweeper(paths["work_scene"], settings, found, nthread) if warp else None
-        run_sweep(paths["work_scene"], paths["sweep"], settings, nthread=nthread, model=model, sweeper=warp_sweep)
+        run_sweep(paths["work_scene"], paths["sweep"], settings, nthread=nthread, model=job.model, sweeper=warp_sweep)
         run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], settings,
-                   mirrored=sample.side == "left", model=model, sample=sample, inputs=inputs)
+                   mirrored=sample.side == "left", model=job.model, sample=sample, inputs=job.inputs)
         if not keep_intermediate:
             _remove_intermediates(paths)
         if not keep_scenes:
             shutil.rmtree(paths["scene"], ignore_errors=True)
         release_memory()
         failure = read_failure(load_npz(paths["labels"]))
-        spent.append(seconds + time.perf_counter() - t0)
+        spent.append(job.seconds + time.perf_counter() - t0)
         outcome = "labelled" if failure is None else f"failed at {failure.stage}: {failure.reason}"
-        report(progress_line(n, len(sample_ids), sample_id, outcome, spent[-1], spent))
+        report(progress_line(job.n, len(sample_ids), sample.sample_id, outcome, spent[-1], spent))
 
     for n, sample_id in enumerate(sample_ids, start=1):
         t0 = time.perf_counter()
@@ -129,19 +145,19 @@ def label_samples(
                            problem=prepared.problem(sample_id), mano=sample.mano)
         # the scene is compiled once, and its model handed on
         model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], settings)
-        job = (n, sample_id, sample, paths, inputs, model, time.perf_counter() - t0)
+        job = _Scened(n, sample, paths, inputs, model, time.perf_counter() - t0)
         if warp:
             waiting.append(job)
         else:
-            finish(*job)
+            finish(job)
     if waiting:
         t0 = time.perf_counter()
-        searched = [job for job in waiting if job[5] is not None]  # a scene that failed has no model
-        found = dict(zip([job[1] for job in searched],
-                         search_scenes([job[3]["work_scene"] for job in searched], settings)))
+        searched = [job for job in waiting if job.model is not None]  # a scene that failed has no model
+        found = dict(zip([job.sample.sample_id for job in searched],
+                         search_scenes([job.paths["work_scene"] for job in searched], settings)))
         share = (time.perf_counter() - t0) / len(waiting)
         for job in waiting:
-            finish(*job[:-1], job[-1] + share, found=found.get(job[1]))
+            finish(replace(job, seconds=job.seconds + share), found=found.get(job.sample.sample_id))
     return out
 
 

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 from mujoco import batch
 
-from forcelabel.config import SceneSettings, Settings, SweepSettings
+from forcelabel.config import SceneSettings, Settings, SweepFineSettings, SweepSettings
 from forcelabel.labelling.scene import SceneIndex, n_steps
 
 #: The state recorded after every step: everything ``mj_forward`` needs to
@@ -69,6 +69,17 @@ def fine_candidates(n: int, r_min: float, r_max: float) -> np.ndarray:
     return np.array(
         [(n - i) / (n - 1) * r_min + (i - 1) / (n - 1) * r_max for i in range(1, n + 1)]
     )
+
+
+def fine_stage(coarse_r: np.ndarray, coarse_score: np.ndarray, fine: SweepFineSettings) -> tuple[int, np.ndarray]:
+    """The best coarse candidate's index i0 (least score, (N,) m) and the fine
+    candidates (N',) around it (eqs. 4-6); (-1, empty) where every coarse candidate
+    was unstable."""
+    if not np.isfinite(coarse_score).any():
+        return -1, np.array([])
+    i0 = int(np.argmin(coarse_score))
+    r_min, r_max = fine_range(coarse_r, i0, fine.low_end_factor, fine.high_end_factor)
+    return i0, fine_candidates(fine.n, r_min, r_max)
 
 
 @dataclass
@@ -238,16 +249,14 @@ def sweep_dampratio(
     coarse_r = coarse_candidates(sweep.coarse.n, sweep.coarse.log_r_min, sweep.coarse.log_r_max)
     coarse = rollouts(coarse_r)
     coarse_score = coarse.scores
-    if not np.isfinite(coarse_score).any():
+    i0, fine_r = fine_stage(coarse_r, coarse_score, sweep.fine)
+    if i0 < 0:
         reasons = sorted({r for r in coarse.reason if r})
         return SweepResult(
-            coarse_r, coarse_score, np.array([]), np.array([]), -1, -1, math.nan,
+            coarse_r, coarse_score, fine_r, np.array([]), -1, -1, math.nan,
             coarse.com[0], coarse.quat[0], coarse.state[0],
             "every coarse candidate went unstable: " + "; ".join(reasons),
         )
-    i0 = int(np.argmin(coarse_score))
-    r_min, r_max = fine_range(coarse_r, i0, sweep.fine.low_end_factor, sweep.fine.high_end_factor)
-    fine_r = fine_candidates(sweep.fine.n, r_min, r_max)
     fine = rollouts(fine_r)
     fine_score = fine.scores
     if not np.isfinite(fine_score).any():

@@ -28,9 +28,10 @@ MuJoCo Warp is an optional install (``pip install -r environment-warp.txt``);
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -51,8 +52,7 @@ from forcelabel.labelling.sweep import (
     SweepResult,
     _com_from_qpos,
     coarse_candidates,
-    fine_candidates,
-    fine_range,
+    fine_stage,
     simulate,
     sweep_dampratio,
 )
@@ -65,6 +65,10 @@ WARP_REQUIREMENTS = "environment-warp.txt"
 #: (contype = conaffinity = one bit); colours repeat every COLOURS_X tiles along x and
 #: COLOURS_Y along y, so two tiles of one colour are at least 5 tiles apart.
 COLOURS_X, COLOURS_Y = 6, 5
+
+
+#: The trajectory of a search's result, which the CPU simulates afterwards (:func:`label_trajectory`).
+NO_TRAJECTORY = np.zeros((0, 0))
 
 
 class WarpMissing(RuntimeError):
@@ -156,21 +160,7 @@ def tile_scenes(scene_dirs: Sequence[str | Path], gap_m: float) -> tuple[mujoco.
     return model, tiles
 
 
-@dataclass
-class Search:
-    """One sample's search on Warp: candidates and scores (m, +inf unstable) of both
-    stages, the best of each (indices), and the chosen r (NaN: every coarse or fine
-    candidate went unstable)."""
-
-    coarse_r: np.ndarray
-    coarse_score: np.ndarray
-    fine_r: np.ndarray
-    fine_score: np.ndarray
-    best_coarse: int
-    best_fine: int
-    dampratio: float
-
-
+@functools.lru_cache(maxsize=1)
 def _bad_force_kernel():
     """A Warp kernel that marks each (world, tile) one of whose contacts' constraint
     forces or reference accelerations went NaN or beyond ``limit``. Float32 cannot
@@ -204,7 +194,26 @@ def _bad_force_kernel():
     return mark_bad_force
 
 
-def _device(settings_device: str | None) -> str:
+@functools.lru_cache(maxsize=1)
+def _peak_kernel():
+    """A Warp kernel that keeps, on the device, the most contacts of all worlds
+    (``peak[0]``) and constraint rows of one world (``peak[1]``) seen: the step loop
+    then reads them once, not the device's counters every few steps."""
+    warp, _ = require_warp()
+
+    @warp.kernel
+    def track_peaks(nacon: warp.array(dtype=int), nefc: warp.array(dtype=int), peak: warp.array(dtype=int)):
+        world = warp.tid()
+        warp.atomic_max(peak, 1, nefc[world])
+        if world == 0:
+            warp.atomic_max(peak, 0, nacon[0])
+
+    return track_peaks
+
+
+def warp_device(settings_device: str | None) -> str:
+    """The Warp device to run on: ``settings_device`` (``sweep.warp.device``) where
+    given, else the first GPU where Warp sees one, else its CPU."""
     warp, _ = require_warp()
     if settings_device:
         return settings_device
@@ -231,6 +240,7 @@ class TiledSimulator:
             data = mujoco.MjData(model)
             self.d = mjw.put_data(model, data, nworld=nworld, naconmax=self.naconmax, njmax=self.njmax)
         self.mark_bad_force = _bad_force_kernel()
+        self.track_peaks = _peak_kernel()
         tile_of_geom = np.full(model.ngeom, -1, dtype=np.int32)
         for k, tile in enumerate(tiles):
             tile_of_geom[tile.hand_geoms] = k
@@ -259,17 +269,16 @@ class TiledSimulator:
             q0 = self.d.qpos.numpy().astype(np.float64)
             bad = warp.zeros((self.nworld, len(self.tiles)), dtype=int)
             contact = self.d.contact
-            peak_con, peak_efc = 0, 0
-            for step in range(nstep):
+            peak = warp.zeros(2, dtype=int)
+            for _ in range(nstep):
                 mjw.step(self.m, self.d)
                 warp.launch(self.mark_bad_force, dim=self.naconmax, outputs=[bad],
                             inputs=[self.d.nacon, contact.worldid, contact.geom, contact.efc_address, contact.dim,
                                     self.d.efc.force, self.d.efc.aref, self.tile_of_geom, float(mujoco.mjMAXVAL)])
-                if step % 50 == 0 or step == nstep - 1:
-                    peak_con = max(peak_con, int(self.d.nacon.numpy()[0]))
-                    peak_efc = max(peak_efc, int(self.d.nefc.numpy().max()))
+                warp.launch(self.track_peaks, dim=self.nworld, inputs=[self.d.nacon, self.d.nefc], outputs=[peak])
             q1 = self.d.qpos.numpy().astype(np.float64)
             bad = bad.numpy().astype(bool)
+            peak_con, peak_efc = (int(v) for v in peak.numpy())
         if peak_con > self.naconmax or peak_efc > self.njmax:
             raise RuntimeError(
                 f"MuJoCo Warp ran out of contact room ({peak_con} contacts of {self.naconmax}, "
@@ -288,16 +297,20 @@ class TiledSimulator:
 
 
 def search_tiles(model: mujoco.MjModel, tiles: list[Tile], sweep: SweepSettings, scene: SceneSettings,
-                 scene_dirs: Sequence[str | Path], device: str | None = None) -> list[Search]:
+                 scene_dirs: Sequence[str | Path], device: str | None = None) -> list[SweepResult]:
     """The coarse-to-fine search of docs/method.md 4 for every tile of ``model`` on
     MuJoCo Warp (``device``: a Warp device name; None: ``sweep.warp.device``, then the
     GPU where there is one, else the CPU). ``scene_dirs``: each tile's own scene, where
-    a score that another tile's blow-up made suspect is simulated again on the CPU."""
+    a score that another tile's blow-up made suspect is simulated again on the CPU.
+
+    Each result is a :class:`~forcelabel.labelling.sweep.SweepResult` whose trajectory
+    (``com``, ``quat``, ``state``) is :data:`NO_TRAJECTORY`: the CPU makes it
+    (:func:`label_trajectory`)."""
     nstep = n_steps(scene)
     k = len(tiles)
     nworld = max(sweep.coarse.n, sweep.fine.n)
     sim = TiledSimulator(model, tiles, nworld, sweep.warp.contacts_per_sample,
-                         _device(device or sweep.warp.device))
+                         warp_device(device or sweep.warp.device))
 
     def scores(r: np.ndarray) -> np.ndarray:
         out, suspect = sim.rollout(r, nstep)
@@ -311,30 +324,25 @@ def search_tiles(model: mujoco.MjModel, tiles: list[Tile], sweep: SweepSettings,
     r = np.ones((k, nworld))
     r[:, : sweep.coarse.n] = coarse_r
     coarse_score = scores(r)[:, : sweep.coarse.n]
-    fine_r = np.ones((k, sweep.fine.n))
-    best_coarse = np.full(k, -1)
-    for i in range(k):
-        if np.isfinite(coarse_score[i]).any():
-            best_coarse[i] = int(np.argmin(coarse_score[i]))
-            lo, hi = fine_range(coarse_r, best_coarse[i], sweep.fine.low_end_factor, sweep.fine.high_end_factor)
-            fine_r[i] = fine_candidates(sweep.fine.n, lo, hi)
+    best_coarse, fine_r = zip(*(fine_stage(coarse_r, coarse_score[i], sweep.fine) for i in range(k)))
     r = np.ones((k, nworld))
-    r[:, : sweep.fine.n] = fine_r
+    for i in range(k):
+        r[i, : len(fine_r[i])] = fine_r[i]
     fine_score = scores(r)[:, : sweep.fine.n]
     out = []
     for i in range(k):
-        if best_coarse[i] < 0:
-            out.append(Search(coarse_r, coarse_score[i], np.array([]), np.array([]), -1, -1, math.nan))
-        elif not np.isfinite(fine_score[i]).any():
-            out.append(Search(coarse_r, coarse_score[i], fine_r[i], fine_score[i], int(best_coarse[i]), -1, math.nan))
-        else:
-            j0 = int(np.argmin(fine_score[i]))
-            out.append(Search(coarse_r, coarse_score[i], fine_r[i], fine_score[i], int(best_coarse[i]), j0,
-                              float(fine_r[i, j0])))
+        untried = len(fine_r[i]) == 0
+        finite = np.isfinite(fine_score[i]).any() and not untried
+        j0 = int(np.argmin(fine_score[i])) if finite else -1
+        out.append(SweepResult(
+            coarse_r, coarse_score[i], fine_r[i], np.array([]) if untried else fine_score[i], best_coarse[i], j0,
+            float(fine_r[i][j0]) if finite else math.nan, NO_TRAJECTORY, NO_TRAJECTORY, NO_TRAJECTORY,
+            "" if finite else f"every {'coarse' if untried else 'fine'} candidate went unstable on MuJoCo Warp",
+        ))
     return out
 
 
-def label_trajectory(model: mujoco.MjModel, index: SceneIndex, found: Search, sweep: SweepSettings,
+def label_trajectory(model: mujoco.MjModel, index: SceneIndex, found: SweepResult, sweep: SweepSettings,
                      scene: SceneSettings, nthread: int = 1) -> tuple[SweepResult, str]:
     """The sweep result of one sample from its Warp search: the ``sweep.warp.cpu_candidates``
     fine candidates Warp scored best simulated on the CPU (float64), the least
@@ -352,14 +360,12 @@ def label_trajectory(model: mujoco.MjModel, index: SceneIndex, found: Search, sw
         reasons = "; ".join(sorted({r for r in rollouts.reason if r}))
         return sweep_dampratio(model, index, sweep, scene, nthread=nthread), f"the CPU: {reasons}"
     k = int(np.argmin(scores))
-    result = SweepResult(
-        found.coarse_r, found.coarse_score, found.fine_r, found.fine_score, found.best_coarse, int(best[k]),
-        float(found.fine_r[best[k]]), rollouts.com[k], rollouts.quat[k], rollouts.state[k], "",
-    )
+    result = replace(found, best_fine=int(best[k]), dampratio=float(found.fine_r[best[k]]),
+                     com=rollouts.com[k], quat=rollouts.quat[k], state=rollouts.state[k])
     return result, "warp"
 
 
-def sweeper(scene_dir: str | Path, settings: Settings, found: Search | None = None, nthread: int = 1):
+def sweeper(scene_dir: str | Path, settings: Settings, found: SweepResult | None = None, nthread: int = 1):
     """What :func:`forcelabel.labelling.sweep.run_sweep` calls to make the sweep result of
     ``scene_dir`` on the warp backend: :func:`label_trajectory` of ``found`` (the
     scene's search, when the caller searched many at once; else searched here)."""
@@ -374,10 +380,10 @@ def sweeper(scene_dir: str | Path, settings: Settings, found: Search | None = No
     return sweep
 
 
-def search_scenes(scene_dirs: Sequence[str | Path], settings: Settings) -> list[Search]:
+def search_scenes(scene_dirs: Sequence[str | Path], settings: Settings) -> list[SweepResult]:
     """:func:`search_tiles` over ``scene_dirs`` in tiles of ``sweep.warp.tile_samples``."""
     per_tile = settings.sweep.warp.tile_samples
-    out: list[Search] = []
+    out: list[SweepResult] = []
     for start in range(0, len(scene_dirs), per_tile):
         chunk = list(scene_dirs[start : start + per_tile])
         model, tiles = tile_scenes(chunk, settings.sweep.warp.tile_gap_m)
@@ -387,7 +393,6 @@ def search_scenes(scene_dirs: Sequence[str | Path], settings: Settings) -> list[
 
 
 __all__ = [
-    "Search",
     "Tile",
     "TiledSimulator",
     "WarpMissing",
@@ -398,4 +403,5 @@ __all__ = [
     "sweeper",
     "tile_offsets",
     "tile_scenes",
+    "warp_device",
 ]
