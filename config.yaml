@@ -131,6 +131,7 @@ validate:
 # Parquet label shards.
 shard:
   samples_per_shard: 64
+  max_shards: 2000           # past 2000 x 64 samples shards grow instead (a dry-run of 10^6 samples stays quick)
   keep_scenes: true          # keep results/scenes/{sample}/ (MJCF + meshes) for the viewer
   keep_intermediate: false   # keep hulls, trajectories and per-sample labels
 

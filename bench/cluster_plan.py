@@ -25,13 +25,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from forcelabel.config import Settings, load_settings  # noqa: E402
+from forcelabel.datasets.prepare import shard_size  # noqa: E402
 from forcelabel.resources import LOCAL, SCOPE, job_resources, measured  # noqa: E402
 
 
 def plan(settings: Settings, n_samples: int, n_objects: int, train: bool) -> list[tuple[str, int, int]]:
     """(rule, jobs, samples of each job) of a dataset's shard-job DAG; the last shard's
     fewer samples are counted as a full one's (an upper bound)."""
-    per_shard = settings.shard.samples_per_shard
+    per_shard = shard_size(n_samples, settings.shard.samples_per_shard, settings.shard.max_shards)
     shards = math.ceil(n_samples / per_shard)
     rules = [("prepare_manifest", 1, n_samples), ("decompose_object", n_objects, 1),
              ("label_shard", shards, min(per_shard, n_samples)), ("summary", 1, n_samples),
@@ -52,7 +53,8 @@ def main() -> None:
     parser.add_argument("--dag", action="store_true", help="time the dry-run of the DAG (bench/dag_scale.py)")
     args = parser.parse_args()
     settings = load_settings(args.config).updated({"dataset": "manifest.tsv"})  # a user's: train.epochs, not the demo's
-    print(f"{args.samples} samples, {args.objects} objects, {settings.shard.samples_per_shard} samples a shard, "
+    print(f"{args.samples} samples, {args.objects} objects, "
+          f"{shard_size(args.samples, settings.shard.samples_per_shard, settings.shard.max_shards)} samples a shard, "
           f"margin {settings.resources.margin}")
     print("| rule | jobs | threads | mem_mb | runtime (min) | expected core-h | requested core-h |")
     print("|---|---|---|---|---|---|---|")

@@ -4,7 +4,9 @@ The manifest names a few small object meshes (files with real content, since obj
 are keyed by content) and one stand-in hand file per sample; nothing is simulated.
 It times the dry-run of the whole DAG and of one `--batch` slice of it, with a job
 per sample and stage or a job per shard (``execution.jobs``; docs/scaling.md),
-and their peak resident memory.
+and their peak resident memory, against the aim of 2 minutes and 2 GB. The objects
+take turns row by row, so that every shard needs every object (a real dataset's
+consecutive rows share an object: fewer inputs a shard).
 
     python bench/dag_scale.py [--samples 100000] [--objects 50] [--jobs shard] [--batches 20]
 """
@@ -20,6 +22,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The aim for a dry-run of the whole plan (issue 27, on 2 cores): 2 minutes, 2 GB.
+AIM_S, AIM_MB = 120.0, 2048.0
 HEADER = ("sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_mesh",
           "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz")
 
@@ -82,7 +86,10 @@ def main() -> None:
                          *dry_run(manifest, results, args.jobs, ["--batch", f"report=1/{args.batches}"])))
         for name, seconds, mb, out in rows:
             jobs = [line for line in out.splitlines() if line.startswith("total")]
-            print(f"| {name} | {seconds:.1f} s | {mb:.0f} MB | {jobs[-1] if jobs else '?'} |")
+            total = jobs[-1].split()[-1] if jobs else "?"
+            within = seconds <= AIM_S and mb <= AIM_MB
+            print(f"| {name} | {total} jobs | {seconds:.1f} s | {mb:.0f} MB | "
+                  f"{'within' if within else 'beyond'} the aim of {AIM_S:.0f} s and {AIM_MB:.0f} MB |")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -476,3 +477,123 @@ def test_the_prepared_manifest_is_the_same_bytes_in_two_clones(data: Path, tmp_p
         assert samples[1].hand_labels == clone / "data" / "hand_labels.txt"
         assert samples[2].object_mesh == outside / "ball.stl"
     assert written[0] == written[1]
+
+
+# ------------------------------------------------------------------ columns (10^6 rows)
+
+
+def test_columns_read_as_the_rows_are(tmp_path):
+    """A clean manifest of mesh hands is read as columns (pyarrow), sample for sample,
+    row key for row key and prepared byte for byte what the row-by-row reader gives."""
+    from forcelabel.datasets.manifest import read_mesh_rows
+    from forcelabel.datasets.prepare import Prepared, prepare, prepare_manifest
+
+    data = tmp_path / "data"
+    (data / "sub").mkdir(parents=True)
+    rows = [row("s01"), row("s02", hand="./sub/h 2.ply", pos=(" 1e-3", "-0.25 ", "7")),
+            row("s03", hand="../elsewhere/h3.ply", obj="sub/../mug.obj"),
+            row("s04", hand=str(tmp_path / "abs.ply"), side="left", quat=(0.0, 1.0, 0.0, 0.0)),
+            row("s.5_-x", labels="~/labels.npy")]
+    plain = write_tsv(data / "plain.tsv", rows)
+    plain.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes().replace(b"\n", b"\r\n"))  # BOM, CRLF
+    (data / "mug.obj").write_text("v 0 0 0\n")
+    columns = read_mesh_rows(plain)
+    assert columns is not None
+    samples, problems = read_rows(plain)
+    assert problems == {} and [columns.sample(k) for k in range(len(columns))] == samples
+    assert columns.sample(1).obj_x == 1e-3 and columns.sample(1).hand_mesh == data / "sub" / "h 2.ply"
+
+    fast = prepare(plain)
+    assert fast.rows is not None and fast.samples == samples
+    slow = Prepared(samples, fast.keys, {})
+    assert [fast.row_key(s.sample_id) for s in samples] == [slow.row_key(s.sample_id) for s in samples]
+    assert fast.hand_files("s02") == [str(p) for p in samples[1].hand_inputs()]
+    # a MANO column (empty) sends the same rows the row-by-row way: the same prepared bytes
+    mano = write_tsv(data / "with_mano.tsv", rows, columns=COLUMNS + ("mano_betas",))
+    assert read_mesh_rows(mano) is None and prepare(mano).rows is None
+    prepare_manifest(plain, data / "fast.parquet")
+    prepare_manifest(mano, data / "slow.parquet")
+    assert (data / "fast.parquet").read_bytes() == (data / "slow.parquet").read_bytes()
+
+    # a shard's key follows its rows' content, and only theirs
+    ids = [s.sample_id for s in samples]
+    moved = rows[:2] + [dict(rows[2], obj_z=0.5)] + rows[3:]
+    again = prepare(write_tsv(data / "moved.tsv", moved))
+    assert again.rows_key(ids[:2]) == fast.rows_key(ids[:2])
+    assert again.rows_key(ids[2:]) != fast.rows_key(ids[2:])
+    assert fast.rows_key(ids[1:3]) != fast.rows_key(ids[2:4])
+
+
+@pytest.mark.parametrize("change", [
+    dict(quat=(1.0, 0.1, 0.0, 0.0)), dict(side="up"), dict(pos=("x", 0, 0)), dict(pos=("1_0", 0, 0)),  # (float() reads 10)
+    dict(pos=("nan", 0, 0)), dict(pos=("inf", 0, 0)), dict(sample_id="-a"), dict(sample_id=".."),
+    dict(sample_id="a b"), dict(sample_id="s01"), dict(hand=""), dict(oid=" "),
+])
+def test_columns_leave_every_problem_to_the_rows(tmp_path, change):
+    """Any row with a problem (or a doubt) makes the columns reader decline, so that
+    the row-by-row reader words it; prepare() then fails that row as before."""
+    from forcelabel.datasets.manifest import read_mesh_rows
+    from forcelabel.datasets.prepare import prepare
+
+    changed = {"sample_id": "s02", **change}
+    sid = changed.pop("sample_id")
+    path = write_tsv(tmp_path / "manifest.tsv", [row("s01"), row(sid, **changed)])
+    assert read_mesh_rows(path) is None
+    try:
+        samples, problems = read_rows(path)
+    except ManifestError:
+        return  # a sample id's problem stops the run, as before
+    assert list(problems) == ([] if change.get("pos", ("",))[0] == "1_0" else [sid])
+    assert prepare(path).problems == problems
+
+
+def test_columns_of_parquet_and_ragged_tsv(tmp_path):
+    from forcelabel.datasets.manifest import read_mesh_rows
+
+    table = pa.table({c: [v] for c, v in row("s01").items()})
+    pq.write_table(table, tmp_path / "m.parquet")
+    assert [read_mesh_rows(tmp_path / "m.parquet").sample(0)] == read_rows(tmp_path / "m.parquet")[0]
+    padded = pa.table({c: [(" s01" if c == "sample_id" else v)] for c, v in row("s01").items()})
+    pq.write_table(padded, tmp_path / "padded.parquet")  # Parquet strings are not stripped
+    assert read_mesh_rows(tmp_path / "padded.parquet") is None
+    tsv = write_tsv(tmp_path / "ragged.tsv", [row("s01")])
+    tsv.write_text(tsv.read_text().rstrip("\n") + "\textra\n")
+    assert read_mesh_rows(tsv) is None
+
+
+def test_shards_grow_past_max_shards(tmp_path):
+    """shard.max_shards: at most that many shards, each of ceil(n / max_shards) once
+    that passes samples_per_shard; a job reads its own shard's rows alone."""
+    from forcelabel.datasets.prepare import prepare, prepare_manifest, read_shard, shard_rows, shard_size
+
+    assert shard_size(100, 64, None) == 64 and shard_size(100, 64, 2000) == 64
+    assert shard_size(10**6, 64, 2000) == 500 and shard_size(128_001, 64, 2000) == 65
+    assert shard_rows(130, 2, 64) == range(128, 130)
+    with pytest.raises(IndexError):
+        shard_rows(130, 3, 64)
+    path = write_tsv(tmp_path / "manifest.tsv", [row(f"s{k:02d}") for k in range(11)])
+    prepared = prepare(path)
+    shards = prepared.shards(2, 3)  # 11 samples, at most 3 shards: 4, 4, 3
+    assert [len(s) for s in shards] == [4, 4, 3] and sum(shards, []) == prepared.ids
+    prepare_manifest(path, tmp_path / "prepared.parquet")
+    for k, ids in enumerate(shards):
+        one, got = read_shard(tmp_path / "prepared.parquet", k, 2, 3)
+        assert got == ids and len(one) == len(ids)
+        assert [one.row_key(s) for s in ids] == [prepared.row_key(s) for s in ids]
+
+
+def test_files_state_follows_writes_not_reads(tmp_path):
+    from forcelabel.files import files_state
+
+    a, b = tmp_path / "a.ply", tmp_path / "b.ply"
+    a.write_text("one")
+    state = files_state([a, b])
+    assert files_state([a, b]) == state and a.read_text() == "one"
+    b.write_text("new")  # added
+    assert files_state([a, b]) != state
+    added = files_state([a, b])
+    a.write_text("two")  # same size, new content: a new time
+    os.utime(a, ns=(1, 1))
+    assert files_state([a, b]) != added
+    b.unlink()
+    assert files_state([a, b]) not in (state, added)

@@ -421,6 +421,10 @@ def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(refere
     assert [s for s, row in rows.items() if row["status"] == "labelled"] == [s for s in SAMPLE_IDS if s != BROKEN]
 
     shutil.copy(TEST_DATA / "hands" / f"{BROKEN}.ply", hand)
+    # the repaired file alone calls for its shard: the hand files' state is the shard's param
+    proc = project.snakemake("-n", summary, configfiles=(extra,))
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    assert [w for rule, w in executed_jobs(proc.stdout) if rule == "label_shard"] == [f"shard={BROKEN_SHARD}"]
     labels = results / "work" / "labels"
     others = [labels / f"{s}.npz" for s in SAMPLE_IDS if s != BROKEN]
     before = mtimes(others)

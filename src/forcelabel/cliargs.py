@@ -41,6 +41,22 @@ def stage_config(args: argparse.Namespace) -> Settings:
     return load_settings(args.config)
 
 
+def add_max_shards(p: argparse.ArgumentParser) -> None:
+    """``--max-shards``: the rules pass ``shard.max_shards`` as a resource, not in
+    their config params: a change that leaves a dataset's shards as they were
+    (every dataset under max_shards x samples_per_shard) reruns nothing."""
+    p.add_argument("--max-shards", type=int, default=None, metavar="N",
+                   help="shards grow past shard.samples_per_shard so that there are at most N, 0: no limit "
+                        "(default: shard.max_shards)")
+
+
+def shard_settings(args: argparse.Namespace, settings: Settings) -> Settings:
+    """``settings`` with ``--max-shards`` (:func:`add_max_shards`) set, where given."""
+    if getattr(args, "max_shards", None) is None:
+        return settings
+    return settings.updated({"shard": {"max_shards": args.max_shards or None}})
+
+
 def add_device(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--device",

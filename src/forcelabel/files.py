@@ -1,4 +1,4 @@
-"""Files shared by the stages: atomic writes, byte-reproducible ``.npz``, locks.
+"""Files shared by the stages: atomic writes, byte-reproducible ``.npz``, locks, file states.
 
 Nothing is ever half-written: files are written next to their destination, under a
 name of their own writer's, and renamed into place, so that two processes writing
@@ -9,6 +9,7 @@ the old file or the new one, whole.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import json
 import os
@@ -203,3 +204,17 @@ def load_npz(path: str | Path) -> dict[str, np.ndarray]:
 def write_json_atomic(path: str | Path, obj: object) -> None:
     """Write ``obj`` as sorted, indented JSON atomically."""
     write_text_atomic(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def files_state(paths) -> str:
+    """A hash (16 hex digits) of each path's size and modification time (ns), or of
+    its absence: it changes when a file is written, added or removed, without reading
+    it. A rule's param in place of per-sample input files."""
+    digest = hashlib.sha256()
+    for path in paths:
+        try:
+            st = os.stat(path)
+            digest.update(f"{path}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+        except OSError:
+            digest.update(f"{path}\0missing\n".encode())
+    return digest.hexdigest()[:16]

@@ -37,7 +37,6 @@ else:
         input:
             manifest=prepared_manifest(),
             objects=shard_object_hulls,
-            hands=shard_hand_files,
         output:
             samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
             contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
@@ -46,6 +45,7 @@ else:
                 {**label_settings(SETTINGS), **SETTINGS.as_dict("shard", "sanity")}, sort_keys=True
             ),
             rows=shard_rows,
+            hands=shard_hand_state,
             results=folder("output", "samples", up=3),
         message:
             job_message("every stage of a shard's samples (log: {log})", wildcards=("shard",), gpu=True)
@@ -53,6 +53,7 @@ else:
         resources:
             mem_mb=mem_mb("label_shard"),
             runtime=runtime_min("label_shard"),
+            shard_max=shard_max(),
             **sweep_backend_resources(),  # sweep.backend: warp searches the shard's samples at once on a GPU
         log:
             f"{RESULTS}/logs/label_shard/{{shard}}.log",
@@ -60,7 +61,7 @@ else:
             f"{RESULTS}/benchmarks/label_shard/{{shard}}.tsv"
         shell:
             "forcelabel label-shard --manifest {input.manifest} --shard {wildcards.shard}"
-            " --results {params.results} --threads {threads}"
+            " --results {params.results} --threads {threads} --max-shards {resources.shard_max}"
             " --samples-out {output.samples} --contacts-out {output.contacts}"
             " --config-json {params.config:q}"
             " --backend {resources.sweep_backend} --warp-device {resources.warp_device}"

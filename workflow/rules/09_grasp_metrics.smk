@@ -8,7 +8,7 @@ rule grasp_metrics:
     input:
         manifest=prepared_manifest(),  # ancient: a changed row rescores through its samples shard
         objects=shard_object_hulls,
-        hands=shard_hand_files,
+        # no hand files: a changed hand reruns label_shard, which rewrites this samples shard
         samples=f"{RESULTS}/labels/samples/part-{{shard}}.parquet",
     output:
         metrics=f"{METRICS}/dataset/grasps/part-{{shard}}.parquet",
@@ -21,6 +21,7 @@ rule grasp_metrics:
     resources:
         mem_mb=mem_mb("grasp_metrics"),
         runtime=runtime_min("grasp_metrics"),
+        shard_max=shard_max(),
     log:
         f"{RESULTS}/logs/grasp_metrics/{{shard}}.log",
     benchmark:
@@ -28,7 +29,7 @@ rule grasp_metrics:
     shell:
         "forcelabel grasp-metrics --manifest {input.manifest} --shard {wildcards.shard}"
         " --hulls {params.hulls} --samples {input.samples} --out {output.metrics}"
-        " --threads {threads} --config-json {params.config:q} > {log} 2>&1"
+        " --threads {threads} --max-shards {resources.shard_max} --config-json {params.config:q} > {log} 2>&1"
 
 
 rule grasp_metrics_summary:

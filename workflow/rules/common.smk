@@ -12,6 +12,7 @@ from forcelabel.labelling.settings import label_settings
 from forcelabel.datasets.manifest import ManifestError
 from forcelabel.datasets.prepare import content_key, prepare, read_prepared
 from forcelabel.datasets.kind import dataset_kind
+from forcelabel.files import files_state
 from forcelabel import resources as job_requests
 from forcelabel.generation import METHODS as OPTIMISE_METHODS
 from forcelabel.generation import sweep_folder
@@ -206,8 +207,13 @@ def shard_labels(wildcards):
     return [sample_file("labels", sample=s) for s in shard_ids(wildcards)]
 
 
+def dataset_shards():
+    """The sample ids of each shard (shard.samples_per_shard, shard.max_shards)."""
+    return prepared().shards(SETTINGS.shard.samples_per_shard, SETTINGS.shard.max_shards)
+
+
 def shard_ids(wildcards):
-    return prepared().shards(SETTINGS.shard.samples_per_shard)[int(wildcards.shard)]
+    return dataset_shards()[int(wildcards.shard)]
 
 
 def shard_object_hulls(wildcards):
@@ -215,17 +221,24 @@ def shard_object_hulls(wildcards):
     return sorted({sample_file("object_hulls", key=p.key(s)) for s in shard_ids(wildcards)})
 
 
-def shard_hand_files(wildcards):
+def shard_max():
+    """shard.max_shards as a resource (0: no limit), passed on as --max-shards: not a
+    param, since a dataset's shards and so its jobs' row keys (:func:`shard_rows`)
+    change only where it binds."""
+    return SETTINGS.shard.max_shards or 0
+
+
+def shard_hand_state(wildcards):
+    """A param, not inputs: the state (size, time) of the shard's samples' hand files,
+    hashed, so that a changed, added or removed file reruns the shard while the DAG
+    holds no file per sample (10^6 of them at GRAB's scale)."""
     p = prepared()
-    files = []
-    for s in shard_ids(wildcards):
-        sample = p.sample(s)
-        files += [str(f) for f in sample.hand_inputs(SETTINGS.hand.mano_path) if f.exists()]
-    return sorted(set(files))
+    files = {f for s in shard_ids(wildcards) for f in p.hand_files(s, SETTINGS.hand.mano_path)}
+    return files_state(sorted(files))
 
 
 def all_shards(wildcards):
-    n = len(prepared().shards(SETTINGS.shard.samples_per_shard))
+    n = len(dataset_shards())
     return {
         "samples": [f"{RESULTS}/labels/samples/part-{k:05d}.parquet" for k in range(n)],
         "contacts": [f"{RESULTS}/labels/contacts/part-{k:05d}.parquet" for k in range(n)],
@@ -262,7 +275,7 @@ def n_samples():
 
             return pq.ParquetFile(IMPORTED).metadata.num_rows
         return 1
-    return len(USER_MANIFEST.samples)
+    return len(USER_MANIFEST)
 
 
 def _job_request(rule, wildcards):
@@ -312,8 +325,7 @@ def report_scenes(wildcards):
     all keeps temp() scenes (shard.keep_scenes: false) until the report is drawn."""
     if SETTINGS.execution.jobs != "sample":
         return []  # a shard job writes its scenes itself
-    shards = prepared().shards(SETTINGS.shard.samples_per_shard)
-    return [sample_file("scene", sample=s) for ids in shards for s in ids]
+    return [sample_file("scene", sample=s) for ids in dataset_shards() for s in ids]
 
 
 def report_config():
@@ -327,7 +339,7 @@ def report_config():
 
 def points_shards(wildcards=None):
     """Every points shard of the dataset, in shard order."""
-    n = len(prepared().shards(SETTINGS.shard.samples_per_shard))
+    n = len(dataset_shards())
     return [f"{RESULTS}/labels/points/part-{k:05d}.parquet" for k in range(n)]
 
 
@@ -373,7 +385,7 @@ def metrics_config():
 
 
 def dataset_metrics_parts(wildcards=None):
-    n = len(prepared().shards(SETTINGS.shard.samples_per_shard))
+    n = len(dataset_shards())
     return [f"{METRICS}/dataset/grasps/part-{k:05d}.parquet" for k in range(n)]
 
 

@@ -62,6 +62,7 @@ __all__ = [
     "format_problems",
     "object_key",
     "read_manifest",
+    "read_mesh_rows",
     "read_rows",
     "sample_of",
     "validate_manifest",
@@ -463,6 +464,161 @@ def read_rows(path: str | Path) -> tuple[list[Sample], dict[str, str]]:
         by_sample.setdefault(p.sample_id, []).append(p)
     reasons = {sid: problem_reason(ps) for sid, ps in by_sample.items()}
     return [sample_of(record, base, strict=False) for record in rows], reasons
+
+
+@dataclass
+class MeshRows:
+    """A manifest whose every row gives its hand as a mesh and passes every table
+    check, held as columns: ``text`` column -> (n,) list of str (the three paths
+    absolute), ``numbers`` column -> (n,) float64 array (m; quaternion w first)."""
+
+    text: dict[str, list[str]]
+    numbers: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.text["sample_id"])
+
+    def sample(self, k: int) -> Sample:
+        """Row ``k`` (0-based) as a :class:`Sample`."""
+        t = self.text
+        return Sample(t["sample_id"][k], Path(t["hand_mesh"][k]), Path(t["hand_labels"][k]), t["side"][k],
+                      t["object_id"][k], Path(t["object_mesh"][k]),
+                      *(float(self.numbers[name][k]) for name in NUMERIC_COLUMNS))
+
+
+def read_mesh_rows(path: str | Path) -> MeshRows | None:
+    """The rows of a manifest read as columns, in C (pyarrow), if it is a table
+    :func:`read_rows` would read without a problem and every hand is a mesh; else
+    None, and the caller reads it with :func:`read_rows`, which words each problem.
+
+    It accepts only what the row-by-row checks accept: every required column, no
+    MANO column, no empty cell, sample ids of the schema's pattern and unique, side
+    right or left, numbers that parse, finite, and unit quaternions; any doubt, None.
+    A manifest of 10^6 rows is read in seconds, not minutes.
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    path = Path(path)
+    table, tsv = _read_arrow(path)
+    if table is None:
+        return None
+    header = table.column_names
+    if len(set(header)) != len(header) or any(name in header for name in MANO_COLUMNS):
+        return None
+    if not all(name in header for name in COLUMNS):
+        return None
+    n = table.num_rows
+    if n == 0:
+        return None
+    text: dict[str, list[str]] = {}
+    for name in COLUMNS:
+        if name in NUMERIC_COLUMNS:
+            continue
+        column = table.column(name)
+        if not pa.types.is_string(column.type) and not pa.types.is_large_string(column.type):
+            return None
+        if tsv:  # as _read_tsv strips its cells (a Parquet table's strings are as they are)
+            column = pc.utf8_trim_whitespace(column)
+        if column.null_count or pc.any(pc.equal(pc.utf8_length(column), 0)).as_py():
+            return None
+        text[name] = column
+    sid = text["sample_id"]
+    if not pc.all(pc.match_substring_regex(sid, r"^[A-Za-z0-9_.-]+$")).as_py():
+        return None
+    if pc.any(pc.starts_with(sid, "-")).as_py() or pc.any(pc.is_in(sid, pa.array([".", ".."]))).as_py():
+        return None
+    if pc.count_distinct(sid).as_py() != n:
+        return None
+    if not pc.all(pc.is_in(text["side"], pa.array(["right", "left"]))).as_py():
+        return None
+    numbers: dict[str, np.ndarray] = {}
+    for name in NUMERIC_COLUMNS:
+        column = table.column(name)
+        try:
+            if tsv and pa.types.is_string(column.type):
+                column = pc.cast(pc.utf8_trim_whitespace(column), pa.float64())
+            elif pa.types.is_floating(column.type) or pa.types.is_integer(column.type):
+                column = pc.cast(column, pa.float64())
+            else:
+                return None
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+            return None
+        if column.null_count:
+            return None
+        values = column.to_numpy()
+        if not np.isfinite(values).all():
+            return None
+        numbers[name] = values
+    norm = np.sqrt(sum(numbers[name] ** 2 for name in QUATERNION_COLUMNS))
+    if (np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE).any():
+        return None
+    base = path.resolve().parent
+    out = {name: interned_strings(column.to_pylist()) for name, column in text.items()}
+    for name in PATH_COLUMNS:
+        out[name] = resolve_paths(base, out[name])
+    return MeshRows(out, numbers)
+
+
+def _read_arrow(path: Path):
+    """(the manifest as an Arrow table, whether it is TSV), every TSV column as
+    text; (None, False) where pyarrow would read it otherwise than :func:`_read_table`
+    (ragged rows, bad bytes, a padded or quoted header)."""
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    if not path.is_file():
+        return None, False
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    try:
+        if path.suffix.lower() in (".parquet", ".pq") or magic == b"PAR1":
+            import pyarrow.parquet as pq
+
+            return pq.read_table(path), False
+        with open(path, encoding="utf-8-sig") as fh:
+            first = next((line for line in fh if line.strip()), "")
+        header = first.rstrip("\r\n").split("\t")
+        if len(header) < 2 or any(cell != cell.strip() or not cell for cell in header) or '"' in first:
+            return None, False
+        return pcsv.read_csv(
+            path,
+            parse_options=pcsv.ParseOptions(delimiter="\t"),
+            convert_options=pcsv.ConvertOptions(column_types={h: pa.string() for h in header},
+                                                strings_can_be_null=False, quoted_strings_can_be_null=False),
+        ), True
+    except (pa.ArrowInvalid, OSError, UnicodeDecodeError, ValueError):
+        return None, False
+
+
+def interned_strings(values: list[str]) -> list[str]:
+    """``values`` with equal strings one object (a column of 10^6 rows with 50 objects)."""
+    seen: dict[str, str] = {}
+    return [seen.setdefault(v, v) for v in values]
+
+
+def resolve_paths(base: Path, values: list[str]) -> list[str]:
+    """:func:`_resolve` of each value, as str: a plain relative path (no '~', '.',
+    '..' or empty part) joined to ``base`` in C, any other resolved once per value."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    array = pa.array(values, pa.string())
+    plain = pc.match_substring_regex(array, _PLAIN_RELATIVE).to_numpy(zero_copy_only=False)
+    joined = pc.binary_join_element_wise(os.path.abspath(base), array, "/").to_pylist()
+    done: dict[str, str] = {}
+    out = []
+    for v, simple, j in zip(values, plain, joined):
+        if not simple:
+            j = done.get(v)
+            if j is None:
+                j = done[v] = os.path.abspath(os.path.join(base, os.path.expanduser(v)))
+        out.append(j)
+    return interned_strings(out)
+
+
+#: A relative path whose parts are all names (none empty, '.', '..' or starting with '~').
+_PLAIN_RELATIVE = r"^(?:[^/~.]|\.[^/.]|\.\.[^/])[^/]*(?:/(?:[^/.]|\.[^/.]|\.\.[^/])[^/]*)*$"
 
 
 def sample_of(record: dict[str, Any], base: Path, strict: bool = True) -> Sample:

@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
@@ -42,10 +42,15 @@ from forcelabel.datasets.manifest import (
     MANO_COLUMNS,
     MANO_LIST_COLUMNS,
     MANO_PATH_COLUMNS,
+    NUMERIC_COLUMNS,
     PATH_COLUMNS,
+    MeshRows,
     Sample,
+    interned_strings,
     object_id_conflict,
+    read_mesh_rows,
     read_rows,
+    resolve_paths,
     sample_of,
 )
 from forcelabel.meshes import object_key
@@ -65,17 +70,29 @@ def content_key(path: Path) -> str:
 
 
 def prepare(manifest: str | Path) -> "Prepared":
-    """Read ``manifest`` (:func:`forcelabel.datasets.manifest.read_rows`) and key each
-    object mesh by its content (each file once); a row whose object id names another
-    mesh than the id's first row gets that as its problem, as ``validate`` says it."""
-    samples, problems = read_rows(manifest)
-    keys: dict[Path, str] = {}
+    """Read ``manifest`` (:func:`forcelabel.datasets.manifest.read_rows`; a table of
+    mesh hands with no problem as columns, :func:`~forcelabel.datasets.manifest.
+    read_mesh_rows`) and key each object mesh by its content (each file once); a row
+    whose object id names another mesh than the id's first row gets that as its
+    problem, as ``validate`` says it."""
+    rows = read_mesh_rows(manifest)
+    if rows is not None:
+        meshes = rows.text["object_mesh"]
+        keys_of = {m: content_key(Path(m)) for m in dict.fromkeys(meshes)}
+        keys = [keys_of[m] for m in meshes]
+        pairs = dict.fromkeys(zip(rows.text["object_id"], (keys_of[m] for m in meshes)))
+        if len({oid for oid, _ in pairs}) == len(pairs):  # each object id one content: no conflict
+            return Prepared(rows, keys, {})
+        samples, problems = [rows.sample(k) for k in range(len(rows))], {}
+    else:
+        samples, problems = read_rows(manifest)
+    keys_by_path: dict[Path, str] = {}
     for sample in samples:
-        if sample.object_mesh not in keys:
-            keys[sample.object_mesh] = content_key(sample.object_mesh)
+        if sample.object_mesh not in keys_by_path:
+            keys_by_path[sample.object_mesh] = content_key(sample.object_mesh)
     first: dict[str, tuple[int, Sample, str]] = {}
     for row, sample in enumerate(samples, start=1):
-        key = keys[sample.object_mesh]
+        key = keys_by_path[sample.object_mesh]
         if not sample.object_id or key.startswith(MISSING_PREFIX):
             continue
         if sample.object_id not in first:
@@ -86,7 +103,7 @@ def prepare(manifest: str | Path) -> "Prepared":
             reason = f"manifest row {row}, object_mesh: {cause}"
             old = problems.get(sample.sample_id)
             problems[sample.sample_id] = f"{old}; {reason}" if old else reason
-    return Prepared(samples, [keys[s.object_mesh] for s in samples], problems)
+    return Prepared(samples, [keys_by_path[s.object_mesh] for s in samples], problems)
 
 
 def mano_columns(sample: Sample) -> dict[str, list[float] | str | None]:
@@ -120,16 +137,30 @@ def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
     prep = prepare(manifest)
     folder = Path(out).parent
     columns: dict[str, list] = {name: [] for name in COLUMNS + MANO_COLUMNS}
-    for sample in prep.samples:
+    if prep.rows is not None:  # columns as they are: no Sample per row
+        stored: dict[str, str] = {}
         for name in COLUMNS:
-            value = getattr(sample, name)
-            columns[name].append(stored_path(value, folder) if name in PATH_COLUMNS and value is not None else value)
-        mano = mano_columns(sample)
+            if name in NUMERIC_COLUMNS:
+                columns[name] = prep.rows.numbers[name]
+            elif name in PATH_COLUMNS:
+                columns[name] = [stored.get(v) or stored.setdefault(v, stored_path(v, folder))
+                                 for v in prep.rows.text[name]]
+            else:
+                columns[name] = prep.rows.text[name]
         for name in MANO_COLUMNS:
-            value = mano.get(name)
-            columns[name].append(stored_path(value, folder) if name in MANO_PATH_COLUMNS and value else value)
+            columns[name] = [None] * len(prep)
+    else:
+        for sample in prep.samples:
+            for name in COLUMNS:
+                value = getattr(sample, name)
+                columns[name].append(stored_path(value, folder) if name in PATH_COLUMNS and value is not None
+                                     else value)
+            mano = mano_columns(sample)
+            for name in MANO_COLUMNS:
+                value = mano.get(name)
+                columns[name].append(stored_path(value, folder) if name in MANO_PATH_COLUMNS and value else value)
     columns[KEY_COLUMN] = prep.keys
-    columns[PROBLEM_COLUMN] = [prep.problem(s.sample_id) for s in prep.samples]
+    columns[PROBLEM_COLUMN] = [prep.problem(sid) for sid in prep.ids]
     types = {name: pa.list_(pa.float64()) for name in MANO_LIST_COLUMNS}
     types.update({name: pa.string() for name in COLUMNS + MANO_COLUMNS + (PROBLEM_COLUMN,) if name not in types})
     types.update({name: pa.float64() for name in COLUMNS if name.startswith("obj_")})
@@ -137,20 +168,61 @@ def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
     write_table(out, table, compression="snappy")
 
 
-@dataclass
+_TEXT_COLUMNS = tuple(name for name in COLUMNS if name not in NUMERIC_COLUMNS)
+#: A row key's fields in json.dumps(sort_keys=True)'s order.
+_ROW_KEY_ORDER = tuple(sorted(COLUMNS + (KEY_COLUMN, PROBLEM_COLUMN)))
+_json_str = json.encoder.encode_basestring_ascii
+
+
+def _encoded(values: list[str]) -> list[str]:
+    """Each string as json.dumps writes it, each distinct one encoded once."""
+    done: dict[str, str] = {}
+    return [done.get(v) or done.setdefault(v, _json_str(v)) for v in values]
+
+
+def _json_float(value: float) -> str:
+    """A float as json.dumps writes it."""
+    if value != value:
+        return "NaN"
+    if value in (math.inf, -math.inf):
+        return "Infinity" if value > 0 else "-Infinity"
+    return float.__repr__(value)
+
+
 class Prepared:
     """The prepared manifest: samples in manifest order, their object keys, and the
-    problems of the rows that cannot be labelled (sample id -> reason)."""
+    problems of the rows that cannot be labelled (sample id -> reason).
 
-    samples: list[Sample]
-    keys: list[str]
-    problems: dict[str, str] = field(default_factory=dict)
+    ``samples`` is a list of :class:`Sample`, or the columns of a table of mesh hands
+    (:class:`~forcelabel.datasets.manifest.MeshRows`, ``rows``), whose Samples are
+    made when asked for: a DAG of 10^6 samples needs their ids, keys and files, not
+    10^6 objects."""
 
-    def __post_init__(self) -> None:
-        self._index = {s.sample_id: k for k, s in enumerate(self.samples)}
+    def __init__(self, samples: list[Sample] | MeshRows, keys: list[str], problems: dict[str, str] | None = None):
+        if isinstance(samples, MeshRows):
+            self.rows: MeshRows | None = samples
+            self._samples: list[Sample] | None = None
+            self.ids: list[str] = samples.text["sample_id"]
+        else:
+            self.rows = None
+            self._samples = list(samples)
+            self.ids = [s.sample_id for s in self._samples]
+        self.keys = keys
+        self.problems = problems or {}
+        self._index = {sid: k for k, sid in enumerate(self.ids)}
         self._shards: dict[int, list[list[str]]] = {}
         self._mesh_of_key: dict[str, Path] | None = None
         self._row_keys: dict[str, str] = {}
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @property
+    def samples(self) -> list[Sample]:
+        """Every sample, in manifest order."""
+        if self._samples is None:
+            self._samples = [self.rows.sample(k) for k in range(len(self.ids))]
+        return self._samples
 
     def problem(self, sample_id: str) -> str | None:
         """Why the row of ``sample_id`` cannot be labelled (None: it can)."""
@@ -161,17 +233,50 @@ class Prepared:
         (a MANO hand's parameters too), its object key and its problem. A per-sample rule's param: a changed row
         reruns its sample's jobs, and no other's."""
         if sample_id not in self._row_keys:
-            sample = self.sample(sample_id)
-            row = {name: str(getattr(sample, name)) if name in PATH_COLUMNS else getattr(sample, name)
-                   for name in COLUMNS}
-            row.update(mano_columns(sample))  # a mesh hand's key as before MANO hands
-            row.update({KEY_COLUMN: self.key(sample_id), PROBLEM_COLUMN: self.problem(sample_id)})
+            k = self._index[sample_id]
+            if self._samples is None:  # a mesh hand's row: every row's key at once, from the columns
+                self._row_keys = self._mesh_row_keys()
+                return self._row_keys[sample_id]
+            else:
+                sample = self._samples[k]
+                row = {name: str(getattr(sample, name)) if name in PATH_COLUMNS else getattr(sample, name)
+                       for name in COLUMNS}
+                row.update(mano_columns(sample))  # a mesh hand's key as before MANO hands
+            row.update({KEY_COLUMN: self.keys[k], PROBLEM_COLUMN: self.problem(sample_id)})
             blob = json.dumps(row, sort_keys=True, default=repr)
             self._row_keys[sample_id] = hashlib.sha256(blob.encode()).hexdigest()[:16]
         return self._row_keys[sample_id]
 
+    def _mesh_row_keys(self) -> dict[str, str]:
+        """Every row's :meth:`row_key` from the columns of mesh hands: the bytes
+        json.dumps(sort_keys=True) writes for the row's dict, column by column."""
+        encoded = {KEY_COLUMN: _encoded(self.keys),
+                   PROBLEM_COLUMN: ["null" if p is None else _json_str(p) for p in map(self.problem, self.ids)]}
+        encoded.update({name: _encoded(self.rows.text[name]) for name in _TEXT_COLUMNS})
+        for name in NUMERIC_COLUMNS:
+            encoded[name] = [_json_float(v) for v in self.rows.numbers[name].tolist()]
+        template = "{" + ", ".join(f'"{name}": %s' for name in _ROW_KEY_ORDER) + "}"
+        sha = hashlib.sha256
+        keys = [sha((template % values).encode()).hexdigest()[:16]
+                for values in zip(*(encoded[name] for name in _ROW_KEY_ORDER))]
+        return dict(zip(self.ids, keys))
+
     def rows_key(self, sample_ids) -> str:
-        """A hash of the row keys of ``sample_ids`` (a shard's), in order."""
+        """A hash of the rows of ``sample_ids`` (a shard's), in order: of their row keys
+        (:meth:`row_key`), or, for a run of consecutive rows of mesh hands, of their
+        columns' bytes (a shard's param at 10^6 samples: no key per row)."""
+        sample_ids = list(sample_ids)
+        first = self._index.get(sample_ids[0]) if sample_ids else None
+        end = None if first is None else first + len(sample_ids)
+        if self.rows is not None and first is not None and self.ids[first:end] == sample_ids:
+            digest = hashlib.sha256(b"mesh rows\n")
+            for column in (self.rows.text[name][first:end] for name in _TEXT_COLUMNS):
+                digest.update("\0".join(column).encode() + b"\n")
+            for name in NUMERIC_COLUMNS:
+                digest.update(self.rows.numbers[name][first:end].astype("<f8").tobytes())
+            digest.update("\0".join(self.keys[first:end]).encode() + b"\n")
+            digest.update(json.dumps([self.problem(sid) for sid in sample_ids]).encode())
+            return digest.hexdigest()[:16]
         blob = ",".join(self.row_key(s) for s in sample_ids)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -182,7 +287,15 @@ class Prepared:
 
     def sample(self, sample_id: str) -> Sample:
         """The sample of id ``sample_id``."""
-        return self.samples[self._index[sample_id]]
+        k = self._index[sample_id]
+        return self._samples[k] if self._samples is not None else self.rows.sample(k)
+
+    def hand_files(self, sample_id: str, default_model: str | Path | None = None) -> list[str]:
+        """The files the sample's hand depends on (:meth:`Sample.hand_inputs`), as str."""
+        if self._samples is None:
+            k = self._index[sample_id]
+            return [self.rows.text["hand_mesh"][k], self.rows.text["hand_labels"][k]]
+        return [str(p) for p in self._samples[self._index[sample_id]].hand_inputs(default_model)]
 
     def key(self, sample_id: str) -> str:
         """The object key of sample ``sample_id``."""
@@ -191,30 +304,89 @@ class Prepared:
     def mesh_of_key(self) -> dict[str, Path]:
         """Object key -> the first mesh file of that content."""
         if self._mesh_of_key is None:
+            meshes = (self.rows.text["object_mesh"] if self._samples is None
+                      else [s.object_mesh for s in self._samples])
             out: dict[str, Path] = {}
-            for sample, key in zip(self.samples, self.keys):
-                out.setdefault(key, sample.object_mesh)
+            for mesh, key in zip(meshes, self.keys):
+                if key not in out:
+                    out[key] = Path(mesh)
             self._mesh_of_key = out
         return self._mesh_of_key
 
-    def shards(self, samples_per_shard: int) -> list[list[str]]:
-        """The sample ids of each shard: consecutive runs of the manifest order."""
-        if samples_per_shard not in self._shards:
-            ids = [s.sample_id for s in self.samples]
-            self._shards[samples_per_shard] = [
-                ids[k : k + samples_per_shard] for k in range(0, len(ids), samples_per_shard)
-            ]
-        return self._shards[samples_per_shard]
+    def shards(self, samples_per_shard: int, max_shards: int | None = None) -> list[list[str]]:
+        """The sample ids of each shard: consecutive runs of the manifest order, of
+        :func:`shard_size` samples."""
+        size = shard_size(len(self.ids), samples_per_shard, max_shards)
+        if size not in self._shards:
+            ids = self.ids
+            self._shards[size] = [ids[k : k + size] for k in range(0, len(ids), size)]
+        return self._shards[size]
 
 
-def read_prepared(path: str | Path) -> Prepared:
-    """Read a prepared manifest written by :func:`prepare_manifest`: its relative
-    paths resolved against its own folder (absolute again, as :func:`prepare` gives them)."""
-    table = pq.ParquetFile(path).read().to_pydict()  # one file: no pyarrow.dataset to import
+def shard_size(n_samples: int, samples_per_shard: int, max_shards: int | None = None) -> int:
+    """Samples a shard of a dataset of ``n_samples``: ``samples_per_shard``, or more
+    where that would make more than ``max_shards`` shards (``shard.max_shards``), so
+    that the number of jobs stops growing with the dataset."""
+    if not max_shards:
+        return samples_per_shard
+    return max(samples_per_shard, -(-n_samples // max_shards))
+
+
+def shard_rows(n_samples: int, shard: int, samples_per_shard: int, max_shards: int | None = None) -> range:
+    """The manifest rows (0-based) of shard ``shard`` of a dataset of ``n_samples``."""
+    size = shard_size(n_samples, samples_per_shard, max_shards)
+    if not 0 <= shard * size < n_samples:
+        raise IndexError(f"shard {shard}: the dataset of {n_samples} samples has {-(-n_samples // size)} shards")
+    return range(shard * size, min(n_samples, (shard + 1) * size))
+
+
+def read_prepared(path: str | Path, rows: range | None = None) -> Prepared:
+    """Read a prepared manifest written by :func:`prepare_manifest` (``rows``: only
+    those rows, e.g. a shard's, :func:`shard_rows`): its relative paths resolved
+    against its own folder (absolute again, as :func:`prepare` gives them)."""
+    table = pq.ParquetFile(path).read()  # one file: no pyarrow.dataset to import
+    if rows is not None:
+        table = table.slice(rows.start, len(rows))
+    base = Path(path).resolve().parent
+    mesh_rows = _mesh_rows(table, base)
+    if mesh_rows is not None:
+        found = table.column(PROBLEM_COLUMN).to_pylist()
+        problems = {sid: p for sid, p in zip(mesh_rows.text["sample_id"], found) if p}
+        return Prepared(mesh_rows, table.column(KEY_COLUMN).to_pylist(), problems)
+    table = table.to_pydict()
     n = len(table[KEY_COLUMN])
     names = [name for name in table if name != KEY_COLUMN]
-    base = Path(path).resolve().parent
     samples = [sample_of({name: table[name][k] for name in names}, base, strict=False) for k in range(n)]
     found = table.get(PROBLEM_COLUMN, [None] * n)
     problems = {s.sample_id: p for s, p in zip(samples, found) if p}
     return Prepared(samples, list(table[KEY_COLUMN]), problems)
+
+
+def _mesh_rows(table: pa.Table, base: Path) -> MeshRows | None:
+    """A prepared table's rows as columns where every hand is a mesh and no text
+    cell is empty (else None: :func:`read_prepared` makes a Sample per row)."""
+    if any(table.column(name).null_count < table.num_rows for name in MANO_COLUMNS):
+        return None
+    text = {}
+    for name in COLUMNS:
+        if name in NUMERIC_COLUMNS:
+            continue
+        column = table.column(name)
+        if column.null_count:
+            return None
+        text[name] = interned_strings(column.to_pylist())
+    if any("" in text[name] for name in PATH_COLUMNS):
+        return None
+    for name in PATH_COLUMNS:
+        text[name] = resolve_paths(base, text[name])
+    numbers = {name: table.column(name).to_numpy() for name in NUMERIC_COLUMNS}
+    return MeshRows(text, numbers)
+
+
+def read_shard(path: str | Path, shard: int, samples_per_shard: int,
+               max_shards: int | None = None) -> tuple[Prepared, list[str]]:
+    """A shard of a prepared manifest: its rows alone (so that a job of a dataset of
+    10^6 samples reads its own), and their sample ids in order."""
+    n = pq.ParquetFile(path).metadata.num_rows
+    prepared = read_prepared(path, shard_rows(n, shard, samples_per_shard, max_shards))
+    return prepared, list(prepared.ids)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from forcelabel.cliargs import add_stage_config, stage_config
+from forcelabel.cliargs import add_max_shards, add_stage_config, shard_settings, stage_config
 
 
 def _sample(args: argparse.Namespace):
@@ -131,13 +131,13 @@ def _cmd_shard(args: argparse.Namespace) -> int:
 
 
 def _cmd_label_shard(args: argparse.Namespace) -> int:
-    from forcelabel.datasets.prepare import read_prepared
+    from forcelabel.datasets.prepare import read_shard
     from forcelabel.labelling.label_shard import label_samples
     from forcelabel.labelling.shard import run_shard
 
-    settings = backend_settings(args, stage_config(args))
-    prepared = read_prepared(args.manifest)
-    sample_ids = prepared.shards(settings.shard.samples_per_shard)[args.shard]
+    settings = shard_settings(args, backend_settings(args, stage_config(args)))
+    prepared, sample_ids = read_shard(args.manifest, args.shard, settings.shard.samples_per_shard,
+                                      settings.shard.max_shards)
     labels = label_samples(
         prepared, sample_ids, args.results, settings, nthread=args.threads,
         keep_intermediate=settings.shard.keep_intermediate, keep_scenes=settings.shard.keep_scenes,
@@ -262,6 +262,7 @@ def add_label_shard(sub) -> None:
     p.add_argument("--threads", type=int, default=1, help="threads of the sweep's simulations")
     p.add_argument("--samples-out", required=True, help="the samples shard to write (.parquet)")
     p.add_argument("--contacts-out", required=True, help="the contacts shard to write (.parquet)")
+    add_max_shards(p)
     add_backend(p)
     add_stage_config(p)
     p.set_defaults(func=_cmd_label_shard)

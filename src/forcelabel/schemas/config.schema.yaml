@@ -366,6 +366,13 @@ properties:
     default: {}
     properties:
       samples_per_shard: {$ref: "#/definitions/count", default: 64}
+      max_shards:
+        type: [integer, "null"]
+        minimum: 1
+        default: 2000
+        description: >
+          at most this many shards: past max_shards x samples_per_shard samples each shard takes
+          ceil(samples / max_shards), so that the DAG's jobs stop growing with the dataset (null: no limit)
       keep_scenes: {type: boolean, default: true}
       keep_intermediate: {type: boolean, default: false}
 

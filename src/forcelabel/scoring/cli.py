@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import argparse
 
-from forcelabel.cliargs import add_stage_config, stage_config
+from forcelabel.cliargs import add_max_shards, add_stage_config, shard_settings, stage_config
 
 
 def _cmd_grasp_metrics(args: argparse.Namespace) -> int:
     from forcelabel.scoring.grasp_metrics import run_grasp_metrics
 
     seconds = run_grasp_metrics(
-        args.manifest, args.out, stage_config(args), hulls_dir=args.hulls, samples=args.samples,
+        args.manifest, args.out, shard_settings(args, stage_config(args)), hulls_dir=args.hulls, samples=args.samples,
         shard=args.shard, summary_out=args.summary, threads=args.threads,
     )
     print(args.out + "".join(f"\n  {k}: {v:.3f} s a grasp" for k, v in seconds.items()))
@@ -39,6 +39,7 @@ def add_grasp_metrics(sub) -> None:
     p.add_argument("--samples", nargs="*", default=None,
                    help="the labelling's samples shards or folder: its displacement beside SD")
     p.add_argument("--shard", type=int, default=None, help="score only this shard of the manifest")
+    add_max_shards(p)
     p.add_argument("--threads", type=int, default=1, help="threads of the SD simulations")
     add_stage_config(p)
     p.set_defaults(func=_cmd_grasp_metrics)

@@ -397,21 +397,25 @@ def read_rows(paths: Sequence[str | Path]) -> list[dict]:
 def run_grasp_metrics(manifest, out, settings: Settings, hulls_dir=None, samples=None, shard: int | None = None,
                       summary_out=None, threads: int = 1) -> dict[str, float]:
     """Edge of the stage: score the grasps of ``manifest`` (a manifest or a prepared
-    one; ``shard`` k: only the k-th shard of ``shard.samples_per_shard``) into ``out``
+    one; ``shard`` k: only the k-th shard, :func:`forcelabel.datasets.prepare.shard_size`) into ``out``
     (Parquet), with the labelling's columns from ``samples`` (samples shards or a
     folder) when given; the set's summary into ``summary_out`` when given. Returns the
     mean seconds per grasp of each metric."""
     import pyarrow.dataset as ds
 
-    from forcelabel.datasets.prepare import prepare, read_prepared
+    from forcelabel.datasets.prepare import prepare, read_prepared, read_shard
     from forcelabel.tables import write_table
 
     manifest = Path(manifest)
-    prepared = (read_prepared(manifest) if manifest.suffix == ".parquet" and _is_prepared(manifest)
-                else prepare(manifest))
-    ids = [s.sample_id for s in prepared.samples]
-    if shard is not None:
-        ids = prepared.shards(settings.shard.samples_per_shard)[shard]
+    per_shard, max_shards = settings.shard.samples_per_shard, settings.shard.max_shards
+    if manifest.suffix == ".parquet" and _is_prepared(manifest):
+        prepared, ids = (read_shard(manifest, shard, per_shard, max_shards) if shard is not None
+                         else (read_prepared(manifest), None))
+    else:
+        prepared = prepare(manifest)
+        ids = prepared.shards(per_shard, max_shards)[shard] if shard is not None else None
+    if ids is None:
+        ids = [s.sample_id for s in prepared.samples]
     # a row the manifest fails (a bad quaternion, an object id naming a second mesh) is
     # a failed metrics row with the manifest's reason, as it is a failed label row
     problems = {i: prepared.problem(i) for i in ids if prepared.problem(i)}
