@@ -8,13 +8,14 @@ and their peak resident memory, against the aim of 2 minutes and 2 GB. The objec
 take turns row by row, so that every shard needs every object (a real dataset's
 consecutive rows share an object: fewer inputs a shard).
 
-    python bench/dag_scale.py [--samples 100000] [--objects 50] [--jobs shard] [--batches 20]
+    python bench/dag_scale.py [--samples 100000] [--objects 50] [--jobs shard] [--batches 20] [--hands mano]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import random
 import subprocess
 import sys
 import tempfile
@@ -28,13 +29,29 @@ HEADER = ("sample_id", "hand_mesh", "hand_labels", "side", "object_id", "object_
           "obj_x", "obj_y", "obj_z", "obj_qw", "obj_qx", "obj_qy", "obj_qz")
 
 
-def write_manifest(folder: Path, n_samples: int, n_objects: int) -> Path:
-    """A manifest of n_samples rows over n_objects distinct object files."""
+MANO_HEADER = ("mano_global_orient", "mano_hand_pose", "mano_transl", "mano_betas")
+
+
+def write_manifest(folder: Path, n_samples: int, n_objects: int, hands: str = "mesh") -> Path:
+    """A manifest of n_samples rows over n_objects distinct object files; hands "mesh"
+    (a stand-in file each) or "mano" (MANO parameters, as GRAB's frames: no hand file)."""
     (folder / "objects").mkdir(parents=True)
     (folder / "hands").mkdir()
     for k in range(n_objects):
         (folder / "objects" / f"object{k:03d}.ply").write_text(f"stand-in object {k}\n")
     (folder / "hands" / "hand.labels.txt").write_text("0\n")
+    if hands == "mano":
+        lines = ["\t".join(("sample_id", "side", "object_id", "object_mesh", *HEADER[6:], *MANO_HEADER))]
+        rng = random.Random(0)
+        for i in range(n_samples):
+            k = i % n_objects
+            pose = " ".join(f"{rng.uniform(-0.5, 0.5):.6f}" for _ in range(45))
+            lines.append("\t".join([f"s{i:07d}", "right", f"object{k:03d}", f"objects/object{k:03d}.ply",
+                                    "0.0", "0.0", "0.0", "1.0", "0.0", "0.0", "0.0",
+                                    "0.1 0.2 0.3", pose, "0.0 0.0 0.1", "0.5 -0.2"]))
+        manifest = folder / "manifest.tsv"
+        manifest.write_text("\n".join(lines) + "\n")
+        return manifest
     lines = ["\t".join(HEADER)]
     for i in range(n_samples):
         hand = folder / "hands" / f"s{i:06d}.ply"
@@ -71,13 +88,15 @@ def main() -> None:
     parser.add_argument("--batches", type=int, default=20, help="--batch slices of the large-dataset way")
     parser.add_argument("--skip-whole", action="store_true", help="skip the dry-run of the whole DAG")
     parser.add_argument("--jobs", choices=["sample", "shard"], default="shard", help="execution.jobs")
+    parser.add_argument("--hands", choices=["mesh", "mano"], default="mesh",
+                        help="hands as mesh files, or as MANO parameters (GRAB's frames)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="forcelabel-dag-") as tmp:
         tmp = Path(tmp)
-        manifest = write_manifest(tmp / "data", args.samples, args.objects)
+        manifest = write_manifest(tmp / "data", args.samples, args.objects, args.hands)
         results = tmp / "wd" / "results"
         results.mkdir(parents=True)
-        print(f"{args.samples} samples, {args.objects} objects, execution.jobs: {args.jobs}")
+        print(f"{args.samples} samples, {args.objects} objects, {args.hands} hands, execution.jobs: {args.jobs}")
         rows = []
         if not args.skip_whole:
             rows.append(("whole DAG", *dry_run(manifest, results, args.jobs, [])))

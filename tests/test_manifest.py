@@ -482,10 +482,10 @@ def test_the_prepared_manifest_is_the_same_bytes_in_two_clones(data: Path, tmp_p
 # ------------------------------------------------------------------ columns (10^6 rows)
 
 
-def test_columns_read_as_the_rows_are(tmp_path):
+def test_columns_read_as_the_rows_are(tmp_path, monkeypatch):
     """A clean manifest of mesh hands is read as columns (pyarrow), sample for sample,
     row key for row key and prepared byte for byte what the row-by-row reader gives."""
-    from forcelabel.datasets.manifest import read_mesh_rows
+    from forcelabel.datasets.manifest import read_row_columns
     from forcelabel.datasets.prepare import Prepared, prepare, prepare_manifest
 
     data = tmp_path / "data"
@@ -497,7 +497,7 @@ def test_columns_read_as_the_rows_are(tmp_path):
     plain = write_tsv(data / "plain.tsv", rows)
     plain.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes().replace(b"\n", b"\r\n"))  # BOM, CRLF
     (data / "mug.obj").write_text("v 0 0 0\n")
-    columns = read_mesh_rows(plain)
+    columns = read_row_columns(plain)
     assert columns is not None
     samples, problems = read_rows(plain)
     assert problems == {} and [columns.sample(k) for k in range(len(columns))] == samples
@@ -508,11 +508,14 @@ def test_columns_read_as_the_rows_are(tmp_path):
     slow = Prepared(samples, fast.keys, {})
     assert [fast.row_key(s.sample_id) for s in samples] == [slow.row_key(s.sample_id) for s in samples]
     assert fast.hand_files("s02") == [str(p) for p in samples[1].hand_inputs()]
-    # a MANO column (empty) sends the same rows the row-by-row way: the same prepared bytes
+    # the same prepared bytes as row by row (an empty MANO column changes nothing)
     mano = write_tsv(data / "with_mano.tsv", rows, columns=COLUMNS + ("mano_betas",))
-    assert read_mesh_rows(mano) is None and prepare(mano).rows is None
-    prepare_manifest(plain, data / "fast.parquet")
-    prepare_manifest(mano, data / "slow.parquet")
+    assert read_row_columns(mano) is not None
+    prepare_manifest(mano, data / "fast.parquet")
+    with monkeypatch.context() as patch:
+        patch.setattr("forcelabel.datasets.prepare.read_row_columns", lambda path: None)
+        assert prepare(plain).rows is None
+        prepare_manifest(plain, data / "slow.parquet")
     assert (data / "fast.parquet").read_bytes() == (data / "slow.parquet").read_bytes()
 
     # a shard's key follows its rows' content, and only theirs
@@ -525,20 +528,21 @@ def test_columns_read_as_the_rows_are(tmp_path):
 
 
 @pytest.mark.parametrize("change", [
-    dict(quat=(1.0, 0.1, 0.0, 0.0)), dict(side="up"), dict(pos=("x", 0, 0)), dict(pos=("1_0", 0, 0)),  # (float() reads 10)
+    # "1_0": float() reads 10, pyarrow declines
+    dict(quat=(1.0, 0.1, 0.0, 0.0)), dict(side="up"), dict(pos=("x", 0, 0)), dict(pos=("1_0", 0, 0)),
     dict(pos=("nan", 0, 0)), dict(pos=("inf", 0, 0)), dict(sample_id="-a"), dict(sample_id=".."),
     dict(sample_id="a b"), dict(sample_id="s01"), dict(hand=""), dict(oid=" "),
 ])
 def test_columns_leave_every_problem_to_the_rows(tmp_path, change):
     """Any row with a problem (or a doubt) makes the columns reader decline, so that
     the row-by-row reader words it; prepare() then fails that row as before."""
-    from forcelabel.datasets.manifest import read_mesh_rows
+    from forcelabel.datasets.manifest import read_row_columns
     from forcelabel.datasets.prepare import prepare
 
     changed = {"sample_id": "s02", **change}
     sid = changed.pop("sample_id")
     path = write_tsv(tmp_path / "manifest.tsv", [row("s01"), row(sid, **changed)])
-    assert read_mesh_rows(path) is None
+    assert read_row_columns(path) is None
     try:
         samples, problems = read_rows(path)
     except ManifestError:
@@ -548,17 +552,17 @@ def test_columns_leave_every_problem_to_the_rows(tmp_path, change):
 
 
 def test_columns_of_parquet_and_ragged_tsv(tmp_path):
-    from forcelabel.datasets.manifest import read_mesh_rows
+    from forcelabel.datasets.manifest import read_row_columns
 
     table = pa.table({c: [v] for c, v in row("s01").items()})
     pq.write_table(table, tmp_path / "m.parquet")
-    assert [read_mesh_rows(tmp_path / "m.parquet").sample(0)] == read_rows(tmp_path / "m.parquet")[0]
+    assert [read_row_columns(tmp_path / "m.parquet").sample(0)] == read_rows(tmp_path / "m.parquet")[0]
     padded = pa.table({c: [(" s01" if c == "sample_id" else v)] for c, v in row("s01").items()})
     pq.write_table(padded, tmp_path / "padded.parquet")  # Parquet strings are not stripped
-    assert read_mesh_rows(tmp_path / "padded.parquet") is None
+    assert read_row_columns(tmp_path / "padded.parquet") is None
     tsv = write_tsv(tmp_path / "ragged.tsv", [row("s01")])
     tsv.write_text(tsv.read_text().rstrip("\n") + "\textra\n")
-    assert read_mesh_rows(tsv) is None
+    assert read_row_columns(tsv) is None
 
 
 def test_shards_grow_past_max_shards(tmp_path):

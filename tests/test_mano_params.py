@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import trimesh
 
 from dataset_fixtures import M, fake_mano_params, procedural_hand, write_fake_mano
 from forcelabel.cli import main
@@ -222,6 +223,49 @@ def test_a_run_fails_a_bad_mano_row_alone_and_keeps_the_parameters(fake_mano, tm
     rows[0][11] = _cell(np.full(45, 0.01))  # a's hand pose changed
     moved = prepare(_tsv(tmp_path / "moved.tsv", header, rows))
     assert [s for s in "acdefgh" if moved.row_key(s) != prepared.row_key(s)] == ["a"]
+
+
+def test_a_prepared_manifest_of_mano_hands_is_read_as_columns(fake_mano, tmp_path, monkeypatch):
+    """A clean manifest of MANO and mesh hands, and its prepared manifest, are read as
+    columns (a dataset of 10^6 GRAB frames: no Sample per row until asked): the same
+    samples, row keys, hand files and prepared bytes as read row by row; a shard's key
+    follows a pose changed in it alone."""
+    from forcelabel.datasets.prepare import prepare, prepare_manifest, read_prepared
+
+    trimesh.creation.box((0.05, 0.05, 0.05)).export(tmp_path / "box.ply")
+    pose = ["0", "0", "0", "1", "0", "0", "0"]
+    zero45, zero3 = _cell(np.zeros(45)), "0,0,0"
+    header = ["sample_id", "side", "object_id", "object_mesh", *HEADER_MESH[6:], *HEADER_MANO, "mano_betas",
+              "hand_mesh", "hand_labels"]  # fmt: skip
+    rows = [
+        ["a", "right", "box", "box.ply", *pose, "0.1 0.2 0.3", zero45, zero3, str(fake_mano), "", "0.5 0.1", "", ""],
+        ["b", "left", "box", "box.ply", *pose, zero3, _cell(np.full(45, 0.2)), "0 0 0.1", "", "t.ply", "", "", ""],
+        ["c", "right", "box", "box.ply", *pose, "", "", "", "", "", "", "h.ply", "h.npy"],
+        ["d", "left", "box", "box.ply", *pose, zero3, zero45, zero3, str(fake_mano), "", "", "", ""],
+    ]  # fmt: skip
+    path = _tsv(tmp_path / "m.tsv", header, rows)
+    prepared = prepare(path)
+    assert prepared.rows is not None and prepared.problems == {}
+    with monkeypatch.context() as patch:  # the rows one by one, as a manifest with a problem is read
+        patch.setattr("forcelabel.datasets.prepare.read_row_columns", lambda path: None)
+        by_rows = prepare(path)
+        prepare_manifest(path, tmp_path / "by_rows.parquet")
+    assert by_rows.rows is None and prepared.samples == by_rows.samples
+    assert [prepared.row_key(s) for s in "abcd"] == [by_rows.row_key(s) for s in "abcd"]
+    prepare_manifest(path, tmp_path / "prepared.parquet")
+    assert (tmp_path / "prepared.parquet").read_bytes() == (tmp_path / "by_rows.parquet").read_bytes()
+    prepared = by_rows
+    again = read_prepared(tmp_path / "prepared.parquet")
+    assert again.rows is not None and again.rows.mano is not None
+    assert again.samples == prepared.samples and again.samples[1].mano.v_template == tmp_path / "t.ply"
+    assert [again.row_key(s) for s in "abcd"] == [prepared.row_key(s) for s in "abcd"]
+    for model in (None, fake_mano):
+        assert [again.hand_files(s, model) for s in "abcd"] == [prepared.hand_files(s, model) for s in "abcd"]
+    rows[3][12] = _cell(np.full(45, 0.01))  # d's hand pose changed
+    prepare_manifest(_tsv(tmp_path / "moved.tsv", header, rows), tmp_path / "moved.parquet")
+    moved = read_prepared(tmp_path / "moved.parquet")
+    assert moved.rows_key(list("ab")) == again.rows_key(list("ab"))
+    assert moved.rows_key(list("cd")) != again.rows_key(list("cd"))
 
 
 def test_a_mano_hands_label_inputs_are_its_parameters_and_model_contents(fake_mano, tmp_path, settings):

@@ -62,7 +62,7 @@ __all__ = [
     "format_problems",
     "object_key",
     "read_manifest",
-    "read_mesh_rows",
+    "read_row_columns",
     "read_rows",
     "sample_of",
     "validate_manifest",
@@ -467,78 +467,121 @@ def read_rows(path: str | Path) -> tuple[list[Sample], dict[str, str]]:
 
 
 @dataclass
-class MeshRows:
-    """A manifest whose every row gives its hand as a mesh and passes every table
-    check, held as columns: ``text`` column -> (n,) list of str (the three paths
-    absolute), ``numbers`` column -> (n,) float64 array (m; quaternion w first)."""
+class RowColumns:
+    """A manifest's rows held as columns, for a dataset of 10^6 rows:
 
-    text: dict[str, list[str]]
+    ``text``: column -> (n,) list of str (the three paths absolute; a MANO hand's two
+    mesh paths None); ``numbers``: column -> (n,) float64 array (m; quaternion w
+    first); where any hand is given by MANO parameters, ``mano``: list column -> Arrow
+    array of lists (null for a mesh hand's row) and ``mano_paths``: path column ->
+    (n,) list of absolute str or None. A row's :class:`Sample` is made when asked for.
+    """
+
+    text: dict[str, list]
     numbers: dict[str, np.ndarray]
+    mano: dict[str, Any] | None = None
+    mano_paths: dict[str, list] | None = None
 
     def __len__(self) -> int:
         return len(self.text["sample_id"])
 
+    def is_mano(self, k: int) -> bool:
+        """Whether row ``k`` (0-based) gives its hand by MANO parameters."""
+        return self.text["hand_mesh"][k] is None
+
     def sample(self, k: int) -> Sample:
         """Row ``k`` (0-based) as a :class:`Sample`."""
         t = self.text
-        return Sample(t["sample_id"][k], Path(t["hand_mesh"][k]), Path(t["hand_labels"][k]), t["side"][k],
+        mano = None
+        if self.is_mano(k):
+            def numbers(name):
+                value = self.mano[name][k].as_py()
+                return None if value is None else tuple(float(v) for v in value)
+
+            def path(name):
+                value = self.mano_paths[name][k]
+                return None if value is None else Path(value)
+
+            mano = ManoParams(side=t["side"][k], global_orient=numbers("mano_global_orient"),
+                              hand_pose=numbers("mano_hand_pose"), transl=numbers("mano_transl"),
+                              betas=numbers("mano_betas"), v_template=path("mano_v_template"),
+                              model=path("mano_model"))
+        hand = t["hand_mesh"][k]
+        labels = t["hand_labels"][k]
+        return Sample(t["sample_id"][k], None if hand is None else Path(hand),
+                      None if labels is None else Path(labels), t["side"][k],
                       t["object_id"][k], Path(t["object_mesh"][k]),
-                      *(float(self.numbers[name][k]) for name in NUMERIC_COLUMNS))
+                      *(float(self.numbers[name][k]) for name in NUMERIC_COLUMNS), mano=mano)
 
 
-def read_mesh_rows(path: str | Path) -> MeshRows | None:
+def read_row_columns(path: str | Path) -> RowColumns | None:
     """The rows of a manifest read as columns, in C (pyarrow), if it is a table
-    :func:`read_rows` would read without a problem and every hand is a mesh; else
-    None, and the caller reads it with :func:`read_rows`, which words each problem.
+    :func:`read_rows` would read without a problem; else None, and the caller reads
+    it with :func:`read_rows`, which words each problem.
 
     It accepts only what the row-by-row checks accept: every required column, no
-    MANO column, no empty cell, sample ids of the schema's pattern and unique, side
-    right or left, numbers that parse, finite, and unit quaternions; any doubt, None.
-    A manifest of 10^6 rows is read in seconds, not minutes.
+    empty cell where one is needed, sample ids of the schema's pattern and unique,
+    side right or left, numbers that parse, finite, unit quaternions, and each row's
+    hand given one way, whole (a mesh and its labels, or MANO's three lists of the
+    right lengths, finite); any doubt, None. A manifest of 10^6 rows is read in
+    seconds, not minutes.
     """
     import pyarrow as pa
     import pyarrow.compute as pc
 
     path = Path(path)
     table, tsv = _read_arrow(path)
-    if table is None:
+    if table is None or table.num_rows == 0:
         return None
     header = table.column_names
-    if len(set(header)) != len(header) or any(name in header for name in MANO_COLUMNS):
+    if len(set(header)) != len(header):
         return None
-    if not all(name in header for name in COLUMNS):
+    required = [name for name in COLUMNS if name not in MESH_HAND]
+    if not all(name in header for name in required):
         return None
     n = table.num_rows
-    if n == 0:
-        return None
-    text: dict[str, list[str]] = {}
-    for name in COLUMNS:
+
+    def text_column(name):
+        """(the column's strings, whether each row gives one) or None (not text)."""
+        if name not in header:
+            return pa.nulls(n, pa.string()), np.zeros(n, bool)
+        column = table.column(name)
+        if not pa.types.is_string(column.type):
+            return None
+        if tsv:  # as _read_tsv strips its cells and takes an empty one as missing
+            column = pc.utf8_trim_whitespace(column)
+        given = pc.fill_null(pc.greater(pc.utf8_length(column), 0), False).to_numpy(zero_copy_only=False)
+        if not tsv and (column.is_valid().to_numpy(zero_copy_only=False) != given).any():
+            return None  # a Parquet string that is empty: the schema's problem
+        return column, given
+
+    texts = {}
+    for name in (*COLUMNS, *MANO_PATH_COLUMNS):
         if name in NUMERIC_COLUMNS:
             continue
-        column = table.column(name)
-        if not pa.types.is_string(column.type) and not pa.types.is_large_string(column.type):
+        got = text_column(name)
+        if got is None:
             return None
-        if tsv:  # as _read_tsv strips its cells (a Parquet table's strings are as they are)
-            column = pc.utf8_trim_whitespace(column)
-        if column.null_count or pc.any(pc.equal(pc.utf8_length(column), 0)).as_py():
-            return None
-        text[name] = column
-    sid = text["sample_id"]
+        texts[name] = got
+    if not all(texts[name][1].all() for name in required if name not in NUMERIC_COLUMNS):
+        return None
+    sid = texts["sample_id"][0]
     if not pc.all(pc.match_substring_regex(sid, r"^[A-Za-z0-9_.-]+$")).as_py():
         return None
     if pc.any(pc.starts_with(sid, "-")).as_py() or pc.any(pc.is_in(sid, pa.array([".", ".."]))).as_py():
         return None
     if pc.count_distinct(sid).as_py() != n:
         return None
-    if not pc.all(pc.is_in(text["side"], pa.array(["right", "left"]))).as_py():
+    if not pc.all(pc.is_in(texts["side"][0], pa.array(["right", "left"]))).as_py():
         return None
+
     numbers: dict[str, np.ndarray] = {}
     for name in NUMERIC_COLUMNS:
         column = table.column(name)
         try:
             if tsv and pa.types.is_string(column.type):
                 column = pc.cast(pc.utf8_trim_whitespace(column), pa.float64())
-            elif pa.types.is_floating(column.type) or pa.types.is_integer(column.type):
+            elif not tsv and (pa.types.is_floating(column.type) or pa.types.is_integer(column.type)):
                 column = pc.cast(column, pa.float64())
             else:
                 return None
@@ -553,11 +596,76 @@ def read_mesh_rows(path: str | Path) -> MeshRows | None:
     norm = np.sqrt(sum(numbers[name] ** 2 for name in QUATERNION_COLUMNS))
     if (np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE).any():
         return None
+
+    lists = {}
+    for name in MANO_LIST_COLUMNS:
+        got = (_number_lists(table, name, tsv) if name in header
+               else (pa.chunked_array([pa.nulls(n, pa.list_(pa.float64()))]), np.zeros(n, bool)))
+        if got is None:
+            return None
+        lists[name] = got
+    mesh = texts["hand_mesh"][1] & texts["hand_labels"][1]
+    mesh_part = texts["hand_mesh"][1] | texts["hand_labels"][1]
+    mano = np.logical_and.reduce([lists[name][1] for name in MANO_HAND])
+    mano_part = np.logical_or.reduce([lists[name][1] for name in MANO_LIST_COLUMNS]
+                                     + [texts[name][1] for name in MANO_PATH_COLUMNS])
+    if not ((mesh & ~mano_part) | (mano & ~mesh_part)).all():
+        return None  # a row with no hand, part of one, or both: its problem is worded row by row
+    lengths = {"mano_global_orient": 3, "mano_hand_pose": 45, "mano_transl": 3}
+    for name, column in lists.items():
+        length = pc.fill_null(pc.list_value_length(column[0]), 0).to_numpy(zero_copy_only=False)
+        if name in lengths and (length[mano] != lengths[name]).any():
+            return None
+        if name == "mano_betas" and ((length[column[1]] < 1) | (length[column[1]] > 10)).any():
+            return None
+        if not np.isfinite(pc.list_flatten(column[0]).to_numpy(zero_copy_only=False)).all():
+            return None
+
     base = path.resolve().parent
-    out = {name: interned_strings(column.to_pylist()) for name, column in text.items()}
-    for name in PATH_COLUMNS:
-        out[name] = resolve_paths(base, out[name])
-    return MeshRows(out, numbers)
+    text = {}
+    for name in COLUMNS:
+        if name in NUMERIC_COLUMNS:
+            continue
+        column, given = texts[name]
+        values = column.to_pylist()
+        if not given.all():
+            values = [v if g else None for v, g in zip(values, given)]
+        text[name] = resolve_paths(base, values) if name in PATH_COLUMNS else interned_strings(values)
+    if not mano.any():
+        return RowColumns(text, numbers)
+    paths = {}
+    for name in MANO_PATH_COLUMNS:
+        column, given = texts[name]
+        paths[name] = resolve_paths(base, [v if g else None for v, g in zip(column.to_pylist(), given)])
+    return RowColumns(text, numbers, {name: lists[name][0] for name in MANO_LIST_COLUMNS}, paths)
+
+
+def _number_lists(table, name: str, tsv: bool):
+    """(a MANO list column as lists of float64, whether each row gives one), or None
+    where a cell is not a list of numbers as :func:`_number_list` reads it."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    column = table.column(name)
+    try:
+        if tsv and pa.types.is_string(column.type):
+            cells = pc.utf8_trim_whitespace(column)
+            given = pc.fill_null(pc.greater(pc.utf8_length(cells), 0), False)
+            cells = pc.replace_substring(pc.utf8_trim(cells, "[]"), ",", " ")
+            lists = pc.cast(pc.utf8_split_whitespace(pc.if_else(given, cells, pa.scalar(None, pa.string()))),
+                            pa.list_(pa.float64()))
+        elif not tsv and pa.types.is_list(column.type) and (
+                pa.types.is_floating(column.type.value_type) or pa.types.is_integer(column.type.value_type)):
+            lists = pc.cast(column, pa.list_(pa.float64()))
+            given = pc.is_valid(lists)
+        else:
+            return None
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return None
+    given = given.to_numpy(zero_copy_only=False)
+    if (pc.fill_null(pc.list_value_length(lists), 0).to_numpy(zero_copy_only=False)[given] == 0).any():
+        return None  # "[]": no numbers
+    return lists, given
 
 
 def _read_arrow(path: Path):
@@ -591,25 +699,26 @@ def _read_arrow(path: Path):
         return None, False
 
 
-def interned_strings(values: list[str]) -> list[str]:
+def interned_strings(values: list) -> list:
     """``values`` with equal strings one object (a column of 10^6 rows with 50 objects)."""
-    seen: dict[str, str] = {}
+    seen: dict = {}
     return [seen.setdefault(v, v) for v in values]
 
 
-def resolve_paths(base: Path, values: list[str]) -> list[str]:
-    """:func:`_resolve` of each value, as str: a plain relative path (no '~', '.',
-    '..' or empty part) joined to ``base`` in C, any other resolved once per value."""
+def resolve_paths(base: Path, values: list[str | None]) -> list[str | None]:
+    """:func:`_resolve` of each value, as str (None stays None): a plain relative path
+    (no '~', '.', '..' or empty part) joined to ``base`` in C, any other resolved once
+    per value."""
     import pyarrow as pa
     import pyarrow.compute as pc
 
     array = pa.array(values, pa.string())
-    plain = pc.match_substring_regex(array, _PLAIN_RELATIVE).to_numpy(zero_copy_only=False)
+    plain = pc.fill_null(pc.match_substring_regex(array, _PLAIN_RELATIVE), False).to_numpy(zero_copy_only=False)
     joined = pc.binary_join_element_wise(os.path.abspath(base), array, "/").to_pylist()
     done: dict[str, str] = {}
     out = []
     for v, simple, j in zip(values, plain, joined):
-        if not simple:
+        if not simple and v is not None:
             j = done.get(v)
             if j is None:
                 j = done[v] = os.path.abspath(os.path.join(base, os.path.expanduser(v)))

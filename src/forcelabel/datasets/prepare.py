@@ -28,13 +28,16 @@ or an object mesh changes, is an ``ancient`` input that reruns nothing by itself
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from forcelabel.datasets.manifest import (
@@ -42,17 +45,19 @@ from forcelabel.datasets.manifest import (
     MANO_COLUMNS,
     MANO_LIST_COLUMNS,
     MANO_PATH_COLUMNS,
+    MESH_HAND,
     NUMERIC_COLUMNS,
     PATH_COLUMNS,
-    MeshRows,
+    RowColumns,
     Sample,
     interned_strings,
     object_id_conflict,
-    read_mesh_rows,
+    read_row_columns,
     read_rows,
     resolve_paths,
     sample_of,
 )
+from forcelabel.hand.params import model_files, model_folder
 from forcelabel.meshes import object_key
 from forcelabel.tables import write_table
 
@@ -72,10 +77,10 @@ def content_key(path: Path) -> str:
 def prepare(manifest: str | Path) -> "Prepared":
     """Read ``manifest`` (:func:`forcelabel.datasets.manifest.read_rows`; a table of
     mesh hands with no problem as columns, :func:`~forcelabel.datasets.manifest.
-    read_mesh_rows`) and key each object mesh by its content (each file once); a row
+    read_row_columns`) and key each object mesh by its content (each file once); a row
     whose object id names another mesh than the id's first row gets that as its
     problem, as ``validate`` says it."""
-    rows = read_mesh_rows(manifest)
+    rows = read_row_columns(manifest)
     if rows is not None:
         meshes = rows.text["object_mesh"]
         keys_of = {m: content_key(Path(m)) for m in dict.fromkeys(meshes)}
@@ -136,19 +141,28 @@ def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
 
     prep = prepare(manifest)
     folder = Path(out).parent
-    columns: dict[str, list] = {name: [] for name in COLUMNS + MANO_COLUMNS}
+    types = {name: pa.list_(pa.float64()) for name in MANO_LIST_COLUMNS}
+    types.update({name: pa.string() for name in COLUMNS + MANO_COLUMNS + (PROBLEM_COLUMN,) if name not in types})
+    types.update({name: pa.float64() for name in COLUMNS if name.startswith("obj_")})
+    columns: dict[str, Any] = {name: [] for name in COLUMNS + MANO_COLUMNS}
     if prep.rows is not None:  # columns as they are: no Sample per row
         stored: dict[str, str] = {}
+
+        def store(values):
+            return [None if v is None else stored.get(v) or stored.setdefault(v, stored_path(v, folder))
+                    for v in values]
+
+        rows = prep.rows
         for name in COLUMNS:
-            if name in NUMERIC_COLUMNS:
-                columns[name] = prep.rows.numbers[name]
-            elif name in PATH_COLUMNS:
-                columns[name] = [stored.get(v) or stored.setdefault(v, stored_path(v, folder))
-                                 for v in prep.rows.text[name]]
-            else:
-                columns[name] = prep.rows.text[name]
+            values = rows.numbers[name] if name in NUMERIC_COLUMNS else rows.text[name]
+            columns[name] = store(values) if name in PATH_COLUMNS else values
         for name in MANO_COLUMNS:
-            columns[name] = [None] * len(prep)
+            if rows.mano is None:
+                columns[name] = [None] * len(prep)
+            elif name in MANO_LIST_COLUMNS:
+                columns[name] = rows.mano[name].combine_chunks()
+            else:
+                columns[name] = store(rows.mano_paths[name])
     else:
         for sample in prep.samples:
             for name in COLUMNS:
@@ -161,10 +175,8 @@ def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
                 columns[name].append(stored_path(value, folder) if name in MANO_PATH_COLUMNS and value else value)
     columns[KEY_COLUMN] = prep.keys
     columns[PROBLEM_COLUMN] = [prep.problem(sid) for sid in prep.ids]
-    types = {name: pa.list_(pa.float64()) for name in MANO_LIST_COLUMNS}
-    types.update({name: pa.string() for name in COLUMNS + MANO_COLUMNS + (PROBLEM_COLUMN,) if name not in types})
-    types.update({name: pa.float64() for name in COLUMNS if name.startswith("obj_")})
-    table = pa.table({name: pa.array(values, types.get(name)) for name, values in columns.items()})
+    table = pa.table({name: values if isinstance(values, pa.Array) else pa.array(values, types.get(name))
+                      for name, values in columns.items()})
     write_table(out, table, compression="snappy")
 
 
@@ -172,6 +184,27 @@ _TEXT_COLUMNS = tuple(name for name in COLUMNS if name not in NUMERIC_COLUMNS)
 #: A row key's fields in json.dumps(sort_keys=True)'s order.
 _ROW_KEY_ORDER = tuple(sorted(COLUMNS + (KEY_COLUMN, PROBLEM_COLUMN)))
 _json_str = json.encoder.encode_basestring_ascii
+
+
+def _joined(values: list[str | None]) -> bytes:
+    """A column's values as one unambiguous run of bytes (None: '\\x01')."""
+    return "\0".join("\x01" if v is None else v for v in values).encode() + b"\n"
+
+
+def _list_bytes(column: pa.ChunkedArray) -> bytes:
+    """A column of number lists as bytes: each row's length (-1: null), then the numbers."""
+    lengths = pc.fill_null(pc.list_value_length(column), -1).to_numpy().astype("<i8")
+    values = pc.list_flatten(column).to_numpy(zero_copy_only=False).astype("<f8")
+    return lengths.tobytes() + values.tobytes()
+
+
+@functools.lru_cache(maxsize=64)
+def _mano_files(model: str | None, default_model: str | Path | None, side: str) -> list[str]:
+    """A MANO hand's model files (:meth:`Sample.hand_inputs`), once per (model, side)."""
+    try:
+        return [str(p) for p in model_files(model_folder(model, default_model), side)]
+    except ValueError:  # no model named, or a bad side: the hand stage records it
+        return []
 
 
 def _encoded(values: list[str]) -> list[str]:
@@ -194,13 +227,13 @@ class Prepared:
     problems of the rows that cannot be labelled (sample id -> reason).
 
     ``samples`` is a list of :class:`Sample`, or the columns of a table of mesh hands
-    (:class:`~forcelabel.datasets.manifest.MeshRows`, ``rows``), whose Samples are
+    (:class:`~forcelabel.datasets.manifest.RowColumns`, ``rows``), whose Samples are
     made when asked for: a DAG of 10^6 samples needs their ids, keys and files, not
     10^6 objects."""
 
-    def __init__(self, samples: list[Sample] | MeshRows, keys: list[str], problems: dict[str, str] | None = None):
-        if isinstance(samples, MeshRows):
-            self.rows: MeshRows | None = samples
+    def __init__(self, samples: list[Sample] | RowColumns, keys: list[str], problems: dict[str, str] | None = None):
+        if isinstance(samples, RowColumns):
+            self.rows: RowColumns | None = samples
             self._samples: list[Sample] | None = None
             self.ids: list[str] = samples.text["sample_id"]
         else:
@@ -234,11 +267,11 @@ class Prepared:
         reruns its sample's jobs, and no other's."""
         if sample_id not in self._row_keys:
             k = self._index[sample_id]
-            if self._samples is None:  # a mesh hand's row: every row's key at once, from the columns
+            if self.rows is not None and self.rows.mano is None:  # mesh hands: every row's key at once
                 self._row_keys = self._mesh_row_keys()
                 return self._row_keys[sample_id]
             else:
-                sample = self._samples[k]
+                sample = self.sample(sample_id)
                 row = {name: str(getattr(sample, name)) if name in PATH_COLUMNS else getattr(sample, name)
                        for name in COLUMNS}
                 row.update(mano_columns(sample))  # a mesh hand's key as before MANO hands
@@ -271,9 +304,14 @@ class Prepared:
         if self.rows is not None and first is not None and self.ids[first:end] == sample_ids:
             digest = hashlib.sha256(b"mesh rows\n")
             for column in (self.rows.text[name][first:end] for name in _TEXT_COLUMNS):
-                digest.update("\0".join(column).encode() + b"\n")
+                digest.update(_joined(column))
             for name in NUMERIC_COLUMNS:
                 digest.update(self.rows.numbers[name][first:end].astype("<f8").tobytes())
+            if self.rows.mano is not None:
+                for name in MANO_LIST_COLUMNS:
+                    digest.update(_list_bytes(self.rows.mano[name].slice(first, end - first)))
+                for name in MANO_PATH_COLUMNS:
+                    digest.update(_joined(self.rows.mano_paths[name][first:end]))
             digest.update("\0".join(self.keys[first:end]).encode() + b"\n")
             digest.update(json.dumps([self.problem(sid) for sid in sample_ids]).encode())
             return digest.hexdigest()[:16]
@@ -292,9 +330,13 @@ class Prepared:
 
     def hand_files(self, sample_id: str, default_model: str | Path | None = None) -> list[str]:
         """The files the sample's hand depends on (:meth:`Sample.hand_inputs`), as str."""
-        if self._samples is None:
+        if self.rows is not None:
             k = self._index[sample_id]
-            return [self.rows.text["hand_mesh"][k], self.rows.text["hand_labels"][k]]
+            if not self.rows.is_mano(k):
+                return [self.rows.text["hand_mesh"][k], self.rows.text["hand_labels"][k]]
+            template = self.rows.mano_paths["mano_v_template"][k]
+            model = _mano_files(self.rows.mano_paths["mano_model"][k], default_model, self.rows.text["side"][k])
+            return ([template] if template is not None else []) + model
         return [str(p) for p in self._samples[self._index[sample_id]].hand_inputs(default_model)]
 
     def key(self, sample_id: str) -> str:
@@ -348,11 +390,11 @@ def read_prepared(path: str | Path, rows: range | None = None) -> Prepared:
     if rows is not None:
         table = table.slice(rows.start, len(rows))
     base = Path(path).resolve().parent
-    mesh_rows = _mesh_rows(table, base)
-    if mesh_rows is not None:
+    columns = _row_columns(table, base)
+    if columns is not None:
         found = table.column(PROBLEM_COLUMN).to_pylist()
-        problems = {sid: p for sid, p in zip(mesh_rows.text["sample_id"], found) if p}
-        return Prepared(mesh_rows, table.column(KEY_COLUMN).to_pylist(), problems)
+        problems = {sid: p for sid, p in zip(columns.text["sample_id"], found) if p}
+        return Prepared(columns, table.column(KEY_COLUMN).to_pylist(), problems)
     table = table.to_pydict()
     n = len(table[KEY_COLUMN])
     names = [name for name in table if name != KEY_COLUMN]
@@ -362,17 +404,21 @@ def read_prepared(path: str | Path, rows: range | None = None) -> Prepared:
     return Prepared(samples, list(table[KEY_COLUMN]), problems)
 
 
-def _mesh_rows(table: pa.Table, base: Path) -> MeshRows | None:
-    """A prepared table's rows as columns where every hand is a mesh and no text
-    cell is empty (else None: :func:`read_prepared` makes a Sample per row)."""
-    if any(table.column(name).null_count < table.num_rows for name in MANO_COLUMNS):
-        return None
+def _row_columns(table: pa.Table, base: Path) -> RowColumns | None:
+    """A prepared table's rows as columns (None where a cell is not as
+    :func:`prepare_manifest` writes it: :func:`read_prepared` then makes a Sample per
+    row): every text cell given, but a MANO hand's mesh paths."""
+    mano_rows = table.column("mano_global_orient").is_valid().to_numpy(zero_copy_only=False)
     text = {}
     for name in COLUMNS:
         if name in NUMERIC_COLUMNS:
             continue
         column = table.column(name)
-        if column.null_count:
+        valid = column.is_valid().to_numpy(zero_copy_only=False)
+        if name in MESH_HAND:
+            if (valid == mano_rows).any():  # a row with both hands or none
+                return None
+        elif not valid.all():
             return None
         text[name] = interned_strings(column.to_pylist())
     if any("" in text[name] for name in PATH_COLUMNS):
@@ -380,7 +426,16 @@ def _mesh_rows(table: pa.Table, base: Path) -> MeshRows | None:
     for name in PATH_COLUMNS:
         text[name] = resolve_paths(base, text[name])
     numbers = {name: table.column(name).to_numpy() for name in NUMERIC_COLUMNS}
-    return MeshRows(text, numbers)
+    if not mano_rows.any():
+        return RowColumns(text, numbers)
+    mano = {name: table.column(name) for name in MANO_LIST_COLUMNS}
+    paths = {}
+    for name in MANO_PATH_COLUMNS:
+        values = table.column(name).to_pylist()
+        if "" in values:
+            return None
+        paths[name] = resolve_paths(base, values)
+    return RowColumns(text, numbers, mano, paths)
 
 
 def read_shard(path: str | Path, shard: int, samples_per_shard: int,
