@@ -508,6 +508,8 @@ def test_columns_read_as_the_rows_are(tmp_path, monkeypatch):
     slow = Prepared(samples, fast.keys, {})
     assert [fast.row_key(s.sample_id) for s in samples] == [slow.row_key(s.sample_id) for s in samples]
     assert fast.hand_files("s02") == [str(p) for p in samples[1].hand_inputs()]
+    assert fast.objects() == slow.objects() == {"mug": (str(data / "mug.obj"), fast.keys[0])}
+    assert "s03" in fast and "s9" not in fast
     # the same prepared bytes as row by row (an empty MANO column changes nothing)
     mano = write_tsv(data / "with_mano.tsv", rows, columns=COLUMNS + ("mano_betas",))
     assert read_row_columns(mano) is not None

@@ -111,7 +111,7 @@ def label_sample(
         elif sample_id is None:
             raise ValueError("label_sample: a manifest needs the sample_id of the row to label")
         prepared = prepare(manifest)
-        if sample_id not in {s.sample_id for s in prepared.samples}:
+        if sample_id not in prepared:
             raise ValueError(f"label_sample: no sample {sample_id!r} in {manifest}")
         sample = prepared.sample(sample_id)
         out = Path(results) if results is not None else Path(tmp) / "results"

@@ -412,10 +412,7 @@ def optimise_config():
 def optimise_objects():
     """object id -> (mesh, content key) of every test object. The held-out objects are
     the trained model's own split (config.json), so this waits for the training."""
-    p = prepared()
-    by_id = {}
-    for s in p.samples:
-        by_id.setdefault(s.object_id, (str(s.object_mesh), p.key(s.sample_id)))
+    by_id = prepared().objects()
     ids = SETTINGS.optimise.objects
     if ids is None:
         split = json.loads(Path(checkpoints.train_model.get().output.config).read_text())["split"]

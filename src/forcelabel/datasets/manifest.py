@@ -524,179 +524,164 @@ def read_row_columns(path: str | Path) -> RowColumns | None:
     side right or left, numbers that parse, finite, unit quaternions, and each row's
     hand given one way, whole (a mesh and its labels, or MANO's three lists of the
     right lengths, finite); any doubt, None. A manifest of 10^6 rows is read in
-    seconds, not minutes.
+    seconds, not minutes, a TSV file a block at a time.
     """
     import pyarrow as pa
     import pyarrow.compute as pc
 
     path = Path(path)
-    table, tsv = _read_arrow(path)
+    table = _typed_table(path)
     if table is None or table.num_rows == 0:
         return None
     header = table.column_names
-    if len(set(header)) != len(header):
-        return None
     required = [name for name in COLUMNS if name not in MESH_HAND]
     if not all(name in header for name in required):
         return None
     n = table.num_rows
 
-    def text_column(name):
-        """(the column's strings, whether each row gives one) or None (not text)."""
+    def given(name) -> np.ndarray:
+        """(n,) whether each row gives ``name``."""
         if name not in header:
-            return pa.nulls(n, pa.string()), np.zeros(n, bool)
-        column = table.column(name)
-        if not pa.types.is_string(column.type):
-            return None
-        if tsv:  # as _read_tsv strips its cells and takes an empty one as missing
-            column = pc.utf8_trim_whitespace(column)
-        given = pc.fill_null(pc.greater(pc.utf8_length(column), 0), False).to_numpy(zero_copy_only=False)
-        if not tsv and (column.is_valid().to_numpy(zero_copy_only=False) != given).any():
-            return None  # a Parquet string that is empty: the schema's problem
-        return column, given
+            return np.zeros(n, bool)
+        return pc.is_valid(table.column(name)).to_numpy(zero_copy_only=False)
 
-    texts = {}
-    for name in (*COLUMNS, *MANO_PATH_COLUMNS):
-        if name in NUMERIC_COLUMNS:
-            continue
-        got = text_column(name)
-        if got is None:
-            return None
-        texts[name] = got
-    if not all(texts[name][1].all() for name in required if name not in NUMERIC_COLUMNS):
+    if not all(given(name).all() for name in required):
         return None
-    sid = texts["sample_id"][0]
+    sid = table.column("sample_id")
     if not pc.all(pc.match_substring_regex(sid, r"^[A-Za-z0-9_.-]+$")).as_py():
         return None
     if pc.any(pc.starts_with(sid, "-")).as_py() or pc.any(pc.is_in(sid, pa.array([".", ".."]))).as_py():
         return None
     if pc.count_distinct(sid).as_py() != n:
         return None
-    if not pc.all(pc.is_in(texts["side"][0], pa.array(["right", "left"]))).as_py():
+    if not pc.all(pc.is_in(table.column("side"), pa.array(["right", "left"]))).as_py():
+        return None
+    numbers = {name: table.column(name).to_numpy() for name in NUMERIC_COLUMNS}
+    if not all(np.isfinite(v).all() for v in numbers.values()):
+        return None
+    norm = np.sqrt(sum(numbers[name] ** 2 for name in QUATERNION_COLUMNS))
+    if (np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE).any():
         return None
 
-    numbers: dict[str, np.ndarray] = {}
-    for name in NUMERIC_COLUMNS:
+    mesh = given("hand_mesh") & given("hand_labels")
+    mesh_part = given("hand_mesh") | given("hand_labels")
+    mano = np.logical_and.reduce([given(name) for name in MANO_HAND])
+    mano_part = np.logical_or.reduce([given(name) for name in MANO_COLUMNS])
+    if not ((mesh & ~mano_part) | (mano & ~mesh_part)).all():
+        return None  # a row with no hand, part of one, or both: its problem is worded row by row
+    lengths = {"mano_global_orient": (3, 3), "mano_hand_pose": (45, 45), "mano_transl": (3, 3), "mano_betas": (1, 10)}
+    lists = {}
+    for name in MANO_LIST_COLUMNS:
+        if name not in header:
+            lists[name] = pa.chunked_array([pa.nulls(n, pa.list_(pa.float64()))])
+            continue
+        column = lists[name] = table.column(name)
+        length = pc.list_value_length(column).to_numpy(zero_copy_only=False)[given(name)]
+        lo, hi = lengths[name]
+        if ((length < lo) | (length > hi)).any():
+            return None
+        if not np.isfinite(pc.list_flatten(column).to_numpy(zero_copy_only=False)).all():
+            return None
+
+    base = path.resolve().parent
+
+    def text(name):
+        values = table.column(name).to_pylist() if name in header else [None] * n
+        return resolve_paths(base, values) if name in PATH_COLUMNS + MANO_PATH_COLUMNS else interned_strings(values)
+
+    columns = {name: text(name) for name in COLUMNS if name not in NUMERIC_COLUMNS}
+    if not mano.any():
+        return RowColumns(columns, numbers)
+    return RowColumns(columns, numbers, lists, {name: text(name) for name in MANO_PATH_COLUMNS})
+
+
+def _typed_table(path: Path):
+    """The manifest's columns (:data:`COLUMNS`, :data:`MANO_COLUMNS`) as an Arrow
+    table of the types a clean manifest has, a cell that is not given null: text
+    (a TSV cell stripped, empty: not given), float64 numbers, MANO lists as lists of
+    float64 (a TSV cell as :func:`_number_list` reads it). None where a cell is not of
+    its type, a Parquet string is empty, or pyarrow reads the file otherwise than
+    :func:`_read_table` would (ragged rows, bad bytes, a padded, quoted or repeated
+    header): the rows' own reader then words it."""
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    if not path.is_file():
+        return None
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    wanted = COLUMNS + MANO_COLUMNS
+    try:
+        if path.suffix.lower() in (".parquet", ".pq") or magic == b"PAR1":
+            import pyarrow.parquet as pq
+
+            names = pq.ParquetFile(path).schema_arrow.names
+            if len(set(names)) != len(names):
+                return None
+            table = pq.read_table(path, columns=[c for c in names if c in wanted])
+            return _typed(table, tsv=False)
+        with open(path, encoding="utf-8-sig") as fh:
+            first = next((line for line in fh if line.strip()), "")
+        header = first.rstrip("\r\n").split("\t")
+        if (len(header) < 2 or len(set(header)) != len(header) or '"' in first
+                or any(cell != cell.strip() or not cell for cell in header)):
+            return None
+        reader = pcsv.open_csv(
+            path,
+            parse_options=pcsv.ParseOptions(delimiter="\t"),
+            convert_options=pcsv.ConvertOptions(column_types={h: pa.string() for h in header},
+                                                include_columns=[h for h in header if h in wanted],
+                                                strings_can_be_null=False, quoted_strings_can_be_null=False),
+        )
+        parts = []
+        for batch in reader:  # a block at a time: a 10^6-row manifest's text is never all held
+            part = _typed(pa.Table.from_batches([batch]), tsv=True)
+            if part is None:
+                return None
+            parts.append(part)
+        if not parts:
+            return None
+        return pa.concat_tables(parts).combine_chunks()
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError, UnicodeDecodeError, ValueError):
+        return None
+
+
+def _typed(table, tsv: bool):
+    """:func:`_typed_table` of one table (a TSV block, or a Parquet file's columns)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    out = {}
+    for name in table.column_names:
         column = table.column(name)
-        try:
+        if name in NUMERIC_COLUMNS:
             if tsv and pa.types.is_string(column.type):
                 column = pc.cast(pc.utf8_trim_whitespace(column), pa.float64())
             elif not tsv and (pa.types.is_floating(column.type) or pa.types.is_integer(column.type)):
                 column = pc.cast(column, pa.float64())
             else:
                 return None
-        except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
-            return None
-        if column.null_count:
-            return None
-        values = column.to_numpy()
-        if not np.isfinite(values).all():
-            return None
-        numbers[name] = values
-    norm = np.sqrt(sum(numbers[name] ** 2 for name in QUATERNION_COLUMNS))
-    if (np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE).any():
-        return None
-
-    lists = {}
-    for name in MANO_LIST_COLUMNS:
-        got = (_number_lists(table, name, tsv) if name in header
-               else (pa.chunked_array([pa.nulls(n, pa.list_(pa.float64()))]), np.zeros(n, bool)))
-        if got is None:
-            return None
-        lists[name] = got
-    mesh = texts["hand_mesh"][1] & texts["hand_labels"][1]
-    mesh_part = texts["hand_mesh"][1] | texts["hand_labels"][1]
-    mano = np.logical_and.reduce([lists[name][1] for name in MANO_HAND])
-    mano_part = np.logical_or.reduce([lists[name][1] for name in MANO_LIST_COLUMNS]
-                                     + [texts[name][1] for name in MANO_PATH_COLUMNS])
-    if not ((mesh & ~mano_part) | (mano & ~mesh_part)).all():
-        return None  # a row with no hand, part of one, or both: its problem is worded row by row
-    lengths = {"mano_global_orient": 3, "mano_hand_pose": 45, "mano_transl": 3}
-    for name, column in lists.items():
-        length = pc.fill_null(pc.list_value_length(column[0]), 0).to_numpy(zero_copy_only=False)
-        if name in lengths and (length[mano] != lengths[name]).any():
-            return None
-        if name == "mano_betas" and ((length[column[1]] < 1) | (length[column[1]] > 10)).any():
-            return None
-        if not np.isfinite(pc.list_flatten(column[0]).to_numpy(zero_copy_only=False)).all():
-            return None
-
-    base = path.resolve().parent
-    text = {}
-    for name in COLUMNS:
-        if name in NUMERIC_COLUMNS:
-            continue
-        column, given = texts[name]
-        values = column.to_pylist()
-        if not given.all():
-            values = [v if g else None for v, g in zip(values, given)]
-        text[name] = resolve_paths(base, values) if name in PATH_COLUMNS else interned_strings(values)
-    if not mano.any():
-        return RowColumns(text, numbers)
-    paths = {}
-    for name in MANO_PATH_COLUMNS:
-        column, given = texts[name]
-        paths[name] = resolve_paths(base, [v if g else None for v, g in zip(column.to_pylist(), given)])
-    return RowColumns(text, numbers, {name: lists[name][0] for name in MANO_LIST_COLUMNS}, paths)
-
-
-def _number_lists(table, name: str, tsv: bool):
-    """(a MANO list column as lists of float64, whether each row gives one), or None
-    where a cell is not a list of numbers as :func:`_number_list` reads it."""
-    import pyarrow as pa
-    import pyarrow.compute as pc
-
-    column = table.column(name)
-    try:
-        if tsv and pa.types.is_string(column.type):
-            cells = pc.utf8_trim_whitespace(column)
-            given = pc.fill_null(pc.greater(pc.utf8_length(cells), 0), False)
-            cells = pc.replace_substring(pc.utf8_trim(cells, "[]"), ",", " ")
-            lists = pc.cast(pc.utf8_split_whitespace(pc.if_else(given, cells, pa.scalar(None, pa.string()))),
-                            pa.list_(pa.float64()))
-        elif not tsv and pa.types.is_list(column.type) and (
-                pa.types.is_floating(column.type.value_type) or pa.types.is_integer(column.type.value_type)):
-            lists = pc.cast(column, pa.list_(pa.float64()))
-            given = pc.is_valid(lists)
+        elif name in MANO_LIST_COLUMNS:
+            if tsv and pa.types.is_string(column.type):
+                cells = pc.utf8_trim_whitespace(column)
+                cells = pc.if_else(pc.greater(pc.utf8_length(cells), 0), cells, pa.scalar(None, pa.string()))
+                cells = pc.replace_substring(pc.utf8_trim(cells, "[]"), ",", " ")
+                column = pc.cast(pc.utf8_split_whitespace(cells), pa.list_(pa.float64()))
+            elif not tsv and pa.types.is_list(column.type) and (
+                    pa.types.is_floating(column.type.value_type) or pa.types.is_integer(column.type.value_type)):
+                column = pc.cast(column, pa.list_(pa.float64()))
+            else:
+                return None
+        elif pa.types.is_string(column.type):
+            if tsv:  # as _read_tsv strips its cells and takes an empty one as not given
+                column = pc.utf8_trim_whitespace(column)
+                column = pc.if_else(pc.greater(pc.utf8_length(column), 0), column, pa.scalar(None, pa.string()))
+            elif pc.any(pc.equal(pc.utf8_length(column), 0)).as_py():
+                return None  # an empty Parquet string: the schema's problem
         else:
             return None
-    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
-        return None
-    given = given.to_numpy(zero_copy_only=False)
-    if (pc.fill_null(pc.list_value_length(lists), 0).to_numpy(zero_copy_only=False)[given] == 0).any():
-        return None  # "[]": no numbers
-    return lists, given
-
-
-def _read_arrow(path: Path):
-    """(the manifest as an Arrow table, whether it is TSV), every TSV column as
-    text; (None, False) where pyarrow would read it otherwise than :func:`_read_table`
-    (ragged rows, bad bytes, a padded or quoted header)."""
-    import pyarrow as pa
-    import pyarrow.csv as pcsv
-
-    if not path.is_file():
-        return None, False
-    with open(path, "rb") as fh:
-        magic = fh.read(4)
-    try:
-        if path.suffix.lower() in (".parquet", ".pq") or magic == b"PAR1":
-            import pyarrow.parquet as pq
-
-            return pq.read_table(path), False
-        with open(path, encoding="utf-8-sig") as fh:
-            first = next((line for line in fh if line.strip()), "")
-        header = first.rstrip("\r\n").split("\t")
-        if len(header) < 2 or any(cell != cell.strip() or not cell for cell in header) or '"' in first:
-            return None, False
-        return pcsv.read_csv(
-            path,
-            parse_options=pcsv.ParseOptions(delimiter="\t"),
-            convert_options=pcsv.ConvertOptions(column_types={h: pa.string() for h in header},
-                                                strings_can_be_null=False, quoted_strings_can_be_null=False),
-        ), True
-    except (pa.ArrowInvalid, OSError, UnicodeDecodeError, ValueError):
-        return None, False
+        out[name] = column
+    return pa.table(out)
 
 
 def interned_strings(values: list) -> list:

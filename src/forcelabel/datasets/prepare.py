@@ -250,6 +250,21 @@ class Prepared:
     def __len__(self) -> int:
         return len(self.ids)
 
+    def __contains__(self, sample_id: str) -> bool:
+        return sample_id in self._index
+
+    def objects(self) -> dict[str, tuple[str, str]]:
+        """Object id -> (its first row's mesh file, that mesh's object key)."""
+        if self.rows is not None:
+            meshes, ids = self.rows.text["object_mesh"], self.rows.text["object_id"]
+        else:
+            meshes, ids = [str(s.object_mesh) for s in self._samples], [s.object_id for s in self._samples]
+        out: dict[str, tuple[str, str]] = {}
+        for oid, mesh, key in zip(ids, meshes, self.keys):
+            if oid not in out:
+                out[oid] = (mesh, key)
+        return out
+
     @property
     def samples(self) -> list[Sample]:
         """Every sample, in manifest order."""

@@ -416,7 +416,7 @@ def label_generated(manifest, results, object_id: str, hulls_path, settings: Set
 
     prepared = prepare(manifest)
     results = Path(results)
-    ids = [s.sample_id for s in prepared.samples]
+    ids = list(prepared.ids)
     if hulls_path is not None and ids:
         target = sample_paths(results, ids[0], prepared.key(ids[0]))["object_hulls"]
         target.parent.mkdir(parents=True, exist_ok=True)

@@ -415,7 +415,7 @@ def run_grasp_metrics(manifest, out, settings: Settings, hulls_dir=None, samples
         prepared = prepare(manifest)
         ids = prepared.shards(per_shard, max_shards)[shard] if shard is not None else None
     if ids is None:
-        ids = [s.sample_id for s in prepared.samples]
+        ids = list(prepared.ids)
     # a row the manifest fails (a bad quaternion, an object id naming a second mesh) is
     # a failed metrics row with the manifest's reason, as it is a failed label row
     problems = {i: prepared.problem(i) for i in ids if prepared.problem(i)}
