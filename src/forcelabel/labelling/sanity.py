@@ -107,11 +107,34 @@ def mesh_penetration(hand_vertices: np.ndarray, object_vertices: np.ndarray,
     lo, hi = mesh.bounds
     pts = np.asarray(hand_vertices, dtype=np.float64).reshape(-1, 3)
     pts = pts[((pts >= lo) & (pts <= hi)).all(axis=1)]
-    if len(pts):  # inside the mesh is inside its convex hull: a cheap first cut
-        hull = mesh.convex_hull
-        pts = pts[depth_in_convex(pts, hull.vertices, hull.faces) > 0]
     if not len(pts):
         return 0.0
+    # inside the mesh is inside its convex hull, and no deeper in the mesh than in the
+    # hull (the way out to the hull's surface crosses the mesh's): so the points are
+    # taken deepest in the hull first, until no point left can beat the deepest found
+    hull = mesh.convex_hull
+    bound = depth_in_convex(pts, hull.vertices, hull.faces)
+    order = np.argsort(-bound, kind="stable")
+    order = order[bound[order] > 0]
+    deepest = 0.0
+    for start in range(0, len(order), _BATCH_POINTS):
+        batch = order[start : start + _BATCH_POINTS]
+        if bound[batch[0]] < deepest - _BOUND_SLACK_M:
+            break
+        deepest = max(deepest, _deepest_inside(mesh, pts[batch]))
+    return deepest
+
+
+#: Points a call of trimesh's closest_point takes in :func:`mesh_penetration`, and the
+#: slack (m) that keeps the hull depth's bound safe from rounding.
+_BATCH_POINTS = 64
+_BOUND_SLACK_M = 1e-9
+
+
+def _deepest_inside(mesh, pts: np.ndarray) -> float:
+    """The deepest of ``pts`` (n, 3) inside the closed ``mesh`` (m), 0 if none is."""
+    import trimesh
+
     closest, distance, tri = trimesh.proximity.closest_point(mesh, pts)
     faces = np.asarray(mesh.faces)
     normal = np.asarray(mesh.face_normals)[tri].copy()

@@ -47,6 +47,7 @@ MuJoCo's viewer replays the labelled run itself:
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,24 +74,57 @@ FAILURE_FILE = "failure.json"
 
 def object_com(hulls: Sequence[Hull]) -> np.ndarray:
     """Centre of mass (3,) m of hulls of one uniform density, in their own frame."""
-    import trimesh
-
-    volumes, centres = [], []
-    for verts, faces in hulls:
-        mesh = trimesh.Trimesh(verts, faces, process=False)
-        volumes.append(abs(mesh.volume))
-        centres.append(mesh.center_mass if mesh.volume != 0 else verts.mean(axis=0))
-    volumes = np.asarray(volumes)
+    volumes, centres = _mass_properties(hulls)
     if volumes.sum() <= 0:
         raise StageFailure("scene", "the object's hulls have no volume")
-    return (np.asarray(centres) * volumes[:, None]).sum(axis=0) / volumes.sum()
+    return (centres * volumes[:, None]).sum(axis=0) / volumes.sum()
 
 
 def hull_volumes(hulls: Sequence[Hull]) -> np.ndarray:
     """Volume (n,) m^3 of each hull."""
-    import trimesh
+    return _mass_properties(hulls)[0].copy()
 
-    return np.array([abs(trimesh.Trimesh(v, f, process=False).volume) for v, f in hulls])
+
+def hulls_digest(hulls: Sequence[Hull]) -> bytes:
+    """A digest of hulls' vertices and faces: the key of what a process computes once
+    per object's hulls (a shard's samples of one object share them)."""
+    digest = hashlib.blake2b(digest_size=16)
+    for verts, faces in hulls:
+        for array in (np.ascontiguousarray(verts, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64)):
+            digest.update(str(array.shape).encode())
+            digest.update(array.tobytes())
+    return digest.digest()
+
+
+def _memo(cache: dict, key, make):
+    """``cache[key]``, made by ``make()`` when absent; at most 8 entries kept."""
+    if key not in cache:
+        if len(cache) >= 8:
+            cache.pop(next(iter(cache)))
+        cache[key] = make()
+    return cache[key]
+
+
+_MASS: dict = {}
+_OBJECT_STL: dict = {}
+_REDUCED: dict = {}
+
+
+def _mass_properties(hulls: Sequence[Hull]) -> tuple[np.ndarray, np.ndarray]:
+    """Volume (n,) m^3 and centre of mass (n, 3) m of each hull (a hull of no volume:
+    its vertices' mean), once per set of hulls in a process."""
+
+    def make():
+        import trimesh
+
+        volumes, centres = [], []
+        for verts, faces in hulls:
+            mesh = trimesh.Trimesh(verts, faces, process=False)
+            volumes.append(abs(mesh.volume))
+            centres.append(mesh.center_mass if mesh.volume != 0 else np.asarray(verts).mean(axis=0))
+        return np.asarray(volumes, dtype=np.float64), np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+
+    return _memo(_MASS, hulls_digest(hulls), make)
 
 
 def hand_geom_names(part_ids: Sequence[int]) -> list[str]:
@@ -241,10 +275,12 @@ def write_scene(
         mesh_files: dict[str, str] = {}
         hand_names = hand_geom_names(hand_part_ids)
         object_names = object_geom_names(len(object_hulls))
-        centred = [(np.asarray(v) - com, f) for v, f in object_hulls]
-        for (verts, faces), geom_name in zip([*hand_hulls, *centred], [*hand_names, *object_names], strict=True):
+        object_stl = _memo(_OBJECT_STL, hulls_digest(object_hulls),
+                           lambda: [_mesh_bytes(np.asarray(v) - com, f) for v, f in object_hulls])
+        files = [*(_mesh_bytes(v, f) for v, f in hand_hulls), *object_stl]
+        for data, geom_name in zip(files, [*hand_names, *object_names], strict=True):
             mesh_files[geom_name] = f"{geom_name}.stl"
-            (tmp / "meshes" / mesh_files[geom_name]).write_bytes(_mesh_bytes(verts, faces))
+            (tmp / "meshes" / mesh_files[geom_name]).write_bytes(data)
         spec = build_spec(
             hand_hulls, hand_part_ids, object_hulls, position, quaternion, settings.scene, settings.world,
             settings.decompose.object_mass_kg, name, mesh_files,
@@ -431,7 +467,7 @@ def _bounded(hulls: Sequence[Hull], names: Sequence[str], limit: int, sample_id:
                 "sample %s: hull %s has %d vertices, reduced to %d (scene.max_hull_vertices)",
                 sample_id, name, len(hull[0]), limit,
             )
-            hull = reduce_hull(hull, limit)
+            hull = _memo(_REDUCED, (hulls_digest([hull]), limit), lambda hull=hull: reduce_hull(hull, limit))
         out.append(hull)
     return out
 
