@@ -16,7 +16,7 @@ and prints per-sample seconds, the ratios baseline/ours and ours/limit, the shar
 a sample's time that is not physics, CoACD calls against distinct objects, and the
 peak resident memory of a labelling job (CoACD's child excluded).
 
-    python bench/label_speed.py [--samples 24] [--per-sample-jobs 6] [--threads 2] [--seed 0]
+    python bench/label_speed.py [--samples 24] [--per-sample-jobs 6] [--threads 2] [--seed 0] [--repeat 2]
 
 "ours" is the default ``execution.jobs: shard``: one ``forcelabel label-shard``
 process for all the samples (a shard of them; real shards hold
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import subprocess
@@ -165,6 +166,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    parser.add_argument("--repeat", type=int, default=2,
+                        help="ours and the limit are each timed this many times, taking turns; the fastest counts")
     args = parser.parse_args()
 
     settings = default_settings().updated({"demo": {"seed": args.seed, "n_grasps": args.samples}})
@@ -190,18 +193,32 @@ def main() -> None:
 
         # ours, execution.jobs: shard (the default): one process labels all the samples
         # as one shard (its sweeps kept, to give the limit and the check their candidates)
+        # ours and the limit take turns, args.repeat times each (a shared machine's speed
+        # drifts by 10-20 % over minutes); each one's fastest counts
         shard_dir = work / "shard-mode"
         t_one, mb_one = label_shard(work / "manifest.parquet", shard_dir, object_hulls, config_json, n,
                                     args.threads, keep_intermediate=True)
+        models = {}
+        for sample in samples:
+            model = load_model(shard_dir / "work" / "scenes" / sample.sample_id)
+            sweep = load_npz(shard_dir / "work" / "sweep" / f"{sample.sample_id}.npz")
+            models[sample.sample_id] = (model, index_scene(model), [sweep["coarse_dampratios"],
+                                                                    sweep["fine_dampratios"]], sweep)
+        limits = {s.sample_id: math.inf for s in samples}
+        for turn in range(args.repeat):
+            if turn:
+                again = work / f"shard-mode-{turn}"
+                t, mb = label_shard(work / "manifest.parquet", again, object_hulls, config_json, n, args.threads,
+                                    keep_intermediate=True)
+                t_one, mb_one = min(t_one, t), max(mb_one, mb)
+            for sid, (model, index, candidates, _) in models.items():
+                limits[sid] = min(limits[sid], limit(model, index, candidates, n_steps(settings.scene), args.threads))
 
         rows = []
         for sample in samples:
             scene = shard_dir / "work" / "scenes" / sample.sample_id
-            model = load_model(scene)
-            index = index_scene(model)
-            sweep = load_npz(shard_dir / "work" / "sweep" / f"{sample.sample_id}.npz")
-            t_limit = limit(model, index, [sweep["coarse_dampratios"], sweep["fine_dampratios"]],
-                            n_steps(settings.scene), args.threads)
+            _, index, _, sweep = models[sample.sample_id]
+            t_limit = limits[sample.sample_id]
             t_base, chosen = baseline(load_model(scene), index, settings)
             same = chosen == float(sweep["dampratio"])
             rows.append((sample.sample_id, t_base, t_limit, same))
@@ -239,8 +256,8 @@ def main() -> None:
     print("| per sample | seconds |")
     print("|---|---|")
     print(f"| baseline (mj_step loops, Python contact reads) | {base:.2f} |")
-    print(f"| ours, execution.jobs: shard (default; one process, {n} samples) | {our:.2f} |")
-    print(f"| limit (raw Batch stepping, same candidates) | {lim:.2f} |")
+    print(f"| ours, execution.jobs: shard (default; one process, {n} samples; fastest of {args.repeat}) | {our:.2f} |")
+    print(f"| limit (raw Batch stepping, same candidates; fastest of {args.repeat}) | {lim:.2f} |")
     print(f"| first {k} samples: baseline | {base_k:.2f} |")
     print(f"| first {k} samples: ours, execution.jobs: sample (a process per stage) | {per_sample:.2f} |")
     for stage, seconds in stage_mean.items():
