@@ -553,6 +553,16 @@ def test_columns_leave_every_problem_to_the_rows(tmp_path, change):
     assert prepare(path).problems == problems
 
 
+def test_a_prepared_manifest_of_an_earlier_version_still_reads(tmp_path):
+    """A prepared manifest written before the MANO and problem columns is read row by row."""
+    from forcelabel.datasets.prepare import read_prepared
+
+    columns = {c: [v] for c, v in row("s01").items()} | {"object_key": ["k"]}
+    pq.write_table(pa.table(columns), tmp_path / "old.parquet")
+    old = read_prepared(tmp_path / "old.parquet")
+    assert old.rows is None and old.sample("s01").hand_mesh == tmp_path / "hand.ply" and old.problems == {}
+
+
 def test_columns_of_parquet_and_ragged_tsv(tmp_path):
     from forcelabel.datasets.manifest import read_row_columns
 

@@ -423,6 +423,8 @@ def _row_columns(table: pa.Table, base: Path) -> RowColumns | None:
     """A prepared table's rows as columns (None where a cell is not as
     :func:`prepare_manifest` writes it: :func:`read_prepared` then makes a Sample per
     row): every text cell given, but a MANO hand's mesh paths."""
+    if not all(name in table.column_names for name in COLUMNS + MANO_COLUMNS + (PROBLEM_COLUMN,)):
+        return None  # written before a column was added: read row by row
     mano_rows = table.column("mano_global_orient").is_valid().to_numpy(zero_copy_only=False)
     text = {}
     for name in COLUMNS:
