@@ -593,8 +593,8 @@ def test_shards_grow_past_max_shards(tmp_path):
     assert [len(s) for s in shards] == [4, 4, 3] and sum(shards, []) == prepared.ids
     prepare_manifest(path, tmp_path / "prepared.parquet")
     for k, ids in enumerate(shards):
-        one, got = read_shard(tmp_path / "prepared.parquet", k, 2, 3)
-        assert got == ids and len(one) == len(ids)
+        one = read_shard(tmp_path / "prepared.parquet", k, 2, 3)
+        assert one.ids == ids and len(one) == len(ids)
         assert [one.row_key(s) for s in ids] == [prepared.row_key(s) for s in ids]
 
 

@@ -42,7 +42,8 @@ else:
             contacts=f"{RESULTS}/labels/contacts/part-{{shard}}.parquet",
         params:
             config=json.dumps(
-                {**label_settings(SETTINGS), **SETTINGS.as_dict("shard", "sanity")}, sort_keys=True
+                operational_removed({**label_settings(SETTINGS), **SETTINGS.as_dict("shard", "sanity")}),
+                sort_keys=True,
             ),
             rows=shard_rows,
             hands=shard_hand_state,

@@ -8,7 +8,7 @@ from snakemake.exceptions import IncompleteCheckpointException, WorkflowError
 
 from forcelabel.labelling import paths
 from forcelabel.labelling.coacd_run import OPERATIONAL_KEYS
-from forcelabel.labelling.settings import label_settings
+from forcelabel.labelling.settings import label_settings, operational_removed
 from forcelabel.datasets.manifest import ManifestError
 from forcelabel.datasets.prepare import content_key, prepare, read_prepared
 from forcelabel.datasets.kind import dataset_kind
@@ -185,8 +185,7 @@ def object_mesh(wildcards):
 def hand_files(wildcards):
     """The sample's hand mesh and labels, those that exist: a changed file reruns the
     sample; a missing one is recorded as the sample's failure, not the run's."""
-    sample = prepared().sample(wildcards.sample)
-    return [str(p) for p in sample.hand_inputs(SETTINGS.hand.mano_path) if p.exists()]
+    return [f for f in prepared().hand_files(wildcards.sample, SETTINGS.hand.mano_path) if Path(f).exists()]
 
 
 def sample_file(name, sample="{sample}", key="{key}"):
@@ -223,8 +222,8 @@ def shard_object_hulls(wildcards):
 
 def shard_max():
     """shard.max_shards as a resource (0: no limit), passed on as --max-shards: not a
-    param, since a dataset's shards and so its jobs' row keys (:func:`shard_rows`)
-    change only where it binds."""
+    param (forcelabel.labelling.settings.OPERATIONAL), since a dataset's shards and so
+    its jobs' row keys (:func:`shard_rows`) change only where it binds."""
     return SETTINGS.shard.max_shards or 0
 
 
@@ -237,12 +236,13 @@ def shard_hand_state(wildcards):
     return files_state(sorted(files))
 
 
+def shard_parts(folder):
+    """Every shard's file under ``folder``, in shard order: ``part-NNNNN.parquet``."""
+    return [f"{folder}/part-{k:05d}.parquet" for k in range(len(dataset_shards()))]
+
+
 def all_shards(wildcards):
-    n = len(dataset_shards())
-    return {
-        "samples": [f"{RESULTS}/labels/samples/part-{k:05d}.parquet" for k in range(n)],
-        "contacts": [f"{RESULTS}/labels/contacts/part-{k:05d}.parquet" for k in range(n)],
-    }
+    return {table: shard_parts(f"{RESULTS}/labels/{table}") for table in ("samples", "contacts")}
 
 
 def all_shard_files(table):
@@ -339,8 +339,7 @@ def report_config():
 
 def points_shards(wildcards=None):
     """Every points shard of the dataset, in shard order."""
-    n = len(dataset_shards())
-    return [f"{RESULTS}/labels/points/part-{k:05d}.parquet" for k in range(n)]
+    return shard_parts(f"{RESULTS}/labels/points")
 
 
 # ---------------------------------------------------------------- for 08_train.smk
@@ -385,8 +384,7 @@ def metrics_config():
 
 
 def dataset_metrics_parts(wildcards=None):
-    n = len(dataset_shards())
-    return [f"{METRICS}/dataset/grasps/part-{k:05d}.parquet" for k in range(n)]
+    return shard_parts(f"{METRICS}/dataset/grasps")
 
 
 # ---------------------------------------------------------------- for 10_optimise.smk

@@ -482,6 +482,27 @@ class RowColumns:
     mano: dict[str, Any] | None = None
     mano_paths: dict[str, list] | None = None
 
+    @classmethod
+    def of_table(cls, table, base: Path) -> "RowColumns":
+        """The rows of an Arrow ``table`` of :data:`COLUMNS` and :data:`MANO_COLUMNS`
+        as a manifest's clean rows are typed (a cell not given: null; a MANO hand's
+        rows: no hand_mesh), paths resolved against ``base``."""
+        import pyarrow as pa
+
+        n, header = table.num_rows, table.column_names
+
+        def text(name):
+            values = table.column(name).to_pylist() if name in header else [None] * n
+            return resolve_paths(base, values) if name in PATH_COLUMNS + MANO_PATH_COLUMNS else interned_strings(values)
+
+        columns = {name: text(name) for name in COLUMNS if name not in NUMERIC_COLUMNS}
+        numbers = {name: table.column(name).to_numpy() for name in NUMERIC_COLUMNS}
+        if None not in columns["hand_mesh"]:
+            return cls(columns, numbers)
+        lists = {name: table.column(name) if name in header else pa.chunked_array([pa.nulls(n, pa.list_(pa.float64()))])
+                 for name in MANO_LIST_COLUMNS}
+        return cls(columns, numbers, lists, {name: text(name) for name in MANO_PATH_COLUMNS})
+
     def __len__(self) -> int:
         return len(self.text["sample_id"])
 
@@ -534,27 +555,24 @@ def read_row_columns(path: str | Path) -> RowColumns | None:
     if table is None or table.num_rows == 0:
         return None
     header = table.column_names
-    required = [name for name in COLUMNS if name not in MESH_HAND]
+    schema = _schema_validator().schema
+    required = schema["required"]
     if not all(name in header for name in required):
         return None
     n = table.num_rows
-
-    def given(name) -> np.ndarray:
-        """(n,) whether each row gives ``name``."""
-        if name not in header:
-            return np.zeros(n, bool)
-        return pc.is_valid(table.column(name)).to_numpy(zero_copy_only=False)
-
-    if not all(given(name).all() for name in required):
+    # (n,) whether each row gives each column
+    given = {name: pc.is_valid(table.column(name)).to_numpy(zero_copy_only=False) if name in header
+             else np.zeros(n, bool) for name in COLUMNS + MANO_COLUMNS}
+    if not all(given[name].all() for name in required):
         return None
-    sid = table.column("sample_id")
+    sid = table.column("sample_id")  # the schema's pattern, its lookaheads (which RE2 lacks) written out
     if not pc.all(pc.match_substring_regex(sid, r"^[A-Za-z0-9_.-]+$")).as_py():
         return None
     if pc.any(pc.starts_with(sid, "-")).as_py() or pc.any(pc.is_in(sid, pa.array([".", ".."]))).as_py():
         return None
     if pc.count_distinct(sid).as_py() != n:
         return None
-    if not pc.all(pc.is_in(table.column("side"), pa.array(["right", "left"]))).as_py():
+    if not pc.all(pc.is_in(table.column("side"), pa.array(schema["properties"]["side"]["enum"]))).as_py():
         return None
     numbers = {name: table.column(name).to_numpy() for name in NUMERIC_COLUMNS}
     if not all(np.isfinite(v).all() for v in numbers.values()):
@@ -563,36 +581,24 @@ def read_row_columns(path: str | Path) -> RowColumns | None:
     if (np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE).any():
         return None
 
-    mesh = given("hand_mesh") & given("hand_labels")
-    mesh_part = given("hand_mesh") | given("hand_labels")
-    mano = np.logical_and.reduce([given(name) for name in MANO_HAND])
-    mano_part = np.logical_or.reduce([given(name) for name in MANO_COLUMNS])
+    mesh = given["hand_mesh"] & given["hand_labels"]
+    mesh_part = given["hand_mesh"] | given["hand_labels"]
+    mano = np.logical_and.reduce([given[name] for name in MANO_HAND])
+    mano_part = np.logical_or.reduce([given[name] for name in MANO_COLUMNS])
     if not ((mesh & ~mano_part) | (mano & ~mesh_part)).all():
         return None  # a row with no hand, part of one, or both: its problem is worded row by row
-    lengths = {"mano_global_orient": (3, 3), "mano_hand_pose": (45, 45), "mano_transl": (3, 3), "mano_betas": (1, 10)}
-    lists = {}
     for name in MANO_LIST_COLUMNS:
         if name not in header:
-            lists[name] = pa.chunked_array([pa.nulls(n, pa.list_(pa.float64()))])
             continue
-        column = lists[name] = table.column(name)
-        length = pc.list_value_length(column).to_numpy(zero_copy_only=False)[given(name)]
-        lo, hi = lengths[name]
-        if ((length < lo) | (length > hi)).any():
+        column = table.column(name)
+        length = pc.list_value_length(column).to_numpy(zero_copy_only=False)[given[name]]
+        items = schema["properties"][name]  # the schema's list lengths (MANO's 3, 45, 3; 1-10 betas)
+        if ((length < items["minItems"]) | (length > items["maxItems"])).any():
             return None
         if not np.isfinite(pc.list_flatten(column).to_numpy(zero_copy_only=False)).all():
             return None
 
-    base = path.resolve().parent
-
-    def text(name):
-        values = table.column(name).to_pylist() if name in header else [None] * n
-        return resolve_paths(base, values) if name in PATH_COLUMNS + MANO_PATH_COLUMNS else interned_strings(values)
-
-    columns = {name: text(name) for name in COLUMNS if name not in NUMERIC_COLUMNS}
-    if not mano.any():
-        return RowColumns(columns, numbers)
-    return RowColumns(columns, numbers, lists, {name: text(name) for name in MANO_PATH_COLUMNS})
+    return RowColumns.of_table(table, path.resolve().parent)
 
 
 def _typed_table(path: Path):

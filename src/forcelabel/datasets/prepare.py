@@ -31,7 +31,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -50,11 +49,9 @@ from forcelabel.datasets.manifest import (
     PATH_COLUMNS,
     RowColumns,
     Sample,
-    interned_strings,
     object_id_conflict,
     read_row_columns,
     read_rows,
-    resolve_paths,
     sample_of,
 )
 from forcelabel.hand.params import model_files, model_folder
@@ -75,40 +72,35 @@ def content_key(path: Path) -> str:
 
 
 def prepare(manifest: str | Path) -> "Prepared":
-    """Read ``manifest`` (:func:`forcelabel.datasets.manifest.read_rows`; a table of
-    mesh hands with no problem as columns, :func:`~forcelabel.datasets.manifest.
-    read_row_columns`) and key each object mesh by its content (each file once); a row
-    whose object id names another mesh than the id's first row gets that as its
-    problem, as ``validate`` says it."""
+    """Read ``manifest`` (a table with no problem as columns,
+    :func:`~forcelabel.datasets.manifest.read_row_columns`; else row by row,
+    :func:`~forcelabel.datasets.manifest.read_rows`) and key each object mesh by its
+    content (each file once); a row whose object id names another mesh than the id's
+    first row gets that as its problem, as ``validate`` says it."""
     rows = read_row_columns(manifest)
     if rows is not None:
-        meshes = rows.text["object_mesh"]
-        keys_of = {m: content_key(Path(m)) for m in dict.fromkeys(meshes)}
-        keys = [keys_of[m] for m in meshes]
-        pairs = dict.fromkeys(zip(rows.text["object_id"], (keys_of[m] for m in meshes)))
-        if len({oid for oid, _ in pairs}) == len(pairs):  # each object id one content: no conflict
-            return Prepared(rows, keys, {})
-        samples, problems = [rows.sample(k) for k in range(len(rows))], {}
+        problems: dict[str, str] = {}
+        ids, object_ids, meshes = rows.text["sample_id"], rows.text["object_id"], rows.text["object_mesh"]
     else:
         samples, problems = read_rows(manifest)
-    keys_by_path: dict[Path, str] = {}
-    for sample in samples:
-        if sample.object_mesh not in keys_by_path:
-            keys_by_path[sample.object_mesh] = content_key(sample.object_mesh)
-    first: dict[str, tuple[int, Sample, str]] = {}
-    for row, sample in enumerate(samples, start=1):
-        key = keys_by_path[sample.object_mesh]
-        if not sample.object_id or key.startswith(MISSING_PREFIX):
+        ids = [s.sample_id for s in samples]
+        object_ids = [s.object_id for s in samples]
+        meshes = [str(s.object_mesh) for s in samples]
+    keys_of = {m: content_key(Path(m)) for m in dict.fromkeys(meshes)}
+    keys = [keys_of[m] for m in meshes]
+    first: dict[str, tuple[int, str, str]] = {}
+    for row, (sid, oid, mesh, key) in enumerate(zip(ids, object_ids, meshes, keys), start=1):
+        if not oid or key.startswith(MISSING_PREFIX):
             continue
-        if sample.object_id not in first:
-            first[sample.object_id] = (row, sample, key)
-        elif first[sample.object_id][2] != key:
-            r0, s0, k0 = first[sample.object_id]
-            cause = object_id_conflict(sample.object_id, r0, s0.object_mesh, k0, key, sample.object_mesh)
+        if oid not in first:
+            first[oid] = (row, mesh, key)
+        elif first[oid][2] != key:
+            r0, m0, k0 = first[oid]
+            cause = object_id_conflict(oid, r0, Path(m0), k0, key, Path(mesh))
             reason = f"manifest row {row}, object_mesh: {cause}"
-            old = problems.get(sample.sample_id)
-            problems[sample.sample_id] = f"{old}; {reason}" if old else reason
-    return Prepared(samples, [keys_by_path[s.object_mesh] for s in samples], problems)
+            old = problems.get(sid)
+            problems[sid] = f"{old}; {reason}" if old else reason
+    return Prepared(rows if rows is not None else samples, keys, problems)
 
 
 def mano_columns(sample: Sample) -> dict[str, list[float] | str | None]:
@@ -181,9 +173,6 @@ def prepare_manifest(manifest: str | Path, out: str | Path) -> None:
 
 
 _TEXT_COLUMNS = tuple(name for name in COLUMNS if name not in NUMERIC_COLUMNS)
-#: A row key's fields in json.dumps(sort_keys=True)'s order.
-_ROW_KEY_ORDER = tuple(sorted(COLUMNS + (KEY_COLUMN, PROBLEM_COLUMN)))
-_json_str = json.encoder.encode_basestring_ascii
 
 
 def _joined(values: list[str | None]) -> bytes:
@@ -205,21 +194,6 @@ def _mano_files(model: str | None, default_model: str | Path | None, side: str) 
         return [str(p) for p in model_files(model_folder(model, default_model), side)]
     except ValueError:  # no model named, or a bad side: the hand stage records it
         return []
-
-
-def _encoded(values: list[str]) -> list[str]:
-    """Each string as json.dumps writes it, each distinct one encoded once."""
-    done: dict[str, str] = {}
-    return [done.get(v) or done.setdefault(v, _json_str(v)) for v in values]
-
-
-def _json_float(value: float) -> str:
-    """A float as json.dumps writes it."""
-    if value != value:
-        return "NaN"
-    if value in (math.inf, -math.inf):
-        return "Infinity" if value > 0 else "-Infinity"
-    return float.__repr__(value)
 
 
 class Prepared:
@@ -281,33 +255,14 @@ class Prepared:
         (a MANO hand's parameters too), its object key and its problem. A per-sample rule's param: a changed row
         reruns its sample's jobs, and no other's."""
         if sample_id not in self._row_keys:
-            k = self._index[sample_id]
-            if self.rows is not None and self.rows.mano is None:  # mesh hands: every row's key at once
-                self._row_keys = self._mesh_row_keys()
-                return self._row_keys[sample_id]
-            else:
-                sample = self.sample(sample_id)
-                row = {name: str(getattr(sample, name)) if name in PATH_COLUMNS else getattr(sample, name)
-                       for name in COLUMNS}
-                row.update(mano_columns(sample))  # a mesh hand's key as before MANO hands
-            row.update({KEY_COLUMN: self.keys[k], PROBLEM_COLUMN: self.problem(sample_id)})
+            sample = self.sample(sample_id)
+            row = {name: str(getattr(sample, name)) if name in PATH_COLUMNS else getattr(sample, name)
+                   for name in COLUMNS}
+            row.update(mano_columns(sample))  # a mesh hand's key as before MANO hands
+            row.update({KEY_COLUMN: self.key(sample_id), PROBLEM_COLUMN: self.problem(sample_id)})
             blob = json.dumps(row, sort_keys=True, default=repr)
             self._row_keys[sample_id] = hashlib.sha256(blob.encode()).hexdigest()[:16]
         return self._row_keys[sample_id]
-
-    def _mesh_row_keys(self) -> dict[str, str]:
-        """Every row's :meth:`row_key` from the columns of mesh hands: the bytes
-        json.dumps(sort_keys=True) writes for the row's dict, column by column."""
-        encoded = {KEY_COLUMN: _encoded(self.keys),
-                   PROBLEM_COLUMN: ["null" if p is None else _json_str(p) for p in map(self.problem, self.ids)]}
-        encoded.update({name: _encoded(self.rows.text[name]) for name in _TEXT_COLUMNS})
-        for name in NUMERIC_COLUMNS:
-            encoded[name] = [_json_float(v) for v in self.rows.numbers[name].tolist()]
-        template = "{" + ", ".join(f'"{name}": %s' for name in _ROW_KEY_ORDER) + "}"
-        sha = hashlib.sha256
-        keys = [sha((template % values).encode()).hexdigest()[:16]
-                for values in zip(*(encoded[name] for name in _ROW_KEY_ORDER))]
-        return dict(zip(self.ids, keys))
 
     def rows_key(self, sample_ids) -> str:
         """A hash of the rows of ``sample_ids`` (a shard's), in order: of their row keys
@@ -361,7 +316,7 @@ class Prepared:
     def mesh_of_key(self) -> dict[str, Path]:
         """Object key -> the first mesh file of that content."""
         if self._mesh_of_key is None:
-            meshes = (self.rows.text["object_mesh"] if self._samples is None
+            meshes = (self.rows.text["object_mesh"] if self.rows is not None
                       else [s.object_mesh for s in self._samples])
             out: dict[str, Path] = {}
             for mesh, key in zip(meshes, self.keys):
@@ -422,43 +377,24 @@ def read_prepared(path: str | Path, rows: range | None = None) -> Prepared:
 def _row_columns(table: pa.Table, base: Path) -> RowColumns | None:
     """A prepared table's rows as columns (None where a cell is not as
     :func:`prepare_manifest` writes it: :func:`read_prepared` then makes a Sample per
-    row): every text cell given, but a MANO hand's mesh paths."""
+    row): every text cell given, but a MANO hand's mesh paths; no path empty."""
     if not all(name in table.column_names for name in COLUMNS + MANO_COLUMNS + (PROBLEM_COLUMN,)):
         return None  # written before a column was added: read row by row
     mano_rows = table.column("mano_global_orient").is_valid().to_numpy(zero_copy_only=False)
-    text = {}
     for name in COLUMNS:
         if name in NUMERIC_COLUMNS:
             continue
         column = table.column(name)
         valid = column.is_valid().to_numpy(zero_copy_only=False)
-        if name in MESH_HAND:
-            if (valid == mano_rows).any():  # a row with both hands or none
-                return None
-        elif not valid.all():
-            return None
-        text[name] = interned_strings(column.to_pylist())
-    if any("" in text[name] for name in PATH_COLUMNS):
+        if (valid == mano_rows).any() if name in MESH_HAND else not valid.all():
+            return None  # a row with both hands or none, or a text cell missing
+    if any(pc.any(pc.equal(table.column(name), "")).as_py() for name in PATH_COLUMNS + MANO_PATH_COLUMNS):
         return None
-    for name in PATH_COLUMNS:
-        text[name] = resolve_paths(base, text[name])
-    numbers = {name: table.column(name).to_numpy() for name in NUMERIC_COLUMNS}
-    if not mano_rows.any():
-        return RowColumns(text, numbers)
-    mano = {name: table.column(name) for name in MANO_LIST_COLUMNS}
-    paths = {}
-    for name in MANO_PATH_COLUMNS:
-        values = table.column(name).to_pylist()
-        if "" in values:
-            return None
-        paths[name] = resolve_paths(base, values)
-    return RowColumns(text, numbers, mano, paths)
+    return RowColumns.of_table(table, base)
 
 
-def read_shard(path: str | Path, shard: int, samples_per_shard: int,
-               max_shards: int | None = None) -> tuple[Prepared, list[str]]:
-    """A shard of a prepared manifest: its rows alone (so that a job of a dataset of
-    10^6 samples reads its own), and their sample ids in order."""
+def read_shard(path: str | Path, shard: int, samples_per_shard: int, max_shards: int | None = None) -> Prepared:
+    """A shard of a prepared manifest: its rows alone, in order (so that a job of a
+    dataset of 10^6 samples reads its own)."""
     n = pq.ParquetFile(path).metadata.num_rows
-    prepared = read_prepared(path, shard_rows(n, shard, samples_per_shard, max_shards))
-    return prepared, list(prepared.ids)
+    return read_prepared(path, shard_rows(n, shard, samples_per_shard, max_shards))

@@ -136,10 +136,9 @@ def _cmd_label_shard(args: argparse.Namespace) -> int:
     from forcelabel.labelling.shard import run_shard
 
     settings = shard_settings(args, backend_settings(args, stage_config(args)))
-    prepared, sample_ids = read_shard(args.manifest, args.shard, settings.shard.samples_per_shard,
-                                      settings.shard.max_shards)
+    prepared = read_shard(args.manifest, args.shard, settings.shard.samples_per_shard, settings.shard.max_shards)
     labels = label_samples(
-        prepared, sample_ids, args.results, settings, nthread=args.threads,
+        prepared, prepared.ids, args.results, settings, nthread=args.threads,
         keep_intermediate=settings.shard.keep_intermediate, keep_scenes=settings.shard.keep_scenes,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
     )

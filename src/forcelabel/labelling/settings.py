@@ -29,8 +29,24 @@ LABEL_SECTIONS = ("world", "hand", "decompose", "scene", "sweep", "label")
 #: Settings that change how a stage runs, not what it writes: CoACD's time limits,
 #: size limits and cache folder (:data:`forcelabel.labelling.coacd_run.OPERATIONAL_KEYS`).
 #: So are the sweep's backend and its device, tile size and capacities: a label is the
-#: CPU's for the chosen r on either backend, and labels made already stay.
-OPERATIONAL = (*(("decompose", "object", key) for key in OPERATIONAL_KEYS), ("sweep", "backend"), ("sweep", "warp"))
+#: CPU's for the chosen r on either backend, and labels made already stay. And so is
+#: ``shard.max_shards``: the shards it makes are their jobs' row keys' business.
+OPERATIONAL = (*(("decompose", "object", key) for key in OPERATIONAL_KEYS), ("sweep", "backend"), ("sweep", "warp"),
+               ("shard", "max_shards"))
+
+
+def operational_removed(sections: dict) -> dict:
+    """``sections`` (plain data, as ``Settings.as_dict`` gives them) less the
+    :data:`OPERATIONAL` keys of the sections they hold, in place: what a rule passes
+    as its params, so that changing one reruns nothing (the rules pass them on as
+    resources)."""
+    for path in OPERATIONAL:
+        node = sections
+        for key in path[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(path[-1], None)
+    return sections
 
 
 def label_settings(settings: Settings) -> dict:
@@ -38,13 +54,7 @@ def label_settings(settings: Settings) -> dict:
     and types of the config file): :data:`LABEL_SECTIONS` less time limits, size
     limits and caches (:data:`OPERATIONAL`: they decide whether CoACD may run, not
     what it makes)."""
-    sections = settings.as_dict(*LABEL_SECTIONS)
-    for path in OPERATIONAL:
-        node = sections
-        for key in path[:-1]:
-            node = node[key]
-        node.pop(path[-1], None)
-    return sections
+    return operational_removed(settings.as_dict(*LABEL_SECTIONS))
 
 
 def settings_key(settings: Settings) -> str:

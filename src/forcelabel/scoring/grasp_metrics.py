@@ -409,13 +409,11 @@ def run_grasp_metrics(manifest, out, settings: Settings, hulls_dir=None, samples
     manifest = Path(manifest)
     per_shard, max_shards = settings.shard.samples_per_shard, settings.shard.max_shards
     if manifest.suffix == ".parquet" and _is_prepared(manifest):
-        prepared, ids = (read_shard(manifest, shard, per_shard, max_shards) if shard is not None
-                         else (read_prepared(manifest), None))
+        prepared = read_shard(manifest, shard, per_shard, max_shards) if shard is not None else read_prepared(manifest)
+        ids = list(prepared.ids)
     else:
         prepared = prepare(manifest)
-        ids = prepared.shards(per_shard, max_shards)[shard] if shard is not None else None
-    if ids is None:
-        ids = list(prepared.ids)
+        ids = prepared.shards(per_shard, max_shards)[shard] if shard is not None else list(prepared.ids)
     # a row the manifest fails (a bad quaternion, an object id naming a second mesh) is
     # a failed metrics row with the manifest's reason, as it is a failed label row
     problems = {i: prepared.problem(i) for i in ids if prepared.problem(i)}
