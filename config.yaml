@@ -195,8 +195,9 @@ train:
   validation_fraction: 0.0   # of the training objects, kept out for the validation losses (0: none)
   early_stopping_patience: null  # epochs without a better validation loss before stopping; best weights kept
   early_stopping_min_delta: 0.0  # (null: every epoch, the last weights)
-  rotation: vertical         # augmentation about the gravity axis ("none": off)
+  rotation: vertical         # augmentation about the gravity axis; "tilt": and tilted, gravity turned with it ("none": off)
   rotation_deg: 180.0
+  tilt_deg: 45.0             # the largest tilt of rotation "tilt" (the authors' 45)
   grad_clip: 10.0
   weight_decay: 5.0e-4       # Adam's L2 penalty (ContactGen's reg_coef)
   eval_draws: 5              # latent draws per held-out sample in the evaluation
@@ -215,6 +216,8 @@ evaluate:
     contact_error_below_zero_map: 0.3    # contact-map error at least 30 % below the all-zero map's
     part_accuracy_above_majority: 0.25   # part accuracy 25 points above the majority part's
     part_force_error_below_average: 0.15 # part-force error 15 % below the average predictor's, and below no force's
+  reference_grasps: 32                 # each held-out map also against up to 32 other grasps of its object (what the labels allow)
+  tilt_deg: 0.0                        # also judge the held-out samples turned whole, gravity with them, tilted up to this
   collapse_nats: 0.5                   # a latent whose held-out KL is under this is said to have collapsed (eval.json "collapsed")
 
 # The field's grasp metrics (docs/method.md 9), of the dataset's grasps and of generated ones.

@@ -211,6 +211,52 @@ def test_dataset_streams_rotates_and_is_reproducible(dataset):
     assert np.allclose(plain["force"].numpy(), row["force"], atol=1e-6)
 
 
+def test_tilt_turns_the_whole_scene_gravity_with_it(dataset):
+    """rotation "tilt": each item is the vertical turn then a tilt of at most tilt_deg,
+    the points, normals and gravity turned together, so the height of every point
+    along gravity (p . g) is the stored one; tilt_deg 0 is the vertical turn itself."""
+    folder, _, _ = dataset
+    entries = scan(folder)
+    vertical = PointsDataset(entries, "vertical", 180.0, seed=0)
+    tilted = PointsDataset(entries, "tilt", 180.0, seed=0, tilt_deg=30.0)
+    flat = PointsDataset(entries, "tilt", 180.0, seed=0, tilt_deg=0.0)
+    angles = []
+    for k in range(len(entries)):
+        v, t = vertical[k], tilted[k]
+        g = t["gravity"].double()
+        assert torch.allclose(g.norm(), torch.tensor(9.81, dtype=torch.float64), atol=1e-5)
+        angles.append(float(torch.rad2deg(torch.arccos(-g[2] / g.norm()))))
+        # heights along gravity, and the distances between points, are the scene's own
+        assert torch.allclose(t["xyz"].double() @ g, v["xyz"].double() @ v["gravity"].double(), atol=1e-5)
+        assert torch.allclose((t["xyz"] * t["normals"]).sum(-1), (v["xyz"] * v["normals"]).sum(-1), atol=1e-5)
+        assert all(torch.equal(flat[k][key], v[key]) for key in v)
+    assert 0 < min(angles) and max(angles) <= 30.0 + 1e-4 and max(angles) > 10.0
+    with pytest.raises(ValueError, match="is not one of none, vertical, tilt"):
+        PointsDataset(entries, "any")
+
+
+def test_the_labels_references_on_known_maps():
+    """contact_references on one object's three grasps whose maps are known: the
+    median, a draw and the nearest, each grasp's values carried to the others' points
+    by nearest point (here the same points, shuffled)."""
+    from forcelabel.learning.references import contact_references, reference_pool
+
+    rng = np.random.default_rng(1)
+    points = rng.normal(size=(4, 3))
+    maps = [np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0, 0.0]), np.array([1.0, 0.5, 0.0, 0.0])]
+    order = [np.arange(4), np.array([2, 0, 3, 1]), np.array([3, 2, 1, 0])]
+    refs = contact_references([points[o] for o in order], [m[o] for m, o in zip(maps, order)], [0, 1, 2])
+    # grasp 0 against 1 and 2: errors 2/4 and 0.5/4; median of (0, 1), (1, .5) per point -> (.5, .75, 0, 0)
+    assert refs["draw"][0] == pytest.approx((0.5 + 0.125) / 2)
+    assert refs["nearest"][0] == pytest.approx(0.125)
+    assert refs["median"][0] == pytest.approx((0.5 + 0.75) / 4)
+    # grasp 1 against 0 and 2: errors 0.5 and 1.5/4; median (1, .25, 0, 0) -> (1 + .75) / 4
+    assert refs["median"][1] == pytest.approx(1.75 / 4) and refs["nearest"][1] == pytest.approx(0.375)
+    alone = contact_references([points], [maps[0]], [0])
+    assert np.isnan(alone["median"][0])
+    assert reference_pool(3, 32).tolist() == [0, 1, 2] and reference_pool(100, 5).tolist() == [0, 25, 50, 74, 99]
+
+
 def _same(m1, m2):
     strip = [{k: v for k, v in r.items() if k != "seconds"} for r in m1]
     return strip == [{k: v for k, v in r.items() if k != "seconds"} for r in m2]
@@ -298,6 +344,22 @@ def test_predict_and_evaluate(dataset, tmp_path):
         assert result["metrics"][key] is not None
     assert result["metrics"]["kl_contact_nats"] >= 0 and result["metrics"]["kl_part_nats"] >= 0
     assert "the latents, from the true maps" in text and result["collapse_nats"] == 0.5
+    # the held-out mug's 3 grasps against each other: what the labels allow
+    for name in ("median", "draw", "nearest"):
+        assert result["n_samples"][f"contact_mae_object_{name}"] == 3
+    m = result["metrics"]
+    assert m["contact_mae_object_nearest"] <= m["contact_mae_object_draw"]
+    assert "what the held-out labels allow" in text and "tilted" not in result
+    # judged again turned whole and tilted: the same main results, the tilted ones beside them
+    text = run_evaluate(tmp_path / "model", folder, tmp_path / "tilted.json",
+                        settings=cfg.updated({"evaluate": {"tilt_deg": 30.0}}))
+    again = json.loads((tmp_path / "tilted.json").read_text())
+    assert again["metrics"] == result["metrics"]
+    tilted = again["tilted"]
+    assert tilted["tilt_deg"] == 30.0 and tilted["n_samples"]["contact_mae_z0"] == 3
+    assert tilted["metrics"]["contact_mae_zero_map"] == pytest.approx(m["contact_mae_zero_map"])
+    assert tilted["metrics"]["contact_mae_z0"] != m["contact_mae_z0"]
+    assert "tilted up to 30 degrees" in text and len(tilted["verdicts"]) == len(result["verdicts"])
     assert "average predictor" in text
     # the average predictor: each part's mean training force at its contact points
     forces = np.array(result["average_predictor_part_forces_n"])
@@ -338,6 +400,7 @@ def test_predict_and_evaluate(dataset, tmp_path):
     assert all(html.escape(v, quote=True) in page for v in result["verdicts"])
     assert all(html.escape(t["line"], quote=True) in page for t in result["targets"])
     assert "What the latents carry" in page
+    assert "What the labels allow" in page and f"{result['metrics']['contact_mae_object_median']:.4g}" in page
     assert (tmp_path / "report" / "curves.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "report" / "force_maps.png").read_bytes()[:4] == b"\x89PNG"
     examples = force_map_examples(tmp_path / "model", folder, n=2)
@@ -398,6 +461,14 @@ def test_the_targets_arithmetic_on_known_cases():
     assert "12.5 %, 12.5 points below the majority part's 25.0 %" in part["line"]
     # nothing measured: said so, neither met nor missed
     assert [t["met"] for t in targets({}, wanted)] == [None, None, None]
+    # a target no map that ignores the grasp can reach: the labels' own median map says so
+    contact = targets({**metrics, "contact_mae_z0": 0.45, "contact_mae_object_median": 0.4}, wanted)[0]
+    assert contact["reference"] == pytest.approx(0.2) and contact["met"] is False
+    assert contact["line"].endswith("(out of reach of any map that ignores the grasp: the median map of the "
+                                    "object's own other grasps is 20.0 % below it): does NOT meet its target "
+                                    "(30 % below the all-zero map's)")
+    reachable = targets({**metrics, "contact_mae_object_median": 0.3}, wanted)[0]
+    assert reachable["reference"] == pytest.approx(0.4) and "out of reach" not in reachable["line"]
 
 
 def test_a_model_answering_the_majority_part_scores_exactly_the_majority_rate():

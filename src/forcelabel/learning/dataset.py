@@ -7,13 +7,16 @@ ever loaded whole.
 
 An item is in the *model frame*: the object as it stood in the world at its label
 frame (so that gravity points where it pointed when the forces were measured),
-centred on its centre of mass, then turned by the augmentation rotation about the
-vertical (the gravity axis) by an angle uniform in [-rotation_deg, rotation_deg],
-drawn from (seed, epoch, item): the same epoch gives the same angles, whatever the
-order or the process. A rotation about the vertical keeps the physics of the label
-(the forces balance the same gravity); any other would tilt the object under its
-forces. ``gravity`` (m/s^2, model frame) comes with every item, and the model takes
-its direction as an input, so a dataset with other rotations stays consistent.
+centred on its centre of mass, then turned by the augmentation rotation, drawn from
+(seed, epoch, item): the same epoch gives the same rotations, whatever the order or
+the process. ``vertical``: about the vertical (the gravity axis) by an angle uniform
+in [-rotation_deg, rotation_deg], so that gravity stays where it was (-z). ``tilt``
+(the method's authors'): that turn, then a tilt by an angle uniform in
+[0, tilt_deg] about a horizontal axis of uniform direction; the whole scene turns,
+gravity with it, so the label's physics holds (the forces balance the same gravity,
+now in another direction of the model frame). ``gravity`` (m/s^2, model frame) comes
+with every item and the model takes its direction as an input: trained on tilted
+items it reads the object's pose relative to gravity, not to the frame's z axis.
 
 Split: :func:`split_objects` holds out whole objects (by ``object_id``), so test
 objects are never seen in training. Samples whose labels the sanity checks flagged
@@ -45,6 +48,8 @@ from forcelabel.learning.points import force_class
 
 ROTATION_NONE = "none"
 ROTATION_VERTICAL = "vertical"
+ROTATION_TILT = "tilt"
+ROTATIONS = (ROTATION_NONE, ROTATION_VERTICAL, ROTATION_TILT)
 
 _ITEM_COLUMNS = [
     "points", "normals", "contact", "part", "force",
@@ -165,10 +170,27 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
 
 def vertical_rotation(gravity: np.ndarray, angle: float) -> np.ndarray:
     """The rotation by ``angle`` (rad) about the vertical axis -gravity (Rodrigues)."""
-    k = -np.asarray(gravity, dtype=np.float64)
+    return axis_rotation(-np.asarray(gravity, dtype=np.float64), angle)
+
+
+def axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """The rotation (3, 3) by ``angle`` (rad) about ``axis`` (3,) (Rodrigues)."""
+    k = np.asarray(axis, dtype=np.float64)
     k = k / np.linalg.norm(k)
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
     return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+
+
+def tilt_rotation(gravity: np.ndarray, azimuth: float, angle: float) -> np.ndarray:
+    """The tilt (3, 3) by ``angle`` (rad) about the horizontal axis (perpendicular to
+    ``gravity``) at ``azimuth`` (rad) from the horizontal axis nearest the frame's x."""
+    g = np.asarray(gravity, dtype=np.float64)
+    g = g / np.linalg.norm(g)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(g[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = ref - g * (g @ ref)
+    e1 = e1 / np.linalg.norm(e1)
+    e2 = np.cross(g, e1)
+    return axis_rotation(math.cos(azimuth) * e1 + math.sin(azimuth) * e2, angle)
 
 
 def _flat(column, dtype) -> np.ndarray:
@@ -182,7 +204,8 @@ class PointsDataset(torch.utils.data.Dataset):
     """The samples of the points shards, one item per sample, in the model frame.
 
     ``entries``: from :func:`scan` (filter them first, e.g. by object); ``rotation``:
-    "vertical" (augment) or "none"; ``edges``: the force classes' bin edges (N);
+    "vertical" or "tilt" (augment, the module docstring; ``tilt_deg`` the tilt's
+    largest angle, degrees) or "none"; ``edges``: the force classes' bin edges (N);
     call :meth:`set_epoch` before each epoch. Items are dicts of tensors: xyz (N, 3)
     m, normals (N, 3), gravity (3,) m/s^2, contact (N,), part (N,), force (N,) N,
     force_class (N,) (with ``edges``), weight (), index ().
@@ -196,12 +219,14 @@ class PointsDataset(torch.utils.data.Dataset):
         seed: int = 0,
         open_files: int = 8,
         edges: np.ndarray | None = None,
+        tilt_deg: float = 0.0,
     ):
-        if rotation not in (ROTATION_NONE, ROTATION_VERTICAL):
-            raise ValueError(f"rotation: {rotation!r} is not 'vertical' or 'none'")
+        if rotation not in ROTATIONS:
+            raise ValueError(f"rotation: {rotation!r} is not one of {', '.join(ROTATIONS)}")
         self.entries = list(entries)
         self.rotation = rotation
         self.rotation_deg = float(rotation_deg)
+        self.tilt_deg = float(tilt_deg)
         self.seed = int(seed)
         self.epoch = 0
         self.edges = None if edges is None else np.asarray(edges, dtype=np.float64)
@@ -244,10 +269,21 @@ class PointsDataset(torch.utils.data.Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, k, 0xA06])
         return float(np.deg2rad(rng.uniform(-self.rotation_deg, self.rotation_deg)))
 
+    def augmentation(self, k: int, gravity_world: np.ndarray) -> np.ndarray:
+        """The augmentation rotation (3, 3) of item k in the current epoch, applied to
+        the object as it stood in the world (gravity ``gravity_world``, m/s^2)."""
+        turn = vertical_rotation(gravity_world, self.angle(k))
+        if self.rotation != ROTATION_TILT or self.tilt_deg == 0:
+            return turn
+        rng = np.random.default_rng([self.seed, self.epoch, k, 0x711])
+        azimuth = rng.uniform(0.0, 2.0 * math.pi)
+        angle = np.deg2rad(rng.uniform(0.0, self.tilt_deg))
+        return tilt_rotation(gravity_world, azimuth, angle) @ turn
+
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
         s = self.read(k)
         gravity_world = s["rotation"] @ s["gravity_object"]
-        rot = vertical_rotation(gravity_world, self.angle(k)) @ s["rotation"]
+        rot = self.augmentation(k, gravity_world) @ s["rotation"]
         xyz = (s["points"] - s["com"]) @ rot.T
         normals = s["normals"] @ rot.T
         item = {

@@ -56,8 +56,9 @@ import numpy as np
 import torch
 
 from forcelabel.config import Settings, load_settings
-from forcelabel.learning.dataset import PointsDataset, batches, load_batch, scan, shard_paths
+from forcelabel.learning.dataset import ROTATION_TILT, PointsDataset, batches, load_batch, scan, shard_paths
 from forcelabel.learning.points import force_class
+from forcelabel.learning.references import REFERENCES, contact_references, reference_pool
 
 N_PARTS = 16
 
@@ -291,20 +292,14 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
     train_ds, test_entries, test_ds, average = held_out(meta, points)
     avg, avg_w, avg_part = average.point_forces, average.weighted_point_forces, average.part_totals
 
-    tally = _Tally()
-    gen = torch.Generator(device=dev).manual_seed(int(seed))
-    for idx in batches(len(test_ds), 16, 0, 0, shuffle=False):
-        b = load_batch(test_ds, idx, dev)
-        drawn = _draws(model, b, draws, gen)
-        for r, k in enumerate(idx):
-            _add_sample(tally, b, r, drawn, test_entries[int(k)], c_th, average)
-
+    judging = load_settings(settings).evaluate
+    tally = _model_tally(model, test_ds, test_entries, draws, seed, dev, c_th, average)
+    _add_references(tally, test_ds, int(judging.reference_grasps))
     metrics = tally.means()
     part_ratio, ratio, ratio_w = _ratios(metrics)
-    judging = load_settings(settings).evaluate
     per = tally.per
-    counts = {k: int(sum(v is not None and bool(np.isfinite(v)) for v in values)) for k, values in sorted(per.items())}
-    return {
+    counts = _counts(tally)
+    result = {
         "train_objects": split["train_objects"],
         "test_objects": split["test_objects"],
         "n_train_samples": len(train_ds),
@@ -329,6 +324,57 @@ def evaluate(model_dir, points, draws: int | None = None, seed: int = 0, device=
         "force_error_ratio_model_to_average": ratio,
         "weighted_force_error_ratio_model_to_best_average": ratio_w,
     }
+    tilt = float(judging.tilt_deg)
+    if tilt > 0:
+        tilted_ds = PointsDataset(test_entries, ROTATION_TILT, 180.0, int(seed), edges=test_ds.edges, tilt_deg=tilt)
+        tilted = _model_tally(model, tilted_ds, test_entries, draws, seed, dev, c_th, average)
+        t_metrics, t_counts = tilted.means(), _counts(tilted)
+        result["tilted"] = {
+            "tilt_deg": tilt,
+            "metrics": t_metrics,
+            "n_samples": t_counts,
+            "verdicts": judge(t_metrics, t_counts),
+            "targets": targets(t_metrics, judging.targets),
+            "part_force_error_ratio_model_to_average": _ratios(t_metrics)[0],
+        }
+    return result
+
+
+def _model_tally(model, ds: PointsDataset, entries: list, draws: int, seed: int, device, c_th: float,
+                 average: AveragePredictor) -> _Tally:
+    """Every metric of the model on the samples of ``ds`` (``entries`` theirs), its
+    draws from a generator seeded by ``seed``."""
+    tally = _Tally()
+    gen = torch.Generator(device=device).manual_seed(int(seed))
+    for idx in batches(len(ds), 16, 0, 0, shuffle=False):
+        b = load_batch(ds, idx, device)
+        drawn = _draws(model, b, draws, gen)
+        for r, k in enumerate(idx):
+            _add_sample(tally, b, r, drawn, entries[int(k)], c_th, average)
+    return tally
+
+
+def _add_references(tally: _Tally, ds: PointsDataset, pool_size: int) -> None:
+    """The contact-map errors of what the held-out labels allow
+    (:mod:`forcelabel.learning.references`) added to ``tally`` as
+    ``contact_mae_object_<name>``, each object's samples against at most
+    ``pool_size`` of its other grasps."""
+    by_object: dict[str, list[int]] = {}
+    for k, e in enumerate(ds.entries):
+        by_object.setdefault(e.object_id, []).append(k)
+    for _, ks in sorted(by_object.items()):
+        read = [ds.read(k) for k in ks]
+        refs = contact_references([r["points"] for r in read], [r["contact"] for r in read],
+                                  reference_pool(len(ks), pool_size))
+        for name in REFERENCES:
+            for v in refs[name]:
+                tally.add(f"contact_mae_object_{name}", float(v))
+
+
+def _counts(tally: _Tally) -> dict[str, int]:
+    """The number of samples each metric of ``tally`` is a mean over."""
+    return {k: int(sum(v is not None and bool(np.isfinite(v)) for v in values))
+            for k, values in sorted(tally.per.items())}
 
 
 #: What each of the model's results is judged against (module docstring): (name, the
@@ -393,9 +439,15 @@ def targets(metrics: dict, wanted) -> list[dict]:
     want = float(wanted.contact_error_below_zero_map)
     model, zero = m("contact_mae_z0"), m("contact_mae_zero_map")
     below = None if model is None or not zero else 1.0 - model / zero
+    median = m("contact_mae_object_median")
+    reach = None if median is None or not zero else 1.0 - median / zero
+    said = "" if below is None else f"{model:.4g}, {_share_of(below)} the all-zero map's {zero:.4g}"
+    if below is not None and reach is not None and reach < want:
+        said += (f" (out of reach of any map that ignores the grasp: the median map of the object's own other grasps "
+                 f"is {_share_of(reach)} it)")
     one("contact map error", f"{100 * want:.0f} % below the all-zero map's", below,
-        None if below is None else below >= want,
-        "" if below is None else f"{model:.4g}, {_share_of(below)} the all-zero map's {zero:.4g}")
+        None if below is None else below >= want, said)
+    out[-1]["reference"] = reach
     want = float(wanted.part_accuracy_above_majority)
     model, majority = m("part_accuracy_z0"), m("part_accuracy_majority")
     above = None if model is None or majority is None else model - majority
@@ -442,8 +494,7 @@ def format_eval(result: dict) -> str:
     m = result["metrics"]
 
     def f(key, unit=""):
-        v = m.get(key)
-        return "n/a" if v is None else f"{v:.4g}{unit}"
+        return _value(m, key, unit)
 
     lines = [
         f"held-out objects {', '.join(result['test_objects'])}: {result['n_test_samples']} samples "
@@ -474,6 +525,11 @@ def format_eval(result: dict) -> str:
                  f"{f('kl_part_nats')} nats; contact-map error {f('contact_mae_posterior')} (prior z=0 "
                  f"{f('contact_mae_z0')}); part accuracy {f('part_accuracy_posterior')} (z=0 {f('part_accuracy_z0')}); "
                  f"mean C {f('contact_mean_model_z0')} (labelled {f('contact_mean_labelled')})")
+    if m.get("contact_mae_object_median") is not None:
+        lines.append(f"what the held-out labels allow (each sample against its object's other grasps): contact-map "
+                     f"error of their median map {f('contact_mae_object_median')} (the best map that ignores the "
+                     f"grasp), of one of them drawn {f('contact_mae_object_draw')} (a perfect generative draw), of "
+                     f"the nearest {f('contact_mae_object_nearest')}")
     lines.extend(collapsed(m, result.get("collapse_nats", 0.0)))
     r = result.get("part_force_error_ratio_model_to_average")
     if r is not None:
@@ -490,7 +546,21 @@ def format_eval(result: dict) -> str:
     if result.get("targets"):
         lines.append("against the targets of a model that learns (evaluate.targets):")
         lines.extend(f"  {t['line']}" for t in result["targets"])
+    tilted = result.get("tilted")
+    if tilted:
+        tm = tilted["metrics"]
+        r = tilted.get("part_force_error_ratio_model_to_average")
+        lines.append(f"the held-out samples turned whole (gravity with them), tilted up to {tilted['tilt_deg']:g} "
+                     f"degrees: contact-map error {_value(tm, 'contact_mae_z0')}, part accuracy "
+                     f"{_value(tm, 'part_accuracy_z0')}, part-force error {_value(tm, 'part_force_mae_model_z0', ' N')}"
+                     + ("" if r is None else f" ({_relative(r)} than the average predictor's)"))
+        lines.extend(f"  {v}" for v in tilted["verdicts"])
     return "\n".join(lines)
+
+
+def _value(metrics: dict, key: str, unit: str = "") -> str:
+    v = metrics.get(key)
+    return "n/a" if v is None else f"{v:.4g}{unit}"
 
 
 @torch.no_grad()

@@ -239,6 +239,7 @@ class Setup:
         self.device = torch.device(device) if device is not None else default_device()
         seed = int(self.train.seed)
         self.train_ds = PointsDataset(self.train_entries, self.train.rotation, self.train.rotation_deg, seed,
+                                      tilt_deg=float(self.train.tilt_deg),
                                       edges=self.edges)
         self.test_ds = PointsDataset(self.test_entries, "none", 0.0, seed, edges=self.edges)
         self.validation_ds = PointsDataset(self.validation_entries, "none", 0.0, seed, edges=self.edges)

@@ -109,6 +109,26 @@ def page(result: dict, figures: dict[str, bytes], best_epoch: int | None, epochs
                 f"<tr><td>mean C, model / labelled</td><td colspan=2>{_num(m.get('contact_mean_model_z0'))} / "
                 f"{_num(m.get('contact_mean_labelled'))}</td></tr></table>"]
         out += [f"<p><b>{esc(line)}</b></p>" for line in result.get("collapsed", [])]
+    if m.get("contact_mae_object_median") is not None:
+        out += ["<h2>What the labels allow</h2>",
+                "<p>Each held-out contact map against the other labelled grasps of its object (carried to its "
+                "points by nearest point): no map that ignores the grasp beats their median on average, and a "
+                "draw from a perfect generative model scores like one of them drawn.</p>",
+                "<table><tr><th>contact-map error</th><th>held-out samples</th><th></th></tr>"]
+        for label, key in (("the model, z = 0", "contact_mae_z0"), ("the all-zero map", "contact_mae_zero_map"),
+                           ("the median of the object's other grasps", "contact_mae_object_median"),
+                           ("one of them drawn", "contact_mae_object_draw"),
+                           ("the nearest of them", "contact_mae_object_nearest")):
+            out.append(f"<tr><td>{esc(label)}</td><td class=num>{result.get('n_samples', {}).get(key, 0)}</td>"
+                       f"<td class=num>{_num(m.get(key))}</td></tr>")
+        out.append("</table>")
+    tilted = result.get("tilted")
+    if tilted:
+        out += [f"<h2>Turned whole, tilted up to {tilted['tilt_deg']:g} degrees</h2>",
+                "<p>The held-out samples turned as a whole scene, gravity with them: the poses a generation at "
+                "other rotations asks about.</p><ul>"]
+        out += [f"<li>{esc(v)}</li>" for v in tilted.get("verdicts", [])]
+        out.append("</ul>")
     out += ["<h2>Learning curves</h2>",
             figure(figures["curves"], "learning curves",
                    "Each loss term per epoch on the training samples, the validation objects (kept out of "

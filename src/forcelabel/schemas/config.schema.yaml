@@ -570,10 +570,17 @@ properties:
       early_stopping_min_delta: {$ref: "#/definitions/nonneg", default: 0.0, description: "see early_stopping_patience"}
       rotation:
         type: string
-        enum: [vertical, none]
+        enum: [vertical, tilt, none]
         default: vertical
-        description: augmentation, a random rotation about the gravity axis, uniform in [-rotation_deg, rotation_deg]
+        description: >
+          augmentation: vertical, a random turn about the gravity axis, uniform in
+          [-rotation_deg, rotation_deg] (gravity stays -z); tilt (the method's authors'),
+          that turn and a tilt uniform in [0, tilt_deg] about a random horizontal axis,
+          gravity turned with the object (docs/method.md 8)
       rotation_deg: {type: number, minimum: 0, maximum: 180, default: 180.0}
+      tilt_deg:
+        {type: number, minimum: 0, maximum: 180, default: 45.0,
+         description: "the largest tilt (degrees) of rotation tilt (the authors' 45; 180 turns the items uniformly over all rotations)"}
       grad_clip: {$ref: "#/definitions/positive", default: 10.0, description: "gradient norm clip"}
       weight_decay:
         $ref: "#/definitions/nonneg"
@@ -636,6 +643,12 @@ properties:
           part_force_error_below_average:
             {type: number, minimum: 0, maximum: 1, default: 0.15,
              description: "part-force error at least this share below the average predictor's, and below no force's"}
+      reference_grasps:
+        {$ref: "#/definitions/count", default: 32,
+         description: "each held-out sample's contact map is also compared with at most this many other grasps of its object (eval.json contact_mae_object_*: what the labels allow)"}
+      tilt_deg:
+        {type: number, minimum: 0, maximum: 180, default: 0.0,
+         description: "held-out samples also judged turned as a whole, gravity with them, by a vertical turn and a tilt up to this (degrees; eval.json tilted); 0 - not"}
       collapse_nats:
         {type: number, minimum: 0, default: 0.5,
          description: "a latent whose mean KL to the prior on the held-out samples is under this many nats is said to have collapsed (eval.json collapsed)"}
