@@ -195,9 +195,9 @@ train:
   validation_fraction: 0.0   # of the training objects, kept out for the validation losses (0: none)
   early_stopping_patience: null  # epochs without a better validation loss before stopping; best weights kept
   early_stopping_min_delta: 0.0  # (null: every epoch, the last weights)
-  rotation: vertical         # augmentation about the gravity axis; "tilt": and tilted, gravity turned with it ("none": off)
-  rotation_deg: 180.0
-  tilt_deg: 45.0             # the largest tilt of rotation "tilt" (the authors' 45)
+  rotation: tilt             # augmentation: a turn about gravity and a tilt, gravity turned with it (the authors'); "vertical": the turn alone; "none": off
+  rotation_deg: 180.0        # the turn's largest angle either way
+  tilt_deg: 45.0             # the tilt's largest angle (the authors' 45)
   grad_clip: 10.0
   weight_decay: 5.0e-4       # Adam's L2 penalty (ContactGen's reg_coef)
   eval_draws: 5              # latent draws per held-out sample in the evaluation

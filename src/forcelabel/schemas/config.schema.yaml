@@ -571,7 +571,7 @@ properties:
       rotation:
         type: string
         enum: [vertical, tilt, none]
-        default: vertical
+        default: tilt
         description: >
           augmentation: vertical, a random turn about the gravity axis, uniform in
           [-rotation_deg, rotation_deg] (gravity stays -z); tilt (the method's authors'),
