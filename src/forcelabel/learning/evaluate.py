@@ -40,6 +40,13 @@ encoders give from the true maps (``*_posterior``), the latents' KL to the prior
 labelled; a latent whose KL is under ``evaluate.collapse_nats`` is said, in words, to
 have collapsed (``collapsed``): its map is then one map a shape, whatever the grasp.
 
+What the labels allow: each held-out contact map against up to
+``evaluate.reference_grasps`` other grasps of its object (:mod:`.references`,
+``contact_mae_object_*``); the contact target's line says when even their median map,
+the best map that ignores the grasp, misses it. With ``evaluate.tilt_deg`` above 0 the
+held-out samples are judged again turned whole, gravity with them, tilted up to that
+angle (``tilted``: its metrics, verdicts and targets).
+
 Each error is a mean over samples of the per-sample mean over its points or parts (a
 sample with no contact point counts only in the all-point errors). The force errors are
 also given weighted by the samples' weights (``weighted_*``: the labels' own trust,
@@ -427,6 +434,9 @@ def targets(metrics: dict, wanted) -> list[dict]:
     - part accuracy: model - majority part accuracy >= ``part_accuracy_above_majority``;
     - part force: 1 - model / average predictor error >= ``part_force_error_below_average``,
       and the model's error below no force's.
+
+    The contact target also has ``reference``: the same margin of the median map of the
+    objects' own other grasps (``contact_mae_object_median``; None where not measured).
     """
     out = []
 
