@@ -65,7 +65,7 @@ import torch
 from forcelabel.config import Settings, load_settings
 from forcelabel.learning.dataset import ROTATION_TILT, PointsDataset, batches, load_batch, scan, shard_paths
 from forcelabel.learning.points import force_class
-from forcelabel.learning.references import REFERENCES, contact_references, reference_pool
+from forcelabel.learning.references import REFERENCES, reference_errors, reference_maps, reference_pool
 
 N_PARTS = 16
 
@@ -370,12 +370,14 @@ def _add_references(tally: _Tally, ds: PointsDataset, pool_size: int) -> None:
     for k, e in enumerate(ds.entries):
         by_object.setdefault(e.object_id, []).append(k)
     for _, ks in sorted(by_object.items()):
-        read = [ds.read(k) for k in ks]
-        refs = contact_references([r["points"] for r in read], [r["contact"] for r in read],
-                                  reference_pool(len(ks), pool_size))
-        for name in REFERENCES:
-            for v in refs[name]:
-                tally.add(f"contact_mae_object_{name}", float(v))
+        pool = [ks[j] for j in reference_pool(len(ks), pool_size)]
+        read = [ds.read(k) for k in pool]
+        references = reference_maps([r["points"] for r in read], [r["contact"] for r in read])
+        for k in ks:  # streamed: only the pool's maps are held
+            s = read[pool.index(k)] if k in pool else ds.read(k)
+            errors = reference_errors(s["points"], s["contact"], references, pool.index(k) if k in pool else None)
+            for name in REFERENCES:
+                tally.add(f"contact_mae_object_{name}", errors[name])
 
 
 def _counts(tally: _Tally) -> dict[str, int]:

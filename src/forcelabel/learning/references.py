@@ -39,6 +39,29 @@ def reference_pool(n: int, size: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, size).round().astype(int))
 
 
+def reference_maps(points: Sequence[np.ndarray], contacts: Sequence[np.ndarray]) -> list[tuple[cKDTree, np.ndarray]]:
+    """The reference grasps of an object, each a (tree of its points (N_j, 3) m, its
+    contact map (N_j,)) pair, for :func:`reference_errors`."""
+    return [(cKDTree(np.asarray(p, dtype=np.float64)), np.asarray(c, dtype=np.float64))
+            for p, c in zip(points, contacts)]
+
+
+def reference_errors(points: np.ndarray, contact: np.ndarray, references: Sequence[tuple[cKDTree, np.ndarray]],
+                     own: int | None = None) -> dict[str, float]:
+    """The reference errors (:data:`REFERENCES`) of one sample: its ``points`` (N, 3)
+    m and ``contact`` (N,) against the grasps of ``references``
+    (:func:`reference_maps`) but the one at index ``own`` (the sample itself, if it is
+    one of them): each the mean |C^ - C| over its points; NaN with no other grasp."""
+    others = [ref for j, ref in enumerate(references) if j != own]
+    if not others:
+        return {name: float("nan") for name in REFERENCES}
+    c = np.asarray(contact, dtype=np.float64)
+    carried = np.stack([values[tree.query(points)[1]] for tree, values in others])
+    errors = np.abs(carried - c).mean(-1)
+    return {"median": float(np.abs(np.median(carried, axis=0) - c).mean()),
+            "draw": float(errors.mean()), "nearest": float(errors.min())}
+
+
 def contact_references(points: Sequence[np.ndarray], contacts: Sequence[np.ndarray],
                        pool: Sequence[int]) -> dict[str, np.ndarray]:
     """The reference errors (:data:`REFERENCES`) of each sample of one object.
@@ -50,16 +73,10 @@ def contact_references(points: Sequence[np.ndarray], contacts: Sequence[np.ndarr
     grasp in the pool.
     """
     pool = [int(j) for j in pool]
-    trees = {j: cKDTree(np.asarray(points[j], dtype=np.float64)) for j in pool}
+    references = reference_maps([points[j] for j in pool], [contacts[j] for j in pool])
     out = {name: np.full(len(points), np.nan) for name in REFERENCES}
     for k, (p, c) in enumerate(zip(points, contacts)):
-        others = [j for j in pool if j != k]
-        if not others:
-            continue
-        c = np.asarray(c, dtype=np.float64)
-        carried = np.stack([np.asarray(contacts[j], dtype=np.float64)[trees[j].query(p)[1]] for j in others])
-        errors = np.abs(carried - c).mean(-1)
-        out["median"][k] = float(np.abs(np.median(carried, axis=0) - c).mean())
-        out["draw"][k] = float(errors.mean())
-        out["nearest"][k] = float(errors.min())
+        errors = reference_errors(p, c, references, pool.index(k) if k in pool else None)
+        for name in REFERENCES:
+            out[name][k] = errors[name]
     return out
