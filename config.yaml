@@ -262,6 +262,7 @@ optimise:
   cluster_linkage: single    # ... by single linkage (average: the method's authors' code, cut at 8 cm)
   cluster_min_points: 0      # ... a part with fewer contact points is one cluster (the authors': 10)
   keypoint_contact_threshold: null   # the keypoints' contact set C_i above this (null: points.contact_threshold; the authors': 0.11)
+  contact_term: contact      # force_aware's contact term weighs C_i (contact), or C_i F_i / mean F (force: the force map counts there too)
   keypoint_weights: force    # a chosen part's weight: its force share (force), or 1 each, the palm palm_weight (uniform: the authors')
   palm_weight: 0.4
   rotations: 5               # random rotations of each test object (gravity stays -z) ...

@@ -118,7 +118,8 @@ def generate_and_score(method: str, grasps_by_object: dict, manifest_rows: dict,
     if method == "uniform":
         grasps = [uniform_force(g, float(settings.points.contact_threshold)) for g in grasps]
     keypoints = method_keypoints(fit_as, grasps, o, meta)
-    poses, terms, _ = optimise_method(fit_as, grasps, keypoints, fit, o, torch.device("cpu"), False)
+    poses, terms, _ = optimise_method(fit_as, grasps, keypoints, fit, o, torch.device("cpu"), False,
+                                      float(settings.points.contact_threshold))
     out, failed = {}, []
     start = 0
     for object_id, group in sorted(grasps_by_object.items()):

@@ -350,3 +350,37 @@ def test_no_grasp_starts_inside_the_object(hand):
     # the wrist of the contact-target start is outside too: on the squeezed face's side
     joints = fit.posing(Pose(pose.global_orient.double(), pose.hand_pose.double(), pose.transl.double()))[1]
     assert not box.contains(joints[1, :1].numpy()).any()
+
+
+def test_a_force_weighted_contact_term_weighs_each_point_by_its_force(hand):
+    """optimise.contact_term: force weighs force_aware's contact term by C_i F_i / F_bar
+    (F_bar the mean force on the contact points): a point with twice the mean force
+    counts twice, one with none not at all; a map without force keeps C_i; the
+    baseline's term is the contact map's whatever the setting."""
+    from forcelabel.generation.optimise import Grasp, HandFit, force_contact_weights, method_keypoints, optimise_method
+
+    contact = np.array([1.0, 0.8, 0.6, 0.2, 0.0])
+    force = np.array([2.0, 1.0, 0.0, 5.0, 0.0])  # mean over the contact points (C > 0.5): 1 N
+    np.testing.assert_allclose(force_contact_weights(contact, force, 0.5), [2.0, 0.8, 0.0, 1.0, 0.0])
+    np.testing.assert_allclose(force_contact_weights(contact, np.zeros(5), 0.5), contact)
+
+    pts, nrm = _box_maps()
+    side = pts[np.argmax(pts[:, 0])]
+    squeezed = (pts[:, 0] > 0.029) & (np.linalg.norm(pts - side, axis=1) < 0.02)
+    c = squeezed.astype(float)
+    f = np.where(squeezed, 1.0 + (pts[:, 1] > side[1]), 0.0)  # twice the force on one half of the patch
+    g = Grasp(0, 0, np.eye(3), pts, nrm, {"contact": c, "part": np.where(squeezed, 15, 0), "force": f,
+                                          "force_class": (f > 0).astype(np.int64)})
+    meta = {"points": {"contact_threshold": 0.5, "normal_weight": 0.1}, "gravity_m_s2": [0.0, 0.0, -9.81],
+            "object_mass_kg": 1.0, "train": {"friction_mu": 1.0, "stability_iterations": 50, "friction_cone": "box"}}
+    fit = HandFit(hand)
+    quick = {"iterations": 1, "init_iterations": 1}
+    terms = {}
+    for method in ("force_aware", "baseline"):
+        for term in ("contact", "force"):
+            s = default_settings().updated({"optimise": {**quick, "contact_term": term}}).optimise
+            kps = method_keypoints(method, [g], s, meta)
+            _, t, _ = optimise_method(method, [g], kps, fit, s, "cpu", False, 0.5)
+            terms[method, term] = t[0]["contact"]
+    assert terms["baseline", "contact"] == terms["baseline", "force"]
+    assert terms["force_aware", "contact"] != terms["force_aware", "force"]

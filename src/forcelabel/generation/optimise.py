@@ -243,12 +243,27 @@ def start_above(points: np.ndarray, fit: HandFit, offset_m: float) -> tuple[np.n
     return orient, transl + (top + offset_m - lowest) * _UP
 
 
-def _batch_problem(batch: list[int], grasps: list[Grasp], keypoints: list, fit: HandFit, offset_m: float, device):
+def force_contact_weights(contact: np.ndarray, force: np.ndarray, contact_threshold: float) -> np.ndarray:
+    """The contact term's per-point weights (N,) of ``optimise.contact_term: force``:
+    C_i F_i / F_bar, with F_bar the mean force F (N) over the grasp's contact points
+    (C_i > ``contact_threshold``), so that the term keeps the contact term's scale and
+    draws the hand hardest to where the map puts force; C_i itself where the map puts
+    no force on any contact point. ``contact`` (N,) in [0, 1], ``force`` (N,) N."""
+    contact = np.asarray(contact, dtype=np.float64)
+    force = np.clip(np.asarray(force, dtype=np.float64), 0.0, None)
+    mask = contact > contact_threshold
+    mean = float(force[mask].mean()) if mask.any() else 0.0
+    return contact * force / mean if mean > 0 else contact
+
+
+def _batch_problem(batch: list[int], grasps: list[Grasp], keypoints: list, fit: HandFit, offset_m: float, device,
+                   contact_of=None):
     """The :class:`~forcelabel.generation.fit.Problem` of grasps ``batch`` (indices),
     their keypoints padded to the batch's most (K; zero weights), and their initial
     :class:`~forcelabel.generation.fit.Pose` (B grasps): each rigid fit of the rest
     anchors to its keypoints' targets (no keypoint: :func:`start_above`, ``offset_m``
-    above the object), the joints at rest. Float32 tensors on ``device``."""
+    above the object), the joints at rest. ``contact_of(i)``: grasp i's contact-term
+    weights (N,) (None: its contact map). Float32 tensors on ``device``."""
     from forcelabel.generation.fit import Pose, Problem, rigid_fit
 
     hand = fit.hand
@@ -266,7 +281,7 @@ def _batch_problem(batch: list[int], grasps: list[Grasp], keypoints: list, fit: 
     t = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
     problem = Problem(
         points=t([grasps[i].points for i in batch]),
-        contact=t([grasps[i].maps["contact"] for i in batch]),
+        contact=t([grasps[i].maps["contact"] if contact_of is None else contact_of(i) for i in batch]),
         part=t([grasps[i].maps["part"] for i in batch], torch.int64),
         kp_parts=t([pad(i, "parts", ()) for i in batch], torch.int64),
         targets=t([pad(i, "targets", (3,)) for i in batch]),
@@ -278,9 +293,11 @@ def _batch_problem(batch: list[int], grasps: list[Grasp], keypoints: list, fit: 
 
 
 def optimise_method(method: str, grasps: list[Grasp], keypoints: list, fit: HandFit,
-                    optimise_settings: OptimiseSettings, device, progress: bool):
+                    optimise_settings: OptimiseSettings, device, progress: bool, contact_threshold: float = 0.5):
     """The hands of ``method`` fitted to every grasp, ``optimise.batch_size`` grasps at a
-    time (:func:`forcelabel.generation.fit.optimise`; L_kp for ``force_aware`` alone).
+    time (:func:`forcelabel.generation.fit.optimise`; L_kp for ``force_aware`` alone;
+    with ``optimise.contact_term: force`` its contact term weighted by the force map too,
+    :func:`force_contact_weights` at ``contact_threshold``, the model's).
     Returns each grasp's pose (global orientation (3,) rad, joint rotations (15, 3)
     rad, translation (3,) m; float64), its final loss terms (name: float) and the
     seconds a grasp (the batches' time over the grasps)."""
@@ -289,11 +306,15 @@ def optimise_method(method: str, grasps: list[Grasp], keypoints: list, fit: Hand
     elapsed = 0.0
     poses, terms = [], []
     size = int(optimise_settings.batch_size)
+    contact_of = None
+    if method == "force_aware" and optimise_settings.contact_term == "force":
+        def contact_of(i):
+            return force_contact_weights(grasps[i].maps["contact"], grasps[i].maps["force"], contact_threshold)
     for start in range(0, len(grasps), size):
         batch = list(range(start, min(start + size, len(grasps))))
         t0 = time.perf_counter()
         problem, pose = _batch_problem(batch, grasps, keypoints, fit, float(optimise_settings.target_offset_m),
-                                       device)
+                                       device, contact_of)
         pose, term = optimise(pose, problem, fit.posing, fit.sdf, fit.anchors, optimise_settings,
                               use_keypoints=method == "force_aware", progress=progress)
         elapsed += time.perf_counter() - t0
@@ -392,7 +413,8 @@ def optimise_object(model_dir, object_id: str, object_mesh, hulls_path, out_dir,
         for method in METHODS:
             name = method + variant
             poses, terms, seconds[name] = optimise_method(method, grasps, keypoints[method], fit, opt,
-                                                          meta["device"], progress)
+                                                          meta["device"], progress,
+                                                          float(meta["points"]["contact_threshold"]))
             log.info("%s, %s: %d grasps, %.2f s a grasp", object_id, name, len(grasps), seconds[name])
             manifests[folder / method], method_rows = write_method(
                 folder / method, method, object_id, object_mesh, hand, com, grasps, keypoints[method], poses, terms,

@@ -776,6 +776,10 @@ properties:
         maximum: 1
         default: null
         description: the keypoints' contact set C_i above this (null - the model's points.contact_threshold; the authors' 0.11)
+      contact_term:
+        enum: [contact, force]
+        default: contact
+        description: the contact term's per-point weight for force_aware - C_i (the paper's), or C_i F_i over the grasp's mean contact-point force (force; the baseline keeps C_i)
       keypoint_weights:
         enum: [force, uniform]
         default: force
