@@ -245,14 +245,14 @@ def test_the_labels_references_on_known_maps():
     points = rng.normal(size=(4, 3))
     maps = [np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0, 0.0]), np.array([1.0, 0.5, 0.0, 0.0])]
     order = [np.arange(4), np.array([2, 0, 3, 1]), np.array([3, 2, 1, 0])]
-    refs = contact_references([points[o] for o in order], [m[o] for m, o in zip(maps, order)], [0, 1, 2])
+    refs = contact_references(lambda k: (points[order[k]], maps[k][order[k]]), 3, 32)
     # grasp 0 against 1 and 2: errors 2/4 and 0.5/4; median of (0, 1), (1, .5) per point -> (.5, .75, 0, 0)
     assert refs["draw"][0] == pytest.approx((0.5 + 0.125) / 2)
     assert refs["nearest"][0] == pytest.approx(0.125)
     assert refs["median"][0] == pytest.approx((0.5 + 0.75) / 4)
     # grasp 1 against 0 and 2: errors 0.5 and 1.5/4; median (1, .25, 0, 0) -> (1 + .75) / 4
     assert refs["median"][1] == pytest.approx(1.75 / 4) and refs["nearest"][1] == pytest.approx(0.375)
-    alone = contact_references([points], [maps[0]], [0])
+    alone = contact_references(lambda k: (points, maps[0]), 1, 32)
     assert np.isnan(alone["median"][0])
     assert reference_pool(3, 32).tolist() == [0, 1, 2] and reference_pool(100, 5).tolist() == [0, 25, 50, 74, 99]
 

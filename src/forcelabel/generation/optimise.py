@@ -257,13 +257,13 @@ def force_contact_weights(contact: np.ndarray, force: np.ndarray, contact_thresh
 
 
 def _batch_problem(batch: list[int], grasps: list[Grasp], keypoints: list, fit: HandFit, offset_m: float, device,
-                   contact_of=None):
+                   contacts: list[np.ndarray] | None = None):
     """The :class:`~forcelabel.generation.fit.Problem` of grasps ``batch`` (indices),
     their keypoints padded to the batch's most (K; zero weights), and their initial
     :class:`~forcelabel.generation.fit.Pose` (B grasps): each rigid fit of the rest
     anchors to its keypoints' targets (no keypoint: :func:`start_above`, ``offset_m``
-    above the object), the joints at rest. ``contact_of(i)``: grasp i's contact-term
-    weights (N,) (None: its contact map). Float32 tensors on ``device``."""
+    above the object), the joints at rest. ``contacts[i]``: grasp i's contact-term
+    weights (N,) (None: the contact maps). Float32 tensors on ``device``."""
     from forcelabel.generation.fit import Pose, Problem, rigid_fit
 
     hand = fit.hand
@@ -281,7 +281,7 @@ def _batch_problem(batch: list[int], grasps: list[Grasp], keypoints: list, fit: 
     t = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
     problem = Problem(
         points=t([grasps[i].points for i in batch]),
-        contact=t([grasps[i].maps["contact"] if contact_of is None else contact_of(i) for i in batch]),
+        contact=t([grasps[i].maps["contact"] if contacts is None else contacts[i] for i in batch]),
         part=t([grasps[i].maps["part"] for i in batch], torch.int64),
         kp_parts=t([pad(i, "parts", ()) for i in batch], torch.int64),
         targets=t([pad(i, "targets", (3,)) for i in batch]),
@@ -293,7 +293,7 @@ def _batch_problem(batch: list[int], grasps: list[Grasp], keypoints: list, fit: 
 
 
 def optimise_method(method: str, grasps: list[Grasp], keypoints: list, fit: HandFit,
-                    optimise_settings: OptimiseSettings, device, progress: bool, contact_threshold: float = 0.5):
+                    optimise_settings: OptimiseSettings, device, progress: bool, contact_threshold: float):
     """The hands of ``method`` fitted to every grasp, ``optimise.batch_size`` grasps at a
     time (:func:`forcelabel.generation.fit.optimise`; L_kp for ``force_aware`` alone;
     with ``optimise.contact_term: force`` its contact term weighted by the force map too,
@@ -306,15 +306,14 @@ def optimise_method(method: str, grasps: list[Grasp], keypoints: list, fit: Hand
     elapsed = 0.0
     poses, terms = [], []
     size = int(optimise_settings.batch_size)
-    contact_of = None
+    contacts = None
     if method == "force_aware" and optimise_settings.contact_term == "force":
-        def contact_of(i):
-            return force_contact_weights(grasps[i].maps["contact"], grasps[i].maps["force"], contact_threshold)
+        contacts = [force_contact_weights(g.maps["contact"], g.maps["force"], contact_threshold) for g in grasps]
     for start in range(0, len(grasps), size):
         batch = list(range(start, min(start + size, len(grasps))))
         t0 = time.perf_counter()
         problem, pose = _batch_problem(batch, grasps, keypoints, fit, float(optimise_settings.target_offset_m),
-                                       device, contact_of)
+                                       device, contacts)
         pose, term = optimise(pose, problem, fit.posing, fit.sdf, fit.anchors, optimise_settings,
                               use_keypoints=method == "force_aware", progress=progress)
         elapsed += time.perf_counter() - t0

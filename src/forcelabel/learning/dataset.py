@@ -44,6 +44,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
+from forcelabel.hand.kinematics import axis_angle_to_matrix_np
 from forcelabel.learning.points import force_class
 
 ROTATION_NONE = "none"
@@ -170,12 +171,7 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
 
 def vertical_rotation(gravity: np.ndarray, angle: float) -> np.ndarray:
     """The rotation by ``angle`` (rad) about the vertical axis -gravity (Rodrigues)."""
-    return axis_rotation(-np.asarray(gravity, dtype=np.float64), angle)
-
-
-def axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    """The rotation (3, 3) by ``angle`` (rad) about ``axis`` (3,) (Rodrigues)."""
-    k = np.asarray(axis, dtype=np.float64)
+    k = -np.asarray(gravity, dtype=np.float64)
     k = k / np.linalg.norm(k)
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
     return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
@@ -190,7 +186,7 @@ def tilt_rotation(gravity: np.ndarray, azimuth: float, angle: float) -> np.ndarr
     e1 = ref - g * (g @ ref)
     e1 = e1 / np.linalg.norm(e1)
     e2 = np.cross(g, e1)
-    return axis_rotation(math.cos(azimuth) * e1 + math.sin(azimuth) * e2, angle)
+    return axis_angle_to_matrix_np(angle * (math.cos(azimuth) * e1 + math.sin(azimuth) * e2))
 
 
 def _flat(column, dtype) -> np.ndarray:

@@ -65,7 +65,7 @@ import torch
 from forcelabel.config import Settings, load_settings
 from forcelabel.learning.dataset import ROTATION_TILT, PointsDataset, batches, load_batch, scan, shard_paths
 from forcelabel.learning.points import force_class
-from forcelabel.learning.references import REFERENCES, reference_errors, reference_maps, reference_pool
+from forcelabel.learning.references import REFERENCES, contact_references
 
 N_PARTS = 16
 
@@ -370,14 +370,14 @@ def _add_references(tally: _Tally, ds: PointsDataset, pool_size: int) -> None:
     for k, e in enumerate(ds.entries):
         by_object.setdefault(e.object_id, []).append(k)
     for _, ks in sorted(by_object.items()):
-        pool = [ks[j] for j in reference_pool(len(ks), pool_size)]
-        read = [ds.read(k) for k in pool]
-        references = reference_maps([r["points"] for r in read], [r["contact"] for r in read])
-        for k in ks:  # streamed: only the pool's maps are held
-            s = read[pool.index(k)] if k in pool else ds.read(k)
-            errors = reference_errors(s["points"], s["contact"], references, pool.index(k) if k in pool else None)
-            for name in REFERENCES:
-                tally.add(f"contact_mae_object_{name}", errors[name])
+        def read(j, ks=ks):
+            s = ds.read(ks[j])
+            return s["points"], s["contact"]
+
+        refs = contact_references(read, len(ks), pool_size)
+        for name in REFERENCES:
+            for v in refs[name]:
+                tally.add(f"contact_mae_object_{name}", float(v))
 
 
 def _counts(tally: _Tally) -> dict[str, int]:
@@ -442,10 +442,10 @@ def targets(metrics: dict, wanted) -> list[dict]:
     """
     out = []
 
-    def one(name, target, measured, met, said):
+    def one(name, target, measured, met, said, **extra):
         line = (f"{name}: not measured (no held-out sample with contact points)" if measured is None else
                 f"{name}: {said}: {'meets' if met else 'does NOT meet'} its target ({target})")
-        out.append({"name": name, "target": target, "measured": measured, "met": met, "line": line})
+        out.append({"name": name, "target": target, "measured": measured, "met": met, "line": line, **extra})
 
     m = metrics.get
     want = float(wanted.contact_error_below_zero_map)
@@ -458,8 +458,7 @@ def targets(metrics: dict, wanted) -> list[dict]:
         said += (f" (out of reach of any map that ignores the grasp: the median map of the object's own other grasps "
                  f"is {_share_of(reach)} it)")
     one("contact map error", f"{100 * want:.0f} % below the all-zero map's", below,
-        None if below is None else below >= want, said)
-    out[-1]["reference"] = reach
+        None if below is None else below >= want, said, reference=reach)
     want = float(wanted.part_accuracy_above_majority)
     model, majority = m("part_accuracy_z0"), m("part_accuracy_majority")
     above = None if model is None or majority is None else model - majority

@@ -22,7 +22,7 @@ the same object only (never the sample's own).
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -39,44 +39,38 @@ def reference_pool(n: int, size: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, size).round().astype(int))
 
 
-def reference_maps(points: Sequence[np.ndarray], contacts: Sequence[np.ndarray]) -> list[tuple[cKDTree, np.ndarray]]:
-    """The reference grasps of an object, each a (tree of its points (N_j, 3) m, its
-    contact map (N_j,)) pair, for :func:`reference_errors`."""
-    return [(cKDTree(np.asarray(p, dtype=np.float64)), np.asarray(c, dtype=np.float64))
-            for p, c in zip(points, contacts)]
-
-
-def reference_errors(points: np.ndarray, contact: np.ndarray, references: Sequence[tuple[cKDTree, np.ndarray]],
-                     own: int | None = None) -> dict[str, float]:
-    """The reference errors (:data:`REFERENCES`) of one sample: its ``points`` (N, 3)
-    m and ``contact`` (N,) against the grasps of ``references``
-    (:func:`reference_maps`) but the one at index ``own`` (the sample itself, if it is
-    one of them): each the mean |C^ - C| over its points; NaN with no other grasp."""
-    others = [ref for j, ref in enumerate(references) if j != own]
-    if not others:
+def _errors(points: np.ndarray, contact: np.ndarray, references: list[tuple[cKDTree, np.ndarray]]) -> dict:
+    """The reference errors of one sample (``points`` (N, 3) m, ``contact`` (N,))
+    against ``references``, (tree of a grasp's points, its contact map) pairs: each the
+    mean |C^ - C| over its points; NaN with no reference."""
+    if not references:
         return {name: float("nan") for name in REFERENCES}
     c = np.asarray(contact, dtype=np.float64)
-    carried = np.stack([values[tree.query(points)[1]] for tree, values in others])
+    carried = np.stack([values[tree.query(points)[1]] for tree, values in references])
     errors = np.abs(carried - c).mean(-1)
     return {"median": float(np.abs(np.median(carried, axis=0) - c).mean()),
             "draw": float(errors.mean()), "nearest": float(errors.min())}
 
 
-def contact_references(points: Sequence[np.ndarray], contacts: Sequence[np.ndarray],
-                       pool: Sequence[int]) -> dict[str, np.ndarray]:
-    """The reference errors (:data:`REFERENCES`) of each sample of one object.
+def contact_references(read: Callable[[int], tuple[np.ndarray, np.ndarray]], n: int,
+                       pool_size: int) -> dict[str, np.ndarray]:
+    """The reference errors (:data:`REFERENCES`) of each of one object's ``n`` samples.
 
-    ``points`` (n of (N_k, 3), metres, the object's frame) and ``contacts`` (n of
-    (N_k,), in [0, 1]) of the object's n samples; ``pool`` the indices of the samples
-    whose maps are the references (a sample is never its own). Returns, per name, the
-    mean |C^ - C_k| over sample k's points, (n,); NaN for a sample with no other
-    grasp in the pool.
+    ``read(k)`` gives sample k's points (N_k, 3) (metres, the object's frame) and
+    contact map (N_k,) in [0, 1]; the references are the samples of
+    :func:`reference_pool` (``pool_size``), read once and held, the others read as
+    they come (an object's samples are never all in memory), and a sample is never its
+    own. Returns, per name, the mean |C^ - C_k| over sample k's points, (n,); NaN for
+    a sample with no other grasp in the pool.
     """
-    pool = [int(j) for j in pool]
-    references = reference_maps([points[j] for j in pool], [contacts[j] for j in pool])
-    out = {name: np.full(len(points), np.nan) for name in REFERENCES}
-    for k, (p, c) in enumerate(zip(points, contacts)):
-        errors = reference_errors(p, c, references, pool.index(k) if k in pool else None)
+    pool = [int(j) for j in reference_pool(n, pool_size)]
+    held = {j: read(j) for j in pool}
+    trees = {j: (cKDTree(np.asarray(p, dtype=np.float64)), np.asarray(c, dtype=np.float64))
+             for j, (p, c) in held.items()}
+    out = {name: np.full(n, np.nan) for name in REFERENCES}
+    for k in range(n):
+        points, contact = held[k] if k in held else read(k)
+        errors = _errors(points, contact, [ref for j, ref in trees.items() if j != k])
         for name in REFERENCES:
             out[name][k] = errors[name]
     return out
