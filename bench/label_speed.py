@@ -9,14 +9,16 @@ On the same demo samples, the same machine and in one run it times
   ``execution.jobs: shard`` (one ``forcelabel label-shard`` process for all the
   samples) and ``execution.jobs: sample`` (one ``forcelabel`` command per stage and
   sample: decompose-hand, scene, sweep, label; the shard command's time shared);
-- limit: raw stepping of the same models and candidate counts in one
-  ``mujoco.batch.Batch`` on the same threads, recording nothing but qpos;
+- limit: raw stepping of the same models and candidates in one
+  ``mujoco.batch.Batch`` on the same threads, in the sweep's order (greatest r
+  first), recording nothing but qpos; and once more least r first, to show what
+  the order gains;
 
 and prints per-sample seconds, the ratios baseline/ours and ours/limit, the share of
 a sample's time that is not physics, CoACD calls against distinct objects, and the
 peak resident memory of a labelling job (CoACD's child excluded).
 
-    python bench/label_speed.py [--samples 24] [--per-sample-jobs 6] [--threads 2] [--seed 0] [--repeat 2]
+    python bench/label_speed.py [--samples 24] [--per-sample-jobs 6] [--threads 2] [--seed 0] [--repeat 3]
 
 "ours" is the default ``execution.jobs: shard``: one ``forcelabel label-shard``
 process for all the samples (a shard of them; real shards hold
@@ -29,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import subprocess
@@ -66,7 +67,7 @@ from forcelabel.files import load_npz  # noqa: E402
 from forcelabel.labelling.decompose_object import run_decompose_object  # noqa: E402
 from forcelabel.labelling.paths import SAMPLE_FILES, sample_paths  # noqa: E402
 from forcelabel.labelling.scene import index_scene, load_model, n_steps  # noqa: E402
-from forcelabel.labelling.sweep import set_dampratio, sweep_dampratio  # noqa: E402
+from forcelabel.labelling.sweep import batch_order, set_dampratio, sweep_dampratio  # noqa: E402
 
 
 def run_job(cmd: list[str]) -> tuple[float, float]:
@@ -127,15 +128,18 @@ def baseline(model, index, settings: Settings) -> tuple[float, float]:
     return time.perf_counter() - start, chosen
 
 
-def limit(model, index, candidates: list[np.ndarray], nstep: int, threads: int) -> float:
+def limit(model, index, candidates: list[np.ndarray], nstep: int, threads: int, ordered: bool = True) -> float:
     """Raw stepping of the same candidates (each stage's damping ratios) in one
-    Batch per stage, recording only qpos: seconds."""
+    Batch per stage, recording only qpos: seconds. ``ordered``: handed to the
+    threads in the sweep's order (greatest r first, ``batch_order``); otherwise in
+    the candidates' own order (least r first)."""
     seconds = 0.0
     for dampratios in candidates:
         n = len(dampratios)
         sims = batch.Batch(model, n, nthread=threads)
         solref = sims.expand("geom_solref")
-        solref[:, index.hand_geoms, 1] = np.asarray(dampratios)[:, None]
+        order = batch_order(dampratios) if ordered else np.arange(n)
+        solref[:, index.hand_geoms, 1] = np.asarray(dampratios)[order, None]
         sims.reset()
         out = np.empty((n, nstep, model.nq))
         start = time.perf_counter()
@@ -166,8 +170,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
-    parser.add_argument("--repeat", type=int, default=2,
-                        help="ours and the limit are each timed this many times, taking turns; the fastest counts")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="turns of limit, ours, limit; the median of their ratios counts")
     args = parser.parse_args()
 
     settings = default_settings().updated({"demo": {"seed": args.seed, "n_grasps": args.samples}})
@@ -193,8 +197,10 @@ def main() -> None:
 
         # ours, execution.jobs: shard (the default): one process labels all the samples
         # as one shard (its sweeps kept, to give the limit and the check their candidates)
-        # ours and the limit take turns, args.repeat times each (a shared machine's speed
-        # drifts by 10-20 % over minutes); each one's fastest counts
+        # ours and the limit take turns: each turn times the limit, then ours, then the
+        # limit again, and its ratio is ours over the mean of the two limits beside it (a
+        # shared machine's speed drifts by 10-40 % over minutes: a ratio of neighbours
+        # stays put where the fastest of each does not); the median of the turns counts
         shard_dir = work / "shard-mode"
         t_one, mb_one = label_shard(work / "manifest.parquet", shard_dir, object_hulls, config_json, n,
                                     args.threads, keep_intermediate=True)
@@ -204,15 +210,26 @@ def main() -> None:
             sweep = load_npz(shard_dir / "work" / "sweep" / f"{sample.sample_id}.npz")
             models[sample.sample_id] = (model, index_scene(model), [sweep["coarse_dampratios"],
                                                                     sweep["fine_dampratios"]], sweep)
-        limits = {s.sample_id: math.inf for s in samples}
+
+        def limits_now(ordered: bool = True) -> dict[str, float]:
+            return {sid: limit(model, index, candidates, n_steps(settings.scene), args.threads, ordered)
+                    for sid, (model, index, candidates, _) in models.items()}
+
+        limits = limits_now()
+        turns, order_gain = [], []
         for turn in range(args.repeat):
-            if turn:
-                again = work / f"shard-mode-{turn}"
-                t, mb = label_shard(work / "manifest.parquet", again, object_hulls, config_json, n, args.threads,
-                                    keep_intermediate=True)
-                t_one, mb_one = min(t_one, t), max(mb_one, mb)
-            for sid, (model, index, candidates, _) in models.items():
-                limits[sid] = min(limits[sid], limit(model, index, candidates, n_steps(settings.scene), args.threads))
+            again = work / f"shard-mode-{turn + 1}"
+            t, mb = label_shard(work / "manifest.parquet", again, object_hulls, config_json, n, args.threads,
+                                keep_intermediate=True)
+            after = limits_now()
+            unordered = limits_now(ordered=False)
+            turns.append(t / n / ((sum(limits.values()) + sum(after.values())) / 2 / n))
+            order_gain.append(sum(unordered.values()) / sum(after.values()))
+            print(f"turn {turn + 1}: ours {t / n:.2f} s a sample, limit {sum(limits.values()) / n:.2f} before "
+                  f"and {sum(after.values()) / n:.2f} after: ours / limit {turns[-1]:.3f}", flush=True)
+            t_one, mb_one = min(t_one, t), max(mb_one, mb)
+            limits = {sid: min(limits[sid], after[sid]) for sid in limits}
+        ratio, gain = float(np.median(turns)), float(np.median(order_gain))
 
         rows = []
         for sample in samples:
@@ -256,8 +273,10 @@ def main() -> None:
     print("| per sample | seconds |")
     print("|---|---|")
     print(f"| baseline (mj_step loops, Python contact reads) | {base:.2f} |")
-    print(f"| ours, execution.jobs: shard (default; one process, {n} samples; fastest of {args.repeat}) | {our:.2f} |")
-    print(f"| limit (raw Batch stepping, same candidates; fastest of {args.repeat}) | {lim:.2f} |")
+    print(f"| ours, execution.jobs: shard (default; one process, {n} samples; fastest of {args.repeat + 1}) "
+          f"| {our:.2f} |")
+    print(f"| limit (raw Batch stepping, same candidates, greatest r first; fastest of {args.repeat + 1}) "
+          f"| {lim:.2f} |")
     print(f"| first {k} samples: baseline | {base_k:.2f} |")
     print(f"| first {k} samples: ours, execution.jobs: sample (a process per stage) | {per_sample:.2f} |")
     for stage, seconds in stage_mean.items():
@@ -265,15 +284,19 @@ def main() -> None:
     print(f"| - shard (shared) | {t_shard / k:.2f} |")
     print(f"| first {k} samples: limit | {lim_k:.2f} |")
     print(f"baseline / ours = {base / our:.2f}   (target >= 1.8; per-stage jobs: {base_k / per_sample:.2f})")
-    print(f"ours / limit    = {our / lim:.2f}   (target <= 1.15; per-stage jobs: {per_sample / lim_k:.2f})")
-    print(f"not physics     = {100 * (our - lim) / our:.0f} % of a sample's time")
+    print(f"ours / limit    = {ratio:.2f}   (target <= 1.10; the median of {args.repeat} turns, "
+          f"{min(turns):.2f} to {max(turns):.2f}; the fastest of each: {our / lim:.2f}; "
+          f"per-stage jobs: {per_sample / lim_k:.2f})")
+    print(f"not physics     = {100 * (1 - 1 / ratio):.0f} % of a sample's time")
+    print(f"greatest r first: raw stepping {gain:.2f} x as fast as least r first (the median of the turns)")
     print(f"CoACD calls     = {coacd_calls} for {len(meshes)} distinct objects and {n} samples")
     print(f"peak RSS of a labelling job = {peak:.0f} MB   (target <= 400)")
     print(f"same chosen damping ratio as the baseline: {sum(r[3] for r in rows)} of {n}")
     print(f"shard-mode tables byte-identical to the per-stage jobs': {same_bytes}")
     if args.json:
         Path(args.json).write_text(json.dumps({
-            "baseline_s": base, "ours_s": our, "limit_s": lim, "per_stage_jobs_s": per_sample,
+            "baseline_s": base, "ours_s": our, "limit_s": lim, "ours_over_limit": ratio, "turns": turns,
+            "order_gain": gain, "per_stage_jobs_s": per_sample,
             "per_stage_baseline_s": base_k, "per_stage_limit_s": lim_k, "stages_s": stage_mean,
             "shard_s": t_shard / k, "coacd_calls": coacd_calls, "distinct_objects": len(meshes),
             "peak_rss_mb": peak, "samples": n, "per_stage_samples": k,

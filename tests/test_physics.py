@@ -1,6 +1,8 @@
 """Physics of the labelling stages, on real MuJoCo: values the method fixes."""
 
 import math
+import shutil
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -13,11 +15,13 @@ from forcelabel.labelling.decompose_hand import hand_part_hulls
 from forcelabel.labelling.label import accelerations, contact_labels, label_frame, sample_weight
 from forcelabel.labelling.scene import build_spec, index_scene, n_steps
 from forcelabel.labelling.sweep import (
+    batch_order,
     coarse_candidates,
     fine_candidates,
     fine_range,
     set_dampratio,
     simulate,
+    simulate_plain,
     sweep_dampratio,
 )
 from forcelabel.meshes import quat_to_matrix
@@ -176,6 +180,11 @@ def test_batch_equals_plain_mj_step_loop(settings):
             mujoco.mj_step(model, data)
             qpos.append(data.qpos.copy())
         np.testing.assert_array_equal(np.array(qpos)[:, :3], rollouts.com[k] - model.body_ipos[index.object_body])
+    # the batch steps them greatest r first; each comes back in its place, whole state and all
+    assert batch_order(r).tolist() == [2, 1, 0]
+    plain = simulate_plain(model, index, r, nstep)
+    np.testing.assert_array_equal(rollouts.state, plain.state)
+    assert rollouts.unstable.tolist() == plain.unstable.tolist() == [False] * 3
 
 
 def test_fast_path_labels_equal_the_plain_way(settings):
@@ -464,3 +473,54 @@ def test_free_fall_and_resting_support_hold_through_the_pipeline(settings, tmp_p
     assert metrics["rest"]["label_stable"] and metrics["rest"]["touches"]
     assert metrics["fall"]["sd_cm"] == pytest.approx(10.68, rel=0.01) and not metrics["fall"]["touches"]
     assert metrics["fall"]["label_displacement_cm"] == pytest.approx(100 * fall["displacement_norm"])
+
+
+def test_the_helper_thread_takes_only_idle_cores_and_keeps_order():
+    """The helper runs its tasks first in first out, on a thread of Linux's idle
+    scheduling class (the caller's thread keeps its own)."""
+    import os
+    import threading
+
+    from forcelabel.labelling.label_shard import background_thread
+
+    seen = []
+    with background_thread() as helper:
+        done = [helper.submit(lambda k: seen.append((k, threading.get_ident())) or k, k) for k in range(5)]
+        policy = helper.submit(os.sched_getscheduler, 0).result()
+    assert [d.result() for d in done] == [0, 1, 2, 3, 4] and [k for k, _ in seen] == [0, 1, 2, 3, 4]
+    assert policy == os.SCHED_IDLE and os.sched_getscheduler(0) != os.SCHED_IDLE
+    assert {t for _, t in seen} != {threading.get_ident()}
+
+
+def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path, monkeypatch):
+    """A shard's stages beside its sweeps (the helper) or one after another (where the
+    system grants no lower priority): the same label files, bit for bit, and the same
+    progress lines in the samples' order."""
+    import forcelabel.labelling.label_shard as label_shard
+
+    cfg = settings.updated({"scene": {"duration_s": 0.2}, "sweep": {"coarse": {"n": 5}, "fine": {"n": 3}}})
+    prepared, results = two_boxes(cfg, tmp_path)
+    ids = ["rest", "fall"]
+    lines = {}
+    for way in ("helper", "inline"):
+        if way == "inline":
+            monkeypatch.setattr(label_shard, "_lowest_priority", lambda: False)
+        shutil.copytree(results, tmp_path / way)
+        lines[way] = []
+        paths = label_shard.label_samples(prepared, ids, tmp_path / way, cfg, nthread=2,
+                                          progress=lines[way].append)
+        lines[way] = [line.split(",")[0] for line in lines[way]]
+        assert [p.parent.parent.parent.name for p in paths] == [way, way]
+    assert lines["helper"] == lines["inline"] == ["label_shard 1/2 rest: labelled", "label_shard 2/2 fall: labelled"]
+    for sid in ids:
+        rel = Path("work") / "labels" / f"{sid}.npz"
+        assert (tmp_path / "helper" / rel).read_bytes() == (tmp_path / "inline" / rel).read_bytes()
+    # a sample to redo before one labelled already: the lines keep the order, either way
+    for way in ("inline", "helper"):
+        if way == "helper":
+            monkeypatch.undo()
+        (tmp_path / way / "work" / "labels" / "fall.npz").unlink()
+        found = []
+        label_shard.label_samples(prepared, ["fall", "rest"], tmp_path / way, cfg, nthread=2, progress=found.append)
+        assert [line.split(",")[0] for line in found] == ["label_shard 1/2 fall: labelled",
+                                                          "label_shard 2/2 rest: labelled already"], way

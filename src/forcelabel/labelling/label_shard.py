@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import logging
 import shutil
-from dataclasses import dataclass, replace
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -89,11 +90,18 @@ def label_samples(
     must exist. Every stage runs with ``settings``. Hand hulls, the sweep's scenes and
     sweeps are removed after use unless ``keep_intermediate``; the scenes users open
     unless ``keep_scenes``.
+
+    On the CPU backend this thread runs the sweeps (MuJoCo's ``nthread`` threads), and
+    a helper thread of the lowest priority the system grants (:func:`background_thread`)
+    makes the next sample's hand hulls and scene and labels the last one meanwhile, on
+    the cores the sweep leaves idle (its candidates end unevenly); where no lower
+    priority is granted, the stages run one after another on this thread. Each stage
+    is the same function on the same inputs either way: the same bytes out.
     With ``sweep.backend: warp`` every sample's scene is made first, then all are
     searched at once on MuJoCo Warp (:func:`forcelabel.labelling.sweep_warp.search_scenes`),
     then each is labelled from the CPU's simulation of its chosen r.
-    ``progress`` gets one line per sample (:func:`progress_line`: n of N, its outcome,
-    seconds, the shard's ETA); default: the log.
+    ``progress`` gets one line per sample, in the order of ``sample_ids``
+    (:func:`progress_line`: n of N, its outcome, seconds, the shard's ETA); default: the log.
     """
     import time
 
@@ -109,56 +117,134 @@ def label_samples(
 
         require_warp()  # before any work: one line if it is not installed
     sample_ids = list(sample_ids)
-    out = []
-    spent: list[float] = []  # seconds of each sample labelled by this call
-    waiting: list[_Scened] = []  # with the warp backend: the samples whose scenes wait for one search
+    out = [sample_paths(results, s, prepared.key(s))["labels"] for s in sample_ids]
+    redone = {"n": 0, "since": None}  # samples labelled by this call, and when the first began
 
-    def finish(job: _Scened, found=None) -> None:
+    def eta(n: int) -> float | None:
+        """The rest of the shard at this call's pace so far (wall seconds); None before any."""
+        if not redone["n"]:
+            return None
+        return (len(sample_ids) - n) * (time.perf_counter() - redone["since"]) / redone["n"]
+
+    def make_scene(n: int, sample_id: str) -> _Scened | None:
+        """Stages 1-2 of a sample (its hand hulls, its scene); None where its label is current."""
+        t0 = time.perf_counter()
+        sample = prepared.sample(sample_id)
+        paths = sample_paths(results, sample_id, prepared.key(sample_id))
+        inputs = label_inputs(sample, prepared.key(sample_id), paths["object_hulls"], settings)
+        if is_labelled(paths["labels"], inputs) and (paths["scene"].is_dir() or not keep_scenes):
+            if not keep_intermediate:  # a run killed between the label and its clean-up left them
+                _remove_intermediates(paths)
+            return None
+        if redone["since"] is None:
+            redone["since"] = t0
+        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], settings,
+                           problem=prepared.problem(sample_id), mano=sample.mano)
+        # the scene is compiled once, and its model handed on
+        model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], settings)
+        return _Scened(n, sample, paths, inputs, model, time.perf_counter() - t0)
+
+    def sweep(job: _Scened, found=None) -> float:
+        """Stage 3 of a sample: its wall seconds."""
+        t0 = time.perf_counter()
+        warp_sweep = sweeper(job.paths["work_scene"], settings, found, nthread) if warp else None
+        run_sweep(job.paths["work_scene"], job.paths["sweep"], settings, nthread=nthread, model=job.model,
+                  sweeper=warp_sweep)
+        return time.perf_counter() - t0
+
+    def label(job: _Scened, swept_s: float) -> None:
+        """Stage 4 of a sample, its clean-up and its progress line."""
         t0 = time.perf_counter()
         paths, sample = job.paths, job.sample
-        warp_sweep = sweeper(paths["work_scene"], settings, found, nthread) if warp else None
-        run_sweep(paths["work_scene"], paths["sweep"], settings, nthread=nthread, model=job.model, sweeper=warp_sweep)
         run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], settings,
-                   mirrored=sample.side == "left", model=job.model, sample=sample, inputs=job.inputs)
+                  mirrored=sample.side == "left", model=job.model, sample=sample, inputs=job.inputs)
         if not keep_intermediate:
             _remove_intermediates(paths)
         if not keep_scenes:
             shutil.rmtree(paths["scene"], ignore_errors=True)
         release_memory()
         failure = read_failure(load_npz(paths["labels"]))
-        spent.append(job.seconds + time.perf_counter() - t0)
+        redone["n"] += 1
         outcome = "labelled" if failure is None else f"failed at {failure.stage}: {failure.reason}"
-        report(progress_line(job.n, len(sample_ids), sample.sample_id, outcome, spent[-1], spent))
+        seconds = job.seconds + swept_s + time.perf_counter() - t0
+        report(progress_line(job.n, len(sample_ids), sample.sample_id, outcome, seconds, eta(job.n)))
 
-    for n, sample_id in enumerate(sample_ids, start=1):
-        t0 = time.perf_counter()
-        sample = prepared.sample(sample_id)
-        paths = sample_paths(results, sample_id, prepared.key(sample_id))
-        out.append(paths["labels"])
-        inputs = label_inputs(sample, prepared.key(sample_id), paths["object_hulls"], settings)
-        if is_labelled(paths["labels"], inputs) and (paths["scene"].is_dir() or not keep_scenes):
-            if not keep_intermediate:  # a run killed between the label and its clean-up left them
-                _remove_intermediates(paths)
-            report(progress_line(n, len(sample_ids), sample_id, "labelled already", None, spent))
-            continue
-        run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], settings,
-                           problem=prepared.problem(sample_id), mano=sample.mano)
-        # the scene is compiled once, and its model handed on
-        model = run_scene(sample, paths["hand_hulls"], paths["object_hulls"], paths["work_scene"], settings)
-        job = _Scened(n, sample, paths, inputs, model, time.perf_counter() - t0)
-        if warp:
-            waiting.append(job)
-        else:
-            finish(job)
-    if waiting:
-        t0 = time.perf_counter()
-        searched = [job for job in waiting if job.model is not None]  # a scene that failed has no model
-        found = dict(zip([job.sample.sample_id for job in searched],
-                         search_scenes([job.paths["work_scene"] for job in searched], settings)))
-        share = (time.perf_counter() - t0) / len(waiting)
-        for job in waiting:
-            finish(replace(job, seconds=job.seconds + share), found=found.get(job.sample.sample_id))
+    def labelled_already(n: int) -> None:
+        report(progress_line(n, len(sample_ids), sample_ids[n - 1], "labelled already", None, eta(n)))
+
+    if warp:
+        waiting = []  # the samples whose scenes wait for one search
+        for n, sample_id in enumerate(sample_ids, start=1):
+            job = make_scene(n, sample_id)
+            if job is None:
+                labelled_already(n)
+            else:
+                waiting.append(job)
+        if waiting:
+            t0 = time.perf_counter()
+            searched = [job for job in waiting if job.model is not None]  # a scene that failed has no model
+            found = dict(zip([job.sample.sample_id for job in searched],
+                             search_scenes([job.paths["work_scene"] for job in searched], settings)))
+            share = (time.perf_counter() - t0) / len(waiting)
+            for job in waiting:
+                label(job, share + sweep(job, found.get(job.sample.sample_id)))
+        return out
+
+    # one helper, first in first out: each sample's line follows the one before it
+    with background_thread() as helper:
+        lines = []
+        scene = helper.submit(make_scene, 1, sample_ids[0]) if sample_ids else None
+        for n in range(1, len(sample_ids) + 1):
+            job = scene.result()
+            if n < len(sample_ids):
+                scene = helper.submit(make_scene, n + 1, sample_ids[n])  # beside this sweep
+            if job is None:
+                lines.append(helper.submit(labelled_already, n))
+            else:
+                lines.append(helper.submit(label, job, sweep(job)))  # beside the next sweep
+        for done in lines:
+            done.result()  # an error of the helper's is raised here
     return out
+
+
+@contextmanager
+def background_thread():
+    """A single-thread executor whose thread runs at the lowest priority the system
+    grants (Linux's ``SCHED_IDLE``, else nice 19), so that it takes only the cores
+    nothing else wants; where neither is granted, an executor that runs each task at
+    once on the caller's thread. Yields the executor (``submit`` returns a Future)."""
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="label-helper")
+    granted = pool.submit(_lowest_priority).result()
+    if not granted:
+        pool.shutdown()
+
+        class Inline:
+            @staticmethod
+            def submit(fn, *args):
+                future = Future()
+                try:
+                    future.set_result(fn(*args))
+                except BaseException as err:  # raised where the result is asked for, as a thread's
+                    future.set_exception(err)
+                return future
+
+        yield Inline()
+        return
+    with pool:
+        yield pool
+
+
+def _lowest_priority() -> bool:
+    """Lower the calling thread's scheduling priority as far as allowed; whether it was."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # Linux: this thread alone
+        return True
+    except (AttributeError, OSError):
+        return False
 
 
 def _remove_intermediates(paths: dict[str, Path]) -> None:
@@ -169,13 +255,13 @@ def _remove_intermediates(paths: dict[str, Path]) -> None:
 
 
 def progress_line(n: int, total: int, sample_id: str, outcome: str, seconds: float | None,
-                  spent: list[float]) -> str:
+                  eta_s: float | None) -> str:
     """One sample's progress line, ``label_shard 3/12 demo_007_bottle_power: labelled, 4.1 s, ETA 37 s``:
     its place in the shard, its outcome, its seconds (None: not redone) and the
-    remaining samples' time at the mean of ``spent`` (the seconds of those labelled)."""
+    estimated wall seconds left in the shard (None: no estimate yet)."""
     line = f"label_shard {n}/{total} {sample_id}: {outcome}"
     if seconds is not None:
         line += f", {seconds:.1f} s"
-    if spent and n < total:
-        line += f", ETA {(total - n) * sum(spent) / len(spent):.0f} s"
+    if eta_s is not None and n < total:
+        line += f", ETA {eta_s:.0f} s"
     return line

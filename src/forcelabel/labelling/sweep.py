@@ -121,6 +121,15 @@ def set_dampratio(model: mujoco.MjModel, index: SceneIndex, dampratio: float) ->
     model.geom_solref[index.hand_geoms, 1] = dampratio
 
 
+def batch_order(dampratios: np.ndarray) -> np.ndarray:
+    """The order (n,) in which :func:`simulate` hands candidates to its threads: the
+    greatest damping ratio first. A firmer grip keeps the object among the hand's
+    contacts for the whole second, the costliest simulations, while the least r throws
+    it clear in a few steps (the demo's power grasps: 5 ms to 0.4 s a candidate). The
+    long ones first leave no thread alone with a long one at the end of the batch."""
+    return np.argsort(-np.asarray(dampratios, dtype=np.float64), kind="stable")
+
+
 def simulate(
     model: mujoco.MjModel,
     index: SceneIndex,
@@ -131,29 +140,34 @@ def simulate(
     """Simulate every damping ratio of ``dampratios`` for ``nstep`` steps, in parallel.
 
     Each simulation starts from the model's reset state, hand fixed, object free.
+    They are handed to the threads greatest r first (:func:`batch_order`); the
+    results come back in the order of ``dampratios``.
     """
     dampratios = np.asarray(dampratios, dtype=np.float64)
     n = len(dampratios)
+    order = batch_order(dampratios)
     sims = batch.Batch(model, n, nthread=nthread)
     solref = sims.expand("geom_solref")
-    solref[:, index.hand_geoms, 1] = dampratios[:, None]
+    solref[:, index.hand_geoms, 1] = dampratios[order, None]
     sims.reset()
-    initial = sims.state.copy()
     qadr = index.free_qpos
     # the integration state starts with time, then qpos (mjtState's bit order)
     state_adr = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME)
-    rec = np.empty((n, nstep, mujoco.mj_stateSize(model, STATE_SPEC)))
+    state = np.empty((n, nstep + 1, mujoco.mj_stateSize(model, STATE_SPEC)))
+    state[:, 0] = sims.state
+    rec = np.empty_like(state[:, 1:])
     failed_msg = [""] * n
     try:
         sims.rollout(nstep, record=(STATE_SPEC,), out={STATE_SPEC: rec})
     except batch.SimulationError as err:
         # the simulations that raised are marked below; the others ran to the end
         for i in err.ids:
-            failed_msg[int(i)] = sims.error(int(i)) or str(err)
-    state = np.concatenate([initial[:, None, :], rec], axis=1)
+            failed_msg[int(order[int(i)])] = sims.error(int(i)) or str(err)
+    state[order, 1:] = rec
     qpos = state[:, :, state_adr + qadr : state_adr + qadr + 7]
     com, quat = _com_from_qpos(qpos, model.body_ipos[index.object_body])
-    warn = sims.warning[:, :, 0]
+    warn = np.empty(sims.warning.shape[:2], dtype=sims.warning.dtype)
+    warn[order] = sims.warning[:, :, 0]
     reason = []
     unstable = np.zeros(n, dtype=bool)
     for i in range(n):
