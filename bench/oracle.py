@@ -19,7 +19,7 @@ Wilcoxon signed-rank test. Penetration (PD, IV) stands beside every SD; the data
 own grasps' metrics are the reference row.
 
     python bench/oracle.py --results results/demo-large [--config .test/demo-large/config.yaml]
-                           [--grasps 120] [--threads 2] [--out oracle.json]
+                           [--grasps 120] [--threads 2] [--batch-size 120] [--out oracle.json]
 """
 
 from __future__ import annotations
@@ -153,11 +153,15 @@ def main() -> None:
     ap.add_argument("--config", default=None, help="the run's config file (default: the defaults)")
     ap.add_argument("--grasps", type=int, default=120, help="at most this many held-out grasps")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--batch-size", type=int, default=120,
+                    help="grasps optimised at once (optimise.batch_size for the oracle alone: a job of "
+                         "`snakemake optimise` keeps the config's, 20, for its memory)")
     ap.add_argument("--out", default=None, help="write the results as JSON here")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     results = Path(args.results)
-    settings = load_settings(args.config)
+    # the grasps of a batch are optimised independently: a larger batch only costs memory
+    settings = load_settings(args.config).updated({"optimise": {"batch_size": args.batch_size}})
     points_dir = Path(args.points) if args.points else results / "labels" / "points"
     t0 = time.perf_counter()
     rows = held_out_rows(points_dir, settings, args.grasps)
