@@ -17,6 +17,7 @@ results: results
 # finest view, slower by a process start per stage). Both give the same bytes.
 execution:
   jobs: shard
+  idle_helper: false  # true (Linux): a shard job's other stages run beside its sweeps on a thread of the idle class; only where the job has its cores to itself
 
 # The world (docs/method.md 1).
 world:

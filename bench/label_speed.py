@@ -19,6 +19,7 @@ a sample's time that is not physics, CoACD calls against distinct objects, and t
 peak resident memory of a labelling job (CoACD's child excluded).
 
     python bench/label_speed.py [--samples 24] [--per-sample-jobs 6] [--threads 2] [--seed 0] [--repeat 3]
+                                [--idle-helper]
 
 "ours" is the default ``execution.jobs: shard``: one ``forcelabel label-shard``
 process for all the samples (a shard of them; real shards hold
@@ -148,6 +149,9 @@ def limit(model, index, candidates: list[np.ndarray], nstep: int, threads: int, 
     return seconds
 
 
+IDLE_HELPER = ["--idle-helper", "0"]  # execution.idle_helper of the shard jobs (main's --idle-helper)
+
+
 def label_shard(manifest: Path, results: Path, object_hulls: Path, config_json: str, n: int, threads: int,
                 keep_intermediate: bool) -> tuple[float, float]:
     """One ``forcelabel label-shard`` process for the manifest's first ``n`` samples
@@ -159,7 +163,7 @@ def label_shard(manifest: Path, results: Path, object_hulls: Path, config_json: 
     return run_job([sys.executable, "-m", "forcelabel.cli", "label-shard", "--manifest", str(manifest),
                     "--shard", "0", "--results", str(results), "--threads", str(threads),
                     "--samples-out", str(results / "s.parquet"), "--contacts-out", str(results / "c.parquet"),
-                    "--config-json", json.dumps(cfg)])
+                    "--config-json", json.dumps(cfg), *IDLE_HELPER])
 
 
 def main() -> None:
@@ -172,7 +176,10 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     parser.add_argument("--repeat", type=int, default=3,
                         help="turns of limit, ours, limit; the median of their ratios counts")
+    parser.add_argument("--idle-helper", action="store_true",
+                        help="the shard jobs with execution.idle_helper: true (default: false, the config's)")
     args = parser.parse_args()
+    IDLE_HELPER[1] = "1" if args.idle_helper else "0"
 
     settings = default_settings().updated({"demo": {"seed": args.seed, "n_grasps": args.samples}})
     config_json = json.dumps(settings.as_dict("world", "hand", "decompose", "scene", "sweep", "label"))

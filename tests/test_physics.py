@@ -483,6 +483,8 @@ def test_the_helper_thread_takes_only_idle_cores_and_keeps_order():
 
     from forcelabel.labelling.label_shard import background_thread
 
+    with background_thread(False) as inline:  # not wanted: the caller's own thread
+        assert inline.submit(threading.get_ident).result() == threading.get_ident()
     seen = []
     with background_thread() as helper:
         done = [helper.submit(lambda k: seen.append((k, threading.get_ident())) or k, k) for k in range(5)]
@@ -492,10 +494,10 @@ def test_the_helper_thread_takes_only_idle_cores_and_keeps_order():
     assert {t for _, t in seen} != {threading.get_ident()}
 
 
-def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path, monkeypatch):
-    """A shard's stages beside its sweeps (the helper) or one after another (where the
-    system grants no lower priority): the same label files, bit for bit, and the same
-    progress lines in the samples' order."""
+def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path):
+    """A shard's stages beside its sweeps (execution.idle_helper) or one after another
+    (the default): the same label files, bit for bit, and the same progress lines in
+    the samples' order."""
     import forcelabel.labelling.label_shard as label_shard
 
     cfg = settings.updated({"scene": {"duration_s": 0.2}, "sweep": {"coarse": {"n": 5}, "fine": {"n": 3}}})
@@ -503,12 +505,10 @@ def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path
     ids = ["rest", "fall"]
     lines = {}
     for way in ("helper", "inline"):
-        if way == "inline":
-            monkeypatch.setattr(label_shard, "_lowest_priority", lambda: False)
         shutil.copytree(results, tmp_path / way)
         lines[way] = []
         paths = label_shard.label_samples(prepared, ids, tmp_path / way, cfg, nthread=2,
-                                          progress=lines[way].append)
+                                          progress=lines[way].append, idle_helper=way == "helper")
         lines[way] = [line.split(",")[0] for line in lines[way]]
         assert [p.parent.parent.parent.name for p in paths] == [way, way]
     assert lines["helper"] == lines["inline"] == ["label_shard 1/2 rest: labelled", "label_shard 2/2 fall: labelled"]
@@ -517,10 +517,9 @@ def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path
         assert (tmp_path / "helper" / rel).read_bytes() == (tmp_path / "inline" / rel).read_bytes()
     # a sample to redo before one labelled already: the lines keep the order, either way
     for way in ("inline", "helper"):
-        if way == "helper":
-            monkeypatch.undo()
         (tmp_path / way / "work" / "labels" / "fall.npz").unlink()
         found = []
-        label_shard.label_samples(prepared, ["fall", "rest"], tmp_path / way, cfg, nthread=2, progress=found.append)
+        label_shard.label_samples(prepared, ["fall", "rest"], tmp_path / way, cfg, nthread=2, progress=found.append,
+                                  idle_helper=way == "helper")
         assert [line.split(",")[0] for line in found] == ["label_shard 1/2 fall: labelled",
                                                           "label_shard 2/2 rest: labelled already"], way

@@ -55,6 +55,7 @@ else:
             mem_mb=mem_mb("label_shard"),
             runtime=runtime_min("label_shard"),
             shard_max=shard_max(),
+            idle_helper=idle_helper(),
             **sweep_backend_resources(),  # sweep.backend: warp searches the shard's samples at once on a GPU
         log:
             f"{RESULTS}/logs/label_shard/{{shard}}.log",
@@ -63,6 +64,7 @@ else:
         shell:
             "forcelabel label-shard --manifest {input.manifest} --shard {wildcards.shard}"
             " --results {params.results} --threads {threads} --max-shards {resources.shard_max}"
+            " --idle-helper {resources.idle_helper}"
             " --samples-out {output.samples} --contacts-out {output.contacts}"
             " --config-json {params.config:q}"
             " --backend {resources.sweep_backend} --warp-device {resources.warp_device}"

@@ -220,6 +220,12 @@ def shard_object_hulls(wildcards):
     return sorted({sample_file("object_hulls", key=p.key(s)) for s in shard_ids(wildcards)})
 
 
+def idle_helper():
+    """execution.idle_helper as a resource (1 or 0), passed on as --idle-helper: how a
+    shard job runs, not what it makes, so not a param (a change reruns nothing)."""
+    return int(bool(SETTINGS.execution.idle_helper))
+
+
 def shard_max():
     """shard.max_shards as a resource (0: no limit), passed on as --max-shards: not a
     param (forcelabel.labelling.settings.OPERATIONAL), since a dataset's shards and so

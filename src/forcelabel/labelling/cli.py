@@ -141,6 +141,7 @@ def _cmd_label_shard(args: argparse.Namespace) -> int:
         prepared, prepared.ids, args.results, settings, nthread=args.threads,
         keep_intermediate=settings.shard.keep_intermediate, keep_scenes=settings.shard.keep_scenes,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
+        idle_helper=bool(args.idle_helper if args.idle_helper is not None else settings.execution.idle_helper),
     )
     run_shard(args.manifest, labels, args.samples_out, args.contacts_out, settings)
     return 0
@@ -259,6 +260,9 @@ def add_label_shard(sub) -> None:
     p.add_argument("--shard", type=int, required=True, help="shard index")
     p.add_argument("--results", required=True, help="results folder (per-sample files go under it)")
     p.add_argument("--threads", type=int, default=1, help="threads of the sweep's simulations")
+    p.add_argument("--idle-helper", type=int, choices=(0, 1), default=None,
+                   help="1: the other stages beside the sweeps on an idle-class thread "
+                        "(default: execution.idle_helper)")
     p.add_argument("--samples-out", required=True, help="the samples shard to write (.parquet)")
     p.add_argument("--contacts-out", required=True, help="the contacts shard to write (.parquet)")
     add_max_shards(p)

@@ -83,6 +83,7 @@ def label_samples(
     keep_intermediate: bool = False,
     keep_scenes: bool = True,
     progress: Callable[[str], None] | None = None,
+    idle_helper: bool = False,
 ) -> list[Path]:
     """Run every per-sample stage for ``sample_ids``; return their label files.
 
@@ -91,12 +92,14 @@ def label_samples(
     sweeps are removed after use unless ``keep_intermediate``; the scenes users open
     unless ``keep_scenes``.
 
-    On the CPU backend this thread runs the sweeps (MuJoCo's ``nthread`` threads), and
-    a helper thread of the lowest priority the system grants (:func:`background_thread`)
-    makes the next sample's hand hulls and scene and labels the last one meanwhile, on
-    the cores the sweep leaves idle (its candidates end unevenly); where no lower
-    priority is granted, the stages run one after another on this thread. Each stage
-    is the same function on the same inputs either way: the same bytes out.
+    On the CPU backend the stages run one after another; with ``idle_helper``
+    (``execution.idle_helper``) this thread runs the sweeps (MuJoCo's ``nthread``
+    threads) and a helper thread of Linux's idle class (:func:`background_thread`) makes
+    the next sample's hand hulls and scene and labels the last one meanwhile, on the
+    cores the sweep leaves idle (its candidates end unevenly). The helper takes only
+    cores nothing else wants: where other programs hold them it all but stops, hence
+    off by default. Each stage is the same function on the same inputs either way: the
+    same bytes out.
     With ``sweep.backend: warp`` every sample's scene is made first, then all are
     searched at once on MuJoCo Warp (:func:`forcelabel.labelling.sweep_warp.search_scenes`),
     then each is labelled from the CPU's simulation of its chosen r.
@@ -191,7 +194,7 @@ def label_samples(
         return out
 
     # one helper, first in first out: each sample's line follows the one before it
-    with background_thread() as helper:
+    with background_thread(idle_helper) as helper:
         lines = []
         scene = helper.submit(make_scene, 1, sample_ids[0]) if sample_ids else None
         for n in range(1, len(sample_ids) + 1):
@@ -208,15 +211,15 @@ def label_samples(
 
 
 @contextmanager
-def background_thread():
-    """A single-thread executor whose thread runs at the lowest priority the system
-    grants (Linux's ``SCHED_IDLE``, else nice 19), so that it takes only the cores
-    nothing else wants; where neither is granted, an executor that runs each task at
-    once on the caller's thread. Yields the executor (``submit`` returns a Future)."""
+def background_thread(wanted: bool = True):
+    """A single-thread executor whose thread runs in Linux's idle scheduling class
+    (``SCHED_IDLE``), so that it takes only the cores nothing else wants; where that is
+    not ``wanted`` or not granted, an executor that runs each task at once on the
+    caller's thread. Yields the executor (``submit`` returns a Future)."""
     from concurrent.futures import Future, ThreadPoolExecutor
 
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="label-helper")
-    granted = pool.submit(_lowest_priority).result()
+    granted = wanted and pool.submit(_lowest_priority).result()
     if not granted:
         pool.shutdown()
 

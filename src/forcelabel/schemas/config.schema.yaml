@@ -45,6 +45,15 @@ properties:
           shard: one job per shard runs every per-sample stage of its samples in one
           process (the fast way, any dataset size); sample: a Snakemake job per
           sample and stage (a log and benchmark per stage)
+      idle_helper:
+        type: boolean
+        default: false
+        description: >
+          true: in a shard job, a helper thread of Linux's idle scheduling class makes the
+          next sample's hand hulls and scene and labels the one before while a sweep runs
+          (5-10 % less time where the job has its cores to itself; the same bytes). It
+          takes only cores nothing else wants, so where other programs hold the cores it
+          all but stops, and the job with it: leave it off on shared machines
 
   world:
     type: object
