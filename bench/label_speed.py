@@ -149,13 +149,10 @@ def limit(model, index, candidates: list[np.ndarray], nstep: int, threads: int, 
     return seconds
 
 
-IDLE_HELPER = ["--idle-helper", "0"]  # execution.idle_helper of the shard jobs (main's --idle-helper)
-
-
 def label_shard(manifest: Path, results: Path, object_hulls: Path, config_json: str, n: int, threads: int,
-                keep_intermediate: bool) -> tuple[float, float]:
+                keep_intermediate: bool, idle_helper: bool) -> tuple[float, float]:
     """One ``forcelabel label-shard`` process for the manifest's first ``n`` samples
-    (one shard of n): seconds and peak MB."""
+    (one shard of n; ``idle_helper``: its execution.idle_helper): seconds and peak MB."""
     import shutil
 
     shutil.copytree(object_hulls, results / "work" / "object_hulls")
@@ -163,7 +160,7 @@ def label_shard(manifest: Path, results: Path, object_hulls: Path, config_json: 
     return run_job([sys.executable, "-m", "forcelabel.cli", "label-shard", "--manifest", str(manifest),
                     "--shard", "0", "--results", str(results), "--threads", str(threads),
                     "--samples-out", str(results / "s.parquet"), "--contacts-out", str(results / "c.parquet"),
-                    "--config-json", json.dumps(cfg), *IDLE_HELPER])
+                    "--config-json", json.dumps(cfg), "--idle-helper", str(int(idle_helper))])
 
 
 def main() -> None:
@@ -179,7 +176,6 @@ def main() -> None:
     parser.add_argument("--idle-helper", action="store_true",
                         help="the shard jobs with execution.idle_helper: true (default: false, the config's)")
     args = parser.parse_args()
-    IDLE_HELPER[1] = "1" if args.idle_helper else "0"
 
     settings = default_settings().updated({"demo": {"seed": args.seed, "n_grasps": args.samples}})
     config_json = json.dumps(settings.as_dict("world", "hand", "decompose", "scene", "sweep", "label"))
@@ -210,7 +206,7 @@ def main() -> None:
         # stays put where the fastest of each does not); the median of the turns counts
         shard_dir = work / "shard-mode"
         t_one, mb_one = label_shard(work / "manifest.parquet", shard_dir, object_hulls, config_json, n,
-                                    args.threads, keep_intermediate=True)
+                                    args.threads, keep_intermediate=True, idle_helper=args.idle_helper)
         models = {}
         for sample in samples:
             model = load_model(shard_dir / "work" / "scenes" / sample.sample_id)
@@ -227,7 +223,7 @@ def main() -> None:
         for turn in range(args.repeat):
             again = work / f"shard-mode-{turn + 1}"
             t, mb = label_shard(work / "manifest.parquet", again, object_hulls, config_json, n, args.threads,
-                                keep_intermediate=True)
+                                keep_intermediate=True, idle_helper=args.idle_helper)
             after = limits_now()
             unordered = limits_now(ordered=False)
             turns.append(t / n / ((sum(limits.values()) + sum(after.values())) / 2 / n))
@@ -263,7 +259,7 @@ def main() -> None:
                                      "--contacts-out", str(work / "c.parquet"), "--config-json", config_json])
         check = work / "check"
         label_shard(work / "manifest.parquet", check, object_hulls, config_json, k, args.threads,
-                    keep_intermediate=False)
+                    keep_intermediate=False, idle_helper=args.idle_helper)
         same_bytes = all((check / f).read_bytes() == (work / f).read_bytes() for f in ("s.parquet", "c.parquet"))
 
     base = sum(r[1] for r in rows) / n

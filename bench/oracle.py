@@ -155,7 +155,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--batch-size", type=int, default=120,
                     help="grasps optimised at once (optimise.batch_size for the oracle alone: a job of "
-                         "`snakemake optimise` keeps the config's, 20, for its memory)")
+                         "`snakemake optimise` keeps the config's, for its memory)")
     ap.add_argument("--out", default=None, help="write the results as JSON here")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)

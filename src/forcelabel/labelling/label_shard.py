@@ -121,16 +121,17 @@ def label_samples(
         require_warp()  # before any work: one line if it is not installed
     sample_ids = list(sample_ids)
     out = [sample_paths(results, s, prepared.key(s))["labels"] for s in sample_ids]
-    redone = {"n": 0, "since": None}  # samples labelled by this call, and when the first began
+    redone, since = 0, None  # samples labelled by this call, and when the first began
 
     def eta(n: int) -> float | None:
         """The rest of the shard at this call's pace so far (wall seconds); None before any."""
-        if not redone["n"]:
+        if not redone:
             return None
-        return (len(sample_ids) - n) * (time.perf_counter() - redone["since"]) / redone["n"]
+        return (len(sample_ids) - n) * (time.perf_counter() - since) / redone
 
     def make_scene(n: int, sample_id: str) -> _Scened | None:
         """Stages 1-2 of a sample (its hand hulls, its scene); None where its label is current."""
+        nonlocal since
         t0 = time.perf_counter()
         sample = prepared.sample(sample_id)
         paths = sample_paths(results, sample_id, prepared.key(sample_id))
@@ -139,8 +140,8 @@ def label_samples(
             if not keep_intermediate:  # a run killed between the label and its clean-up left them
                 _remove_intermediates(paths)
             return None
-        if redone["since"] is None:
-            redone["since"] = t0
+        if since is None:
+            since = t0
         run_decompose_hand(sample.hand_mesh, sample.hand_labels, sample.side, paths["hand_hulls"], settings,
                            problem=prepared.problem(sample_id), mano=sample.mano)
         # the scene is compiled once, and its model handed on
@@ -157,6 +158,7 @@ def label_samples(
 
     def label(job: _Scened, swept_s: float) -> None:
         """Stage 4 of a sample, its clean-up and its progress line."""
+        nonlocal redone
         t0 = time.perf_counter()
         paths, sample = job.paths, job.sample
         run_label(paths["work_scene"], paths["sweep"], paths["labels"], paths["scene"], settings,
@@ -167,7 +169,7 @@ def label_samples(
             shutil.rmtree(paths["scene"], ignore_errors=True)
         release_memory()
         failure = read_failure(load_npz(paths["labels"]))
-        redone["n"] += 1
+        redone += 1
         outcome = "labelled" if failure is None else f"failed at {failure.stage}: {failure.reason}"
         seconds = job.seconds + swept_s + time.perf_counter() - t0
         report(progress_line(job.n, len(sample_ids), sample.sample_id, outcome, seconds, eta(job.n)))
@@ -215,36 +217,39 @@ def background_thread(wanted: bool = True):
     """A single-thread executor whose thread runs in Linux's idle scheduling class
     (``SCHED_IDLE``), so that it takes only the cores nothing else wants; where that is
     not ``wanted`` or not granted, an executor that runs each task at once on the
-    caller's thread. Yields the executor (``submit`` returns a Future)."""
-    from concurrent.futures import Future, ThreadPoolExecutor
+    caller's thread (:class:`_Inline`). Yields the executor (``submit`` returns a Future)."""
+    from concurrent.futures import ThreadPoolExecutor
 
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="label-helper")
-    granted = wanted and pool.submit(_lowest_priority).result()
-    if not granted:
-        pool.shutdown()
-
-        class Inline:
-            @staticmethod
-            def submit(fn, *args):
-                future = Future()
-                try:
-                    future.set_result(fn(*args))
-                except BaseException as err:  # raised where the result is asked for, as a thread's
-                    future.set_exception(err)
-                return future
-
-        yield Inline()
+    if not wanted:
+        yield _Inline()
         return
-    with pool:
-        yield pool
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="label-helper") as pool:
+        yield pool if pool.submit(_idle_class).result() else _Inline()
 
 
-def _lowest_priority() -> bool:
-    """Lower the calling thread's scheduling priority as far as allowed; whether it was."""
+class _Inline:
+    """An executor that runs each task at once on the caller's thread; a task's error is
+    raised where its result is asked for, as a thread's would be."""
+
+    @staticmethod
+    def submit(fn, *args):
+        from concurrent.futures import Future
+
+        future = Future()
+        try:
+            future.set_result(fn(*args))
+        except BaseException as err:
+            future.set_exception(err)
+        return future
+
+
+def _idle_class() -> bool:
+    """Put the calling thread (alone) in Linux's idle scheduling class; whether the
+    system granted it."""
     import os
 
     try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # Linux: this thread alone
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
         return True
     except (AttributeError, OSError):
         return False

@@ -154,7 +154,7 @@ def simulate(
     # the integration state starts with time, then qpos (mjtState's bit order)
     state_adr = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME)
     state = np.empty((n, nstep + 1, mujoco.mj_stateSize(model, STATE_SPEC)))
-    state[:, 0] = sims.state
+    state[order, 0] = sims.state
     rec = np.empty_like(state[:, 1:])
     failed_msg = [""] * n
     try:
