@@ -156,3 +156,15 @@ def test_bad_config_file_is_a_one_line_error(tmp_path):
     _one_line_exit_2(proc, "invalid config", "scene.timestep_s", "-1")
 
 
+
+
+def test_the_command_ends_with_its_status_and_its_output_flushed(tmp_path):
+    from importlib.metadata import entry_points
+
+    # the console script is run(): main(), then os._exit, which skips the interpreter's teardown
+    assert entry_points(group="console_scripts")["forcelabel"].value == "forcelabel.cli:run"
+    (tmp_path / "results").mkdir()
+    proc = forcelabel("retry", "--results", str(tmp_path / "results"), "--dry-run")  # stdout a pipe: buffered
+    assert proc.returncode == 0 and proc.stdout.strip() == "no failed samples", proc.stderr
+    _one_line_exit_2(forcelabel("train", "--points", str(tmp_path / "none.parquet"), "--out", str(tmp_path / "m")),
+                     "none.parquet")

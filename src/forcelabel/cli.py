@@ -164,5 +164,19 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
+def run() -> None:
+    """The ``forcelabel`` command: :func:`main`, then the process ends at once with its
+    exit status. Everything a command writes is closed by then; what is skipped is the
+    interpreter's teardown of the modules it loaded (trimesh, scipy and pandas: 0.3 to
+    0.6 s, in every job of a workflow)."""
+    import os
+
+    code = main()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
