@@ -42,6 +42,17 @@ def test_depth_inside_a_convex_hull_is_the_distance_to_its_nearest_face():
     assert hulls_penetration(points + [1.0, 0, 0], [(box.vertices, box.faces)]) == 0.0
 
 
+def test_hull_depth_tried_on_a_few_planes_first_is_the_whole_hulls():
+    from forcelabel.labelling.sanity import _FIRST_PLANES, _hull_depth
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)  # 5 120 faces
+    assert len(sphere.faces) > 2 * _FIRST_PLANES
+    points = np.random.default_rng(0).uniform(-0.06, 0.06, size=(2000, 3))
+    full = depth_in_convex(points, sphere.vertices, sphere.faces)
+    assert 0 < (full > 0).sum() < len(points)  # inside and outside both
+    np.testing.assert_array_equal(_hull_depth(points, sphere.vertices, sphere.faces), full)
+
+
 def test_mesh_penetration_is_the_deepest_vertex_inside_a_closed_mesh():
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
     inside = np.array([[0.0, 0.0, 0.045], [0.0, 0.03, 0.0], [0.2, 0.0, 0.0]])  # 5 mm, 2 cm deep, outside

@@ -113,7 +113,7 @@ def mesh_penetration(hand_vertices: np.ndarray, object_vertices: np.ndarray,
     # hull (the way out to the hull's surface crosses the mesh's): so the points are
     # taken deepest in the hull first, until no point left can beat the deepest found
     hull = mesh.convex_hull
-    bound = depth_in_convex(pts, hull.vertices, hull.faces)
+    bound = _hull_depth(pts, hull.vertices, hull.faces)
     order = np.argsort(-bound, kind="stable")
     order = order[bound[order] > 0]
     deepest = 0.0
@@ -129,6 +129,24 @@ def mesh_penetration(hand_vertices: np.ndarray, object_vertices: np.ndarray,
 #: slack (m) that keeps the hull depth's bound safe from rounding.
 _BATCH_POINTS = 64
 _BOUND_SLACK_M = 1e-9
+#: Face planes of a hull that :func:`_hull_depth` tries first.
+_FIRST_PLANES = 128
+
+
+def _hull_depth(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """:func:`depth_in_convex` of ``points`` (n, 3) in a convex hull (m), its every face
+    plane tried only for the points inside the polytope of :data:`_FIRST_PLANES` of them:
+    a point outside that is outside the hull (depth 0). A hull of thousands of faces (a
+    sphere's) then costs milliseconds, not a matrix of points by faces."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) <= 2 * _FIRST_PLANES:
+        return depth_in_convex(points, vertices, faces)
+    first = faces[np.linspace(0, len(faces) - 1, _FIRST_PLANES).astype(np.int64)]
+    near = depth_in_convex(points, vertices, first) > 0
+    depth = np.zeros(len(points))
+    if near.any():
+        depth[near] = depth_in_convex(points[near], vertices, faces)
+    return depth
 
 
 def _deepest_inside(mesh, pts: np.ndarray) -> float:
