@@ -73,7 +73,7 @@ def object_trimesh(path) -> "trimesh.Trimesh":  # noqa: F821
     return _object_trimesh(str(path), stat.st_size, stat.st_mtime_ns)
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=8)  # as many objects as the scene stage's memos keep
 def _object_trimesh(path: str, size: int, mtime_ns: int):
     import trimesh
 
