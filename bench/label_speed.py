@@ -15,7 +15,8 @@ On the same demo samples, the same machine and in one run it times
   the order gains;
 
 and prints per-sample seconds, the ratios baseline/ours and ours/limit, the share of
-a sample's time that is not physics, CoACD calls against distinct objects, and the
+a sample's time that is not physics, the shard job's wall time over its own sweeps' (from
+its last log line: one process at one moment, free of the drift between two timings), CoACD calls against distinct objects, and the
 peak resident memory of a labelling job (CoACD's child excluded).
 
     python bench/label_speed.py [--samples 24] [--per-sample-jobs 6] [--threads 2] [--seed 0] [--repeat 3]
@@ -71,13 +72,16 @@ from forcelabel.labelling.scene import index_scene, load_model, n_steps  # noqa:
 from forcelabel.labelling.sweep import batch_order, set_dampratio, sweep_dampratio  # noqa: E402
 
 
-def run_job(cmd: list[str]) -> tuple[float, float]:
-    """Run one command (through the launcher); its wall seconds and peak resident MB."""
+def run_job(cmd: list[str], stderr: list[str] | None = None) -> tuple[float, float]:
+    """Run one command (through the launcher); its wall seconds and peak resident MB
+    (``stderr``: the tail of its stderr appended to it)."""
     _LAUNCHER.stdin.write(json.dumps(cmd) + "\n")
     _LAUNCHER.stdin.flush()
     seconds, mb, rc, err = json.loads(_LAUNCHER.stdout.readline())
     if rc != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {err}")
+    if stderr is not None:
+        stderr.append(err)
     return seconds, mb
 
 
@@ -150,17 +154,22 @@ def limit(model, index, candidates: list[np.ndarray], nstep: int, threads: int, 
 
 
 def label_shard(manifest: Path, results: Path, object_hulls: Path, config_json: str, n: int, threads: int,
-                keep_intermediate: bool, idle_helper: bool) -> tuple[float, float]:
+                keep_intermediate: bool, idle_helper: bool) -> tuple[float, float, float]:
     """One ``forcelabel label-shard`` process for the manifest's first ``n`` samples
-    (one shard of n; ``idle_helper``: its execution.idle_helper): seconds and peak MB."""
+    (one shard of n; ``idle_helper``: its execution.idle_helper): seconds, peak MB, and
+    the seconds of its sweeps (its own last log line)."""
+    import re
     import shutil
 
     shutil.copytree(object_hulls, results / "work" / "object_hulls")
     cfg = json.loads(config_json) | {"shard": {"samples_per_shard": n, "keep_intermediate": keep_intermediate}}
-    return run_job([sys.executable, "-m", "forcelabel.cli", "label-shard", "--manifest", str(manifest),
-                    "--shard", "0", "--results", str(results), "--threads", str(threads),
-                    "--samples-out", str(results / "s.parquet"), "--contacts-out", str(results / "c.parquet"),
-                    "--config-json", json.dumps(cfg), "--idle-helper", str(int(idle_helper))])
+    err: list[str] = []
+    seconds, mb = run_job([sys.executable, "-m", "forcelabel.cli", "label-shard", "--manifest", str(manifest),
+                           "--shard", "0", "--results", str(results), "--threads", str(threads),
+                           "--samples-out", str(results / "s.parquet"), "--contacts-out", str(results / "c.parquet"),
+                           "--config-json", json.dumps(cfg), "--idle-helper", str(int(idle_helper))], err)
+    found = re.findall(r"label_shard: \d+ of \d+ samples labelled in [\d.]+ s, ([\d.]+) s of it in their sweeps", err[0])
+    return seconds, mb, float(found[-1]) if found else float("nan")
 
 
 def main() -> None:
@@ -205,7 +214,7 @@ def main() -> None:
         # shared machine's speed drifts by 10-40 % over minutes: a ratio of neighbours
         # stays put where the fastest of each does not); the median of the turns counts
         shard_dir = work / "shard-mode"
-        t_one, mb_one = label_shard(work / "manifest.parquet", shard_dir, object_hulls, config_json, n,
+        t_one, mb_one, _ = label_shard(work / "manifest.parquet", shard_dir, object_hulls, config_json, n,
                                     args.threads, keep_intermediate=True, idle_helper=args.idle_helper)
         models = {}
         for sample in samples:
@@ -219,17 +228,19 @@ def main() -> None:
                     for sid, (model, index, candidates, _) in models.items()}
 
         limits = limits_now()
-        turns, order_gain = [], []
+        turns, order_gain, own = [], [], []
         for turn in range(args.repeat):
             again = work / f"shard-mode-{turn + 1}"
-            t, mb = label_shard(work / "manifest.parquet", again, object_hulls, config_json, n, args.threads,
-                                keep_intermediate=True, idle_helper=args.idle_helper)
+            t, mb, swept = label_shard(work / "manifest.parquet", again, object_hulls, config_json, n, args.threads,
+                                       keep_intermediate=True, idle_helper=args.idle_helper)
+            own.append(t / swept)  # the job over its own sweeps: one process, one moment, no drift between
             after = limits_now()
             unordered = limits_now(ordered=False)
             turns.append(t / n / ((sum(limits.values()) + sum(after.values())) / 2 / n))
             order_gain.append(sum(unordered.values()) / sum(after.values()))
             print(f"turn {turn + 1}: ours {t / n:.2f} s a sample, limit {sum(limits.values()) / n:.2f} before "
-                  f"and {sum(after.values()) / n:.2f} after: ours / limit {turns[-1]:.3f}", flush=True)
+                  f"and {sum(after.values()) / n:.2f} after: ours / limit {turns[-1]:.3f}; the job over its own "
+                  f"sweeps {own[-1]:.3f}", flush=True)
             t_one, mb_one = min(t_one, t), max(mb_one, mb)
             limits = {sid: min(limits[sid], after[sid]) for sid in limits}
         ratio, gain = float(np.median(turns)), float(np.median(order_gain))
@@ -291,6 +302,9 @@ def main() -> None:
           f"{min(turns):.2f} to {max(turns):.2f}; the fastest of each: {our / lim:.2f}; "
           f"per-stage jobs: {per_sample / lim_k:.2f})")
     print(f"not physics     = {100 * (1 - 1 / ratio):.0f} % of a sample's time")
+    print(f"the job over its own sweeps = {float(np.median(own)):.3f}   (the median of the turns: the process's whole "
+          f"wall time over its sweeps', in one process, so no drift between two timings; its sweeps record every "
+          f"step's state, which the limit does not)")
     print(f"greatest r first: raw stepping {gain:.2f} x as fast as least r first (the median of the turns)")
     print(f"CoACD calls     = {coacd_calls} for {len(meshes)} distinct objects and {n} samples")
     print(f"peak RSS of a labelling job = {peak:.0f} MB   (target <= 400)")
@@ -299,6 +313,7 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps({
             "baseline_s": base, "ours_s": our, "limit_s": lim, "ours_over_limit": ratio, "turns": turns,
+            "job_over_own_sweeps": own,
             "order_gain": gain, "per_stage_jobs_s": per_sample,
             "per_stage_baseline_s": base_k, "per_stage_limit_s": lim_k, "stages_s": stage_mean,
             "shard_s": t_shard / k, "coacd_calls": coacd_calls, "distinct_objects": len(meshes),

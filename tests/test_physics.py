@@ -494,12 +494,15 @@ def test_the_helper_thread_takes_only_idle_cores_and_keeps_order():
     assert {t for _, t in seen} != {threading.get_ident()}
 
 
-def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path):
+def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path, caplog):
     """A shard's stages beside its sweeps (execution.idle_helper) or one after another
     (the default): the same label files, bit for bit, and the same progress lines in
     the samples' order."""
+    import logging
+
     import forcelabel.labelling.label_shard as label_shard
 
+    caplog.set_level(logging.INFO, logger=label_shard.__name__)
     cfg = settings.updated({"scene": {"duration_s": 0.2}, "sweep": {"coarse": {"n": 5}, "fine": {"n": 3}}})
     prepared, results = two_boxes(cfg, tmp_path)
     ids = ["rest", "fall"]
@@ -512,6 +515,17 @@ def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path
         lines[way] = [line.split(",")[0] for line in lines[way]]
         assert [p.parent.parent.parent.name for p in paths] == [way, way]
     assert lines["helper"] == lines["inline"] == ["label_shard 1/2 rest: labelled", "label_shard 2/2 fall: labelled"]
+    # the call's last log line: the samples it labelled, its wall seconds, the sweeps' share of them
+    import re
+
+    said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("label_shard: ")]
+    assert len(said) == 2, said
+    for message in said:
+        found = re.fullmatch(r"label_shard: 2 of 2 samples labelled in ([\d.]+) s, ([\d.]+) s of it in their sweeps "
+                             r"\((\d+) %\)", message)
+        assert found, message
+        wall, swept = float(found[1]), float(found[2])
+        assert 0 < swept <= wall
     for sid in ids:
         rel = Path("work") / "labels" / f"{sid}.npz"
         assert (tmp_path / "helper" / rel).read_bytes() == (tmp_path / "inline" / rel).read_bytes()

@@ -105,6 +105,8 @@ def label_samples(
     then each is labelled from the CPU's simulation of its chosen r.
     ``progress`` gets one line per sample, in the order of ``sample_ids``
     (:func:`progress_line`: n of N, its outcome, seconds, the shard's ETA); default: the log.
+    At the end one log line says how many samples this call labelled, in how many wall
+    seconds, and how many of those were the sweeps' (the rest: the other stages).
     """
     import time
 
@@ -122,6 +124,8 @@ def label_samples(
     sample_ids = list(sample_ids)
     out = [sample_paths(results, s, prepared.key(s))["labels"] for s in sample_ids]
     redone, since = 0, None  # samples labelled by this call, and when the first began
+    swept = 0.0  # wall seconds in the sweeps (on the warp backend, the search too)
+    started = time.perf_counter()
 
     def eta(n: int) -> float | None:
         """The rest of the shard at this call's pace so far (wall seconds); None before any."""
@@ -150,11 +154,21 @@ def label_samples(
 
     def sweep(job: _Scened, found=None) -> float:
         """Stage 3 of a sample: its wall seconds."""
+        nonlocal swept
         t0 = time.perf_counter()
         warp_sweep = sweeper(job.paths["work_scene"], settings, found, nthread) if warp else None
         run_sweep(job.paths["work_scene"], job.paths["sweep"], settings, nthread=nthread, model=job.model,
                   sweeper=warp_sweep)
-        return time.perf_counter() - t0
+        seconds = time.perf_counter() - t0
+        swept += seconds
+        return seconds
+
+    def summary() -> None:
+        """One log line: the samples this call labelled, its wall seconds and the sweeps' share."""
+        if redone:
+            wall = time.perf_counter() - started
+            log.info("label_shard: %d of %d samples labelled in %.2f s, %.2f s of it in their sweeps (%.0f %%)",
+                     redone, len(sample_ids), wall, swept, 100.0 * swept / wall if wall > 0 else 0.0)
 
     def label(job: _Scened, swept_s: float) -> None:
         """Stage 4 of a sample, its clean-up and its progress line."""
@@ -190,9 +204,11 @@ def label_samples(
             searched = [job for job in waiting if job.model is not None]  # a scene that failed has no model
             found = dict(zip([job.sample.sample_id for job in searched],
                              search_scenes([job.paths["work_scene"] for job in searched], settings)))
-            share = (time.perf_counter() - t0) / len(waiting)
+            searching = time.perf_counter() - t0
+            swept += searching
             for job in waiting:
-                label(job, share + sweep(job, found.get(job.sample.sample_id)))
+                label(job, searching / len(waiting) + sweep(job, found.get(job.sample.sample_id)))
+        summary()
         return out
 
     # one helper, first in first out: each sample's line follows the one before it
@@ -209,6 +225,7 @@ def label_samples(
                 lines.append(helper.submit(label, job, sweep(job)))  # beside the next sweep
         for done in lines:
             done.result()  # an error of the helper's is raised here
+    summary()
     return out
 
 
