@@ -16,8 +16,9 @@ On the same demo samples, the same machine and in one run it times
 
 and prints per-sample seconds, the ratios baseline/ours and ours/limit, the share of
 a sample's time that is not physics, the shard job's wall time over its own sweeps' (from
-its last log line: one process at one moment, free of the drift between two timings), CoACD calls against distinct objects, and the
-peak resident memory of a labelling job (CoACD's child excluded).
+its last log line: one process at one moment, free of the drift between two timings),
+CoACD calls against distinct objects, and the peak resident memory of a labelling job
+(CoACD's child excluded).
 
     python bench/label_speed.py [--samples 24] [--per-sample-jobs 6] [--threads 2] [--seed 0] [--repeat 3]
                                 [--idle-helper]
@@ -168,7 +169,7 @@ def label_shard(manifest: Path, results: Path, object_hulls: Path, config_json: 
                            "--shard", "0", "--results", str(results), "--threads", str(threads),
                            "--samples-out", str(results / "s.parquet"), "--contacts-out", str(results / "c.parquet"),
                            "--config-json", json.dumps(cfg), "--idle-helper", str(int(idle_helper))], err)
-    found = re.findall(r"label_shard: \d+ of \d+ samples labelled in [\d.]+ s, ([\d.]+) s of it in their sweeps", err[0])
+    found = re.findall(r"samples labelled in [\d.]+ s, ([\d.]+) s of it in their sweeps", err[0])
     return seconds, mb, float(found[-1]) if found else float("nan")
 
 
