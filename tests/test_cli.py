@@ -156,8 +156,6 @@ def test_bad_config_file_is_a_one_line_error(tmp_path):
     _one_line_exit_2(proc, "invalid config", "scene.timestep_s", "-1")
 
 
-
-
 def test_the_command_ends_with_its_status_and_its_output_flushed(tmp_path):
     from importlib.metadata import entry_points
 
