@@ -17,8 +17,9 @@ On the same demo samples, the same machine and in one run it times
 and prints per-sample seconds, the ratios baseline/ours and ours/limit, the share of
 a sample's time that is not physics, the shard job's wall time over its own sweeps' (from
 its last log line: one process at one moment, free of the drift between two timings),
-CoACD calls against distinct objects, and the peak resident memory of a labelling job
-(CoACD's child excluded).
+the sweeps over the limit (each sample's sweep and its raw stepping timed one after the
+other), their product (ours / limit, drift-free), CoACD calls against distinct objects,
+and the peak resident memory of a labelling job (CoACD's child excluded).
 
     python bench/label_speed.py [--samples 24] [--per-sample-jobs 6] [--threads 2] [--seed 0] [--repeat 3]
                                 [--idle-helper]
@@ -228,7 +229,8 @@ def main() -> None:
             return {sid: limit(model, index, candidates, n_steps(settings.scene), args.threads, ordered)
                     for sid, (model, index, candidates, _) in models.items()}
 
-        limits = limits_now()
+        before = limits_now()
+        limits = dict(before)  # each sample's fastest limit over every timing, for the table
         turns, order_gain, own = [], [], []
         for turn in range(args.repeat):
             again = work / f"shard-mode-{turn + 1}"
@@ -237,14 +239,35 @@ def main() -> None:
             own.append(t / swept)  # the job over its own sweeps: one process, one moment, no drift between
             after = limits_now()
             unordered = limits_now(ordered=False)
-            turns.append(t / n / ((sum(limits.values()) + sum(after.values())) / 2 / n))
+            turns.append(t / n / ((sum(before.values()) + sum(after.values())) / 2 / n))
             order_gain.append(sum(unordered.values()) / sum(after.values()))
-            print(f"turn {turn + 1}: ours {t / n:.2f} s a sample, limit {sum(limits.values()) / n:.2f} before "
+            print(f"turn {turn + 1}: ours {t / n:.2f} s a sample, limit {sum(before.values()) / n:.2f} before "
                   f"and {sum(after.values()) / n:.2f} after: ours / limit {turns[-1]:.3f}; the job over its own "
                   f"sweeps {own[-1]:.3f}", flush=True)
             t_one, mb_one = min(t_one, t), max(mb_one, mb)
             limits = {sid: min(limits[sid], after[sid]) for sid in limits}
+            if turn + 1 < args.repeat:
+                before = limits_now()  # the limit timed just before the next turn's ours
+                limits = {sid: min(limits[sid], before[sid]) for sid in limits}
         ratio, gain = float(np.median(turns)), float(np.median(order_gain))
+
+        # the sweeps over the limit, paired: each sample's sweep (forcelabel's, recording
+        # every step's state) and its raw stepping timed one after the other, seconds
+        # apart, the order alternating; with the job over its own sweeps (one process, one
+        # moment) this gives ours / limit as two factors that the machine's drift between
+        # timings minutes apart does not reach
+        paired_sweep, paired_limit = 0.0, 0.0
+        for rnd in range(2):
+            for k_sample, (model, index, candidates, _) in enumerate(models.values()):
+                for run in (("sweep", "limit") if (rnd + k_sample) % 2 == 0 else ("limit", "sweep")):
+                    if run == "sweep":
+                        start = time.perf_counter()
+                        sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=args.threads)
+                        paired_sweep += time.perf_counter() - start
+                    else:
+                        paired_limit += limit(model, index, candidates, n_steps(settings.scene), args.threads)
+        sweeps_over_limit = paired_sweep / paired_limit
+        drift_free = float(np.median(own)) * sweeps_over_limit
 
         rows = []
         for sample in samples:
@@ -306,6 +329,10 @@ def main() -> None:
     print(f"the job over its own sweeps = {float(np.median(own)):.3f}   (the median of the turns: the process's whole "
           f"wall time over its sweeps', in one process, so no drift between two timings; its sweeps record every "
           f"step's state, which the limit does not)")
+    print(f"the sweeps over the limit = {sweeps_over_limit:.3f}   (each sample's sweep and its raw stepping timed "
+          f"one after the other in this process, twice, the order alternating)")
+    print(f"ours / limit, drift-free = {drift_free:.3f}   (target <= 1.10; the job over its own sweeps times the "
+          f"sweeps over the limit: two factors each timed at one moment)")
     print(f"greatest r first: raw stepping {gain:.2f} x as fast as least r first (the median of the turns)")
     print(f"CoACD calls     = {coacd_calls} for {len(meshes)} distinct objects and {n} samples")
     print(f"peak RSS of a labelling job = {peak:.0f} MB   (target <= 400)")
@@ -314,7 +341,8 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps({
             "baseline_s": base, "ours_s": our, "limit_s": lim, "ours_over_limit": ratio, "turns": turns,
-            "job_over_own_sweeps": own,
+            "job_over_own_sweeps": own, "sweeps_over_limit": sweeps_over_limit,
+            "ours_over_limit_drift_free": drift_free,
             "order_gain": gain, "per_stage_jobs_s": per_sample,
             "per_stage_baseline_s": base_k, "per_stage_limit_s": lim_k, "stages_s": stage_mean,
             "shard_s": t_shard / k, "coacd_calls": coacd_calls, "distinct_objects": len(meshes),
