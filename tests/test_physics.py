@@ -358,6 +358,11 @@ def test_viewer_scene_replays_the_label(settings, tmp_path):
     assert result.dampratio != 1.0 and repr(result.dampratio) != f"{result.dampratio:.6g}"
     frame = label_frame(result.com, cfg.label.d_th_m)
     write_viewer_scene(tmp_path / "work", tmp_path / "view", model, result.dampratio, result.state[frame], STATE_SPEC)
+    # its meshes are the sweep scene's files (hard links here), and stay when that goes
+    meshes = sorted((tmp_path / "work" / "meshes").iterdir())
+    assert [m.name for m in meshes] == sorted(m.name for m in (tmp_path / "view" / "meshes").iterdir())
+    assert all((tmp_path / "view" / "meshes" / m.name).samefile(m) for m in meshes)
+    shutil.rmtree(tmp_path / "work" / "meshes")
 
     viewer = load_model(tmp_path / "view")
     assert set(viewer.geom_solref[index.hand_geoms, 1]) == {result.dampratio}
@@ -537,3 +542,33 @@ def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path
                                   idle_helper=way == "helper")
         assert [line.split(",")[0] for line in found] == ["label_shard 1/2 fall: labelled",
                                                           "label_shard 2/2 rest: labelled already"], way
+
+
+def test_scene_stl_bytes_are_trimesh_exports_and_mujoco_reads_them_back(tmp_path):
+    """A scene's mesh files are byte for byte trimesh's binary STL (normals included,
+    a face of no area given a zero normal), and MuJoCo reads back their vertices."""
+    from forcelabel.labelling.scene import _mesh_bytes
+
+    rng = np.random.default_rng(3)
+    box = trimesh.creation.box((0.02, 0.03, 0.05))
+    vertices, faces = np.asarray(box.vertices) + rng.normal(0, 0.001, (8, 3)), np.asarray(box.faces)
+    with_flat = np.vstack([faces, [[0, 0, 1]]])  # one face of no area
+    for v, f in ((vertices, faces), (vertices, with_flat)):
+        ours = _mesh_bytes(v, f)
+        assert ours == trimesh.exchange.stl.export_stl(trimesh.Trimesh(v, f, process=False))
+        assert len(ours) == 84 + 50 * len(f)
+    (tmp_path / "box.stl").write_bytes(_mesh_bytes(vertices, faces))
+    spec = mujoco.MjSpec()
+    spec.modelfiledir = str(tmp_path)
+    spec.add_mesh(name="box", file="box.stl")
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="box")
+    model = spec.compile()
+    # MuJoCo moves a mesh to its centroid and inertia axes: the distances between its
+    # corners survive, in float32
+    def distances(points):
+        points = np.asarray(points, dtype=np.float64)
+        return np.sort(np.linalg.norm(points[:, None] - points[None], axis=-1).ravel())
+
+    read = model.mesh_vert[: model.mesh_vertnum[0]]
+    assert len(read) == 8
+    np.testing.assert_allclose(distances(read), distances(vertices.astype(np.float32)), atol=1e-6)

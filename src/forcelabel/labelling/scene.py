@@ -48,6 +48,7 @@ MuJoCo's viewer replays the labelled run itself:
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -242,11 +243,30 @@ def build_spec(
     return spec
 
 
-def _mesh_bytes(verts: np.ndarray, faces: np.ndarray) -> bytes:
-    import trimesh
+#: Binary STL: an 80-byte header and the face count, then per face its unit normal,
+#: its three corners (float32) and a zero attribute word.
+_STL_HEADER = np.dtype([("header", "V80"), ("face_count", "<u4")])
+_STL_FACE = np.dtype([("normals", "<f4", (3,)), ("vertices", "<f4", (3, 3)), ("attributes", "<u2")])
 
-    mesh = trimesh.Trimesh(verts, faces, process=False)
-    return trimesh.exchange.stl.export_stl(mesh)
+
+def _mesh_bytes(verts: np.ndarray, faces: np.ndarray) -> bytes:
+    """A mesh (vertices (n, 3) m, faces (m, 3)) as binary STL: the bytes of trimesh's
+    ``export_stl``, its face normals from ``trimesh.triangles.normals`` (a face of no
+    area: zero), without building a ``Trimesh`` for each hull of each scene."""
+    from trimesh.triangles import normals
+
+    triangles = np.asarray(verts, dtype=np.float64)[np.asarray(faces)]
+    unit, valid = normals(triangles)
+    if not valid.all():
+        padded = np.zeros((len(triangles), 3))
+        padded[valid] = unit
+        unit = padded
+    header = np.zeros(1, dtype=_STL_HEADER)
+    header["face_count"] = len(triangles)
+    packed = np.zeros(len(triangles), dtype=_STL_FACE)
+    packed["normals"] = unit
+    packed["vertices"] = triangles
+    return header.tobytes() + packed.tobytes()
 
 
 def write_scene(
@@ -372,8 +392,9 @@ def write_viewer_scene(
 ) -> None:
     """Write ``out_dir``: the scene of ``scene_dir`` with the chosen damping ratio and a
     keyframe ``label`` at the labelled ``state`` (a recorded ``state_spec`` state of
-    ``model``; its warm start beside, see :func:`viewer_scene_xml`), meshes copied;
-    written beside its destination and renamed into place."""
+    ``model``; its warm start beside, see :func:`viewer_scene_xml`), its meshes the
+    same files (hard links where the file system allows, else copies); written beside
+    its destination and renamed into place."""
     out_dir = Path(out_dir)
     data = mujoco.MjData(model)
     mujoco.mj_setState(model, data, np.asarray(state, dtype=np.float64), state_spec)
@@ -383,8 +404,17 @@ def write_viewer_scene(
         dampratio, data.time, data.qpos, data.qvel, data.qacc_warmstart,
     )
     with atomic_dir(out_dir) as tmp:
-        shutil.copytree(Path(scene_dir) / "meshes", tmp / "meshes")
+        shutil.copytree(Path(scene_dir) / "meshes", tmp / "meshes", copy_function=_link_or_copy)
         (tmp / SCENE_FILE).write_text(text)
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    """``dst`` a hard link to ``src`` (a scene's mesh files are written once and never
+    changed), or a copy where the file system has no hard links or they cross devices."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
 
 
 def load_model(scene_dir: str | Path) -> mujoco.MjModel:
