@@ -217,7 +217,7 @@ def main() -> None:
         # stays put where the fastest of each does not); the median of the turns counts
         shard_dir = work / "shard-mode"
         t_one, mb_one, _ = label_shard(work / "manifest.parquet", shard_dir, object_hulls, config_json, n,
-                                    args.threads, keep_intermediate=True, idle_helper=args.idle_helper)
+                                       args.threads, keep_intermediate=True, idle_helper=args.idle_helper)
         models = {}
         for sample in samples:
             model = load_model(shard_dir / "work" / "scenes" / sample.sample_id)
@@ -225,8 +225,10 @@ def main() -> None:
             models[sample.sample_id] = (model, index_scene(model), [sweep["coarse_dampratios"],
                                                                     sweep["fine_dampratios"]], sweep)
 
+        nstep = n_steps(settings.scene)
+
         def limits_now(ordered: bool = True) -> dict[str, float]:
-            return {sid: limit(model, index, candidates, n_steps(settings.scene), args.threads, ordered)
+            return {sid: limit(model, index, candidates, nstep, args.threads, ordered)
                     for sid, (model, index, candidates, _) in models.items()}
 
         before = limits_now()
@@ -265,7 +267,7 @@ def main() -> None:
                         sweep_dampratio(model, index, settings.sweep, settings.scene, nthread=args.threads)
                         paired_sweep += time.perf_counter() - start
                     else:
-                        paired_limit += limit(model, index, candidates, n_steps(settings.scene), args.threads)
+                        paired_limit += limit(model, index, candidates, nstep, args.threads)
         sweeps_over_limit = paired_sweep / paired_limit
         drift_free = float(np.median(own)) * sweeps_over_limit
 

@@ -1,6 +1,8 @@
 """Physics of the labelling stages, on real MuJoCo: values the method fixes."""
 
+import logging
 import math
+import re
 import shutil
 from pathlib import Path
 
@@ -503,8 +505,6 @@ def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path
     """A shard's stages beside its sweeps (execution.idle_helper) or one after another
     (the default): the same label files, bit for bit, and the same progress lines in
     the samples' order."""
-    import logging
-
     import forcelabel.labelling.label_shard as label_shard
 
     caplog.set_level(logging.INFO, logger=label_shard.__name__)
@@ -521,8 +521,6 @@ def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path
         assert [p.parent.parent.parent.name for p in paths] == [way, way]
     assert lines["helper"] == lines["inline"] == ["label_shard 1/2 rest: labelled", "label_shard 2/2 fall: labelled"]
     # the call's last log line: the samples it labelled, its wall seconds, the sweeps' share of them
-    import re
-
     said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("label_shard: ")]
     assert len(said) == 2, said
     for message in said:

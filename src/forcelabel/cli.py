@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 from forcelabel.config import ConfigError
@@ -169,8 +170,6 @@ def run() -> None:
     exit status. Everything a command writes is closed by then; what is skipped is the
     interpreter's teardown of the modules it loaded (trimesh, scipy and pandas: 0.3 to
     0.6 s, in every job of a workflow)."""
-    import os
-
     code = main()
     logging.shutdown()
     sys.stdout.flush()

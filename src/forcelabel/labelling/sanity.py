@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from forcelabel.config import SanitySettings, Settings
+from forcelabel.labelling.scene import OBJECTS_KEPT
 from forcelabel.meshes import largest_extent  # the measure object_size and hand_size
 
 log = logging.getLogger(__name__)
@@ -73,7 +74,7 @@ def object_trimesh(path) -> "trimesh.Trimesh":  # noqa: F821
     return _object_trimesh(str(path), stat.st_size, stat.st_mtime_ns)
 
 
-@functools.lru_cache(maxsize=8)  # as many objects as the scene stage's memos keep
+@functools.lru_cache(maxsize=OBJECTS_KEPT)
 def _object_trimesh(path: str, size: int, mtime_ns: int):
     import trimesh
 

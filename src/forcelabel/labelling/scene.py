@@ -97,10 +97,16 @@ def hulls_digest(hulls: Sequence[Hull]) -> bytes:
     return digest.digest()
 
 
+#: Objects whose shared work (hull volumes, STL files, reduced hulls; the sanity
+#: measures' meshes) a process keeps: a shard that cycles through more redoes it.
+OBJECTS_KEPT = 8
+
+
 def _memo(cache: dict, key, make):
-    """``cache[key]``, made by ``make()`` when absent; at most 8 entries kept."""
+    """``cache[key]``, made by ``make()`` when absent; at most :data:`OBJECTS_KEPT`
+    entries kept, the oldest dropped first."""
     if key not in cache:
-        if len(cache) >= 8:
+        if len(cache) >= OBJECTS_KEPT:
             cache.pop(next(iter(cache)))
         cache[key] = make()
     return cache[key]
