@@ -315,6 +315,7 @@ demo:
   tilt_deg: 0                # objects tilted from upright by up to this (degrees; 0: only turned about the vertical)
   object_variants: 1         # shapes per object family: 1, the six objects; v, 6 v objects
   variant_scale: [0.8, 1.25] # a variant's dimensions scaled by factors drawn from this
+  objects: null              # only these objects' grasps (ids: mug, ball_v04, ...), each as in the whole set; null: all
   train_epochs: 30           # `snakemake train` on the demo trains this many (null: train.epochs)
 
 # `forcelabel plan`: grasps of your own object meshes (docs/datasets.md),

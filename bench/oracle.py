@@ -20,6 +20,14 @@ own grasps' metrics are the reference row.
 
     python bench/oracle.py --results results/demo-large [--config .test/demo-large/config.yaml]
                            [--grasps 120] [--threads 2] [--batch-size 120] [--out oracle.json]
+                           [--methods force_aware,baseline] [--set optimise.w_kp=20 ...]
+                           [--against oracle.json]
+
+A setting of the force branch is measured by ``--set`` (a dotted config key and a YAML
+value, applied to every method this run fits) with ``--methods force_aware`` and
+``--against`` an earlier run's JSON (``--out``): the methods this run does not fit are
+read from it, grasp by grasp (the same held-out grasps, checked), so a variant of
+force_aware costs one method's time, paired against the baseline of the defaults.
 """
 
 from __future__ import annotations
@@ -83,6 +91,29 @@ def uniform_force(grasp, contact_threshold: float):
     return replace(grasp, maps=maps)
 
 
+def _plain(value):
+    """A metrics row's numpy value as JSON's (a number or a list)."""
+    return value.tolist() if hasattr(value, "tolist") else str(value)
+
+
+def parse_set(items: list[str]) -> dict:
+    """``["optimise.w_kp=20", ...]`` as a nested mapping of config changes (each value
+    read as YAML: ``20`` a number, ``force`` a string, ``[1, 3]`` a list)."""
+    import yaml
+
+    changes: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--set {item!r}: expected KEY=VALUE, for example optimise.w_kp=20")
+        *parents, leaf = key.split(".")
+        node = changes
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = yaml.safe_load(value)
+    return changes
+
+
 def paired(a: np.ndarray, b: np.ndarray, seed: int = 0) -> dict:
     """SD of method a against method b over the same grasps (cm, (n,) each): the mean
     difference a - b with its 95 % bootstrap interval, the share where a moves less, and
@@ -120,6 +151,11 @@ def generate_and_score(method: str, grasps_by_object: dict, manifest_rows: dict,
     keypoints = method_keypoints(fit_as, grasps, o, meta)
     poses, terms, _ = optimise_method(fit_as, grasps, keypoints, fit, o, torch.device("cpu"), False,
                                       float(settings.points.contact_threshold))
+    weights = {"contact": o.w_c, "penetration": o.w_pene, "keypoints": o.w_kp if fit_as == "force_aware" else 0.0,
+               "regulariser": o.w_reg, "hand_penetration": o.w_pene_hand}
+    weighted = {k: float(np.median([float(w) * t[k] for t in terms])) for k, w in weights.items() if k in terms[0]}
+    print(f"  {method}: each loss term at the end, weighted, median over the grasps: "
+          + ", ".join(f"{k} {v:.3g}" for k, v in weighted.items()))
     out, failed = {}, []
     start = 0
     for object_id, group in sorted(grasps_by_object.items()):
@@ -156,12 +192,23 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=120,
                     help="grasps optimised at once (optimise.batch_size for the oracle alone: a job of "
                          "`snakemake optimise` keeps the config's, for its memory)")
-    ap.add_argument("--out", default=None, help="write the results as JSON here")
+    ap.add_argument("--out", default=None, help="write the results as JSON here (with each grasp's metrics)")
+    ap.add_argument("--methods", default=",".join(METHODS),
+                    help=f"the methods this run fits, comma-separated (default: {','.join(METHODS)})")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a config change for this run's methods, e.g. optimise.w_kp=20 (repeatable)")
+    ap.add_argument("--against", default=None,
+                    help="an earlier run's --out JSON: the methods not fitted here are read from it")
     args = ap.parse_args()
+    run_methods = [m for m in args.methods.split(",") if m]
+    unknown = sorted(set(run_methods) - set(METHODS))
+    if unknown:
+        raise SystemExit(f"--methods: unknown {unknown}; the methods are {', '.join(METHODS)}")
     torch.set_num_threads(args.threads)
     results = Path(args.results)
+    changes = parse_set(args.set)
     # the grasps of a batch are optimised independently: a larger batch only costs memory
-    settings = load_settings(args.config).updated({"optimise": {"batch_size": args.batch_size}})
+    settings = load_settings(args.config).updated(changes).updated({"optimise": {"batch_size": args.batch_size}})
     points_dir = Path(args.points) if args.points else results / "labels" / "points"
     t0 = time.perf_counter()
     rows = held_out_rows(points_dir, settings, args.grasps)
@@ -174,9 +221,20 @@ def main() -> None:
         by_object[row["object_id"]].append((row, true_grasp(k, row)))
     print(f"{len(rows)} held-out grasps of {len(by_object)} objects ({', '.join(sorted(by_object))})")
 
-    scored = {}
+    scored, source = {}, {m: "this run" for m in run_methods}
+    if args.against:
+        earlier = json.loads(Path(args.against).read_text())
+        for method, by_id in earlier.get("per_grasp", {}).items():
+            if method in METHODS and method not in run_methods:
+                missing = [r["sample_id"] for r in rows if r["sample_id"] not in by_id]
+                if missing:
+                    raise SystemExit(f"--against {args.against}: {method} lacks {len(missing)} of these grasps "
+                                     f"(first {missing[0]}); run it with the same --grasps and points")
+                scored[method] = by_id
+                source[method] = f"{args.against} ({earlier.get('set') or 'the defaults'})"
+    methods = [m for m in METHODS if m in scored or m in run_methods]
     with tempfile.TemporaryDirectory() as tmp:
-        for method in METHODS:
+        for method in run_methods:
             start = time.perf_counter()
             scored[method] = generate_and_score(method, by_object, manifest_rows, results, settings, Path(tmp),
                                                 args.threads)
@@ -185,22 +243,28 @@ def main() -> None:
     dataset_rows = ({r["sample_id"]: r for r in ds.dataset(dataset_dir).to_table().to_pylist()}
                     if dataset_dir.is_dir() else {})
     ids = [r["sample_id"] for r in rows
-           if all(scored[m][r["sample_id"]].get("sd_cm") is not None for m in METHODS)]
+           if all(scored[m][r["sample_id"]].get("sd_cm") is not None for m in methods)]
     report = {"n_grasps": len(rows), "n_paired": len(ids), "objects": sorted(by_object),
-              "seconds": time.perf_counter() - t0, "methods": {}, "pairs": {}}
-    print(f"\n{len(ids)} grasps scored by every method\n")
-    print(f"| method | SD (cm) mean +- std | SD under {settings.metrics.sd.stable_cm:g} cm | PD (cm) | IV (cm^3) "
-          "| starts |\n|---|---|---|---|---|---|")
+              "seconds": time.perf_counter() - t0, "set": args.set, "source": source, "methods": {}, "pairs": {},
+              "per_grasp": {m: scored[m] for m in run_methods}}  # each grasp's metrics row, for --against
+    low = settings.metrics.low_pd_cm
+    print(f"\n{len(ids)} grasps scored by every method" + (f"; changed: {' '.join(args.set)}" if args.set else ""))
+    for method in methods:
+        print(f"  {method}: {source[method]}")
+    print(f"\n| method | SD (cm) mean +- std | SD under {settings.metrics.sd.stable_cm:g} cm | PD (cm) | IV (cm^3) "
+          f"| SD of those under {low:g} cm PD (their share) | starts |\n|---|---|---|---|---|---|---|")
 
     def summary(rows: list[dict]) -> dict:
         s = summarise(rows, settings.metrics)
-        return {k: s[k] for k in ("sd_cm", "sd_share_stable", "pd_cm", "iv_cm3")}
+        return {k: s[k] for k in ("sd_cm", "sd_share_stable", "pd_cm", "iv_cm3", "sd_cm_low_pd", "low_pd_share")}
 
     def line(name: str, s: dict, starts: str) -> str:
+        low_sd = (f"{s['sd_cm_low_pd']['mean']:.2f} ({100 * s['low_pd_share']:.0f} %)"
+                  if s["sd_cm_low_pd"]["mean"] is not None else "n/a")
         return (f"| {name} | {s['sd_cm']['mean']:.2f} +- {s['sd_cm']['std']:.2f} | {100 * s['sd_share_stable']:.0f} % "
-                f"| {s['pd_cm']['mean']:.2f} | {s['iv_cm3']['mean']:.2f} | {starts} |")
+                f"| {s['pd_cm']['mean']:.2f} | {s['iv_cm3']['mean']:.2f} | {low_sd} | {starts} |")
 
-    for method in METHODS:
+    for method in methods:
         s = summary([scored[method][i] for i in ids])
         starts = defaultdict(int)
         for i in ids:
@@ -212,14 +276,14 @@ def main() -> None:
         report["methods"]["dataset"] = s
         print(line("the dataset's own", s, ""))
     print("\n| a against b | mean SD a - b (cm) [95 % CI] | a moves less | Wilcoxon p |\n|---|---|---|---|")
-    for a, b in PAIRS:
+    for a, b in (pair for pair in PAIRS if set(pair) <= set(methods)):
         p = paired([scored[a][i]["sd_cm"] for i in ids], [scored[b][i]["sd_cm"] for i in ids])
         report["pairs"][f"{a} - {b}"] = p
         print(f"| {a} against {b} | {p['mean_diff_cm']:+.2f} [{p['ci95_cm'][0]:+.2f}, {p['ci95_cm'][1]:+.2f}] | "
               f"{100 * p['a_better']:.0f} % | {p['wilcoxon_p']:.3g} |")
     print(f"\n{report['seconds']:.0f} s in all")
     if args.out:
-        Path(args.out).write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+        Path(args.out).write_text(json.dumps(report, indent=2, sort_keys=True, default=_plain) + "\n")
 
 
 if __name__ == "__main__":

@@ -60,6 +60,44 @@ def test_demo_manifest_is_valid_and_mixed(demo):
     assert {s.side for s in samples} == {"right", "left"}
 
 
+def test_demo_of_chosen_objects_plans_their_grasps_as_the_whole_set_does(demo, tmp_path):
+    """demo.objects: only those objects' grasps and meshes, each file the whole set's
+    bytes (the same sample ids, hence the same labels), a left hand among them."""
+    settings, manifest = demo
+    whole = manifest.parent
+    chosen = settings.updated({"demo": {"objects": ["bottle", "bowl"]}})
+    part = write_demo(tmp_path / "part", chosen).parent
+    rows = read_manifest(part / "manifest.tsv")
+    assert [r.sample_id for r in rows] == [r.sample_id for r in read_manifest(manifest)
+                                           if r.object_id in ("bottle", "bowl")]
+    assert len(rows) == 3 and {r.side for r in rows} == {"right", "left"}  # grasps 1, 5 and 7 of 8
+    files = _digest(part)
+    assert sorted(p for p in files if p.startswith("objects/")) == ["objects/bottle.ply", "objects/bowl.ply"]
+    assert {p: h for p, h in _digest(whole).items() if p in files and p != "manifest.tsv"} == {
+        p: h for p, h in files.items() if p != "manifest.tsv"}
+    assert len(files) == 2 + 2 * 3 + 1
+
+
+def test_demo_objects_must_be_demo_objects_and_the_oracle_s_are_the_larger_set_s_held_out():
+    """An id that is no demo object's is named, with the ids there are; the oracle's
+    config chooses the larger set's held-out draw, so its grasps are that set's."""
+    from forcelabel.config import ConfigError, load_settings
+    from forcelabel.datasets.demo.dataset import demo_objects_chosen
+    from forcelabel.datasets.demo.objects import demo_object_ids, demo_objects
+    from forcelabel.learning.dataset import split_objects
+
+    assert demo_object_ids(2) == [o.object_id for o in demo_objects(2)]
+    with pytest.raises(ConfigError, match=r"demo.objects: ball_v03 not among .*object_variants 3: mug, .*bowl_v02\)"):
+        demo_objects_chosen(default_settings().updated({"demo": {"objects": ["mug", "ball_v03"],
+                                                                 "object_variants": 3}}))
+    root = Path(__file__).resolve().parents[1] / ".test"
+    oracle, large = load_settings(root / "oracle" / "config.yaml"), load_settings(root / "demo-large" / "config.yaml")
+    held_out = split_objects(demo_object_ids(large.demo.object_variants), large.train.test_fraction,
+                             large.train.split_seed, large.train.test_objects)[1]
+    assert list(oracle.demo.objects) == list(oracle.train.test_objects) == held_out
+    assert oracle.demo.as_dict() | {"objects": None} == large.demo.as_dict()
+
+
 def test_demo_objects_are_household_sized_and_watertight(demo):
     _, manifest = demo
     for path in sorted((manifest.parent / "objects").glob("*.ply")):

@@ -508,6 +508,9 @@ BAD_CONFIGS = {
                        ["invalid config: unknown key scene.timestep (did you mean scene.timestep_s?)"]),
     "misspelled section": ("senes:\n  timestep_s: 0.002\n",
                            ["invalid config: unknown key senes (did you mean scene?)"]),
+    "no such demo object": ("dataset: demo\ndemo:\n  objects: [mug, ball_v03]\n",
+                            ["invalid config: demo.objects: ball_v03 not among the demo's objects (with "
+                             "demo.object_variants 1: mug, bottle, can, box, ball, bowl)"]),
 }
 
 

@@ -35,6 +35,14 @@ if DATASET_KIND in ("grab", "ho3d", "dexycb", "oakink", "arctic"):
     if DATASET_KIND == "ho3d" and not SETTINGS.import_.ho3d.ycb_path:
         raise WorkflowError(f"dataset {SETTINGS.dataset} is an HO-3D root: set import.ho3d.ycb_path")
 
+if DATASET_KIND == "demo" and SETTINGS.demo.objects is not None:
+    from forcelabel.datasets.demo.dataset import demo_objects_chosen
+
+    try:  # an id that is no demo object's stops here, before any job
+        demo_objects_chosen(SETTINGS)
+    except ConfigError as err:
+        raise WorkflowError(f"invalid config: {err}") from None
+
 
 rule import_dataset:
     output:

@@ -26,3 +26,10 @@ rule points:
         "forcelabel points --manifest {input.manifest} --samples {input.samples}"
         " --contacts {input.contacts} --out {output.points}"
         " --config-json {params.config:q} > {log} 2>&1"
+
+
+rule all_points:
+    # a target, not a job: every labelled sample's maps without training, what the
+    # oracle benchmark reads (bench/oracle.py, .test/oracle/)
+    input:
+        points_shards,

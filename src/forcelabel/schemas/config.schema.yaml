@@ -1018,6 +1018,16 @@ properties:
         maxItems: 2
         items: {type: number, exclusiveMinimum: 0}
         default: [0.8, 1.25]
+      objects:
+        type: [array, "null"]
+        minItems: 1
+        uniqueItems: true
+        items: {type: string}
+        default: null
+        description: >
+          only these objects' grasps are planned (ids such as mug, ball_v04), each grasp
+          and sample id the same as in the whole set of n_grasps; null: every object's.
+          For example a set's held-out objects alone, for the oracle (bench/oracle.py)
       train_epochs:
         type: [integer, "null"]
         minimum: 1

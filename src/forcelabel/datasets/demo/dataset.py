@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from forcelabel.config import Settings
+from forcelabel.config import ConfigError, Settings
 from forcelabel.datasets.demo.grasps import GraspPlanner, kinds, plan_grasp
-from forcelabel.datasets.demo.objects import demo_objects
+from forcelabel.datasets.demo.objects import demo_object_ids, demo_objects
 from forcelabel.datasets.manifest import manifest_row, write_manifest_tsv
 from forcelabel.files import npy_bytes, write_bytes_atomic
 from forcelabel.hand.procedural import ProceduralHand
@@ -96,10 +96,26 @@ def _worker_plan(job: tuple[int, str]) -> tuple[str, bytes, dict]:
     return _plan_sample(*job, _WORKER["demo"], _WORKER["hand"], _WORKER["objects"])
 
 
+def demo_objects_chosen(settings: Settings) -> set[str]:
+    """The ids of the objects whose grasps the demo plans: ``demo.objects``, or all of
+    them where it is null. Raises :class:`ConfigError` naming an id that is not a demo
+    object's (with the ids there are)."""
+    ids = demo_object_ids(settings.demo.object_variants)
+    wanted = settings.demo.objects
+    if wanted is None:
+        return set(ids)
+    unknown = sorted(set(wanted) - set(ids))
+    if unknown:
+        raise ConfigError(f"demo.objects: {', '.join(unknown)} not among the demo's objects (with "
+                          f"demo.object_variants {settings.demo.object_variants}: {', '.join(ids)})")
+    return set(wanted)
+
+
 def write_demo(out: str | Path, settings: Settings, workers: int = 1) -> Path:
     """Write the demo dataset into ``out``; return the manifest's path. The hand is the
     built-in procedural one, whatever ``hand.model`` says; ``workers`` processes plan
-    the grasps (the same bytes for any number)."""
+    the grasps (the same bytes for any number). With ``demo.objects`` only those
+    objects' grasps (and meshes) are written, each grasp the same as in the whole set."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
@@ -107,12 +123,15 @@ def write_demo(out: str | Path, settings: Settings, workers: int = 1) -> Path:
 
     out = Path(out)
     demo = settings.demo
+    chosen = demo_objects_chosen(settings)
     hand = ProceduralHand(settings.hand.procedural)
     objects = demo_objects(demo.object_variants, demo.seed, tuple(demo.variant_scale))
     for obj in objects:
-        write_bytes_atomic(out / "objects" / f"{obj.object_id}.ply", ply_bytes(obj.mesh.vertices, obj.mesh.faces))
+        if obj.object_id in chosen:
+            write_bytes_atomic(out / "objects" / f"{obj.object_id}.ply", ply_bytes(obj.mesh.vertices, obj.mesh.faces))
     labels = npy_bytes(hand.part_labels.astype(np.int64))
-    jobs = list(enumerate(kinds(demo.n_grasps, np.random.default_rng(demo.seed))))
+    jobs = [(k, kind) for k, kind in enumerate(kinds(demo.n_grasps, np.random.default_rng(demo.seed)))
+            if objects[k % len(objects)].object_id in chosen]
     if workers > 1:
         pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init,
                                    initargs=(settings,))

@@ -173,13 +173,19 @@ def demo_objects(variants: int = 1, seed: int = 0, scale: tuple[float, float] = 
     variant, each in the family order, so the first six are the canonical objects.
     """
     objects = []
+    ids = iter(demo_object_ids(variants))
     for v in range(variants):
-        for f, (name, (make, canonical)) in enumerate(FAMILIES.items()):
+        for f, (make, canonical) in enumerate(FAMILIES.values()):
             if v == 0:
                 mesh, sdf = make(**canonical)
-                objects.append(DemoObject(name, mesh, sdf))
-                continue
-            rng = np.random.default_rng([seed, f, v])
-            mesh, sdf = make(**_variant_dimensions(canonical, rng, scale))
-            objects.append(DemoObject(f"{name}_v{v:02d}", mesh, sdf))
+            else:
+                rng = np.random.default_rng([seed, f, v])
+                mesh, sdf = make(**_variant_dimensions(canonical, rng, scale))
+            objects.append(DemoObject(next(ids), mesh, sdf))
     return objects
+
+
+def demo_object_ids(variants: int = 1) -> list[str]:
+    """The ids of :func:`demo_objects` (``variants`` of each family), in its order,
+    without building a mesh: ``mug``, ``bottle``, ..., then ``mug_v01``, ..."""
+    return [name if v == 0 else f"{name}_v{v:02d}" for v in range(variants) for name in FAMILIES]
