@@ -3,7 +3,7 @@
 # id and label the same as in the whole set, so that the oracle runs in minutes without the
 # whole set's labels:
 #
-#   snakemake -j2 all_points --configfile .test/oracle/config.yaml     # label, and the maps
+#   snakemake -j2 all all_points --configfile .test/oracle/config.yaml   # label, score, the maps
 #   python bench/oracle.py --results results/oracle --config .test/oracle/config.yaml
 #
 # The twelve are the larger set's held-out draw (train.test_fraction 0.2, split_seed 0 over
