@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 TWO_MESHES = REPO / ".test" / "two-meshes"
 
 #: Rules that run nothing (targets): never submitted, so they need no resources.
-TARGETS = {"all", "train", "optimise"}
+TARGETS = {"all", "all_points", "train", "optimise"}
 
 
 @pytest.fixture
