@@ -134,6 +134,7 @@ def generate_and_score(method: str, grasps_by_object: dict, manifest_rows: dict,
     """Fit the hands of ``method`` to every grasp and score them: sample id (the labelled
     grasp's) -> metrics row."""
     from forcelabel.datasets.prepare import prepare
+    from forcelabel.generation.fit import term_weights
     from forcelabel.generation.optimise import HandFit, method_keypoints, optimise_method, write_method
     from forcelabel.hand import make_hand
     from forcelabel.scoring.grasp_metrics import score_grasps
@@ -151,9 +152,8 @@ def generate_and_score(method: str, grasps_by_object: dict, manifest_rows: dict,
     keypoints = method_keypoints(fit_as, grasps, o, meta)
     poses, terms, _ = optimise_method(fit_as, grasps, keypoints, fit, o, torch.device("cpu"), False,
                                       float(settings.points.contact_threshold))
-    weights = {"contact": o.w_c, "penetration": o.w_pene, "keypoints": o.w_kp if fit_as == "force_aware" else 0.0,
-               "regulariser": o.w_reg, "hand_penetration": o.w_pene_hand}
-    weighted = {k: float(np.median([float(w) * t[k] for t in terms])) for k, w in weights.items() if k in terms[0]}
+    weights = term_weights(o, use_keypoints=fit_as == "force_aware")
+    weighted = {k: float(np.median([w * t[k] for t in terms])) for k, w in weights.items() if k in terms[0]}
     print(f"  {method}: each loss term at the end, weighted, median over the grasps: "
           + ", ".join(f"{k} {v:.3g}" for k, v in weighted.items()))
     out, failed = {}, []

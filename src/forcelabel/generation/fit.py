@@ -186,6 +186,15 @@ def limit_penalty(hand_pose: torch.Tensor, hand) -> torch.Tensor:
     return total
 
 
+def term_weights(optimise_settings: OptimiseSettings, use_keypoints: bool = True) -> dict[str, float]:
+    """Each loss term's weight in the total (:func:`grasp_losses`): ``w_c``, ``w_pene``,
+    ``w_kp`` (0 without ``use_keypoints``, the paper's baseline), ``w_reg`` and
+    ``w_pene_hand``, by the terms' names."""
+    s = optimise_settings
+    return {"contact": s.w_c, "penetration": s.w_pene, "keypoints": s.w_kp if use_keypoints else 0.0,
+            "regulariser": s.w_reg, "hand_penetration": float(s.w_pene_hand)}
+
+
 def grasp_losses(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, optimise_settings: OptimiseSettings,
                  nearest=None, deep=None, use_keypoints: bool = True) -> dict[str, torch.Tensor]:
     """Every loss term (B,) of the optimisation (module docstring), and their total,
@@ -222,14 +231,14 @@ def grasp_losses(pose: Pose, problem: Problem, posing: Posing, sdf, anchors, opt
         pene = torch.relu(-depth - tol).sum(-1)
     kp = keypoint_loss(anchors(joints, verts, transforms), problem)
     reg = (pose.hand_pose ** 2).sum((-1, -2)) + limit_penalty(pose.hand_pose, posing.hand)
-    w_kp = s.w_kp if use_keypoints else 0.0
-    total = s.w_c * contact + s.w_pene * pene + w_kp * kp + s.w_reg * reg
+    w = term_weights(s, use_keypoints)
+    total = w["contact"] * contact + w["penetration"] * pene + w["keypoints"] * kp + w["regulariser"] * reg
     terms = {"contact": contact, "penetration": pene, "keypoints": kp, "regulariser": reg}
     if hand_term:
         nearest = nearest or NearestPoints(problem.points, problem.normals, 1, float(s.nearest_margin_m))
         b, v, i = nearest(lambda: posing.all_vertices(verts, transforms))
         terms["hand_penetration"] = hand_penetration(posing.some_vertices(verts, transforms, b, v), b, i, problem, b_n)
-        total = total + float(s.w_pene_hand) * terms["hand_penetration"]
+        total = total + w["hand_penetration"] * terms["hand_penetration"]
     return {**terms, "total": total}
 
 
