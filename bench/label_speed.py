@@ -160,8 +160,9 @@ def label_shard(manifest: Path, results: Path, object_hulls: Path, config_json: 
     """One ``forcelabel label-shard`` process for the manifest's first ``n`` samples
     (one shard of n; ``idle_helper``: its execution.idle_helper): seconds, peak MB, and
     the seconds of its sweeps (its own last log line)."""
-    import re
     import shutil
+
+    from forcelabel.labelling.label_shard import read_summary_lines
 
     shutil.copytree(object_hulls, results / "work" / "object_hulls")
     cfg = json.loads(config_json) | {"shard": {"samples_per_shard": n, "keep_intermediate": keep_intermediate}}
@@ -170,8 +171,8 @@ def label_shard(manifest: Path, results: Path, object_hulls: Path, config_json: 
                            "--shard", "0", "--results", str(results), "--threads", str(threads),
                            "--samples-out", str(results / "s.parquet"), "--contacts-out", str(results / "c.parquet"),
                            "--config-json", json.dumps(cfg), "--idle-helper", str(int(idle_helper))], err)
-    found = re.findall(r"samples labelled in [\d.]+ s, ([\d.]+) s of it in their sweeps", err[0])
-    return seconds, mb, float(found[-1]) if found else float("nan")
+    found = read_summary_lines(err[0])
+    return seconds, mb, found[-1].sweeps_s if found else float("nan")
 
 
 def main() -> None:

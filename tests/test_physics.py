@@ -2,7 +2,6 @@
 
 import logging
 import math
-import re
 import shutil
 from pathlib import Path
 
@@ -524,11 +523,9 @@ def test_labels_are_the_same_bytes_with_or_without_the_helper(settings, tmp_path
     said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("label_shard: ")]
     assert len(said) == 2, said
     for message in said:
-        found = re.fullmatch(r"label_shard: 2 of 2 samples labelled in ([\d.]+) s, ([\d.]+) s of it in their sweeps "
-                             r"\((\d+) %\)", message)
-        assert found, message
-        wall, swept = float(found[1]), float(found[2])
-        assert 0 < swept <= wall
+        found = label_shard.read_summary_lines(message)
+        assert len(found) == 1 and found[0].labelled == found[0].samples == 2, message
+        assert 0 < found[0].sweeps_s <= found[0].wall_s
     for sid in ids:
         rel = Path("work") / "labels" / f"{sid}.npz"
         assert (tmp_path / "helper" / rel).read_bytes() == (tmp_path / "inline" / rel).read_bytes()

@@ -19,6 +19,7 @@ samples, and a sample whose hand or object changed is labelled again, alone.
 from __future__ import annotations
 
 import logging
+import re
 import shutil
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -34,6 +35,29 @@ from forcelabel.labelling.paths import sample_paths
 from forcelabel.labelling.settings import label_inputs
 
 log = logging.getLogger(__name__)
+
+#: A shard call's last log line: the samples it labelled, of how many, its wall seconds
+#: and the seconds of their sweeps (the sweeps' share, %).
+SUMMARY_LINE = "label_shard: %d of %d samples labelled in %.2f s, %.2f s of it in their sweeps (%.0f %%)"
+_SUMMARY_PATTERN = re.compile(r"label_shard: (\d+) of (\d+) samples labelled in ([\d.]+) s, "
+                              r"([\d.]+) s of it in their sweeps \((\d+) %\)")
+
+
+@dataclass(frozen=True)
+class ShardTiming:
+    """What a :data:`SUMMARY_LINE` says: samples labelled of ``samples``, wall and
+    sweep seconds."""
+
+    labelled: int
+    samples: int
+    wall_s: float
+    sweeps_s: float
+
+
+def read_summary_lines(text: str) -> list[ShardTiming]:
+    """Every :data:`SUMMARY_LINE` in ``text`` (a log, a process's stderr), in order."""
+    return [ShardTiming(int(m[1]), int(m[2]), float(m[3]), float(m[4])) for m in _SUMMARY_PATTERN.finditer(text)]
+
 
 def is_labelled(path: Path, inputs: str) -> bool:
     """Whether ``path`` holds a label (not a failure record) made from ``inputs``
@@ -167,8 +191,7 @@ def label_samples(
         """One log line: the samples this call labelled, its wall seconds and the sweeps' share."""
         if redone:
             wall = time.perf_counter() - started
-            log.info("label_shard: %d of %d samples labelled in %.2f s, %.2f s of it in their sweeps (%.0f %%)",
-                     redone, len(sample_ids), wall, swept, 100.0 * swept / wall if wall > 0 else 0.0)
+            log.info(SUMMARY_LINE, redone, len(sample_ids), wall, swept, 100.0 * swept / wall if wall > 0 else 0.0)
 
     def label(job: _Scened, swept_s: float) -> None:
         """Stage 4 of a sample, its clean-up and its progress line."""

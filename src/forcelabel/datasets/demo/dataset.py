@@ -58,12 +58,17 @@ def _mirror_left_sample(verts: np.ndarray, faces: np.ndarray, pos: np.ndarray, q
     return mverts, mfaces, mpos, q
 
 
+def grasp_object(k: int, objects: list):
+    """The object of the demo's grasp ``k``: the objects taken in turn."""
+    return objects[k % len(objects)]
+
+
 def _plan_sample(k: int, kind: str, demo, hand: ProceduralHand, objects: list) -> tuple[str, bytes, dict]:
     """Grasp ``k`` of the demo: its sample id, hand mesh (PLY bytes) and manifest row.
     Its placement and grasp are drawn from its own random stream (seed, k), so each
     grasp is the same whichever worker plans it, and in whatever order."""
     rng = np.random.default_rng([demo.seed, k])
-    obj = objects[k % len(objects)]
+    obj = grasp_object(k, objects)
     yaw = rng.uniform(0.0, 2.0 * math.pi)
     pos = np.round(rng.uniform(-0.05, 0.05, size=3) * np.array([1.0, 1.0, 0.0]), 6)
     quat = turned_and_tilted(yaw, math.radians(rng.uniform(0.0, demo.tilt_deg)), rng.uniform(0.0, 2.0 * math.pi))
@@ -131,7 +136,7 @@ def write_demo(out: str | Path, settings: Settings, workers: int = 1) -> Path:
             write_bytes_atomic(out / "objects" / f"{obj.object_id}.ply", ply_bytes(obj.mesh.vertices, obj.mesh.faces))
     labels = npy_bytes(hand.part_labels.astype(np.int64))
     jobs = [(k, kind) for k, kind in enumerate(kinds(demo.n_grasps, np.random.default_rng(demo.seed)))
-            if objects[k % len(objects)].object_id in chosen]
+            if grasp_object(k, objects).object_id in chosen]
     if workers > 1:
         pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init,
                                    initargs=(settings,))
