@@ -48,6 +48,12 @@ def _project(root: Path, mano: Path | None) -> Path:
     return root
 
 
+def _labels_and_metrics(results: Path) -> tuple[str, str]:
+    """The run's targets but the report (the GRAB run's test reads one): the labels' summary and
+    the dataset's grasp metrics."""
+    return str(results / "summary.md"), str(results / "metrics" / "dataset" / "summary.json")
+
+
 #: the 3 mm contact margin, and rounding: a contact point lies this near its object's surface
 ON_SURFACE_M = 0.0035
 
@@ -148,9 +154,9 @@ def test_an_ho3d_root_is_imported_and_labelled_by_the_workflow(ho3d_fixture, fak
     assert re.search(r"^Job \d+: import_dataset: ", proc.stdout, re.M), proc.stdout
     assert re.search(r"^Job \d+: prepare_manifest: ", proc.stdout, re.M), proc.stdout
     assert f"forcelabel import ho3d --root {ho3d_fixture[0]} --mano {fake_mano} --ycb {ho3d_fixture[1]}" in proc.stdout
-    proc = _snakemake(root, "-j2", "--config", f"dataset={ho3d_fixture[0]}")
-    assert proc.returncode == 0, proc.stdout[-6000:]
     results = root / "results"
+    proc = _snakemake(root, "-j2", *_labels_and_metrics(results), "--config", f"dataset={ho3d_fixture[0]}")
+    assert proc.returncode == 0, proc.stdout[-6000:]
     samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
     assert sorted(s["sample_id"] for s in samples) == ["ho3d_train_MC1_0000", "ho3d_train_MC1_0002"]
     assert all(s["status"] == "labelled" and s["n_contacts"] > 0 for s in samples), [
@@ -172,9 +178,9 @@ def test_snakemake_labels_a_dexycb_root_end_to_end(dexycb_fixture, tmp_path):
 
     root, mano, _ = dexycb_fixture
     project = _project(tmp_path, mano)
-    proc = _snakemake(project, "-j2", "--config", f"dataset={root}")
-    assert proc.returncode == 0, proc.stdout[-6000:]
     results = project / "results"
+    proc = _snakemake(project, "-j2", *_labels_and_metrics(results), "--config", f"dataset={root}")
+    assert proc.returncode == 0, proc.stdout[-6000:]
     samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
     assert sorted((s["side"], s["mirrored"], s["status"]) for s in samples) == [
         ("left", True, "labelled"), ("right", False, "labelled")], [s["failed_reason"] for s in samples]
@@ -196,9 +202,9 @@ def test_snakemake_labels_an_oakink_root_end_to_end(oakink_fixture, tmp_path):
     margin of the object's surface."""
     root, mano, _ = oakink_fixture
     project = _project(tmp_path, mano)
-    proc = _snakemake(project, "-j2", "--config", f"dataset={root}")
-    assert proc.returncode == 0, proc.stdout[-6000:]
     results = project / "results"
+    proc = _snakemake(project, "-j2", *_labels_and_metrics(results), "--config", f"dataset={root}")
+    assert proc.returncode == 0, proc.stdout[-6000:]
     samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
     assert len(samples) == 3 and all(s["status"] == "labelled" and s["n_contacts"] > 0 for s in samples), [
         s["failed_reason"] for s in samples]
@@ -218,9 +224,9 @@ def test_snakemake_labels_an_arctic_root_end_to_end(arctic_fixture, fake_mano, t
     config = yaml.safe_load((project / "config.yaml").read_text())
     config["import"] = {"arctic": {"frame_stride": 2}}
     (project / "config.yaml").write_text(yaml.safe_dump(config))
-    proc = _snakemake(project, "-j2", "--config", f"dataset={root}")
-    assert proc.returncode == 0, proc.stdout[-6000:]
     results = project / "results"
+    proc = _snakemake(project, "-j2", *_labels_and_metrics(results), "--config", f"dataset={root}")
+    assert proc.returncode == 0, proc.stdout[-6000:]
     samples = ds.dataset(results / "labels" / "samples").to_table().to_pylist()
     assert sorted(s["sample_id"] for s in samples) == ["arctic_s01_box_grab_01_00010_right",
                                                        "arctic_s01_box_grab_01_00012_right"]

@@ -73,9 +73,12 @@ def test_a_fresh_venv_with_pip_install_runs_the_readmes_example(tmp_path: Path):
     """`python -m venv` and `pip install .` (the versions pinned by environment.txt as
     constraints, so that pip takes the CPU build of torch this machine holds and
     downloads nothing new), then the README's example, run from the repository root
-    by the venv's interpreter: it labels the grasp and prints its forces."""
+    by the venv's interpreter: it labels the grasp and prints its forces. The venv
+    sees this interpreter's packages (``--system-site-packages``), so pip checks our
+    dependencies against the pins and installs forcelabel alone, not a second copy of
+    torch; that every module the package imports is declared is the test above's."""
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
     python = venv / "bin" / "python"
     pins = [line for line in (REPO / "environment.txt").read_text().splitlines()
             if re.match(r"^[A-Za-z0-9_.-]+==", line)]

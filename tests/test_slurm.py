@@ -154,8 +154,9 @@ def test_a_shard_job_asks_sbatch_for_its_memory_time_and_cores(two_meshes_run, t
     no_cluster.write_text("# no cluster here\n")
     env = {**run_env(), "SLURM_CONF": str(no_cluster)}
     target = project.results / "labels" / "samples" / "part-00000.parquet"
-    proc = subprocess.run(
-        project.command("--profile", str(site), str(target), configfiles=(shard_jobs,)),
+    proc = subprocess.run(  # the first status check after a second: the plugin waits for it before it stops
+        project.command("--profile", str(site), "--slurm-init-seconds-before-status-checks", "1", str(target),
+                        configfiles=(shard_jobs,)),
         cwd=project.root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600,
     )
     assert proc.returncode != 0, proc.stdout[-4000:]

@@ -150,6 +150,21 @@ def corrupt(tmp_path_factory, reference) -> Project:
     return project
 
 
+@pytest.fixture(scope="module")
+def shard_run(tmp_path_factory, reference) -> tuple[Project, Path, str]:
+    """The dataset labelled in the default execution (execution.jobs: shard: a job per
+    shard), into its own results with the reference's CoACD cache, uninterrupted, up
+    to ``all``: (project, its execution config, the run's output). The train test
+    trains on these labels."""
+    root = tmp_path_factory.mktemp("shard_run")
+    project = make_project(root, cache=reference.cache)
+    extra = root / "shard_jobs.yaml"
+    extra.write_text("execution:\n  jobs: shard\n")
+    proc = project.snakemake("-j2", configfiles=(extra,))
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    return project, extra, proc.stdout
+
+
 # ------------------------------------------------------------------------------- tests
 
 
@@ -285,16 +300,12 @@ def test_finished_run_has_nothing_to_do(reference):
     assert "Nothing to be done" in proc.stdout
 
 
-def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(reference, tmp_path):
+def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(reference, shard_run):
     """execution.jobs: shard: one job per shard, the same shards; a rerun of a shard
     job skips its samples that are labelled already. (The reference's CoACD cache:
     CoACD's once-per-object is test_coacd_runs_once_per_object_and_the_cache_is_shared's.)"""
-    project = make_project(tmp_path, cache=reference.cache)
-    extra = tmp_path / "shard_jobs.yaml"
-    extra.write_text("execution:\n  jobs: shard\n")
-    proc = project.snakemake("-j2", configfiles=(extra,))
-    assert proc.returncode == 0, proc.stdout[-4000:]
-    assert job_stats(proc.stdout) == {
+    project, extra, output = shard_run
+    assert job_stats(output) == {
         "prepare_manifest": 1, "decompose_object": 2, "label_shard": N_SHARDS,
         "summary": 1, "grasp_metrics": N_SHARDS, "grasp_metrics_summary": 1, "report": 1, "all": 1,
         "total": 7 + 2 * N_SHARDS,
@@ -307,12 +318,12 @@ def test_shard_jobs_give_the_per_sample_jobs_bytes_and_resume_by_sample(referenc
         for n, sample_id in enumerate(ids, start=1):
             eta = r", ETA \d+ s" if n < len(ids) else ""
             line = rf"^label_shard {n}/{len(ids)} {re.escape(sample_id)}: labelled, \d+\.\d s{eta}$"
-            assert re.search(line, proc.stdout, re.M), (line, proc.stdout[-4000:])
+            assert re.search(line, output, re.M), (line, output[-4000:])
             assert re.search(line, project.logs("label_shard"), re.M)
     # the run ends with the summary: the flagged counts, then the report's path
     assert re.search(r"^- flagged: \d+ labelled with no contacts; .*\n"
                      r"- report: .*index\.html \(open it in a browser\)$",
-                     proc.stdout, re.M), proc.stdout[-2000:]
+                     output, re.M), output[-2000:]
     # shard jobs forced to run again (as after a kill): they relabel nothing
     labels = project.results / "work" / "labels"
     before = mtimes(sorted(labels.glob("*.npz")))
@@ -541,15 +552,15 @@ def _assert_stopped_before_any_job(project: Project, proc, messages) -> None:
     assert not project.results.exists()
 
 
-def test_train_target_maps_trains_and_evaluates(reference, tmp_path):
-    """`snakemake -j2 train`: labels (shard jobs, the reference's CoACD cache), per-point
-    maps whose forces are the labels' normal forces, a trained model with every file,
-    its evaluation on the held-out object; run again, nothing to do."""
+def test_train_target_maps_trains_and_evaluates(shard_run, tmp_path):
+    """`snakemake -j2 train` on the labels of the shard jobs' run: per-point maps whose
+    forces are the labels' normal forces, a trained model with every file, its
+    evaluation on the held-out object; run again, nothing to do."""
     import json
 
-    project = make_project(tmp_path, cache=reference.cache)
+    project, shard_jobs, _ = shard_run
     extra = tmp_path / "train.yaml"
-    extra.write_text("execution: {jobs: shard}\ntrain: {epochs: 2, batch_size: 4}\npoints: {hand_samples: 5000}\n")
+    extra.write_text(shard_jobs.read_text() + "train: {epochs: 2, batch_size: 4}\npoints: {hand_samples: 5000}\n")
     proc = project.snakemake("-j2", "train", configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-6000:]
     model = project.results / "model"
