@@ -251,7 +251,7 @@ optimise:
   w_c: 0.1
   w_pene: 0.5
   w_pene_sweep: []           # each method again at each of these penetration weights: SD against PD and IV (e.g. [0.5, 1, 3, 10])
-  w_pene_hand: 1.0           # ours: hand vertices under the object's surface (0: the method's terms alone)
+  w_pene_hand: 0.1           # ours: hand vertices under the object's surface (0: the method's terms alone; chosen by the oracle)
   nearest_every: 10          # ... each vertex's nearest object point found again every this many steps,
   nearest_margin_m: 0.01     # ... for the vertices then this near the object
   w_kp: 0.2

@@ -741,7 +741,7 @@ properties:
         description: each method optimised again at each of these penetration weights (results/optimise/w_pene/<w>/), drawn as SD against PD and IV in the optimisation report ([] - none)
       w_pene_hand:
         $ref: "#/definitions/nonneg"
-        default: 1.0
+        default: 0.1
         description: ours, beside the method's terms - hand vertices under the object's surface (by the nearest object point's normal), which the object-points term cannot see when a part is wholly inside (0 - the method's terms alone)
       nearest_every:
         type: integer
