@@ -1,5 +1,3 @@
-import os
-
 import pytest
 
 from fixtures import (  # noqa: F401  (the shared runs)
@@ -22,7 +20,7 @@ def config():
 
 #: The test files that take longest, in the order they are started: xdist hands a
 #: worker a whole file at a time in collection order, so starting the long ones first
-#: keeps every worker busy to the end. (The first needs the two-meshes reference, the
+#: keeps both workers busy to the end. (The first needs the two-meshes reference, the
 #: second does not, so that no worker waits for the other to make it.)
 LONG_FIRST = ("test_faults.py", "test_demo_labels.py", "test_workflow.py", "test_slurm.py", "test_install.py",
               "test_import_workflow.py", "test_demo.py", "test_bad_input.py")
@@ -32,10 +30,3 @@ def pytest_collection_modifyitems(items):
     rank = {name: k for k, name in enumerate(LONG_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))  # stable: the rest as collected
 
-
-def pytest_xdist_auto_num_workers(config):
-    """``--numprocesses=auto`` (pyproject.toml): a worker more than this process's
-    cores. Much of a worker's time is spent waiting (on Snakemake's serial steps, the
-    scheduler's status checks, pip), so with a worker a core the cores idle a fifth of
-    the suite; the extra worker fills those waits."""
-    return len(os.sched_getaffinity(0)) + 1
