@@ -126,10 +126,13 @@ def test_a_sample_alone_and_in_a_tile_of_16_scores_the_same(scenes):
 @pytest.mark.slow  # both backends label the two boxes; Warp on its CPU device
 @warp_installed
 def test_warp_backend_labels_are_the_cpus_where_r_agrees(tmp_path):
-    """The same two samples through ``label_samples`` on each backend: where Warp chose the
-    CPU's r every label array is the CPU's, bit for bit, but the search's scores; where
-    it did not, the CPU's displacement at Warp's r is within 1 mm or 2 % of its best."""
-    cpu_settings = default_settings()
+    """The same two samples through ``label_samples`` on each backend (CI's reduced sweep
+    and duration, .test/two-meshes): where Warp chose the CPU's r every label array is
+    the CPU's, bit for bit, but the search's scores; where it did not, the CPU's
+    displacement at Warp's r is within 1 mm or 2 % of its best."""
+    from projects import TEST_CONFIG
+
+    cpu_settings = default_settings().updated({k: TEST_CONFIG[k] for k in ("scene", "sweep")})
     warp_settings = cpu_settings.updated({"sweep": {"backend": "warp", "warp": {"device": "cpu"}}})
     prepared, results = two_boxes(cpu_settings, tmp_path)
     ids = ["rest", "fall"]
@@ -199,16 +202,21 @@ def test_the_workflow_labels_the_two_meshes_on_warp_as_on_the_cpu(two_meshes_run
 @pytest.mark.slow  # one sweep on Warp's CPU device
 @warp_installed
 def test_forcelabel_sweep_on_warp_writes_the_cpus_trajectory(scenes, tmp_path):
-    """``forcelabel sweep --backend warp`` (the per-sample rule's command) on the falling
-    box: every candidate ties, so its r is the CPU's, and its trajectory the CPU's bit for bit."""
+    """``forcelabel sweep --backend warp`` (the per-sample rule's command, with CI's reduced
+    sweep and duration) on the falling box: every candidate ties, so its r is the CPU's,
+    and its trajectory the CPU's bit for bit."""
+    import json
+
     from forcelabel.cli import main
     from forcelabel.labelling.sweep import sweep_dampratio
+    from projects import TEST_CONFIG
 
+    reduced = {k: TEST_CONFIG[k] for k in ("scene", "sweep")}
     out = tmp_path / "sweep.npz"
     assert main(["sweep", "--scene", str(scenes["fall"]), "--out", str(out), "--backend", "warp",
-                 "--warp-device", "cpu", "--warp-cpu-candidates", "1"]) == 0
+                 "--warp-device", "cpu", "--warp-cpu-candidates", "1", "--config-json", json.dumps(reduced)]) == 0
     warp = load_npz(out)
-    settings = default_settings()
+    settings = default_settings().updated(reduced)
     model = load_model(scenes["fall"])
     cpu = sweep_dampratio(model, index_scene(model), settings.sweep, settings.scene)
     assert float(warp["dampratio"]) == cpu.dampratio
