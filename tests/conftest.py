@@ -19,9 +19,11 @@ def config():
 
 
 #: The test files that take longest, in the order they are started: xdist hands a
-#: worker a whole file at a time in collection order, so starting the long ones first
-#: keeps both workers busy to the end. (The first needs the two-meshes reference, the
-#: second does not, so that no worker waits for the other to make it.)
+#: worker a whole file at a time in collection order (``--no-loadscope-reorder``,
+#: pyproject.toml; else it orders the files by their number of tests), so starting
+#: the long ones first keeps both workers busy to the end. (The first needs the
+#: two-meshes reference, the second does not, so that no worker waits for the other
+#: to make it.)
 LONG_FIRST = ("test_faults.py", "test_demo_labels.py", "test_workflow.py", "test_slurm.py", "test_install.py",
               "test_import_workflow.py", "test_demo.py", "test_bad_input.py")
 
