@@ -31,4 +31,3 @@ LONG_FIRST = ("test_faults.py", "test_demo_labels.py", "test_workflow.py", "test
 def pytest_collection_modifyitems(items):
     rank = {name: k for k, name in enumerate(LONG_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))  # stable: the rest as collected
-

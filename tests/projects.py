@@ -89,6 +89,14 @@ def run_env() -> dict[str, str]:
     return env
 
 
+def shard_jobs_file(root: Path, **config) -> Path:
+    """A config file ``root/shard_jobs.yaml`` of ``execution.jobs: shard`` (the default
+    execution, over the two-meshes config's job per sample) and ``config``'s sections."""
+    path = root / "shard_jobs.yaml"
+    path.write_text(yaml.safe_dump({"execution": {"jobs": "shard"}, **config}))
+    return path
+
+
 def make_project(root: Path, data: Path = TEST_DATA, cache: Path | None = None) -> Project:
     """A project in ``root`` running the two-meshes config on ``data`` (a copy of
     .test/two-meshes/data), with its own results and, unless given, its own cache."""

@@ -179,7 +179,16 @@ def test_a_run_fails_the_flat_object_and_the_zero_quaternion_rows_alone(tmp_path
     of an all-zero quaternion, run for real (default shard jobs): each is its
     sample's failed row (stage and reason, in validate's words), the six others are
     labelled, nothing is half-written, and a second run has nothing to do."""
-    from projects import MANIFEST, MANIFEST_NAME, SAMPLE_IDS, TEST_DATA, make_project, read_table, stray_files
+    from projects import (
+        MANIFEST,
+        MANIFEST_NAME,
+        SAMPLE_IDS,
+        TEST_DATA,
+        make_project,
+        read_table,
+        shard_jobs_file,
+        stray_files,
+    )
 
     data = tmp_path / "data"
     shutil.copytree(TEST_DATA, data)
@@ -194,8 +203,7 @@ def test_a_run_fails_the_flat_object_and_the_zero_quaternion_rows_alone(tmp_path
     lines = ["\t".join(header)] + ["\t".join(r[c] for c in header) for r in [*MANIFEST, *extra_rows]]
     (data / MANIFEST_NAME).write_text("\n".join(lines) + "\n")
     project = make_project(tmp_path / "project", data=data)
-    extra = tmp_path / "shard.yaml"
-    extra.write_text("execution:\n  jobs: shard\n")
+    extra = shard_jobs_file(tmp_path)
 
     summary = str(project.results / "summary.md")  # the labels (the metrics and report are others')
     proc = project.snakemake("-j2", summary, configfiles=(extra,))

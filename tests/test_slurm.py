@@ -32,6 +32,7 @@ from projects import (
     mtimes,
     read_table,
     run_env,
+    shard_jobs_file,
     table_bytes,
 )
 
@@ -65,13 +66,6 @@ def no_scheduler() -> str | None:
 
 NO_SCHEDULER = no_scheduler()
 live = pytest.mark.skipif(NO_SCHEDULER is not None, reason=f"live SLURM tests: {NO_SCHEDULER}")
-
-
-def shard_jobs_file(root: Path, **config) -> Path:
-    """A config file of ``execution.jobs: shard`` (and ``config``'s sections)."""
-    path = root / "shard_jobs.yaml"
-    path.write_text(yaml.safe_dump({"execution": {"jobs": "shard"}, **config}))
-    return path
 
 
 def project_config(project: Project, *extra: Path) -> dict:

@@ -17,7 +17,10 @@ from forcelabel.labelling.scene import index_scene, load_model, n_steps
 from forcelabel.labelling.sweep import _com_from_qpos, simulate
 from forcelabel.labelling.sweep_warp import WarpMissing, require_warp, tile_offsets, tile_scenes
 from helpers import two_boxes
+from projects import TEST_CONFIG
 
+#: CI's reduced sweep and duration (.test/two-meshes): the same identities, fewer Warp steps
+REDUCED = {k: TEST_CONFIG[k] for k in ("scene", "sweep")}
 SEARCH_KEYS = ("coarse_dampratios", "coarse_displacements", "fine_dampratios", "fine_displacements")
 
 
@@ -130,9 +133,7 @@ def test_warp_backend_labels_are_the_cpus_where_r_agrees(tmp_path):
     and duration, .test/two-meshes): where Warp chose the CPU's r every label array is
     the CPU's, bit for bit, but the search's scores; where it did not, the CPU's
     displacement at Warp's r is within 1 mm or 2 % of its best."""
-    from projects import TEST_CONFIG
-
-    cpu_settings = default_settings().updated({k: TEST_CONFIG[k] for k in ("scene", "sweep")})
+    cpu_settings = default_settings().updated(REDUCED)
     warp_settings = cpu_settings.updated({"sweep": {"backend": "warp", "warp": {"device": "cpu"}}})
     prepared, results = two_boxes(cpu_settings, tmp_path)
     ids = ["rest", "fall"]
@@ -169,11 +170,10 @@ def test_the_workflow_labels_the_two_meshes_on_warp_as_on_the_cpu(two_meshes_run
     each job asks for a GPU; where Warp chose the CPU run's r the sample's label columns
     and contacts are the CPU's; elsewhere the CPU's displacement at Warp's r is within
     1 mm or 2 % of the CPU run's."""
-    from projects import LABEL_COLUMNS, job_messages, make_project, read_table
+    from projects import LABEL_COLUMNS, job_messages, make_project, read_table, shard_jobs_file
 
     project = make_project(tmp_path, cache=two_meshes_run.cache)
-    extra = tmp_path / "warp.yaml"
-    extra.write_text("execution: {jobs: shard}\nsweep: {backend: warp, warp: {device: cpu}}\n")
+    extra = shard_jobs_file(tmp_path, sweep={"backend": "warp", "warp": {"device": "cpu"}})
     proc = project.snakemake("-j2", configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-6000:]
     asks = [fields for rule, _, fields in job_messages(proc.stdout) if rule == "label_shard"]
@@ -209,14 +209,11 @@ def test_forcelabel_sweep_on_warp_writes_the_cpus_trajectory(scenes, tmp_path):
 
     from forcelabel.cli import main
     from forcelabel.labelling.sweep import sweep_dampratio
-    from projects import TEST_CONFIG
-
-    reduced = {k: TEST_CONFIG[k] for k in ("scene", "sweep")}
     out = tmp_path / "sweep.npz"
     assert main(["sweep", "--scene", str(scenes["fall"]), "--out", str(out), "--backend", "warp",
-                 "--warp-device", "cpu", "--warp-cpu-candidates", "1", "--config-json", json.dumps(reduced)]) == 0
+                 "--warp-device", "cpu", "--warp-cpu-candidates", "1", "--config-json", json.dumps(REDUCED)]) == 0
     warp = load_npz(out)
-    settings = default_settings().updated(reduced)
+    settings = default_settings().updated(REDUCED)
     model = load_model(scenes["fall"])
     cpu = sweep_dampratio(model, index_scene(model), settings.sweep, settings.scene)
     assert float(warp["dampratio"]) == cpu.dampratio

@@ -43,6 +43,7 @@ from projects import (
     processes_mentioning,
     read_table,
     run_env,
+    shard_jobs_file,
     stray_files,
     table_bytes,
 )
@@ -158,8 +159,7 @@ def shard_run(tmp_path_factory, reference) -> tuple[Project, Path, str]:
     trains on these labels."""
     root = tmp_path_factory.mktemp("shard_run")
     project = make_project(root, cache=reference.cache)
-    extra = root / "shard_jobs.yaml"
-    extra.write_text("execution:\n  jobs: shard\n")
+    extra = shard_jobs_file(root)
     proc = project.snakemake("-j2", configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-4000:]
     return project, extra, proc.stdout
@@ -420,8 +420,7 @@ def test_shard_jobs_fail_a_corrupt_sample_alone_and_retry_redoes_it_alone(refere
     data = copy_with_broken_hand(tmp_path)
     hand = data / "hands" / f"{BROKEN}.ply"
     project = make_project(tmp_path, data=data, cache=reference.cache)
-    extra = tmp_path / "shard_jobs.yaml"
-    extra.write_text("execution:\n  jobs: shard\n")
+    extra = shard_jobs_file(tmp_path)
     summary = str(project.results / "summary.md")
     proc = project.snakemake("-j2", summary, configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-4000:]
@@ -467,8 +466,7 @@ def test_kill_9_halfway_then_rerun_gives_the_reference_bytes(reference, tmp_path
     input and config, same bytes, whatever the execution mode, the cache or the kill)."""
     project = make_project(tmp_path)
     assert project.cache != reference.cache
-    shard_jobs = tmp_path / "shard_jobs.yaml"
-    shard_jobs.write_text("execution:\n  jobs: shard\n")
+    shard_jobs = shard_jobs_file(tmp_path)
     labels = project.results / "work" / "labels"
     with open(tmp_path / "killed.log", "w") as log:
         proc = subprocess.Popen(
@@ -558,9 +556,8 @@ def test_train_target_maps_trains_and_evaluates(shard_run, tmp_path):
     evaluation on the held-out object; run again, nothing to do."""
     import json
 
-    project, shard_jobs, _ = shard_run
-    extra = tmp_path / "train.yaml"
-    extra.write_text(shard_jobs.read_text() + "train: {epochs: 2, batch_size: 4}\npoints: {hand_samples: 5000}\n")
+    project, _, _ = shard_run
+    extra = shard_jobs_file(tmp_path, train={"epochs": 2, "batch_size": 4}, points={"hand_samples": 5000})
     proc = project.snakemake("-j2", "train", configfiles=(extra,))
     assert proc.returncode == 0, proc.stdout[-6000:]
     model = project.results / "model"
