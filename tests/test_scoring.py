@@ -193,3 +193,22 @@ def test_sd_is_also_given_over_the_grasps_under_the_pd_bound():
     assert summary["sd_cm_low_pd"] == {"n": 2, "mean": 2.0, "std": 1.0}
     assert summary["low_pd_share"] == 0.5 and summary["low_pd_cm"] == 0.5
     assert summary["sd_cm"]["n"] == 4
+
+
+def test_no_voxel_iv_of_an_object_in_millimetres_and_the_note_says_why(settings):
+    """An object 1000 times too large (a mesh in millimetres) gets no voxel IV, at once,
+    and its note names its width and the key; the same box in metres gets one."""
+    from forcelabel.scoring.grasp_metrics import _voxel_iv_cm3
+
+    hand = _box([0.02, 0.02, 0.02], (0.0013, -0.0021, 0.055))  # a 2 cm cube 0.5 cm into the box's top
+    m = settings.metrics
+    for scale, expect in ((1.0, 2.0), (1000.0, None)):
+        box = _box([0.1 * scale, 0.1 * scale, 0.1 * scale])
+        notes: list[str] = []
+        got = _voxel_iv_cm3(hand.vertices, hand.faces, box, m.iv_voxel_m, m.iv_voxel_max_extent_m, notes)
+        if expect is None:
+            assert got is None
+            assert notes == ["no voxel IV: the object is 100 m across, over metrics.iv_voxel_max_extent_m (1.5 m); "
+                             "is it in metres?"]
+        else:
+            assert got == pytest.approx(expect, rel=0.2) and not notes

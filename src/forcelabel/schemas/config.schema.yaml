@@ -697,6 +697,10 @@ properties:
         $ref: "#/definitions/positive"
         default: 0.005
         description: the voxel protocol's pitch (the object's surface voxels inside the hand)
+      iv_voxel_max_extent_m:
+        $ref: "#/definitions/positive"
+        default: 1.5
+        description: no voxel IV of an object wider than this (m; a mesh in millimetres would take trimesh minutes and gigabytes to voxelise), noted in its row
       contact_distance_m:
         $ref: "#/definitions/nonneg"
         default: 0.005

@@ -155,9 +155,12 @@ def _object_in_world(obj_v, obj_f, hulls, position, quaternion, notes: list[str]
     return trimesh.Trimesh(transform(hulls[0][0], position, quaternion), hulls[0][1])
 
 
-def _voxel_iv_cm3(hand_v, hand_f, obj_world, voxel_m: float, notes: list[str]) -> float | None:
+def _voxel_iv_cm3(hand_v, hand_f, obj_world, voxel_m: float, max_extent_m: float,
+                  notes: list[str]) -> float | None:
     """IV by the field's voxel protocol (cm^3), or None (noted) where the hand mesh is
-    not watertight or the object cannot be voxelised."""
+    not watertight, or the object (a ``trimesh.Trimesh`` in the world, m) is wider than
+    ``max_extent_m`` or cannot be voxelised. (A mesh in millimetres, 1000 times too
+    large, would take trimesh minutes and gigabytes to subdivide before it failed.)"""
     import trimesh
 
     from forcelabel.scoring.intersection import voxel_volume
@@ -166,6 +169,11 @@ def _voxel_iv_cm3(hand_v, hand_f, obj_world, voxel_m: float, notes: list[str]) -
     if not hand_mesh.is_watertight:
         notes.append("hand mesh not watertight: no voxel IV "
                      "(its inside is undefined; the exact IV uses its part hulls)")
+        return None
+    extent_m = float(np.max(obj_world.extents))
+    if extent_m > max_extent_m:
+        notes.append(f"no voxel IV: the object is {extent_m:.4g} m across, over metrics.iv_voxel_max_extent_m "
+                     f"({max_extent_m:g} m); is it in metres?")
         return None
     try:
         return voxel_volume(hand_mesh, obj_world, voxel_m) * 1e6
@@ -217,7 +225,8 @@ def score_grasp(sample, hulls_path: Path | None, settings: Settings) -> tuple[di
     seconds["iv"] = clock() - t0
 
     t0 = clock()
-    iv_voxel = _voxel_iv_cm3(hand_v, hand_f, obj_world, float(m.iv_voxel_m), notes)
+    iv_voxel = _voxel_iv_cm3(hand_v, hand_f, obj_world, float(m.iv_voxel_m), float(m.iv_voxel_max_extent_m),
+                             notes)
     seconds["iv_voxel"] = clock() - t0
 
     t0 = clock()
