@@ -105,6 +105,8 @@ sweep:
     tile_samples: 64         # K samples' scenes side by side in one Warp model
     tile_gap_m: 0.5          # free space between two tiles
     contacts_per_sample: 128 # contact room per sample and world (more raises, naming this key)
+    max_geom_pairs: 50000000 # fewer samples in a tile whose geoms would make more pairs (MuJoCo Warp lists
+                             # every pair as it builds the model: about 150 bytes of memory each)
     cpu_candidates: 3        # Warp's best fine candidates simulated again on the CPU; the least displaced labels
 
 # The label (docs/method.md 5).

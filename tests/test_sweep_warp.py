@@ -15,7 +15,7 @@ from forcelabel.labelling.label_shard import label_samples
 from forcelabel.labelling.paths import sample_paths
 from forcelabel.labelling.scene import index_scene, load_model, n_steps
 from forcelabel.labelling.sweep import _com_from_qpos, simulate
-from forcelabel.labelling.sweep_warp import WarpMissing, require_warp, tile_offsets, tile_scenes
+from forcelabel.labelling.sweep_warp import WarpMissing, require_warp, tile_groups, tile_offsets, tile_scenes
 from helpers import two_boxes
 from projects import TEST_CONFIG
 
@@ -47,6 +47,25 @@ def test_tile_offsets_leave_the_gap_between_scenes():
     offsets = tile_offsets(np.array([[0.2, 0.1], [0.3, 0.25], [0.1, 0.1]]), gap_m=0.5)
     assert offsets.shape == (3, 3)
     np.testing.assert_allclose(offsets, [[-0.4, -0.4, 0], [0.4, -0.4, 0], [-0.4, 0.4, 0]])
+
+
+def test_a_tile_holds_fewer_samples_where_their_geom_pairs_pass_the_limit():
+    """Tiles of at most tile_samples samples, fewer where the tile's n geoms make more
+    than max_geom_pairs pairs, n (n - 1) / 2; a sample over the limit alone is a tile."""
+    def sizes(ngeoms, per_tile, max_pairs):
+        groups = tile_groups(ngeoms, per_tile, max_pairs)
+        assert [i for g in groups for i in g] == list(range(len(ngeoms)))  # in order, each once
+        return [len(g) for g in groups]
+
+    assert sizes([10] * 10, 4, 10**9) == [4, 4, 2]
+    assert sizes([10] * 10, 4, 435) == [3, 3, 3, 1]  # 30 geoms: 435 pairs; 40: 780
+    assert sizes([10] * 10, 4, 434) == [2, 2, 2, 2, 2]
+    assert sizes([100, 10, 10], 64, 200) == [1, 2]  # 100 geoms: 4 950 pairs, alone
+    assert sizes([], 4, 100) == []
+    # the default's limit holds 277 of the demo's 36-geom samples: the default tile of 64 is far within it
+    settings = default_settings().sweep.warp
+    assert sizes([36] * 300, 300, settings.max_geom_pairs)[0] == 277
+    assert sizes([36] * 300, settings.tile_samples, settings.max_geom_pairs)[0] == settings.tile_samples
 
 
 def test_tiled_scenes_meet_nothing_of_each_other(scenes):

@@ -71,6 +71,7 @@ def sweep_backend_resources():
         "warp_tile_samples": warp.tile_samples,
         "warp_tile_gap_m": str(warp.tile_gap_m),  # a float: as a string
         "warp_contacts_per_sample": warp.contacts_per_sample,
+        "warp_max_geom_pairs": warp.max_geom_pairs,
         "warp_cpu_candidates": warp.cpu_candidates,
     }
 

@@ -53,13 +53,15 @@ def add_backend(p: argparse.ArgumentParser) -> None:
                    help="free space between tiles, m (default: sweep.warp.tile_gap_m)")
     p.add_argument("--warp-contacts-per-sample", type=int, default=None,
                    help="contact room per sample and world (default: sweep.warp.contacts_per_sample)")
+    p.add_argument("--warp-max-geom-pairs", type=int, default=None,
+                   help="the most geom pairs of one Warp model (default: sweep.warp.max_geom_pairs)")
     p.add_argument("--warp-cpu-candidates", type=int, default=None,
                    help="Warp's best fine candidates simulated again on the CPU (default: sweep.warp.cpu_candidates)")
 
 
 def backend_settings(args: argparse.Namespace, settings):
     """``settings`` with the sweep's backend options of ``args`` (:func:`add_backend`) set."""
-    keys = ("device", "tile_samples", "tile_gap_m", "contacts_per_sample", "cpu_candidates")
+    keys = ("device", "tile_samples", "tile_gap_m", "contacts_per_sample", "max_geom_pairs", "cpu_candidates")
     warp = {key: getattr(args, f"warp_{key}") for key in keys if getattr(args, f"warp_{key}", None) is not None}
     if warp.get("device") == "auto":
         warp["device"] = None

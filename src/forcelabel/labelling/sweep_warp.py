@@ -380,15 +380,36 @@ def sweeper(scene_dir: str | Path, settings: Settings, found: SweepResult | None
     return sweep
 
 
+def tile_groups(ngeoms: Sequence[int], per_tile: int, max_pairs: int) -> list[range]:
+    """Consecutive groups of samples, one tiled model each: at most ``per_tile`` samples
+    (``sweep.warp.tile_samples``), and fewer where their geoms (``ngeoms``, a sample's
+    geom count) would make more than ``max_pairs`` geom pairs (``sweep.warp.max_geom_pairs``;
+    MuJoCo Warp lists all n (n - 1) / 2 pairs of a model's n geoms as it builds it). A
+    sample beyond ``max_pairs`` alone is a group alone."""
+    groups: list[range] = []
+    start, n = 0, 0
+    for i, count in enumerate(ngeoms):
+        grown = n + int(count)
+        if i > start and (i - start == per_tile or grown * (grown - 1) // 2 > max_pairs):
+            groups.append(range(start, i))
+            start, grown = i, int(count)
+        n = grown
+    if len(ngeoms):
+        groups.append(range(start, len(ngeoms)))
+    return groups
+
+
 def search_scenes(scene_dirs: Sequence[str | Path], settings: Settings) -> list[SweepResult]:
-    """:func:`search_tiles` over ``scene_dirs`` in tiles of ``sweep.warp.tile_samples``."""
-    per_tile = settings.sweep.warp.tile_samples
+    """:func:`search_tiles` over ``scene_dirs`` in tiles of :func:`tile_groups`."""
+    warp = settings.sweep.warp
+    ngeoms = [load_model(d).ngeom for d in scene_dirs]
     out: list[SweepResult] = []
-    for start in range(0, len(scene_dirs), per_tile):
-        chunk = list(scene_dirs[start : start + per_tile])
-        model, tiles = tile_scenes(chunk, settings.sweep.warp.tile_gap_m)
+    for group in tile_groups(ngeoms, warp.tile_samples, warp.max_geom_pairs):
+        chunk = [scene_dirs[i] for i in group]
+        model, tiles = tile_scenes(chunk, warp.tile_gap_m)
         out.extend(search_tiles(model, tiles, settings.sweep, settings.scene, chunk))
-        log.info("Warp searched %d of %d samples", start + len(chunk), len(scene_dirs))
+        log.info("Warp searched %d of %d samples (a tile of %d, %d geoms)", group.stop, len(scene_dirs),
+                 len(chunk), model.ngeom)
     return out
 
 
@@ -401,6 +422,7 @@ __all__ = [
     "search_scenes",
     "search_tiles",
     "sweeper",
+    "tile_groups",
     "tile_offsets",
     "tile_scenes",
     "warp_device",

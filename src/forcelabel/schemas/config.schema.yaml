@@ -292,6 +292,7 @@ properties:
           tile_samples: {type: integer, minimum: 1, default: 64, description: samples side by side in one Warp model}
           tile_gap_m: {$ref: "#/definitions/positive", default: 0.5, description: free space between two tiles (m)}
           contacts_per_sample: {type: integer, minimum: 8, default: 128, description: contact room per sample and world}
+          max_geom_pairs: {type: integer, minimum: 1, default: 50000000, description: "a tile holds fewer samples where its model's geoms would make more pairs than this (MuJoCo Warp lists every geom pair as it builds the model, about 150 bytes of host memory each)"}
           cpu_candidates: {type: integer, minimum: 1, default: 3, description: "Warp's best fine candidates simulated again on the CPU (float64); the least displaced of them makes the label"}
 
   label:
