@@ -9,7 +9,8 @@ lies within 1 mm or 2 % of the CPU's best.
 
 Speed: samples a second of the Warp search for tiles of each ``--speed-tiles`` size
 against ``mujoco.batch`` on ``--threads`` CPU threads, the same candidates and steps
-(``--speed-steps`` of each candidate's 1 000, both sides), with the device's memory.
+(``--speed-steps`` of each candidate's 1 000, both sides), with the device's memory;
+a K whose geoms make more pairs than ``sweep.warp.max_geom_pairs`` is skipped, saying so.
 Where Warp sees no GPU it runs on its CPU device, and the figure is that device's:
 no GPU figure.
 
@@ -91,6 +92,13 @@ def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -
     print(f"device {device}; one stage ({n_cand} candidates) of {steps} steps a candidate, both sides")
     for k in sizes:
         dirs = [results / "scenes" / ids[i % len(ids)] for i in range(k)]
+        ngeom = sum(load_model(d).ngeom for d in dirs)
+        pairs = ngeom * (ngeom - 1) // 2
+        if pairs > settings.sweep.warp.max_geom_pairs:
+            print(f"  K = {k:5d}: skipped: {ngeom} geoms make {pairs / 1e6:.0f} M pairs, over "
+                  f"sweep.warp.max_geom_pairs ({settings.sweep.warp.max_geom_pairs / 1e6:.0f} M; MuJoCo Warp lists "
+                  f"every pair as it builds the model; raise it with --config where the machine has the memory)")
+            continue
         model, tiles = tile_scenes(dirs, settings.sweep.warp.tile_gap_m)
         sim = TiledSimulator(model, tiles, n_cand, settings.sweep.warp.contacts_per_sample, device)
         sim.rollout(np.tile(r, (k, 1)), 1)  # compile
@@ -105,8 +113,8 @@ def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -
             m = load_model(d)
             simulate(m, index_scene(m), r, steps, nthread=threads)
         c = time.perf_counter() - start
-        print(f"  K = {k:5d}: Warp {k / w:8.3f} samples/s, CPU ({threads} threads) {k / c:8.3f} samples/s,"
-              f" Warp/CPU {c / w:.2f}{mem}")
+        print(f"  K = {k:5d} ({ngeom} geoms): Warp {k / w:8.3f} samples/s, CPU ({threads} threads) {k / c:8.3f} "
+              f"samples/s, Warp/CPU {c / w:.2f}{mem}")
 
 
 def main() -> None:
