@@ -236,7 +236,7 @@ metrics:
     stable_cm: 2.0           # the share of grasps under this displacement
   low_pd_cm: 0.5             # SD also over the grasps whose PD is under this (sets compared at low penetration)
   iv_voxel_m: 0.005          # IV's voxel protocol: the object's surface voxels inside the hand
-  iv_voxel_max_extent_m: 1.5 # no voxel IV of a wider object (a mesh in mm: it would take minutes and GBs)
+  iv_voxel_max_extent_m: 1.5 # no voxel IV of a wider object (a mesh in mm: about a minute and 3.5 GB)
   contact_distance_m: 0.005  # CR: a hand vertex this near the object's surface, or inside it
   diversity: {clusters: 20, seed: 0}   # k-means of the 21 hand joints, whitened
   published_sd_cm:           # mean, std: printed beside ours

@@ -701,7 +701,7 @@ properties:
       iv_voxel_max_extent_m:
         $ref: "#/definitions/positive"
         default: 1.5
-        description: no voxel IV of an object wider than this (m; a mesh in millimetres would take trimesh minutes and gigabytes to voxelise), noted in its row
+        description: no voxel IV of an object wider than this (m; a mesh in millimetres would take trimesh about a minute and 3.5 GB to voxelise), noted in its row
       contact_distance_m:
         $ref: "#/definitions/nonneg"
         default: 0.005

@@ -160,7 +160,7 @@ def _voxel_iv_cm3(hand_v, hand_f, obj_world, voxel_m: float, max_extent_m: float
     """IV by the field's voxel protocol (cm^3), or None (noted) where the hand mesh is
     not watertight, or the object (a ``trimesh.Trimesh`` in the world, m) is wider than
     ``max_extent_m`` or cannot be voxelised. (A mesh in millimetres, 1000 times too
-    large, would take trimesh minutes and gigabytes to subdivide before it failed.)"""
+    large, would take trimesh about a minute and 3.5 GB to subdivide before it failed.)"""
     import trimesh
 
     from forcelabel.scoring.intersection import voxel_volume
