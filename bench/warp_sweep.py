@@ -30,7 +30,16 @@ import pyarrow.parquet as pq
 from forcelabel.config import load_settings
 from forcelabel.labelling.scene import index_scene, load_model, n_steps
 from forcelabel.labelling.sweep import coarse_candidates, simulate
-from forcelabel.labelling.sweep_warp import TiledSimulator, require_warp, search_scenes, tile_scenes, warp_device
+from forcelabel.labelling.sweep_warp import (
+    TiledSimulator,
+    geom_pairs,
+    require_warp,
+    scene_geoms,
+    search_scenes,
+    tile_groups,
+    tile_scenes,
+    warp_device,
+)
 
 
 def _samples(results: Path) -> dict[str, dict]:
@@ -92,10 +101,10 @@ def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -
     print(f"device {device}; one stage ({n_cand} candidates) of {steps} steps a candidate, both sides")
     for k in sizes:
         dirs = [results / "scenes" / ids[i % len(ids)] for i in range(k)]
-        ngeom = sum(load_model(d).ngeom for d in dirs)
-        pairs = ngeom * (ngeom - 1) // 2
-        if pairs > settings.sweep.warp.max_geom_pairs:
-            print(f"  K = {k:5d}: skipped: {ngeom} geoms make {pairs / 1e6:.0f} M pairs, over "
+        ngeoms = scene_geoms(dirs)
+        ngeom = sum(ngeoms)
+        if len(tile_groups(ngeoms, k, settings.sweep.warp.max_geom_pairs)) > 1:  # the search would split it
+            print(f"  K = {k:5d}: skipped: {ngeom} geoms make {geom_pairs(ngeom) / 1e6:.0f} M pairs, over "
                   f"sweep.warp.max_geom_pairs ({settings.sweep.warp.max_geom_pairs / 1e6:.0f} M; MuJoCo Warp lists "
                   f"every pair as it builds the model; raise it with --config where the machine has the memory)")
             continue

@@ -228,6 +228,7 @@ def test_forcelabel_sweep_on_warp_writes_the_cpus_trajectory(scenes, tmp_path):
 
     from forcelabel.cli import main
     from forcelabel.labelling.sweep import sweep_dampratio
+
     out = tmp_path / "sweep.npz"
     assert main(["sweep", "--scene", str(scenes["fall"]), "--out", str(out), "--backend", "warp",
                  "--warp-device", "cpu", "--warp-cpu-candidates", "1", "--config-json", json.dumps(REDUCED)]) == 0

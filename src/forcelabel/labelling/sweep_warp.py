@@ -380,17 +380,27 @@ def sweeper(scene_dir: str | Path, settings: Settings, found: SweepResult | None
     return sweep
 
 
+def geom_pairs(ngeom: int) -> int:
+    """The geom pairs MuJoCo Warp lists as it builds a model of ``ngeom`` geoms (every
+    pair, before it filters them by contype and conaffinity)."""
+    return ngeom * (ngeom - 1) // 2
+
+
+def scene_geoms(scene_dirs: Sequence[str | Path]) -> list[int]:
+    """The geom count of each sweep scene (``scene.xml``), from its spec: no compile."""
+    return [len(mujoco.MjSpec.from_file(str(Path(d) / SCENE_FILE)).geoms) for d in scene_dirs]
+
+
 def tile_groups(ngeoms: Sequence[int], per_tile: int, max_pairs: int) -> list[range]:
     """Consecutive groups of samples, one tiled model each: at most ``per_tile`` samples
     (``sweep.warp.tile_samples``), and fewer where their geoms (``ngeoms``, a sample's
-    geom count) would make more than ``max_pairs`` geom pairs (``sweep.warp.max_geom_pairs``;
-    MuJoCo Warp lists all n (n - 1) / 2 pairs of a model's n geoms as it builds it). A
-    sample beyond ``max_pairs`` alone is a group alone."""
+    geom count) would make more than ``max_pairs`` (``sweep.warp.max_geom_pairs``)
+    :func:`geom_pairs`. A sample beyond ``max_pairs`` alone is a group alone."""
     groups: list[range] = []
     start, n = 0, 0
     for i, count in enumerate(ngeoms):
         grown = n + int(count)
-        if i > start and (i - start == per_tile or grown * (grown - 1) // 2 > max_pairs):
+        if i > start and (i - start == per_tile or geom_pairs(grown) > max_pairs):
             groups.append(range(start, i))
             start, grown = i, int(count)
         n = grown
@@ -402,7 +412,7 @@ def tile_groups(ngeoms: Sequence[int], per_tile: int, max_pairs: int) -> list[ra
 def search_scenes(scene_dirs: Sequence[str | Path], settings: Settings) -> list[SweepResult]:
     """:func:`search_tiles` over ``scene_dirs`` in tiles of :func:`tile_groups`."""
     warp = settings.sweep.warp
-    ngeoms = [load_model(d).ngeom for d in scene_dirs]
+    ngeoms = scene_geoms(scene_dirs)
     out: list[SweepResult] = []
     for group in tile_groups(ngeoms, warp.tile_samples, warp.max_geom_pairs):
         chunk = [scene_dirs[i] for i in group]
@@ -417,8 +427,10 @@ __all__ = [
     "Tile",
     "TiledSimulator",
     "WarpMissing",
+    "geom_pairs",
     "label_trajectory",
     "require_warp",
+    "scene_geoms",
     "search_scenes",
     "search_tiles",
     "sweeper",

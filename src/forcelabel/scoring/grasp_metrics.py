@@ -177,7 +177,7 @@ def _voxel_iv_cm3(hand_v, hand_f, obj_world, voxel_m: float, max_extent_m: float
         return None
     try:
         return voxel_volume(hand_mesh, obj_world, voxel_m) * 1e6
-    except ValueError as err:  # trimesh cannot subdivide it (an object in mm: 1000x too big)
+    except ValueError as err:  # trimesh cannot subdivide it (within a raised iv_voxel_max_extent_m)
         notes.append(f"no voxel IV: the object cannot be voxelised at metrics.iv_voxel_m ({err}); is it in metres?")
         return None
 
