@@ -9,7 +9,9 @@ lies within 1 mm or 2 % of the CPU's best.
 
 Speed: samples a second of the Warp search for tiles of each ``--speed-tiles`` size
 against ``mujoco.batch`` on ``--threads`` CPU threads, the same candidates and steps
-(``--speed-steps`` of each candidate's 1 000, both sides), with the device's memory;
+(``--speed-steps`` of each candidate's 1 000, both sides, each timed over its stepping
+alone: the CPU's models and Warp's tile are built and compiled before the clock), with
+the device's memory;
 a K whose geoms make more pairs than ``sweep.warp.max_geom_pairs`` is skipped, saying so.
 Where Warp sees no GPU it runs on its CPU device, and the figure is that device's:
 no GPU figure.
@@ -117,9 +119,9 @@ def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -
         mem = ""
         if device.startswith("cuda"):
             mem = f", GPU memory {warp.get_device(device).total_memory - warp.get_device(device).free_memory >> 20} MB"
+        models = [load_model(d) for d in dirs]  # compiled before the clock, as Warp's tile is built before it
         start = time.perf_counter()
-        for d in dirs:
-            m = load_model(d)
+        for m in models:
             simulate(m, index_scene(m), r, steps, nthread=threads)
         c = time.perf_counter() - start
         print(f"  K = {k:5d} ({ngeom} geoms): Warp {k / w:8.3f} samples/s, CPU ({threads} threads) {k / c:8.3f} "

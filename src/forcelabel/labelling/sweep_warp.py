@@ -85,7 +85,7 @@ def require_warp():
             f"sweep.backend: warp needs MuJoCo Warp, which is not installed ({err.name} is missing): "
             f"pip install -r {WARP_REQUIREMENTS}"
         ) from None
-    warp.config.quiet = True  # not a line for each kernel module loaded
+    warp.config.log_level = warp.LOG_WARNING  # not a line for each kernel module loaded
     return warp, mujoco_warp
 
 
