@@ -11,7 +11,8 @@ Speed: samples a second of the Warp search for tiles of each ``--speed-tiles`` s
 against ``mujoco.batch`` on ``--threads`` CPU threads, the same candidates and steps
 (``--speed-steps`` of each candidate's 1 000, both sides, each timed over its stepping
 alone: the CPU's models and Warp's tile are built and compiled before the clock), with
-the device's memory;
+the device's memory and the seconds Warp's tile took to build and compile (its kernels
+the first time: Warp caches them);
 a K whose geoms make more pairs than ``sweep.warp.max_geom_pairs`` is skipped, saying so.
 Where Warp sees no GPU it runs on its CPU device, and the figure is that device's:
 no GPU figure.
@@ -110,9 +111,11 @@ def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -
                   f"sweep.warp.max_geom_pairs ({settings.sweep.warp.max_geom_pairs / 1e6:.0f} M; MuJoCo Warp lists "
                   f"every pair as it builds the model; raise it with --config where the machine has the memory)")
             continue
+        start = time.perf_counter()
         model, tiles = tile_scenes(dirs, settings.sweep.warp.tile_gap_m)
         sim = TiledSimulator(model, tiles, n_cand, settings.sweep.warp.contacts_per_sample, device)
         sim.rollout(np.tile(r, (k, 1)), 1)  # compile
+        built = time.perf_counter() - start
         start = time.perf_counter()
         sim.rollout(np.tile(r, (k, 1)), steps)
         w = time.perf_counter() - start
@@ -125,7 +128,7 @@ def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -
             simulate(m, index_scene(m), r, steps, nthread=threads)
         c = time.perf_counter() - start
         print(f"  K = {k:5d} ({ngeom} geoms): Warp {k / w:8.3f} samples/s, CPU ({threads} threads) {k / c:8.3f} "
-              f"samples/s, Warp/CPU {c / w:.2f}{mem}")
+              f"samples/s, Warp/CPU {c / w:.2f}{mem}; the tile built and its kernels compiled in {built:.1f} s")
 
 
 def main() -> None:
