@@ -8,10 +8,10 @@
 # RESULTS: a labelled run's folder (`snakemake -j2` makes the demo's in results/).
 # OUTDIR (default .gpu): gets payload.aa, payload.ab, ...: one xz-compressed tar cut in
 # equal pieces of at most 56 MiB, to carry one at a time where a transfer is limited
-# (Warp's library alone is 104 MB compressed; the whole about 116 MB, two pieces). PYTHON_VERSION (default 3.12): the GPU
-# machine's. The versions are environment.txt's and environment-warp.txt's pins; the
-# packages that machine has already (numpy, scipy, pyarrow, pyyaml, attrs, absl-py,
-# etils) are left out. There:
+# (Warp's library alone is 104 MB compressed; the whole about 116 MB, two pieces).
+# PYTHON_VERSION (default 3.12): the GPU machine's. The versions are environment.txt's
+# and environment-warp.txt's pins; the packages that machine has already (numpy, scipy,
+# pyarrow, pyyaml, attrs, absl-py, etils) are left out. There:
 #   cat payload.* > one file, then bash bench/gpu_run.sh that_file OUT
 set -euo pipefail
 cd "$(dirname "$0")/.."
