@@ -61,9 +61,7 @@ def agreement(results: Path, settings, n: int, tile: int, threads: int, most: in
     rows = _samples(results)
     ids = sorted(rows)[:n]
     dirs = [results / "scenes" / sid for sid in ids]
-    config = settings.as_dict()
-    config["sweep"]["warp"]["tile_samples"] = tile
-    settings = load_settings(config)
+    settings = settings.updated({"sweep": {"warp": {"tile_samples": tile}}})
     start = time.perf_counter()
     found = search_scenes(dirs, settings)
     seconds = time.perf_counter() - start
@@ -109,7 +107,7 @@ def speed(results: Path, settings, sizes: list[int], steps: int, threads: int) -
         if len(tile_groups(ngeoms, k, settings.sweep.warp.max_geom_pairs)) > 1:  # the search would split it
             print(f"  K = {k:5d}: skipped: {ngeom} geoms make {geom_pairs(ngeom) / 1e6:.0f} M pairs, over "
                   f"sweep.warp.max_geom_pairs ({settings.sweep.warp.max_geom_pairs / 1e6:.0f} M; MuJoCo Warp lists "
-                  f"every pair as it builds the model; raise it with --config where the machine has the memory)")
+                  f"every pair as it builds the model; raise it with --max-geom-pairs where memory allows)")
             continue
         start = time.perf_counter()
         model, tiles = tile_scenes(dirs, settings.sweep.warp.tile_gap_m)
@@ -142,8 +140,12 @@ def main() -> None:
     parser.add_argument("--speed-tiles", default="16,64", help="tile sizes K to time (comma-separated; '' none)")
     parser.add_argument("--speed-steps", type=int, default=100)
     parser.add_argument("--no-agreement", action="store_true")
+    parser.add_argument("--max-geom-pairs", type=int, default=None,
+                        help="sweep.warp.max_geom_pairs for this run (a larger K in one model, where memory allows)")
     args = parser.parse_args()
     settings = load_settings(args.config)
+    if args.max_geom_pairs is not None:
+        settings = settings.updated({"sweep": {"warp": {"max_geom_pairs": args.max_geom_pairs}}})
     require_warp()
     if not args.no_agreement:
         agreement(args.results, settings, args.samples, args.tile, args.threads, args.cpu_candidates)

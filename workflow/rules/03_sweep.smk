@@ -23,9 +23,5 @@ rule sweep:
     shell:
         "forcelabel sweep --scene {input.scene} --out {output.sweep} --threads {threads}"
         " --config-json {params.config:q}"
-        " --backend {resources.sweep_backend} --warp-device {resources.warp_device}"
-        " --warp-tile-samples {resources.warp_tile_samples} --warp-tile-gap-m {resources.warp_tile_gap_m}"
-        " --warp-contacts-per-sample {resources.warp_contacts_per_sample}"
-        " --warp-max-geom-pairs {resources.warp_max_geom_pairs}"
-        " --warp-cpu-candidates {resources.warp_cpu_candidates}"
-        " > {log} 2>&1"
+        + sweep_backend_options()
+        + " > {log} 2>&1"

@@ -67,12 +67,8 @@ else:
             " --idle-helper {resources.idle_helper}"
             " --samples-out {output.samples} --contacts-out {output.contacts}"
             " --config-json {params.config:q}"
-            " --backend {resources.sweep_backend} --warp-device {resources.warp_device}"
-            " --warp-tile-samples {resources.warp_tile_samples} --warp-tile-gap-m {resources.warp_tile_gap_m}"
-            " --warp-contacts-per-sample {resources.warp_contacts_per_sample}"
-            " --warp-max-geom-pairs {resources.warp_max_geom_pairs}"
-            " --warp-cpu-candidates {resources.warp_cpu_candidates}"
-            " 2>&1 | tee {log}"
+            + sweep_backend_options()
+            + " 2>&1 | tee {log}"
 
 
 rule summary:

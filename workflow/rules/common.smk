@@ -61,8 +61,8 @@ def sweep_backend_resources():
     """The sweep's backend settings (``sweep.backend``, ``sweep.warp``) as Snakemake
     resources (not params: a label is the CPU's for its r on either backend, so a
     change relabels nothing), passed on by the sweep's and label_shard's commands as
-    their --backend and --warp-* options; the warp backend's jobs also ask for
-    ``resources.sweep_gpus`` GPUs."""
+    their --backend and --warp-* options (:func:`sweep_backend_options`); the warp
+    backend's jobs also ask for ``resources.sweep_gpus`` GPUs."""
     warp = SETTINGS.sweep.warp
     return {
         "gpu": SETTINGS.resources.sweep_gpus if SETTINGS.sweep.backend == "warp" else 0,
@@ -74,6 +74,16 @@ def sweep_backend_resources():
         "warp_max_geom_pairs": warp.max_geom_pairs,
         "warp_cpu_candidates": warp.cpu_candidates,
     }
+
+
+def sweep_backend_options():
+    """The --backend and --warp-* options of the sweep's and label_shard's commands, each
+    from its resource of :func:`sweep_backend_resources` (``--warp-tile-samples
+    {resources.warp_tile_samples}``, ...): one list for both rules."""
+    warp = [name for name in sweep_backend_resources() if name.startswith("warp_")]
+    return " --backend {resources.sweep_backend}" + "".join(
+        f" --{name.replace('_', '-')} {{resources.{name}}}" for name in warp
+    )
 
 
 def sweep_config():
