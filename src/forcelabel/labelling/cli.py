@@ -61,8 +61,9 @@ def add_backend(p: argparse.ArgumentParser) -> None:
 
 def backend_settings(args: argparse.Namespace, settings):
     """``settings`` with the sweep's backend options of ``args`` (:func:`add_backend`) set."""
-    keys = ("device", "tile_samples", "tile_gap_m", "contacts_per_sample", "max_geom_pairs", "cpu_candidates")
-    warp = {key: getattr(args, f"warp_{key}") for key in keys if getattr(args, f"warp_{key}", None) is not None}
+    # each --warp-KEY option of add_backend sets sweep.warp.KEY
+    warp = {name.removeprefix("warp_"): value for name, value in vars(args).items()
+            if name.startswith("warp_") and value is not None}
     if warp.get("device") == "auto":
         warp["device"] = None
     changes: dict = {"warp": warp} if warp else {}
